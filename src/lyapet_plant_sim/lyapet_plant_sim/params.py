@@ -1,0 +1,170 @@
+"""Validated parameter dataclasses shared by the models, the designs and the nodes.
+
+Every configurable number in lyapet lives in a frozen dataclass whose fields carry
+their allowed range in ``field(metadata=...)``. The same metadata drives
+
+* validation (``__post_init__`` through :func:`validate`), which raises
+  :class:`ParameterError` naming the parameter, its value and what is allowed;
+* the ROS 2 ``ParameterDescriptor`` ranges declared by the nodes;
+* the ``--help`` texts of the command line.
+
+The module is ROS-free.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Iterator, Mapping
+
+__all__ = [
+    "ParameterError",
+    "ParamInfo",
+    "param",
+    "validate",
+    "param_infos",
+    "from_mapping",
+]
+
+
+class ParameterError(ValueError):
+    """An invalid parameter: the message names it, its value and the allowed range.
+
+    Parameters
+    ----------
+    name : str
+        Parameter name as the user wrote it (e.g. ``"sigma"`` or ``"model_params.tau"``).
+    value : object
+        The rejected value.
+    allowed : str
+        Human-readable description of what is allowed, e.g. ``"0 < sigma < 1"``.
+    """
+
+    def __init__(self, name: str, value: Any, allowed: str):
+        self.name = name
+        self.value = value
+        self.allowed = allowed
+        super().__init__(f"invalid parameter '{name}' = {value!r}: allowed {allowed}")
+
+
+@dataclass(frozen=True)
+class ParamInfo:
+    """Range and documentation of one dataclass field.
+
+    ``low``/``high`` bound the value; ``low_open``/``high_open`` say whether the bound
+    itself is excluded. ``choices`` restricts a string parameter. ``length`` fixes the
+    length of a list parameter (``None``: any length).
+    """
+
+    name: str
+    default: Any
+    description: str
+    low: float = -math.inf
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple[str, ...] = ()
+    length: int | None = None
+    finite: bool = True
+
+    def allowed(self) -> str:
+        """Describe the allowed values as one short phrase."""
+        if self.choices:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        lo = "" if self.low == -math.inf else f"{self.low:g} {'<' if self.low_open else '<='} "
+        hi = "" if self.high == math.inf else f" {'<' if self.high_open else '<='} {self.high:g}"
+        core = f"{lo}{self.name}{hi}" if (lo or hi) else f"any finite {self.name}"
+        if isinstance(self.default, (tuple, list)):
+            n = f"{self.length} " if self.length is not None else ""
+            return f"a list of {n}finite numbers with each element {core}".replace(
+                f"element {self.name}", "element")
+        return core
+
+    def check(self, value: Any, name: str | None = None) -> Any:
+        """Return ``value`` coerced to the field's type, or raise :class:`ParameterError`."""
+        name = name or self.name
+        if self.choices:
+            if value not in self.choices:
+                raise ParameterError(name, value, self.allowed())
+            return value
+        if isinstance(self.default, str):
+            if not isinstance(value, str):
+                raise ParameterError(name, value, "a string")
+            return value
+        if isinstance(self.default, bool):
+            if not isinstance(value, bool):
+                raise ParameterError(name, value, "true or false")
+            return value
+        if isinstance(self.default, int) and not isinstance(self.default, bool):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ParameterError(name, value, "an integer, " + self.allowed())
+            self._check_range(float(value), name, value)
+            return int(value)
+        if isinstance(self.default, (tuple, list)):
+            try:
+                seq = tuple(float(v) for v in value)
+            except (TypeError, ValueError):
+                raise ParameterError(name, value, self.allowed()) from None
+            if self.length is not None and len(seq) != self.length:
+                raise ParameterError(name, value, self.allowed())
+            for v in seq:
+                self._check_range(v, name, value)
+            return seq
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ParameterError(name, value, "a number, " + self.allowed())
+        self._check_range(float(value), name, value)
+        return float(value)
+
+    def _check_range(self, v: float, name: str, shown: Any) -> None:
+        ok = (not math.isnan(v)) and (math.isfinite(v) or not self.finite)
+        ok = ok and (v > self.low if self.low_open else v >= self.low)
+        ok = ok and (v < self.high if self.high_open else v <= self.high)
+        if not ok:
+            raise ParameterError(name, shown, self.allowed())
+
+
+def param(default: Any, description: str, **limits: Any) -> Any:
+    """Declare a dataclass field with its range (see :class:`ParamInfo` for the keywords)."""
+    return field(default=default, metadata={"lyapet": dict(description=description, **limits)})
+
+
+def param_infos(cls_or_obj: Any) -> Iterator[ParamInfo]:
+    """Yield the :class:`ParamInfo` of every declared field of a params dataclass."""
+    for f in dataclasses.fields(cls_or_obj):
+        meta = f.metadata.get("lyapet")
+        if meta is not None:
+            yield ParamInfo(name=f.name, default=f.default, **meta)
+
+
+def validate(obj: Any, prefix: str = "") -> None:
+    """Check and coerce every field of a frozen params dataclass in place.
+
+    Call from ``__post_init__``. ``prefix`` is prepended to names in error messages
+    (``"model_params."`` for the ROS parameter namespace).
+    """
+    for info in param_infos(obj):
+        value = info.check(getattr(obj, info.name), prefix + info.name)
+        object.__setattr__(obj, info.name, value)
+
+
+def from_mapping(cls: type, values: Mapping[str, Any], where: str = "") -> Any:
+    """Build a params dataclass from a mapping, refusing unknown keys.
+
+    Parameters
+    ----------
+    cls : type
+        A dataclass made of :func:`param` fields.
+    values : Mapping[str, Any]
+        Values by field name; missing fields take their defaults.
+    where : str
+        Prefix for error messages (e.g. ``"model_params."``).
+    """
+    known = {f.name for f in dataclasses.fields(cls)}
+    for key in values:
+        if key not in known:
+            raise ParameterError(where + key, values[key],
+                                 "one of the known parameters " + ", ".join(sorted(known)))
+    obj = cls(**dict(values))
+    if where:
+        validate(obj, where)
+    return obj

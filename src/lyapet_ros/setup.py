@@ -1,0 +1,30 @@
+"""ament_python package lyapet_ros."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "lyapet_ros"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", sorted(glob("../../config/*.yaml"))),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="lyapet maintainers",
+    maintainer_email="maintainers@lyapet.dev",
+    description="Event-triggered CLF control core, trigger_monitor and traffic_meter nodes.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "lyapet = lyapet_ros.cli:main",
+            "trigger_monitor = lyapet_ros.trigger_monitor_node:main",
+            "traffic_meter = lyapet_ros.traffic_meter_node:main",
+        ],
+    },
+)
