@@ -74,14 +74,17 @@ class ZohPropagator:
         The model's validated parameter dataclass.
     options : FlowOptions, optional
         Integrator settings (non-affine plants only).
+    exact : bool, optional
+        Use the matrix exponential when the plant is affine (default). ``False``
+        integrates numerically even then (a cross-check).
     """
 
     def __init__(self, model: PlantModel, params: Any, options: FlowOptions | None = None,
-                 cache_size: int = 1 << 16):
+                 exact: bool = True, cache_size: int = 1 << 16):
         self.model = model
         self.params = params
         self.options = options or FlowOptions()
-        ab = model.affine(params) if model.affine is not None else None
+        ab = model.affine(params) if (exact and model.affine is not None) else None
         self.M = None if ab is None else affine_generator(*ab)
         self._cache: dict[float, np.ndarray] = {}
         self._cache_size = cache_size

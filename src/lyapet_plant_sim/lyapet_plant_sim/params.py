@@ -53,7 +53,7 @@ class ParamInfo:
 
     ``low``/``high`` bound the value; ``low_open``/``high_open`` say whether the bound
     itself is excluded. ``choices`` restricts a string parameter. ``length`` fixes the
-    length of a list parameter (``None``: any length).
+    length of a list parameter (``None``: any length); ``finite=False`` admits +-inf.
     """
 
     name: str
@@ -164,7 +164,7 @@ def from_mapping(cls: type, values: Mapping[str, Any], where: str = "") -> Any:
         if key not in known:
             raise ParameterError(where + key, values[key],
                                  "one of the known parameters " + ", ".join(sorted(known)))
-    obj = cls(**dict(values))
-    if where:
-        validate(obj, where)
-    return obj
+    try:
+        return cls(**dict(values))
+    except ParameterError as e:
+        raise ParameterError(where + e.name, e.value, e.allowed) from None

@@ -232,7 +232,7 @@ class Relay(CLFDesign):
         return 2.0 * np.asarray(x, dtype=float)
 
     def U(self, x: Array) -> Array:
-        return -np.sign(np.asarray(x, dtype=float))
+        return -np.sign(np.asarray(x, dtype=float)) + 0.0   # + 0.0: U(0) = +0, not -0
 
 
 DESIGNS: dict[str, type[CLFDesign]] = {

@@ -148,8 +148,12 @@ class NumericRate(Rate):
         return np.vectorize(self._gamma, otypes=[float])(v)
 
     def _integral(self, a: float, b: float) -> float:
-        val, _ = quad(lambda v: 1.0 / self._gamma(v), a, b, limit=200, epsabs=1e-13,
-                      epsrel=1e-12)
+        # int_a^b dv / gamma(v) with v = e^w: the integrand e^w / gamma(e^w) is smooth
+        # for power-law-like gamma, also near v = 0 where 1/gamma may be singular
+        if a <= 0.0 or b <= 0.0:
+            raise ValueError("Gamma is defined for s > 0")
+        val, _ = quad(lambda w: math.exp(w) / self._gamma(math.exp(w)), math.log(a),
+                      math.log(b), limit=200, epsabs=1e-14, epsrel=1e-13)
         return val
 
     def _limit(self, end: float) -> float:

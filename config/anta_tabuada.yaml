@@ -1,0 +1,21 @@
+# Homogeneous planar system of Anta and Tabuada (Section V-B, eq. (syst-anta), Fig. 4):
+# x(0) = (0.1, 0.4), sigma = 0.9, 200 s. The paper reports two events, t0 = 0 and t1 ~ 5.26 s.
+/**:
+  ros__parameters:
+    scenario: anta_tabuada
+    model: anta_tabuada
+    sample_period: 0.01
+    t_end: 200.0
+plant_sim:
+  ros__parameters:
+    x0: [0.1, 0.4]
+    clock_mode: lockstep
+trigger_monitor:
+  ros__parameters:
+    use_sim_time: true
+    design: anta_tabuada
+    sigma: 0.9
+    strategy: event
+traffic_meter:
+  ros__parameters:
+    use_sim_time: true

@@ -1,0 +1,21 @@
+# Relay control of the integrator x' = u (remark after Remark 3): V = x^2, gamma(v) = 2 sqrt(v),
+# U(x) = -sgn(x). Exactly two events: t0 = 0 and t1 = |x0|, after which u = U(0) = 0 is frozen.
+/**:
+  ros__parameters:
+    scenario: relay
+    model: integrator
+    sample_period: 0.01
+    t_end: 3.0
+plant_sim:
+  ros__parameters:
+    x0: [1.5]
+    clock_mode: lockstep
+trigger_monitor:
+  ros__parameters:
+    use_sim_time: true
+    design: relay
+    sigma: 0.9
+    strategy: event
+traffic_meter:
+  ros__parameters:
+    use_sim_time: true

@@ -1,0 +1,22 @@
+# The counterexample of Appendix B (eq. (system-polar)): a gamma-stabilizing CLF that violates
+# Assumption 4, so the event strategy has no uniform dwell time and inter-event times shrink
+# as |x| -> 0 (Zeno behaviour). Start at r* = 0.5 on the x1 axis.
+/**:
+  ros__parameters:
+    scenario: rotation_zeno
+    model: rotation
+    sample_period: 0.01
+    t_end: 3.0
+plant_sim:
+  ros__parameters:
+    x0: [0.5, 0.0]
+    clock_mode: lockstep
+trigger_monitor:
+  ros__parameters:
+    use_sim_time: true
+    design: rotation_counterexample
+    sigma: 0.9
+    strategy: event
+traffic_meter:
+  ros__parameters:
+    use_sim_time: true

@@ -1,0 +1,117 @@
+"""Benchmarks of lyapet (not tests): JSON out, default out/bench.json.
+
+``core``: wall time of the offline exact simulator on the three paper scenarios and,
+measured in the same run, a plain solve_ivp-with-terminal-events loop at the same
+event-time accuracy (1e-6 s against a tight reference). Target: ratio <= 0.5.
+``dds`` (when the nodes exist): lockstep throughput against raw rclpy ping-pong, realtime
+latency against ping-pong latency, and peak RSS per node process.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from lyapet_ros.scenario import load_scenario
+from lyapet_ros.simulate import SimConfig, simulate
+
+PAPER = ("acc_distance", "acc_speed", "anta_tabuada")
+ACCURACY = 1e-6
+
+
+def best_of(fn, repeat: int):
+    best, out = float("inf"), None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - t0)
+    return best, out
+
+
+def plain_loop(design, p0, sigma, t_end, rtol, atol, max_step=0.01):
+    """The textbook implementation: one solve_ivp with a terminal event per interval."""
+    model, mp = design.model, design.model_params
+    t, p, events = 0.0, np.asarray(p0, float), [0.0]
+    while t < t_end:
+        u = design.U(design.to_design(p))
+
+        def g(_t, y, u=u):
+            return float(design.trigger_margin(design.to_design(y), u, sigma))
+        g.terminal, g.direction = True, 1.0
+        res = solve_ivp(lambda _t, y, u=u: model.f(_t, y, u, mp), (t, t_end), p,
+                        rtol=rtol, atol=atol, max_step=max_step, events=g)
+        if res.status != 1:
+            break
+        t, p = float(res.t_events[0][0]), res.y_events[0][0]
+        events.append(t)
+    return np.array(events)
+
+
+def event_error(a: np.ndarray, ref: np.ndarray) -> float:
+    if a.size != ref.size:
+        return float("inf")
+    return float(np.max(np.abs(a - ref)))
+
+
+def bench_core(repeat: int) -> dict:
+    rows, ours_total, plain_total = {}, 0.0, 0.0
+    for name in PAPER:
+        s = load_scenario(name)
+        d, sigma, t_end = s.make_design(), s.monitor.sigma, s.plant.t_end
+        ref = simulate(d, s.x0, SimConfig(sigma=sigma, t_end=t_end, locator="ivp",
+                                          rtol=1e-13, atol=1e-14)).event_times
+        t_ours, r = best_of(lambda: simulate(d, s.x0, SimConfig(sigma=sigma, t_end=t_end)),
+                            repeat)
+        # loosest tolerance of the plain loop that still meets the accuracy target
+        plain = None
+        for rtol in (1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11):
+            ev = plain_loop(d, s.x0, sigma, t_end, rtol, rtol * 1e-2)
+            if event_error(ev, ref) <= ACCURACY:
+                plain = rtol
+                break
+        t_plain, ev = best_of(lambda: plain_loop(d, s.x0, sigma, t_end, plain, plain * 1e-2),
+                              repeat)
+        rows[name] = {"events": r.n_events, "ours_s": t_ours, "plain_s": t_plain,
+                      "ratio": t_ours / t_plain, "ours_event_error_s": event_error(
+                          r.event_times, ref), "plain_event_error_s": event_error(ev, ref),
+                      "plain_rtol": plain}
+        ours_total += t_ours
+        plain_total += t_plain
+    return {"scenarios": rows, "ours_total_s": ours_total, "plain_total_s": plain_total,
+            "ratio_total": ours_total / plain_total, "target_ratio": 0.5,
+            "event_time_accuracy_s": ACCURACY}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__,
+                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.add_argument("--out", default="out/bench.json", help="JSON output file")
+    ap.add_argument("--repeat", type=int, default=3, help="best of N timings")
+    ap.add_argument("--only", choices=("core", "dds", "all"), default="all",
+                    help="which benchmarks to run")
+    args = ap.parse_args()
+    result = {"machine": {"python": sys.version.split()[0], "platform": platform.platform()}}
+    if args.only in ("core", "all"):
+        result["core"] = bench_core(args.repeat)
+    if args.only in ("dds", "all"):
+        try:
+            from bench_dds import bench_dds
+        except ImportError:
+            result["dds"] = "not available"
+        else:
+            result["dds"] = bench_dds(args.repeat)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=1) + "\n")
+    print(json.dumps(result, indent=1))
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).parent))
+    main()

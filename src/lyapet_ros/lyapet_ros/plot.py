@@ -1,0 +1,67 @@
+"""One-figure plots of a run report: states, V against its bound, control, events. ROS-free."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+__all__ = ["plot_report"]
+
+
+def plot_report(report: Mapping[str, Any], path: str | Path, title: str | None = None) -> Path:
+    """Write a PNG with five panels, like the paper's Fig. 3 / Fig. 4.
+
+    Panels: physical states; V(t) and Gamma^-1(Gamma(V0) - sigma t) (log scale);
+    control (zero-order hold); event raster; histogram of inter-event times.
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    traj = report["trajectory"]
+    t = np.asarray(traj["t"])
+    p = np.asarray(traj["p"])
+    V = np.asarray(traj["V"])
+    bound = np.asarray(traj["bound"])
+    ev = np.asarray(report["event_times"])
+    u = np.asarray(report["controls"])
+    t_end = float(report["t_end"])
+
+    fig, ax = plt.subplots(5, 1, figsize=(8, 11), constrained_layout=True)
+    for i, name in enumerate(report["state_names"]):
+        ax[0].plot(t, p[:, i], label=name)
+    ax[0].set_ylabel("state")
+    ax[0].legend(loc="best", fontsize=8)
+
+    pos = V > 0
+    ax[1].semilogy(t[pos], V[pos], label="V(x(t))")
+    bpos = bound > 0
+    ax[1].semilogy(t[bpos], bound[bpos], "--", label=r"$\Gamma^{-1}(\Gamma(V_0)-\sigma t)$")
+    ax[1].set_ylabel("V")
+    ax[1].legend(loc="best", fontsize=8)
+
+    tt = np.append(ev, t_end)
+    for j, name in enumerate(report["input_names"]):
+        ax[2].step(tt, np.append(u[:, j], u[-1, j]), where="post", label=name)
+    ax[2].set_ylabel("control")
+    ax[2].legend(loc="best", fontsize=8)
+
+    ax[3].eventplot(ev, lineoffsets=0.5, linelengths=0.8)
+    ax[3].set_yticks([])
+    ax[3].set_xlim(0, t_end)
+    ax[3].set_ylabel(f"events ({ev.size})")
+    ax[3].set_xlabel("t [s]")
+
+    d = np.diff(ev)
+    if d.size:
+        ax[4].hist(d, bins=min(40, max(5, d.size)), log=d.size > 20)
+    ax[4].set_xlabel("inter-event time [s]")
+    ax[4].set_ylabel("count")
+
+    fig.suptitle(title or f"{report['scenario']}: {report['strategy']} ({report['source']})")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
