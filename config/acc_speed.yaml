@@ -10,19 +10,19 @@
       tau: 0.3          # driveline lag tau(v) [s]
     sample_period: 0.01 # state stream period h [s]
     t_end: 40.0         # horizon [s] (the paper's reported statistics are over 40 s)
-plant_sim:
-  ros__parameters:
-    x0: [30.0, 22.0, 0.0]   # d [m], v [m/s], a [m/s^2]
-    clock_mode: lockstep
-trigger_monitor:
-  ros__parameters:
-    use_sim_time: true
     design: acc_backstepping
     design_params:
       k: 1.01
       d0: 30.0          # desired gap [m]
     sigma: 0.9
     strategy: event
-traffic_meter:
+    clock_mode: lockstep   # or realtime (then real_time_factor applies)
+plant_sim:
+  ros__parameters:
+    x0: [30.0, 22.0, 0.0]   # d [m], v [m/s], a [m/s^2]
+trigger_monitor:
   ros__parameters:
     use_sim_time: true
+traffic_meter:
+  ros__parameters:
+    use_sim_time: false   # it stamps arrivals on the steady clock, not on /clock

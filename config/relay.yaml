@@ -6,16 +6,16 @@
     model: integrator
     sample_period: 0.01
     t_end: 3.0
-plant_sim:
-  ros__parameters:
-    x0: [1.5]
-    clock_mode: lockstep
-trigger_monitor:
-  ros__parameters:
-    use_sim_time: true
     design: relay
     sigma: 0.9
     strategy: event
-traffic_meter:
+    clock_mode: lockstep   # or realtime (then real_time_factor applies)
+plant_sim:
+  ros__parameters:
+    x0: [1.5]
+trigger_monitor:
   ros__parameters:
     use_sim_time: true
+traffic_meter:
+  ros__parameters:
+    use_sim_time: false   # it stamps arrivals on the steady clock, not on /clock

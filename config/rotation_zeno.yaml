@@ -7,16 +7,16 @@
     model: rotation
     sample_period: 0.01
     t_end: 3.0
-plant_sim:
-  ros__parameters:
-    x0: [0.5, 0.0]
-    clock_mode: lockstep
-trigger_monitor:
-  ros__parameters:
-    use_sim_time: true
     design: rotation_counterexample
     sigma: 0.9
     strategy: event
-traffic_meter:
+    clock_mode: lockstep   # or realtime (then real_time_factor applies)
+plant_sim:
+  ros__parameters:
+    x0: [0.5, 0.0]
+trigger_monitor:
   ros__parameters:
     use_sim_time: true
+traffic_meter:
+  ros__parameters:
+    use_sim_time: false   # it stamps arrivals on the steady clock, not on /clock

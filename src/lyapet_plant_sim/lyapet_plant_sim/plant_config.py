@@ -30,6 +30,8 @@ class PlantConfig:
     real_time_factor: float = param(1.0, "sim seconds per wall second (realtime mode)",
                                     low=0.0, low_open=True, high=1000.0)
     publish_clock: bool = param(True, "publish /clock (rosgraph_msgs/Clock) at every sample")
+    wait_for_subscribers: int = param(1, "start only when this many subscriptions to the "
+                                      "state topic are matched", low=0, high=64)
 
     def __post_init__(self) -> None:
         validate(self)

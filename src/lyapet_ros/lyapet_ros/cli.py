@@ -54,6 +54,23 @@ def build_parser() -> argparse.ArgumentParser:
                      help="event scan / integration step bound [s] of the exact mode")
     sim.add_argument("--locator", choices=("scan", "ivp"), default="scan",
                      help="exact-event locator: ZOH flow scan + brentq, or solve_ivp events")
+    run = sub.add_parser("run", formatter_class=fmt,
+                         help="run plant_sim, trigger_monitor and traffic_meter over DDS",
+                         description="Launch-free DDS run of the scenario: the three nodes in "
+                                     "one process on one executor (default) or as three OS "
+                                     "processes (--processes), with the DDS-measured traffic "
+                                     "printed next to the offline sampled reference.")
+    _scenario_arg(run)
+    run.add_argument("--processes", action="store_true",
+                     help="start the nodes as three processes from their console scripts")
+    run.add_argument("--clock-mode", choices=("lockstep", "realtime"), default=None,
+                     help="override the scenario's clock_mode")
+    run.add_argument("--real-time-factor", type=float, default=None, metavar="F",
+                     help="sim seconds per wall second in realtime mode")
+    run.add_argument("--sample-period", type=float, default=None, metavar="H",
+                     help="override the scenario's sample_period (the reference uses it too)")
+    run.add_argument("--timeout", type=float, default=900.0, metavar="S",
+                     help="give up after this many wall seconds")
     return parser
 
 
@@ -83,12 +100,49 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_run(args: argparse.Namespace) -> int:
+    from .report import sim_report, write_json
+    from .runner import RunError, RunOptions, compare_with_reference, format_comparison, run_dds
+    from .simulate import SimConfig, simulate
+
+    scen = _load(args).with_overrides(clock_mode=args.clock_mode,
+                                      real_time_factor=args.real_time_factor,
+                                      sample_period=args.sample_period)
+    overrides = {"t_end": scen.plant.t_end, "sigma": scen.monitor.sigma,
+                 "sample_period": scen.plant.sample_period,
+                 "clock_mode": scen.plant.clock_mode,
+                 "real_time_factor": scen.plant.real_time_factor}
+    ref = sim_report(simulate(scen.make_design(), scen.x0, SimConfig(
+        sigma=scen.monitor.sigma, t_end=scen.plant.t_end,
+        sample_period=scen.plant.sample_period, v_zero=scen.monitor.v_zero)), scen)
+    try:
+        report = run_dds(scen, RunOptions(processes=args.processes, timeout=args.timeout,
+                                          overrides=overrides))
+    except RunError as e:
+        print(f"lyapet: error: {e}", file=sys.stderr)
+        return 1
+    check = compare_with_reference(report, ref) if scen.plant.clock_mode == "lockstep" else None
+    report["reference"] = {k: ref[k] for k in ("source", "sample_period", "n_events",
+                                               "event_times", "inter_event", "decay")}
+    report["reference_check"] = check
+    print(f"scenario {scen.name}: {scen.plant.t_end:g} s of sim time over DDS "
+          f"({'3 processes' if args.processes else 'one process, one executor'}, "
+          f"{scen.plant.clock_mode}) in {report.get('wall_time_s', float('nan')):.2f} s wall")
+    print(format_comparison(report, ref, check))
+    if args.json:
+        print(f"report: {write_json(report, args.json)}")
+    if args.plot:
+        from .plot import plot_report
+        print(f"plot: {plot_report(report, args.plot)}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``lyapet`` console script."""
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return {"simulate": _cmd_simulate}[args.command](args)
+        return {"simulate": _cmd_simulate, "run": _cmd_run}[args.command](args)
     except (ParameterError, ConfigError) as e:
         print(f"lyapet: error: {e}", file=sys.stderr)
         return 2

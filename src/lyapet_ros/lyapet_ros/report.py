@@ -11,7 +11,7 @@ import numpy as np
 from .scenario import Scenario
 from .simulate import SimResult
 
-__all__ = ["interval_stats", "paper_metrics", "sim_report", "write_json", "format_summary",
+__all__ = ["interval_stats", "paper_metrics", "run_report", "sim_report", "write_json", "format_summary",
            "format_table"]
 
 
@@ -49,35 +49,47 @@ def _finite(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
+def run_report(*, scenario: str, strategy: str, source: str, model: str, design: str,
+               sigma: float, t_end: float, sample_period: float | None, status: str,
+               state_names: Sequence[str], input_names: Sequence[str],
+               event_times: Sequence[float], controls: np.ndarray, t: np.ndarray,
+               p: np.ndarray, V: np.ndarray, bound: np.ndarray, v_zero: float) -> dict:
+    """The JSON report of one run, offline or over DDS (one schema for both)."""
+    from .simulate import RATIO_TOL, decay_ratio
+
+    controls = np.asarray(controls, dtype=float).reshape(len(event_times), -1)
+    ratio = decay_ratio(V, bound, v_zero)
+    max_ratio = float(np.max(ratio)) if ratio.size else 0.0
+    return {
+        "scenario": scenario, "strategy": strategy, "source": source, "model": model,
+        "design": design, "sigma": sigma, "t_end": t_end, "sample_period": sample_period,
+        "status": status, "state_names": list(state_names), "input_names": list(input_names),
+        "x0": np.asarray(p)[0].tolist() if len(p) else None,
+        "event_times": [float(v) for v in event_times],
+        "controls": controls.tolist(),
+        "n_events": len(event_times),
+        "inter_event": interval_stats(event_times),
+        "paper_metrics": paper_metrics(event_times, t_end),
+        "decay": {"bound_ok": bool(max_ratio <= 1.0 + RATIO_TOL),
+                  "max_ratio": _finite(max_ratio), "n_checked": int(np.size(V))},
+        "final_state": np.asarray(p)[-1].tolist() if len(p) else None,
+        "final_control": controls[-1].tolist() if len(controls) else None,
+        "trajectory": {"t": np.asarray(t).tolist(), "V": np.asarray(V).tolist(),
+                       "bound": np.asarray(bound).tolist(), "p": np.asarray(p).tolist()},
+    }
+
+
 def sim_report(result: SimResult, scenario: Scenario) -> dict:
-    """The JSON report of an offline run (the schema the DDS report extends)."""
+    """The JSON report of an offline run."""
     model = scenario.make_design().model
     cfg = result.config
-    return {
-        "scenario": scenario.name,
-        "strategy": scenario.monitor.strategy,
-        "source": result.source,
-        "model": scenario.plant.model,
-        "design": scenario.monitor.design,
-        "sigma": cfg.sigma,
-        "t_end": cfg.t_end,
-        "sample_period": cfg.sample_period if cfg.mode == "sampled" else None,
-        "status": result.status,
-        "state_names": list(model.state_names),
-        "input_names": list(model.input_names),
-        "x0": result.p[0].tolist(),
-        "event_times": result.event_times.tolist(),
-        "controls": result.controls.tolist(),
-        "n_events": result.n_events,
-        "inter_event": interval_stats(result.event_times),
-        "paper_metrics": paper_metrics(result.event_times, cfg.t_end),
-        "decay": {"bound_ok": bool(result.bound_ok), "max_ratio": _finite(result.max_ratio),
-                  "n_checked": int(result.V.size)},
-        "final_state": result.final_state.tolist(),
-        "final_control": result.final_control.tolist(),
-        "trajectory": {"t": result.t.tolist(), "V": result.V.tolist(),
-                       "bound": result.bound.tolist(), "p": result.p.tolist()},
-    }
+    return run_report(
+        scenario=scenario.name, strategy=scenario.monitor.strategy, source=result.source,
+        model=scenario.plant.model, design=scenario.monitor.design, sigma=cfg.sigma,
+        t_end=cfg.t_end, sample_period=cfg.sample_period if cfg.mode == "sampled" else None,
+        status=result.status, state_names=model.state_names, input_names=model.input_names,
+        event_times=result.event_times, controls=result.controls, t=result.t, p=result.p,
+        V=result.V, bound=result.bound, v_zero=cfg.v_zero)
 
 
 def write_json(report: Mapping[str, Any], path: str | Path) -> Path:

@@ -22,7 +22,7 @@ from lyapet_plant_sim.plant_config import PlantConfig
 
 from .designs import DESIGNS, CLFDesign, make_design
 
-__all__ = ["ConfigError", "MonitorConfig", "Scenario", "load_scenario", "find_scenario",
+__all__ = ["ConfigError", "MonitorConfig", "MeterConfig", "Scenario", "load_scenario", "find_scenario",
            "scenario_dirs", "STRATEGIES"]
 
 STRATEGIES = ("event",)
@@ -41,6 +41,18 @@ class MonitorConfig:
                          low=0.0, high=1.0, low_open=True, high_open=True)
     strategy: str = param("event", "triggering strategy", choices=STRATEGIES)
     v_zero: float = param(1e-20, "V at or below this counts as V(x) = 0", low=0.0)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+@dataclass(frozen=True)
+class MeterConfig:
+    """Settings of the traffic meter."""
+
+    scenario: str = param("", "scenario name written into the report")
+    report: str = param("", "write the JSON report here when the run is complete ('' = no)")
+    exit_when_complete: bool = param(False, "exit once the run is complete (console script)")
 
     def __post_init__(self) -> None:
         validate(self)

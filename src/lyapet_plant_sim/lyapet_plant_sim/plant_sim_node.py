@@ -1,0 +1,204 @@
+"""plant_sim: integrates a plant model under the last received control and publishes state.
+
+A thin adapter over :class:`lyapet_plant_sim.flow.ZohPropagator`. Sample ``k`` has sim
+time ``t_k = k h`` and is published on ``state`` (sensor_msgs/JointState) after
+``/clock``. In ``lockstep`` mode the plant publishes sample ``k + 1`` only once the
+monitor has acknowledged sample ``k`` on ``sim_sync`` and any control it fired from
+sample ``k`` has arrived; that control then acts on ``[t_k, t_{k+1})``, exactly as in
+the offline sampled simulator. In ``realtime`` mode samples follow the steady clock
+scaled by ``real_time_factor`` and a control acts from the sim time it arrives.
+"""
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState, TimeReference
+
+from .flow import ZohPropagator
+from .models import get_model
+from .params import ParameterError
+from .plant_config import PlantConfig
+from .ros_io import (QOS_CONTROL_SUB_PLANT, QOS_STATE, QOS_SYNC, TOPIC_CONTROL, TOPIC_STATE,
+                     TOPIC_SYNC, BadMessage, decode_joint_state, ns_to_time, state_msg,
+                     time_to_ns, to_ns)
+from .ros_params import declare_dataclass
+
+__all__ = ["PlantSim", "main"]
+
+
+class PlantSim(Node):
+    """The plant-simulator node (see the module docstring).
+
+    Parameters
+    ----------
+    node_name : str
+        Node name (default ``plant_sim``).
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``, ...).
+
+    Raises
+    ------
+    ParameterError
+        For an invalid parameter (named, with its allowed range).
+    """
+
+    def __init__(self, node_name: str = "plant_sim", **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.config = PlantConfig(**declare_dataclass(self, PlantConfig))
+        self.model = get_model(self.config.model)
+        mvals = declare_dataclass(self, self.model.params_type, prefix="model_params.")
+        self.model_params = self.model.make_params(mvals)
+        if not self.config.x0:
+            raise ParameterError("x0", [], f"{self.model.n_states} finite numbers "
+                                 f"({', '.join(self.model.state_names)})")
+        x0 = self.model.check_state(self.config.x0, "x0")
+        self.prop = ZohPropagator(self.model, self.model_params)
+        h = self.config.sample_period
+        self.K = int(math.floor(self.config.t_end / h + 1e-9))
+        if self.K < 1:
+            raise ParameterError("sample_period", h, f"at most t_end = {self.config.t_end}")
+
+        self.k = -1                       # index of the last published sample
+        self.p = x0                       # state at sample k
+        self.u = np.zeros(self.model.n_inputs)
+        self.flow = self.prop.flow(x0, self.u, 0.0)
+        self.done = False
+        self.samples_published = 0
+        self.controls_applied = 0
+        self.controls_rejected: dict[str, int] = {}
+        self.control_lags: list[float] = []   # realtime: sim time a control came late
+        self._acked_ns = -1               # last sample acknowledged on sim_sync
+        self._needed_ns = -1              # the sample whose control must arrive first
+        self._applied_ns = -1             # stamp of the control applied last
+
+        self._state_pub = self.create_publisher(JointState, TOPIC_STATE, QOS_STATE)
+        self._clock_pub = (self.create_publisher(ClockMsg, "/clock", 10)
+                           if self.config.publish_clock else None)
+        self.create_subscription(JointState, TOPIC_CONTROL, self._on_control,
+                                 QOS_CONTROL_SUB_PLANT)
+        self._sync_sub = None
+        if self.config.clock_mode == "lockstep":
+            self._sync_sub = self.create_subscription(TimeReference, TOPIC_SYNC, self._on_sync,
+                                                      QOS_SYNC)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._wall_k = 0                  # steady-clock ns when sample k went out
+        self._tick = None
+        self._start_timer = self.create_timer(0.01, self._try_start, clock=self._steady)
+
+    # -- time ------------------------------------------------------------------------
+    def t_of(self, k: int) -> float:
+        """Sim time of sample ``k`` (the same float the offline simulator uses)."""
+        return k * self.config.sample_period
+
+    def _now_sim(self) -> float:
+        """Realtime mode: sim time now, from the wall time since the last sample went out."""
+        wall = (self._steady.now().nanoseconds - self._wall_k) * 1e-9
+        return self.t_of(self.k) + wall * self.config.real_time_factor
+
+    # -- start and samples --------------------------------------------------------------
+    def _try_start(self) -> None:
+        if self._state_pub.get_subscription_count() < self.config.wait_for_subscribers:
+            return
+        if self._sync_sub is not None and self.count_publishers(self._sync_sub.topic_name) < 1:
+            return
+        self._start_timer.cancel()
+        self._publish(0)
+        if self.config.clock_mode == "realtime":
+            period = self.config.sample_period / self.config.real_time_factor
+            self._tick = self.create_timer(period, self._on_tick, clock=self._steady)
+
+    def _publish(self, k: int) -> None:
+        t = self.t_of(k)
+        if k > 0:
+            self.p = self.flow.state_at(t)
+        self.k = k
+        t_ns = to_ns(t)
+        if self._clock_pub is not None:
+            self._clock_pub.publish(ClockMsg(clock=ns_to_time(t_ns)))
+        self._state_pub.publish(state_msg(self.model.state_names, t_ns, self.p))
+        self._wall_k = self._steady.now().nanoseconds
+        self.samples_published += 1
+
+    def _finish_or_next(self) -> None:
+        if self.k >= self.K:
+            self.done = True
+            if self._tick is not None:
+                self._tick.cancel()
+        else:
+            self._publish(self.k + 1)
+
+    def _on_tick(self) -> None:
+        if not self.done:
+            self._finish_or_next()
+
+    # -- lockstep handshake ---------------------------------------------------------------
+    def _on_sync(self, msg: TimeReference) -> None:
+        self._acked_ns = time_to_ns(msg.header.stamp)
+        self._needed_ns = time_to_ns(msg.time_ref)
+        self._maybe_advance()
+
+    def _maybe_advance(self) -> None:
+        if self.done or self.k < 0:
+            return
+        t_ns = to_ns(self.t_of(self.k))
+        if self._acked_ns != t_ns:
+            return                        # the monitor has not processed sample k yet
+        if self._needed_ns == t_ns and self._applied_ns != t_ns:
+            return                        # it fired at sample k: wait for that control
+        self._finish_or_next()
+
+    # -- control ----------------------------------------------------------------------
+    def _on_control(self, msg: JointState) -> None:
+        try:
+            u = decode_joint_state(msg, self.model.input_names, "effort")
+        except BadMessage as e:
+            self.controls_rejected[e.kind] = self.controls_rejected.get(e.kind, 0) + 1
+            self.get_logger().warning(f"control rejected, holding the last one: {e}",
+                                      throttle_duration_sec=1.0)
+            return
+        s_ns = time_to_ns(msg.header.stamp)
+        if self.config.clock_mode == "lockstep":
+            t0 = self.t_of(max(self.k, 0))
+            x_from = self.p                # the control acts from the current sample
+        else:
+            nxt = self.t_of(self.k + 1)
+            t0 = min(max(self._now_sim(), self.flow.t0), nxt) if self.k >= 0 else 0.0
+            x_from = self.flow.state_at(t0)
+            self.control_lags.append(t0 - s_ns * 1e-9)
+        self.u = u
+        self.flow = self.prop.flow(x_from, u, t0)
+        self._applied_ns = s_ns
+        self.controls_applied += 1
+        if self.config.clock_mode == "lockstep":
+            self._maybe_advance()
+
+
+def main(args=None) -> int:
+    """Console script ``plant_sim`` (``ros2 run lyapet_plant_sim plant_sim --ros-args ...``)."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PlantSim()
+        while rclpy.ok() and not node.done:
+            rclpy.spin_once(node, timeout_sec=0.1)
+    except ParameterError as e:
+        print(f"plant_sim: error: {e}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

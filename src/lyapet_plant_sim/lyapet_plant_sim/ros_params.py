@@ -1,0 +1,115 @@
+"""ROS 2 parameters from the params dataclasses: declare with ranges, validate on set.
+
+The node adapters call :func:`declare_dataclass` once per config dataclass; the
+dataclass metadata (:mod:`lyapet_plant_sim.params`) becomes a ``ParameterDescriptor``
+with its description, allowed range and read-only flag. Start-up errors surface as
+:class:`~lyapet_plant_sim.params.ParameterError` (the console scripts turn them into
+one line and exit code 2); run-time changes go through :func:`validated_update`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from typing import Any, Iterable
+
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
+                              ParameterException)
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from .params import ParameterError, ParamInfo, param_infos
+
+__all__ = ["declare_dataclass", "validated_update", "refuse"]
+
+_BIG = sys.float_info.max
+
+
+def _descriptor(info: ParamInfo, read_only: bool) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=info.description,
+                            additional_constraints="allowed: " + info.allowed(),
+                            read_only=read_only)
+    is_float = isinstance(info.default, float)
+    if is_float:
+        d.dynamic_typing = True     # accept 2 for 2.0; the dataclass coerces and checks
+        if math.isfinite(info.low) or math.isfinite(info.high):
+            d.floating_point_range = [FloatingPointRange(
+                from_value=max(info.low, -_BIG), to_value=min(info.high, _BIG), step=0.0)]
+    elif isinstance(info.default, int) and not isinstance(info.default, bool):
+        if math.isfinite(info.low) or math.isfinite(info.high):
+            d.integer_range = [IntegerRange(from_value=int(max(info.low, -2**63)),
+                                            to_value=int(min(info.high, 2**63 - 1)), step=1)]
+    return d
+
+
+def _override(node: Node, name: str) -> Any:
+    # rclpy keeps the --ros-args / params-file values here (no public accessor in Jazzy)
+    p = getattr(node, "_parameter_overrides", {}).get(name)
+    return p.value if p is not None else None
+
+
+def declare_dataclass(node: Node, cls: type, prefix: str = "", read_only: bool = True,
+                      only: Iterable[str] | None = None, mutable: Iterable[str] = ()) -> dict:
+    """Declare one ROS parameter per field of ``cls``; return ``{field: value}``.
+
+    ``only`` restricts the fields declared; fields in ``mutable`` stay settable at run
+    time when ``read_only`` is set (the node then validates them in its callback).
+
+    List fields are declared as ``DOUBLE_ARRAY`` without a default (an unset list takes
+    the dataclass default). Values are not range-checked here beyond the descriptor:
+    build the dataclass from the returned mapping to validate them.
+
+    Raises
+    ------
+    ParameterError
+        When rclpy rejects an override (wrong type or outside the descriptor range).
+    """
+    out = {}
+    only = None if only is None else set(only)
+    mutable = set(mutable)
+    for info in param_infos(cls):
+        if only is not None and info.name not in only:
+            continue
+        name = prefix + info.name
+        desc = _descriptor(info, read_only and info.name not in mutable)
+        try:
+            if isinstance(info.default, (tuple, list)):
+                value = node.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY, desc).value
+                value = info.default if value is None else tuple(value)
+            else:
+                value = node.declare_parameter(name, info.default, desc).value
+        except (InvalidParameterTypeException, InvalidParameterValueException):
+            raise ParameterError(name, _override(node, name), info.allowed()) from None
+        except ParameterException as e:   # pragma: no cover - other rclpy refusals
+            raise ParameterError(name, _override(node, name), str(e)) from None
+        out[info.name] = value
+    return out
+
+
+def validated_update(current: Any, params: Iterable[Parameter], prefix: str = ""
+                     ) -> tuple[Any, SetParametersResult]:
+    """Apply ROS parameter changes to a frozen dataclass, or refuse them with the reason.
+
+    Returns the new dataclass (``current`` when refused) and the result for rclpy.
+    Parameters that do not belong to ``current`` (other prefixes) are passed through.
+    """
+    names = {f.name for f in dataclasses.fields(current)}
+    changes = {}
+    for p in params:
+        if p.name.startswith(prefix) and p.name[len(prefix):] in names:
+            changes[p.name[len(prefix):]] = tuple(p.value) if isinstance(
+                p.value, (list, tuple)) or type(p.value).__name__ == "array" else p.value
+    if not changes:
+        return current, SetParametersResult(successful=True)
+    try:
+        new = dataclasses.replace(current, **changes)
+    except ParameterError as e:
+        return current, refuse(ParameterError(prefix + e.name, e.value, e.allowed))
+    return new, SetParametersResult(successful=True)
+
+
+def refuse(error: ParameterError) -> SetParametersResult:
+    """A refused ``set_parameters`` result carrying the error message."""
+    return SetParametersResult(successful=False, reason=str(error))

@@ -1,0 +1,185 @@
+"""traffic_meter: measures the control traffic over DDS and writes the run's JSON report.
+
+Subscribes to ``control``, ``events`` and ``state`` (and reads ``sim_sync`` only to know
+when the monitor has processed the final sample). It records every message with its
+stamp (sim time) and its arrival time on the steady clock, and builds the report of
+:func:`lyapet_ros.report.run_report` with ``source: "dds"`` plus messages per topic,
+inter-arrival times by stamp and by arrival, and state-to-control latency.
+"""
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from sensor_msgs.msg import JointState, TimeReference
+
+from lyapet_plant_sim.params import ParameterError
+from lyapet_plant_sim.plant_config import PlantConfig
+from lyapet_plant_sim.ros_io import (QOS_CONTROL_SUB_METER, QOS_EVENTS, QOS_STATE, QOS_SYNC,
+                                     TOPIC_CONTROL, TOPIC_EVENTS, TOPIC_STATE, TOPIC_SYNC,
+                                     BadMessage, decode_joint_state, diagnostic_values,
+                                     time_to_ns, to_ns)
+from lyapet_plant_sim.ros_params import declare_dataclass
+
+from .rate import decay_bound
+from .report import interval_stats, run_report, write_json
+from .ros_design import declare_design
+from .scenario import MeterConfig
+
+__all__ = ["TrafficMeter", "main", "percentiles"]
+
+
+def percentiles(values) -> dict:
+    """``{n, p50, p99, max}`` of a sample (``None`` entries when empty)."""
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        return {"n": 0, "p50": None, "p99": None, "max": None}
+    return {"n": int(v.size), "p50": float(np.percentile(v, 50)),
+            "p99": float(np.percentile(v, 99)), "max": float(v.max())}
+
+
+class TrafficMeter(Node):
+    """The traffic-meter node (see the module docstring)."""
+
+    def __init__(self, node_name: str = "traffic_meter", **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.monitor_config, self.design = declare_design(self)
+        self.plant = PlantConfig(**declare_dataclass(
+            self, PlantConfig, only=("sample_period", "t_end", "clock_mode",
+                                     "real_time_factor")))
+        self.config = MeterConfig(**declare_dataclass(self, MeterConfig))
+        K = int(math.floor(self.plant.t_end / self.plant.sample_period + 1e-9))
+        self.last_sample_ns = to_ns(K * self.plant.sample_period)
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.controls: list[tuple[int, tuple, int]] = []    # stamp, u, arrival (ns)
+        self.states: list[tuple[int, np.ndarray, int]] = []
+        self.events: list[dict] = []
+        self.rejected = 0
+        self._state_arrival: dict[int, int] = {}
+        self._final_control_ns: int | None = -1       # -1: final sync not seen yet
+        self._last_state_seen = False
+        self.report_written = False
+        self.create_subscription(JointState, TOPIC_CONTROL, self._on_control,
+                                 QOS_CONTROL_SUB_METER)
+        self.create_subscription(DiagnosticArray, TOPIC_EVENTS, self._on_events, QOS_EVENTS)
+        self.create_subscription(JointState, TOPIC_STATE, self._on_state, QOS_STATE)
+        self.create_subscription(TimeReference, TOPIC_SYNC, self._on_sync, QOS_SYNC)
+
+    def _now(self) -> int:
+        return self._steady.now().nanoseconds
+
+    def _on_control(self, msg: JointState) -> None:
+        try:
+            u = decode_joint_state(msg, self.design.model.input_names, "effort")
+        except BadMessage:
+            self.rejected += 1
+            return
+        self.controls.append((time_to_ns(msg.header.stamp), tuple(u), self._now()))
+        self._maybe_finish()
+
+    def _on_events(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            self.events.append(diagnostic_values(st))
+        self._maybe_finish()
+
+    def _on_state(self, msg: JointState) -> None:
+        try:
+            p = decode_joint_state(msg, self.design.model.state_names, "position")
+        except BadMessage:
+            self.rejected += 1
+            return
+        stamp, now = time_to_ns(msg.header.stamp), self._now()
+        self.states.append((stamp, p, now))
+        self._state_arrival.setdefault(stamp, now)
+        if stamp >= self.last_sample_ns:
+            self._last_state_seen = True
+            self._maybe_finish()
+
+    def _on_sync(self, msg: TimeReference) -> None:
+        if time_to_ns(msg.header.stamp) >= self.last_sample_ns:
+            ref = time_to_ns(msg.time_ref)
+            self._final_control_ns = None if ref < 0 else ref
+            self._maybe_finish()
+
+    @property
+    def complete(self) -> bool:
+        """The final sample arrived and was processed, and every control and event record
+        of the run has arrived."""
+        if self._final_control_ns == -1 or not self._last_state_seen:
+            return False
+        stamps = {c[0] for c in self.controls}
+        last_ok = self._final_control_ns is None or self._final_control_ns in stamps
+        return last_ok and len(self.controls) == len(self.events)
+
+    def _maybe_finish(self) -> None:
+        if self.config.report and not self.report_written and self.complete:
+            write_json(self.report(), self.config.report)
+            self.report_written = True
+
+    def report(self) -> dict:
+        """The JSON report of what DDS delivered so far."""
+        d, mc = self.design, self.monitor_config
+        ctrl = sorted(self.controls)
+        states = sorted(self.states, key=lambda s: s[0])
+        ev_t = [c[0] * 1e-9 for c in ctrl]
+        t = np.array([s[0] * 1e-9 for s in states])
+        p = np.array([s[1] for s in states]).reshape(len(states), d.model.n_states)
+        V = np.asarray(d.V(d.to_design(p)), dtype=float) if len(p) else np.zeros(0)
+        bound = (np.asarray(decay_bound(d.rate, float(V[0]), mc.sigma, t - t[0]), dtype=float)
+                 if len(p) else np.zeros(0))
+        rep = run_report(
+            scenario=self.config.scenario, strategy=mc.strategy, source="dds",
+            model=d.model.name, design=d.name, sigma=mc.sigma, t_end=self.plant.t_end,
+            sample_period=self.plant.sample_period,
+            status="complete" if self.complete else "incomplete",
+            state_names=d.model.state_names, input_names=d.model.input_names,
+            event_times=ev_t, controls=np.array([c[1] for c in ctrl]), t=t, p=p, V=V,
+            bound=bound, v_zero=mc.v_zero)
+        latency = [(a - self._state_arrival[s]) * 1e-9 for s, _, a in ctrl
+                   if s in self._state_arrival]
+        published = max((int(e.get("controls_published", 0)) for e in self.events), default=0)
+        rep.update({
+            "clock_mode": self.plant.clock_mode,
+            "real_time_factor": self.plant.real_time_factor,
+            "messages": {"control": len(ctrl), "events": len(self.events),
+                         "state": len(states), "rejected": self.rejected},
+            "monitor_published": published,
+            "tally_complete": len(ctrl) == published == len(self.events),
+            "inter_arrival": {"by_stamp_sim_s": interval_stats(ev_t),
+                              "by_arrival_wall_s": interval_stats([c[2] * 1e-9 for c in ctrl])},
+            "latency_wall_s": percentiles(latency),
+            "event_records": self.events,
+        })
+        return rep
+
+
+def main(args=None) -> int:
+    """Console script ``traffic_meter``: writes ``report`` when complete or at Ctrl-C."""
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = TrafficMeter()
+        while rclpy.ok() and not (node.config.exit_when_complete and node.report_written):
+            rclpy.spin_once(node, timeout_sec=0.1)
+    except ParameterError as e:
+        print(f"traffic_meter: error: {e}", file=sys.stderr)
+        return 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            if node.config.report and not node.report_written:
+                write_json(node.report(), node.config.report)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
