@@ -97,6 +97,15 @@ class ZohPropagator:
     def transitions(self, dts: np.ndarray) -> np.ndarray:
         """``expm(M dt)`` for each ``dt`` (affine plants), shape ``(len(dts), N, N)``."""
         dts = np.asarray(dts, dtype=float).reshape(-1)
+        if dts.size == 1:                      # the per-sample path of the node
+            key = float(dts[0])
+            hit = self._cache.get(key)
+            if hit is None:
+                hit = expm(self.M * key)
+                if len(self._cache) >= self._cache_size:
+                    self._cache.clear()
+                self._cache[key] = hit
+            return hit[None]
         out = np.empty((dts.size,) + self.M.shape)
         missing = []
         for i, dt in enumerate(dts):
@@ -136,6 +145,15 @@ class ZohFlow:
     def state_at(self, t: float) -> np.ndarray:
         """State at time ``t >= t0``."""
         return self.states_after(np.array([float(t) - self.t0]))[0]
+
+    def sample(self, j: int, h: float) -> np.ndarray:
+        """State ``j`` sampling periods ``h`` after ``t0`` (``j >= 0``).
+
+        The offset is computed as ``j * h`` from the integer ``j``, so the offline sampled
+        simulator and the plant node ask for bit-identical offsets (and an affine plant's
+        transition matrix comes from the cache after the first interval).
+        """
+        return self.states_after(np.array([j * h]))[0]
 
     def states_at(self, ts: np.ndarray) -> np.ndarray:
         """States at the times ``ts`` (all ``>= t0``), shape ``(len(ts), n)``."""

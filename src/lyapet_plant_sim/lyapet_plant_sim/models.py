@@ -154,7 +154,7 @@ class PlantModel:
         """Return ``x`` as a finite float vector of the right length or raise."""
         arr = np.asarray(x, dtype=float).reshape(-1) if np.ndim(x) <= 1 else None
         if arr is None or arr.size != self.n_states or not np.all(np.isfinite(arr)):
-            raise ParameterError(name, list(np.ravel(x)) if arr is not None else x,
+            raise ParameterError(name, np.ravel(x).tolist() if arr is not None else x,
                                  f"{self.n_states} finite numbers ({', '.join(self.state_names)})")
         return arr
 

@@ -69,6 +69,7 @@ class PlantSim(Node):
         self.p = x0                       # state at sample k
         self.u = np.zeros(self.model.n_inputs)
         self.flow = self.prop.flow(x0, self.u, 0.0)
+        self._k_flow = 0                  # sample at which the current flow starts
         self.done = False
         self.samples_published = 0
         self.controls_applied = 0
@@ -79,6 +80,8 @@ class PlantSim(Node):
         self._applied_ns = -1             # stamp of the control applied last
 
         self._state_pub = self.create_publisher(JointState, TOPIC_STATE, QOS_STATE)
+        self._state_msg = state_msg(self.model.state_names, 0, x0)   # reused per sample
+        self._clock_msg = ClockMsg()
         self._clock_pub = (self.create_publisher(ClockMsg, "/clock", 10)
                            if self.config.publish_clock else None)
         self.create_subscription(JointState, TOPIC_CONTROL, self._on_control,
@@ -117,12 +120,19 @@ class PlantSim(Node):
     def _publish(self, k: int) -> None:
         t = self.t_of(k)
         if k > 0:
-            self.p = self.flow.state_at(t)
+            # lockstep flows start on a sample: ask by integer offset, as the offline
+            # simulator does; realtime flows may start between samples
+            self.p = (self.flow.sample(k - self._k_flow, self.config.sample_period)
+                      if self._k_flow is not None else self.flow.state_at(t))
         self.k = k
         t_ns = to_ns(t)
+        stamp = ns_to_time(t_ns)
         if self._clock_pub is not None:
-            self._clock_pub.publish(ClockMsg(clock=ns_to_time(t_ns)))
-        self._state_pub.publish(state_msg(self.model.state_names, t_ns, self.p))
+            self._clock_msg.clock = stamp
+            self._clock_pub.publish(self._clock_msg)
+        self._state_msg.header.stamp = stamp
+        self._state_msg.position = self.p.tolist()
+        self._state_pub.publish(self._state_msg)
         self._wall_k = self._steady.now().nanoseconds
         self.samples_published += 1
 
@@ -167,7 +177,9 @@ class PlantSim(Node):
         if self.config.clock_mode == "lockstep":
             t0 = self.t_of(max(self.k, 0))
             x_from = self.p                # the control acts from the current sample
+            self._k_flow = max(self.k, 0)
         else:
+            self._k_flow = None
             nxt = self.t_of(self.k + 1)
             t0 = min(max(self._now_sim(), self.flow.t0), nxt) if self.k >= 0 else 0.0
             x_from = self.flow.state_at(t0)

@@ -114,8 +114,14 @@ def decode_joint_state(msg: JointState, names: Sequence[str], field: str) -> np.
         ``wrong_names`` (missing/extra/duplicate names), ``wrong_size`` (values and names
         differ in length) or ``non_finite`` (NaN or Inf).
     """
-    values = list(getattr(msg, field))
-    got = list(msg.name)
+    values = getattr(msg, field)
+    got = msg.name
+    if len(values) == len(names) and list(got) == list(names):     # the usual case
+        arr = np.array(values, dtype=float)
+        if not np.all(np.isfinite(arr)):
+            raise BadMessage("non_finite", f"{field} {arr.tolist()}")
+        return arr
+    values, got = list(values), list(got)
     if len(values) != len(got):
         raise BadMessage("wrong_size", f"{len(values)} {field} values for {len(got)} names")
     if sorted(got) != sorted(names) or len(set(got)) != len(got):

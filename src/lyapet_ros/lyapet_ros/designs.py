@@ -72,7 +72,7 @@ class CLFDesign(ABC):
     def V(self, x: Array) -> Array:
         """The CLF V(x) = |x|^2 / 2 (overridden where the paper differs)."""
         x = np.asarray(x, dtype=float)
-        return 0.5 * np.sum(x * x, axis=-1)
+        return 0.5 * (x * x).sum(axis=-1)
 
     def grad_V(self, x: Array) -> Array:
         """The gradient V'(x) (as a vector of the shape of ``x``)."""
@@ -97,7 +97,7 @@ class CLFDesign(ABC):
 
     def W(self, x: Array, u: Array) -> Array:
         """W(x, u) = V'(x) F(x, u), eq. (w)."""
-        return np.sum(self.grad_V(x) * self.F(x, u), axis=-1)
+        return (self.grad_V(x) * self.F(x, u)).sum(axis=-1)
 
     def trigger_margin(self, x: Array, u: Array, sigma: float) -> Array:
         """W(x, u) + sigma gamma(V(x)); the event of eq. (inf-u-sigma-eq-n) is its zero."""
@@ -226,7 +226,7 @@ class Relay(CLFDesign):
 
     def V(self, x: Array) -> Array:
         x = np.asarray(x, dtype=float)
-        return np.sum(x * x, axis=-1)
+        return (x * x).sum(axis=-1)
 
     def grad_V(self, x: Array) -> Array:
         return 2.0 * np.asarray(x, dtype=float)

@@ -41,6 +41,7 @@ class RunOptions:
     timeout: float = 600.0                     # wall seconds before giving up
     domain_id: int | None = None               # None: ROS_DOMAIN_ID from the environment
     overrides: dict = field(default_factory=dict)   # -p name:=value for every node
+    executor: str = "single"                   # "single" (SingleThreadedExecutor) or "events"
 
 
 def ros_arguments(scenario: Scenario, overrides: dict) -> list[str]:
@@ -99,7 +100,11 @@ def _run_in_process(scenario: Scenario, options: RunOptions) -> dict:
         monitor = TriggerMonitor(context=ctx)
         plant = PlantSim(context=ctx)
         nodes = [plant, monitor, meter]   # executor order: the control path first
-        executor = SingleThreadedExecutor(context=ctx)
+        if options.executor == "events":
+            from rclpy.experimental import EventsExecutor
+            executor = EventsExecutor(context=ctx)
+        else:
+            executor = SingleThreadedExecutor(context=ctx)
         for n in nodes:
             executor.add_node(n)
         wall0 = time.monotonic()
@@ -164,17 +169,20 @@ def _run_processes(scenario: Scenario, options: RunOptions) -> dict:
         try:
             for name, extra in (("traffic_meter", meter_args), ("trigger_monitor", args),
                                 ("plant_sim", args)):
+                # stderr to a file: a pipe nobody reads could fill up and stall the node
+                err = open(Path(tmp) / f"{name}.stderr", "w+")
                 procs[name] = subprocess.Popen([console_script(name), *extra], env=env,
-                                               stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                               stdout=subprocess.DEVNULL, stderr=err,
                                                text=True)
+                err.close()
             wall0 = time.monotonic()
             deadline = wall0 + options.timeout
             for name in ("plant_sim", "traffic_meter"):
-                rss[name] = _wait(procs[name], deadline, name)
+                rss[name] = _wait(procs[name], deadline, name, Path(tmp))
             procs["trigger_monitor"].send_signal(signal.SIGINT)
             wall = time.monotonic() - wall0
             rss["trigger_monitor"] = _wait(procs["trigger_monitor"], time.monotonic() + 20,
-                                           "trigger_monitor")
+                                           "trigger_monitor", Path(tmp))
         finally:
             for p in procs.values():
                 if p.poll() is None:
@@ -188,16 +196,30 @@ def _run_processes(scenario: Scenario, options: RunOptions) -> dict:
     return report
 
 
-def _wait(proc: subprocess.Popen, deadline: float, name: str) -> int:
-    """Wait for a child to exit; return its peak RSS in kB (from wait4)."""
+def _peak_rss_kb(pid: int) -> int:
+    """VmHWM (peak resident set) of a live process, in kB (0 when gone)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+def _wait(proc: subprocess.Popen, deadline: float, name: str, log_dir: Path) -> int:
+    """Wait for a child to exit; return its peak RSS in kB (VmHWM, polled while it runs)."""
+    peak = 0
     while True:
-        pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+        peak = max(peak, _peak_rss_kb(proc.pid))
+        pid, status = os.waitpid(proc.pid, os.WNOHANG)
         if pid == proc.pid:
             proc.returncode = os.waitstatus_to_exitcode(status)
             if proc.returncode not in (0, -signal.SIGINT):
-                err = proc.stderr.read() if proc.stderr else ""
-                raise RunError(f"{name} exited with {proc.returncode}: {err.strip()[-2000:]}")
-            return int(usage.ru_maxrss)
+                err = (log_dir / f"{name}.stderr").read_text().strip()[-2000:]
+                raise RunError(f"{name} exited with {proc.returncode}: {err}")
+            return peak
         if time.monotonic() > deadline:
             raise RunError(f"{name} did not finish in time")
         time.sleep(0.05)

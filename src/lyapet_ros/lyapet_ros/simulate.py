@@ -256,16 +256,16 @@ def _simulate_sampled(design: CLFDesign, prop: ZohPropagator, p0: np.ndarray,
     if K < 1:
         raise ParameterError("sample_period", h, f"at most t_end = {config.t_end}")
     rec = _Recorder(design, config)
-    state, flow, status = initial_state(), None, "t_end"
+    state, flow, k_n, status = initial_state(), None, 0, "t_end"
     ts, ps = np.arange(K + 1) * h, np.empty((K + 1, design.model.n_states))
     last = K
     for k in range(K + 1):
         t = k * h
-        p = p0 if flow is None else flow.state_at(t)
+        p = p0 if flow is None else flow.sample(k - k_n, h)
         ps[k] = p
         state, dec = step(design, config.trigger, state, t, design.to_design(p))
         if dec.fire:
-            flow = prop.flow(p, dec.u, t)
+            flow, k_n = prop.flow(p, dec.u, t), k
             stop = rec.add_event(t, p, dec.u, state.frozen)
             if stop == "equilibrium":
                 status = stop

@@ -26,7 +26,7 @@ from lyapet_plant_sim.plant_config import PlantConfig
 from lyapet_plant_sim.ros_io import (QOS_CONTROL_PUB, QOS_EVENTS, QOS_STATE, QOS_SYNC,
                                      TOPIC_CONTROL, TOPIC_EVENTS, TOPIC_STATE, TOPIC_SYNC,
                                      BadMessage, control_msg, decode_joint_state, diagnostic,
-                                     sync_msg, time_to_ns, to_ns)
+                                     ns_to_time, sync_msg, time_to_ns, to_ns)
 from lyapet_plant_sim.ros_params import declare_dataclass, validated_update
 
 from .ros_design import declare_design
@@ -73,6 +73,8 @@ class TriggerMonitor(Node):
         self._control_pub = self.create_publisher(JointState, TOPIC_CONTROL, QOS_CONTROL_PUB)
         self._events_pub = self.create_publisher(DiagnosticArray, TOPIC_EVENTS, QOS_EVENTS)
         self._sync_pub = self.create_publisher(TimeReference, TOPIC_SYNC, QOS_SYNC)
+        self._sync_msg = sync_msg(0, None, self.get_name())
+        self._no_control = self._sync_msg.time_ref          # sec = -1: none published yet
         self.create_subscription(JointState, TOPIC_STATE, self._on_state, QOS_STATE)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -98,7 +100,11 @@ class TriggerMonitor(Node):
         else:
             self._process(t_ns, p, msg)
         if self._sync_every or t_ns >= self._final_ns:
-            self._sync_pub.publish(sync_msg(t_ns, self._last_control_ns, self.get_name()))
+            m = self._sync_msg                  # reused: one allocation less per sample
+            m.header.stamp = msg.header.stamp
+            m.time_ref = self._no_control if self._last_control_ns is None else ns_to_time(
+                self._last_control_ns)
+            self._sync_pub.publish(m)
 
     def _process(self, t_ns: int, p, msg: JointState) -> None:
         self._last_ns = t_ns
