@@ -69,6 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="sim seconds per wall second in realtime mode")
     run.add_argument("--sample-period", type=float, default=None, metavar="H",
                      help="override the scenario's sample_period (the reference uses it too)")
+    run.add_argument("--executor", choices=("single", "events"), default="single",
+                     help="in-process executor: rclpy's SingleThreadedExecutor or the "
+                          "experimental C++ EventsExecutor (about 3x the throughput)")
     run.add_argument("--timeout", type=float, default=900.0, metavar="S",
                      help="give up after this many wall seconds")
     return parser
@@ -117,7 +120,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         sample_period=scen.plant.sample_period, v_zero=scen.monitor.v_zero)), scen)
     try:
         report = run_dds(scen, RunOptions(processes=args.processes, timeout=args.timeout,
-                                          overrides=overrides))
+                                          overrides=overrides, executor=args.executor))
     except RunError as e:
         print(f"lyapet: error: {e}", file=sys.stderr)
         return 1

@@ -263,6 +263,11 @@ def format_comparison(report: dict, reference: dict, check: dict | None) -> str:
                    f"{lat['p99'] * 1e6:.0f} us, max {lat['max'] * 1e6:.0f} us over "
                    f"{lat['n']} controls")
     msgs = report.get("messages", {})
+    if msgs.get("state"):
+        out.append(f"control traffic: {msgs['control']} messages in {report['t_end']:g} s of "
+                   f"sim time, {100.0 * msgs['control'] / msgs['state']:.1f}% of the "
+                   f"{msgs['state']} a periodic controller at h = {report['sample_period']:g} "
+                   f"s would send")
     out.append(f"messages: {msgs}; tally complete (published = received = events): "
                f"{report.get('tally_complete')}")
     return "\n".join(out)
