@@ -44,11 +44,11 @@ def test_sigma_out_of_range_is_refused_at_run_time(ros):
     res = mon.set_parameters([Parameter("sigma", value=1.5)])[0]   # the descriptor range
     assert not res.successful
     assert "sigma" in res.reason and "1.5" in res.reason and "Max: 1.0" in res.reason
-    assert mon.get_parameter("sigma").value == 0.9 and mon.trigger.sigma == 0.9
+    assert mon.get_parameter("sigma").value == 0.9 and mon.config.sigma == 0.9
     res = mon.set_parameters([Parameter("sigma", value=0.0)])[0]   # inside the ROS range
     assert not res.successful and "0 < sigma < 1" in res.reason
     assert mon.set_parameters([Parameter("sigma", value=0.5)])[0].successful
-    assert mon.trigger.sigma == 0.5
+    assert mon.config.sigma == 0.5
     res = mon.set_parameters([Parameter("design", value="relay")])[0]
     assert not res.successful                       # read-only at run time
     assert mon.design.name == "acc_backstepping"

@@ -56,6 +56,8 @@ class CLFDesign(ABC):
     #: names of the design coordinates
     coord_names: tuple[str, ...] = ()
     params_type: type = NoParams
+    #: V(x) = V_scale |x|^2 for every design here, so B(x*) is a ball
+    V_scale: float = 0.5
 
     def __init__(self, model_params: Any, params: Any):
         self.model: PlantModel = get_model(self.model_name)
@@ -102,6 +104,17 @@ class CLFDesign(ABC):
     def trigger_margin(self, x: Array, u: Array, sigma: float) -> Array:
         """W(x, u) + sigma gamma(V(x)); the event of eq. (inf-u-sigma-eq-n) is its zero."""
         return self.W(x, u) + sigma * self.gamma(self.V(x))
+
+    def alpha3(self, r: Array) -> Array:
+        """alpha_3(|x|) with V'(x) F(x, U(x)) <= -alpha_3(|x|), eq. (iss1) (Seuret et al.).
+
+        The default is gamma(V) on the sphere of radius r (valid since V = V_scale r^2).
+        """
+        return self.gamma(self.V_scale * np.asarray(r, dtype=float) ** 2)
+
+    def dwell_constants(self, x_star: Array):
+        """Exact kappa, nu, M, rho on B(x*) (Appendix A), or None to estimate them."""
+        return None
 
     def describe(self) -> str:
         """One line naming the design and its parameters."""
@@ -167,6 +180,39 @@ class AccBackstepping(CLFDesign):
                         axis=-1)
 
 
+    def _affine(self):
+        """(A, b) with F(x, u) = A x + b u in design coordinates (constant tau only)."""
+        if self.model_params.tau_table_v:
+            return None
+        k, tau = self.params.k, self.model_params.tau
+        c = 1.0 / tau - 2.0 * k
+        A = np.array([[-k, 1.0, 0.0], [0.0, -k, 1.0],
+                      [-k ** 3 - c * k * k, k * k + 2 * k * c, -c]])
+        return A, np.array([0.0, 0.0, -1.0 / tau])
+
+    def alpha3(self, r: Array) -> Array:
+        # V'F(x, U(x)) = -2(k-1)V - (sum of squares)/2 <= -(k-1)|x|^2, tight on x1=x2=x3
+        return (self.params.k - 1.0) * np.asarray(r, dtype=float) ** 2
+
+    def dwell_constants(self, x_star: Array):
+        """Exact constants for constant tau: F(., u) is affine, so kappa = ||A||_2 and nu = 1;
+        M is the sup over the unit sphere of the degree-0 homogeneous ratio of eq. (non-degen1)
+        with Fbar = A_cl x (computed by dense sampling plus local refinement)."""
+        from .dwell import DwellConstants, _sup_over_ball, m_ratio
+
+        ab = self._affine()
+        if ab is None:
+            return None
+        if self._M_sphere is None:
+            rng = np.random.default_rng(0)
+            object.__setattr__(self, "_M_sphere", _sup_over_ball(
+                lambda x: m_ratio(self, x), 1.0, 3, rng, 20000, exclude_zero=True))
+        return DwellConstants(float(np.linalg.norm(ab[0], 2)), 1.0, self._M_sphere, 0.0,
+                              "bound")
+
+    _M_sphere = None
+
+
 class AntaTabuada(CLFDesign):
     """Homogeneous planar example of Section V-B, eq. (syst-anta).
 
@@ -185,6 +231,10 @@ class AntaTabuada(CLFDesign):
         x = np.asarray(x, dtype=float)
         x1, x2 = x[..., 0], x[..., 1]
         return (-x2**3 - x1 * x2**2)[..., None]
+
+    def alpha3(self, r: Array) -> Array:
+        # V'F(x, U(x)) = -x1^4 - x2^4 <= -|x|^4 / 2
+        return 0.5 * np.asarray(r, dtype=float) ** 4
 
 
 class RotationCounterexample(CLFDesign):
@@ -220,6 +270,8 @@ class Relay(CLFDesign):
     name = "relay"
     model_name = "integrator"
     coord_names = ("x",)
+
+    V_scale = 1.0
 
     def _make_rate(self) -> Rate:
         return PowerRate(2.0, 0.5)

@@ -21,11 +21,11 @@ from lyapet_plant_sim.params import ParameterError, param, validate
 from lyapet_plant_sim.plant_config import PlantConfig
 
 from .designs import DESIGNS, CLFDesign, make_design
+from .strategies import STRATEGIES
 
 __all__ = ["ConfigError", "MonitorConfig", "MeterConfig", "Scenario", "load_scenario", "find_scenario",
-           "scenario_dirs", "STRATEGIES"]
+           "scenario_dirs", "strategy_for"]
 
-STRATEGIES = ("event",)
 
 
 class ConfigError(ValueError):
@@ -41,6 +41,13 @@ class MonitorConfig:
                          low=0.0, high=1.0, low_open=True, high_open=True)
     strategy: str = param("event", "triggering strategy", choices=STRATEGIES)
     v_zero: float = param(1e-20, "V at or below this counts as V(x) = 0", low=0.0)
+    sigma_tilde: float = param(0.95, "petc: sigma~ in (sigma, 1) of the predicate P",
+                               low=0.0, high=1.0, low_open=True, high_open=True)
+    K: float = param(2.0, "petc: K > 1 of the predicate P", low=1.0, low_open=True)
+    period: float = param(0.0, "periodic / petc period [s]; 0 = from the theory "
+                          "(tau_min(x0) / inf of tau^0)", low=0.0)
+    tau_scale: float = param(1.0, "self: next update at t_n + tau_scale tau(x_n) "
+                             "(1 = the guaranteed rule)", low=0.0, low_open=True)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -178,3 +185,26 @@ def load_scenario(name_or_path: str) -> Scenario:
                     design_params=dict(mon_p.get("design_params") or {}))
     scen.make_design()   # validates design, design_params and the design-model fit
     return scen
+
+
+def strategy_for(design: CLFDesign, x0: np.ndarray, config: MonitorConfig, t_end: float,
+                 name: str | None = None, **overrides: Any):
+    """The configured :class:`~lyapet_ros.strategies.Strategy` for a run from x0 (physical).
+
+    ``name`` and ``overrides`` (period, tau_scale, sigma_t, K) replace the config's.
+    """
+    from lyapet_plant_sim.flow import ZohPropagator
+
+    from .exact import make_predictor
+    from .strategies import make_strategy
+
+    name = name or config.strategy
+    kw = dict(period=config.period, tau_scale=config.tau_scale, sigma_t=config.sigma_tilde,
+              K=config.K, v_zero=config.v_zero)
+    kw.update(overrides)
+    predictor = None
+    if name == "predictive":
+        predictor = make_predictor(design, ZohPropagator(design.model, design.model_params),
+                                   config.sigma, t_end)
+    return make_strategy(name, design, design.to_design(np.asarray(x0, dtype=float)),
+                         config.sigma, predictor=predictor, **kw)

@@ -1,14 +1,12 @@
-"""Offline simulator of the event-triggered algorithm, eq. (alg1).
+"""Offline simulator of the triggering strategies (eq. (alg1) and its relatives).
 
 Two modes:
 
 ``exact``
-    Continuous monitoring: the next event is the first upward zero crossing of
-    ``W(x(t), u_n) + sigma gamma(V(x(t)))`` after ``t_n``, eq. (inf-u-sigma-eq-n).
-    Affine plants are propagated by matrix exponentials on a scan grid of
-    ``max_step`` with the crossing refined by ``brentq``; other plants use
-    ``solve_ivp`` terminal events with ``max_step`` bounded (crossings inside one
-    step could otherwise be missed).
+    Continuous monitoring (see :mod:`lyapet_ros.exact`): event-like strategies fire at the
+    first upward zero crossing of their margin, located on a ``max_step`` scan of the
+    zero-order-hold flow and refined by ``brentq`` (or with ``solve_ivp`` terminal events,
+    ``locator="ivp"``); scheduled strategies update at their scheduled times.
 ``sampled``
     The trigger is checked only at ``t = k h``, with :func:`lyapet_ros.trigger.step`
     and :class:`lyapet_plant_sim.flow.ZohFlow` -- exactly what the ``trigger_monitor``
@@ -24,15 +22,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy.integrate import solve_ivp
-from scipy.optimize import brentq
-
 from lyapet_plant_sim.flow import FlowOptions, IntegrationError, ZohPropagator
 from lyapet_plant_sim.params import ParameterError, param, validate
 
 from .designs import CLFDesign
 from .rate import decay_bound
-from .trigger import TriggerConfig, initial_state, new_control, step
+from .strategies import Strategy, make_strategy
+from .trigger import initial_state, new_control, step
 
 __all__ = ["SimConfig", "SimResult", "simulate", "decay_ratio"]
 
@@ -71,11 +67,6 @@ class SimConfig:
         return "sampled" if self.sample_period > 0 else "exact"
 
     @property
-    def trigger(self) -> TriggerConfig:
-        """The event-rule settings."""
-        return TriggerConfig(sigma=self.sigma, v_zero=self.v_zero)
-
-    @property
     def flow(self) -> FlowOptions:
         """The integrator settings."""
         return FlowOptions(rtol=self.rtol, atol=self.atol, chunk=max(self.t_end, 1.0))
@@ -102,6 +93,8 @@ class SimResult:
         events (exact) or the samples k h (sampled).
     V, bound : ndarray, shape (K,)
         V(x(t)) and Gamma^-1(Gamma(V(x_0)) - sigma t), eq. (conv-rate1).
+    strategy : Strategy
+        The configured strategy.
     status : str
         Why the run ended: ``t_end``, ``equilibrium`` (V = 0 reached, u frozen),
         ``max_events`` or ``min_inter_event`` (Zeno guards).
@@ -109,6 +102,7 @@ class SimResult:
 
     source: str
     config: SimConfig
+    strategy: Strategy
     event_times: np.ndarray
     controls: np.ndarray
     event_states: np.ndarray
@@ -163,8 +157,9 @@ def decay_ratio(V: np.ndarray, bound: np.ndarray, v_zero: float) -> np.ndarray:
     return out
 
 
-def simulate(design: CLFDesign, p0: Any, config: SimConfig) -> SimResult:
-    """Run eq. (alg1) from the physical state ``p0`` over ``[0, config.t_end]``.
+def simulate(design: CLFDesign, p0: Any, config: SimConfig,
+             strategy: Strategy | None = None) -> SimResult:
+    """Run a triggering strategy from the physical state ``p0`` over ``[0, config.t_end]``.
 
     Parameters
     ----------
@@ -174,6 +169,8 @@ def simulate(design: CLFDesign, p0: Any, config: SimConfig) -> SimResult:
         Initial physical state x(0) of the plant model.
     config : SimConfig
         Horizon, sigma, mode and numerical settings.
+    strategy : Strategy, optional
+        Default: the event rule of eq. (alg1) with ``config.sigma``.
 
     Returns
     -------
@@ -186,19 +183,19 @@ def simulate(design: CLFDesign, p0: Any, config: SimConfig) -> SimResult:
     IntegrationError
         If the ODE solver fails.
     """
+    from . import exact
+
     p0 = design.model.check_state(p0, "x0")
     prop = ZohPropagator(design.model, design.model_params, config.flow)
+    if strategy is None:
+        strategy = make_strategy("event", design, design.to_design(p0), config.sigma,
+                                 v_zero=config.v_zero)
     if config.mode == "sampled":
-        return _simulate_sampled(design, prop, p0, config)
-    if config.locator == "ivp":
-        return _simulate_exact_ivp(design, p0, config)
-    return _simulate_exact_scan(design, prop, p0, config)
+        return _simulate_sampled(design, strategy, prop, p0, config)
+    return exact.simulate_exact(design, strategy, prop, p0, config)
 
 
-_SCAN_CHUNK = 256
-
-
-def _stop_status(events: list[float], frozen: bool, config: SimConfig) -> str | None:
+def stop_status(events: list[float], frozen: bool, config: SimConfig) -> str | None:
     """Why the run must end after the latest event, or None to go on."""
     if frozen:
         return "equilibrium"
@@ -210,11 +207,11 @@ def _stop_status(events: list[float], frozen: bool, config: SimConfig) -> str | 
     return None
 
 
-class _Recorder:
-    """Accumulates events and trajectory pieces."""
+class Recorder:
+    """Accumulates events and trajectory pieces of one run."""
 
-    def __init__(self, design: CLFDesign, config: SimConfig):
-        self.design, self.config = design, config
+    def __init__(self, design: CLFDesign, strategy: Strategy, config: SimConfig):
+        self.design, self.strategy, self.config = design, strategy, config
         self.events: list[float] = []
         self.controls: list[np.ndarray] = []
         self.states: list[np.ndarray] = []
@@ -226,11 +223,11 @@ class _Recorder:
         self.events.append(float(t))
         self.controls.append(np.asarray(u, dtype=float))
         self.states.append(np.array(p, dtype=float))
-        return _stop_status(self.events, frozen, self.config)
+        return stop_status(self.events, frozen, self.config)
 
     def event(self, t: float, p: np.ndarray) -> tuple[np.ndarray, bool, str | None]:
         """Compute u_n at an exact event (t, p) and record it: (u_n, frozen, stop)."""
-        u, frozen = new_control(self.design, self.config.trigger, self.design.to_design(p))
+        u, frozen = new_control(self.design, self.strategy, self.design.to_design(p))
         return u, frozen, self.add_event(t, p, u, frozen)
 
     def path(self, t: Any, p: Any) -> None:
@@ -245,17 +242,17 @@ class _Recorder:
         V = np.asarray(self.design.V(self.design.to_design(p)), dtype=float)
         bound = np.asarray(decay_bound(self.design.rate, float(V[0]), self.config.sigma,
                                        t - t[0]), dtype=float)
-        return SimResult(source, self.config, np.array(self.events), np.array(self.controls),
-                         np.array(self.states), t, p, V, bound, status)
+        return SimResult(source, self.config, self.strategy, np.array(self.events),
+                         np.array(self.controls), np.array(self.states), t, p, V, bound, status)
 
 
-def _simulate_sampled(design: CLFDesign, prop: ZohPropagator, p0: np.ndarray,
-                      config: SimConfig) -> SimResult:
+def _simulate_sampled(design: CLFDesign, strategy: Strategy, prop: ZohPropagator,
+                      p0: np.ndarray, config: SimConfig) -> SimResult:
     h = config.sample_period
     K = int(math.floor(config.t_end / h + 1e-9))
     if K < 1:
         raise ParameterError("sample_period", h, f"at most t_end = {config.t_end}")
-    rec = _Recorder(design, config)
+    rec = Recorder(design, strategy, config)
     state, flow, k_n, status = initial_state(), None, 0, "t_end"
     ts, ps = np.arange(K + 1) * h, np.empty((K + 1, design.model.n_states))
     last = K
@@ -263,7 +260,7 @@ def _simulate_sampled(design: CLFDesign, prop: ZohPropagator, p0: np.ndarray,
         t = k * h
         p = p0 if flow is None else flow.sample(k - k_n, h)
         ps[k] = p
-        state, dec = step(design, config.trigger, state, t, design.to_design(p))
+        state, dec = step(design, strategy, state, t, p)
         if dec.fire:
             flow, k_n = prop.flow(p, dec.u, t), k
             stop = rec.add_event(t, p, dec.u, state.frozen)
@@ -274,102 +271,3 @@ def _simulate_sampled(design: CLFDesign, prop: ZohPropagator, p0: np.ndarray,
                 break
     rec.path(ts[:last + 1], ps[:last + 1])
     return rec.result("offline-sampled", status)
-
-
-def _first_crossing(design: CLFDesign, sigma: float, X: np.ndarray, u: np.ndarray) -> int:
-    """Index of the first design state in ``X`` with margin >= 0, or -1."""
-    g = design.trigger_margin(X, u, sigma)
-    hit = np.flatnonzero(g >= 0.0)
-    return int(hit[0]) if hit.size else -1
-
-
-def _simulate_exact_scan(design: CLFDesign, prop: ZohPropagator, p0: np.ndarray,
-                         config: SimConfig) -> SimResult:
-    """Exact events by scanning the ZOH flow on a grid of ``max_step`` and refining by brentq.
-
-    The flow is the exact matrix exponential (affine plants, transition matrices cached
-    by offset and reused after every event) or DOP853 dense output (other plants), so
-    the solver's steps are not tied to the scan grid.
-    """
-    sigma, d = config.sigma, config.max_step
-    J = int(math.ceil(config.t_end / d - 1e-9))
-    offsets = d * np.arange(1, J + 1)
-    rec = _Recorder(design, config)
-    t_n, p_n, status = 0.0, p0, "t_end"
-
-    def margin_at(flow, s: float, u: np.ndarray) -> float:
-        x = design.to_design(flow.states_after(np.array([s]))[0])
-        return float(design.trigger_margin(x, u, sigma))
-
-    while True:
-        u, frozen, stop = rec.event(t_n, p_n)
-        if stop is not None and not frozen:
-            status = stop
-            rec.path([t_n], p_n)
-            break
-        flow = prop.flow(p_n, u, t_n)
-        remaining = config.t_end - t_n
-        j_end = int(np.searchsorted(offsets, remaining - 1e-12))   # offsets < remaining
-        # scan t_n + j d for the first margin >= 0 (none is sought once frozen)
-        found, ts, ps = -1, [[t_n]], [p_n[None, :]]
-        for j0 in range(0, j_end, _SCAN_CHUNK):
-            j1 = min(j0 + _SCAN_CHUNK, j_end)
-            P = flow.states_after(offsets[j0:j1])
-            i = -1 if frozen else _first_crossing(design, sigma, design.to_design(P), u)
-            keep = j1 - j0 if i < 0 else i
-            ts.append(t_n + offsets[j0:j0 + keep])
-            ps.append(P[:keep])
-            if i >= 0:
-                found = j0 + i
-                break
-        if found >= 0:
-            lo, hi = (offsets[found - 1] if found > 0 else 0.0), offsets[found]
-        else:
-            p_end = flow.states_after(np.array([remaining]))[0]
-            if frozen or margin_at(flow, remaining, u) < 0:
-                ts.append([config.t_end])
-                ps.append(p_end[None, :])
-                rec.path(np.concatenate(ts), np.vstack(ps))
-                status = "equilibrium" if frozen else "t_end"
-                break
-            lo, hi = (offsets[j_end - 1] if j_end else 0.0), remaining
-        rec.path(np.concatenate(ts), np.vstack(ps))
-        s = brentq(lambda s: margin_at(flow, s, u), lo, hi, xtol=config.event_tol,
-                   rtol=4 * np.finfo(float).eps)
-        t_n, p_n = t_n + s, flow.states_after(np.array([s]))[0]
-        if not np.all(np.isfinite(p_n)):
-            raise IntegrationError(f"{design.model.name}: non-finite state at t = {t_n}")
-    return rec.result("offline-exact", status)
-
-
-def _simulate_exact_ivp(design: CLFDesign, p0: np.ndarray, config: SimConfig) -> SimResult:
-    model, mp, sigma = design.model, design.model_params, config.sigma
-    rec = _Recorder(design, config)
-    t_n, p_n, status = 0.0, p0, "t_end"
-    while True:
-        u, frozen, stop = rec.event(t_n, p_n)
-        if stop is not None and not frozen:
-            status = stop
-            rec.path([t_n], p_n)
-            break
-
-        def margin(t: float, p: np.ndarray, u=u) -> float:
-            return float(design.trigger_margin(design.to_design(p), u, sigma))
-
-        margin.terminal, margin.direction = True, 1.0
-        res = solve_ivp(lambda t, p, u=u: model.f(t, p, u, mp), (t_n, config.t_end), p_n,
-                        method="DOP853", rtol=config.rtol, atol=config.atol,
-                        max_step=config.max_step, events=None if frozen else margin)
-        if res.status < 0:
-            raise IntegrationError(f"{model.name}: solve_ivp failed after t = {t_n}: "
-                                   f"{res.message}")
-        rec.path(res.t, res.y.T)
-        if frozen:
-            status = "equilibrium"
-            break
-        if res.status == 0:      # reached t_end without an event
-            break
-        t_n, p_n = float(res.t_events[0][0]), res.y_events[0][0].copy()
-        if not np.all(np.isfinite(p_n)):
-            raise IntegrationError(f"{model.name}: non-finite state at t = {t_n}")
-    return rec.result("offline-exact", status)

@@ -1,7 +1,7 @@
 """The per-sample triggering logic shared by the offline sampled simulator and the node.
 
-:func:`step` is a pure function: given the design, the rule, the loop state after the
-previous sample and a new sample ``(t, x)``, it returns the new loop state and a
+:func:`step` is a pure function: given the design, the strategy, the loop state after the
+previous sample and a new sample ``(t, p)``, it returns the new loop state and a
 :class:`Decision`. The ``trigger_monitor`` node keeps the :class:`LoopState` between
 messages; the offline simulator keeps it between loop iterations. Because both call
 the same function on the same numbers, their events are identical.
@@ -10,29 +10,19 @@ The module is ROS-free.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Optional
 
 import numpy as np
 
-from lyapet_plant_sim.params import param, validate
-
 from .designs import CLFDesign
+from .strategies import Strategy
 
-__all__ = ["TriggerConfig", "LoopState", "Decision", "initial_state", "new_control", "step"]
+__all__ = ["LoopState", "Decision", "initial_state", "new_control", "step", "TIME_EPS"]
 
-
-@dataclass(frozen=True)
-class TriggerConfig:
-    """Settings of the event rule, eq. (alg1)."""
-
-    sigma: float = param(0.9, "fraction of the continuous-time decay rate kept",
-                         low=0.0, high=1.0, low_open=True, high_open=True)
-    v_zero: float = param(1e-20, "V at or below this counts as V(x) = 0 (freeze, eq. (alg1))",
-                          low=0.0)
-
-    def __post_init__(self) -> None:
-        validate(self)
+#: a scheduled update is due at the first sample t >= t_next - TIME_EPS (float grids)
+TIME_EPS = 1e-9
 
 
 @dataclass(frozen=True)
@@ -45,8 +35,12 @@ class LoopState:
         Index of the last event (-1 before the first sample).
     t_n : float
         Time of the last event t_n.
-    u_n : tuple of float
-        The held control u_n = U(x(t_n)).
+    u_n, x_n : tuple of float
+        The held control u_n = U(x(t_n)) and the design state x(t_n).
+    t_next : float
+        Scheduled strategies: time of the next update.
+    t_check : float
+        petc: time of the next check of P.
     t_start, V_start : float
         Time and V(x) of the first sample (the start of the decay certificate).
     frozen : bool
@@ -56,6 +50,9 @@ class LoopState:
     n: int = -1
     t_n: float = float("nan")
     u_n: tuple = ()
+    x_n: tuple = ()
+    t_next: float = math.inf
+    t_check: float = math.inf
     t_start: float = float("nan")
     V_start: float = float("nan")
     frozen: bool = False
@@ -81,32 +78,7 @@ def initial_state() -> LoopState:
     return LoopState()
 
 
-def step(design: CLFDesign, config: TriggerConfig, state: LoopState, t: float,
-         x: np.ndarray) -> tuple[LoopState, Decision]:
-    """Process one sample ``x = x(t)`` (design coordinates) with the event rule, eq. (alg1).
-
-    The first sample always fires (u_0 = U(x(t_0))). Later samples fire when
-    W(x, u_n) >= -sigma gamma(V(x)), the sampled form of eq. (inf-u-sigma-eq-n). When an
-    event finds V(x) <= ``v_zero`` the control is frozen at U(0), as in the pseudocode
-    of eq. (alg1).
-    """
-    V = float(design.V(x))
-    threshold = -config.sigma * float(design.gamma(V))
-    if state.n < 0:
-        fire, W = True, float("nan")
-        state = replace(state, t_start=float(t), V_start=V)
-    else:
-        W = float(design.W(x, np.asarray(state.u_n)))
-        fire = (not state.frozen) and W >= threshold
-    if not fire:
-        return state, Decision(False, V, W, threshold)
-    u, frozen = new_control(design, config, x, V)
-    new = replace(state, n=state.n + 1, t_n=float(t), u_n=tuple(float(v) for v in u),
-                  frozen=frozen)
-    return new, Decision(True, V, W, threshold, u)
-
-
-def new_control(design: CLFDesign, config: TriggerConfig, x: np.ndarray,
+def new_control(design: CLFDesign, strategy: Strategy, x: np.ndarray,
                 V: float | None = None) -> tuple[np.ndarray, bool]:
     """The control u_n = U(x(t_n)) computed at an event, and whether it is frozen.
 
@@ -114,6 +86,54 @@ def new_control(design: CLFDesign, config: TriggerConfig, x: np.ndarray,
     and no further event is fired (eq. (alg1), pseudocode form).
     """
     V = float(design.V(x)) if V is None else V
-    frozen = V <= config.v_zero
+    frozen = V <= strategy.v_zero
     u = design.U(np.zeros_like(x) if frozen else x)
     return np.asarray(u, dtype=float), frozen
+
+
+def _fires(design: CLFDesign, s: Strategy, state: LoopState, t: float, x: np.ndarray,
+           u_n: np.ndarray) -> tuple[bool, LoopState]:
+    kind = s.kind
+    if kind == "margin":
+        return bool(s.margin(design, x, u_n, np.asarray(state.x_n)) >= 0.0), state
+    if kind == "scheduled":
+        return t >= state.t_next - TIME_EPS, state
+    if kind == "periodic":                      # petc: check P on its own grid
+        if t < state.t_check - TIME_EPS:
+            return False, state
+        k = math.floor((t - state.t_start) / s.period + TIME_EPS) + 1
+        state = replace(state, t_check=state.t_start + k * s.period)
+        return not s.P(design, x, u_n), state
+    return True, state                          # continuous: every sample
+
+
+def step(design: CLFDesign, strategy: Strategy, state: LoopState, t: float,
+         p: np.ndarray) -> tuple[LoopState, Decision]:
+    """Process one sample of the physical state ``p = p(t)`` with ``strategy``.
+
+    The first sample always fires (u_0 = U(x(t_0))). For the event rule, later samples
+    fire when W(x, u_n) >= -sigma gamma(V(x)), the sampled form of eq.
+    (inf-u-sigma-eq-n); the other strategies are in :mod:`lyapet_ros.strategies`. When an
+    event finds V(x) <= ``v_zero`` the control is frozen at U(0) (eq. (alg1)).
+    """
+    x = design.to_design(p)
+    V = float(design.V(x))
+    threshold = -strategy.sigma * float(design.gamma(V))
+    if state.n < 0:
+        fire, W = True, float("nan")
+        state = replace(state, t_start=float(t), V_start=V,
+                        t_check=float(t) + (strategy.period if strategy.kind == "periodic"
+                                            else math.inf))
+    else:
+        u_n = np.asarray(state.u_n)
+        W = float(design.W(x, u_n))
+        fire, state = (False, state) if state.frozen else _fires(design, strategy, state,
+                                                                 t, x, u_n)
+    if not fire:
+        return state, Decision(False, V, W, threshold)
+    u, frozen = new_control(design, strategy, x, V)
+    t_next = (strategy.next_update(design, float(t), x, np.asarray(p, dtype=float), u)
+              if strategy.kind == "scheduled" and not frozen else math.inf)
+    new = replace(state, n=state.n + 1, t_n=float(t), u_n=tuple(float(v) for v in u),
+                  x_n=tuple(float(v) for v in x), t_next=t_next, frozen=frozen)
+    return new, Decision(True, V, W, threshold, u)

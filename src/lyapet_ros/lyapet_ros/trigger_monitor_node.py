@@ -10,8 +10,8 @@ knows when the run is complete.
 """
 from __future__ import annotations
 
+import math
 import sys
-from dataclasses import replace
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -19,18 +19,18 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, TimeReference
 
-import math
-
 from lyapet_plant_sim.params import ParameterError
 from lyapet_plant_sim.plant_config import PlantConfig
 from lyapet_plant_sim.ros_io import (QOS_CONTROL_PUB, QOS_EVENTS, QOS_STATE, QOS_SYNC,
                                      TOPIC_CONTROL, TOPIC_EVENTS, TOPIC_STATE, TOPIC_SYNC,
                                      BadMessage, control_msg, decode_joint_state, diagnostic,
                                      ns_to_time, sync_msg, time_to_ns, to_ns)
-from lyapet_plant_sim.ros_params import declare_dataclass, validated_update
+from lyapet_plant_sim.ros_params import declare_dataclass, refuse, validated_update
 
 from .ros_design import declare_design
-from .trigger import TriggerConfig, initial_state, step
+from .scenario import strategy_for
+from .strategies import check_strategy
+from .trigger import initial_state, step
 
 __all__ = ["TriggerMonitor", "main"]
 
@@ -56,11 +56,14 @@ class TriggerMonitor(Node):
         self.config, self.design = declare_design(self, mutable=("sigma",))
         plant = PlantConfig(**declare_dataclass(self, PlantConfig, only=(
             "sample_period", "t_end", "clock_mode")))
+        self._check(self.config)
+        self._t_end = plant.t_end
+        self.strategy = None              # configured at the first sample (needs x0)
+        self._x0 = None
         # lockstep: acknowledge every sample; realtime: only the final one (for the meter)
         self._sync_every = plant.clock_mode == "lockstep"
         self._final_ns = to_ns(math.floor(plant.t_end / plant.sample_period + 1e-9)
                                * plant.sample_period)
-        self.trigger = TriggerConfig(sigma=self.config.sigma, v_zero=self.config.v_zero)
         self.loop = initial_state()
         self.published = 0
         self.samples = 0
@@ -78,10 +81,20 @@ class TriggerMonitor(Node):
         self.create_subscription(JointState, TOPIC_STATE, self._on_state, QOS_STATE)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
+    def _check(self, c) -> None:
+        check_strategy(c.strategy, self.design, c.sigma, period=c.period,
+                       tau_scale=c.tau_scale, sigma_t=c.sigma_tilde, K=c.K)
+
     def _on_set_parameters(self, params):
-        self.config, result = validated_update(self.config, params)
-        if result.successful:
-            self.trigger = replace(self.trigger, sigma=self.config.sigma)
+        new, result = validated_update(self.config, params)
+        if result.successful and new != self.config:
+            try:
+                self._check(new)
+            except ParameterError as e:
+                return refuse(e)
+            self.config = new
+            if self._x0 is not None:
+                self.strategy = strategy_for(self.design, self._x0, new, self._t_end)
         return result
 
     def _reject(self, kind: str, detail: str) -> None:
@@ -109,9 +122,14 @@ class TriggerMonitor(Node):
     def _process(self, t_ns: int, p, msg: JointState) -> None:
         self._last_ns = t_ns
         self.samples += 1
+        if self.strategy is None:
+            self._x0 = p
+            self.strategy = strategy_for(self.design, p, self.config, self._t_end)
+            log = self.get_logger().info if self.strategy.guaranteed else \
+                self.get_logger().warning
+            log(f"strategy {self.strategy.name}: {self.strategy.note}")
         prev_t = self.loop.t_n
-        self.loop, dec = step(self.design, self.trigger, self.loop, t_ns * 1e-9,
-                              self.design.to_design(p))
+        self.loop, dec = step(self.design, self.strategy, self.loop, t_ns * 1e-9, p)
         if not dec.fire:
             return
         self._control_pub.publish(control_msg(self._input_names, t_ns, dec.u))
