@@ -95,3 +95,19 @@ def test_acc_realtime_run_accounts_for_every_event(domain_id):
     assert rep["nodes"]["plant_sim"]["controls_applied"] == rep["n_events"]
     assert rep["nodes"]["trigger_monitor"]["published"] == rep["n_events"]
     assert rep["nodes"]["plant_sim"]["samples_published"] == 2001
+
+
+@pytest.mark.parametrize("strategy, extra", [("petc", {"period": 0.01}),
+                                             ("predictive", {}),
+                                             ("self", {"tau_scale": 20000.0})])
+def test_other_strategies_over_dds_equal_their_offline_reference(domain_id, strategy, extra):
+    from lyapet_ros.scenario import strategy_for
+    scen = load_scenario("acc_speed").with_overrides(t_end=10.0, strategy=strategy, **extra)
+    rep = run_dds(scen, RunOptions(domain_id=domain_id, timeout=300, overrides=overrides(
+        scen, strategy=strategy, period=scen.monitor.period, tau_scale=scen.monitor.tau_scale)))
+    d = scen.make_design()
+    r = simulate(d, scen.x0, SimConfig(sigma=0.9, t_end=10.0, sample_period=0.01),
+                 strategy_for(d, scen.x0, scen.monitor, 10.0))
+    ref = sim_report(r, scen)
+    assert rep["strategy"] == strategy and ref["strategy"] == strategy
+    assert_same_as_reference(rep, ref, scen)

@@ -90,7 +90,7 @@ def test_exact_affine_flow_matches_solve_ivp(name):
     x0 = RNG.normal(size=m.n_states) + (np.array([30.0, 20.0, 0.0]) if name == "acc" else 0)
     u = RNG.normal(size=m.n_inputs)
     ts = np.array([0.0, 0.013, 0.5, 2.0, 7.3])
-    ref = ZohPropagator(m, mp, FlowOptions(rtol=1e-12, atol=1e-13, chunk=10.0), exact=False)
+    ref = ZohPropagator(m, mp, FlowOptions(rtol=1e-12, atol=1e-13), exact=False)
     assert not ref.is_affine
     np.testing.assert_allclose(affine.flow(x0, u, 1.0).states_at(1.0 + ts),
                                ref.flow(x0, u, 1.0).states_at(1.0 + ts), rtol=1e-9, atol=1e-10)
@@ -98,7 +98,7 @@ def test_exact_affine_flow_matches_solve_ivp(name):
 
 def test_flow_chunks_do_not_depend_on_query_order():
     m = get_model("anta_tabuada")
-    prop = ZohPropagator(m, m.make_params(), FlowOptions(chunk=2.0))
+    prop = ZohPropagator(m, m.make_params(), FlowOptions(chunk=0.3))
     ts = np.linspace(0.0, 9.0, 37)
     a = np.array([prop.flow([0.1, 0.4], [-0.08], 0.0).state_at(t) for t in ts])
     f = prop.flow([0.1, 0.4], [-0.08], 0.0)

@@ -6,9 +6,11 @@ floating-point numbers the offline reference computes.
 
 * Affine plants (``x' = A x + B u + c``) are propagated exactly with the matrix
   exponential of the augmented generator ``[[A, B u + c], [0, 0]]``.
-* Other plants use ``solve_ivp`` (DOP853, dense output) in fixed chunks of
-  ``FlowOptions.chunk`` seconds; a chunk is started only from the end state of the
-  previous one, so the states do not depend on the order of the queries.
+* Other plants use ``solve_ivp`` (DOP853, dense output) in chunks of geometrically
+  growing length (``chunk``, 2 ``chunk``, 4 ``chunk``, ... after ``t0``), integrated only
+  as far as queried: a short sampling interval costs a short integration, a long one
+  O(log) chunks. A chunk starts only from the end state of the previous one, so the
+  states do not depend on the order of the queries.
 
 A solver failure raises :class:`IntegrationError`; it is never swallowed.
 
@@ -43,7 +45,8 @@ class FlowOptions:
                         high=1e-3)
     max_step: float = param(float("inf"), "largest solver step [s] (inf: set by the "
                             "tolerances alone)", low=0.0, low_open=True, finite=False)
-    chunk: float = param(10.0, "length of one dense-output chunk [s]", low=0.0, low_open=True)
+    chunk: float = param(0.05, "length of the first dense-output chunk [s]; each next "
+                         "chunk is twice as long", low=0.0, low_open=True)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -172,7 +175,7 @@ class ZohFlow:
         if self.prop.M is not None:
             return (self.prop.transitions(dts) @ self._z0)[:, :n]
         L = self.prop.options.chunk
-        which = np.maximum(0, np.ceil(dts / L).astype(int) - 1)
+        which = np.floor(np.log2(dts / L + 1.0)).astype(int)    # [L(2^i - 1), L(2^(i+1) - 1))
         out = np.empty((dts.size, n))
         for i in np.unique(which):
             sel = which == i
@@ -183,9 +186,9 @@ class ZohFlow:
         L = self.prop.options.chunk
         while len(self._chunks) <= i:
             j = len(self._chunks)
-            ta = self.t0 + j * L
+            ta = self.t0 + L * (2 ** j - 1)
             xa = self.x0 if j == 0 else self._chunks[-1].end
-            self._chunks.append(self._integrate(ta, ta + L, xa))
+            self._chunks.append(self._integrate(ta, self.t0 + L * (2 ** (j + 1) - 1), xa))
         return self._chunks[i]
 
     def _integrate(self, ta: float, tb: float, xa: np.ndarray) -> "_Chunk":

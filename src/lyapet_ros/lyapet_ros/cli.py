@@ -12,6 +12,7 @@ from typing import Sequence
 from lyapet_plant_sim.params import ParameterError
 
 from .scenario import ConfigError, Scenario, load_scenario
+from .strategies import STRATEGIES
 
 __all__ = ["main", "build_parser"]
 
@@ -32,6 +33,12 @@ def _scenario_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sigma", type=float, default=None, metavar="S",
                    help="decay fraction sigma in (0, 1) (default: the scenario's)")
     p.add_argument("--json", default=None, metavar="OUT", help="write the JSON report here")
+    p.add_argument("--strategy", default=None, choices=STRATEGIES,
+                   help="triggering strategy (default: the scenario's)")
+    p.add_argument("--period", type=float, default=None, metavar="P",
+                   help="periodic / petc period [s]; 0 = from the theory")
+    p.add_argument("--tau-scale", type=float, default=None, metavar="C",
+                   help="self-triggered: update at t_n + C tau(x_n)")
     p.add_argument("--plot", default=None, metavar="OUT.png", help="write a PNG plot here")
 
 
@@ -54,6 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="event scan / integration step bound [s] of the exact mode")
     sim.add_argument("--locator", choices=("scan", "ivp"), default="scan",
                      help="exact-event locator: ZOH flow scan + brentq, or solve_ivp events")
+    sim.add_argument("--max-events", type=int, default=100000, metavar="N",
+                     help="Zeno guard: end the run (status max_events) after N events")
+    sim.add_argument("--min-inter-event", type=float, default=0.0, metavar="T",
+                     help="Zeno guard: end the run (status min_inter_event) when two events "
+                          "are closer than T seconds; 0 = off")
     run = sub.add_parser("run", formatter_class=fmt,
                          help="run plant_sim, trigger_monitor and traffic_meter over DDS",
                          description="Launch-free DDS run of the scenario: the three nodes in "
@@ -74,16 +86,56 @@ def build_parser() -> argparse.ArgumentParser:
                           "experimental C++ EventsExecutor (about 3x the throughput)")
     run.add_argument("--timeout", type=float, default=900.0, metavar="S",
                      help="give up after this many wall seconds")
+    cmp_ = sub.add_parser("compare", formatter_class=fmt,
+                          help="every strategy on one scenario, side by side",
+                          description="Run event, self, periodic, petc (guaranteed and "
+                                      "practical), predictive, the Tabuada and Seuret "
+                                      "baselines and the continuous controller on the "
+                                      "scenario and print one table.")
+    _scenario_arg(cmp_)
+    cmp_.add_argument("--dds", action="store_true",
+                      help="also run each strategy through the nodes (lockstep)")
+    cmp_.add_argument("--markdown", default=None, metavar="OUT", help="write a Markdown table")
+    cmp_.add_argument("--executor", choices=("single", "events"), default="single",
+                      help="executor of the --dds runs")
+    cmp_.add_argument("--max-events", type=int, default=5000, metavar="N",
+                      help="cap for guaranteed variants with tiny periods")
     return parser
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from .compare import compare, format_markdown, format_text
+    from .report import write_json
+
+    if args.max_events < 1:
+        raise ParameterError("--max-events", args.max_events, "N >= 1")
+    scen = _load(args)
+    from .runner import RunOptions
+    result = compare(scen, max_events=args.max_events, dds=args.dds,
+                     dds_options=RunOptions(executor=args.executor))
+    print(format_text(result))
+    if args.json:
+        print(f"report: {write_json(result, args.json)}")
+    if args.markdown:
+        Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.markdown).write_text(format_markdown(result))
+        print(f"markdown: {args.markdown}")
+    return 0
 
 
 def _load(args: argparse.Namespace) -> Scenario:
     scen = load_scenario(args.config)
-    return scen.with_overrides(t_end=args.t_end, sigma=args.sigma)
+    return scen.with_overrides(t_end=args.t_end, sigma=args.sigma,
+                               strategy=getattr(args, "strategy", None),
+                               period=getattr(args, "period", None),
+                               tau_scale=getattr(args, "tau_scale", None))
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .report import format_summary, sim_report, write_json
+    from .scenario import strategy_for
     from .simulate import SimConfig, simulate
 
     if args.sample_period is not None and not args.sample_period > 0:
@@ -91,9 +143,13 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     scen = _load(args)
     cfg = SimConfig(sigma=scen.monitor.sigma, t_end=scen.plant.t_end,
                     sample_period=args.sample_period or 0.0, max_step=args.max_step,
-                    locator=args.locator, v_zero=scen.monitor.v_zero)
-    result = simulate(scen.make_design(), scen.x0, cfg)
+                    locator=args.locator, v_zero=scen.monitor.v_zero,
+                    max_events=args.max_events, min_inter_event=args.min_inter_event)
+    design = scen.make_design()
+    strategy = strategy_for(design, scen.x0, scen.monitor, scen.plant.t_end)
+    result = simulate(design, scen.x0, cfg, strategy)
     report = sim_report(result, scen)
+    print(f"strategy {strategy.name}: {strategy.note}")
     print(format_summary(report))
     if args.json:
         print(f"report: {write_json(report, args.json)}")
@@ -113,11 +169,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                       sample_period=args.sample_period)
     overrides = {"t_end": scen.plant.t_end, "sigma": scen.monitor.sigma,
                  "sample_period": scen.plant.sample_period,
+                 "strategy": scen.monitor.strategy, "period": scen.monitor.period,
+                 "tau_scale": scen.monitor.tau_scale,
                  "clock_mode": scen.plant.clock_mode,
                  "real_time_factor": scen.plant.real_time_factor}
-    ref = sim_report(simulate(scen.make_design(), scen.x0, SimConfig(
+    from .scenario import strategy_for
+    design = scen.make_design()
+    ref = sim_report(simulate(design, scen.x0, SimConfig(
         sigma=scen.monitor.sigma, t_end=scen.plant.t_end,
-        sample_period=scen.plant.sample_period, v_zero=scen.monitor.v_zero)), scen)
+        sample_period=scen.plant.sample_period, v_zero=scen.monitor.v_zero),
+        strategy_for(design, scen.x0, scen.monitor, scen.plant.t_end)), scen)
     try:
         report = run_dds(scen, RunOptions(processes=args.processes, timeout=args.timeout,
                                           overrides=overrides, executor=args.executor))
@@ -145,7 +206,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return {"simulate": _cmd_simulate, "run": _cmd_run}[args.command](args)
+        return {"simulate": _cmd_simulate, "run": _cmd_run,
+                "compare": _cmd_compare}[args.command](args)
     except (ParameterError, ConfigError) as e:
         print(f"lyapet: error: {e}", file=sys.stderr)
         return 2

@@ -84,7 +84,7 @@ def sim_report(result: SimResult, scenario: Scenario) -> dict:
     model = scenario.make_design().model
     cfg = result.config
     return run_report(
-        scenario=scenario.name, strategy=scenario.monitor.strategy, source=result.source,
+        scenario=scenario.name, strategy=result.strategy.name, source=result.source,
         model=scenario.plant.model, design=scenario.monitor.design, sigma=cfg.sigma,
         t_end=cfg.t_end, sample_period=cfg.sample_period if cfg.mode == "sampled" else None,
         status=result.status, state_names=model.state_names, input_names=model.input_names,

@@ -178,11 +178,10 @@ def _run_processes(scenario: Scenario, options: RunOptions) -> dict:
             wall0 = time.monotonic()
             deadline = wall0 + options.timeout
             for name in ("plant_sim", "traffic_meter"):
-                rss[name] = _wait(procs[name], deadline, name, Path(tmp))
+                _wait(procs, name, deadline, Path(tmp), rss)
             procs["trigger_monitor"].send_signal(signal.SIGINT)
             wall = time.monotonic() - wall0
-            rss["trigger_monitor"] = _wait(procs["trigger_monitor"], time.monotonic() + 20,
-                                           "trigger_monitor", Path(tmp))
+            _wait(procs, "trigger_monitor", time.monotonic() + 20, Path(tmp), rss)
         finally:
             for p in procs.values():
                 if p.poll() is None:
@@ -208,21 +207,22 @@ def _peak_rss_kb(pid: int) -> int:
     return 0
 
 
-def _wait(proc: subprocess.Popen, deadline: float, name: str, log_dir: Path) -> int:
-    """Wait for a child to exit; return its peak RSS in kB (VmHWM, polled while it runs)."""
-    peak = 0
+def _wait(procs: dict, name: str, deadline: float, log_dir: Path, rss: dict) -> None:
+    """Wait for ``procs[name]`` to exit, polling every child's VmHWM into ``rss`` (kB)."""
+    proc = procs[name]
     while True:
-        peak = max(peak, _peak_rss_kb(proc.pid))
+        for n, p in procs.items():
+            rss[n] = max(rss.get(n, 0), _peak_rss_kb(p.pid))
         pid, status = os.waitpid(proc.pid, os.WNOHANG)
         if pid == proc.pid:
             proc.returncode = os.waitstatus_to_exitcode(status)
             if proc.returncode not in (0, -signal.SIGINT):
                 err = (log_dir / f"{name}.stderr").read_text().strip()[-2000:]
                 raise RunError(f"{name} exited with {proc.returncode}: {err}")
-            return peak
+            return
         if time.monotonic() > deadline:
             raise RunError(f"{name} did not finish in time")
-        time.sleep(0.05)
+        time.sleep(0.02)
 
 
 def compare_with_reference(report: dict, reference: dict) -> dict:

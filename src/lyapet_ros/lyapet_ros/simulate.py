@@ -55,6 +55,8 @@ class SimConfig:
                          "+ brentq) or 'ivp' (solve_ivp terminal events)",
                          choices=("scan", "ivp"))
     max_events: int = param(100000, "stop after this many events (Zeno guard)", low=1)
+    max_samples: int = param(2_000_000, "sampled runs: stop after this many samples",
+                             low=1)
     min_inter_event: float = param(0.0, "stop when two events are closer than this [s] "
                                         "(Zeno guard; 0 = off)", low=0.0)
 
@@ -69,7 +71,7 @@ class SimConfig:
     @property
     def flow(self) -> FlowOptions:
         """The integrator settings."""
-        return FlowOptions(rtol=self.rtol, atol=self.atol, chunk=max(self.t_end, 1.0))
+        return FlowOptions(rtol=self.rtol, atol=self.atol)
 
 
 @dataclass(frozen=True)
@@ -97,7 +99,8 @@ class SimResult:
         The configured strategy.
     status : str
         Why the run ended: ``t_end``, ``equilibrium`` (V = 0 reached, u frozen),
-        ``max_events`` or ``min_inter_event`` (Zeno guards).
+        ``max_events`` or ``min_inter_event`` (Zeno guards), ``max_samples``
+        (a sampled run cut short).
     """
 
     source: str
@@ -254,6 +257,8 @@ def _simulate_sampled(design: CLFDesign, strategy: Strategy, prop: ZohPropagator
         raise ParameterError("sample_period", h, f"at most t_end = {config.t_end}")
     rec = Recorder(design, strategy, config)
     state, flow, k_n, status = initial_state(), None, 0, "t_end"
+    if K + 1 > config.max_samples:
+        K, status = config.max_samples - 1, "max_samples"
     ts, ps = np.arange(K + 1) * h, np.empty((K + 1, design.model.n_states))
     last = K
     for k in range(K + 1):
@@ -265,7 +270,7 @@ def _simulate_sampled(design: CLFDesign, strategy: Strategy, prop: ZohPropagator
             flow, k_n = prop.flow(p, dec.u, t), k
             stop = rec.add_event(t, p, dec.u, state.frozen)
             if stop == "equilibrium":
-                status = stop
+                status = stop if status == "t_end" else status
             elif stop is not None:
                 status, last = stop, k
                 break
