@@ -6,7 +6,9 @@ line and exit with code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from pathlib import Path
 from typing import Sequence
 
 from lyapet_plant_sim.params import ParameterError
@@ -86,6 +88,43 @@ def build_parser() -> argparse.ArgumentParser:
                           "experimental C++ EventsExecutor (about 3x the throughput)")
     run.add_argument("--timeout", type=float, default=900.0, metavar="S",
                      help="give up after this many wall seconds")
+    run.add_argument("--record", default=None, metavar="RUN.mcap",
+                     help="record state, control, events and /clock to an MCAP file "
+                          "(ROS 2 profile, as ros2 bag record -s mcap writes)")
+
+    plot = sub.add_parser("plot", formatter_class=fmt, help="plot a JSON report as one PNG",
+                          description="States, V against its bound (log scale), control, an "
+                                      "event raster and an inter-event histogram.")
+    plot.add_argument("report", metavar="REPORT.json", help="report of simulate or run")
+    plot.add_argument("--out", default=None, metavar="OUT.png",
+                      help="output file (default: the report's name with .png)")
+
+    topic = sub.add_parser("topic", formatter_class=fmt,
+                           help="inspect ROS 2 topics (ros2 topic is not on PyPI)",
+                           description="list, echo, hz and events for any ROS 2 topic.")
+    verbs = topic.add_subparsers(dest="verb", required=True, parser_class=_Parser)
+    tl = verbs.add_parser("list", formatter_class=fmt, help="topics in the graph")
+    tl.add_argument("-t", "--show-types", action="store_true", help="show the types")
+    tl.add_argument("--wait", type=float, default=2.0, help="discovery time [s]")
+    for verb, text in (("echo", "print messages as YAML"),
+                       ("hz", "rate from arrival times, like ros2 topic hz"),
+                       ("events", "sparse event traffic: count, inter-arrival times by "
+                                  "stamp and by arrival, histogram")):
+        v = verbs.add_parser(verb, formatter_class=fmt, help=text, description=text)
+        v.add_argument("topic", metavar="TOPIC")
+        v.add_argument("--duration", type=float, default=float("inf"), metavar="S",
+                       help="stop after S seconds (default: until Ctrl-C)")
+        if verb == "echo":
+            v.add_argument("--once", action="store_true", help="print one message and exit")
+        if verb == "hz":
+            v.add_argument("--window", type=int, default=10000, metavar="N",
+                           help="intervals in the rate window")
+        if verb == "events":
+            v.add_argument("--quiet", action="store_true", help="no live histogram")
+    for v in verbs.choices.values():
+        v.add_argument("--ros-args", nargs=argparse.REMAINDER, default=None,
+                       dest="ros_args", help="ROS arguments (e.g. -r __ns:=/car1)")
+
     cmp_ = sub.add_parser("compare", formatter_class=fmt,
                           help="every strategy on one scenario, side by side",
                           description="Run event, self, periodic, petc (guaranteed and "
@@ -104,8 +143,6 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
-    from pathlib import Path
-
     from .compare import compare, format_markdown, format_text
     from .report import write_json
 
@@ -118,6 +155,9 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     print(format_text(result))
     if args.json:
         print(f"report: {write_json(result, args.json)}")
+    if args.plot:
+        from .plot import plot_compare
+        print(f"plot: {plot_compare(result, args.plot)}")
     if args.markdown:
         Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
         Path(args.markdown).write_text(format_markdown(result))
@@ -159,6 +199,34 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _progress_wanted() -> bool:
+    """Progress lines only on a terminal, never in CI or when piped."""
+    return sys.stderr.isatty() and not os.environ.get("CI")
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    import json
+
+    from .plot import plot_report
+
+    path = Path(args.report)
+    try:
+        report = json.loads(path.read_text())
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{path}:{e.lineno}: not a JSON report: {e.msg}") from None
+    if "trajectory" not in report:
+        raise ConfigError(f"{path}: not a lyapet run report (no trajectory)")
+    print(f"plot: {plot_report(report, args.out or path.with_suffix('.png'))}")
+    return 0
+
+
+def _cmd_topic(args: argparse.Namespace) -> int:
+    from .topic_tool import main_topic
+    return main_topic(args)
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     from .report import sim_report, write_json
     from .runner import RunError, RunOptions, compare_with_reference, format_comparison, run_dds
@@ -180,8 +248,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         sample_period=scen.plant.sample_period, v_zero=scen.monitor.v_zero),
         strategy_for(design, scen.x0, scen.monitor, scen.plant.t_end)), scen)
     try:
+        if args.record:
+            overrides["record"] = str(Path(args.record).resolve())
         report = run_dds(scen, RunOptions(processes=args.processes, timeout=args.timeout,
-                                          overrides=overrides, executor=args.executor))
+                                          overrides=overrides, executor=args.executor,
+                                          progress=_progress_wanted()))
     except RunError as e:
         print(f"lyapet: error: {e}", file=sys.stderr)
         return 1
@@ -206,8 +277,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return {"simulate": _cmd_simulate, "run": _cmd_run,
-                "compare": _cmd_compare}[args.command](args)
+        return {"simulate": _cmd_simulate, "run": _cmd_run, "compare": _cmd_compare,
+                "plot": _cmd_plot, "topic": _cmd_topic}[args.command](args)
     except (ParameterError, ConfigError) as e:
         print(f"lyapet: error: {e}", file=sys.stderr)
         return 2

@@ -6,7 +6,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["plot_report"]
+__all__ = ["plot_report", "plot_compare"]
 
 
 def plot_report(report: Mapping[str, Any], path: str | Path, title: str | None = None) -> Path:
@@ -60,6 +60,35 @@ def plot_report(report: Mapping[str, Any], path: str | Path, title: str | None =
     ax[4].set_ylabel("count")
 
     fig.suptitle(title or f"{report['scenario']}: {report['strategy']} ({report['source']})")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
+
+
+def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
+    """Control messages per strategy (log scale) and the worst V/bound ratio, one PNG."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = [r for r in result["rows"] if r["control_messages"] is not None]
+    labels = [r["variant"] for r in rows]
+    fig, ax = plt.subplots(1, 2, figsize=(12, 0.45 * len(rows) + 1.5), constrained_layout=True)
+    y = np.arange(len(rows))
+    ax[0].barh(y, [r["control_messages"] for r in rows],
+               color=["tab:orange" if r["practical"] else "tab:blue" for r in rows])
+    ax[0].set_xscale("log")
+    ax[0].set_yticks(y, labels, fontsize=8)
+    ax[0].invert_yaxis()
+    ax[0].set_xlabel("control messages (capped runs: see the table)")
+    ax[1].barh(y, [r["max_ratio"] for r in rows])
+    ax[1].axvline(1.0, color="k", lw=0.8)
+    ax[1].set_yticks(y, [""] * len(rows))
+    ax[1].invert_yaxis()
+    ax[1].set_xlabel("worst V / bound")
+    fig.suptitle(f"{result['scenario']}: strategies compared (orange: practical variants)")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)

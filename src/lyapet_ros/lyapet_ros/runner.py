@@ -42,6 +42,7 @@ class RunOptions:
     domain_id: int | None = None               # None: ROS_DOMAIN_ID from the environment
     overrides: dict = field(default_factory=dict)   # -p name:=value for every node
     executor: str = "single"                   # "single" (SingleThreadedExecutor) or "events"
+    progress: bool = False                     # print sim time / events / RTF to stderr
 
 
 def ros_arguments(scenario: Scenario, overrides: dict) -> list[str]:
@@ -109,13 +110,24 @@ def _run_in_process(scenario: Scenario, options: RunOptions) -> dict:
             executor.add_node(n)
         wall0 = time.monotonic()
         deadline = wall0 + options.timeout
+        next_progress = wall0 + 2.0
         while not (plant.done and meter.complete):
+            if options.progress and time.monotonic() > next_progress:
+                next_progress += 0.5
+                t_sim = plant.t_of(max(plant.k, 0))
+                rtf = t_sim / (time.monotonic() - wall0)
+                sys.stderr.write(f"\rsim t = {t_sim:8.2f} / {plant.config.t_end:g} s  events "
+                                 f"{monitor.published:6d}  real-time factor {rtf:6.1f}  ")
+                sys.stderr.flush()
             if time.monotonic() > deadline:
                 raise RunError(f"DDS run of {scenario.name} not complete after "
                                f"{options.timeout:g} s (plant at sample {plant.k} of "
                                f"{plant.K}, meter has {len(meter.controls)} controls)")
             executor.spin_once(timeout_sec=0.05)
         wall = time.monotonic() - wall0
+        if options.progress and wall > 2.0:
+            sys.stderr.write("\n")
+        meter.close_recorder()
         report = meter.report()
         report["wall_time_s"] = wall
         report["samples_per_wall_s"] = plant.samples_published / wall if wall > 0 else None

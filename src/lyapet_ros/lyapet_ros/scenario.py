@@ -60,6 +60,8 @@ class MeterConfig:
     scenario: str = param("", "scenario name written into the report")
     report: str = param("", "write the JSON report here when the run is complete ('' = no)")
     exit_when_complete: bool = param(False, "exit once the run is complete (console script)")
+    record: str = param("", "record state, control, events and /clock to this MCAP file "
+                        "('' = no)")
 
     def __post_init__(self) -> None:
         validate(self)

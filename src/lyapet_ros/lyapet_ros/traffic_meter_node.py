@@ -70,6 +70,23 @@ class TrafficMeter(Node):
         self.create_subscription(DiagnosticArray, TOPIC_EVENTS, self._on_events, QOS_EVENTS)
         self.create_subscription(JointState, TOPIC_STATE, self._on_state, QOS_STATE)
         self.create_subscription(TimeReference, TOPIC_SYNC, self._on_sync, QOS_SYNC)
+        self.recorder = None
+        if self.config.record:
+            from rosgraph_msgs.msg import Clock as ClockMsg
+            from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+            from .recorder import McapRecorder
+            self.recorder = McapRecorder(self, self.config.record, [
+                (TOPIC_STATE, JointState, QOS_STATE),
+                (TOPIC_CONTROL, JointState, QOS_CONTROL_SUB_METER),
+                (TOPIC_EVENTS, DiagnosticArray, QOS_EVENTS),
+                ("/clock", ClockMsg, QoSProfile(depth=1000,
+                                                reliability=ReliabilityPolicy.BEST_EFFORT))])
+
+    def close_recorder(self) -> None:
+        """Finish the MCAP file, if recording."""
+        if self.recorder is not None:
+            self.recorder.close()
 
     def _now(self) -> int:
         return self._steady.now().nanoseconds
@@ -119,6 +136,7 @@ class TrafficMeter(Node):
 
     def _maybe_finish(self) -> None:
         if self.config.report and not self.report_written and self.complete:
+            self.close_recorder()
             write_json(self.report(), self.config.report)
             self.report_written = True
 
@@ -155,6 +173,8 @@ class TrafficMeter(Node):
                               "by_arrival_wall_s": interval_stats([c[2] * 1e-9 for c in ctrl])},
             "latency_wall_s": percentiles(latency),
             "event_records": self.events,
+            "recorded": (None if self.recorder is None else
+                         {"path": str(self.recorder.path), "messages": self.recorder.counts}),
         })
         return rep
 
@@ -174,6 +194,7 @@ def main(args=None) -> int:
         pass
     finally:
         if node is not None:
+            node.close_recorder()
             if node.config.report and not node.report_written:
                 write_json(node.report(), node.config.report)
             node.destroy_node()
