@@ -25,6 +25,7 @@ setup(
             "lyapet = lyapet_ros.cli:main",
             "trigger_monitor = lyapet_ros.trigger_monitor_node:main",
             "traffic_meter = lyapet_ros.traffic_meter_node:main",
+            "lossy_relay = lyapet_ros.lossy_relay_node:main",
         ],
     },
 )

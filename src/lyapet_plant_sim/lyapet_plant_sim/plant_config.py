@@ -30,6 +30,13 @@ class PlantConfig:
     real_time_factor: float = param(1.0, "sim seconds per wall second (realtime mode)",
                                     low=0.0, low_open=True, high=1000.0)
     publish_clock: bool = param(True, "publish /clock (rosgraph_msgs/Clock) at every sample")
+    u_min: tuple = param((), "actuator lower limits, one per input (empty: none)")
+    u_max: tuple = param((), "actuator upper limits, one per input (empty: none)")
+    controller: str = param("trigger_monitor", "name of the only node allowed to publish "
+                            "on the control topic ('' = accept any)")
+    resend_after: float = param(1.0, "lockstep: re-publish the current sample when no "
+                                "acknowledgement came for this many wall seconds", low=0.0,
+                                low_open=True)
     wait_for_subscribers: int = param(1, "start only when this many subscriptions to the "
                                       "state topic are matched", low=0, high=64)
 

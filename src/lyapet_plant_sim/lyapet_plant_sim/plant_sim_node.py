@@ -14,11 +14,10 @@ import math
 import sys
 
 import numpy as np
-import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState, TimeReference
 
 from .flow import ZohPropagator
@@ -26,8 +25,10 @@ from .models import get_model
 from .params import ParameterError
 from .plant_config import PlantConfig
 from .ros_io import (QOS_CONTROL_SUB_PLANT, QOS_STATE, QOS_SYNC, TOPIC_CONTROL, TOPIC_STATE,
-                     TOPIC_SYNC, BadMessage, decode_joint_state, ns_to_time, state_msg,
+                     TOPIC_SYNC, BadMessage, decode_joint_state, diagnostic, ns_to_time,
+                     state_msg,
                      time_to_ns, to_ns)
+from .ros_main import run_node
 from .ros_params import declare_dataclass
 
 __all__ = ["PlantSim", "main"]
@@ -59,6 +60,16 @@ class PlantSim(Node):
             raise ParameterError("x0", [], f"{self.model.n_states} finite numbers "
                                  f"({', '.join(self.model.state_names)})")
         x0 = self.model.check_state(self.config.x0, "x0")
+        m = self.model.n_inputs
+        for name in ("u_min", "u_max"):
+            lim = getattr(self.config, name)
+            if lim and len(lim) != m:
+                raise ParameterError(name, list(lim), f"empty or {m} numbers "
+                                     f"({', '.join(self.model.input_names)})")
+        self._u_lo = np.array(self.config.u_min or [-np.inf] * m)
+        self._u_hi = np.array(self.config.u_max or [np.inf] * m)
+        if np.any(self._u_lo > self._u_hi):
+            raise ParameterError("u_min", list(self.config.u_min), "u_min <= u_max")
         self.prop = ZohPropagator(self.model, self.model_params)
         h = self.config.sample_period
         self.K = int(math.floor(self.config.t_end / h + 1e-9))
@@ -75,17 +86,21 @@ class PlantSim(Node):
         self.controls_applied = 0
         self.controls_rejected: dict[str, int] = {}
         self.control_lags: list[float] = []   # realtime: sim time a control came late
+        self.resends = 0
         self._acked_ns = -1               # last sample acknowledged on sim_sync
-        self._needed_ns = -1              # the sample whose control must arrive first
-        self._applied_ns = -1             # stamp of the control applied last
+        self._needed_ns = -1              # stamp of the control that must be applied first
+        self._applied_ns = -1             # stamp of the control applied last while running
+        self.rogue_publishers: set[str] = set()
+        self._last_progress = 0           # steady ns of the last sample or ack
 
         self._state_pub = self.create_publisher(JointState, TOPIC_STATE, QOS_STATE)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._state_msg = state_msg(self.model.state_names, 0, x0)   # reused per sample
         self._clock_msg = ClockMsg()
         self._clock_pub = (self.create_publisher(ClockMsg, "/clock", 10)
                            if self.config.publish_clock else None)
-        self.create_subscription(JointState, TOPIC_CONTROL, self._on_control,
-                                 QOS_CONTROL_SUB_PLANT)
+        self._control_sub = self.create_subscription(JointState, TOPIC_CONTROL,
+                                                     self._on_control, QOS_CONTROL_SUB_PLANT)
         self._sync_sub = None
         if self.config.clock_mode == "lockstep":
             self._sync_sub = self.create_subscription(TimeReference, TOPIC_SYNC, self._on_sync,
@@ -94,6 +109,8 @@ class PlantSim(Node):
         self._wall_k = 0                  # steady-clock ns when sample k went out
         self._tick = None
         self._start_timer = self.create_timer(0.01, self._try_start, clock=self._steady)
+        if self._sync_sub is not None:
+            self.create_timer(0.25, self._check_stall, clock=self._steady)
 
     # -- time ------------------------------------------------------------------------
     def t_of(self, k: int) -> float:
@@ -133,7 +150,7 @@ class PlantSim(Node):
         self._state_msg.header.stamp = stamp
         self._state_msg.position = self.p.tolist()
         self._state_pub.publish(self._state_msg)
-        self._wall_k = self._steady.now().nanoseconds
+        self._wall_k = self._last_progress = self._steady.now().nanoseconds
         self.samples_published += 1
 
     def _finish_or_next(self) -> None:
@@ -149,9 +166,24 @@ class PlantSim(Node):
             self._finish_or_next()
 
     # -- lockstep handshake ---------------------------------------------------------------
+    def _check_stall(self) -> None:
+        """Lockstep: no acknowledgement for ``resend_after`` s (a monitor restarting, a lost
+        message): publish the current sample again. Monitors reject the duplicate stamp
+        as stale but acknowledge it; a fresh monitor takes it as its first sample."""
+        if self.done or self.k < 0:
+            return
+        idle = (self._steady.now().nanoseconds - self._last_progress) * 1e-9
+        if idle >= self.config.resend_after:
+            self.resends += 1
+            self.get_logger().warning(f"no acknowledgement of sample {self.k} for {idle:.1f} "
+                                      f"s: publishing it again", throttle_duration_sec=5.0)
+            self._last_progress = self._steady.now().nanoseconds
+            self._state_pub.publish(self._state_msg)
+
     def _on_sync(self, msg: TimeReference) -> None:
         self._acked_ns = time_to_ns(msg.header.stamp)
         self._needed_ns = time_to_ns(msg.time_ref)
+        self._last_progress = self._steady.now().nanoseconds
         self._maybe_advance()
 
     def _maybe_advance(self) -> None:
@@ -160,18 +192,46 @@ class PlantSim(Node):
         t_ns = to_ns(self.t_of(self.k))
         if self._acked_ns != t_ns:
             return                        # the monitor has not processed sample k yet
-        if self._needed_ns == t_ns and self._applied_ns != t_ns:
-            return                        # it fired at sample k: wait for that control
+        if self._applied_ns < self._needed_ns <= t_ns:
+            return                        # a control for this sample is on its way
         self._finish_or_next()
 
     # -- control ----------------------------------------------------------------------
+    def _reject(self, kind: str, detail: str) -> None:
+        self.controls_rejected[kind] = self.controls_rejected.get(kind, 0) + 1
+        self.get_logger().warning(f"control rejected ({kind}), holding the last valid one: "
+                                  f"{detail}", throttle_duration_sec=1.0)
+
+    def _foreign_publishers(self) -> set[str]:
+        """Nodes other than the configured controller publishing on the control topic."""
+        if not self.config.controller:
+            return set()
+        infos = self.get_publishers_info_by_topic(self._control_sub.topic_name)
+        return {f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos
+                if i.node_name != self.config.controller}
+
     def _on_control(self, msg: JointState) -> None:
         try:
             u = decode_joint_state(msg, self.model.input_names, "effort")
+            if np.any(u < self._u_lo) or np.any(u > self._u_hi):
+                raise BadMessage("out_of_limits", f"u = {u.tolist()} outside "
+                                 f"[{self._u_lo.tolist()}, {self._u_hi.tolist()}]")
+            rogue = self._foreign_publishers()
+            if rogue:
+                # rclpy on Jazzy gives no publisher GID per message, so a message cannot be
+                # attributed: while another writer is on the topic no control is trusted
+                if not rogue <= self.rogue_publishers:
+                    text = (f"second publisher(s) {sorted(rogue)} on the control topic: "
+                            f"ignoring control messages while they are there")
+                    self.get_logger().error(text)
+                    self._diag_pub.publish(diagnostic(
+                        msg.header.stamp, f"{self.get_name()}: control writer", text,
+                        {"allowed": self.config.controller, "foreign": ",".join(sorted(rogue))},
+                        DiagnosticStatus.ERROR))
+                self.rogue_publishers |= rogue
+                raise BadMessage("foreign_publisher", f"publishers {sorted(rogue)}")
         except BadMessage as e:
-            self.controls_rejected[e.kind] = self.controls_rejected.get(e.kind, 0) + 1
-            self.get_logger().warning(f"control rejected, holding the last one: {e}",
-                                      throttle_duration_sec=1.0)
+            self._reject(e.kind, str(e))
             return
         s_ns = time_to_ns(msg.header.stamp)
         if self.config.clock_mode == "lockstep":
@@ -186,30 +246,17 @@ class PlantSim(Node):
             self.control_lags.append(t0 - s_ns * 1e-9)
         self.u = u
         self.flow = self.prop.flow(x_from, u, t0)
-        self._applied_ns = s_ns
-        self.controls_applied += 1
+        if self.k >= 0 and s_ns <= to_ns(self.t_of(self.k)):
+            self._applied_ns = max(self._applied_ns, s_ns)   # (a latched control of an
+        self.controls_applied += 1                           # earlier run does not count)
         if self.config.clock_mode == "lockstep":
             self._maybe_advance()
 
 
 def main(args=None) -> int:
     """Console script ``plant_sim`` (``ros2 run lyapet_plant_sim plant_sim --ros-args ...``)."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = PlantSim()
-        while rclpy.ok() and not node.done:
-            rclpy.spin_once(node, timeout_sec=0.1)
-    except ParameterError as e:
-        print(f"plant_sim: error: {e}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node("plant_sim", PlantSim, args,
+                    done=lambda n: n.done)
 
 
 if __name__ == "__main__":

@@ -87,22 +87,22 @@ def stamp_seconds(t: Time) -> float:
     return time_to_ns(t) * 1e-9
 
 
-def state_msg(names: Sequence[str], t_ns: int, p: np.ndarray) -> JointState:
-    """The state message of sample time ``t_ns``."""
+def _joint(names: Sequence[str], t_ns: int, field: str, values: np.ndarray) -> JointState:
     msg = JointState()
     msg.header.stamp = ns_to_time(t_ns)
     msg.name = list(names)
-    msg.position = [float(v) for v in p]
+    setattr(msg, field, [float(v) for v in values])
     return msg
+
+
+def state_msg(names: Sequence[str], t_ns: int, p: np.ndarray) -> JointState:
+    """The state message of sample time ``t_ns`` (values in ``position``)."""
+    return _joint(names, t_ns, "position", p)
 
 
 def control_msg(names: Sequence[str], t_ns: int, u: np.ndarray) -> JointState:
-    """The control message u_n, stamped with the sample time t_n that fired it."""
-    msg = JointState()
-    msg.header.stamp = ns_to_time(t_ns)
-    msg.name = list(names)
-    msg.effort = [float(v) for v in u]
-    return msg
+    """The control message u_n, stamped with the sample time t_n that fired it (``effort``)."""
+    return _joint(names, t_ns, "effort", u)
 
 
 def decode_joint_state(msg: JointState, names: Sequence[str], field: str) -> np.ndarray:

@@ -43,6 +43,7 @@ class RunOptions:
     overrides: dict = field(default_factory=dict)   # -p name:=value for every node
     executor: str = "single"                   # "single" (SingleThreadedExecutor) or "events"
     progress: bool = False                     # print sim time / events / RTF to stderr
+    relay: dict | None = None                  # lossy_relay parameters (loss, delay, seed)
 
 
 def ros_arguments(scenario: Scenario, overrides: dict) -> list[str]:
@@ -97,10 +98,16 @@ def _run_in_process(scenario: Scenario, options: RunOptions) -> dict:
     rclpy.init(args=ros_arguments(scenario, _overrides(scenario, options)), context=ctx, **kw)
     nodes, executor = [], None
     try:
+        mon_args, plant_args = relay_remaps(options.relay is not None)
         meter = TrafficMeter(context=ctx)
-        monitor = TriggerMonitor(context=ctx)
-        plant = PlantSim(context=ctx)
+        monitor = TriggerMonitor(context=ctx, cli_args=mon_args)
+        plant = PlantSim(context=ctx, cli_args=plant_args)
         nodes = [plant, monitor, meter]   # executor order: the control path first
+        relay = None
+        if options.relay is not None:
+            from .lossy_relay_node import LossyRelay
+            relay = LossyRelay(context=ctx, parameter_overrides=_params(options.relay))
+            nodes.insert(1, relay)
         if options.executor == "events":
             from rclpy.experimental import EventsExecutor
             executor = EventsExecutor(context=ctx)
@@ -137,8 +144,14 @@ def _run_in_process(scenario: Scenario, options: RunOptions) -> dict:
                           "controls_rejected": dict(plant.controls_rejected),
                           "sim_lag_s": _stats(plant.control_lags)},
             "trigger_monitor": {"published": monitor.published, "samples": monitor.samples,
-                                "rejected": dict(monitor.rejected)},
+                                "rejected": dict(monitor.rejected), "resets": monitor.resets,
+                                "dwell_violations": monitor.dwell_violations,
+                                "certificate_violations": monitor.certificate_violations},
         }
+        if relay is not None:
+            report["nodes"]["lossy_relay"] = {**options.relay, "dropped": relay.dropped,
+                                              "forwarded": relay.forwarded,
+                                              "delivered": relay.delivered}
         return report
     finally:
         for n in nodes:
@@ -148,6 +161,20 @@ def _run_in_process(scenario: Scenario, options: RunOptions) -> dict:
         if executor is not None:
             executor.shutdown()
         ctx.try_shutdown()
+
+
+def relay_remaps(relay: bool) -> tuple[list[str] | None, list[str] | None]:
+    """Node arguments that put a lossy_relay between plant and monitor."""
+    if not relay:
+        return None, None
+    return (["--ros-args", "-r", "state:=state_out"],
+            ["--ros-args", "-r", "control:=control_out", "-r", "sim_sync:=sim_sync_out",
+             "-p", "controller:=lossy_relay"])
+
+
+def _params(values: dict) -> list:
+    from rclpy.parameter import Parameter
+    return [Parameter(k, value=v) for k, v in values.items()]
 
 
 def _stats(values) -> dict:

@@ -48,6 +48,14 @@ class MonitorConfig:
                           "(tau_min(x0) / inf of tau^0)", low=0.0)
     tau_scale: float = param(1.0, "self: next update at t_n + tau_scale tau(x_n) "
                              "(1 = the guaranteed rule)", low=0.0, low_open=True)
+    min_inter_event: float = param(0.001, "events closer than this are deferred to "
+                                   "t_n + min_inter_event and counted as dwell-time "
+                                   "violations [s]; 0 = off", low=0.0)
+    certificate_tol: float = param(1e-6, "report a certificate violation when V exceeds "
+                                   "its bound by more than this fraction", low=0.0)
+    reset_jump: float = param(0.5, "a stamp this much older than the last one is a sim "
+                              "reset (re-initialise); a smaller step back is stale [s]",
+                              low=0.0, low_open=True)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -202,7 +210,7 @@ def strategy_for(design: CLFDesign, x0: np.ndarray, config: MonitorConfig, t_end
 
     name = name or config.strategy
     kw = dict(period=config.period, tau_scale=config.tau_scale, sigma_t=config.sigma_tilde,
-              K=config.K, v_zero=config.v_zero)
+              K=config.K, v_zero=config.v_zero, min_inter_event=config.min_inter_event)
     kw.update(overrides)
     predictor = None
     if name == "predictive":

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from lyapet_plant_sim.flow import FlowOptions, IntegrationError, ZohPropagator
+from lyapet_plant_sim.flow import FlowOptions, ZohPropagator
 from lyapet_plant_sim.params import ParameterError, param, validate
 
 from .designs import CLFDesign

@@ -124,6 +124,7 @@ class Strategy:
     sigma_t: float = 0.95
     K: float = 2.0
     tabuada_c: float = float("nan")
+    min_inter_event: float = 0.0
     guaranteed: bool = True
     note: str = ""
     table: Any = field(default=None, repr=False, compare=False)
@@ -214,7 +215,8 @@ def check_strategy(name: str, design: CLFDesign, sigma: float, *, period: float 
 
 def make_strategy(name: str, design: CLFDesign, x0: np.ndarray, sigma: float, *,
                   period: float = 0.0, tau_scale: float = 1.0, sigma_t: float = 0.95,
-                  K: float = 2.0, v_zero: float = 1e-20, predictor=None) -> Strategy:
+                  K: float = 2.0, v_zero: float = 1e-20, predictor=None,
+                  min_inter_event: float = 0.0) -> Strategy:
     """Configure a strategy for a run starting at x0 (design coordinates).
 
     ``period`` = 0 takes the period from the theory: tau_min(x0) (periodic) or
@@ -229,8 +231,10 @@ def make_strategy(name: str, design: CLFDesign, x0: np.ndarray, sigma: float, *,
     """
     check_strategy(name, design, sigma, period=period, tau_scale=tau_scale, sigma_t=sigma_t,
                    K=K)
+    if not min_inter_event >= 0.0:
+        raise ParameterError("min_inter_event", min_inter_event, "min_inter_event >= 0")
     base = dict(name=name, sigma=sigma, v_zero=v_zero, sigma_t=sigma_t, K=K,
-                tau_scale=tau_scale)
+                tau_scale=tau_scale, min_inter_event=min_inter_event)
     V0 = float(design.V(np.asarray(x0, dtype=float)))
     if name in ("event", "seuret", "continuous"):
         return Strategy(**base, note=STRATEGY_NOTES[name])

@@ -12,19 +12,17 @@ import math
 import sys
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, TimeReference
 
-from lyapet_plant_sim.params import ParameterError
 from lyapet_plant_sim.plant_config import PlantConfig
 from lyapet_plant_sim.ros_io import (QOS_CONTROL_SUB_METER, QOS_EVENTS, QOS_STATE, QOS_SYNC,
                                      TOPIC_CONTROL, TOPIC_EVENTS, TOPIC_STATE, TOPIC_SYNC,
                                      BadMessage, decode_joint_state, diagnostic_values,
                                      time_to_ns, to_ns)
+from lyapet_plant_sim.ros_main import run_node
 from lyapet_plant_sim.ros_params import declare_dataclass
 
 from .rate import decay_bound
@@ -32,7 +30,7 @@ from .report import interval_stats, run_report, write_json
 from .ros_design import declare_design
 from .scenario import MeterConfig
 
-__all__ = ["TrafficMeter", "main", "percentiles"]
+__all__ = ["TrafficMeter", "main", "percentiles", "monitor_sessions"]
 
 
 def percentiles(values) -> dict:
@@ -42,6 +40,31 @@ def percentiles(values) -> dict:
         return {"n": 0, "p50": None, "p99": None, "max": None}
     return {"n": int(v.size), "p50": float(np.percentile(v, 50)),
             "p99": float(np.percentile(v, 99)), "max": float(v.max())}
+
+
+def monitor_sessions(events: list[dict]) -> list[dict]:
+    """Split event records into monitor sessions (a restarted monitor counts from 0 again).
+
+    A sim reset also starts a new session. Each session: first and last event time,
+    controls published (from the monitor's own running count); between two sessions
+    ``outage_after_s`` is the sim time from the last event of one to the first of the next
+    (an upper bound of the outage, which began at some sample after that last event).
+    """
+    out: list[dict] = []
+    lo: list[int] = []
+    for e in events:
+        idx, t = int(e.get("event_index", 0)), float(e.get("t_n", "nan"))
+        cp = int(e.get("controls_published", 0))     # the monitor's running count
+        if not out or idx == 0:
+            out.append({"first_event_s": t, "last_event_s": t, "published": 0})
+            lo.append(cp)
+        out[-1]["last_event_s"] = t
+        # counts are consecutive within a session (a reset keeps counting, a restarted
+        # process starts again at 1): published = highest - first + 1
+        out[-1]["published"] = max(out[-1]["published"], cp - lo[-1] + 1)
+    for a, b in zip(out[:-1], out[1:]):
+        a["outage_after_s"] = b["first_event_s"] - a["last_event_s"]
+    return out
 
 
 class TrafficMeter(Node):
@@ -161,13 +184,15 @@ class TrafficMeter(Node):
             bound=bound, v_zero=mc.v_zero)
         latency = [(a - self._state_arrival[s]) * 1e-9 for s, _, a in ctrl
                    if s in self._state_arrival]
-        published = max((int(e.get("controls_published", 0)) for e in self.events), default=0)
+        sessions = monitor_sessions(self.events)
+        published = sum(x["published"] for x in sessions)
         rep.update({
             "clock_mode": self.plant.clock_mode,
             "real_time_factor": self.plant.real_time_factor,
             "messages": {"control": len(ctrl), "events": len(self.events),
                          "state": len(states), "rejected": self.rejected},
             "monitor_published": published,
+            "monitor_sessions": sessions,
             "tally_complete": len(ctrl) == published == len(self.events),
             "inter_arrival": {"by_stamp_sim_s": interval_stats(ev_t),
                               "by_arrival_wall_s": interval_stats([c[2] * 1e-9 for c in ctrl])},
@@ -179,27 +204,17 @@ class TrafficMeter(Node):
         return rep
 
 
+def _finish(node: "TrafficMeter") -> None:
+    node.close_recorder()
+    if node.config.report and not node.report_written:
+        write_json(node.report(), node.config.report)
+
+
 def main(args=None) -> int:
     """Console script ``traffic_meter``: writes ``report`` when complete or at Ctrl-C."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = TrafficMeter()
-        while rclpy.ok() and not (node.config.exit_when_complete and node.report_written):
-            rclpy.spin_once(node, timeout_sec=0.1)
-    except ParameterError as e:
-        print(f"traffic_meter: error: {e}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.close_recorder()
-            if node.config.report and not node.report_written:
-                write_json(node.report(), node.config.report)
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node("traffic_meter", TrafficMeter, args,
+                    done=lambda n: n.config.exit_when_complete and n.report_written,
+                    on_exit=_finish)
 
 
 if __name__ == "__main__":

@@ -17,9 +17,11 @@ from typing import Optional
 import numpy as np
 
 from .designs import CLFDesign
+from .rate import decay_bound
 from .strategies import Strategy
 
-__all__ = ["LoopState", "Decision", "initial_state", "new_control", "step", "TIME_EPS"]
+__all__ = ["LoopState", "Decision", "initial_state", "new_control", "step",
+           "certificate_ratio", "TIME_EPS"]
 
 #: a scheduled update is due at the first sample t >= t_next - TIME_EPS (float grids)
 TIME_EPS = 1e-9
@@ -56,6 +58,8 @@ class LoopState:
     t_start: float = float("nan")
     V_start: float = float("nan")
     frozen: bool = False
+    pending: bool = False           # an event deferred by min_inter_event is waiting
+    n_deferred: int = 0             # dwell-time violations (events deferred)
 
 
 @dataclass(frozen=True)
@@ -64,6 +68,8 @@ class Decision:
 
     ``W`` is W(x, u_n) with the control held before this sample (``nan`` on the first
     sample) and ``threshold`` is -sigma gamma(V(x)); ``u`` is None between events.
+    ``deferred`` marks a trigger held back by ``min_inter_event`` (a dwell-time violation);
+    ``ratio`` is V(x(t)) / Gamma^-1(Gamma(V(x(t_0))) - sigma (t - t_0)), the certificate.
     """
 
     fire: bool
@@ -71,6 +77,8 @@ class Decision:
     W: float
     threshold: float
     u: Optional[np.ndarray] = None
+    deferred: bool = False
+    ratio: float = 1.0
 
 
 def initial_state() -> LoopState:
@@ -119,6 +127,7 @@ def step(design: CLFDesign, strategy: Strategy, state: LoopState, t: float,
     x = design.to_design(p)
     V = float(design.V(x))
     threshold = -strategy.sigma * float(design.gamma(V))
+    deferred = False
     if state.n < 0:
         fire, W = True, float("nan")
         state = replace(state, t_start=float(t), V_start=V,
@@ -129,11 +138,31 @@ def step(design: CLFDesign, strategy: Strategy, state: LoopState, t: float,
         W = float(design.W(x, u_n))
         fire, state = (False, state) if state.frozen else _fires(design, strategy, state,
                                                                  t, x, u_n)
+        fire = fire or state.pending
+        if fire and t - state.t_n < strategy.min_inter_event - TIME_EPS:
+            # dwell-time violation: defer to the earliest allowed time t_n + min_inter_event
+            deferred = not state.pending
+            state = replace(state, pending=True,
+                            n_deferred=state.n_deferred + (1 if deferred else 0))
+            fire = False
+    ratio = certificate_ratio(design, strategy, state, t, V)
     if not fire:
-        return state, Decision(False, V, W, threshold)
+        return state, Decision(False, V, W, threshold, deferred=deferred, ratio=ratio)
     u, frozen = new_control(design, strategy, x, V)
     t_next = (strategy.next_update(design, float(t), x, np.asarray(p, dtype=float), u)
               if strategy.kind == "scheduled" and not frozen else math.inf)
     new = replace(state, n=state.n + 1, t_n=float(t), u_n=tuple(float(v) for v in u),
-                  x_n=tuple(float(v) for v in x), t_next=t_next, frozen=frozen)
-    return new, Decision(True, V, W, threshold, u)
+                  x_n=tuple(float(v) for v in x), t_next=t_next, frozen=frozen, pending=False)
+    return new, Decision(True, V, W, threshold, u, ratio=ratio)
+
+
+def certificate_ratio(design: CLFDesign, strategy: Strategy, state: LoopState, t: float,
+                      V: float) -> float:
+    """V(x(t)) / Gamma^-1(Gamma(V(x(t_0))) - sigma (t - t_0)), eq. (conv-rate1).
+
+    0 when V = 0, inf when V > 0 after the bound has reached 0 (finite-time rates).
+    """
+    if V <= strategy.v_zero:
+        return 0.0
+    b = float(decay_bound(design.rate, state.V_start, strategy.sigma, t - state.t_start))
+    return V / b if b > 0 else math.inf

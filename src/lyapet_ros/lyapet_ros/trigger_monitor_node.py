@@ -13,9 +13,7 @@ from __future__ import annotations
 import math
 import sys
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, TimeReference
 
@@ -25,6 +23,7 @@ from lyapet_plant_sim.ros_io import (QOS_CONTROL_PUB, QOS_EVENTS, QOS_STATE, QOS
                                      TOPIC_CONTROL, TOPIC_EVENTS, TOPIC_STATE, TOPIC_SYNC,
                                      BadMessage, control_msg, decode_joint_state, diagnostic,
                                      ns_to_time, sync_msg, time_to_ns, to_ns)
+from lyapet_plant_sim.ros_main import run_node
 from lyapet_plant_sim.ros_params import declare_dataclass, refuse, validated_update
 
 from .ros_design import declare_design
@@ -68,6 +67,10 @@ class TriggerMonitor(Node):
         self.published = 0
         self.samples = 0
         self.rejected: dict[str, int] = {}
+        self.resets = 0
+        self.dwell_violations = 0
+        self.certificate_violations: list[tuple[float, float]] = []   # (t, V / bound)
+        self._in_violation = False
         self._last_ns: int | None = None
         self._last_control_ns: int | None = None
         self._state_names = self.design.model.state_names
@@ -76,6 +79,7 @@ class TriggerMonitor(Node):
         self._control_pub = self.create_publisher(JointState, TOPIC_CONTROL, QOS_CONTROL_PUB)
         self._events_pub = self.create_publisher(DiagnosticArray, TOPIC_EVENTS, QOS_EVENTS)
         self._sync_pub = self.create_publisher(TimeReference, TOPIC_SYNC, QOS_SYNC)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._sync_msg = sync_msg(0, None, self.get_name())
         self._no_control = self._sync_msg.time_ref          # sec = -1: none published yet
         self.create_subscription(JointState, TOPIC_STATE, self._on_state, QOS_STATE)
@@ -97,19 +101,45 @@ class TriggerMonitor(Node):
                 self.strategy = strategy_for(self.design, self._x0, new, self._t_end)
         return result
 
-    def _reject(self, kind: str, detail: str) -> None:
+    def _health(self, message: str, stamp) -> None:
+        """One WARN status on /diagnostics with every counter (published on each incident)."""
+        values = {f"rejected.{k}": v for k, v in sorted(self.rejected.items())}
+        values.update({"samples": self.samples, "controls_published": self.published,
+                       "resets": self.resets, "dwell_violations": self.dwell_violations,
+                       "certificate_violations": len(self.certificate_violations)})
+        self._diag_pub.publish(diagnostic(stamp, f"{self.get_name()}: health", message,
+                                          values, DiagnosticStatus.WARN))
+
+    def _reject(self, kind: str, detail: str, stamp) -> None:
         self.rejected[kind] = self.rejected.get(kind, 0) + 1
         self.get_logger().warning(f"state sample rejected ({kind}): {detail}; no control "
                                   f"computed from it", throttle_duration_sec=1.0)
+        self._health(f"sample rejected: {kind}", stamp)
+
+    def _reset(self, t_ns: int, stamp) -> None:
+        """Sim reset (time jumped back): forget the loop; the next sample is a fresh t_0."""
+        self.resets += 1
+        self.get_logger().warning(f"sim time jumped back from {self._last_ns * 1e-9:.3f} s "
+                                  f"to {t_ns * 1e-9:.3f} s: sim reset, re-initialising")
+        self.loop = initial_state()
+        self.strategy = None
+        self._last_ns = None
+        self._last_control_ns = None
+        self._in_violation = False
+        self._health("sim reset", stamp)
 
     def _on_state(self, msg: JointState) -> None:
         t_ns = time_to_ns(msg.header.stamp)
         try:
             p = decode_joint_state(msg, self._state_names, "position")
             if self._last_ns is not None and t_ns <= self._last_ns:
-                raise BadMessage("stale", f"stamp {t_ns} ns is not after {self._last_ns} ns")
+                if self._last_ns - t_ns >= self.config.reset_jump * 1e9:
+                    self._reset(t_ns, msg.header.stamp)
+                else:
+                    raise BadMessage("stale", f"stamp {t_ns} ns is not after "
+                                     f"{self._last_ns} ns (reordered or duplicate)")
         except BadMessage as e:
-            self._reject(e.kind, str(e))
+            self._reject(e.kind, str(e), msg.header.stamp)
         else:
             self._process(t_ns, p, msg)
         if self._sync_every or t_ns >= self._final_ns:
@@ -130,6 +160,21 @@ class TriggerMonitor(Node):
             log(f"strategy {self.strategy.name}: {self.strategy.note}")
         prev_t = self.loop.t_n
         self.loop, dec = step(self.design, self.strategy, self.loop, t_ns * 1e-9, p)
+        if dec.deferred:
+            self.dwell_violations += 1
+            self.get_logger().warning(
+                f"dwell-time violation at t = {t_ns * 1e-9:.6f} s: event deferred to "
+                f"t_n + min_inter_event = {self.loop.t_n + self.config.min_inter_event:.6f} s",
+                throttle_duration_sec=1.0)
+            self._health("dwell-time violation: event deferred", msg.header.stamp)
+        bad = dec.ratio > 1.0 + self.config.certificate_tol
+        if bad and not self._in_violation:
+            self.certificate_violations.append((t_ns * 1e-9, dec.ratio))
+            self.get_logger().warning(f"certificate violated at t = {t_ns * 1e-9:.6f} s: "
+                                      f"V / bound = {dec.ratio:.6f}")
+            self._health(f"certificate violated: V / bound = {dec.ratio:.6f}",
+                         msg.header.stamp)
+        self._in_violation = bad
         if not dec.fire:
             return
         self._control_pub.publish(control_msg(self._input_names, t_ns, dec.u))
@@ -147,21 +192,7 @@ class TriggerMonitor(Node):
 
 def main(args=None) -> int:
     """Console script ``trigger_monitor`` (``ros2 run lyapet_ros trigger_monitor --ros-args ...``)."""
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = TriggerMonitor()
-        rclpy.spin(node)
-    except ParameterError as e:
-        print(f"trigger_monitor: error: {e}", file=sys.stderr)
-        return 2
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node("trigger_monitor", TriggerMonitor, args)
 
 
 if __name__ == "__main__":
