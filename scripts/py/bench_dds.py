@@ -87,10 +87,12 @@ def bench_executor(executor: str, repeat: int, domain_id: int) -> dict:
                 "samples_per_wall_s": best["samples_per_wall_s"],
                 "ratio_to_ping_pong": best["samples_per_wall_s"] / raw["per_wall_s"],
                 "target_ratio": 0.8}
+    # the continuous strategy answers every sample: 1001 latency samples in 10 s
     rt = run_dds(scen, RunOptions(domain_id=domain_id, executor=executor, overrides={
-        **base, "clock_mode": "realtime", "t_end": 20.0}))
+        **base, "clock_mode": "realtime", "t_end": 10.0, "strategy": "continuous"}))
     lat = rt["latency_wall_s"]
-    realtime = {"real_time_factor": 1.0, "controls": lat["n"], "latency_p50_s": lat["p50"],
+    realtime = {"real_time_factor": 1.0, "strategy": "continuous (a control per sample)",
+                "controls": lat["n"], "latency_p50_s": lat["p50"],
                 "latency_p99_s": lat["p99"], "latency_max_s": lat["max"],
                 "p50_ratio_to_ping_pong_rtt_p50": lat["p50"] / raw["rtt_p50_s"],
                 "p99_ratio_to_ping_pong_rtt_p99": lat["p99"] / raw["rtt_p99_s"],

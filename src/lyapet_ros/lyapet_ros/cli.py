@@ -230,6 +230,7 @@ def _cmd_topic(args: argparse.Namespace) -> int:
 def _cmd_run(args: argparse.Namespace) -> int:
     from .report import sim_report, write_json
     from .runner import RunError, RunOptions, compare_with_reference, format_comparison, run_dds
+    from .scenario import strategy_for
     from .simulate import SimConfig, simulate
 
     scen = _load(args).with_overrides(clock_mode=args.clock_mode,
@@ -241,7 +242,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
                  "tau_scale": scen.monitor.tau_scale,
                  "clock_mode": scen.plant.clock_mode,
                  "real_time_factor": scen.plant.real_time_factor}
-    from .scenario import strategy_for
     design = scen.make_design()
     ref = sim_report(simulate(design, scen.x0, SimConfig(
         sigma=scen.monitor.sigma, t_end=scen.plant.t_end,

@@ -68,7 +68,8 @@ def plot_report(report: Mapping[str, Any], path: str | Path, title: str | None =
 
 
 def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
-    """Control messages per strategy (log scale) and the worst V/bound ratio, one PNG."""
+    """Control messages per second of sim time per strategy (log scale) and the worst
+    V/bound ratio, one PNG (a rate, since guaranteed variants with tiny periods are capped)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -77,12 +78,12 @@ def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
     labels = [r["variant"] for r in rows]
     fig, ax = plt.subplots(1, 2, figsize=(12, 0.45 * len(rows) + 1.5), constrained_layout=True)
     y = np.arange(len(rows))
-    ax[0].barh(y, [r["control_messages"] for r in rows],
+    ax[0].barh(y, [r["messages_per_s"] for r in rows],
                color=["tab:orange" if r["practical"] else "tab:blue" for r in rows])
     ax[0].set_xscale("log")
     ax[0].set_yticks(y, labels, fontsize=8)
     ax[0].invert_yaxis()
-    ax[0].set_xlabel("control messages (capped runs: see the table)")
+    ax[0].set_xlabel("control messages per second of sim time")
     ax[1].barh(y, [r["max_ratio"] for r in rows])
     ax[1].axvline(1.0, color="k", lw=0.8)
     ax[1].set_yticks(y, [""] * len(rows))
