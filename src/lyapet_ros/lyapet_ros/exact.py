@@ -99,6 +99,13 @@ def simulate_exact(design: CLFDesign, strategy: Strategy, prop: ZohPropagator,
     return _piecewise(design, strategy, prop, p0, config)
 
 
+def _finite(design: CLFDesign, t: float, p: np.ndarray) -> np.ndarray:
+    """``p`` if finite; a solver that produced NaN/Inf raises, never silently."""
+    if not np.all(np.isfinite(p)):
+        raise IntegrationError(f"{design.model.name}: non-finite state at t = {t}")
+    return p
+
+
 def _piecewise(design: CLFDesign, strategy: Strategy, prop: ZohPropagator, p0: np.ndarray,
                config: SimConfig) -> SimResult:
     rec = Recorder(design, strategy, config)
@@ -130,9 +137,8 @@ def _piecewise(design: CLFDesign, strategy: Strategy, prop: ZohPropagator, p0: n
             rec.path([config.t_end], flow.states_after(np.array([remaining])))
             status = "equilibrium" if frozen else "t_end"
             break
-        t_n, p_n = t_n + s, flow.states_after(np.array([s]))[0]
-        if not np.all(np.isfinite(p_n)):
-            raise IntegrationError(f"{design.model.name}: non-finite state at t = {t_n}")
+        t_n = t_n + s
+        p_n = _finite(design, t_n, flow.states_after(np.array([s]))[0])
     return rec.result("offline-exact", status)
 
 
@@ -165,9 +171,8 @@ def _margin_ivp(design: CLFDesign, strategy: Strategy, p0: np.ndarray,
             break
         if res.status == 0:      # reached t_end without an event
             break
-        t_n, p_n = float(res.t_events[0][0]), res.y_events[0][0].copy()
-        if not np.all(np.isfinite(p_n)):
-            raise IntegrationError(f"{model.name}: non-finite state at t = {t_n}")
+        t_n = float(res.t_events[0][0])
+        p_n = _finite(design, t_n, res.y_events[0][0].copy())
     return rec.result("offline-exact", status)
 
 
