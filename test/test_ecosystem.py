@@ -91,8 +91,9 @@ def test_topic_hz_matches_the_publishers_own_rate(domain_id, tool):
     s = rate_stats(arrivals)
     ref = rate_stats(pub.times[-len(arrivals):])
     assert s.window >= 100
-    assert abs(s.rate - ref.rate) <= 0.05 * ref.rate          # within 5 % of the publisher
-    assert abs(s.rate - 50.0) <= 0.05 * 50.0                  # which ran at 50 Hz
+    # within 5 % of the rate the 50 Hz publisher actually achieved (its own send times):
+    # a cross-check of two measurements, not a timing assertion on the machine
+    assert abs(s.rate - ref.rate) <= 0.05 * ref.rate
     assert "average rate:" in out.getvalue() and "window:" in out.getvalue()
 
 

@@ -168,10 +168,15 @@ def test_plant_restart_gets_the_last_control_and_the_loop_continues(ros):
     r.spin_until(lambda: plant.k >= 200, what="the first plant")
     r.remove(plant)
     last_u = mon.loop.u_n
-    plant2 = r.add(PlantSim(context=r.ctx))
-    # transient local: the last control arrives before the new plant's first sample
+    plant2 = PlantSim(context=r.ctx)
+    applied = []
+    orig = plant2.prop.flow
+    plant2.prop.flow = lambda x, u, t0: (applied.append((plant2.k, tuple(u.tolist()))),
+                                         orig(x, u, t0))[1]
+    r.add(plant2)
+    # transient local: the last control arrives at once, before the new plant's first sample
     r.spin_until(lambda: plant2.controls_applied >= 1, what="the latched control")
-    assert tuple(plant2.u.tolist()) == last_u and plant2.k <= 0
+    assert applied[0] == (-1, last_u)
     r.spin_until(lambda: plant2.done and meter.complete, timeout=120, what="the loop")
     assert mon.resets == 1 and plant2.samples_published == 601
     assert meter.report()["tally_complete"]

@@ -92,6 +92,12 @@ def test_bad_state_samples_never_produce_a_control(ros):
     ("plant_sim", ["-p", "sample_period:=-0.01"], "'sample_period'"),
     ("plant_sim", ["-p", "model:=boat"], "'model' = 'boat'"),
     ("traffic_meter", ["-p", "sigma:=2.0"], "'sigma'"),
+    ("trigger_monitor", ["-p", "strategy:=petc", "-p", "sigma_tilde:=0.5"],
+     "'sigma_tilde' = 0.5: allowed sigma = 0.9 < sigma_tilde < 1"),
+    ("trigger_monitor", ["-p", "strategy:=petc", "-p", "K:=1.0"], "'K' = 1.0"),
+    ("trigger_monitor", ["-p", "strategy:=warp"], "'strategy' = 'warp'"),
+    ("plant_sim", ["-p", "t_end:=0.0"], "'t_end' = 0.0"),
+    ("trigger_monitor", ["-p", "period:=-1.0"], "'period' = -1.0"),
 ])
 def test_console_scripts_exit_2_naming_the_parameter(domain_id, script, args, needle):
     proc = subprocess.run([str(BIN / script), "--ros-args", "--params-file",

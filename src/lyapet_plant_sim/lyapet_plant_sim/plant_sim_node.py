@@ -107,6 +107,7 @@ class PlantSim(Node):
                                                       QOS_SYNC)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._wall_k = 0                  # steady-clock ns when sample k went out
+        self._ready_ticks = 0
         self._tick = None
         self._start_timer = self.create_timer(0.01, self._try_start, clock=self._steady)
         if self._sync_sub is not None:
@@ -124,9 +125,13 @@ class PlantSim(Node):
 
     # -- start and samples --------------------------------------------------------------
     def _try_start(self) -> None:
-        if self._state_pub.get_subscription_count() < self.config.wait_for_subscribers:
-            return
-        if self._sync_sub is not None and self.count_publishers(self._sync_sub.topic_name) < 1:
+        ready = self._state_pub.get_subscription_count() >= self.config.wait_for_subscribers
+        if self._sync_sub is not None:
+            ready = ready and self.count_publishers(self._sync_sub.topic_name) >= 1
+            # a controller is matched, so its latched last control (if any) is on its way
+            ready = ready and self._control_sub.get_publisher_count() >= 1
+        self._ready_ticks = self._ready_ticks + 1 if ready else 0
+        if self._ready_ticks < 3:          # ready for ~20 ms: a latched control has landed
             return
         self._start_timer.cancel()
         self._publish(0)
@@ -234,6 +239,11 @@ class PlantSim(Node):
             self._reject(e.kind, str(e))
             return
         s_ns = time_to_ns(msg.header.stamp)
+        if self.k >= 0 and s_ns > to_ns(self.t_of(self.k + 1)):
+            # stamped after the next sample: a latched control of an earlier run
+            self._reject("future_stamp", f"stamp {s_ns * 1e-9:.3f} s at sim time "
+                         f"{self.t_of(self.k):.3f} s")
+            return
         if self.config.clock_mode == "lockstep":
             t0 = self.t_of(max(self.k, 0))
             x_from = self.p                # the control acts from the current sample

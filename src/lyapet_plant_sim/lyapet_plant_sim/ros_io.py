@@ -32,7 +32,7 @@ from sensor_msgs.msg import JointState, TimeReference
 __all__ = [
     "TOPIC_STATE", "TOPIC_CONTROL", "TOPIC_EVENTS", "TOPIC_SYNC",
     "QOS_STATE", "QOS_CONTROL_PUB", "QOS_CONTROL_SUB_PLANT", "QOS_CONTROL_SUB_METER",
-    "QOS_EVENTS", "QOS_SYNC", "BadMessage", "to_ns", "ns_to_time", "time_to_ns",
+    "QOS_EVENTS", "QOS_SYNC", "QOS_SYNC_PUB", "QOS_SYNC_METER", "BadMessage", "to_ns", "ns_to_time", "time_to_ns",
     "stamp_seconds", "state_msg", "control_msg", "decode_joint_state", "sync_msg",
     "diagnostic", "diagnostic_values",
 ]
@@ -57,6 +57,12 @@ QOS_EVENTS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                         history=HistoryPolicy.KEEP_LAST)
 QOS_SYNC = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+# The acknowledgements are latched too, so a traffic meter whose subscription matched late
+# (discovery across processes takes a moment) still gets the final one.
+QOS_SYNC_PUB = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL,
+                          history=HistoryPolicy.KEEP_LAST)
+QOS_SYNC_METER = QOS_SYNC_PUB
 
 
 class BadMessage(ValueError):

@@ -23,7 +23,8 @@ from sensor_msgs.msg import JointState, TimeReference
 
 from lyapet_plant_sim.params import param, validate
 from lyapet_plant_sim.ros_io import (QOS_CONTROL_PUB, QOS_CONTROL_SUB_METER, QOS_STATE,
-                                     QOS_SYNC, TOPIC_CONTROL, TOPIC_STATE, TOPIC_SYNC,
+                                     QOS_SYNC, QOS_SYNC_PUB, TOPIC_CONTROL, TOPIC_STATE,
+                                     TOPIC_SYNC,
                                      sync_msg, time_to_ns)
 from lyapet_plant_sim.ros_main import run_node
 from lyapet_plant_sim.ros_params import declare_dataclass
@@ -62,7 +63,7 @@ class LossyRelay(Node):
         self.delivered = 0
         self._state_out = self.create_publisher(JointState, "state_out", QOS_STATE)
         self._control_out = self.create_publisher(JointState, "control_out", QOS_CONTROL_PUB)
-        self._sync_out = self.create_publisher(TimeReference, "sim_sync_out", QOS_SYNC)
+        self._sync_out = self.create_publisher(TimeReference, "sim_sync_out", QOS_SYNC_PUB)
         self.create_subscription(JointState, TOPIC_STATE, self._on_state, QOS_STATE)
         self.create_subscription(JointState, TOPIC_CONTROL, self._on_control,
                                  QOS_CONTROL_SUB_METER)

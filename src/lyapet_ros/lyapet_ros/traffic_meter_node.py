@@ -18,7 +18,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState, TimeReference
 
 from lyapet_plant_sim.plant_config import PlantConfig
-from lyapet_plant_sim.ros_io import (QOS_CONTROL_SUB_METER, QOS_EVENTS, QOS_STATE, QOS_SYNC,
+from lyapet_plant_sim.ros_io import (QOS_CONTROL_SUB_METER, QOS_EVENTS, QOS_STATE,
+                                     QOS_SYNC_METER,
                                      TOPIC_CONTROL, TOPIC_EVENTS, TOPIC_STATE, TOPIC_SYNC,
                                      BadMessage, decode_joint_state, diagnostic_values,
                                      time_to_ns, to_ns)
@@ -92,7 +93,7 @@ class TrafficMeter(Node):
                                  QOS_CONTROL_SUB_METER)
         self.create_subscription(DiagnosticArray, TOPIC_EVENTS, self._on_events, QOS_EVENTS)
         self.create_subscription(JointState, TOPIC_STATE, self._on_state, QOS_STATE)
-        self.create_subscription(TimeReference, TOPIC_SYNC, self._on_sync, QOS_SYNC)
+        self.create_subscription(TimeReference, TOPIC_SYNC, self._on_sync, QOS_SYNC_METER)
         self.recorder = None
         if self.config.record:
             from rosgraph_msgs.msg import Clock as ClockMsg

@@ -19,7 +19,7 @@ from sensor_msgs.msg import JointState, TimeReference
 
 from lyapet_plant_sim.params import ParameterError
 from lyapet_plant_sim.plant_config import PlantConfig
-from lyapet_plant_sim.ros_io import (QOS_CONTROL_PUB, QOS_EVENTS, QOS_STATE, QOS_SYNC,
+from lyapet_plant_sim.ros_io import (QOS_CONTROL_PUB, QOS_EVENTS, QOS_STATE, QOS_SYNC_PUB,
                                      TOPIC_CONTROL, TOPIC_EVENTS, TOPIC_STATE, TOPIC_SYNC,
                                      BadMessage, control_msg, decode_joint_state, diagnostic,
                                      ns_to_time, sync_msg, time_to_ns, to_ns)
@@ -78,7 +78,7 @@ class TriggerMonitor(Node):
 
         self._control_pub = self.create_publisher(JointState, TOPIC_CONTROL, QOS_CONTROL_PUB)
         self._events_pub = self.create_publisher(DiagnosticArray, TOPIC_EVENTS, QOS_EVENTS)
-        self._sync_pub = self.create_publisher(TimeReference, TOPIC_SYNC, QOS_SYNC)
+        self._sync_pub = self.create_publisher(TimeReference, TOPIC_SYNC, QOS_SYNC_PUB)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._sync_msg = sync_msg(0, None, self.get_name())
         self._no_control = self._sync_msg.time_ref          # sec = -1: none published yet
