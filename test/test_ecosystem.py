@@ -199,10 +199,16 @@ def test_colcon_build_and_run_from_the_install_space(domain_id, tmp_path):
     try:
         assert procs[0].wait(timeout=120) == 0
         assert procs[2].wait(timeout=30) == 0
-    finally:
+    except (AssertionError, subprocess.TimeoutExpired):
         for p in procs:
             p.terminate()
-            p.wait(timeout=30)
+        errs = [p.communicate(timeout=30)[1][-3000:] for p in procs]
+        raise AssertionError("install-space run failed:\n" + "\n---\n".join(errs))
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.terminate()
+                p.wait(timeout=30)
     rep = json.loads(report.read_text())
     assert rep["n_events"] == 2 and rep["event_times"] == pytest.approx([0.0, 1.5])
     which = subprocess.run(["bash", "-c", src + f"{sys.executable} -c 'import lyapet_ros; "

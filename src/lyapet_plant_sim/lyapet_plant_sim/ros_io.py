@@ -32,7 +32,8 @@ from sensor_msgs.msg import JointState, TimeReference
 __all__ = [
     "TOPIC_STATE", "TOPIC_CONTROL", "TOPIC_EVENTS", "TOPIC_SYNC",
     "QOS_STATE", "QOS_CONTROL_PUB", "QOS_CONTROL_SUB_PLANT", "QOS_CONTROL_SUB_METER",
-    "QOS_EVENTS", "QOS_SYNC", "QOS_SYNC_PUB", "QOS_SYNC_METER", "BadMessage", "to_ns", "ns_to_time", "time_to_ns",
+    "QOS_EVENTS", "QOS_SYNC", "QOS_SYNC_PUB", "QOS_SYNC_METER", "BadMessage", "to_ns",
+    "ns_to_time", "time_to_ns",
     "stamp_seconds", "state_msg", "control_msg", "decode_joint_state", "sync_msg",
     "diagnostic", "diagnostic_values",
 ]
@@ -55,13 +56,13 @@ QOS_CONTROL_SUB_METER = QOS_CONTROL_PUB
 QOS_EVENTS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL,
                         history=HistoryPolicy.KEEP_LAST)
-QOS_SYNC = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
-# The acknowledgements are latched too, so a traffic meter whose subscription matched late
-# (discovery across processes takes a moment) still gets the final one.
+# The acknowledgements are latched (transient local, last 10): a plant or traffic meter whose
+# subscription matched a moment late (discovery across processes) still gets them; a plant
+# ignores acknowledgements of samples other than its current one.
 QOS_SYNC_PUB = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.TRANSIENT_LOCAL,
                           history=HistoryPolicy.KEEP_LAST)
+QOS_SYNC = QOS_SYNC_PUB
 QOS_SYNC_METER = QOS_SYNC_PUB
 
 
@@ -153,7 +154,8 @@ def sync_msg(sample_ns: int, last_control_ns: int | None, source: str) -> TimeRe
     return msg
 
 
-def diagnostic(stamp: Time, name: str, message: str, values: dict, level: bytes = DiagnosticStatus.OK,
+def diagnostic(stamp: Time, name: str, message: str, values: dict,
+               level: bytes = DiagnosticStatus.OK,
                hardware_id: str = "") -> DiagnosticArray:
     """A one-status ``DiagnosticArray`` with ``values`` as key/value strings."""
     arr = DiagnosticArray()

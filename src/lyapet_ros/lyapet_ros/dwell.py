@@ -148,7 +148,10 @@ def tau_tilde(c: DwellConstants, sigma: float) -> float:
 
 
 def tau_hat(c: DwellConstants, sigma: float) -> float:
-    """tau^_sigma = min(tau~_{sigma_0}, (sigma_0 - sigma) / (sigma (2 - sigma_0) rho)), eq. (tau1)."""
+    """tau^_sigma = min(tau~_{sigma_0}, (sigma_0 - sigma) / (sigma (2 - sigma_0) rho)).
+
+    Eq. (tau1), with sigma_0 = (1 + sigma) / 2.
+    """
     s0 = 0.5 * (1.0 + sigma)
     second = math.inf if c.rho == 0 else (s0 - sigma) / (sigma * (2.0 - s0) * c.rho)
     return min(tau_tilde(c, s0), second)

@@ -11,7 +11,8 @@ import numpy as np
 from .scenario import Scenario
 from .simulate import SimResult
 
-__all__ = ["interval_stats", "paper_metrics", "run_report", "sim_report", "write_json", "format_summary",
+__all__ = ["interval_stats", "paper_metrics", "run_report", "sim_report", "write_json",
+           "format_summary",
            "format_table"]
 
 

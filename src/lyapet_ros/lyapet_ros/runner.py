@@ -246,6 +246,13 @@ def _peak_rss_kb(pid: int) -> int:
     return 0
 
 
+def _tail(path: Path, n: int = 1500) -> str:
+    try:
+        return path.read_text()[-n:]
+    except OSError:
+        return "(none)"
+
+
 def _wait(procs: dict, name: str, deadline: float, log_dir: Path, rss: dict) -> None:
     """Wait for ``procs[name]`` to exit, polling every child's VmHWM into ``rss`` (kB)."""
     proc = procs[name]

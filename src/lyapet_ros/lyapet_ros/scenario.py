@@ -23,7 +23,8 @@ from lyapet_plant_sim.plant_config import PlantConfig
 from .designs import DESIGNS, CLFDesign, make_design
 from .strategies import STRATEGIES
 
-__all__ = ["ConfigError", "MonitorConfig", "MeterConfig", "Scenario", "load_scenario", "find_scenario",
+__all__ = ["ConfigError", "MonitorConfig", "MeterConfig", "Scenario", "load_scenario",
+           "find_scenario",
            "scenario_dirs", "strategy_for"]
 
 

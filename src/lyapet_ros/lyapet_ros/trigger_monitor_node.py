@@ -191,7 +191,10 @@ class TriggerMonitor(Node):
 
 
 def main(args=None) -> int:
-    """Console script ``trigger_monitor`` (``ros2 run lyapet_ros trigger_monitor --ros-args ...``)."""
+    """Console script ``trigger_monitor``.
+
+    Same as ``ros2 run lyapet_ros trigger_monitor --ros-args ...`` in a workspace.
+    """
     return run_node("trigger_monitor", TriggerMonitor, args)
 
 
