@@ -110,8 +110,8 @@ class PlantSim(Node):
         self._ready_ticks = 0
         self._tick = None
         self._start_timer = self.create_timer(0.01, self._try_start, clock=self._steady)
-        if self._sync_sub is not None:
-            self.create_timer(0.25, self._check_stall, clock=self._steady)
+        self._unidentified: JointState | None = None   # a control held for the graph
+        self.create_timer(0.25, self._check_stall, clock=self._steady)
 
     # -- time ------------------------------------------------------------------------
     def t_of(self, k: int) -> float:
@@ -172,10 +172,14 @@ class PlantSim(Node):
 
     # -- lockstep handshake ---------------------------------------------------------------
     def _check_stall(self) -> None:
-        """Lockstep: no acknowledgement for ``resend_after`` s (a monitor restarting, a lost
-        message): publish the current sample again. Monitors reject the duplicate stamp
-        as stale but acknowledge it; a fresh monitor takes it as its first sample."""
-        if self.done or self.k < 0:
+        """Retry a control held until the graph names its writer; in lockstep, when no
+        acknowledgement came for ``resend_after`` s (a monitor restarting, a lost message),
+        publish the current sample again. Monitors reject the duplicate stamp as stale but
+        acknowledge it; a fresh monitor takes it as its first sample."""
+        if self._unidentified is not None:
+            msg, self._unidentified = self._unidentified, None
+            self._on_control(msg)
+        if self.done or self.k < 0 or self._sync_sub is None:
             return
         idle = (self._steady.now().nanoseconds - self._last_progress) * 1e-9
         if idle >= self.config.resend_after:
@@ -207,13 +211,17 @@ class PlantSim(Node):
         self.get_logger().warning(f"control rejected ({kind}), holding the last valid one: "
                                   f"{detail}", throttle_duration_sec=1.0)
 
-    def _foreign_publishers(self) -> set[str]:
-        """Nodes other than the configured controller publishing on the control topic."""
+    def _foreign_publishers(self) -> tuple[set[str], bool]:
+        """Nodes other than the configured controller publishing on the control topic, and
+        whether some writer is not yet identified (discovery knows the endpoint before
+        the node's name arrives)."""
         if not self.config.controller:
-            return set()
+            return set(), False
         infos = self.get_publishers_info_by_topic(self._control_sub.topic_name)
-        return {f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos
-                if i.node_name != self.config.controller}
+        unknown = any(i.node_name == "_NODE_NAME_UNKNOWN_" for i in infos)
+        return ({f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos
+                 if i.node_name not in (self.config.controller, "_NODE_NAME_UNKNOWN_")},
+                unknown)
 
     def _on_control(self, msg: JointState) -> None:
         try:
@@ -221,7 +229,12 @@ class PlantSim(Node):
             if np.any(u < self._u_lo) or np.any(u > self._u_hi):
                 raise BadMessage("out_of_limits", f"u = {u.tolist()} outside "
                                  f"[{self._u_lo.tolist()}, {self._u_hi.tolist()}]")
-            rogue = self._foreign_publishers()
+            rogue, unknown = self._foreign_publishers()
+            if unknown and not rogue:
+                # held, not dropped: retried on the next timer tick once the graph has
+                # the writer's node name (a newer control replaces it)
+                self._unidentified = msg
+                return
             if rogue:
                 # rclpy on Jazzy gives no publisher GID per message, so a message cannot be
                 # attributed: while another writer is on the topic no control is trusted

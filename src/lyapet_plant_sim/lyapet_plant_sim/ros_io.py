@@ -43,25 +43,25 @@ TOPIC_CONTROL = "control"
 TOPIC_EVENTS = "events"
 TOPIC_SYNC = "sim_sync"
 
-QOS_STATE = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
-                       durability=DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
-# Controls are latched (transient local): a plant that starts late still gets the last one.
-QOS_CONTROL_PUB = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                             durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                             history=HistoryPolicy.KEEP_LAST)
-QOS_CONTROL_SUB_PLANT = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
-                                   durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                                   history=HistoryPolicy.KEEP_LAST)
+
+
+def reliable(depth: int, latched: bool) -> QoSProfile:
+    """Reliable keep-last QoS; ``latched`` = transient local (late joiners get the history)."""
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
+                      else DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+
+
+QOS_STATE = reliable(100, latched=False)
+# Controls are latched: a plant that starts late still gets the last one.
+QOS_CONTROL_PUB = reliable(1000, latched=True)
+QOS_CONTROL_SUB_PLANT = reliable(1, latched=True)
 QOS_CONTROL_SUB_METER = QOS_CONTROL_PUB
-QOS_EVENTS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                        durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                        history=HistoryPolicy.KEEP_LAST)
-# The acknowledgements are latched (transient local, last 10): a plant or traffic meter whose
-# subscription matched a moment late (discovery across processes) still gets them; a plant
-# ignores acknowledgements of samples other than its current one.
-QOS_SYNC_PUB = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.TRANSIENT_LOCAL,
-                          history=HistoryPolicy.KEEP_LAST)
+QOS_EVENTS = reliable(1000, latched=True)
+# The acknowledgements are latched (last 10): a plant or traffic meter whose subscription
+# matched a moment late (discovery across processes) still gets them; a plant ignores
+# acknowledgements of samples other than its current one.
+QOS_SYNC_PUB = reliable(10, latched=True)
 QOS_SYNC = QOS_SYNC_PUB
 QOS_SYNC_METER = QOS_SYNC_PUB
 

@@ -267,7 +267,9 @@ def _wait(procs: dict, name: str, deadline: float, log_dir: Path, rss: dict) -> 
                 raise RunError(f"{name} exited with {proc.returncode}: {err}")
             return
         if time.monotonic() > deadline:
-            raise RunError(f"{name} did not finish in time")
+            logs = "\n".join(f"--- {n} stderr:\n" + _tail(log_dir / f"{n}.stderr")
+                             for n in procs)
+            raise RunError(f"{name} did not finish in time\n{logs}")
         time.sleep(0.02)
 
 
