@@ -34,7 +34,7 @@ __all__ = [
     "QOS_STATE", "QOS_CONTROL_PUB", "QOS_CONTROL_SUB_PLANT", "QOS_CONTROL_SUB_METER",
     "QOS_EVENTS", "QOS_SYNC", "QOS_SYNC_PUB", "QOS_SYNC_METER", "BadMessage", "to_ns",
     "ns_to_time", "time_to_ns",
-    "stamp_seconds", "state_msg", "control_msg", "decode_joint_state", "sync_msg",
+"state_msg", "control_msg", "decode_joint_state", "sync_msg",
     "diagnostic", "diagnostic_values",
 ]
 
@@ -87,11 +87,6 @@ def ns_to_time(ns: int) -> Time:
 def time_to_ns(t: Time) -> int:
     """``builtin_interfaces/Time`` to integer nanoseconds."""
     return int(t.sec) * 1_000_000_000 + int(t.nanosec)
-
-
-def stamp_seconds(t: Time) -> float:
-    """``builtin_interfaces/Time`` to seconds."""
-    return time_to_ns(t) * 1e-9
 
 
 def _joint(names: Sequence[str], t_ns: int, field: str, values: np.ndarray) -> JointState:

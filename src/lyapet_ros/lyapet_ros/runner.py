@@ -90,7 +90,7 @@ def _run_in_process(scenario: Scenario, options: RunOptions) -> dict:
 
     from lyapet_plant_sim.plant_sim_node import PlantSim
 
-    from .traffic_meter_node import TrafficMeter
+    from .traffic_meter_node import TrafficMeter, percentiles
     from .trigger_monitor_node import TriggerMonitor
 
     ctx = Context()
@@ -142,7 +142,7 @@ def _run_in_process(scenario: Scenario, options: RunOptions) -> dict:
             "plant_sim": {"samples_published": plant.samples_published,
                           "controls_applied": plant.controls_applied,
                           "controls_rejected": dict(plant.controls_rejected),
-                          "sim_lag_s": _stats(plant.control_lags)},
+                          "sim_lag_s": percentiles(plant.control_lags)},
             "trigger_monitor": {"published": monitor.published, "samples": monitor.samples,
                                 "rejected": dict(monitor.rejected), "resets": monitor.resets,
                                 "dwell_violations": monitor.dwell_violations,
@@ -175,11 +175,6 @@ def relay_remaps(relay: bool) -> tuple[list[str] | None, list[str] | None]:
 def _params(values: dict) -> list:
     from rclpy.parameter import Parameter
     return [Parameter(k, value=v) for k, v in values.items()]
-
-
-def _stats(values) -> dict:
-    from .traffic_meter_node import percentiles
-    return percentiles(values)
 
 
 def console_script(name: str) -> str:

@@ -17,7 +17,6 @@ from typing import Optional
 import numpy as np
 
 from .designs import CLFDesign
-from .rate import decay_bound
 from .strategies import Strategy
 
 __all__ = ["LoopState", "Decision", "initial_state", "new_control", "step",
@@ -57,6 +56,7 @@ class LoopState:
     t_check: float = math.inf
     t_start: float = float("nan")
     V_start: float = float("nan")
+    Gamma_start: float = float("nan")   # Gamma(V_start), computed once per run
     frozen: bool = False
     pending: bool = False           # an event deferred by min_inter_event is waiting
     n_deferred: int = 0             # dwell-time violations (events deferred)
@@ -131,6 +131,7 @@ def step(design: CLFDesign, strategy: Strategy, state: LoopState, t: float,
     if state.n < 0:
         fire, W = True, float("nan")
         state = replace(state, t_start=float(t), V_start=V,
+                        Gamma_start=float(design.rate.Gamma(V)) if V > 0 else -math.inf,
                         t_check=float(t) + (strategy.period if strategy.kind == "periodic"
                                             else math.inf))
     else:
@@ -164,5 +165,8 @@ def certificate_ratio(design: CLFDesign, strategy: Strategy, state: LoopState, t
     """
     if V <= strategy.v_zero:
         return 0.0
-    b = float(decay_bound(design.rate, state.V_start, strategy.sigma, t - state.t_start))
+    if state.V_start <= 0.0:
+        return math.inf
+    # = decay_bound(rate, V_start, sigma, t - t_start), without Gamma(V_start) per sample
+    b = float(design.rate.Gamma_inv(state.Gamma_start - strategy.sigma * (t - state.t_start)))
     return V / b if b > 0 else math.inf
