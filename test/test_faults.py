@@ -14,7 +14,8 @@ from sensor_msgs.msg import JointState
 from conftest import spin_until
 from lyapet_plant_sim.plant_sim_node import PlantSim
 from lyapet_plant_sim.ros_io import (QOS_CONTROL_PUB, QOS_CONTROL_SUB_METER, QOS_STATE,
-                                     TOPIC_CONTROL, TOPIC_STATE, control_msg, state_msg, to_ns)
+                                     TOPIC_CONTROL, TOPIC_STATE, control_msg, state_msg,
+                                     time_to_ns, to_ns)
 from lyapet_ros.runner import RunOptions, compare_with_reference, run_dds
 from lyapet_ros.scenario import load_scenario, strategy_for
 from lyapet_ros.simulate import SimConfig, simulate
@@ -160,24 +161,49 @@ def test_monitor_restart_mid_run(ros):
     assert rep["tally_complete"]
 
 
+class ProbedPlant(PlantSim):
+    """A plant that records (its sample index, (stamp ns, u)) of every control received."""
+
+    def __init__(self, **kw):
+        self.received = []
+        super().__init__(**kw)
+
+    def _on_control(self, msg):
+        self.received.append((self.k, (time_to_ns(msg.header.stamp), tuple(msg.effort))))
+        super()._on_control(msg)
+
+
 def test_plant_restart_gets_the_last_control_and_the_loop_continues(ros):
-    r = ros(params=["t_end:=6.0"])
+    # acc_speed: the first event after t0 is at 1.55 s, so the last control of the first
+    # plant's run (stamped > 0) cannot be mistaken for the restarted monitor's fresh u0
+    r = ros(config="acc_speed", params=["t_end:=6.0"])
     meter = r.add(TrafficMeter(context=r.ctx))
     mon = r.add(TriggerMonitor(context=r.ctx))
     plant = r.add(PlantSim(context=r.ctx))
-    r.spin_until(lambda: plant.k >= 200, what="the first plant")
+    r.spin_until(lambda: plant.k >= 200 and mon.loop.n >= 1, what="the first plant")
     r.remove(plant)
-    last_u = mon.loop.u_n
-    plant2 = PlantSim(context=r.ctx)
+    last = (to_ns(mon.loop.t_n), mon.loop.u_n)
+    assert last[0] > 0
+    plant2 = ProbedPlant(context=r.ctx)
     applied = []
     orig = plant2.prop.flow
     plant2.prop.flow = lambda x, u, t0: (applied.append((plant2.k, tuple(u.tolist()))),
                                          orig(x, u, t0))[1]
     r.add(plant2)
-    # transient local: the last control arrives at once, before the new plant's first sample
-    r.spin_until(lambda: plant2.controls_applied >= 1, what="the latched control")
-    assert applied[0] == (-1, last_u)
+    # transient local: the writer's history arrives first, in order, and ends with its last
+    # control; then the new run's controls start again from t = 0
+    r.spin_until(lambda: len(plant2.received) >= 2, what="the latched history")
+    stamps = [s_ns for _, (s_ns, _) in plant2.received]
+    i = next((j for j in range(len(stamps) - 1) if stamps[j + 1] < stamps[j]), len(stamps) - 1)
+    k_arrival, got = plant2.received[i]
+    assert got == last and stamps[:i + 1] == sorted(stamps[:i + 1])
     r.spin_until(lambda: plant2.done and meter.complete, timeout=120, what="the loop")
+    if k_arrival < 0:
+        # landed before the first sample: held from the start, replaced by the fresh u0
+        assert [u for k, u in applied if k < 0][-1] == last[1]
+    else:
+        # the new run had started: stamped after its next sample, refused, never integrated
+        assert plant2.controls_rejected["future_stamp"] >= 1
     assert mon.resets == 1 and plant2.samples_published == 601
     assert meter.report()["tally_complete"]
 

@@ -53,9 +53,11 @@ def reliable(depth: int, latched: bool) -> QoSProfile:
 
 
 QOS_STATE = reliable(100, latched=False)
-# Controls are latched: a plant that starts late still gets the last one.
+# Controls are latched: a plant that starts late still gets the last one. The plant keeps
+# 10, not 1: a late joiner receives the writer's history in order, and a depth-1 queue
+# lets a fresh control overwrite that history before the plant has taken it.
 QOS_CONTROL_PUB = reliable(1000, latched=True)
-QOS_CONTROL_SUB_PLANT = reliable(1, latched=True)
+QOS_CONTROL_SUB_PLANT = reliable(10, latched=True)
 QOS_CONTROL_SUB_METER = QOS_CONTROL_PUB
 QOS_EVENTS = reliable(1000, latched=True)
 # The acknowledgements are latched (last 10): a plant or traffic meter whose subscription
