@@ -81,12 +81,13 @@ def bench_executor(executor: str, repeat: int, domain_id: int) -> dict:
     for _ in range(repeat):
         rep = run_dds(scen, RunOptions(domain_id=domain_id, executor=executor,
                                        overrides={**base, "clock_mode": "lockstep"}))
-        if best is None or rep["samples_per_wall_s"] > best["samples_per_wall_s"]:
+        if best is None or rep["loop_samples_per_wall_s"] > best["loop_samples_per_wall_s"]:
             best = rep
+    rate = best["loop_samples_per_wall_s"]       # first to last state, as ping-pong is timed
     lockstep = {"samples": best["messages"]["state"], "wall_s": best["wall_time_s"],
-                "samples_per_wall_s": best["samples_per_wall_s"],
-                "ratio_to_ping_pong": best["samples_per_wall_s"] / raw["per_wall_s"],
-                "target_ratio": 0.8}
+                "samples_per_wall_s": rate,
+                "samples_per_wall_s_with_startup": best["samples_per_wall_s"],
+                "ratio_to_ping_pong": rate / raw["per_wall_s"], "target_ratio": 0.8}
     # the continuous strategy answers every sample: 1001 latency samples in 10 s
     rt = run_dds(scen, RunOptions(domain_id=domain_id, executor=executor, overrides={
         **base, "clock_mode": "realtime", "t_end": 10.0, "strategy": "continuous"}))

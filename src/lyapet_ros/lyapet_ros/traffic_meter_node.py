@@ -93,7 +93,9 @@ class TrafficMeter(Node):
                                  QOS_CONTROL_SUB_METER)
         self.create_subscription(DiagnosticArray, TOPIC_EVENTS, self._on_events, QOS_EVENTS)
         self.create_subscription(JointState, TOPIC_STATE, self._on_state, QOS_STATE)
-        self.create_subscription(TimeReference, TOPIC_SYNC, self._on_sync, QOS_SYNC_METER)
+        # sim_sync acknowledges every lockstep sample; the meter needs only the final one,
+        # so it subscribes when the last state has arrived (the acks are latched, last 10)
+        self._sync_sub = None
         self.recorder = None
         if self.config.record:
             from rosgraph_msgs.msg import Clock as ClockMsg
@@ -140,6 +142,9 @@ class TrafficMeter(Node):
         self._state_arrival.setdefault(stamp, now)
         if stamp >= self.last_sample_ns:
             self._last_state_seen = True
+            if self._sync_sub is None:
+                self._sync_sub = self.create_subscription(TimeReference, TOPIC_SYNC,
+                                                          self._on_sync, QOS_SYNC_METER)
             self._maybe_finish()
 
     def _on_sync(self, msg: TimeReference) -> None:
@@ -185,6 +190,8 @@ class TrafficMeter(Node):
             bound=bound, v_zero=mc.v_zero)
         latency = [(a - self._state_arrival[s]) * 1e-9 for s, _, a in ctrl
                    if s in self._state_arrival]
+        arrivals = [s[2] for s in self.states]
+        span = (max(arrivals) - min(arrivals)) * 1e-9 if len(arrivals) > 1 else 0.0
         sessions = monitor_sessions(self.events)
         published = sum(x["published"] for x in sessions)
         rep.update({
@@ -198,6 +205,8 @@ class TrafficMeter(Node):
             "inter_arrival": {"by_stamp_sim_s": interval_stats(ev_t),
                               "by_arrival_wall_s": interval_stats([c[2] * 1e-9 for c in ctrl])},
             "latency_wall_s": percentiles(latency),
+            # the loop's own pace: first to last state arrival (no discovery, no start-up)
+            "loop_samples_per_wall_s": (len(arrivals) - 1) / span if span > 0 else None,
             "event_records": self.events,
             "recorded": (None if self.recorder is None else
                          {"path": str(self.recorder.path), "messages": self.recorder.counts}),
