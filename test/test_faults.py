@@ -3,6 +3,7 @@ import math
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -110,6 +111,25 @@ def test_plant_holds_the_last_valid_control(ros):
         r.spin_until(lambda: sum(plant.controls_rejected.values()) == i, what="a rejection")
     assert plant.controls_rejected == {"non_finite": 2, "out_of_limits": 2, "wrong_size": 1}
     assert plant.u.tolist() == [1.25] and plant.controls_applied == 1
+
+
+@pytest.mark.parametrize("graph", [
+    lambda topic: [],                                          # matched, not listed yet
+    lambda topic: [SimpleNamespace(node_name="_NODE_NAME_UNKNOWN_", node_namespace="/")],
+], ids=["matched-before-listed", "name-unknown"])
+def test_control_from_a_writer_the_graph_has_not_named_is_held_then_applied(ros, graph):
+    r = ros(params=["wait_for_subscribers:=1"])
+    plant = r.add(PlantSim(context=r.ctx))
+    ctl = r.add(rclpy.create_node("trigger_monitor", context=r.ctx))
+    pub = ctl.create_publisher(JointState, TOPIC_CONTROL, QOS_CONTROL_PUB)
+    r.spin_until(lambda: pub.get_subscription_count() >= 1, what="discovery")
+    plant.get_publishers_info_by_topic = graph        # the graph lags behind DDS matching
+    pub.publish(control_msg(("u",), 0, np.array([1.25])))
+    r.spin_until(lambda: plant.controls_held >= 1, what="the held control")
+    assert plant.controls_applied == 0 and plant.u.tolist() == [0.0]
+    del plant.get_publishers_info_by_topic           # the graph catches up
+    r.spin_until(lambda: plant.controls_applied == 1, what="the retried control")
+    assert plant.u.tolist() == [1.25] and plant.controls_rejected == {} and plant.controls_held == 1
 
 
 def test_rogue_publisher_never_reaches_the_integrator(ros):

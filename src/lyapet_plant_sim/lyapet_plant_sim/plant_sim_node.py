@@ -85,6 +85,7 @@ class PlantSim(Node):
         self.samples_published = 0
         self.controls_applied = 0
         self.controls_rejected: dict[str, int] = {}
+        self.controls_held = 0            # held until the graph named their writer
         self.control_lags: list[float] = []   # realtime: sim time a control came late
         self.resends = 0
         self._acked_ns = -1               # last sample acknowledged on sim_sync
@@ -111,6 +112,7 @@ class PlantSim(Node):
         self._tick = None
         self._start_timer = self.create_timer(0.01, self._try_start, clock=self._steady)
         self._unidentified: JointState | None = None   # a control held for the graph
+        self._held_since = 0              # steady ns when the held control first arrived
         self.create_timer(0.25, self._check_stall, clock=self._steady)
 
     # -- time ------------------------------------------------------------------------
@@ -178,7 +180,7 @@ class PlantSim(Node):
         acknowledge it; a fresh monitor takes it as its first sample."""
         if self._unidentified is not None:
             msg, self._unidentified = self._unidentified, None
-            self._on_control(msg)
+            self._on_control(msg, retry=True)
         if self.done or self.k < 0 or self._sync_sub is None:
             return
         idle = (self._steady.now().nanoseconds - self._last_progress) * 1e-9
@@ -213,17 +215,19 @@ class PlantSim(Node):
 
     def _foreign_publishers(self) -> tuple[set[str], bool]:
         """Nodes other than the configured controller publishing on the control topic, and
-        whether some writer is not yet identified (discovery knows the endpoint before
-        the node's name arrives)."""
+        whether some writer is not yet identified: discovery knows the endpoint before the
+        node's name arrives, and the subscription may have matched a writer (DDS matching)
+        that the graph does not list yet."""
         if not self.config.controller:
             return set(), False
         infos = self.get_publishers_info_by_topic(self._control_sub.topic_name)
-        unknown = any(i.node_name == "_NODE_NAME_UNKNOWN_" for i in infos)
+        unknown = (any(i.node_name == "_NODE_NAME_UNKNOWN_" for i in infos)
+                   or self._control_sub.get_publisher_count() > len(infos))
         return ({f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos
                  if i.node_name not in (self.config.controller, "_NODE_NAME_UNKNOWN_")},
                 unknown)
 
-    def _on_control(self, msg: JointState) -> None:
+    def _on_control(self, msg: JointState, retry: bool = False) -> None:
         try:
             u = decode_joint_state(msg, self.model.input_names, "effort")
             if np.any(u < self._u_lo) or np.any(u > self._u_hi):
@@ -234,6 +238,15 @@ class PlantSim(Node):
                 # held, not dropped: retried on the next timer tick once the graph has
                 # the writer's node name (a newer control replaces it)
                 self._unidentified = msg
+                now = self._steady.now().nanoseconds
+                if not retry:
+                    self.controls_held += 1
+                    self._held_since = now
+                elif now - self._held_since > 2e9:
+                    self.get_logger().warning(
+                        "control held for more than 2 s: a writer on the control topic is "
+                        "still not named in the ROS graph (a non-ROS DDS writer?)",
+                        throttle_duration_sec=5.0)
                 return
             if rogue:
                 # rclpy on Jazzy gives no publisher GID per message, so a message cannot be

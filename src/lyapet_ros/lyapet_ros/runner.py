@@ -142,6 +142,7 @@ def _run_in_process(scenario: Scenario, options: RunOptions) -> dict:
             "plant_sim": {"samples_published": plant.samples_published,
                           "controls_applied": plant.controls_applied,
                           "controls_rejected": dict(plant.controls_rejected),
+                          "controls_held": plant.controls_held,
                           "sim_lag_s": percentiles(plant.control_lags)},
             "trigger_monitor": {"published": monitor.published, "samples": monitor.samples,
                                 "rejected": dict(monitor.rejected), "resets": monitor.resets,
