@@ -228,6 +228,28 @@ def test_plant_restart_gets_the_last_control_and_the_loop_continues(ros):
     assert meter.report()["tally_complete"]
 
 
+def test_a_meter_that_lags_the_whole_run_still_receives_every_state(ros):
+    # the meter on an executor nobody spins until the loop is over: 2001 states queue up
+    # for it (its own process on a busy machine, in the small); none may be overwritten
+    r = ros(params=["t_end:=20.0"])
+    meter = TrafficMeter(context=r.ctx)
+    late = SingleThreadedExecutor(context=r.ctx)
+    late.add_node(meter)
+    try:
+        r.add(TriggerMonitor(context=r.ctx))
+        plant = r.add(PlantSim(context=r.ctx))
+        r.spin_until(lambda: plant.done, what="the loop")
+        assert meter.states == []
+        spin_until(late, lambda: meter.complete, what="the meter catching up")
+        rep = meter.report()
+        assert rep["messages"]["state"] == plant.samples_published == 2001
+        assert rep["tally_complete"] and rep["decay"]["n_checked"] == 2001
+    finally:
+        late.remove_node(meter)
+        meter.destroy_node()
+        late.shutdown()
+
+
 def test_relay_is_transparent_and_deterministic(domain_id):
     scen = load_scenario("acc_speed").with_overrides(t_end=10.0)
     ov = {"t_end": 10.0}

@@ -31,7 +31,7 @@ from sensor_msgs.msg import JointState, TimeReference
 
 __all__ = [
     "TOPIC_STATE", "TOPIC_CONTROL", "TOPIC_EVENTS", "TOPIC_SYNC",
-    "QOS_STATE", "QOS_CONTROL_PUB", "QOS_CONTROL_SUB_PLANT", "QOS_CONTROL_SUB_METER",
+    "QOS_STATE", "QOS_STATE_METER", "QOS_CONTROL_PUB", "QOS_CONTROL_SUB_PLANT", "QOS_CONTROL_SUB_METER",
     "QOS_EVENTS", "QOS_SYNC", "QOS_SYNC_PUB", "QOS_SYNC_METER", "BadMessage", "to_ns",
     "ns_to_time", "time_to_ns",
 "state_msg", "control_msg", "decode_joint_state", "sync_msg",
@@ -53,6 +53,10 @@ def reliable(depth: int, latched: bool) -> QoSProfile:
 
 
 QOS_STATE = reliable(100, latched=False)
+# The traffic meter may fall behind the loop (its own process, a busy machine, a recorder):
+# a keep-last-100 queue would then overwrite states it has not taken yet. It keeps 10000,
+# so it receives every state without ever slowing the loop (keep-all would throttle it).
+QOS_STATE_METER = reliable(10000, latched=False)
 # Controls are latched: a plant that starts late still gets the last one. The plant keeps
 # 10, not 1: a late joiner receives the writer's history in order, and a depth-1 queue
 # lets a fresh control overwrite that history before the plant has taken it.

@@ -18,7 +18,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState, TimeReference
 
 from lyapet_plant_sim.plant_config import PlantConfig
-from lyapet_plant_sim.ros_io import (QOS_CONTROL_SUB_METER, QOS_EVENTS, QOS_STATE,
+from lyapet_plant_sim.ros_io import (QOS_CONTROL_SUB_METER, QOS_EVENTS, QOS_STATE_METER,
                                      QOS_SYNC_METER,
                                      TOPIC_CONTROL, TOPIC_EVENTS, TOPIC_STATE, TOPIC_SYNC,
                                      BadMessage, decode_joint_state, diagnostic_values,
@@ -92,7 +92,7 @@ class TrafficMeter(Node):
         self.create_subscription(JointState, TOPIC_CONTROL, self._on_control,
                                  QOS_CONTROL_SUB_METER)
         self.create_subscription(DiagnosticArray, TOPIC_EVENTS, self._on_events, QOS_EVENTS)
-        self.create_subscription(JointState, TOPIC_STATE, self._on_state, QOS_STATE)
+        self.create_subscription(JointState, TOPIC_STATE, self._on_state, QOS_STATE_METER)
         # sim_sync acknowledges every lockstep sample; the meter needs only the final one,
         # so it subscribes when the last state has arrived (the acks are latched, last 10)
         self._sync_sub = None
@@ -103,7 +103,7 @@ class TrafficMeter(Node):
 
             from .recorder import McapRecorder
             self.recorder = McapRecorder(self, self.config.record, [
-                (TOPIC_STATE, JointState, QOS_STATE),
+                (TOPIC_STATE, JointState, QOS_STATE_METER),
                 (TOPIC_CONTROL, JointState, QOS_CONTROL_SUB_METER),
                 (TOPIC_EVENTS, DiagnosticArray, QOS_EVENTS),
                 ("/clock", ClockMsg, QoSProfile(depth=1000,
