@@ -31,10 +31,10 @@ from sensor_msgs.msg import JointState, TimeReference
 
 __all__ = [
     "TOPIC_STATE", "TOPIC_CONTROL", "TOPIC_EVENTS", "TOPIC_SYNC",
-    "QOS_STATE", "QOS_STATE_METER", "QOS_CONTROL_PUB", "QOS_CONTROL_SUB_PLANT", "QOS_CONTROL_SUB_METER",
-    "QOS_EVENTS", "QOS_SYNC", "QOS_SYNC_PUB", "QOS_SYNC_METER", "BadMessage", "to_ns",
-    "ns_to_time", "time_to_ns",
-"state_msg", "control_msg", "decode_joint_state", "sync_msg",
+    "QOS_STATE", "QOS_STATE_METER", "QOS_CONTROL_PUB", "QOS_CONTROL_SUB_PLANT",
+    "QOS_CONTROL_SUB_METER", "QOS_EVENTS", "QOS_SYNC", "QOS_SYNC_PUB", "QOS_SYNC_METER",
+    "BadMessage", "to_ns", "ns_to_time", "time_to_ns",
+    "state_msg", "control_msg", "decode_joint_state", "sync_msg",
     "diagnostic", "diagnostic_values",
 ]
 
