@@ -8,6 +8,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
@@ -15,8 +16,8 @@ from sensor_msgs.msg import JointState
 from conftest import spin_until
 from lyapet_plant_sim.plant_sim_node import PlantSim
 from lyapet_plant_sim.ros_io import (QOS_CONTROL_PUB, QOS_CONTROL_SUB_METER, QOS_STATE,
-                                     TOPIC_CONTROL, TOPIC_STATE, control_msg, state_msg,
-                                     time_to_ns, to_ns)
+                                     TOPIC_CONTROL, TOPIC_STATE, control_msg, diagnostic_values,
+                                     state_msg, time_to_ns, to_ns)
 from lyapet_ros.runner import RunOptions, compare_with_reference, run_dds
 from lyapet_ros.scenario import load_scenario, strategy_for
 from lyapet_ros.simulate import SimConfig, simulate
@@ -100,7 +101,11 @@ def test_plant_holds_the_last_valid_control(ros):
     # named like the configured controller, so only the content is judged here
     ctl = r.add(rclpy.create_node("trigger_monitor", context=r.ctx))
     pub = ctl.create_publisher(JointState, TOPIC_CONTROL, QOS_CONTROL_PUB)
-    r.spin_until(lambda: pub.get_subscription_count() >= 1, what="discovery")
+    health = []
+    ctl.create_subscription(DiagnosticArray, "/diagnostics",
+                            lambda m: health.extend(m.status), 10)
+    r.spin_until(lambda: pub.get_subscription_count() >= 1 and
+                 plant.count_subscribers("/diagnostics") >= 1, what="discovery")
     pub.publish(control_msg(("u",), 0, np.array([1.25])))
     r.spin_until(lambda: plant.controls_applied == 1, what="a valid control")
     msgs = [control_msg(("u",), 0, np.array([v])) for v in (math.nan, math.inf, 7.0, -3.5)]
@@ -111,6 +116,15 @@ def test_plant_holds_the_last_valid_control(ros):
         r.spin_until(lambda: sum(plant.controls_rejected.values()) == i, what="a rejection")
     assert plant.controls_rejected == {"non_finite": 2, "out_of_limits": 2, "wrong_size": 1}
     assert plant.u.tolist() == [1.25] and plant.controls_applied == 1
+    # each rejection is one WARN status on /diagnostics carrying every counter
+    r.spin_until(lambda: len(health) == 5, what="the health records")
+    assert {st.level for st in health} == {DiagnosticStatus.WARN}
+    assert [st.message for st in health] == [
+        f"control rejected: {k}" for k in ("non_finite", "non_finite", "out_of_limits",
+                                           "out_of_limits", "wrong_size")]
+    last = diagnostic_values(health[-1])
+    assert last["rejected.non_finite"] == "2" and last["rejected.wrong_size"] == "1"
+    assert last["controls_applied"] == "1" and last["u"] == "1.25"
 
 
 @pytest.mark.parametrize("graph", [

@@ -209,9 +209,19 @@ class PlantSim(Node):
 
     # -- control ----------------------------------------------------------------------
     def _reject(self, kind: str, detail: str) -> None:
+        """Count and report a refused control (WARN log, rate-limited, and one WARN status
+        on /diagnostics with every counter); the last valid control stays in force."""
         self.controls_rejected[kind] = self.controls_rejected.get(kind, 0) + 1
         self.get_logger().warning(f"control rejected ({kind}), holding the last valid one: "
                                   f"{detail}", throttle_duration_sec=1.0)
+        values = {f"rejected.{k}": v for k, v in sorted(self.controls_rejected.items())}
+        values.update({"samples_published": self.samples_published,
+                       "controls_applied": self.controls_applied,
+                       "controls_held": self.controls_held, "resends": self.resends,
+                       "u": ", ".join(f"{v!r}" for v in self.u.tolist())})
+        self._diag_pub.publish(diagnostic(
+            ns_to_time(to_ns(self.t_of(max(self.k, 0)))), f"{self.get_name()}: health",
+            f"control rejected: {kind}", values, DiagnosticStatus.WARN))
 
     def _foreign_publishers(self) -> tuple[set[str], bool]:
         """Nodes other than the configured controller publishing on the control topic, and
