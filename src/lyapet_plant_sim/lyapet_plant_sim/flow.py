@@ -18,6 +18,7 @@ The module is ROS-free.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,7 +29,18 @@ from scipy.linalg import expm
 from .models import PlantModel
 from .params import param, validate
 
-__all__ = ["FlowOptions", "IntegrationError", "ZohPropagator", "ZohFlow", "affine_generator"]
+__all__ = ["FlowOptions", "IntegrationError", "ZohPropagator", "ZohFlow", "affine_generator",
+           "last_sample"]
+
+
+def last_sample(t_end: float, h: float) -> int:
+    """Index ``K`` of the last sample ``t_K = K h <= t_end`` of a run sampled every ``h``.
+
+    The sample times are ``t_k = k h`` (``k = 0 .. K``); a 1e-9 slack keeps ``t_end = K h``
+    from losing its last sample to float division. The plant node, the monitor, the
+    traffic meter and the offline sampled simulator all count samples with this.
+    """
+    return int(math.floor(t_end / h + 1e-9))
 
 
 class IntegrationError(RuntimeError):

@@ -10,7 +10,6 @@ scaled by ``real_time_factor`` and a control acts from the sim time it arrives.
 """
 from __future__ import annotations
 
-import math
 import sys
 
 import numpy as np
@@ -20,7 +19,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState, TimeReference
 
-from .flow import ZohPropagator
+from .flow import ZohPropagator, last_sample
 from .models import get_model
 from .params import ParameterError
 from .plant_config import PlantConfig
@@ -72,7 +71,7 @@ class PlantSim(Node):
             raise ParameterError("u_min", list(self.config.u_min), "u_min <= u_max")
         self.prop = ZohPropagator(self.model, self.model_params)
         h = self.config.sample_period
-        self.K = int(math.floor(self.config.t_end / h + 1e-9))
+        self.K = last_sample(self.config.t_end, h)
         if self.K < 1:
             raise ParameterError("sample_period", h, f"at most t_end = {self.config.t_end}")
 

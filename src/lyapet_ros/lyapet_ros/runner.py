@@ -90,7 +90,8 @@ def _run_in_process(scenario: Scenario, options: RunOptions) -> dict:
 
     from lyapet_plant_sim.plant_sim_node import PlantSim
 
-    from .traffic_meter_node import TrafficMeter, percentiles
+    from .traffic_meter_node import TrafficMeter
+    from .traffic_stats import percentiles
     from .trigger_monitor_node import TriggerMonitor
 
     ctx = Context()

@@ -17,12 +17,11 @@ Both return a :class:`SimResult`. A solver failure raises
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from lyapet_plant_sim.flow import FlowOptions, ZohPropagator
+from lyapet_plant_sim.flow import FlowOptions, ZohPropagator, last_sample
 from lyapet_plant_sim.params import ParameterError, param, validate
 
 from .designs import CLFDesign
@@ -30,7 +29,7 @@ from .rate import decay_bound
 from .strategies import Strategy, make_strategy
 from .trigger import initial_state, new_control, step
 
-__all__ = ["SimConfig", "SimResult", "simulate", "decay_ratio"]
+__all__ = ["SimConfig", "SimResult", "simulate", "certificate", "decay_ratio"]
 
 RATIO_TOL = 1e-6
 
@@ -150,6 +149,32 @@ class SimResult:
         return self.controls[-1]
 
 
+def certificate(design: CLFDesign, sigma: float, t: np.ndarray,
+                p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """V(x(t)) and its bound Gamma^-1(Gamma(V(x(t_0))) - sigma (t - t_0)), eq. (conv-rate1).
+
+    Parameters
+    ----------
+    design : CLFDesign
+        Maps the physical states to design coordinates and gives V and Gamma.
+    sigma : float
+        The rate fraction sigma of the certificate.
+    t, p : ndarray
+        Sample times (ascending, ``t[0]`` = t_0) and physical states, shape ``(N, n)``.
+
+    Returns
+    -------
+    V, bound : ndarray
+        Both of shape ``(N,)`` (empty for an empty trajectory).
+    """
+    t = np.asarray(t, dtype=float)
+    p = np.asarray(p, dtype=float).reshape(len(t), design.model.n_states)
+    if not len(t):
+        return np.zeros(0), np.zeros(0)
+    V = np.asarray(design.V(design.to_design(p)), dtype=float)
+    return V, np.asarray(decay_bound(design.rate, float(V[0]), sigma, t - t[0]), dtype=float)
+
+
 def decay_ratio(V: np.ndarray, bound: np.ndarray, v_zero: float) -> np.ndarray:
     """V / bound, with 0/0 = 0 and V/0 = inf where the bound has reached 0."""
     V = np.asarray(V, dtype=float)
@@ -242,9 +267,7 @@ class Recorder:
         p = np.concatenate(self.p)
         order = np.argsort(t, kind="stable")
         t, p = t[order], p[order]
-        V = np.asarray(self.design.V(self.design.to_design(p)), dtype=float)
-        bound = np.asarray(decay_bound(self.design.rate, float(V[0]), self.config.sigma,
-                                       t - t[0]), dtype=float)
+        V, bound = certificate(self.design, self.config.sigma, t, p)
         return SimResult(source, self.config, self.strategy, np.array(self.events),
                          np.array(self.controls), np.array(self.states), t, p, V, bound, status)
 
@@ -252,7 +275,7 @@ class Recorder:
 def _simulate_sampled(design: CLFDesign, strategy: Strategy, prop: ZohPropagator,
                       p0: np.ndarray, config: SimConfig) -> SimResult:
     h = config.sample_period
-    K = int(math.floor(config.t_end / h + 1e-9))
+    K = last_sample(config.t_end, h)
     if K < 1:
         raise ParameterError("sample_period", h, f"at most t_end = {config.t_end}")
     rec = Recorder(design, strategy, config)

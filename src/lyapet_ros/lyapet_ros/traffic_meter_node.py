@@ -8,7 +8,6 @@ inter-arrival times by stamp and by arrival, and state-to-control latency.
 """
 from __future__ import annotations
 
-import math
 import sys
 
 import numpy as np
@@ -17,6 +16,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, TimeReference
 
+from lyapet_plant_sim.flow import last_sample
 from lyapet_plant_sim.plant_config import PlantConfig
 from lyapet_plant_sim.ros_io import (QOS_CONTROL_SUB_METER, QOS_EVENTS, QOS_STATE_METER,
                                      QOS_SYNC_METER,
@@ -26,46 +26,13 @@ from lyapet_plant_sim.ros_io import (QOS_CONTROL_SUB_METER, QOS_EVENTS, QOS_STAT
 from lyapet_plant_sim.ros_main import run_node
 from lyapet_plant_sim.ros_params import declare_dataclass
 
-from .rate import decay_bound
 from .report import interval_stats, run_report, write_json
 from .ros_design import declare_design
 from .scenario import MeterConfig
+from .simulate import certificate
+from .traffic_stats import monitor_sessions, percentiles
 
-__all__ = ["TrafficMeter", "main", "percentiles", "monitor_sessions"]
-
-
-def percentiles(values) -> dict:
-    """``{n, p50, p99, max}`` of a sample (``None`` entries when empty)."""
-    v = np.asarray(values, dtype=float)
-    if v.size == 0:
-        return {"n": 0, "p50": None, "p99": None, "max": None}
-    return {"n": int(v.size), "p50": float(np.percentile(v, 50)),
-            "p99": float(np.percentile(v, 99)), "max": float(v.max())}
-
-
-def monitor_sessions(events: list[dict]) -> list[dict]:
-    """Split event records into monitor sessions (a restarted monitor counts from 0 again).
-
-    A sim reset also starts a new session. Each session: first and last event time,
-    controls published (from the monitor's own running count); between two sessions
-    ``outage_after_s`` is the sim time from the last event of one to the first of the next
-    (an upper bound of the outage, which began at some sample after that last event).
-    """
-    out: list[dict] = []
-    lo: list[int] = []
-    for e in events:
-        idx, t = int(e.get("event_index", 0)), float(e.get("t_n", "nan"))
-        cp = int(e.get("controls_published", 0))     # the monitor's running count
-        if not out or idx == 0:
-            out.append({"first_event_s": t, "last_event_s": t, "published": 0})
-            lo.append(cp)
-        out[-1]["last_event_s"] = t
-        # counts are consecutive within a session (a reset keeps counting, a restarted
-        # process starts again at 1): published = highest - first + 1
-        out[-1]["published"] = max(out[-1]["published"], cp - lo[-1] + 1)
-    for a, b in zip(out[:-1], out[1:]):
-        a["outage_after_s"] = b["first_event_s"] - a["last_event_s"]
-    return out
+__all__ = ["TrafficMeter", "main"]
 
 
 class TrafficMeter(Node):
@@ -78,7 +45,7 @@ class TrafficMeter(Node):
             self, PlantConfig, only=("sample_period", "t_end", "clock_mode",
                                      "real_time_factor")))
         self.config = MeterConfig(**declare_dataclass(self, MeterConfig))
-        K = int(math.floor(self.plant.t_end / self.plant.sample_period + 1e-9))
+        K = last_sample(self.plant.t_end, self.plant.sample_period)
         self.last_sample_ns = to_ns(K * self.plant.sample_period)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.controls: list[tuple[int, tuple, int]] = []    # stamp, u, arrival (ns)
@@ -177,9 +144,7 @@ class TrafficMeter(Node):
         ev_t = [c[0] * 1e-9 for c in ctrl]
         t = np.array([s[0] * 1e-9 for s in states])
         p = np.array([s[1] for s in states]).reshape(len(states), d.model.n_states)
-        V = np.asarray(d.V(d.to_design(p)), dtype=float) if len(p) else np.zeros(0)
-        bound = (np.asarray(decay_bound(d.rate, float(V[0]), mc.sigma, t - t[0]), dtype=float)
-                 if len(p) else np.zeros(0))
+        V, bound = certificate(d, mc.sigma, t, p)
         rep = run_report(
             scenario=self.config.scenario, strategy=mc.strategy, source="dds",
             model=d.model.name, design=d.name, sigma=mc.sigma, t_end=self.plant.t_end,

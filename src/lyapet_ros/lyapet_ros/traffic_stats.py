@@ -1,7 +1,8 @@
-"""Statistics of message streams, as ``ros2 topic hz`` and ``lyapet topic events`` show them.
+"""Statistics of message streams, as ``ros2 topic hz`` and ``lyapet topic events`` show them,
+and the traffic meter's latency percentiles and monitor sessions.
 
-Pure functions of arrival / stamp times (seconds); the ROS adapter is
-:mod:`lyapet_ros.topic_tool`. ROS-free.
+Pure functions of arrival / stamp times (seconds) and event records; the ROS adapters are
+:mod:`lyapet_ros.topic_tool` and :mod:`lyapet_ros.traffic_meter_node`. ROS-free.
 """
 from __future__ import annotations
 
@@ -10,7 +11,8 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["RateStats", "rate_stats", "format_rate", "text_histogram"]
+__all__ = ["RateStats", "rate_stats", "format_rate", "text_histogram", "percentiles",
+           "monitor_sessions"]
 
 
 @dataclass(frozen=True)
@@ -57,3 +59,37 @@ def text_histogram(values: Sequence[float], bins: int = 10, width: int = 40) -> 
         bar = "#" * int(round(width * c / top))
         lines.append(f"{a:10.4g} - {b:<10.4g} s | {bar} {c}")
     return "\n".join(lines)
+
+
+def percentiles(values) -> dict:
+    """``{n, p50, p99, max}`` of a sample (``None`` entries when empty)."""
+    v = np.asarray(values, dtype=float)
+    if v.size == 0:
+        return {"n": 0, "p50": None, "p99": None, "max": None}
+    return {"n": int(v.size), "p50": float(np.percentile(v, 50)),
+            "p99": float(np.percentile(v, 99)), "max": float(v.max())}
+
+
+def monitor_sessions(events: list[dict]) -> list[dict]:
+    """Split event records into monitor sessions (a restarted monitor counts from 0 again).
+
+    A sim reset also starts a new session. Each session: first and last event time,
+    controls published (from the monitor's own running count); between two sessions
+    ``outage_after_s`` is the sim time from the last event of one to the first of the next
+    (an upper bound of the outage, which began at some sample after that last event).
+    """
+    out: list[dict] = []
+    lo: list[int] = []
+    for e in events:
+        idx, t = int(e.get("event_index", 0)), float(e.get("t_n", "nan"))
+        cp = int(e.get("controls_published", 0))     # the monitor's running count
+        if not out or idx == 0:
+            out.append({"first_event_s": t, "last_event_s": t, "published": 0})
+            lo.append(cp)
+        out[-1]["last_event_s"] = t
+        # counts are consecutive within a session (a reset keeps counting, a restarted
+        # process starts again at 1): published = highest - first + 1
+        out[-1]["published"] = max(out[-1]["published"], cp - lo[-1] + 1)
+    for a, b in zip(out[:-1], out[1:]):
+        a["outage_after_s"] = b["first_event_s"] - a["last_event_s"]
+    return out

@@ -10,13 +10,13 @@ knows when the run is complete.
 """
 from __future__ import annotations
 
-import math
 import sys
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, TimeReference
 
+from lyapet_plant_sim.flow import last_sample
 from lyapet_plant_sim.params import ParameterError
 from lyapet_plant_sim.plant_config import PlantConfig
 from lyapet_plant_sim.ros_io import (QOS_CONTROL_PUB, QOS_EVENTS, QOS_STATE, QOS_SYNC_PUB,
@@ -61,7 +61,7 @@ class TriggerMonitor(Node):
         self._x0 = None
         # lockstep: acknowledge every sample; realtime: only the final one (for the meter)
         self._sync_every = plant.clock_mode == "lockstep"
-        self._final_ns = to_ns(math.floor(plant.t_end / plant.sample_period + 1e-9)
+        self._final_ns = to_ns(last_sample(plant.t_end, plant.sample_period)
                                * plant.sample_period)
         self.loop = initial_state()
         self.published = 0
