@@ -101,9 +101,12 @@ class CLFDesign(ABC):
         """W(x, u) = V'(x) F(x, u), eq. (w)."""
         return (self.grad_V(x) * self.F(x, u)).sum(axis=-1)
 
-    def trigger_margin(self, x: Array, u: Array, sigma: float) -> Array:
-        """W(x, u) + sigma gamma(V(x)); the event of eq. (inf-u-sigma-eq-n) is its zero."""
-        return self.W(x, u) + sigma * self.gamma(self.V(x))
+    def trigger_margin(self, x: Array, u: Array, sigma: float, W: Array | None = None) -> Array:
+        """W(x, u) + sigma gamma(V(x)); the event of eq. (inf-u-sigma-eq-n) is its zero.
+
+        ``W`` = W(x, u) when the caller has computed it already.
+        """
+        return (self.W(x, u) if W is None else W) + sigma * self.gamma(self.V(x))
 
     def alpha3(self, r: Array) -> Array:
         """alpha_3(|x|) with V'(x) F(x, U(x)) <= -alpha_3(|x|), eq. (iss1) (Seuret et al.).

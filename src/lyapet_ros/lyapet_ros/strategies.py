@@ -137,13 +137,16 @@ class Strategy:
 
     # -- margin strategies: fire when margin >= 0 ---------------------------------------
     def margin(self, design: CLFDesign, x: np.ndarray, u_n: np.ndarray,
-               x_n: np.ndarray) -> np.ndarray:
-        """The quantity whose upward zero crossing is the event (broadcasts over x)."""
+               x_n: np.ndarray, W: np.ndarray | None = None) -> np.ndarray:
+        """The quantity whose upward zero crossing is the event (broadcasts over x).
+
+        ``W`` = W(x, u_n), when the caller has it already (the per-sample monitor).
+        """
         if self.name == "event":
-            return design.trigger_margin(x, u_n, self.sigma)
-        if self.name == "seuret":
+            return design.trigger_margin(x, u_n, self.sigma, W=W)
+        if self.name == "seuret":                          # eq. (marchand-trig)
             r = np.sqrt((np.asarray(x) ** 2).sum(axis=-1))
-            return design.W(x, u_n) + self.sigma * design.alpha3(r)
+            return (design.W(x, u_n) if W is None else W) + self.sigma * design.alpha3(r)
         if self.name == "tabuada":
             e = np.sqrt(((np.asarray(x_n) - x) ** 2).sum(axis=-1))
             return e - self.tabuada_c * np.sqrt((np.asarray(x) ** 2).sum(axis=-1))

@@ -100,12 +100,10 @@ def new_control(design: CLFDesign, strategy: Strategy, x: np.ndarray,
 
 
 def _fires(design: CLFDesign, s: Strategy, state: LoopState, t: float, x: np.ndarray,
-           u_n: np.ndarray, W: float, threshold: float) -> tuple[bool, LoopState]:
+           u_n: np.ndarray, W: float) -> tuple[bool, LoopState]:
     kind = s.kind
-    if s.name == "event":                       # eq. (alg1), from the W already computed
-        return W >= threshold, state
     if kind == "margin":
-        return bool(s.margin(design, x, u_n, np.asarray(state.x_n)) >= 0.0), state
+        return bool(s.margin(design, x, u_n, np.asarray(state.x_n), W=W) >= 0.0), state
     if kind == "scheduled":
         return t >= state.t_next - TIME_EPS, state
     if kind == "periodic":                      # petc: check P on its own grid
@@ -140,7 +138,7 @@ def step(design: CLFDesign, strategy: Strategy, state: LoopState, t: float,
         u_n = np.asarray(state.u_n)
         W = float(design.W(x, u_n))
         fire, state = (False, state) if state.frozen else _fires(design, strategy, state,
-                                                                 t, x, u_n, W, threshold)
+                                                                 t, x, u_n, W)
         fire = fire or state.pending
         if fire and t - state.t_n < strategy.min_inter_event - TIME_EPS:
             # dwell-time violation: defer to the earliest allowed time t_n + min_inter_event
