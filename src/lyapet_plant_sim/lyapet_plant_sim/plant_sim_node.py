@@ -13,10 +13,10 @@ from __future__ import annotations
 import sys
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from sensor_msgs.msg import JointState, TimeReference
 
 from .flow import ZohPropagator, last_sample
@@ -24,9 +24,8 @@ from .models import get_model
 from .params import ParameterError
 from .plant_config import PlantConfig
 from .ros_io import (QOS_CONTROL_SUB_PLANT, QOS_STATE, QOS_SYNC, TOPIC_CONTROL, TOPIC_STATE,
-                     TOPIC_SYNC, BadMessage, decode_joint_state, diagnostic, ns_to_time,
-                     state_msg,
-                     time_to_ns, to_ns)
+                     TOPIC_SYNC, BadMessage, decode_joint_state, diagnostic, health,
+                     ns_to_time, state_msg, time_to_ns, to_ns)
 from .ros_main import run_node
 from .ros_params import declare_dataclass
 
@@ -213,14 +212,12 @@ class PlantSim(Node):
         self.controls_rejected[kind] = self.controls_rejected.get(kind, 0) + 1
         self.get_logger().warning(f"control rejected ({kind}), holding the last valid one: "
                                   f"{detail}", throttle_duration_sec=1.0)
-        values = {f"rejected.{k}": v for k, v in sorted(self.controls_rejected.items())}
-        values.update({"samples_published": self.samples_published,
-                       "controls_applied": self.controls_applied,
-                       "controls_held": self.controls_held, "resends": self.resends,
-                       "u": ", ".join(f"{v!r}" for v in self.u.tolist())})
-        self._diag_pub.publish(diagnostic(
-            ns_to_time(to_ns(self.t_of(max(self.k, 0)))), f"{self.get_name()}: health",
-            f"control rejected: {kind}", values, DiagnosticStatus.WARN))
+        self._diag_pub.publish(health(
+            ns_to_time(to_ns(self.t_of(max(self.k, 0)))), self.get_name(),
+            f"control rejected: {kind}", self.controls_rejected,
+            {"samples_published": self.samples_published,
+             "controls_applied": self.controls_applied, "controls_held": self.controls_held,
+             "resends": self.resends, "u": ", ".join(f"{v!r}" for v in self.u.tolist())}))
 
     def _foreign_publishers(self) -> tuple[set[str], bool]:
         """Nodes other than the configured controller publishing on the control topic, and

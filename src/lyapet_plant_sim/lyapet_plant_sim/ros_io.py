@@ -35,7 +35,7 @@ __all__ = [
     "QOS_CONTROL_SUB_METER", "QOS_EVENTS", "QOS_SYNC", "QOS_SYNC_PUB", "QOS_SYNC_METER",
     "BadMessage", "to_ns", "ns_to_time", "time_to_ns",
     "state_msg", "control_msg", "decode_joint_state", "sync_msg",
-    "diagnostic", "diagnostic_values",
+    "diagnostic", "diagnostic_values", "health",
 ]
 
 TOPIC_STATE = "state"
@@ -165,6 +165,15 @@ def diagnostic(stamp: Time, name: str, message: str, values: dict,
     st.values = [KeyValue(key=k, value=_fmt(v)) for k, v in values.items()]
     arr.status = [st]
     return arr
+
+
+def health(stamp: Time, node: str, message: str, rejected: dict, counters: dict
+           ) -> DiagnosticArray:
+    """One WARN status ``<node>: health`` for /diagnostics: ``rejected.<kind>`` counts and
+    the node's other counters, published on each incident."""
+    values = {f"rejected.{k}": v for k, v in sorted(rejected.items())}
+    values.update(counters)
+    return diagnostic(stamp, f"{node}: health", message, values, DiagnosticStatus.WARN)
 
 
 def _fmt(v) -> str:

@@ -84,13 +84,21 @@ class TrafficMeter(Node):
     def _now(self) -> int:
         return self._steady.now().nanoseconds
 
-    def _on_control(self, msg: JointState) -> None:
+    def _decode(self, msg: JointState, names, field: str):
+        """(stamp ns, values, arrival ns), or None for a malformed message (counted)."""
         try:
-            u = decode_joint_state(msg, self.design.model.input_names, "effort")
+            values = decode_joint_state(msg, names, field)
         except BadMessage:
             self.rejected += 1
+            return None
+        return time_to_ns(msg.header.stamp), values, self._now()
+
+    def _on_control(self, msg: JointState) -> None:
+        got = self._decode(msg, self.design.model.input_names, "effort")
+        if got is None:
             return
-        self.controls.append((time_to_ns(msg.header.stamp), tuple(u), self._now()))
+        stamp, u, now = got
+        self.controls.append((stamp, tuple(u), now))
         self._maybe_finish()
 
     def _on_events(self, msg: DiagnosticArray) -> None:
@@ -99,13 +107,11 @@ class TrafficMeter(Node):
         self._maybe_finish()
 
     def _on_state(self, msg: JointState) -> None:
-        try:
-            p = decode_joint_state(msg, self.design.model.state_names, "position")
-        except BadMessage:
-            self.rejected += 1
+        got = self._decode(msg, self.design.model.state_names, "position")
+        if got is None:
             return
-        stamp, now = time_to_ns(msg.header.stamp), self._now()
-        self.states.append((stamp, p, now))
+        stamp, _, now = got
+        self.states.append(got)
         self._state_arrival.setdefault(stamp, now)
         if stamp >= self.last_sample_ns:
             self._last_state_seen = True

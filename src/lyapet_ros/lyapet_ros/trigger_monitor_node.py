@@ -22,7 +22,7 @@ from lyapet_plant_sim.plant_config import PlantConfig
 from lyapet_plant_sim.ros_io import (QOS_CONTROL_PUB, QOS_EVENTS, QOS_STATE, QOS_SYNC_PUB,
                                      TOPIC_CONTROL, TOPIC_EVENTS, TOPIC_STATE, TOPIC_SYNC,
                                      BadMessage, control_msg, decode_joint_state, diagnostic,
-                                     ns_to_time, sync_msg, time_to_ns, to_ns)
+                                     health, ns_to_time, sync_msg, time_to_ns, to_ns)
 from lyapet_plant_sim.ros_main import run_node
 from lyapet_plant_sim.ros_params import declare_dataclass, refuse, validated_update
 
@@ -103,12 +103,10 @@ class TriggerMonitor(Node):
 
     def _health(self, message: str, stamp) -> None:
         """One WARN status on /diagnostics with every counter (published on each incident)."""
-        values = {f"rejected.{k}": v for k, v in sorted(self.rejected.items())}
-        values.update({"samples": self.samples, "controls_published": self.published,
-                       "resets": self.resets, "dwell_violations": self.dwell_violations,
-                       "certificate_violations": len(self.certificate_violations)})
-        self._diag_pub.publish(diagnostic(stamp, f"{self.get_name()}: health", message,
-                                          values, DiagnosticStatus.WARN))
+        self._diag_pub.publish(health(stamp, self.get_name(), message, self.rejected, {
+            "samples": self.samples, "controls_published": self.published,
+            "resets": self.resets, "dwell_violations": self.dwell_violations,
+            "certificate_violations": len(self.certificate_violations)}))
 
     def _reject(self, kind: str, detail: str, stamp) -> None:
         self.rejected[kind] = self.rejected.get(kind, 0) + 1
