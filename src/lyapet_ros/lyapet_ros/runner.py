@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from .report import format_table, interval_stats, paper_metrics
+from .report import format_table
 from .scenario import Scenario
 
 __all__ = ["RunOptions", "RunError", "run_dds", "ros_arguments", "compare_with_reference",
@@ -260,7 +260,7 @@ def _wait(procs: dict, name: str, deadline: float, log_dir: Path, rss: dict) -> 
         if pid == proc.pid:
             proc.returncode = os.waitstatus_to_exitcode(status)
             if proc.returncode not in (0, -signal.SIGINT):
-                err = (log_dir / f"{name}.stderr").read_text().strip()[-2000:]
+                err = _tail(log_dir / f"{name}.stderr", 2000).strip()
                 raise RunError(f"{name} exited with {proc.returncode}: {err}")
             return
         if time.monotonic() > deadline:
@@ -283,8 +283,7 @@ def compare_with_reference(report: dict, reference: dict) -> dict:
 
 
 def _row(rep: dict) -> list[str]:
-    ie = interval_stats(rep["event_times"])
-    pm = paper_metrics(rep["event_times"], rep["t_end"])
+    ie, pm = rep["inter_event"], rep["paper_metrics"]     # run_report computed both
     f = (lambda x: "-" if x is None else f"{x:.4g}")
     dec = rep["decay"]
     return [str(rep["n_events"]), f(pm["first_event"]), f(ie["min"]), f(ie["mean"]),

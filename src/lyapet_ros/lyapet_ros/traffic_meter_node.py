@@ -173,7 +173,7 @@ class TrafficMeter(Node):
             "monitor_published": published,
             "monitor_sessions": sessions,
             "tally_complete": len(ctrl) == published == len(self.events),
-            "inter_arrival": {"by_stamp_sim_s": interval_stats(ev_t),
+            "inter_arrival": {"by_stamp_sim_s": rep["inter_event"],
                               "by_arrival_wall_s": interval_stats([c[2] * 1e-9 for c in ctrl])},
             "latency_wall_s": percentiles(latency),
             # the loop's own pace: first to last state arrival (no discovery, no start-up)
