@@ -8,6 +8,7 @@
     model_params:
       v0: 20.0          # platoon speed [m/s]
       tau: 0.3          # driveline lag tau(v) [s]
+    x0: [30.0, 22.0, 0.0]   # d [m], v [m/s], a [m/s^2]
     sample_period: 0.01 # state stream period h [s]
     t_end: 40.0         # horizon [s] (the paper's reported statistics are over 40 s)
     design: acc_backstepping
@@ -17,9 +18,6 @@
     sigma: 0.9
     strategy: event
     clock_mode: lockstep   # or realtime (then real_time_factor applies)
-plant_sim:
-  ros__parameters:
-    x0: [30.0, 22.0, 0.0]   # d [m], v [m/s], a [m/s^2]
 trigger_monitor:
   ros__parameters:
     use_sim_time: true

@@ -4,15 +4,13 @@
   ros__parameters:
     scenario: anta_tabuada
     model: anta_tabuada
+    x0: [0.1, 0.4]
     sample_period: 0.01
     t_end: 200.0
     design: anta_tabuada
     sigma: 0.9
     strategy: event
     clock_mode: lockstep   # or realtime (then real_time_factor applies)
-plant_sim:
-  ros__parameters:
-    x0: [0.1, 0.4]
 trigger_monitor:
   ros__parameters:
     use_sim_time: true

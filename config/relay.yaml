@@ -4,15 +4,13 @@
   ros__parameters:
     scenario: relay
     model: integrator
+    x0: [1.5]
     sample_period: 0.01
     t_end: 3.0
     design: relay
     sigma: 0.9
     strategy: event
     clock_mode: lockstep   # or realtime (then real_time_factor applies)
-plant_sim:
-  ros__parameters:
-    x0: [1.5]
 trigger_monitor:
   ros__parameters:
     use_sim_time: true

@@ -5,15 +5,13 @@
   ros__parameters:
     scenario: rotation_zeno
     model: rotation
+    x0: [0.5, 0.0]
     sample_period: 0.01
     t_end: 3.0
     design: rotation_counterexample
     sigma: 0.9
     strategy: event
     clock_mode: lockstep   # or realtime (then real_time_factor applies)
-plant_sim:
-  ros__parameters:
-    x0: [0.5, 0.0]
 trigger_monitor:
   ros__parameters:
     use_sim_time: true

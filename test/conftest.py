@@ -1,12 +1,25 @@
-"""Test isolation for the ROS tests: DDS on loopback only, one ROS_DOMAIN_ID per test."""
+"""The one ROS harness of the tests: DDS on loopback only, one ROS_DOMAIN_ID and one rclpy
+Context per test, waits on conditions with a deadline (never fixed sleeps)."""
 import itertools
 import os
+import sys
 import time
+from pathlib import Path
 
 import pytest
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from sensor_msgs.msg import JointState
+
+from lyapet_plant_sim.ros import topics
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.pop("ROS_LOCALHOST_ONLY", None)
+
+ROOT = Path(__file__).resolve().parents[1]
+CONFIG = ROOT / "config"
+BIN = Path(sys.executable).parent
 
 # domains 1..100, offset by the process id so that concurrent runs rarely meet
 _DOMAINS = itertools.count((os.getpid() * 7) % 50)
@@ -27,3 +40,64 @@ def spin_until(executor, predicate, timeout: float = 60.0, what: str = "conditio
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout} s waiting for {what}")
         executor.spin_once(timeout_sec=0.05)
+
+
+class Ros:
+    """An isolated rclpy Context with one executor, initialised with a scenario's params
+    file and ``-p`` overrides; the nodes added are destroyed at the end."""
+
+    def __init__(self, domain_id: int, config: str = "acc_distance", params=()):
+        self.ctx = Context()
+        args = ["--ros-args", "--params-file", str(CONFIG / f"{config}.yaml")]
+        for p in params:
+            args += ["-p", p]
+        rclpy.init(args=args, context=self.ctx, domain_id=domain_id)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.nodes = []
+
+    def node(self, name: str):
+        """A plain rclpy node (a probe, a rogue) in this context, spun with the others."""
+        return self.add(rclpy.create_node(name, context=self.ctx))
+
+    def monitor_probe(self):
+        """A probe that publishes states to the monitor and collects its controls:
+        ``(publisher, controls received)``, once the monitor's subscription matched."""
+        probe, got = self.node("probe"), []
+        probe.create_subscription(JointState, topics.CONTROL.name, got.append,
+                                  topics.QOS_LATCHED_HISTORY)
+        pub = probe.create_publisher(JointState, topics.STATE.name, topics.STATE.qos)
+        self.spin_until(lambda: pub.get_subscription_count() >= 1, what="monitor subscription")
+        return pub, got
+
+    def add(self, node):
+        self.nodes.append(node)
+        self.ex.add_node(node)
+        return node
+
+    def remove(self, node):
+        self.ex.remove_node(node)
+        node.destroy_node()
+        self.nodes.remove(node)
+
+    def spin_until(self, pred, timeout: float = 60.0, what: str = "condition") -> None:
+        spin_until(self.ex, pred, timeout, what)
+
+    def close(self):
+        for n in list(self.nodes):
+            self.remove(n)
+        self.ex.shutdown()
+        self.ctx.try_shutdown()
+
+
+@pytest.fixture
+def ros(domain_id):
+    """``ros(config="acc_distance", params=[...]) -> Ros``: harnesses closed at the end."""
+    made = []
+
+    def make(*a, **k):
+        r = Ros(domain_id, *a, **k)
+        made.append(r)
+        return r
+    yield make
+    for r in made:
+        r.close()

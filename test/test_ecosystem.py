@@ -7,7 +7,6 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,19 +18,20 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from lyapet_ros.cli import build_parser
-from lyapet_ros.runner import RunOptions, run_dds
 from lyapet_ros.scenario import load_scenario
-from lyapet_ros.topic_tool import TopicTool
-from lyapet_ros.traffic_stats import rate_stats
+from lyapet_ros.tools.runner import RunOptions, run_dds
+from lyapet_ros.tools.topic import TopicTool
+from lyapet_ros.traffic_stats import format_rate, rate_stats
 
-ROOT = Path(__file__).resolve().parents[1]
-BIN = Path(sys.executable).parent
+from conftest import BIN, ROOT
 
 
 class Publisher:
     """A plain rclpy publisher (not lyapet's) in its own Context and thread."""
 
-    def __init__(self, domain_id, topic, cls, qos, make, period=None, count=None):
+    def __init__(self, domain_id, topic, cls, qos, make, period=None, count=None,
+                 wait_for_reader=False):
+        self.wait_for_reader = wait_for_reader
         self.ctx = Context()
         rclpy.init(context=self.ctx, domain_id=domain_id)
         self.node = rclpy.create_node("plain_publisher", context=self.ctx)
@@ -47,6 +47,8 @@ class Publisher:
 
     def publish(self):
         if self.count is not None and len(self.times) >= self.count:
+            return
+        if self.wait_for_reader and self.pub.get_subscription_count() == 0:
             return
         self.pub.publish(self.make(len(self.times)))
         self.times.append(time.monotonic())
@@ -81,20 +83,19 @@ def joint(i):
     return m
 
 
-def test_topic_hz_matches_the_publishers_own_rate(domain_id, tool):
+def test_topic_hz_counts_every_message_and_prints_its_statistics(domain_id, tool):
     t, out = tool
-    pub = Publisher(domain_id, "plain_hz", JointState, 10, joint, period=0.02)
+    pub = Publisher(domain_id, "plain_hz", JointState, 10, joint, period=0.02, count=60,
+                    wait_for_reader=True)
     try:
-        arrivals = t.hz("plain_hz", duration=4.0)
+        arrivals = t.hz("plain_hz", duration=6.0, window=30)
     finally:
         pub.close()
-    s = rate_stats(arrivals)
-    ref = rate_stats(pub.times[-len(arrivals):])
-    assert s.window >= 100
-    # within 5 % of the rate the 50 Hz publisher actually achieved (its own send times):
-    # a cross-check of two measurements, not a timing assertion on the machine
-    assert abs(s.rate - ref.rate) <= 0.05 * ref.rate
-    assert "average rate:" in out.getvalue() and "window:" in out.getvalue()
+    assert len(arrivals) == len(pub.times) == 60        # reliable: none lost, none extra
+    # the last report is the statistic of the last 30 intervals, printed as ros2 topic hz
+    last = out.getvalue().strip().splitlines()[-2:]
+    assert "\n".join(last) == format_rate(rate_stats(arrivals, 30))
+    assert last[1].endswith("window: 31")
 
 
 def test_topic_events_counts_exactly_with_stamps(domain_id, tool):
@@ -147,8 +148,7 @@ def test_mcap_round_trip_has_every_control(domain_id, tmp_path):
 
     scen = load_scenario("acc_speed").with_overrides(t_end=5.0)
     path = tmp_path / "run.mcap"
-    rep = run_dds(scen, RunOptions(domain_id=domain_id, overrides={
-        "t_end": 5.0, "record": str(path)}))
+    rep = run_dds(scen, RunOptions(domain_id=domain_id, overrides={"record": str(path)}))
     controls, counts = [], {}
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
@@ -158,9 +158,9 @@ def test_mcap_round_trip_has_every_control(domain_id, tmp_path):
             if channel.topic == "/control":
                 s = ros_msg.header.stamp
                 controls.append((s.sec + s.nanosec * 1e-9, list(ros_msg.effort)))
-    assert [c[0] for c in controls] == pytest.approx(rep["event_times"], abs=1e-9)
-    np.testing.assert_array_equal([c[1] for c in controls], rep["controls"])
-    assert counts["/state"] == 501 and counts["/events"] == rep["n_events"]
+    assert [c[0] for c in controls] == pytest.approx(rep.event_times.tolist(), abs=1e-9)
+    np.testing.assert_array_equal([c[1] for c in controls], rep.controls)
+    assert counts["/state"] == 501 and counts["/events"] == rep.n_events
     assert counts["/clock"] >= 1
 
 
@@ -199,11 +199,11 @@ def test_colcon_build_and_run_from_the_install_space(domain_id, tmp_path):
     try:
         assert procs[0].wait(timeout=120) == 0
         assert procs[2].wait(timeout=30) == 0
-    except (AssertionError, subprocess.TimeoutExpired):
+    except (AssertionError, subprocess.TimeoutExpired) as e:
         for p in procs:
             p.terminate()
         errs = [p.communicate(timeout=30)[1][-3000:] for p in procs]
-        raise AssertionError("install-space run failed:\n" + "\n---\n".join(errs))
+        raise AssertionError("install-space run failed:\n" + "\n---\n".join(errs)) from e
     finally:
         for p in procs:
             if p.poll() is None:

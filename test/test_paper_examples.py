@@ -1,6 +1,6 @@
 """The numbers Section V reports, reproduced by the offline simulator.
 
-Definitions that make them match (see ``lyapet_ros.report.paper_metrics``): horizon
+Definitions that make them match (see ``lyapet_ros.result.paper_metrics``): horizon
 40 s for the ACC cases, "maximal time between events" excludes the silent stretch
 [t0, t1], and "average frequency" counts the events after t0 per second of [t1, 40 s].
 Each value is compared at the precision the paper prints.
@@ -8,15 +8,15 @@ Each value is compared at the precision the paper prints.
 import numpy as np
 import pytest
 
-from lyapet_ros.report import paper_metrics
+from lyapet_ros.result import paper_metrics
 from lyapet_ros.scenario import load_scenario
 from lyapet_ros.simulate import SimConfig, simulate
+from lyapet_ros.trigger import event_margin
 
 
 def run(name, h=0.0, **kw):
     s = load_scenario(name)
-    cfg = SimConfig(sigma=s.monitor.sigma, t_end=s.plant.t_end, sample_period=h, **kw)
-    return simulate(s.make_design(), s.x0, cfg)
+    return s.simulate(s.sim_config(sample_period=h, **kw))
 
 
 @pytest.fixture(scope="module")
@@ -64,10 +64,10 @@ def test_acc_distance_case_sampled_differs_where_expected(acc):
 def test_exact_events_sit_on_the_trigger_surface(acc):
     # the event residual W(x, u_{n-1}) + sigma gamma(V(x)) is ~0 at every event t_n, n >= 1
     s = load_scenario("acc_speed")
-    d = s.make_design()
+    d = s.design
     r = acc["acc_speed", 0.0]
     X = d.to_design(r.event_states[1:])
-    resid = d.trigger_margin(X, r.controls[:-1], 0.9)
+    resid, _ = event_margin(d.W(X, r.controls[:-1]), d.gamma(d.V(X)), 0.9)
     scale = np.abs(d.W(X, r.controls[:-1]))
     assert np.all(np.abs(resid) <= 1e-6 * scale)
 
@@ -96,8 +96,7 @@ def test_anta_tabuada_two_events():
 @pytest.mark.parametrize("x0", [1.5, -0.7, 2.0])
 def test_relay_two_events_at_abs_x0(x0):
     s = load_scenario("relay")
-    cfg = SimConfig(sigma=0.9, t_end=3.0)
-    r = simulate(s.make_design(), [x0], cfg)
+    r = simulate(s.design, [x0], SimConfig(t_end=3.0), s.strategy())
     assert r.n_events == 2
     assert r.event_times[1] == pytest.approx(abs(x0), abs=1e-9)
     np.testing.assert_array_equal(r.controls[:, 0], [-np.sign(x0), 0.0])
@@ -123,6 +122,6 @@ def test_decay_bound_holds_on_the_whole_trajectory(name, h, acc):
 def test_zeno_guards_end_the_run_with_a_status():
     r = run("rotation_zeno", max_events=50, max_step=0.001)
     assert r.status == "max_events" and r.n_events == 50
-    r = run("rotation_zeno", min_inter_event=0.01, max_step=0.001)
-    assert r.status == "min_inter_event"
+    r = run("rotation_zeno", zeno_gap=0.01, max_step=0.001)
+    assert r.status == "zeno_gap"
     assert r.inter_event[-1] < 0.01 <= r.inter_event[:-1].min()

@@ -7,23 +7,24 @@ import pytest
 from lyapet_plant_sim.params import ParameterError
 from lyapet_ros import dwell
 from lyapet_ros.compare import compare
-from lyapet_ros.scenario import load_scenario, strategy_for
+from lyapet_ros.scenario import load_scenario
 from lyapet_ros.simulate import SimConfig, simulate
-from lyapet_ros.strategies import make_strategy
+from lyapet_ros.strategies import STRATEGIES, StrategyOptions, make_strategy
+from lyapet_ros.trigger import event_margin
 
 RNG = np.random.default_rng(3)
 
 
 def scen_design(name):
     s = load_scenario(name)
-    return s, s.make_design()
+    return s, s.design
 
 
 def held_margin(d, r, sigma):
     """W(x(t), u(t)) + sigma gamma(V(x(t))) on the recorded trajectory, u held between events."""
     idx = np.searchsorted(r.event_times, r.t, side="right") - 1
     X = d.to_design(r.p)
-    return d.trigger_margin(X, r.controls[idx], sigma)
+    return event_margin(d.W(X, r.controls[idx]), d.gamma(d.V(X)), sigma)[0]
 
 
 def ball(n, R, m):
@@ -38,7 +39,7 @@ def test_acc_constants_exact_match_numerical_estimates():
     exact = dwell.dwell_constants(d, x0)
     est = dwell.estimate_constants(d, x0)
     assert exact.kind == "bound" and est.kind == "estimate"
-    A, _ = d._affine()
+    A = d.affine_loop().A
     assert exact.kappa == pytest.approx(np.linalg.norm(A, 2))
     assert est.kappa == pytest.approx(exact.kappa, rel=1e-6)
     assert est.nu == pytest.approx(1.0, rel=1e-6)
@@ -67,19 +68,17 @@ def test_tau_is_uniformly_positive_on_a_compact_set(name, R):
 def test_P_holds_at_the_feedback_of_the_point_itself():
     # eq. (auxaux): P(x*, U(x*)) is true for every x* != 0
     s, d = scen_design("acc_distance")
-    st = make_strategy("petc", d, d.to_design(s.x0), 0.9, sigma_t=0.95, K=1.5)
+    st = make_strategy("petc", d, StrategyOptions(sigma_tilde=0.95, K=1.5), d.to_design(s.x0))
     for x in ball(3, 17.0, 30):
-        assert st.P(d, x, d.U(x))
+        assert st.P(x, d.U(x))
 
 
 @pytest.mark.parametrize("name", ["acc_distance", "anta_tabuada"])
 @pytest.mark.parametrize("strategy", ["self", "periodic", "petc"])
 def test_guaranteed_variants_keep_the_decay_bound(name, strategy):
     s, d = scen_design(name)
-    st = strategy_for(d, s.x0, s.monitor, s.plant.t_end, name=strategy, period=0.0,
-                      tau_scale=1.0)
-    r = simulate(d, s.x0, SimConfig(t_end=s.plant.t_end, max_events=300,
-                                    max_samples=3000), st)
+    st = s.strategy(strategy=strategy, period=0.0, tau_scale=1.0)
+    r = s.simulate(s.sim_config(max_events=300, max_samples=3000), st)
     assert r.status in ("max_events", "max_samples")
     assert r.bound_ok and r.max_ratio <= 1 + 1e-6
     # Theorem 2 / 3: W(x(t), u_n) < -sigma gamma(V(x(t))) on the whole recorded run
@@ -91,43 +90,39 @@ def test_guaranteed_variants_keep_the_decay_bound(name, strategy):
 
 def test_practical_period_beyond_the_bound_is_flagged():
     s, d = scen_design("acc_distance")
-    st = strategy_for(d, s.x0, s.monitor, 40.0, name="periodic", period=0.01)
+    st = s.strategy(strategy="periodic", period=0.01)
     assert not st.guaranteed and "exceeds" in st.note and "no formal guarantee" in st.note
 
 
 def test_predictive_reproduces_event_times():
     s, d = scen_design("acc_speed")
-    ev = simulate(d, s.x0, SimConfig(t_end=40.0))
-    pr = simulate(d, s.x0, SimConfig(t_end=40.0),
-                  strategy_for(d, s.x0, s.monitor, 40.0, name="predictive"))
+    ev = s.simulate()
+    pr = s.simulate(rule=s.strategy(strategy="predictive"))
     assert pr.n_events == ev.n_events
     np.testing.assert_allclose(pr.event_times, ev.event_times, atol=1e-9)
-    cfg = SimConfig(t_end=40.0, sample_period=0.01)
-    evs = simulate(d, s.x0, cfg)
-    prs = simulate(d, s.x0, cfg, strategy_for(d, s.x0, s.monitor, 40.0, name="predictive"))
+    evs = s.reference()
+    prs = s.reference(s.strategy(strategy="predictive"))
     np.testing.assert_array_equal(prs.event_times, evs.event_times)
 
 
 def test_tabuada_threshold_and_its_guarantee():
     s, d = scen_design("acc_distance")
-    st = strategy_for(d, s.x0, s.monitor, 40.0, name="tabuada")
+    st = s.strategy(strategy="tabuada")
     # c = (1 - sigma)(k - 1) / |b K| for the linear ACC loop (module docstring)
-    A, b = d._affine()
+    b = np.array([0.0, 0.0, -1.0 / 0.3])
     K = d.U(np.eye(3)).ravel() - d.U(np.zeros(3))[0]
-    assert st.tabuada_c == pytest.approx(0.1 * 0.01 / np.linalg.norm(np.outer(b, K), 2))
+    assert st.c == pytest.approx(0.1 * 0.01 / np.linalg.norm(np.outer(b, K), 2))
     r = simulate(d, s.x0, SimConfig(t_end=10.0), st)
     assert r.bound_ok and np.max(held_margin(d, r, 0.9)) <= 1e-12
 
 
 def test_seuret_and_continuous_baselines_run():
     s, d = scen_design("anta_tabuada")
-    se = simulate(d, s.x0, SimConfig(t_end=200.0),
-                  strategy_for(d, s.x0, s.monitor, 200.0, name="seuret"))
+    se = s.simulate(rule=s.strategy(strategy="seuret"))
     # mu = sigma alpha_3(|x|) with alpha_3(r) = r^4/2 is less strict than sigma gamma(V)
     # = sigma r^4/4, so Seuret's rule fires no later than eq. (alg1) here
     assert se.n_events == 2 and se.event_times[1] < 5.2615
-    co = simulate(d, s.x0, SimConfig(t_end=200.0),
-                  strategy_for(d, s.x0, s.monitor, 200.0, name="continuous"))
+    co = s.simulate(rule=s.strategy(strategy="continuous"))
     assert co.source == "offline-continuous" and co.bound_ok
 
 
@@ -135,14 +130,16 @@ def test_strategy_configuration_errors_are_named():
     s, d = scen_design("acc_distance")
     x0 = d.to_design(s.x0)
     with pytest.raises(ParameterError, match="'sigma_tilde' = 0.8"):
-        make_strategy("petc", d, x0, 0.9, sigma_t=0.8)
+        make_strategy("petc", d, StrategyOptions(sigma_tilde=0.8), x0)
     with pytest.raises(ParameterError, match="'K' = 1.0"):
-        make_strategy("petc", d, x0, 0.9, K=1.0)
+        make_strategy("petc", d, StrategyOptions(K=1.0), x0)
     with pytest.raises(ParameterError, match="'strategy' = 'magic'"):
-        make_strategy("magic", d, x0, 0.9)
+        make_strategy("magic", d, StrategyOptions(), x0)
     sa, da = scen_design("anta_tabuada")
     with pytest.raises(ParameterError, match="'strategy' = 'tabuada'"):
-        make_strategy("tabuada", da, da.to_design(sa.x0), 0.9)
+        make_strategy("tabuada", da, StrategyOptions(), da.to_design(sa.x0))
+    # sigma~ is petc's: another strategy does not refuse it (it never uses it)
+    assert make_strategy("event", d, StrategyOptions(sigma=0.99), x0).sigma == 0.99
 
 
 @pytest.mark.parametrize("r_star", [0.5, 0.2, 0.1, 0.05])
@@ -162,8 +159,8 @@ def test_appendix_b_inter_event_times_shrink_with_r():
               .inter_event[0] for r in (0.5, 0.2, 0.1, 0.05, 0.02)]
     assert np.all(np.diff(firsts) < 0)
     r = simulate(d, [0.5, 0.0], SimConfig(t_end=3.0, max_events=2000, max_step=1e-3,
-                                          min_inter_event=1e-3))
-    assert r.status == "min_inter_event" and r.inter_event[-1] < 1e-3
+                                          zeno_gap=1e-3))
+    assert r.status == "zeno_gap" and r.inter_event[-1] < 1e-3
 
 
 def test_compare_has_one_row_per_strategy_with_the_individual_numbers():
@@ -172,13 +169,21 @@ def test_compare_has_one_row_per_strategy_with_the_individual_numbers():
     names = [r["strategy"] for r in res["rows"]]
     assert names == ["event", "self", "self", "periodic", "periodic", "petc", "petc",
                      "predictive", "tabuada", "seuret", "continuous"]
-    d = s.make_design()
+    assert list(dict.fromkeys(names)) == list(STRATEGIES)      # the registry's order
     for row in res["rows"]:
         if row["strategy"] in ("event", "tabuada", "petc"):
             kw = {"period": 0.01} if row["practical"] else {}
-            st = strategy_for(d, s.x0, s.monitor, 10.0, name=row["strategy"], **kw)
-            r = simulate(d, s.x0, SimConfig(t_end=10.0, max_events=100,
-                                            max_samples=100_000), st)
+            r = s.simulate(s.sim_config(max_events=100, max_samples=100_000),
+                           s.strategy(strategy=row["strategy"], **kw))
             assert row["control_messages"] == r.n_events, row["variant"]
             assert row["max_ratio"] == pytest.approx(r.max_ratio)
-    assert res["rows"][0]["guaranteed_dwell_s"] == pytest.approx(res["tau_min_x0"])
+    # each rule states its own guaranteed dwell time
+    bound = {r["variant"]: r["guaranteed_dwell_s"] for r in res["rows"]}
+    tmin = res["tau_min_x0"]
+    assert bound["event"] == bound["self (guaranteed)"] == bound["predictive"] == \
+        pytest.approx(tmin)
+    assert bound["periodic (guaranteed)"] == pytest.approx(tmin)     # tau_* = tau_min(x0)
+    assert 0 < bound["petc (guaranteed)"] < tmin   # inf tau^0 < tau_min (sigma~ < 1, K > 1)
+    for v in ("periodic (practical, h = 0.01 s)", "petc (practical, h = 0.01 s)", "tabuada",
+              "seuret", "continuous"):
+        assert bound[v] is None, v

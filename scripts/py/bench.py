@@ -19,7 +19,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from lyapet_ros.scenario import load_scenario
-from lyapet_ros.simulate import SimConfig, simulate
+from lyapet_ros.trigger import event_margin
 
 PAPER = ("acc_distance", "acc_speed", "anta_tabuada")
 ACCURACY = 1e-6
@@ -42,7 +42,8 @@ def plain_loop(design, p0, sigma, t_end, rtol, atol, max_step=0.01):
         u = design.U(design.to_design(p))
 
         def g(_t, y, u=u):
-            return float(design.trigger_margin(design.to_design(y), u, sigma))
+            x = design.to_design(y)
+            return float(event_margin(design.W(x, u), design.gamma(design.V(x)), sigma)[0])
         g.terminal, g.direction = True, 1.0
         res = solve_ivp(lambda _t, y, u=u: model.f(_t, y, u, mp), (t, t_end), p,
                         rtol=rtol, atol=atol, max_step=max_step, events=g)
@@ -63,11 +64,9 @@ def bench_core(repeat: int) -> dict:
     rows, ours_total, plain_total = {}, 0.0, 0.0
     for name in PAPER:
         s = load_scenario(name)
-        d, sigma, t_end = s.make_design(), s.monitor.sigma, s.plant.t_end
-        ref = simulate(d, s.x0, SimConfig(sigma=sigma, t_end=t_end, locator="ivp",
-                                          rtol=1e-13, atol=1e-14)).event_times
-        t_ours, r = best_of(lambda: simulate(d, s.x0, SimConfig(sigma=sigma, t_end=t_end)),
-                            repeat)
+        d, sigma, t_end = s.design, s.monitor.sigma, s.run.t_end
+        ref = s.simulate(s.sim_config(locator="ivp", rtol=1e-13, atol=1e-14)).event_times
+        t_ours, r = best_of(s.simulate, repeat)
         # loosest tolerance of the plain loop that still meets the accuracy target
         plain = None
         for rtol in (1e-6, 1e-7, 1e-8, 1e-9, 1e-10, 1e-11):
@@ -75,8 +74,8 @@ def bench_core(repeat: int) -> dict:
             if event_error(ev, ref) <= ACCURACY:
                 plain = rtol
                 break
-        t_plain, ev = best_of(lambda: plain_loop(d, s.x0, sigma, t_end, plain, plain * 1e-2),
-                              repeat)
+        args = (d, s.x0, sigma, t_end, plain, plain * 1e-2)
+        t_plain, ev = best_of(lambda args=args: plain_loop(*args), repeat)
         rows[name] = {"events": r.n_events, "ours_s": t_ours, "plain_s": t_plain,
                       "ratio": t_ours / t_plain, "ours_event_error_s": event_error(
                           r.event_times, ref), "plain_event_error_s": event_error(ev, ref),

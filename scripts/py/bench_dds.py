@@ -1,7 +1,9 @@
-"""DDS benchmarks for scripts/bench: lockstep throughput, realtime latency, peak RSS.
+"""DDS benchmarks for scripts/bench: lockstep throughput, realtime latency, peak RSS, and
+the timing-dependent figures that are not tests (realtime event counts against the offline
+reference, ``lyapet topic hz`` against the publisher's own rate).
 
-Each figure is measured next to a raw rclpy baseline in the same run: two nodes on one
-SingleThreadedExecutor bouncing the same message type (sensor_msgs/JointState, reliable).
+Each speed figure is measured next to a raw rclpy baseline in the same run: two nodes on
+one executor bouncing the same message type (sensor_msgs/JointState, reliable).
 """
 from __future__ import annotations
 
@@ -15,17 +17,12 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from lyapet_ros.runner import RunOptions, run_dds
 from lyapet_ros.scenario import load_scenario
+from lyapet_ros.tools.runner import RunOptions, make_executor, run_dds
+from lyapet_ros.tools.topic import TopicTool
+from lyapet_ros.traffic_stats import rate_stats
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
-
-
-def make_executor(kind: str, ctx: Context):
-    if kind == "events":
-        from rclpy.experimental import EventsExecutor
-        return EventsExecutor(context=ctx)
-    return SingleThreadedExecutor(context=ctx)
 
 
 def ping_pong(n: int, domain_id: int, executor: str) -> dict:
@@ -75,30 +72,87 @@ def ping_pong(n: int, domain_id: int, executor: str) -> dict:
 
 def bench_executor(executor: str, repeat: int, domain_id: int) -> dict:
     raw = ping_pong(5000, domain_id, executor)
-    scen = load_scenario("acc_distance")
-    base = {"t_end": 40.0, "sample_period": 0.01, "sigma": 0.9, "real_time_factor": 1.0}
+    scen = load_scenario("acc_distance").with_overrides(clock_mode="lockstep")
     best = None
     for _ in range(repeat):
-        rep = run_dds(scen, RunOptions(domain_id=domain_id, executor=executor,
-                                       overrides={**base, "clock_mode": "lockstep"}))
-        if best is None or rep["loop_samples_per_wall_s"] > best["loop_samples_per_wall_s"]:
+        rep = run_dds(scen, RunOptions(domain_id=domain_id, executor=executor))
+        if best is None or rep.dds["loop_samples_per_wall_s"] > best.dds[
+                "loop_samples_per_wall_s"]:
             best = rep
-    rate = best["loop_samples_per_wall_s"]       # first to last state, as ping-pong is timed
-    lockstep = {"samples": best["messages"]["state"], "wall_s": best["wall_time_s"],
+    rate = best.dds["loop_samples_per_wall_s"]   # first to last state, as ping-pong is timed
+    published = best.dds["nodes"]["plant_sim"]["samples_published"]
+    lockstep = {"samples": published, "wall_s": best.dds["wall_time_s"],
                 "samples_per_wall_s": rate,
-                "samples_per_wall_s_with_startup": best["samples_per_wall_s"],
+                "samples_per_wall_s_with_startup": published / best.dds["wall_time_s"],
                 "ratio_to_ping_pong": rate / raw["per_wall_s"], "target_ratio": 0.8}
     # the continuous strategy answers every sample: 1001 latency samples in 10 s
-    rt = run_dds(scen, RunOptions(domain_id=domain_id, executor=executor, overrides={
-        **base, "clock_mode": "realtime", "t_end": 10.0, "strategy": "continuous"}))
-    lat = rt["latency_wall_s"]
+    rt = run_dds(scen.with_overrides(clock_mode="realtime", t_end=10.0, real_time_factor=1.0,
+                                     strategy="continuous"),
+                 RunOptions(domain_id=domain_id, executor=executor))
+    lat = rt.dds["latency_wall_s"]
+    lags = rt.dds["nodes"]["plant_sim"]["sim_lag_s"]
     realtime = {"real_time_factor": 1.0, "strategy": "continuous (a control per sample)",
                 "controls": lat["n"], "latency_p50_s": lat["p50"],
                 "latency_p99_s": lat["p99"], "latency_max_s": lat["max"],
                 "p50_ratio_to_ping_pong_rtt_p50": lat["p50"] / raw["rtt_p50_s"],
                 "p99_ratio_to_ping_pong_rtt_p99": lat["p99"] / raw["rtt_p99_s"],
-                "target_p99_ratio": 1.5, "sim_lag_s": rt["nodes"]["plant_sim"]["sim_lag_s"]}
+                "target_p99_ratio": 1.5,
+                "sim_lag_s": {"p50": float(np.percentile(lags, 50)),
+                              "p99": float(np.percentile(lags, 99))}}
     return {"ping_pong": raw, "lockstep": lockstep, "realtime": realtime}
+
+
+def realtime_vs_reference(domain_id: int) -> dict:
+    """Events of realtime runs at real-time factor 10 against the lockstep reference: the
+    ~1 ms wall latency is ~10 ms of sim time there (timing-dependent, so not a test)."""
+    out = {}
+    for name in ("anta_tabuada", "acc_distance", "acc_speed"):
+        s = load_scenario(name).with_overrides(t_end=20.0, clock_mode="realtime",
+                                               real_time_factor=10.0)
+        rep = run_dds(s, RunOptions(domain_id=domain_id))
+        ref = s.reference()
+        out[name] = {"events": rep.n_events, "reference_events": ref.n_events,
+                     "relative_difference": abs(rep.n_events - ref.n_events) / ref.n_events,
+                     "worst_ratio": rep.max_ratio}
+    return out
+
+
+def topic_hz(domain_id: int, period: float = 0.02, seconds: float = 4.0) -> dict:
+    """``lyapet topic hz`` against the rate a plain 50 Hz publisher achieved (its own send
+    times), measured in two threads of one process."""
+    import threading
+
+    pctx, tctx = Context(), Context()
+    rclpy.init(context=pctx, domain_id=domain_id)
+    rclpy.init(context=tctx, domain_id=domain_id)
+    node = rclpy.create_node("plain_publisher", context=pctx)
+    pub = node.create_publisher(JointState, "bench_hz", 10)
+    sent, stop = [], threading.Event()
+    node.create_timer(period, lambda: (pub.publish(JointState()),
+                                       sent.append(time.monotonic())))
+    ex = SingleThreadedExecutor(context=pctx)
+    ex.add_node(node)
+
+    def spin() -> None:
+        while not stop.is_set():
+            ex.spin_once(timeout_sec=0.01)
+    th = threading.Thread(target=spin, daemon=True)
+    th.start()
+    tool = TopicTool(tctx, out=open(os.devnull, "w"))
+    try:
+        arrivals = tool.hz("bench_hz", duration=seconds)
+    finally:
+        stop.set()
+        th.join()
+        tool.close()
+        ex.remove_node(node)
+        node.destroy_node()
+        ex.shutdown()
+        pctx.try_shutdown()
+        tctx.try_shutdown()
+    got, ref = rate_stats(arrivals), rate_stats(sent[-len(arrivals):])
+    return {"hz_rate": got.rate, "publisher_rate": ref.rate,
+            "relative_error": abs(got.rate - ref.rate) / ref.rate, "window": got.window}
 
 
 def bench_dds(repeat: int = 1, domain_id: int | None = None) -> dict:
@@ -106,9 +160,11 @@ def bench_dds(repeat: int = 1, domain_id: int | None = None) -> dict:
                                                                            "77"))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     out = {kind: bench_executor(kind, repeat, domain_id) for kind in ("single", "events")}
-    scen = load_scenario("acc_distance")
-    procs = run_dds(scen, RunOptions(processes=True, overrides={
-        "t_end": 20.0, "sample_period": 0.01, "clock_mode": "lockstep"}))
-    out["processes"] = {"wall_s": procs["wall_time_s"], "samples": procs["messages"]["state"],
-                        "peak_rss_kb": {n: v["peak_rss_kb"] for n, v in procs["nodes"].items()}}
+    scen = load_scenario("acc_distance").with_overrides(t_end=20.0, clock_mode="lockstep")
+    procs = run_dds(scen, RunOptions(processes=True))
+    out["processes"] = {"wall_s": procs.dds["wall_time_s"],
+                        "samples": procs.dds["messages"]["state"],
+                        "peak_rss_kb": procs.dds["processes"]["peak_rss_kb"]}
+    out["realtime_vs_reference"] = realtime_vs_reference(domain_id)
+    out["topic_hz"] = topic_hz(domain_id)
     return out

@@ -9,8 +9,8 @@ import argparse
 import os
 from pathlib import Path
 
-from lyapet_ros.runner import RunOptions, run_dds
 from lyapet_ros.scenario import load_scenario
+from lyapet_ros.tools.runner import RunOptions, run_dds
 
 LOSS = (0.0, 0.01, 0.10, 0.30)
 DELAY = (0.0, 0.010, 0.050)
@@ -35,15 +35,14 @@ def main() -> None:
     for strategy in ("event", "petc"):
         for loss in LOSS:
             for delay in DELAY:
-                ov = {"t_end": args.t_end, "strategy": strategy,
-                      "period": 0.01 if strategy == "petc" else 0.0}
-                rep = run_dds(scen, RunOptions(overrides=ov, relay={
-                    "loss": loss, "delay": delay, "seed": 1}))
-                rel = rep["nodes"]["lossy_relay"]
-                lines.append(f"| {strategy} | {loss:.0%} | {delay * 1e3:g} | {rep['n_events']} "
-                             f"| {rel['dropped']} | {rep['decay']['max_ratio']:.6f} | "
-                             f"{'yes' if rep['decay']['bound_ok'] else 'NO'} | "
-                             f"{'yes' if rep['tally_complete'] else 'NO'} |")
+                run = scen.with_overrides(t_end=args.t_end, strategy=strategy,
+                                          period=0.01 if strategy == "petc" else 0.0)
+                rep = run_dds(run, RunOptions(relay={"loss": loss, "delay": delay, "seed": 1}))
+                rel = rep.dds["nodes"]["lossy_relay"]
+                lines.append(f"| {strategy} | {loss:.0%} | {delay * 1e3:g} | {rep.n_events} "
+                             f"| {rel['dropped']} | {rep.max_ratio:.6f} | "
+                             f"{'yes' if rep.bound_ok else 'NO'} | "
+                             f"{'yes' if rep.dds['tally_complete'] else 'NO'} |")
                 print(lines[-1], flush=True)
     lines.append("")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

@@ -14,20 +14,17 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from lyapet_ros.report import paper_metrics  # noqa: E402
+from lyapet_ros.result import paper_metrics  # noqa: E402
 from lyapet_ros.scenario import load_scenario  # noqa: E402
-from lyapet_ros.simulate import SimConfig, simulate  # noqa: E402
 
 
 def run(name: str, h: float = 0.0):
     s = load_scenario(name)
-    r = simulate(s.make_design(), s.x0, SimConfig(sigma=s.monitor.sigma, t_end=s.plant.t_end,
-                                                  sample_period=h))
-    return s, r
+    return s, s.simulate(s.sim_config(sample_period=h))
 
 
 def panel_row(axes, s, r, label: str) -> None:
-    d = s.make_design()
+    d = s.design
     X = d.to_design(r.p)
     for i, n in enumerate(d.coord_names):
         axes[0].plot(r.t, X[:, i], label=n)
@@ -37,7 +34,7 @@ def panel_row(axes, s, r, label: str) -> None:
     axes[1].semilogy(r.t, r.bound, "--", label="bound (conv-rate1)")
     axes[1].set_title("V and its bound")
     axes[1].legend(fontsize=7)
-    tt = np.append(r.event_times, r.config.t_end)
+    tt = np.append(r.event_times, r.t_end)
     for j in range(r.controls.shape[1]):
         axes[2].step(tt, np.append(r.controls[:, j], r.controls[-1, j]), where="post")
     axes[2].set_title(f"control ({r.n_events} events)")
@@ -75,7 +72,7 @@ def main() -> None:
             for h in (0.0, 0.01)}
 
     fig, ax = plt.subplots(2, 4, figsize=(16, 7), constrained_layout=True)
-    for row, name in zip(ax, ("acc_distance", "acc_speed")):
+    for row, name in zip(ax, ("acc_distance", "acc_speed"), strict=True):
         panel_row(row, *runs[name, 0.0], name)
     fig.suptitle("Event-triggered ACC, eq. (alg1), sigma = 0.9, k = 1.01, tau = 0.3 s "
                  "(cf. Fig. 3)")
@@ -97,7 +94,7 @@ def main() -> None:
              "|---|---|---|---|---|---|"]
     for name, what, paper, key, prec, h in ROWS:
         s, r = runs[name, h]
-        m = paper_metrics(r.event_times, r.config.t_end)
+        m = paper_metrics(r.event_times, r.t_end)
         val = {"n_events": r.n_events, "u_final": float(r.controls[-1, 0])}.get(key, m.get(key))
         if prec is None:
             ok = float(f"{val:.0e}") == paper

@@ -23,9 +23,9 @@ setup(
     entry_points={
         "console_scripts": [
             "lyapet = lyapet_ros.cli:main",
-            "trigger_monitor = lyapet_ros.trigger_monitor_node:main",
-            "traffic_meter = lyapet_ros.traffic_meter_node:main",
-            "lossy_relay = lyapet_ros.lossy_relay_node:main",
+            "trigger_monitor = lyapet_ros.nodes.trigger_monitor:main",
+            "traffic_meter = lyapet_ros.nodes.traffic_meter:main",
+            "lossy_relay = lyapet_ros.nodes.lossy_relay:main",
         ],
     },
 )

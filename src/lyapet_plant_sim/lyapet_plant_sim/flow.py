@@ -18,7 +18,6 @@ The module is ROS-free.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,18 +28,7 @@ from scipy.linalg import expm
 from .models import PlantModel
 from .params import param, validate
 
-__all__ = ["FlowOptions", "IntegrationError", "ZohPropagator", "ZohFlow", "affine_generator",
-           "last_sample"]
-
-
-def last_sample(t_end: float, h: float) -> int:
-    """Index ``K`` of the last sample ``t_K = K h <= t_end`` of a run sampled every ``h``.
-
-    The sample times are ``t_k = k h`` (``k = 0 .. K``); a 1e-9 slack keeps ``t_end = K h``
-    from losing its last sample to float division. The plant node, the monitor, the
-    traffic meter and the offline sampled simulator all count samples with this.
-    """
-    return int(math.floor(t_end / h + 1e-9))
+__all__ = ["FlowOptions", "IntegrationError", "ZohPropagator", "ZohFlow", "affine_generator"]
 
 
 class IntegrationError(RuntimeError):
@@ -138,7 +126,7 @@ class ZohPropagator:
                 self._cache[float(dts[i])] = out[i]
         return out
 
-    def flow(self, x0: Any, u: Any, t0: float) -> "ZohFlow":
+    def flow(self, x0: Any, u: Any, t0: float) -> ZohFlow:
         """The flow from ``x(t0) = x0`` with ``u`` held."""
         return ZohFlow(self, x0, u, t0)
 
@@ -194,7 +182,7 @@ class ZohFlow:
             out[sel] = np.asarray(self._chunk_for(i).sol(self.t0 + dts[sel])).T.reshape(-1, n)
         return out
 
-    def _chunk_for(self, i: int) -> "_Chunk":
+    def _chunk_for(self, i: int) -> _Chunk:
         L = self.prop.options.chunk
         while len(self._chunks) <= i:
             j = len(self._chunks)
@@ -203,7 +191,7 @@ class ZohFlow:
             self._chunks.append(self._integrate(ta, self.t0 + L * (2 ** (j + 1) - 1), xa))
         return self._chunks[i]
 
-    def _integrate(self, ta: float, tb: float, xa: np.ndarray) -> "_Chunk":
+    def _integrate(self, ta: float, tb: float, xa: np.ndarray) -> _Chunk:
         o, model = self.prop.options, self.prop.model
         f, u, p = model.f, self.u, self.prop.params
         res = solve_ivp(lambda t, x: f(t, x, u, p), (ta, tb), xa, method="DOP853",

@@ -9,8 +9,9 @@ The module is ROS-free.
 """
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -157,15 +158,6 @@ class PlantModel:
             raise ParameterError(name, np.ravel(x).tolist() if arr is not None else x,
                                  f"{self.n_states} finite numbers ({', '.join(self.state_names)})")
         return arr
-
-    def rhs(self, t: float, x: Array, u: Array, params: Any) -> Array:
-        """Evaluate ``f(t, x, u, params)`` (validated public entry point)."""
-        x = np.asarray(x, dtype=float)
-        u = np.asarray(u, dtype=float)
-        if x.shape[-1:] != (self.n_states,) or u.shape[-1:] != (self.n_inputs,):
-            raise ValueError(f"{self.name}: x must end in {self.n_states} and u in "
-                             f"{self.n_inputs} components, got {x.shape} and {u.shape}")
-        return self.f(t, x, u, params)
 
 
 MODELS: dict[str, PlantModel] = {

@@ -1,12 +1,15 @@
 """Validated parameter dataclasses shared by the models, the designs and the nodes.
 
 Every configurable number in lyapet lives in a frozen dataclass whose fields carry
-their allowed range in ``field(metadata=...)``. The same metadata drives
+their default, description and allowed range in ``field(metadata=...)`` (:func:`param`).
+The same metadata is the one source of
 
 * validation (``__post_init__`` through :func:`validate`), which raises
   :class:`ParameterError` naming the parameter, its value and what is allowed;
-* the ROS 2 ``ParameterDescriptor`` ranges declared by the nodes;
-* the ``--help`` texts of the command line.
+* the ROS 2 ``ParameterDescriptor`` of every node parameter
+  (:mod:`lyapet_plant_sim.ros.parameters`);
+* the defaults, choices and help texts of the ``lyapet`` command line;
+* the parameter tables of the README (``lyapet_ros.params_doc``, checked by a test).
 
 The module is ROS-free.
 """
@@ -14,8 +17,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Iterator, Mapping
+from typing import Any
 
 __all__ = [
     "ParameterError",
@@ -23,6 +27,8 @@ __all__ = [
     "param",
     "validate",
     "param_infos",
+    "param_info",
+    "param_from",
     "from_mapping",
 ]
 
@@ -71,14 +77,21 @@ class ParamInfo:
         """Describe the allowed values as one short phrase."""
         if self.choices:
             return "one of " + ", ".join(repr(c) for c in self.choices)
+        if isinstance(self.default, bool):
+            return "true or false"
+        if isinstance(self.default, str):
+            return "any string"
+        is_list = isinstance(self.default, (tuple, list))
+        var = "value" if is_list else self.name
         lo = "" if self.low == -math.inf else f"{self.low:g} {'<' if self.low_open else '<='} "
         hi = "" if self.high == math.inf else f" {'<' if self.high_open else '<='} {self.high:g}"
-        core = f"{lo}{self.name}{hi}" if (lo or hi) else f"any finite {self.name}"
-        if isinstance(self.default, (tuple, list)):
+        core = f"{lo}{var}{hi}" if (lo or hi) else ""
+        if is_list:
             n = f"{self.length} " if self.length is not None else ""
-            return f"a list of {n}finite numbers with each element {core}".replace(
-                f"element {self.name}", "element")
-        return core
+            return f"a list of {n}finite numbers" + (f", each {core}" if core else "")
+        if isinstance(self.default, int):
+            return "an integer" + (f", {core}" if core else "")
+        return core or f"any finite {self.name}"
 
     def check(self, value: Any, name: str | None = None) -> Any:
         """Return ``value`` coerced to the field's type, or raise :class:`ParameterError`."""
@@ -97,7 +110,7 @@ class ParamInfo:
             return value
         if isinstance(self.default, int) and not isinstance(self.default, bool):
             if isinstance(value, bool) or not isinstance(value, int):
-                raise ParameterError(name, value, "an integer, " + self.allowed())
+                raise ParameterError(name, value, self.allowed())
             self._check_range(float(value), name, value)
             return int(value)
         if isinstance(self.default, (tuple, list)):
@@ -134,6 +147,26 @@ def param_infos(cls_or_obj: Any) -> Iterator[ParamInfo]:
         meta = f.metadata.get("lyapet")
         if meta is not None:
             yield ParamInfo(name=f.name, default=f.default, **meta)
+
+
+def param_info(cls_or_obj: Any, name: str) -> ParamInfo:
+    """The :class:`ParamInfo` of field ``name`` of a params dataclass."""
+    for info in param_infos(cls_or_obj):
+        if info.name == name:
+            return info
+    raise KeyError(f"{cls_or_obj!r} has no parameter {name!r}")
+
+
+def param_from(cls: type, name: str, **changes: Any) -> Any:
+    """A field declared like ``cls.name`` (same default, description and range), with
+    ``changes`` applied: one definition for a setting that two dataclasses share."""
+    info = param_info(cls, name)
+    meta = {k: getattr(info, k) for k in ("low", "high", "low_open", "high_open", "choices",
+                                          "length", "finite")}
+    meta["description"] = info.description
+    meta.update(changes)
+    default = meta.pop("default", info.default)
+    return param(default, meta.pop("description"), **meta)
 
 
 def validate(obj: Any, prefix: str = "") -> None:

@@ -1,35 +1,40 @@
 """plant_sim: integrates a plant model under the last received control and publishes state.
 
-A thin adapter over :class:`lyapet_plant_sim.flow.ZohPropagator`. Sample ``k`` has sim
-time ``t_k = k h`` and is published on ``state`` (sensor_msgs/JointState) after
-``/clock``. In ``lockstep`` mode the plant publishes sample ``k + 1`` only once the
-monitor has acknowledged sample ``k`` on ``sim_sync`` and any control it fired from
-sample ``k`` has arrived; that control then acts on ``[t_k, t_{k+1})``, exactly as in
-the offline sampled simulator. In ``realtime`` mode samples follow the steady clock
-scaled by ``real_time_factor`` and a control acts from the sim time it arrives.
+A thin adapter over :mod:`lyapet_plant_sim.plant_loop`. Sample ``k`` has sim time
+``t_k = k h`` and is published on ``state`` (sensor_msgs/JointState) after ``/clock``. In
+``lockstep`` mode the plant publishes sample ``k + 1`` only once the monitor has
+acknowledged sample ``k`` on ``sim_sync`` and any control it fired from sample ``k`` has
+arrived; that control then acts on ``[t_k, t_{k+1})``, exactly as in the offline sampled
+simulator. In ``realtime`` mode samples follow the steady clock scaled by
+``real_time_factor`` and a control acts from the sim time it arrives.
 """
 from __future__ import annotations
 
 import sys
+from collections import deque
+from collections.abc import Callable
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, TimeReference
 
-from .flow import ZohPropagator, last_sample
-from .models import get_model
+from .config import PlantConfig
+from .flow import ZohPropagator
 from .params import ParameterError
-from .plant_config import PlantConfig
-from .ros_io import (QOS_CONTROL_SUB_PLANT, QOS_STATE, QOS_SYNC, TOPIC_CONTROL, TOPIC_STATE,
-                     TOPIC_SYNC, BadMessage, decode_joint_state, diagnostic, health,
-                     ns_to_time, state_msg, time_to_ns, to_ns)
-from .ros_main import run_node
-from .ros_params import declare_dataclass
+from .plant_loop import ControlGate, LockstepHandshake, SampledPlant, Verdict, Writers
+from .ros import topics
+from .ros.codec import BadMessage, decode_joint_state, ns_to_time, state_msg, time_to_ns
+from .ros.diagnostics import diagnostic, health
+from .ros.main import run_node
+from .ros.parameters import declare_dataclass, declare_run
+from .sampling import last_sample, sample_time, to_ns
 
 __all__ = ["PlantSim", "main"]
+
+HELD_WARN_NS = 2_000_000_000       # warn when a control is held this long for the graph
 
 
 class PlantSim(Node):
@@ -39,6 +44,9 @@ class PlantSim(Node):
     ----------
     node_name : str
         Node name (default ``plant_sim``).
+    writers : callable, optional
+        ``writers() -> Writers``: who writes on the control topic (default: the ROS graph
+        and the subscription's matched count).
     **kwargs
         Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``, ...).
 
@@ -48,80 +56,86 @@ class PlantSim(Node):
         For an invalid parameter (named, with its allowed range).
     """
 
-    def __init__(self, node_name: str = "plant_sim", **kwargs):
+    def __init__(self, node_name: str = "plant_sim",
+                 writers: Callable[[], Writers] | None = None, **kwargs):
         super().__init__(node_name, **kwargs)
+        self.run, self.model, model_params = declare_run(self)
         self.config = PlantConfig(**declare_dataclass(self, PlantConfig))
-        self.model = get_model(self.config.model)
-        mvals = declare_dataclass(self, self.model.params_type, prefix="model_params.")
-        self.model_params = self.model.make_params(mvals)
-        if not self.config.x0:
+        if not self.run.x0:
             raise ParameterError("x0", [], f"{self.model.n_states} finite numbers "
                                  f"({', '.join(self.model.state_names)})")
-        x0 = self.model.check_state(self.config.x0, "x0")
-        m = self.model.n_inputs
-        for name in ("u_min", "u_max"):
-            lim = getattr(self.config, name)
-            if lim and len(lim) != m:
-                raise ParameterError(name, list(lim), f"empty or {m} numbers "
-                                     f"({', '.join(self.model.input_names)})")
-        self._u_lo = np.array(self.config.u_min or [-np.inf] * m)
-        self._u_hi = np.array(self.config.u_max or [np.inf] * m)
-        if np.any(self._u_lo > self._u_hi):
-            raise ParameterError("u_min", list(self.config.u_min), "u_min <= u_max")
-        self.prop = ZohPropagator(self.model, self.model_params)
-        h = self.config.sample_period
-        self.K = last_sample(self.config.t_end, h)
+        h = self.run.sample_period
+        self.K = last_sample(self.run.t_end, h)
         if self.K < 1:
-            raise ParameterError("sample_period", h, f"at most t_end = {self.config.t_end}")
-
-        self.k = -1                       # index of the last published sample
-        self.p = x0                       # state at sample k
-        self.u = np.zeros(self.model.n_inputs)
-        self.flow = self.prop.flow(x0, self.u, 0.0)
-        self._k_flow = 0                  # sample at which the current flow starts
+            raise ParameterError("sample_period", h, f"at most t_end = {self.run.t_end}")
+        self.plant = SampledPlant(ZohPropagator(self.model, model_params), self.run.x0, h)
+        self._control_sub = self.create_subscription(
+            JointState, topics.CONTROL.name, self._on_control, topics.QOS_LATCHED_LATEST)
+        self.gate = ControlGate(self.model.input_names, self.config.u_min, self.config.u_max,
+                                self.config.controller, writers or self._writers)
+        self.lockstep = LockstepHandshake() if self.run.clock_mode == "lockstep" else None
         self.done = False
         self.samples_published = 0
-        self.controls_applied = 0
-        self.controls_rejected: dict[str, int] = {}
-        self.controls_held = 0            # held until the graph named their writer
-        self.control_lags: list[float] = []   # realtime: sim time a control came late
         self.resends = 0
-        self._acked_ns = -1               # last sample acknowledged on sim_sync
-        self._needed_ns = -1              # stamp of the control that must be applied first
-        self._applied_ns = -1             # stamp of the control applied last while running
-        self.rogue_publishers: set[str] = set()
-        self._last_progress = 0           # steady ns of the last sample or ack
-
-        self._state_pub = self.create_publisher(JointState, TOPIC_STATE, QOS_STATE)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._state_msg = state_msg(self.model.state_names, 0, x0)   # reused per sample
-        self._clock_msg = ClockMsg()
-        self._clock_pub = (self.create_publisher(ClockMsg, "/clock", 10)
-                           if self.config.publish_clock else None)
-        self._control_sub = self.create_subscription(JointState, TOPIC_CONTROL,
-                                                     self._on_control, QOS_CONTROL_SUB_PLANT)
-        self._sync_sub = None
-        if self.config.clock_mode == "lockstep":
-            self._sync_sub = self.create_subscription(TimeReference, TOPIC_SYNC, self._on_sync,
-                                                      QOS_SYNC)
+        self.control_lags: list[float] = []   # realtime: sim time a control came late
+        #: the last controls applied, as (sample k, stamp ns, u) -- for inspection
+        self.applied: deque = deque(maxlen=1000)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._wall_k = 0                  # steady-clock ns when sample k went out
+        self._wall_k = self._last_progress = 0   # steady ns: sample k out / last progress
+        self._held: JointState | None = None     # a control held for the graph
+        self._held_since = 0
+        self._make_endpoints()
+
+    def _make_endpoints(self) -> None:
+        self._state_pub = self.create_publisher(JointState, topics.STATE.name, topics.STATE.qos)
+        self._diag_pub = self.create_publisher(topics.DIAGNOSTICS.type, topics.DIAGNOSTICS.name,
+                                               topics.DIAGNOSTICS.qos)
+        self._state_msg = state_msg(self.model.state_names, 0, self.plant.p)   # reused
+        self._clock_msg = ClockMsg()
+        self._clock_pub = (self.create_publisher(ClockMsg, topics.CLOCK.name, topics.CLOCK.qos)
+                           if self.config.publish_clock else None)
+        self._sync_sub = None
+        if self.lockstep is not None:
+            self._sync_sub = self.create_subscription(TimeReference, topics.SYNC.name,
+                                                      self._on_sync, topics.SYNC.qos)
         self._ready_ticks = 0
         self._tick = None
         self._start_timer = self.create_timer(0.01, self._try_start, clock=self._steady)
-        self._unidentified: JointState | None = None   # a control held for the graph
-        self._held_since = 0              # steady ns when the held control first arrived
         self.create_timer(0.25, self._check_stall, clock=self._steady)
 
     # -- time ------------------------------------------------------------------------
+    @property
+    def k(self) -> int:
+        """Index of the last published sample (-1 before the start)."""
+        return self.plant.k
+
+    @property
+    def u(self) -> np.ndarray:
+        """The control in force."""
+        return self.plant.u
+
     def t_of(self, k: int) -> float:
         """Sim time of sample ``k`` (the same float the offline simulator uses)."""
-        return k * self.config.sample_period
+        return sample_time(k, self.run.sample_period)
 
     def _now_sim(self) -> float:
         """Realtime mode: sim time now, from the wall time since the last sample went out."""
         wall = (self._steady.now().nanoseconds - self._wall_k) * 1e-9
-        return self.t_of(self.k) + wall * self.config.real_time_factor
+        return self.t_of(self.k) + wall * self.run.real_time_factor
+
+    def _writers(self) -> Writers:
+        infos = self.get_publishers_info_by_topic(self._control_sub.topic_name)
+        return Writers(tuple((i.node_namespace, i.node_name) for i in infos),
+                       self._control_sub.get_publisher_count())
+
+    def stats(self) -> dict:
+        """Counters of the run so far (read by the runner and written at exit)."""
+        return {"samples_published": self.samples_published,
+                "controls_applied": self.gate.applied,
+                "controls_rejected": dict(self.gate.rejected),
+                "controls_held": self.gate.held, "resends": self.resends,
+                "foreign_publishers": sorted(self.gate.rogues),
+                "sim_lag_s": list(self.control_lags)}
 
     # -- start and samples --------------------------------------------------------------
     def _try_start(self) -> None:
@@ -135,25 +149,18 @@ class PlantSim(Node):
             return
         self._start_timer.cancel()
         self._publish(0)
-        if self.config.clock_mode == "realtime":
-            period = self.config.sample_period / self.config.real_time_factor
+        if self.run.clock_mode == "realtime":
+            period = self.run.sample_period / self.run.real_time_factor
             self._tick = self.create_timer(period, self._on_tick, clock=self._steady)
 
     def _publish(self, k: int) -> None:
-        t = self.t_of(k)
-        if k > 0:
-            # lockstep flows start on a sample: ask by integer offset, as the offline
-            # simulator does; realtime flows may start between samples
-            self.p = (self.flow.sample(k - self._k_flow, self.config.sample_period)
-                      if self._k_flow is not None else self.flow.state_at(t))
-        self.k = k
-        t_ns = to_ns(t)
-        stamp = ns_to_time(t_ns)
+        p = self.plant.advance(k)
+        stamp = ns_to_time(to_ns(self.t_of(k)))
         if self._clock_pub is not None:
             self._clock_msg.clock = stamp
             self._clock_pub.publish(self._clock_msg)
         self._state_msg.header.stamp = stamp
-        self._state_msg.position = self.p.tolist()
+        self._state_msg.position = p.tolist()
         self._state_pub.publish(self._state_msg)
         self._wall_k = self._last_progress = self._steady.now().nanoseconds
         self.samples_published += 1
@@ -176,10 +183,10 @@ class PlantSim(Node):
         acknowledgement came for ``resend_after`` s (a monitor restarting, a lost message),
         publish the current sample again. Monitors reject the duplicate stamp as stale but
         acknowledge it; a fresh monitor takes it as its first sample."""
-        if self._unidentified is not None:
-            msg, self._unidentified = self._unidentified, None
+        if self._held is not None:
+            msg, self._held = self._held, None
             self._on_control(msg, retry=True)
-        if self.done or self.k < 0 or self._sync_sub is None:
+        if self.done or self.k < 0 or self.lockstep is None:
             return
         idle = (self._steady.now().nanoseconds - self._last_progress) * 1e-9
         if idle >= self.config.resend_after:
@@ -190,115 +197,82 @@ class PlantSim(Node):
             self._state_pub.publish(self._state_msg)
 
     def _on_sync(self, msg: TimeReference) -> None:
-        self._acked_ns = time_to_ns(msg.header.stamp)
-        self._needed_ns = time_to_ns(msg.time_ref)
+        self.lockstep.acknowledge(time_to_ns(msg.header.stamp), time_to_ns(msg.time_ref))
         self._last_progress = self._steady.now().nanoseconds
         self._maybe_advance()
 
     def _maybe_advance(self) -> None:
-        if self.done or self.k < 0:
-            return
-        t_ns = to_ns(self.t_of(self.k))
-        if self._acked_ns != t_ns:
-            return                        # the monitor has not processed sample k yet
-        if self._applied_ns < self._needed_ns <= t_ns:
-            return                        # a control for this sample is on its way
-        self._finish_or_next()
+        if not self.done and self.k >= 0 and self.lockstep.may_advance(
+                to_ns(self.t_of(self.k))):
+            self._finish_or_next()
 
     # -- control ----------------------------------------------------------------------
-    def _reject(self, kind: str, detail: str) -> None:
-        """Count and report a refused control (WARN log, rate-limited, and one WARN status
-        on /diagnostics with every counter); the last valid control stays in force."""
-        self.controls_rejected[kind] = self.controls_rejected.get(kind, 0) + 1
-        self.get_logger().warning(f"control rejected ({kind}), holding the last valid one: "
-                                  f"{detail}", throttle_duration_sec=1.0)
-        self._diag_pub.publish(health(
-            ns_to_time(to_ns(self.t_of(max(self.k, 0)))), self.get_name(),
-            f"control rejected: {kind}", self.controls_rejected,
-            {"samples_published": self.samples_published,
-             "controls_applied": self.controls_applied, "controls_held": self.controls_held,
-             "resends": self.resends, "u": ", ".join(f"{v!r}" for v in self.u.tolist())}))
-
-    def _foreign_publishers(self) -> tuple[set[str], bool]:
-        """Nodes other than the configured controller publishing on the control topic, and
-        whether some writer is not yet identified: discovery knows the endpoint before the
-        node's name arrives, and the subscription may have matched a writer (DDS matching)
-        that the graph does not list yet."""
-        if not self.config.controller:
-            return set(), False
-        infos = self.get_publishers_info_by_topic(self._control_sub.topic_name)
-        unknown = (any(i.node_name == "_NODE_NAME_UNKNOWN_" for i in infos)
-                   or self._control_sub.get_publisher_count() > len(infos))
-        return ({f"{i.node_namespace.rstrip('/')}/{i.node_name}" for i in infos
-                 if i.node_name not in (self.config.controller, "_NODE_NAME_UNKNOWN_")},
-                unknown)
-
     def _on_control(self, msg: JointState, retry: bool = False) -> None:
+        s_ns = time_to_ns(msg.header.stamp)
         try:
             u = decode_joint_state(msg, self.model.input_names, "effort")
-            if np.any(u < self._u_lo) or np.any(u > self._u_hi):
-                raise BadMessage("out_of_limits", f"u = {u.tolist()} outside "
-                                 f"[{self._u_lo.tolist()}, {self._u_hi.tolist()}]")
-            rogue, unknown = self._foreign_publishers()
-            if unknown and not rogue:
-                # held, not dropped: retried on the next timer tick once the graph has
-                # the writer's node name (a newer control replaces it)
-                self._unidentified = msg
-                now = self._steady.now().nanoseconds
-                if not retry:
-                    self.controls_held += 1
-                    self._held_since = now
-                elif now - self._held_since > 2e9:
-                    self.get_logger().warning(
-                        "control held for more than 2 s: a writer on the control topic is "
-                        "still not named in the ROS graph (a non-ROS DDS writer?)",
-                        throttle_duration_sec=5.0)
-                return
-            if rogue:
-                # rclpy on Jazzy gives no publisher GID per message, so a message cannot be
-                # attributed: while another writer is on the topic no control is trusted
-                if not rogue <= self.rogue_publishers:
-                    text = (f"second publisher(s) {sorted(rogue)} on the control topic: "
-                            f"ignoring control messages while they are there")
-                    self.get_logger().error(text)
-                    self._diag_pub.publish(diagnostic(
-                        msg.header.stamp, f"{self.get_name()}: control writer", text,
-                        {"allowed": self.config.controller, "foreign": ",".join(sorted(rogue))},
-                        DiagnosticStatus.ERROR))
-                self.rogue_publishers |= rogue
-                raise BadMessage("foreign_publisher", f"publishers {sorted(rogue)}")
         except BadMessage as e:
-            self._reject(e.kind, str(e))
+            self._report(self.gate.refuse(e.kind, str(e)), msg)
             return
-        s_ns = time_to_ns(msg.header.stamp)
-        if self.k >= 0 and s_ns > to_ns(self.t_of(self.k + 1)):
-            # stamped after the next sample: a latched control of an earlier run
-            self._reject("future_stamp", f"stamp {s_ns * 1e-9:.3f} s at sim time "
-                         f"{self.t_of(self.k):.3f} s")
-            return
-        if self.config.clock_mode == "lockstep":
-            t0 = self.t_of(max(self.k, 0))
-            x_from = self.p                # the control acts from the current sample
-            self._k_flow = max(self.k, 0)
+        nxt = to_ns(self.t_of(self.k + 1)) if self.k >= 0 else None
+        verdict = self.gate.judge(u, s_ns, nxt, retry=retry)
+        if verdict.action == "apply":
+            self._apply(u, s_ns)
+        elif verdict.action == "hold":
+            self._hold(msg, retry)
         else:
-            self._k_flow = None
-            nxt = self.t_of(self.k + 1)
-            t0 = min(max(self._now_sim(), self.flow.t0), nxt) if self.k >= 0 else 0.0
-            x_from = self.flow.state_at(t0)
-            self.control_lags.append(t0 - s_ns * 1e-9)
-        self.u = u
-        self.flow = self.prop.flow(x_from, u, t0)
-        if self.k >= 0 and s_ns <= to_ns(self.t_of(self.k)):
-            self._applied_ns = max(self._applied_ns, s_ns)   # (a latched control of an
-        self.controls_applied += 1                           # earlier run does not count)
-        if self.config.clock_mode == "lockstep":
+            self._report(verdict, msg)
+
+    def _apply(self, u: np.ndarray, s_ns: int) -> None:
+        self.applied.append((self.k, s_ns, tuple(u.tolist())))
+        if self.lockstep is not None:
+            self.plant.hold(u)             # acts from the current sample
+            if self.k >= 0:
+                self.lockstep.applied(s_ns, to_ns(self.t_of(self.k)))
             self._maybe_advance()
+            return
+        t0 = 0.0
+        if self.k >= 0:
+            t0 = min(max(self._now_sim(), self.plant.flow.t0), self.t_of(self.k + 1))
+        self.control_lags.append(t0 - s_ns * 1e-9)
+        self.plant.hold_from(u, t0)
+
+    def _hold(self, msg: JointState, retry: bool) -> None:
+        """Keep a control whose writer the graph has not named; retried by the stall timer
+        (a newer control replaces it)."""
+        self._held = msg
+        now = self._steady.now().nanoseconds
+        if not retry:
+            self._held_since = now
+        elif now - self._held_since > HELD_WARN_NS:
+            self.get_logger().warning(
+                "control held for more than 2 s: a writer on the control topic is still not "
+                "named in the ROS graph (a non-ROS DDS writer?)", throttle_duration_sec=5.0)
+
+    def _report(self, v: Verdict, msg: JointState) -> None:
+        """Log and publish a refused control (WARN, rate-limited, one WARN status on
+        /diagnostics with every counter); the last valid control stays in force."""
+        if v.new_rogues:
+            text = (f"second publisher(s) {sorted(self.gate.rogues)} on the control topic: "
+                    f"ignoring control messages while they are there")
+            self.get_logger().error(text)
+            self._diag_pub.publish(diagnostic(
+                msg.header.stamp, f"{self.get_name()}: control writer", text,
+                {"allowed": self.config.controller, "foreign": ",".join(sorted(v.new_rogues))},
+                DiagnosticStatus.ERROR))
+        self.get_logger().warning(f"control rejected ({v.kind}), holding the last valid one: "
+                                  f"{v.detail}", throttle_duration_sec=1.0)
+        s = self.stats()
+        self._diag_pub.publish(health(
+            ns_to_time(to_ns(self.t_of(max(self.k, 0)))), self.get_name(),
+            f"control rejected: {v.kind}", self.gate.rejected,
+            {k: s[k] for k in ("samples_published", "controls_applied", "controls_held",
+                               "resends")} | {"u": ", ".join(f"{x!r}" for x in self.u.tolist())}))
 
 
 def main(args=None) -> int:
     """Console script ``plant_sim`` (``ros2 run lyapet_plant_sim plant_sim --ros-args ...``)."""
-    return run_node("plant_sim", PlantSim, args,
-                    done=lambda n: n.done)
+    return run_node("plant_sim", PlantSim, args, done=lambda n: n.done)
 
 
 if __name__ == "__main__":

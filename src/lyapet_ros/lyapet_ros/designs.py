@@ -7,7 +7,10 @@ state ``p`` (the identity for all but the ACC backstepping design). It provides
 * ``rate``, a :class:`~lyapet_ros.rate.Rate` with gamma, Gamma and Gamma^-1;
 * ``U(x)``, the gamma-stabilizing feedback of eq. (inf-u-gamma);
 * ``F(x, u)``, the plant in design coordinates, and ``W(x, u) = V'(x) F(x, u)``,
-  eq. (w).
+  eq. (w);
+* capabilities other modules ask for instead of recognising a design by its class:
+  ``alpha3`` (Seuret's rate), ``V_scale`` (V = V_scale |x|^2, so sublevel sets are balls)
+  and :meth:`CLFDesign.affine_loop` (the matrices of a linear closed loop, when it is one).
 
 Every method broadcasts over leading axes (``x`` of shape ``(..., d)``). The module is
 ROS-free.
@@ -15,16 +18,19 @@ ROS-free.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
+
 from lyapet_plant_sim.models import NoParams, PlantModel, acc_tau, get_model
 from lyapet_plant_sim.params import ParameterError, from_mapping, param, validate
 
 from .rate import LinearRate, PowerRate, Rate
 
 __all__ = [
+    "AffineLoop",
     "CLFDesign",
     "AccBackstepping",
     "AccBacksteppingParams",
@@ -36,6 +42,27 @@ __all__ = [
 ]
 
 Array = np.ndarray
+
+
+@dataclass(frozen=True)
+class AffineLoop:
+    """A linear closed loop in design coordinates: F(x, u) = A x + B u and U(x) = K x.
+
+    Attributes
+    ----------
+    A : ndarray, shape (d, d)
+    B : ndarray, shape (d, m)
+    K : ndarray, shape (m, d)
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    K: np.ndarray
+
+    @property
+    def A_cl(self) -> np.ndarray:
+        """The closed-loop matrix A + B K, F(x, U(x)) = A_cl x."""
+        return self.A + self.B @ self.K
 
 
 class CLFDesign(ABC):
@@ -101,13 +128,6 @@ class CLFDesign(ABC):
         """W(x, u) = V'(x) F(x, u), eq. (w)."""
         return (self.grad_V(x) * self.F(x, u)).sum(axis=-1)
 
-    def trigger_margin(self, x: Array, u: Array, sigma: float, W: Array | None = None) -> Array:
-        """W(x, u) + sigma gamma(V(x)); the event of eq. (inf-u-sigma-eq-n) is its zero.
-
-        ``W`` = W(x, u) when the caller has computed it already.
-        """
-        return (self.W(x, u) if W is None else W) + sigma * self.gamma(self.V(x))
-
     def alpha3(self, r: Array) -> Array:
         """alpha_3(|x|) with V'(x) F(x, U(x)) <= -alpha_3(|x|), eq. (iss1) (Seuret et al.).
 
@@ -115,13 +135,9 @@ class CLFDesign(ABC):
         """
         return self.gamma(self.V_scale * np.asarray(r, dtype=float) ** 2)
 
-    def dwell_constants(self, x_star: Array):
-        """Exact kappa, nu, M, rho on B(x*) (Appendix A), or None to estimate them."""
+    def affine_loop(self) -> AffineLoop | None:
+        """The loop's matrices when F(., u) is affine and U linear (None otherwise)."""
         return None
-
-    def describe(self) -> str:
-        """One line naming the design and its parameters."""
-        return f"{self.name} for model '{self.model_name}' with {self.params}"
 
 
 @dataclass(frozen=True)
@@ -183,37 +199,22 @@ class AccBackstepping(CLFDesign):
                         axis=-1)
 
 
-    def _affine(self):
-        """(A, b) with F(x, u) = A x + b u in design coordinates (constant tau only)."""
+    def affine_loop(self) -> AffineLoop | None:
+        """F(x, u) = A x + B u and U(x) = K x in design coordinates (constant tau only)."""
         if self.model_params.tau_table_v:
             return None
         k, tau = self.params.k, self.model_params.tau
         c = 1.0 / tau - 2.0 * k
         A = np.array([[-k, 1.0, 0.0], [0.0, -k, 1.0],
                       [-k ** 3 - c * k * k, k * k + 2 * k * c, -c]])
-        return A, np.array([0.0, 0.0, -1.0 / tau])
+        B = np.array([[0.0], [0.0], [-1.0 / tau]])
+        # U is linear for constant tau: its matrix from the design itself
+        K = (self.U(np.eye(3)) - self.U(np.zeros(3))).T
+        return AffineLoop(A, B, K)
 
     def alpha3(self, r: Array) -> Array:
         # V'F(x, U(x)) = -2(k-1)V - (sum of squares)/2 <= -(k-1)|x|^2, tight on x1=x2=x3
         return (self.params.k - 1.0) * np.asarray(r, dtype=float) ** 2
-
-    def dwell_constants(self, x_star: Array):
-        """Exact constants for constant tau: F(., u) is affine, so kappa = ||A||_2 and nu = 1;
-        M is the sup over the unit sphere of the degree-0 homogeneous ratio of eq. (non-degen1)
-        with Fbar = A_cl x (computed by dense sampling plus local refinement)."""
-        from .dwell import DwellConstants, _sup_over_ball, m_ratio
-
-        ab = self._affine()
-        if ab is None:
-            return None
-        if self._M_sphere is None:
-            rng = np.random.default_rng(0)
-            object.__setattr__(self, "_M_sphere", _sup_over_ball(
-                lambda x: m_ratio(self, x), 1.0, 3, rng, 20000, exclude_zero=True))
-        return DwellConstants(float(np.linalg.norm(ab[0], 2)), 1.0, self._M_sphere, 0.0,
-                              "bound")
-
-    _M_sphere = None
 
 
 class AntaTabuada(CLFDesign):

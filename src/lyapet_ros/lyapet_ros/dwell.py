@@ -13,9 +13,14 @@ On the sublevel set B(x*) = {x : V(x) <= V(x*)} (eq. b):
   min{0, -gamma'(v)}, which is never positive and would make the C^1 branch vacuous; its
   proof uses -gamma' <= rho, i.e. the max. For non-decreasing gamma, rho = 0.
 
-A design may supply exact values or proven bounds (:meth:`CLFDesign.dwell_constants`);
-otherwise they are estimated over B(x*) by sampling plus local optimisation and labelled
-``"estimate"`` -- a number, not a bound -- everywhere they are shown. The module is ROS-free.
+For a design with a linear closed loop (:meth:`CLFDesign.affine_loop`) the values are exact:
+F(., u) is affine, so kappa is the spectral norm of A; nu = 2 V_scale for V = V_scale |x|^2;
+and M, the sup of a degree-0 homogeneous ratio, is taken over the unit sphere. Otherwise
+they are estimated over B(x*) by sampling plus local optimisation and labelled
+``"estimate"`` -- a number, not a bound -- everywhere they are shown.
+
+:class:`TauTable` tabulates them over the sublevel sets of B(x0) once, before a run, for
+the scheduled and periodic strategies. The module is ROS-free.
 """
 from __future__ import annotations
 
@@ -27,8 +32,8 @@ from scipy.optimize import minimize
 
 from .designs import CLFDesign
 
-__all__ = ["DwellConstants", "dwell_constants", "estimate_constants", "mu_of", "tau",
-           "tau_tilde", "tau_hat", "tau_min", "tau0", "SQRT_E"]
+__all__ = ["DwellConstants", "dwell_constants", "exact_constants", "estimate_constants",
+           "mu_of", "tau", "tau_tilde", "tau_hat", "tau_min", "tau0", "TauTable", "SQRT_E"]
 
 SQRT_E = math.sqrt(math.e)
 
@@ -132,9 +137,30 @@ def rho_of(design: CLFDesign, V_star: float, grid: int = 2001) -> float:
     return float(np.max(np.maximum(0.0, -np.asarray(design.rate.gamma_prime(v)))))
 
 
+_M_SPHERE: dict = {}     # memo of the pure sup over the unit sphere, per design and params
+
+
+def exact_constants(design: CLFDesign) -> DwellConstants | None:
+    """Exact kappa, nu, M (valid on every B(x*)) for a linear closed loop, else None.
+
+    kappa = |A|_2 (F(., u) = A x + B u), nu = 2 V_scale, and M is the sup over the unit
+    sphere of the degree-0 homogeneous ratio of eq. (non-degen1) with Fbar = A_cl x
+    (dense sampling plus local refinement).
+    """
+    loop = design.affine_loop()
+    if loop is None:
+        return None
+    key = (type(design).__name__, design.params, design.model_params)
+    if key not in _M_SPHERE:
+        _M_SPHERE[key] = _sup_over_ball(lambda x: m_ratio(design, x), 1.0, loop.A.shape[0],
+                                        np.random.default_rng(0), 20000, exclude_zero=True)
+    return DwellConstants(float(np.linalg.norm(loop.A, 2)), 2.0 * design.V_scale,
+                          _M_SPHERE[key], 0.0, "bound")
+
+
 def dwell_constants(design: CLFDesign, x_star: np.ndarray) -> DwellConstants:
-    """The design's exact constants if it has them, else numerical estimates."""
-    exact = design.dwell_constants(np.asarray(x_star, dtype=float))
+    """The design's exact constants if it has them, else numerical estimates on B(x*)."""
+    exact = exact_constants(design)
     return exact if exact is not None else estimate_constants(design, x_star)
 
 
@@ -210,3 +236,49 @@ def tau0(design: CLFDesign, x_star: np.ndarray, sigma: float, sigma_t: float, K:
     s1 = 0.5 * (sigma_t + sigma)
     second = math.inf if c.rho == 0 else (s1 - sigma) / (sigma * (2 * sigma_t - s1) * c.rho)
     return min(bar(s1), second)
+
+
+class TauTable:
+    """tau(x) and M(x) as functions of V(x), tabulated on a grid of sublevel sets.
+
+    Valid when F(x, u) = f(x) + B u with a constant B (the Lipschitz constant of
+    F(., u*) then does not depend on u*), as in every design here with constant tau:
+    kappa, nu, M, rho over B(x*) depend on V(x*) only and grow with it, so the value
+    on the next larger grid level is a conservative stand-in for any V in between.
+    Built once before a run (estimates cost seconds); V above the top level ``V_max``
+    is outside B(x0) and takes the top level's constants.
+    """
+
+    def __init__(self, design: CLFDesign, V_max: float, levels: int = 25,
+                 decades: float = 12.0):
+        self.design = design
+        n = len(design.coord_names)
+        e1 = np.zeros(n)
+        e1[0] = 1.0
+        self.V = V_max * np.logspace(0.0, -decades, levels)          # decreasing
+        self.constants = [dwell_constants(design, e1 * math.sqrt(v / design.V_scale))
+                          for v in self.V]
+        self.kind = "bound" if all(c.kind == "bound" for c in self.constants) else "estimate"
+
+    def _index(self, V: float) -> int:
+        # the smallest grid level >= V (conservative); V above the top is extrapolated
+        i = int(np.searchsorted(-self.V, -V, side="right")) - 1
+        return max(i, 0)
+
+    def constants_for(self, V: float) -> DwellConstants:
+        """Constants valid on B(x) for any x with V(x) = V."""
+        return self.constants[self._index(V)]
+
+    def tau(self, V: float, sigma: float) -> float:
+        """tau(x) of eq. (tau-final) for V(x) = V."""
+        if V <= 0:
+            return math.inf
+        c = self.constants_for(V)
+        return (tau_tilde(c, sigma) if self.design.rate.is_nondecreasing
+                else tau_hat(c, sigma))
+
+    def tau0(self, V: float, sigma: float, sigma_t: float, K: float) -> float:
+        """tau^0(x) of eqs. (tau2)/(tau2+) for V(x) = V."""
+        e1 = np.zeros(len(self.design.coord_names))
+        e1[0] = math.sqrt(V / self.design.V_scale)
+        return tau0(self.design, e1, sigma, sigma_t, K, self.constants_for(V))

@@ -1,35 +1,40 @@
-"""One-figure plots of a run report: states, V against its bound, control, events. ROS-free."""
+"""One-figure plots of a run result: states, V against its bound, control, events. ROS-free.
+
+matplotlib is imported when a plot is drawn, not with this module (it is the slowest
+import of the command line and only the plotting commands need it).
+"""
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
+
+from .result import RunResult
 
 __all__ = ["plot_report", "plot_compare"]
 
 
-def plot_report(report: Mapping[str, Any], path: str | Path, title: str | None = None) -> Path:
+def _pyplot():
+    import matplotlib  # lazily: heavy, and needed only for plots
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def plot_report(result: RunResult, path: str | Path, title: str | None = None) -> Path:
     """Write a PNG with five panels, like the paper's Fig. 3 / Fig. 4.
 
     Panels: physical states; V(t) and Gamma^-1(Gamma(V0) - sigma t) (log scale);
     control (zero-order hold); event raster; histogram of inter-event times.
     """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    traj = report["trajectory"]
-    t = np.asarray(traj["t"])
-    p = np.asarray(traj["p"])
-    V = np.asarray(traj["V"])
-    bound = np.asarray(traj["bound"])
-    ev = np.asarray(report["event_times"])
-    u = np.asarray(report["controls"])
-    t_end = float(report["t_end"])
+    plt = _pyplot()
+    t, p, V, bound = result.t, result.p, result.V, result.bound
+    ev, u, t_end = result.event_times, result.controls, result.t_end
 
     fig, ax = plt.subplots(5, 1, figsize=(8, 11), constrained_layout=True)
-    for i, name in enumerate(report["state_names"]):
+    for i, name in enumerate(result.state_names):
         ax[0].plot(t, p[:, i], label=name)
     ax[0].set_ylabel("state")
     ax[0].legend(loc="best", fontsize=8)
@@ -42,7 +47,7 @@ def plot_report(report: Mapping[str, Any], path: str | Path, title: str | None =
     ax[1].legend(loc="best", fontsize=8)
 
     tt = np.append(ev, t_end)
-    for j, name in enumerate(report["input_names"]):
+    for j, name in enumerate(result.input_names):
         ax[2].step(tt, np.append(u[:, j], u[-1, j]), where="post", label=name)
     ax[2].set_ylabel("control")
     ax[2].legend(loc="best", fontsize=8)
@@ -59,7 +64,7 @@ def plot_report(report: Mapping[str, Any], path: str | Path, title: str | None =
     ax[4].set_xlabel("inter-event time [s]")
     ax[4].set_ylabel("count")
 
-    fig.suptitle(title or f"{report['scenario']}: {report['strategy']} ({report['source']})")
+    fig.suptitle(title or f"{result.scenario}: {result.strategy} ({result.source})")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=90)
@@ -70,9 +75,7 @@ def plot_report(report: Mapping[str, Any], path: str | Path, title: str | None =
 def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
     """Control messages per second of sim time per strategy (log scale) and the worst
     V/bound ratio, one PNG (a rate, since guaranteed variants with tiny periods are capped)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _pyplot()
 
     rows = [r for r in result["rows"] if r["control_messages"] is not None]
     labels = [r["variant"] for r in rows]

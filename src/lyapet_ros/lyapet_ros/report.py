@@ -1,132 +1,27 @@
-"""JSON reports and text summaries of runs (offline or over DDS). ROS-free."""
+"""Text for people: summaries and tables of run results, and the check of a DDS run
+against its offline reference. ROS-free.
+"""
 from __future__ import annotations
 
-import json
 import math
-from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from collections.abc import Iterable, Sequence
+from typing import Any
 
 import numpy as np
 
-from .scenario import Scenario
-from .simulate import SimResult
+from .result import RunResult, interval_stats, paper_metrics
 
-__all__ = ["interval_stats", "paper_metrics", "run_report", "sim_report", "write_json",
-           "format_summary",
-           "format_table"]
+__all__ = ["fmt", "format_table", "format_summary", "compare_with_reference",
+           "format_comparison"]
 
 
-def interval_stats(times: Sequence[float]) -> dict:
-    """``{min, max, mean}`` of the differences of ``times`` (``None`` for fewer than two)."""
-    d = np.diff(np.asarray(times, dtype=float))
-    if d.size == 0:
-        return {"min": None, "max": None, "mean": None}
-    return {"min": float(d.min()), "max": float(d.max()), "mean": float(d.mean())}
-
-
-def paper_metrics(event_times: Sequence[float], t_end: float) -> dict:
-    """The event statistics Section V reports, with the definitions that reproduce them.
-
-    * ``first_event``: t_1, the first event after t_0 = 0;
-    * ``min_inter_event``: min over n of t_{n+1} - t_n (t_0 included);
-    * ``max_inter_event_after_first``: max of t_{n+1} - t_n over n >= 1 (the silent
-      stretch [t_0, t_1] excluded);
-    * ``average_frequency_hz``: events after t_0 per second of [t_1, t_end].
-    """
-    t = np.asarray(event_times, dtype=float)
-    out: dict[str, Any] = {"first_event": None, "min_inter_event": None,
-                           "max_inter_event_after_first": None, "average_frequency_hz": None}
-    if t.size >= 2:
-        out["first_event"] = float(t[1])
-        out["min_inter_event"] = float(np.diff(t).min())
-        if t_end > t[1]:
-            out["average_frequency_hz"] = float((t.size - 1) / (t_end - t[1]))
-    if t.size >= 3:
-        out["max_inter_event_after_first"] = float(np.diff(t[1:]).max())
-    return out
-
-
-def _finite(x: float) -> float | None:
-    return float(x) if math.isfinite(x) else None
-
-
-def run_report(*, scenario: str, strategy: str, source: str, model: str, design: str,
-               sigma: float, t_end: float, sample_period: float | None, status: str,
-               state_names: Sequence[str], input_names: Sequence[str],
-               event_times: Sequence[float], controls: np.ndarray, t: np.ndarray,
-               p: np.ndarray, V: np.ndarray, bound: np.ndarray, v_zero: float) -> dict:
-    """The JSON report of one run, offline or over DDS (one schema for both)."""
-    from .simulate import RATIO_TOL, decay_ratio
-
-    controls = np.asarray(controls, dtype=float).reshape(len(event_times), -1)
-    ratio = decay_ratio(V, bound, v_zero)
-    max_ratio = float(np.max(ratio)) if ratio.size else 0.0
-    return {
-        "scenario": scenario, "strategy": strategy, "source": source, "model": model,
-        "design": design, "sigma": sigma, "t_end": t_end, "sample_period": sample_period,
-        "status": status, "state_names": list(state_names), "input_names": list(input_names),
-        "x0": np.asarray(p)[0].tolist() if len(p) else None,
-        "event_times": [float(v) for v in event_times],
-        "controls": controls.tolist(),
-        "n_events": len(event_times),
-        "inter_event": interval_stats(event_times),
-        "paper_metrics": paper_metrics(event_times, t_end),
-        "decay": {"bound_ok": bool(max_ratio <= 1.0 + RATIO_TOL),
-                  "max_ratio": _finite(max_ratio), "n_checked": int(np.size(V))},
-        "final_state": np.asarray(p)[-1].tolist() if len(p) else None,
-        "final_control": controls[-1].tolist() if len(controls) else None,
-        "trajectory": {"t": np.asarray(t).tolist(), "V": np.asarray(V).tolist(),
-                       "bound": np.asarray(bound).tolist(), "p": np.asarray(p).tolist()},
-    }
-
-
-def sim_report(result: SimResult, scenario: Scenario) -> dict:
-    """The JSON report of an offline run."""
-    model = scenario.make_design().model
-    cfg = result.config
-    return run_report(
-        scenario=scenario.name, strategy=result.strategy.name, source=result.source,
-        model=scenario.plant.model, design=scenario.monitor.design, sigma=cfg.sigma,
-        t_end=cfg.t_end, sample_period=cfg.sample_period if cfg.mode == "sampled" else None,
-        status=result.status, state_names=model.state_names, input_names=model.input_names,
-        event_times=result.event_times, controls=result.controls, t=result.t, p=result.p,
-        V=result.V, bound=result.bound, v_zero=cfg.v_zero)
-
-
-def write_json(report: Mapping[str, Any], path: str | Path) -> Path:
-    """Write a report as JSON (creating parent directories)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(report, indent=1) + "\n")
-    return path
-
-
-def _fmt(x: Any, spec: str = ".4g") -> str:
-    return "-" if x is None else format(x, spec)
-
-
-def format_summary(report: Mapping[str, Any]) -> str:
-    """A few human-readable lines for a report."""
-    ie, pm, dec = report["inter_event"], report["paper_metrics"], report["decay"]
-    names = report["state_names"]
-    state = ", ".join(f"{n}={v:.6g}" for n, v in zip(names, report["final_state"]))
-    ctrl = ", ".join(f"{n}={v:.6g}" for n, v in zip(report["input_names"],
-                                                     report["final_control"]))
-    h = report.get("sample_period")
-    lines = [
-        f"scenario {report['scenario']}  strategy {report['strategy']}  source "
-        f"{report['source']}" + (f" (h = {h:g} s)" if h else "")
-        + f"  sigma {report['sigma']:g}  t_end {report['t_end']:g} s  status {report['status']}",
-        f"control events {report['n_events']}  first event after t0 "
-        f"{_fmt(pm['first_event'])} s  inter-event min {_fmt(ie['min'])} / mean "
-        f"{_fmt(ie['mean'])} / max {_fmt(ie['max'])} s  "
-        f"rate {_fmt(pm['average_frequency_hz'])} Hz after t1",
-        f"decay bound V <= Gamma^-1(Gamma(V0) - sigma t) held: "
-        f"{'yes' if dec['bound_ok'] else 'NO'} (worst V/bound {_fmt(dec['max_ratio'], '.9f')}"
-        f" over {dec['n_checked']} states)",
-        f"final state {state}  final control {ctrl}",
-    ]
-    return "\n".join(lines)
+def fmt(x: Any, spec: str = ".4g") -> str:
+    """A number for a table: ``-`` for None, ``inf`` for infinities, else ``spec``."""
+    if x is None:
+        return "-"
+    if isinstance(x, float) and not math.isfinite(x):
+        return "inf" if x > 0 else ("-inf" if x < 0 else "nan")
+    return format(x, spec)
 
 
 def format_table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
@@ -138,3 +33,71 @@ def format_table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
     sep = "  ".join("-" * w for w in widths)
     body = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
     return "\n".join([line, sep, *body])
+
+
+def _held(r: RunResult) -> str:
+    return f"{'yes' if r.bound_ok else 'NO'} ({r.max_ratio:.6f})"
+
+
+def format_summary(r: RunResult) -> str:
+    """A few human-readable lines for a result."""
+    ie, pm = interval_stats(r.event_times), paper_metrics(r.event_times, r.t_end)
+    state = ", ".join(f"{n}={v:.6g}" for n, v in zip(r.state_names, r.final_state))
+    ctrl = ", ".join(f"{n}={v:.6g}" for n, v in zip(r.input_names, r.controls[-1]))
+    h = r.sample_period
+    return "\n".join([
+        f"scenario {r.scenario}  strategy {r.strategy}  source {r.source}"
+        + (f" (h = {h:g} s)" if h else "")
+        + f"  sigma {r.sigma:g}  t_end {r.t_end:g} s  status {r.status}",
+        f"control events {r.n_events}  first event after t0 {fmt(pm['first_event'])} s  "
+        f"inter-event min {fmt(ie['min'])} / mean {fmt(ie['mean'])} / max {fmt(ie['max'])} "
+        f"s  rate {fmt(pm['average_frequency_hz'])} Hz after t1",
+        f"decay bound V <= Gamma^-1(Gamma(V0) - sigma t) held: {'yes' if r.bound_ok else 'NO'}"
+        f" (worst V/bound {r.max_ratio:.9f} over {r.V.size} states)",
+        f"final state {state}  final control {ctrl}",
+    ])
+
+
+def compare_with_reference(run: RunResult, reference: RunResult) -> dict:
+    """A run's controls against the offline sampled reference: counts, stamps, values."""
+    a_t = np.round(run.event_times * 1e9).astype(np.int64)
+    b_t = np.round(reference.event_times * 1e9).astype(np.int64)
+    same_count = a_t.size == b_t.size
+    same_stamps = same_count and bool(np.all(a_t == b_t))
+    du = (float(np.max(np.abs(run.controls - reference.controls)))
+          if same_count and a_t.size else None)
+    return {"same_count": same_count, "same_stamps": same_stamps, "max_abs_control_diff": du,
+            "identical": bool(same_stamps and du is not None and du <= 1e-12)}
+
+
+def _row(r: RunResult) -> list[str]:
+    ie, pm = interval_stats(r.event_times), paper_metrics(r.event_times, r.t_end)
+    return [str(r.n_events), fmt(pm["first_event"]), fmt(ie["min"]), fmt(ie["mean"]),
+            fmt(ie["max"]), _held(r)]
+
+
+def format_comparison(run: RunResult, reference: RunResult, check: dict | None) -> str:
+    """Table of the DDS-measured traffic next to the offline reference."""
+    header = ["", "control msgs", "first event [s]", "min [s]", "mean [s]", "max [s]",
+              "decay bound held (worst V/bound)"]
+    dds = run.dds or {}
+    rows = [[f"DDS ({dds.get('clock_mode', '')})", *_row(run)],
+            [f"offline, h = {reference.sample_period:g} s", *_row(reference)]]
+    out = [format_table(header, rows)]
+    if check is not None:
+        out.append("DDS controls identical to the offline reference (count, stamps, values "
+                   f"to 1e-12): {'yes' if check['identical'] else 'NO'} {check}")
+    lat = dds.get("latency_wall_s", {})
+    if lat.get("n"):
+        out.append(f"state-to-control latency (wall): p50 {lat['p50'] * 1e6:.0f} us, p99 "
+                   f"{lat['p99'] * 1e6:.0f} us, max {lat['max'] * 1e6:.0f} us over "
+                   f"{lat['n']} controls")
+    msgs = dds.get("messages", {})
+    if msgs.get("state"):
+        out.append(f"control traffic: {msgs['control']} messages in {run.t_end:g} s of "
+                   f"sim time, {100.0 * msgs['control'] / msgs['state']:.1f}% of the "
+                   f"{msgs['state']} a periodic controller at h = {run.sample_period:g} "
+                   f"s would send")
+    out.append(f"messages: {msgs}; tally complete (published = received = events): "
+               f"{dds.get('tally_complete')}; status {run.status}")
+    return "\n".join(out)

@@ -1,274 +1,410 @@
 """Triggering strategies: the paper's four controllers on one CLF, and the baselines.
 
-===========  ===========  ==============================================================
-strategy     kind         rule
-===========  ===========  ==============================================================
-event        margin       eq. (alg1): fire when W(x, u_n) >= -sigma gamma(V(x))
-self         scheduled    eq. (alg2): t_{n+1} = t_n + tau(x_n) (``tau_scale`` x tau)
-periodic     scheduled    eq. (alg2+): t_{n+1} = t_n + tau_*, tau_* <= tau_min(x0)
-petc         periodic     eq. (alg3): check P(x(kh), u_n), eq. (trigger-periodic), every h
-predictive   scheduled    beyond the paper: integrate the model from (x_n, u_n) to the
-                          predicted event of eq. (alg1) and update then
-tabuada      margin       Tabuada 2007, eq. (tabuada): |x(t_n) - x(t)| >= c |x(t)|
-seuret       margin       Seuret-Prieur-Marchand 2013, eq. (marchand-trig):
-                          fire when W(x, u_n) >= -sigma alpha_3(|x|)
-continuous   continuous   u = U(x(t)) (a message every sample over DDS)
-===========  ===========  ==============================================================
+One class per rule, registered under its ``strategy`` name; each owns its margin or
+schedule, the options it checks, the dwell time the theory guarantees for it and the rows
+it adds to ``lyapet compare``. Adding a strategy touches this file only.
 
-Tabuada's threshold for the linear ACC closed loop: with U(x) = K x (constant tau),
-F(x, U(x_n)) = A_cl x + b K e with e = x_n - x, so V'F <= -lambda |x|^2 + |b K| |x| |e|
-where lambda = -lambda_max(sym A_cl) = k - 1. Requiring V'F <= -sigma gamma(V) =
--sigma (k - 1) |x|^2 gives the admissible threshold |e| <= c |x| with
-c = (1 - sigma) lambda / |b K|: the same guaranteed rate as eq. (alg1) with that sigma.
+===========  ===============  ============================================================
+strategy     family           rule
+===========  ===============  ============================================================
+event        margin           the event-triggered rule: fire when W(x, u_n) reaches
+                              -sigma gamma(V(x)), eq. (inf-u-sigma-eq-n)
+self         scheduled        eq. (alg2): t_{n+1} = t_n + tau(x_n) (``tau_scale`` x tau)
+periodic     scheduled        eq. (alg2+): t_{n+1} = t_n + tau_*, tau_* <= tau_min(x0)
+petc         checked          eq. (alg3): check P(x(kh), u_n), eq. (trigger-periodic), every h
+predictive   scheduled        beyond the paper: integrate the model from (x_n, u_n) to the
+                              predicted event and update then
+tabuada      margin           Tabuada 2007, eq. (tabuada): |x(t_n) - x(t)| >= c |x(t)|
+seuret       margin           Seuret-Prieur-Marchand 2013, eq. (marchand-trig):
+                              fire when W(x, u_n) >= -sigma alpha_3(|x|)
+continuous   continuous       u = U(x(t)) (a message every sample over DDS)
+===========  ===============  ============================================================
+
+Tabuada's threshold for a linear closed loop (:meth:`CLFDesign.affine_loop`, the ACC with
+constant tau): F(x, U(x_n)) = A_cl x + B K e with e = x_n - x, so V'F <= -lambda |x|^2 +
+|B K| |x| |e| where lambda = -lambda_max(sym A_cl) = k - 1. Requiring V'F <= -sigma
+gamma(V) = -sigma (k - 1) |x|^2 gives the admissible threshold |e| <= c |x| with
+c = (1 - sigma) lambda / |B K|: the same guaranteed rate as the event rule with that sigma.
 
 The module is ROS-free.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
-from typing import Any
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from lyapet_plant_sim.params import ParameterError
+from lyapet_plant_sim.flow import ZohPropagator
+from lyapet_plant_sim.params import ParameterError, param, validate
 
-from .designs import AccBackstepping, CLFDesign
 from . import dwell
+from .designs import CLFDesign
+from .locate import scan_interval
+from .trigger import (
+    CheckedRule,
+    ContinuousRule,
+    MarginRule,
+    Rule,
+    ScheduledRule,
+    event_margin,
+)
 
-__all__ = ["STRATEGIES", "STRATEGY_NOTES", "Strategy", "TauTable", "check_strategy",
-           "make_strategy"]
+__all__ = ["STRATEGIES", "StrategyOptions", "Variant", "make_strategy", "check_strategy",
+           "make_predictor"]
 
-STRATEGIES = ("event", "self", "periodic", "petc", "predictive", "tabuada", "seuret",
-              "continuous")
-
-STRATEGY_NOTES = {
-    "event": "eq. (alg1)",
-    "self": "eq. (alg2), self-triggered",
-    "periodic": "eq. (alg2+), time-triggered",
-    "petc": "eq. (alg3), periodic event-triggered",
-    "predictive": "beyond the paper: model-predicted event times",
-    "tabuada": "Tabuada 2007, eq. (tabuada)",
-    "seuret": "Seuret-Prieur-Marchand 2013, eq. (marchand-trig)",
-    "continuous": "continuous-time controller u = U(x(t))",
-}
-
-_KIND = {"event": "margin", "tabuada": "margin", "seuret": "margin", "self": "scheduled",
-         "periodic": "scheduled", "predictive": "scheduled", "petc": "periodic",
-         "continuous": "continuous"}
+STRATEGIES: dict[str, type[Rule]] = {}
 
 
-class TauTable:
-    """tau(x) and M(x) as functions of V(x), tabulated on a grid of sublevel sets.
-
-    Valid when F(x, u) = f(x) + B u with a constant B (the Lipschitz constant of
-    F(., u*) then does not depend on u*), as in every design here with constant tau:
-    kappa, nu, M, rho over B(x*) depend on V(x*) only and grow with it, so the value
-    on the next larger grid level is a conservative stand-in for any V in between.
-    """
-
-    def __init__(self, design: CLFDesign, V_max: float, levels: int = 25,
-                 decades: float = 12.0):
-        self.design = design
-        n = len(design.coord_names)
-        e1 = np.zeros(n)
-        e1[0] = 1.0
-        self.V = V_max * np.logspace(0.0, -decades, levels)          # decreasing
-        self.constants = [dwell.dwell_constants(design, e1 * math.sqrt(v / design.V_scale))
-                          for v in self.V]
-        self.kind = "bound" if all(c.kind == "bound" for c in self.constants) else "estimate"
-
-    def _index(self, V: float) -> int:
-        # the smallest grid level >= V (conservative); V above the top is extrapolated
-        i = int(np.searchsorted(-self.V, -V, side="right")) - 1
-        return max(i, 0)
-
-    def constants_for(self, V: float) -> dwell.DwellConstants:
-        """Constants valid on B(x) for any x with V(x) = V."""
-        return self.constants[self._index(V)]
-
-    def tau(self, V: float, sigma: float) -> float:
-        """tau(x) of eq. (tau-final) for V(x) = V."""
-        if V <= 0:
-            return math.inf
-        c = self.constants_for(V)
-        return (dwell.tau_tilde(c, sigma) if self.design.rate.is_nondecreasing
-                else dwell.tau_hat(c, sigma))
-
-    def tau0(self, V: float, sigma: float, sigma_t: float, K: float) -> float:
-        """tau^0(x) of eqs. (tau2)/(tau2+) for V(x) = V."""
-        e1 = np.zeros(len(self.design.coord_names))
-        e1[0] = math.sqrt(V / self.design.V_scale)
-        return dwell.tau0(self.design, e1, sigma, sigma_t, K, self.constants_for(V))
+def _register(cls: type[Rule]) -> type[Rule]:
+    STRATEGIES[cls.name] = cls
+    return cls
 
 
 @dataclass(frozen=True)
-class Strategy:
-    """A configured strategy (see the module table). Built by :func:`make_strategy`.
+class StrategyOptions:
+    """The settings of a triggering strategy (the monitor's, and the offline simulator's)."""
 
-    Attributes
-    ----------
-    period : float
-        Update period (periodic) or check period h (petc); ``nan`` otherwise.
-    guaranteed : bool
-        Whether the theory guarantees the decay bound for this configuration.
-    note : str
-        Where the numbers come from, and any warning (e.g. a period beyond the bound).
-    """
+    sigma: float = param(0.9, "fraction of the continuous-time decay rate kept",
+                         low=0.0, high=1.0, low_open=True, high_open=True)
+    v_zero: float = param(1e-20, "V at or below this counts as V(x) = 0: the control "
+                          "freezes at U(0)", low=0.0)
+    sigma_tilde: float = param(0.95, "petc: sigma~ in (sigma, 1) of the predicate P",
+                               low=0.0, high=1.0, low_open=True, high_open=True)
+    K: float = param(2.0, "petc: K > 1 of the predicate P", low=1.0, low_open=True)
+    period: float = param(0.0, "periodic / petc period [s]; 0 = from the theory "
+                          "(tau_min(x0) / inf of tau^0)", low=0.0)
+    tau_scale: float = param(1.0, "self: next update at t_n + tau_scale tau(x_n) "
+                             "(1 = the guaranteed rule)", low=0.0, low_open=True)
+    min_inter_event: float = param(0.001, "events closer than this are deferred to "
+                                   "t_n + min_inter_event and counted as dwell-time "
+                                   "violations [s]; 0 = off", low=0.0)
 
-    name: str
-    sigma: float
-    v_zero: float = 1e-20
-    period: float = float("nan")
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+class Variant(NamedTuple):
+    """One row of ``lyapet compare``: a strategy with its settings."""
+
+    label: str
+    strategy: str
+    overrides: dict
+    practical: bool = False
+
+
+def _base(cls: type[Rule], design: CLFDesign, o: StrategyOptions, **kw: Any) -> dict:
+    return dict(design=design, sigma=o.sigma, v_zero=o.v_zero,
+                min_inter_event=o.min_inter_event, note=kw.pop("note", cls.label), **kw)
+
+
+def _need_table(cls: type[Rule], design: CLFDesign, x0: np.ndarray | None,
+                table: dwell.TauTable | None) -> dwell.TauTable:
+    if table is not None:
+        return table
+    if x0 is None:
+        raise ParameterError("x0", [], f"the initial state: strategy '{cls.name}' sizes "
+                             f"B(x0) for its constants from it")
+    return dwell.TauTable(design, float(design.V(x0)))
+
+
+@_register
+@dataclass(frozen=True)
+class EventRule(MarginRule):
+    """The event-triggered rule: u_n is held until the margin of :func:`event_margin`
+    fires, eq. (inf-u-sigma-eq-n)."""
+
+    name = "event"
+    label = "event-triggered, W(x, u_n) >= -sigma gamma(V(x)), eq. (inf-u-sigma-eq-n)"
+
+    def margin(self, X, u_n, x_n, W=None, gamma_V=None):
+        d = self.design
+        return event_margin(d.W(X, u_n) if W is None else W,
+                            d.gamma(d.V(X)) if gamma_V is None else gamma_V, self.sigma)
+
+    def dwell_bound(self, tau_min):
+        return tau_min                      # Theorem 1: inter-event times >= tau_min(x0)
+
+    @classmethod
+    def build(cls, design, o, x0=None, t_end=math.inf, table=None):
+        return cls(**_base(cls, design, o))
+
+    @classmethod
+    def variants(cls, h, tau_x0):
+        return [Variant("event", cls.name, {})]
+
+
+@_register
+@dataclass(frozen=True)
+class SelfRule(ScheduledRule):
+    """Self-triggered, eq. (alg2): the next update at t_n + tau_scale tau(x_n)."""
+
+    name = "self"
+    label = "eq. (alg2), self-triggered"
     tau_scale: float = 1.0
-    sigma_t: float = 0.95
-    K: float = 2.0
-    tabuada_c: float = float("nan")
-    min_inter_event: float = 0.0
-    guaranteed: bool = True
-    note: str = ""
-    table: Any = field(default=None, repr=False, compare=False)
-    predictor: Any = field(default=None, repr=False, compare=False)
+    table: Any = None
 
-    @property
-    def kind(self) -> str:
-        """``margin``, ``scheduled``, ``periodic`` or ``continuous``."""
-        return _KIND[self.name]
+    def next_update(self, t_n, x_n, p_n, u_n):
+        return t_n + self.tau_scale * self.table.tau(float(self.design.V(x_n)), self.sigma)
 
-    # -- margin strategies: fire when margin >= 0 ---------------------------------------
-    def margin(self, design: CLFDesign, x: np.ndarray, u_n: np.ndarray,
-               x_n: np.ndarray, W: np.ndarray | None = None) -> np.ndarray:
-        """The quantity whose upward zero crossing is the event (broadcasts over x).
+    def dwell_bound(self, tau_min):
+        return tau_min if self.tau_scale <= 1.0 else None
 
-        ``W`` = W(x, u_n), when the caller has it already (the per-sample monitor).
-        """
-        if self.name == "event":
-            return design.trigger_margin(x, u_n, self.sigma, W=W)
-        if self.name == "seuret":                          # eq. (marchand-trig)
-            r = np.sqrt((np.asarray(x) ** 2).sum(axis=-1))
-            return (design.W(x, u_n) if W is None else W) + self.sigma * design.alpha3(r)
-        if self.name == "tabuada":
-            e = np.sqrt(((np.asarray(x_n) - x) ** 2).sum(axis=-1))
-            return e - self.tabuada_c * np.sqrt((np.asarray(x) ** 2).sum(axis=-1))
-        raise ValueError(f"{self.name} has no margin")
+    @classmethod
+    def build(cls, design, o, x0=None, t_end=math.inf, table=None):
+        table = _need_table(cls, design, x0, table)
+        g = o.tau_scale <= 1.0
+        note = (f"tau(x_n) ({table.kind}s on B(x0))" if g else
+                f"{o.tau_scale:g} x tau(x_n): no formal guarantee")
+        return cls(**_base(cls, design, o, note=note), tau_scale=o.tau_scale, table=table,
+                   guaranteed=g and table.kind == "bound")
 
-    # -- scheduled strategies ----------------------------------------------------------
-    def next_update(self, design: CLFDesign, t_n: float, x_n: np.ndarray, p_n: np.ndarray,
-                    u_n: np.ndarray) -> float:
-        """Time of the next update after an event at t_n (inf when none is scheduled)."""
-        if self.name == "periodic":
-            return t_n + self.period
-        if self.name == "self":
-            return t_n + self.tau_scale * self.table.tau(float(design.V(x_n)), self.sigma)
-        if self.name == "predictive":
-            return self.predictor(t_n, p_n, u_n)
-        return math.inf
+    @classmethod
+    def variants(cls, h, tau_x0):
+        return [Variant("self (guaranteed)", cls.name, {"tau_scale": 1.0}),
+                Variant(f"self (practical, tau scaled to h = {h:g} s)", cls.name,
+                        {"tau_scale": h / tau_x0}, True)]
 
-    # -- the periodic event-triggered predicate -------------------------------------------
-    def P(self, design: CLFDesign, x: np.ndarray, u: np.ndarray) -> bool:
-        """Predicate P(x, u) of eq. (trigger-periodic)."""
-        V = float(design.V(x))
-        W = float(design.W(x, u))
-        if not W < -self.sigma_t * float(design.gamma(V)):
+
+def _period(o: StrategyOptions, bound: float, kind: str, what: str) -> tuple[float, bool, str]:
+    """The period to use, whether it is guaranteed, and the note, for a theory bound."""
+    if o.period == 0.0:
+        return bound, kind == "bound", f"period {bound:.3g} s = {what} ({kind})"
+    if o.period <= bound:
+        return o.period, kind == "bound", f"period {o.period:g} s <= {what} = {bound:.3g} s"
+    return o.period, False, (f"WARNING: period {o.period:g} s exceeds {what} = {bound:.3g} s: "
+                             f"no formal guarantee")
+
+
+@_register
+@dataclass(frozen=True)
+class PeriodicRule(ScheduledRule):
+    """Time-triggered, eq. (alg2+): t_{n+1} = t_n + tau_* with tau_* <= tau_min(x0)."""
+
+    name = "periodic"
+    label = "eq. (alg2+), time-triggered"
+    period: float = float("nan")
+    bound: float = float("nan")          # tau_min(x0)
+    table: Any = None
+
+    def next_update(self, t_n, x_n, p_n, u_n):
+        return t_n + self.period
+
+    def dwell_bound(self, tau_min):
+        return self.period if self.period <= self.bound else None
+
+    @classmethod
+    def build(cls, design, o, x0=None, t_end=math.inf, table=None):
+        table = _need_table(cls, design, x0, table)
+        bound = table.tau(table.V[0], o.sigma)   # = tau_min(x0): tau is non-increasing in V
+        period, ok, note = _period(o, bound, table.kind, "tau_min(x0)")
+        return cls(**_base(cls, design, o, note=note), period=period, bound=bound,
+                   table=table, guaranteed=ok)
+
+    @classmethod
+    def variants(cls, h, tau_x0):
+        return [Variant("periodic (guaranteed)", cls.name, {"period": 0.0}),
+                Variant(f"periodic (practical, h = {h:g} s)", cls.name, {"period": h}, True)]
+
+
+@_register
+@dataclass(frozen=True)
+class PetcRule(CheckedRule):
+    """Periodic event-triggered, eq. (alg3): P(x(kh), u_n) of eq. (trigger-periodic) is
+    checked every h; the control is recomputed when it is false."""
+
+    name = "petc"
+    label = "eq. (alg3), periodic event-triggered"
+    sigma_t: float = float("nan")        # the options' sigma_tilde and K (set by build)
+    K: float = float("nan")
+    bound: float = float("nan")          # inf over B(x0) of tau^0
+    table: Any = None
+
+    def P(self, x, u, W=None, V=None):
+        d = self.design
+        V = float(d.V(x)) if V is None else V
+        W = float(d.W(x, u)) if W is None else W
+        if not W < -self.sigma_t * float(d.gamma(V)):
             return False
-        g = np.linalg.norm(design.grad_V(x))
-        F = np.linalg.norm(design.F(x, u))
-        M = self.table.constants_for(V).M
-        return (g * F + F * F) <= self.K * M * abs(W)
+        g = np.linalg.norm(d.grad_V(x))
+        F = np.linalg.norm(d.F(x, u))
+        return bool((g * F + F * F) <= self.K * self.table.constants_for(V).M * abs(W))
+
+    def dwell_bound(self, tau_min):
+        return self.period if self.period <= self.bound else None
+
+    @classmethod
+    def check(cls, design: CLFDesign, o: StrategyOptions) -> None:
+        if not o.sigma < o.sigma_tilde < 1.0:
+            raise ParameterError("sigma_tilde", o.sigma_tilde,
+                                 f"sigma = {o.sigma:g} < sigma_tilde < 1")
+
+    @classmethod
+    def build(cls, design, o, x0=None, t_end=math.inf, table=None):
+        table = _need_table(cls, design, x0, table)
+        bound = table.tau0(table.V[0], o.sigma, o.sigma_tilde, o.K)
+        period, ok, note = _period(o, bound, table.kind, "inf tau^0 over B(x0)")
+        return cls(**_base(cls, design, o, note=note), period=period, sigma_t=o.sigma_tilde,
+                   K=o.K, bound=bound, table=table, guaranteed=ok)
+
+    @classmethod
+    def variants(cls, h, tau_x0):
+        return [Variant("petc (guaranteed)", cls.name, {"period": 0.0}),
+                Variant(f"petc (practical, h = {h:g} s)", cls.name, {"period": h}, True)]
 
 
-def _acc_tabuada_threshold(design: CLFDesign, sigma: float) -> float:
-    ab = design._affine() if isinstance(design, AccBackstepping) else None
-    if ab is None:
-        raise ParameterError("strategy", "tabuada", "a design with a linear closed loop "
-                             "(acc_backstepping with constant tau)")
-    A, b = ab
-    # U(x) = K x + U(0) for constant tau; recover K from the design itself
-    n = A.shape[0]
-    K = np.array([float(design.U(np.eye(n)[i])[0] - design.U(np.zeros(n))[0])
-                  for i in range(n)])
-    Acl = A + np.outer(b, K)
-    lam = -float(np.max(np.linalg.eigvalsh(0.5 * (Acl + Acl.T))))
-    return (1.0 - sigma) * lam / float(np.linalg.norm(np.outer(b, K), 2))
+def make_predictor(design: CLFDesign, sigma: float, horizon: float, step: float = 0.01,
+                   tol: float = 1e-12) -> Callable[[float, np.ndarray, np.ndarray], float]:
+    """predictor(t_n, p_n, u_n) -> the time the event rule's margin will fire.
+
+    Integrates the model from (p_n, u_n); ``inf`` when no event is predicted within
+    ``horizon`` seconds.
+    """
+    prop = ZohPropagator(design.model, design.model_params)
+
+    def margin(X: np.ndarray, u_n: np.ndarray):
+        return event_margin(design.W(X, u_n), design.gamma(design.V(X)), sigma)
+
+    def predictor(t_n: float, p_n: np.ndarray, u_n: np.ndarray) -> float:
+        s, _, _ = scan_interval(design, prop.flow(p_n, u_n, t_n), lambda X: margin(X, u_n),
+                                horizon, step, tol)
+        return math.inf if s is None else t_n + s
+    return predictor
 
 
-def check_strategy(name: str, design: CLFDesign, sigma: float, *, period: float = 0.0,
-                   tau_scale: float = 1.0, sigma_t: float = 0.95, K: float = 2.0) -> None:
-    """Refuse a strategy configuration that cannot work (before any state is known).
+@_register
+@dataclass(frozen=True)
+class PredictiveRule(ScheduledRule):
+    """Beyond the paper: the event time predicted by integrating the model at each event."""
+
+    name = "predictive"
+    label = "beyond the paper: model-predicted event times"
+    predictor: Any = None
+
+    def next_update(self, t_n, x_n, p_n, u_n):
+        return self.predictor(t_n, p_n, u_n)
+
+    def dwell_bound(self, tau_min):
+        return tau_min
+
+    @classmethod
+    def build(cls, design, o, x0=None, t_end=math.inf, table=None):
+        return cls(**_base(cls, design, o), predictor=make_predictor(design, o.sigma, t_end))
+
+    @classmethod
+    def variants(cls, h, tau_x0):
+        return [Variant("predictive", cls.name, {})]
+
+
+def _tabuada_threshold(design: CLFDesign, sigma: float) -> float:
+    loop = design.affine_loop()
+    lam = -float(np.max(np.linalg.eigvalsh(0.5 * (loop.A_cl + loop.A_cl.T))))
+    return (1.0 - sigma) * lam / float(np.linalg.norm(loop.B @ loop.K, 2))
+
+
+@_register
+@dataclass(frozen=True)
+class TabuadaRule(MarginRule):
+    """Tabuada 2007, eq. (tabuada): fire when |e| = |x(t_n) - x(t)| reaches c |x(t)|."""
+
+    name = "tabuada"
+    label = "Tabuada 2007, eq. (tabuada)"
+    c: float = float("nan")
+
+    def margin(self, X, u_n, x_n, W=None, gamma_V=None):
+        X = np.asarray(X)
+        m = (np.sqrt(((x_n - X) ** 2).sum(axis=-1))
+             - self.c * np.sqrt((X ** 2).sum(axis=-1)))
+        return m, m >= 0.0                 # Tabuada's rule: |e| >= c |x|
+
+    @classmethod
+    def check(cls, design: CLFDesign, o: StrategyOptions) -> None:
+        if design.affine_loop() is None:
+            raise ParameterError("strategy", cls.name, "a design with a linear closed loop "
+                                 "(acc_backstepping with constant tau)")
+
+    @classmethod
+    def build(cls, design, o, x0=None, t_end=math.inf, table=None):
+        c = _tabuada_threshold(design, o.sigma)
+        return cls(**_base(cls, design, o, note=f"{cls.label}: |e| <= {c:.3g} |x|"), c=c)
+
+    @classmethod
+    def variants(cls, h, tau_x0):
+        return [Variant("tabuada", cls.name, {})]
+
+
+@_register
+@dataclass(frozen=True)
+class SeuretRule(MarginRule):
+    """Seuret-Prieur-Marchand 2013, eq. (marchand-trig): the event rule's comparison with
+    alpha_3(|x|) of eq. (iss1) in place of gamma(V(x))."""
+
+    name = "seuret"
+    label = "Seuret-Prieur-Marchand 2013, eq. (marchand-trig)"
+
+    def margin(self, X, u_n, x_n, W=None, gamma_V=None):
+        d = self.design
+        r = np.sqrt((np.asarray(X) ** 2).sum(axis=-1))
+        return event_margin(d.W(X, u_n) if W is None else W, d.alpha3(r), self.sigma)
+
+    @classmethod
+    def build(cls, design, o, x0=None, t_end=math.inf, table=None):
+        return cls(**_base(cls, design, o))
+
+    @classmethod
+    def variants(cls, h, tau_x0):
+        return [Variant("seuret", cls.name, {})]
+
+
+@_register
+@dataclass(frozen=True)
+class Continuous(ContinuousRule):
+    """The continuous-time controller u = U(x(t)), the rate reference."""
+
+    name = "continuous"
+    label = "continuous-time controller u = U(x(t))"
+
+    @classmethod
+    def build(cls, design, o, x0=None, t_end=math.inf, table=None):
+        return cls(**_base(cls, design, o))
+
+    @classmethod
+    def variants(cls, h, tau_x0):
+        return [Variant("continuous", cls.name, {})]
+
+
+def check_strategy(name: str, design: CLFDesign, options: StrategyOptions) -> None:
+    """Refuse a strategy configuration that cannot work (cheap, before any run).
 
     Raises
     ------
     ParameterError
-        Unknown strategy, sigma~ outside (sigma, 1), K <= 1, a negative period, a
-        non-positive tau_scale, or a baseline that does not apply to the design.
+        An unknown strategy, or options the strategy refuses (sigma~ outside (sigma, 1)
+        for petc, a design without a linear closed loop for tabuada).
     """
-    if name not in STRATEGIES:
+    cls = STRATEGIES.get(name)
+    if cls is None:
         raise ParameterError("strategy", name, "one of " + ", ".join(map(repr, STRATEGIES)))
-    if not (sigma < sigma_t < 1.0):
-        raise ParameterError("sigma_tilde", sigma_t, f"sigma = {sigma:g} < sigma_tilde < 1")
-    if not K > 1.0:
-        raise ParameterError("K", K, "K > 1")
-    if not period >= 0.0 or not math.isfinite(period):
-        raise ParameterError("period", period, "period >= 0 (0 = from the theory)")
-    if not tau_scale > 0:
-        raise ParameterError("tau_scale", tau_scale, "tau_scale > 0")
-    if name == "tabuada":
-        _acc_tabuada_threshold(design, sigma)
+    check = getattr(cls, "check", None)
+    if check is not None:
+        check(design, options)
 
 
-def make_strategy(name: str, design: CLFDesign, x0: np.ndarray, sigma: float, *,
-                  period: float = 0.0, tau_scale: float = 1.0, sigma_t: float = 0.95,
-                  K: float = 2.0, v_zero: float = 1e-20, predictor=None,
-                  min_inter_event: float = 0.0) -> Strategy:
-    """Configure a strategy for a run starting at x0 (design coordinates).
+def make_strategy(name: str, design: CLFDesign, options: StrategyOptions,
+                  x0: np.ndarray | None = None, t_end: float = math.inf,
+                  table: dwell.TauTable | None = None) -> Rule:
+    """Configure strategy ``name`` for a run from ``x0`` (design coordinates).
 
-    ``period`` = 0 takes the period from the theory: tau_min(x0) (periodic) or
-    inf over B(x0) of tau^0 (petc). A larger user period is allowed but flagged
-    ``guaranteed=False`` with a note naming the bound it exceeds.
+    The scheduled and periodic strategies tabulate their constants over B(x0) here
+    (seconds for estimated constants): call it before a run, never per sample. ``table``
+    reuses a table built earlier for the same design and x0 (a run-time sigma change).
 
     Raises
     ------
     ParameterError
-        Unknown strategy, sigma~ outside (sigma, 1), K <= 1, a negative period, or a
-        baseline that does not apply to the design.
+        As :func:`check_strategy`, and ``x0`` missing for a strategy that needs it.
     """
-    check_strategy(name, design, sigma, period=period, tau_scale=tau_scale, sigma_t=sigma_t,
-                   K=K)
-    if not min_inter_event >= 0.0:
-        raise ParameterError("min_inter_event", min_inter_event, "min_inter_event >= 0")
-    base = dict(name=name, sigma=sigma, v_zero=v_zero, sigma_t=sigma_t, K=K,
-                tau_scale=tau_scale, min_inter_event=min_inter_event)
-    V0 = float(design.V(np.asarray(x0, dtype=float)))
-    if name in ("event", "seuret", "continuous"):
-        return Strategy(**base, note=STRATEGY_NOTES[name])
-    if name == "tabuada":
-        c = _acc_tabuada_threshold(design, sigma)
-        return Strategy(**base, tabuada_c=c, note=f"{STRATEGY_NOTES[name]}: |e| <= {c:.3g} |x|")
-    if name == "predictive":
-        if predictor is None:
-            raise ValueError("predictive needs a predictor(t_n, p_n, u_n) -> t_next")
-        return Strategy(**base, predictor=predictor, note=STRATEGY_NOTES[name])
-    table = TauTable(design, V0)
-    label = table.kind
-    if name == "self":
-        g = tau_scale <= 1.0
-        note = (f"tau(x_n) ({label}s on B(x0))" if g else
-                f"{tau_scale:g} x tau(x_n): no formal guarantee")
-        return Strategy(**base, table=table, guaranteed=g and label == "bound", note=note)
-    if name == "periodic":
-        bound = table.tau(V0, sigma)             # = tau_min(x0): tau is non-increasing in V
-        return _periodic(base, table, period, bound, f"tau_min(x0) ({label})")
-    bound = table.tau0(V0, sigma, sigma_t, K)    # = inf over B(x0) of tau^0
-    return _periodic(base, table, period, bound, f"inf tau^0 over B(x0) ({label})")
-
-
-def _periodic(base: dict, table: TauTable, period: float, bound: float, what: str) -> Strategy:
-    if period == 0.0:
-        return Strategy(**base, table=table, period=bound,
-                        guaranteed=table.kind == "bound", note=f"period {bound:.3g} s = {what}")
-    ok = period <= bound
-    note = (f"period {period:g} s <= {what} = {bound:.3g} s" if ok else
-            f"WARNING: period {period:g} s exceeds {what} = {bound:.3g} s: "
-            f"no formal guarantee")
-    return Strategy(**base, table=table, period=period,
-                    guaranteed=ok and table.kind == "bound", note=note)
+    check_strategy(name, design, options)
+    return STRATEGIES[name].build(design, options, x0, t_end, table)

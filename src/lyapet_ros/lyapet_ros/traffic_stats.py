@@ -2,12 +2,12 @@
 and the traffic meter's latency percentiles and monitor sessions.
 
 Pure functions of arrival / stamp times (seconds) and event records; the ROS adapters are
-:mod:`lyapet_ros.topic_tool` and :mod:`lyapet_ros.traffic_meter_node`. ROS-free.
+:mod:`lyapet_ros.tools.topic` and :mod:`lyapet_ros.nodes.traffic_meter`. ROS-free.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 

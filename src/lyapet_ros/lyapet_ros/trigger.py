@@ -1,29 +1,87 @@
-"""The per-sample triggering logic shared by the offline sampled simulator and the node.
+"""The triggering logic of one sample, shared by the node, the offline simulators and the
+predictor; home of the event rule's comparison (:func:`event_margin`).
 
-:func:`step` is a pure function: given the design, the strategy, the loop state after the
-previous sample and a new sample ``(t, p)``, it returns the new loop state and a
+:func:`step` is a pure function: given a configured :class:`Rule`, the loop state after
+the previous sample and a new sample ``(t, p)``, it returns the new loop state and a
 :class:`Decision`. The ``trigger_monitor`` node keeps the :class:`LoopState` between
-messages; the offline simulator keeps it between loop iterations. Because both call
-the same function on the same numbers, their events are identical.
+messages; the offline simulator keeps it between loop iterations. Both call the same
+function on the same numbers, so their events are identical. V(x) and gamma(V(x)) are
+computed once per sample (:class:`Sample`) and handed to the rule.
 
-The module is ROS-free.
+Rules come in four families, each asked for what it owns:
+
+* :class:`MarginRule` -- fires when its margin, a function of the state, reaches 0
+  (the event rule, Seuret's and Tabuada's); the exact simulator locates the crossing;
+* :class:`ScheduledRule` -- the next update time is fixed at an event (self-triggered,
+  time-triggered, predictive);
+* :class:`CheckedRule` -- a predicate checked on its own periodic grid (periodic
+  event-triggered control);
+* :class:`ContinuousRule` -- a new control at every sample.
+
+The concrete rules and their registry are in :mod:`lyapet_ros.strategies`. The module is
+ROS-free.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
-from typing import Optional
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field, replace
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
 from .designs import CLFDesign
-from .strategies import Strategy
 
-__all__ = ["LoopState", "Decision", "initial_state", "new_control", "step",
-           "certificate_ratio", "TIME_EPS"]
+__all__ = ["event_margin", "Rule", "MarginRule", "ScheduledRule", "CheckedRule",
+           "ContinuousRule", "Sample", "LoopState", "Decision", "observe", "step",
+           "new_control", "certificate_ratio", "TIME_EPS"]
 
 #: a scheduled update is due at the first sample t >= t_next - TIME_EPS (float grids)
 TIME_EPS = 1e-9
+
+_EMPTY = np.zeros(0)
+
+
+def event_margin(W: Any, gamma_V: Any, sigma: float) -> tuple[Any, Any]:
+    """The margin ``W(x, u_n) + sigma gamma(V(x))`` and whether the event fires.
+
+    The next event t_{n+1} is the first time the margin reaches 0 from below, eq.
+    (inf-u-sigma-eq-n). Broadcasts over arrays (the exact locator scans with it).
+
+    Parameters
+    ----------
+    W : float or ndarray
+        W(x, u_n) = V'(x) F(x, u_n), eq. (w), with the control held since t_n.
+    gamma_V : float or ndarray
+        gamma(V(x)).
+    sigma : float
+        The fraction of the rate kept, 0 < sigma < 1.
+
+    Returns
+    -------
+    margin, fires
+        The margin (its zero is the event) and the comparison.
+    """
+    margin = W + sigma * gamma_V
+    return margin, margin >= 0.0   # eq. (alg1): fire when W(x, u_n) >= -sigma gamma(V(x))
+
+
+class Sample(NamedTuple):
+    """The quantities of one sample, computed once: time, physical and design state,
+    V(x) and gamma(V(x))."""
+
+    t: float
+    p: np.ndarray
+    x: np.ndarray
+    V: float
+    gamma_V: float
+
+
+def observe(design: CLFDesign, t: float, p: np.ndarray) -> Sample:
+    """The :class:`Sample` of the physical state ``p`` at time ``t``."""
+    x = design.to_design(p)
+    V = float(design.V(x))
+    return Sample(float(t), p, x, V, float(design.gamma(V)))
 
 
 @dataclass(frozen=True)
@@ -36,30 +94,31 @@ class LoopState:
         Index of the last event (-1 before the first sample).
     t_n : float
         Time of the last event t_n.
-    u_n, x_n : tuple of float
+    u_n, x_n : ndarray
         The held control u_n = U(x(t_n)) and the design state x(t_n).
     t_next : float
-        Scheduled strategies: time of the next update.
+        Scheduled rules: time of the next update.
     t_check : float
-        petc: time of the next check of P.
-    t_start, V_start : float
-        Time and V(x) of the first sample (the start of the decay certificate).
+        Checked rules: time of the next check of the predicate.
+    t_start, V_start, Gamma_start : float
+        Time, V(x) and Gamma(V(x)) of the first sample (the start of the certificate).
     frozen : bool
         V(x(t_n)) = 0 was reached: u is frozen at U(0), no further event.
+    pending : bool
+        An event deferred by ``min_inter_event`` is waiting.
     """
 
     n: int = -1
     t_n: float = float("nan")
-    u_n: tuple = ()
-    x_n: tuple = ()
+    u_n: np.ndarray = field(default_factory=lambda: _EMPTY, compare=False)
+    x_n: np.ndarray = field(default_factory=lambda: _EMPTY, compare=False)
     t_next: float = math.inf
     t_check: float = math.inf
     t_start: float = float("nan")
     V_start: float = float("nan")
-    Gamma_start: float = float("nan")   # Gamma(V_start), computed once per run
+    Gamma_start: float = float("nan")
     frozen: bool = False
-    pending: bool = False           # an event deferred by min_inter_event is waiting
-    n_deferred: int = 0             # dwell-time violations (events deferred)
+    pending: bool = False
 
 
 @dataclass(frozen=True)
@@ -76,97 +135,168 @@ class Decision:
     V: float
     W: float
     threshold: float
-    u: Optional[np.ndarray] = None
+    u: np.ndarray | None = None
     deferred: bool = False
     ratio: float = 1.0
 
 
-def initial_state() -> LoopState:
-    """The loop state before the first sample."""
-    return LoopState()
+@dataclass(frozen=True)
+class Rule(ABC):
+    """A triggering rule configured for one design (built by :mod:`.strategies`).
+
+    Attributes
+    ----------
+    design : CLFDesign
+        The CLF, its feedback and the plant.
+    sigma : float
+        The fraction of the continuous-time rate the certificate keeps.
+    v_zero : float
+        V at or below it counts as V(x) = 0 (the control freezes at U(0)).
+    min_inter_event : float
+        Events closer than this are deferred to t_n + min_inter_event (0 = off).
+    guaranteed : bool
+        Whether the theory guarantees the decay bound for this configuration.
+    note : str
+        Where the rule's numbers come from, and any warning.
+    """
+
+    name: ClassVar[str] = ""
+    label: ClassVar[str] = ""        # the rule's source, e.g. its equation in the paper
+
+    design: CLFDesign = field(repr=False, compare=False)
+    sigma: float = float("nan")
+    v_zero: float = 0.0
+    min_inter_event: float = 0.0
+    guaranteed: bool = True
+    note: str = ""
+
+    def first(self, loop: LoopState, t: float) -> LoopState:
+        """The loop state after the first sample at ``t`` (a checked rule sets its grid)."""
+        return loop
+
+    @abstractmethod
+    def fires(self, s: Sample, W: float, loop: LoopState) -> tuple[bool, LoopState]:
+        """Whether sample ``s`` triggers an event (W = W(x, u_n)); the rule may update
+        its part of the loop state."""
+
+    def next_update(self, t_n: float, x_n: np.ndarray, p_n: np.ndarray,
+                    u_n: np.ndarray) -> float:
+        """Time of the next update scheduled at an event at t_n (inf: none)."""
+        return math.inf
+
+    def dwell_bound(self, tau_min: float) -> float | None:
+        """The dwell time the theory guarantees for this configuration, given tau_min(x0)
+        of eq. (tau-min); None when it guarantees none."""
+        return None
 
 
-def new_control(design: CLFDesign, strategy: Strategy, x: np.ndarray,
-                V: float | None = None) -> tuple[np.ndarray, bool]:
+class MarginRule(Rule):
+    """A rule that fires when its margin, a function of the state, reaches 0."""
+
+    @abstractmethod
+    def margin(self, X: np.ndarray, u_n: np.ndarray, x_n: np.ndarray,
+               W: Any = None, gamma_V: Any = None) -> tuple[Any, Any]:
+        """``(margin, fires)`` at design states ``X`` (broadcasts); ``W`` = W(X, u_n) and
+        ``gamma_V`` = gamma(V(X)) when the caller has them already."""
+
+    def fires(self, s: Sample, W: float, loop: LoopState) -> tuple[bool, LoopState]:
+        return bool(self.margin(s.x, loop.u_n, loop.x_n, W=W, gamma_V=s.gamma_V)[1]), loop
+
+
+class ScheduledRule(Rule):
+    """A rule whose next update time is fixed at each event (:meth:`next_update`)."""
+
+    def fires(self, s: Sample, W: float, loop: LoopState) -> tuple[bool, LoopState]:
+        return s.t >= loop.t_next - TIME_EPS, loop
+
+    @abstractmethod
+    def next_update(self, t_n: float, x_n: np.ndarray, p_n: np.ndarray,
+                    u_n: np.ndarray) -> float:
+        """Time of the next update after an event at t_n."""
+
+
+@dataclass(frozen=True)
+class CheckedRule(Rule):
+    """A predicate checked every ``period`` on its own grid from t_0; fires when false."""
+
+    period: float = float("nan")
+
+    def first(self, loop: LoopState, t: float) -> LoopState:
+        return replace(loop, t_check=t + self.period)
+
+    @abstractmethod
+    def P(self, x: np.ndarray, u: np.ndarray, W: float | None = None,
+          V: float | None = None) -> bool:
+        """The predicate; the rule keeps u_n while it holds."""
+
+    def fires(self, s: Sample, W: float, loop: LoopState) -> tuple[bool, LoopState]:
+        if s.t < loop.t_check - TIME_EPS:
+            return False, loop
+        k = math.floor((s.t - loop.t_start) / self.period + TIME_EPS) + 1
+        loop = replace(loop, t_check=loop.t_start + k * self.period)
+        return not self.P(s.x, loop.u_n, W=W, V=s.V), loop
+
+
+class ContinuousRule(Rule):
+    """A new control at every sample: the continuous-time controller, sampled."""
+
+    def fires(self, s: Sample, W: float, loop: LoopState) -> tuple[bool, LoopState]:
+        return True, loop
+
+
+def new_control(rule: Rule, x: np.ndarray, V: float | None = None
+                ) -> tuple[np.ndarray, bool]:
     """The control u_n = U(x(t_n)) computed at an event, and whether it is frozen.
 
     If V(x(t_n)) <= ``v_zero`` the system is at the equilibrium: u is frozen at U(0)
-    and no further event is fired (eq. (alg1), pseudocode form).
+    and no further event is fired (the pseudocode form of the algorithm).
     """
-    V = float(design.V(x)) if V is None else V
-    frozen = V <= strategy.v_zero
-    u = design.U(np.zeros_like(x) if frozen else x)
-    return np.asarray(u, dtype=float), frozen
+    d = rule.design
+    V = float(d.V(x)) if V is None else V
+    frozen = V <= rule.v_zero
+    return np.asarray(d.U(np.zeros_like(x) if frozen else x), dtype=float), frozen
 
 
-def _fires(design: CLFDesign, s: Strategy, state: LoopState, t: float, x: np.ndarray,
-           u_n: np.ndarray, W: float) -> tuple[bool, LoopState]:
-    kind = s.kind
-    if kind == "margin":
-        return bool(s.margin(design, x, u_n, np.asarray(state.x_n), W=W) >= 0.0), state
-    if kind == "scheduled":
-        return t >= state.t_next - TIME_EPS, state
-    if kind == "periodic":                      # petc: check P on its own grid
-        if t < state.t_check - TIME_EPS:
-            return False, state
-        k = math.floor((t - state.t_start) / s.period + TIME_EPS) + 1
-        state = replace(state, t_check=state.t_start + k * s.period)
-        return not s.P(design, x, u_n), state
-    return True, state                          # continuous: every sample
+def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray
+         ) -> tuple[LoopState, Decision]:
+    """Process one sample of the physical state ``p = p(t)``.
 
-
-def step(design: CLFDesign, strategy: Strategy, state: LoopState, t: float,
-         p: np.ndarray) -> tuple[LoopState, Decision]:
-    """Process one sample of the physical state ``p = p(t)`` with ``strategy``.
-
-    The first sample always fires (u_0 = U(x(t_0))). For the event rule, later samples
-    fire when W(x, u_n) >= -sigma gamma(V(x)), the sampled form of eq.
-    (inf-u-sigma-eq-n); the other strategies are in :mod:`lyapet_ros.strategies`. When an
-    event finds V(x) <= ``v_zero`` the control is frozen at U(0) (eq. (alg1)).
+    The first sample always fires (u_0 = U(x(t_0))); later ones fire as the rule says.
+    A trigger closer than ``min_inter_event`` to t_n is deferred to the first sample at
+    or after t_n + min_inter_event (a dwell-time violation).
     """
-    x = design.to_design(p)
-    V = float(design.V(x))
-    threshold = -strategy.sigma * float(design.gamma(V))
+    s = observe(rule.design, t, p)
+    threshold = -rule.sigma * s.gamma_V
     deferred = False
-    if state.n < 0:
+    if loop.n < 0:
         fire, W = True, float("nan")
-        state = replace(state, t_start=float(t), V_start=V,
-                        Gamma_start=float(design.rate.Gamma(V)) if V > 0 else -math.inf,
-                        t_check=float(t) + (strategy.period if strategy.kind == "periodic"
-                                            else math.inf))
+        loop = rule.first(replace(loop, t_start=s.t, V_start=s.V, Gamma_start=float(
+            rule.design.rate.Gamma(s.V)) if s.V > 0 else -math.inf), s.t)
     else:
-        u_n = np.asarray(state.u_n)
-        W = float(design.W(x, u_n))
-        fire, state = (False, state) if state.frozen else _fires(design, strategy, state,
-                                                                 t, x, u_n, W)
-        fire = fire or state.pending
-        if fire and t - state.t_n < strategy.min_inter_event - TIME_EPS:
-            # dwell-time violation: defer to the earliest allowed time t_n + min_inter_event
-            deferred = not state.pending
-            state = replace(state, pending=True,
-                            n_deferred=state.n_deferred + (1 if deferred else 0))
-            fire = False
-    ratio = certificate_ratio(design, strategy, state, t, V)
+        W = float(rule.design.W(s.x, loop.u_n))
+        fire, loop = (False, loop) if loop.frozen else rule.fires(s, W, loop)
+        fire = fire or loop.pending
+        if fire and s.t - loop.t_n < rule.min_inter_event - TIME_EPS:
+            deferred, fire = not loop.pending, False
+            loop = replace(loop, pending=True)
+    ratio = certificate_ratio(rule, loop, s.t, s.V)
     if not fire:
-        return state, Decision(False, V, W, threshold, deferred=deferred, ratio=ratio)
-    u, frozen = new_control(design, strategy, x, V)
-    t_next = (strategy.next_update(design, float(t), x, np.asarray(p, dtype=float), u)
-              if strategy.kind == "scheduled" and not frozen else math.inf)
-    new = replace(state, n=state.n + 1, t_n=float(t), u_n=tuple(float(v) for v in u),
-                  x_n=tuple(float(v) for v in x), t_next=t_next, frozen=frozen, pending=False)
-    return new, Decision(True, V, W, threshold, u, ratio=ratio)
+        return loop, Decision(False, s.V, W, threshold, deferred=deferred, ratio=ratio)
+    u, frozen = new_control(rule, s.x, s.V)
+    t_next = math.inf if frozen else rule.next_update(s.t, s.x, np.asarray(p, dtype=float), u)
+    loop = replace(loop, n=loop.n + 1, t_n=s.t, u_n=u, x_n=np.array(s.x, dtype=float),
+                   t_next=t_next, frozen=frozen, pending=False)
+    return loop, Decision(True, s.V, W, threshold, u, ratio=ratio)
 
 
-def certificate_ratio(design: CLFDesign, strategy: Strategy, state: LoopState, t: float,
-                      V: float) -> float:
+def certificate_ratio(rule: Rule, loop: LoopState, t: float, V: float) -> float:
     """V(x(t)) / Gamma^-1(Gamma(V(x(t_0))) - sigma (t - t_0)), eq. (conv-rate1).
 
     0 when V = 0, inf when V > 0 after the bound has reached 0 (finite-time rates).
     """
-    if V <= strategy.v_zero:
+    if V <= rule.v_zero:
         return 0.0
-    if state.V_start <= 0.0:
+    if loop.V_start <= 0.0:
         return math.inf
-    # = decay_bound(rate, V_start, sigma, t - t_start), without Gamma(V_start) per sample
-    b = float(design.rate.Gamma_inv(state.Gamma_start - strategy.sigma * (t - state.t_start)))
+    b = float(rule.design.rate.Gamma_inv(loop.Gamma_start - rule.sigma * (t - loop.t_start)))
     return V / b if b > 0 else math.inf

@@ -15,34 +15,20 @@ direct one. Start the monitor with ``-r state:=state_out`` and the plant with
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import sys
 
 import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, TimeReference
 
-from lyapet_plant_sim.params import param, validate
-from lyapet_plant_sim.ros_io import (QOS_CONTROL_PUB, QOS_CONTROL_SUB_METER, QOS_STATE,
-                                     QOS_SYNC, QOS_SYNC_PUB, TOPIC_CONTROL, TOPIC_STATE,
-                                     TOPIC_SYNC,
-                                     sync_msg, time_to_ns)
-from lyapet_plant_sim.ros_main import run_node
-from lyapet_plant_sim.ros_params import declare_dataclass
+from lyapet_plant_sim.ros import topics
+from lyapet_plant_sim.ros.codec import sync_msg, time_to_ns
+from lyapet_plant_sim.ros.main import run_node
+from lyapet_plant_sim.ros.parameters import declare_dataclass
 
-__all__ = ["RelayConfig", "LossyRelay", "main"]
+from ..config import RelayConfig
 
-
-@dataclass(frozen=True)
-class RelayConfig:
-    """Settings of the lossy relay."""
-
-    loss: float = param(0.0, "probability of dropping a state message", low=0.0, high=1.0,
-                        high_open=True)
-    delay: float = param(0.0, "sim-time delay of every control [s]", low=0.0)
-    seed: int = param(0, "seed of the drop sequence", low=0)
-
-    def __post_init__(self) -> None:
-        validate(self)
+__all__ = ["LossyRelay", "main"]
 
 
 class LossyRelay(Node):
@@ -61,13 +47,16 @@ class LossyRelay(Node):
         self.dropped = 0
         self.forwarded = 0
         self.delivered = 0
-        self._state_out = self.create_publisher(JointState, "state_out", QOS_STATE)
-        self._control_out = self.create_publisher(JointState, "control_out", QOS_CONTROL_PUB)
-        self._sync_out = self.create_publisher(TimeReference, "sim_sync_out", QOS_SYNC_PUB)
-        self.create_subscription(JointState, TOPIC_STATE, self._on_state, QOS_STATE)
-        self.create_subscription(JointState, TOPIC_CONTROL, self._on_control,
-                                 QOS_CONTROL_SUB_METER)
-        self.create_subscription(TimeReference, TOPIC_SYNC, self._on_sync, QOS_SYNC)
+        self._state_out = self.create_publisher(JointState, "state_out", topics.STATE.qos)
+        self._control_out = self.create_publisher(JointState, "control_out",
+                                                  topics.CONTROL.qos)
+        self._sync_out = self.create_publisher(TimeReference, "sim_sync_out", topics.SYNC.qos)
+        self.create_subscription(JointState, topics.STATE.name, self._on_state,
+                                 topics.STATE.qos)
+        self.create_subscription(JointState, topics.CONTROL.name, self._on_control,
+                                 topics.QOS_LATCHED_HISTORY)
+        self.create_subscription(TimeReference, topics.SYNC.name, self._on_sync,
+                                 topics.SYNC.qos)
 
     def _release_due(self, now_ns: int) -> None:
         keep = []
@@ -109,11 +98,17 @@ class LossyRelay(Node):
         self._sync_out.publish(sync_msg(t, self._released_ns, self.get_name()))
 
 
+    def stats(self) -> dict:
+        """What the relay did (read by the runner and written at exit)."""
+        return {"loss": self.config.loss, "delay": self.config.delay, "seed": self.config.seed,
+                "dropped": self.dropped, "forwarded": self.forwarded,
+                "delivered": self.delivered}
+
+
 def main(args=None) -> int:
     """Console script ``lossy_relay``."""
     return run_node("lossy_relay", LossyRelay, args)
 
 
 if __name__ == "__main__":
-    import sys
     sys.exit(main())

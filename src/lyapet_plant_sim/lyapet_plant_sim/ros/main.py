@@ -1,44 +1,52 @@
-"""The shared ``main()`` of the lyapet console scripts (Jazzy form, rclpy.init + try/finally).
+"""The shared ``main()`` of the lyapet console scripts (Jazzy form: ``rclpy.init`` and
+``try: spin finally: destroy_node(); rclpy.try_shutdown()``).
 
 User errors end the process with exit code 2 and one line on stderr: an invalid parameter
 (named, with its value and range) or a params file that cannot be parsed (named, with the
-line YAML reports).
+line YAML reports). When the environment variable ``LYAPET_STATS_OUT`` names a file, the
+node's ``stats()`` are written there as JSON at exit: that is how ``lyapet run
+--processes`` collects the same per-node numbers it reads directly in one process.
 """
 from __future__ import annotations
 
+import json
+import os
 import sys
-from typing import Callable, Optional, Sequence
+from collections.abc import Callable, Sequence
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
-from .params import ParameterError
+from ..params import ParameterError
+from ..params_file import ConfigError, read_params_file
 
-__all__ = ["run_node", "params_file_error"]
+__all__ = ["run_node", "params_file_error", "STATS_ENV"]
+
+STATS_ENV = "LYAPET_STATS_OUT"
 
 
 def params_file_error(argv: Sequence[str]) -> str | None:
     """The first ``--params-file`` of ``argv`` that is unreadable or malformed, as one line."""
-    import yaml
-
     argv = list(argv)
     for i, a in enumerate(argv[:-1]):
         if a == "--params-file":
-            path = argv[i + 1]
             try:
-                with open(path) as f:
-                    yaml.safe_load(f)
-            except OSError as e:
-                return f"{path}: cannot read params file: {e.strerror}"
-            except yaml.YAMLError as e:
-                mark = getattr(e, "problem_mark", None)
-                where = f"{path}:{mark.line + 1}" if mark is not None else path
-                return f"{where}: malformed params YAML: {getattr(e, 'problem', None) or e}"
+                read_params_file(argv[i + 1])
+            except ConfigError as e:
+                return str(e)
     return None
 
 
-def run_node(prog: str, make_node: Callable[[], Node], args: Optional[list] = None,
+def _write_stats(node: Node) -> None:
+    path = os.environ.get(STATS_ENV)
+    stats = getattr(node, "stats", None)
+    if path and stats is not None:
+        with open(path, "w") as f:
+            json.dump(stats(), f)
+
+
+def run_node(prog: str, make_node: Callable[[], Node], args: list | None = None,
              done: Callable[[Node], bool] = lambda n: False,
              on_exit: Callable[[Node], None] = lambda n: None) -> int:
     """Init rclpy, build the node, spin until ``done(node)`` or Ctrl-C, clean up.
@@ -64,6 +72,7 @@ def run_node(prog: str, make_node: Callable[[], Node], args: Optional[list] = No
     finally:
         if node is not None:
             on_exit(node)
+            _write_stats(node)
             node.destroy_node()
         rclpy.try_shutdown()
     return 0

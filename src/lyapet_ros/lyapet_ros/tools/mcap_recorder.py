@@ -6,15 +6,15 @@ Foxglove Studio, PlotJuggler and ``ros2 bag info``.
 """
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 from mcap.writer import CompressionType, Writer
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from .ros_types import msg_definition, type_name
+from .msg_types import msg_definition, type_name
 
 __all__ = ["McapRecorder"]
 

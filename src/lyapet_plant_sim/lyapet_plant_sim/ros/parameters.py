@@ -1,28 +1,39 @@
 """ROS 2 parameters from the params dataclasses: declare with ranges, validate on set.
 
-The node adapters call :func:`declare_dataclass` once per config dataclass; the
-dataclass metadata (:mod:`lyapet_plant_sim.params`) becomes a ``ParameterDescriptor``
-with its description, allowed range and read-only flag. Start-up errors surface as
-:class:`~lyapet_plant_sim.params.ParameterError` (the console scripts turn them into
-one line and exit code 2); run-time changes go through :func:`validated_update`.
+The nodes call :func:`declare_dataclass` once per config dataclass (and :func:`declare_run`
+for the ``/**`` settings every node shares); the dataclass metadata
+(:mod:`lyapet_plant_sim.params`) becomes a ``ParameterDescriptor`` with its description,
+allowed range and read-only flag. Start-up errors surface as
+:class:`~lyapet_plant_sim.params.ParameterError` (the console scripts turn them into one
+line and exit code 2); run-time changes go through :func:`validated_update`.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
 import sys
-from typing import Any, Iterable
+from collections.abc import Iterable
+from typing import Any
 
-from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
-                                SetParametersResult)
-from rclpy.exceptions import (InvalidParameterTypeException, InvalidParameterValueException,
-                              ParameterException)
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    ParameterException,
+)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from .params import ParameterError, ParamInfo, param_infos
+from ..config import RunConfig
+from ..models import PlantModel, get_model
+from ..params import ParameterError, ParamInfo, param_infos
 
-__all__ = ["declare_dataclass", "validated_update", "refuse"]
+__all__ = ["declare_dataclass", "declare_run", "validated_update", "refuse"]
 
 _BIG = sys.float_info.max
 
@@ -86,6 +97,17 @@ def declare_dataclass(node: Node, cls: type, prefix: str = "", read_only: bool =
             raise ParameterError(name, _override(node, name), str(e)) from None
         out[info.name] = value
     return out
+
+
+def declare_run(node: Node) -> tuple[RunConfig, PlantModel, Any]:
+    """Declare the ``/**`` settings every node shares and the model's ``model_params.*``.
+
+    Returns the validated :class:`RunConfig`, the plant model and its parameters.
+    """
+    run = RunConfig(**declare_dataclass(node, RunConfig))
+    model = get_model(run.model)
+    return run, model, model.make_params(declare_dataclass(node, model.params_type,
+                                                           prefix="model_params."))
 
 
 def validated_update(current: Any, params: Iterable[Parameter], prefix: str = ""

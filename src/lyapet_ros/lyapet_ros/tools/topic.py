@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Callable, TextIO
+from collections.abc import Callable
+from typing import TextIO
 
 import rclpy
 from rclpy.clock import Clock, ClockType
@@ -15,9 +16,10 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from .report import interval_stats
-from .ros_types import get_message_class, matching_qos, message_to_data, to_yaml
-from .traffic_stats import format_rate, rate_stats, text_histogram
+from ..report import fmt
+from ..result import interval_stats
+from ..traffic_stats import format_rate, rate_stats, text_histogram
+from .msg_types import get_message_class, matching_qos, message_to_data, to_yaml
 
 __all__ = ["TopicTool", "main_topic"]
 
@@ -129,8 +131,8 @@ def _diff(t: list[float]) -> list[float]:
 
 def _fmt(st: dict) -> str:
     if st["min"] is None:
-        return "-"
-    return f"min {st['min']:.4g} s, mean {st['mean']:.4g} s, max {st['max']:.4g} s"
+        return fmt(None)
+    return f"min {fmt(st['min'])} s, mean {fmt(st['mean'])} s, max {fmt(st['max'])} s"
 
 
 def main_topic(args) -> int:

@@ -1,0 +1,95 @@
+"""Messages to and from numpy: stamps as integer nanoseconds, JointState as named vectors.
+
+Decoding never lets a bad message through: :func:`decode_joint_state` raises
+:class:`BadMessage` with the counter (``kind``) the rejection goes to.
+"""
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from sensor_msgs.msg import JointState, TimeReference
+
+__all__ = ["BadMessage", "ns_to_time", "time_to_ns", "state_msg", "control_msg",
+           "decode_joint_state", "sync_msg", "NO_CONTROL"]
+
+
+class BadMessage(ValueError):
+    """A message that must not be used; ``kind`` is the counter it goes to."""
+
+    def __init__(self, kind: str, detail: str):
+        self.kind = kind
+        super().__init__(f"{kind}: {detail}")
+
+
+def ns_to_time(ns: int) -> Time:
+    """Integer nanoseconds to ``builtin_interfaces/Time``."""
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def time_to_ns(t: Time) -> int:
+    """``builtin_interfaces/Time`` to integer nanoseconds."""
+    return int(t.sec) * 1_000_000_000 + int(t.nanosec)
+
+
+#: ``time_ref`` of an acknowledgement sent before any control was published
+NO_CONTROL = Time(sec=-1, nanosec=0)
+
+
+def _joint(names: Sequence[str], t_ns: int, field: str, values: np.ndarray) -> JointState:
+    msg = JointState()
+    msg.header.stamp = ns_to_time(t_ns)
+    msg.name = list(names)
+    setattr(msg, field, [float(v) for v in values])
+    return msg
+
+
+def state_msg(names: Sequence[str], t_ns: int, p: np.ndarray) -> JointState:
+    """The state message of sample time ``t_ns`` (values in ``position``)."""
+    return _joint(names, t_ns, "position", p)
+
+
+def control_msg(names: Sequence[str], t_ns: int, u: np.ndarray) -> JointState:
+    """The control message u_n, stamped with the sample time t_n that fired it (``effort``)."""
+    return _joint(names, t_ns, "effort", u)
+
+
+def decode_joint_state(msg: JointState, names: Sequence[str], field: str) -> np.ndarray:
+    """Values of ``field`` ('position' or 'effort') in the order of ``names``.
+
+    Raises
+    ------
+    BadMessage
+        ``wrong_names`` (missing/extra/duplicate names), ``wrong_size`` (values and names
+        differ in length) or ``non_finite`` (NaN or Inf).
+    """
+    values = getattr(msg, field)
+    got = msg.name
+    if len(values) == len(names) and list(got) == list(names):     # the usual case
+        arr = np.array(values, dtype=float)
+    else:
+        values, got = list(values), list(got)
+        if len(values) != len(got):
+            raise BadMessage("wrong_size", f"{len(values)} {field} values for {len(got)} "
+                             f"names")
+        if sorted(got) != sorted(names) or len(set(got)) != len(got):
+            raise BadMessage("wrong_names", f"names {got}, expected {list(names)}")
+        index = {n: i for i, n in enumerate(got)}
+        arr = np.array([values[index[n]] for n in names], dtype=float)
+    if not np.all(np.isfinite(arr)):
+        raise BadMessage("non_finite", f"{field} {arr.tolist()}")
+    return arr
+
+
+def sync_msg(sample_ns: int, last_control_ns: int | None, source: str) -> TimeReference:
+    """Lockstep acknowledgement: sample ``sample_ns`` processed.
+
+    ``time_ref`` is the stamp of the last control published (equal to the sample's
+    stamp when this sample fired an event), or :data:`NO_CONTROL` when none was yet.
+    """
+    msg = TimeReference()
+    msg.header.stamp = ns_to_time(sample_ns)
+    msg.time_ref = NO_CONTROL if last_control_ns is None else ns_to_time(last_control_ns)
+    msg.source = source
+    return msg

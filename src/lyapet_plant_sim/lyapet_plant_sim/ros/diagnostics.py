@@ -1,0 +1,46 @@
+"""``diagnostic_msgs`` records of lyapet: event records, health incidents and node stats.
+
+A ``DiagnosticStatus`` carries key/value strings; :func:`diagnostic_values` reads them
+back. Health records (WARN, one per incident) and stats (OK) go to ``/diagnostics``, the
+topic ``rqt_robot_monitor`` and the diagnostic aggregator read.
+"""
+from __future__ import annotations
+
+import math
+
+from builtin_interfaces.msg import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+__all__ = ["diagnostic", "health", "diagnostic_values"]
+
+
+def diagnostic(stamp: Time, name: str, message: str, values: dict,
+               level: bytes = DiagnosticStatus.OK,
+               hardware_id: str = "") -> DiagnosticArray:
+    """A one-status ``DiagnosticArray`` with ``values`` as key/value strings."""
+    arr = DiagnosticArray()
+    arr.header.stamp = stamp
+    st = DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id)
+    st.values = [KeyValue(key=k, value=_fmt(v)) for k, v in values.items()]
+    arr.status = [st]
+    return arr
+
+
+def health(stamp: Time, node: str, message: str, rejected: dict, counters: dict
+           ) -> DiagnosticArray:
+    """One WARN status ``<node>: health``: ``rejected.<kind>`` counts and the node's other
+    counters, published on each incident."""
+    values = {f"rejected.{k}": v for k, v in sorted(rejected.items())}
+    values.update(counters)
+    return diagnostic(stamp, f"{node}: health", message, values, DiagnosticStatus.WARN)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else repr(v)
+    return str(v)
+
+
+def diagnostic_values(status: DiagnosticStatus) -> dict:
+    """Key/values of a status back as a dict of strings."""
+    return {kv.key: kv.value for kv in status.values}

@@ -1,0 +1,204 @@
+"""trigger_monitor: evaluates W(x, u_n) against -sigma gamma(V(x)) and publishes u only on events.
+
+A thin adapter over :func:`lyapet_ros.trigger.step`: each ``state`` message is decoded
+and handed to the core with the loop state. On the first sample and whenever the rule
+fires it publishes ``u_n = U(x)`` on ``control`` (stamped with the sample's sim time) and
+one record on ``events``; nothing is published on ``control`` between events. In lockstep
+mode every sample is acknowledged on ``sim_sync`` (simulation plumbing, not traffic); in
+realtime mode only the final one is, so that the traffic meter knows when the run is
+complete. The strategy is configured when the node is built (the scheduled strategies
+tabulate their constants over B(x0) then), never in a callback.
+"""
+from __future__ import annotations
+
+import sys
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.node import Node
+from sensor_msgs.msg import JointState, TimeReference
+
+from lyapet_plant_sim.params import ParameterError
+from lyapet_plant_sim.ros import topics
+from lyapet_plant_sim.ros.codec import (
+    NO_CONTROL,
+    BadMessage,
+    control_msg,
+    decode_joint_state,
+    ns_to_time,
+    sync_msg,
+    time_to_ns,
+)
+from lyapet_plant_sim.ros.diagnostics import diagnostic, health
+from lyapet_plant_sim.ros.main import run_node
+from lyapet_plant_sim.ros.parameters import refuse, validated_update
+from lyapet_plant_sim.sampling import last_sample, sample_time, to_ns
+
+from ..strategies import make_strategy
+from ..trigger import Decision, LoopState, step
+from .monitor_params import declare_monitor
+
+__all__ = ["TriggerMonitor", "main"]
+
+
+class TriggerMonitor(Node):
+    """The trigger-monitor node (see the module docstring).
+
+    Parameters
+    ----------
+    node_name : str
+        Node name (default ``trigger_monitor``).
+    **kwargs
+        Passed to :class:`rclpy.node.Node`.
+
+    Raises
+    ------
+    ParameterError
+        For an invalid parameter (named, with its allowed range).
+    """
+
+    def __init__(self, node_name: str = "trigger_monitor", **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.run, self.config, self.design = declare_monitor(self, mutable=("sigma",))
+        self.rule = self._make_rule(self.config)
+        log = self.get_logger().info if self.rule.guaranteed else self.get_logger().warning
+        log(f"strategy {self.rule.name}: {self.rule.note}")
+        # lockstep: acknowledge every sample; realtime: only the final one (for the meter)
+        self._sync_every = self.run.clock_mode == "lockstep"
+        h = self.run.sample_period
+        self._final_ns = to_ns(sample_time(last_sample(self.run.t_end, h), h))
+        self.loop = LoopState()
+        self.published = self.samples = self.resets = self.dwell_violations = 0
+        self.rejected: dict[str, int] = {}
+        self.certificate_violations: list[tuple[float, float]] = []   # (t, V / bound)
+        self._in_violation = False
+        self._last_ns: int | None = None
+        self._last_control_ns: int | None = None
+        self._control_pub = self.create_publisher(JointState, topics.CONTROL.name,
+                                                  topics.CONTROL.qos)
+        self._events_pub = self.create_publisher(DiagnosticArray, topics.EVENTS.name,
+                                                 topics.EVENTS.qos)
+        self._sync_pub = self.create_publisher(TimeReference, topics.SYNC.name, topics.SYNC.qos)
+        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name,
+                                               topics.DIAGNOSTICS.qos)
+        self._sync_msg = sync_msg(0, None, self.get_name())     # reused per sample
+        self.create_subscription(JointState, topics.STATE.name, self._on_state,
+                                 topics.STATE.qos)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    def _make_rule(self, config, table=None):
+        x0 = self.design.to_design(self.run.x0) if self.run.x0 else None
+        return make_strategy(config.strategy, self.design, config, x0, self.run.t_end,
+                             table=table)
+
+    def _on_set_parameters(self, params):
+        new, result = validated_update(self.config, params)
+        if result.successful and new != self.config:
+            try:      # cheap: the constants tabulated at start-up are reused
+                self.rule = self._make_rule(new, getattr(self.rule, "table", None))
+            except ParameterError as e:
+                return refuse(e)
+            self.config = new
+        return result
+
+    def stats(self) -> dict:
+        """Counters of the run so far (read by the runner and written at exit)."""
+        return {"published": self.published, "samples": self.samples,
+                "rejected": dict(self.rejected), "resets": self.resets,
+                "dwell_violations": self.dwell_violations,
+                "certificate_violations": [list(v) for v in self.certificate_violations]}
+
+    def _health(self, message: str, stamp) -> None:
+        """One WARN status on /diagnostics with every counter (published on each incident)."""
+        s = self.stats()
+        self._diag_pub.publish(health(stamp, self.get_name(), message, self.rejected, {
+            "samples": s["samples"], "controls_published": s["published"],
+            "resets": s["resets"], "dwell_violations": s["dwell_violations"],
+            "certificate_violations": len(s["certificate_violations"])}))
+
+    def _reject(self, kind: str, detail: str, stamp) -> None:
+        self.rejected[kind] = self.rejected.get(kind, 0) + 1
+        self.get_logger().warning(f"state sample rejected ({kind}): {detail}; no control "
+                                  f"computed from it", throttle_duration_sec=1.0)
+        self._health(f"sample rejected: {kind}", stamp)
+
+    def _reset(self, t_ns: int, stamp) -> None:
+        """Sim reset (time jumped back): forget the loop; the next sample is a fresh t_0."""
+        self.resets += 1
+        self.get_logger().warning(f"sim time jumped back from {self._last_ns * 1e-9:.3f} s "
+                                  f"to {t_ns * 1e-9:.3f} s: sim reset, re-initialising")
+        self.loop = LoopState()
+        self._last_ns = self._last_control_ns = None
+        self._in_violation = False
+        self._health("sim reset", stamp)
+
+    def _on_state(self, msg: JointState) -> None:
+        t_ns = time_to_ns(msg.header.stamp)
+        try:
+            p = decode_joint_state(msg, self.design.model.state_names, "position")
+            if self._last_ns is not None and t_ns <= self._last_ns:
+                if self._last_ns - t_ns >= self.config.reset_jump * 1e9:
+                    self._reset(t_ns, msg.header.stamp)
+                else:
+                    raise BadMessage("stale", f"stamp {t_ns} ns is not after "
+                                     f"{self._last_ns} ns (reordered or duplicate)")
+        except BadMessage as e:
+            self._reject(e.kind, str(e), msg.header.stamp)
+        else:
+            self._process(t_ns, p, msg)
+        if self._sync_every or t_ns >= self._final_ns:
+            m = self._sync_msg
+            m.header.stamp = msg.header.stamp
+            m.time_ref = (NO_CONTROL if self._last_control_ns is None
+                          else ns_to_time(self._last_control_ns))
+            self._sync_pub.publish(m)
+
+    def _process(self, t_ns: int, p, msg: JointState) -> None:
+        self._last_ns = t_ns
+        self.samples += 1
+        prev_t = self.loop.t_n
+        self.loop, dec = step(self.rule, self.loop, t_ns * 1e-9, p)
+        if dec.deferred:
+            self.dwell_violations += 1
+            self.get_logger().warning(
+                f"dwell-time violation at t = {t_ns * 1e-9:.6f} s: event deferred to "
+                f"t_n + min_inter_event = {self.loop.t_n + self.rule.min_inter_event:.6f} s",
+                throttle_duration_sec=1.0)
+            self._health("dwell-time violation: event deferred", msg.header.stamp)
+        self._check_certificate(t_ns, dec, msg.header.stamp)
+        if dec.fire:
+            self._publish_event(t_ns, dec, prev_t, msg.header.stamp)
+
+    def _check_certificate(self, t_ns: int, dec: Decision, stamp) -> None:
+        bad = dec.ratio > 1.0 + self.config.certificate_tol
+        if bad and not self._in_violation:
+            self.certificate_violations.append((t_ns * 1e-9, dec.ratio))
+            self.get_logger().warning(f"certificate violated at t = {t_ns * 1e-9:.6f} s: "
+                                      f"V / bound = {dec.ratio:.6f}")
+            self._health(f"certificate violated: V / bound = {dec.ratio:.6f}", stamp)
+        self._in_violation = bad
+
+    def _publish_event(self, t_ns: int, dec: Decision, prev_t: float, stamp) -> None:
+        names = self.design.model.input_names
+        self._control_pub.publish(control_msg(names, t_ns, dec.u))
+        self._last_control_ns = t_ns
+        self.published += 1
+        n = self.loop.n
+        values = {"event_index": n, "t_n": self.loop.t_n, "V": dec.V, "W": dec.W,
+                  "threshold": dec.threshold, "sigma": self.rule.sigma,
+                  "dt_since_previous": self.loop.t_n - prev_t if n > 0 else float("nan"),
+                  "frozen": self.loop.frozen, "controls_published": self.published}
+        values.update({f"u.{k}": float(v) for k, v in zip(names, dec.u)})
+        self._events_pub.publish(diagnostic(stamp, f"{self.get_name()}: event", f"event {n}",
+                                            values, DiagnosticStatus.OK))
+
+
+def main(args=None) -> int:
+    """Console script ``trigger_monitor``.
+
+    Same as ``ros2 run lyapet_ros trigger_monitor --ros-args ...`` in a workspace.
+    """
+    return run_node("trigger_monitor", TriggerMonitor, args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,300 @@
+"""The launch-free runner behind ``lyapet run``: plant_sim, trigger_monitor and
+traffic_meter over DDS, in one process on one executor or as three OS processes.
+
+Both forms pass the scenario file with ``--ros-args --params-file CONFIG`` (plus the
+scenario's ``-p name:=value`` overrides), exactly as ``ros2 run`` would. A run is built
+(:func:`build`), spun until the plant has published its last sample and the traffic meter
+is finished (:func:`spin`), and collected (:func:`collect`): the meter's
+:class:`~lyapet_ros.result.RunResult` with every node's ``stats()`` in ``dds.nodes``. In
+``--processes`` mode each node writes its stats at exit (``LYAPET_STATS_OUT``), so both
+forms give the same report.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from lyapet_plant_sim.plant_sim_node import PlantSim
+from lyapet_plant_sim.ros.main import STATS_ENV
+
+from ..nodes.lossy_relay import LossyRelay
+from ..nodes.traffic_meter import TrafficMeter
+from ..nodes.trigger_monitor import TriggerMonitor
+from ..result import RunResult
+from ..scenario import Scenario
+
+__all__ = ["RunOptions", "RunError", "Loop", "build", "spin", "collect", "run_dds",
+           "ros_arguments", "relay_remaps"]
+
+
+class RunError(RuntimeError):
+    """The DDS run did not finish (timeout, a node process failed)."""
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """How to run a scenario over DDS."""
+
+    processes: bool = False
+    timeout: float = 600.0                     # wall seconds before giving up
+    domain_id: int | None = None               # None: ROS_DOMAIN_ID from the environment
+    overrides: dict = field(default_factory=dict)   # more -p name:=value for every node
+    executor: str = "single"                   # "single" (SingleThreadedExecutor) or "events"
+    progress: bool = False                     # print sim time / events / RTF to stderr
+    relay: dict | None = None                  # lossy_relay parameters (loss, delay, seed)
+
+
+def ros_arguments(scenario: Scenario, overrides: dict) -> list[str]:
+    """``--ros-args --params-file CONFIG -p name:=value ...``."""
+    args = ["--ros-args", "--params-file", str(scenario.path)]
+    for k, v in overrides.items():
+        args += ["-p", f"{k}:={_yaml_value(v)}"]
+    return args
+
+
+def _yaml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_yaml_value(x) for x in v) + "]"
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def _overrides(scenario: Scenario, options: RunOptions) -> dict:
+    return {"scenario": scenario.name, "wait_for_subscribers": 2,
+            **scenario.ros_overrides(), **options.overrides}
+
+
+def relay_remaps(relay: bool) -> tuple[list[str] | None, list[str] | None]:
+    """Node arguments (monitor, plant) that put a lossy_relay between plant and monitor."""
+    if not relay:
+        return None, None
+    return (["--ros-args", "-r", "state:=state_out"],
+            ["--ros-args", "-r", "control:=control_out", "-r", "sim_sync:=sim_sync_out",
+             "-p", "controller:=lossy_relay"])
+
+
+@dataclass
+class Loop:
+    """The nodes of one in-process run on one executor."""
+
+    plant: PlantSim
+    monitor: TriggerMonitor
+    meter: TrafficMeter
+    executor: Executor
+    others: list[Node] = field(default_factory=list)
+    wall_s: float = float("nan")
+
+    @property
+    def nodes(self) -> list[Node]:
+        """Every node, the control path first (the executor's order)."""
+        return [self.plant, *self.others, self.monitor, self.meter]
+
+    def close(self) -> None:
+        """Remove and destroy every node, shut the executor down."""
+        for n in self.nodes:
+            self.executor.remove_node(n)
+            n.destroy_node()
+        self.executor.shutdown()
+
+
+def make_executor(kind: str, ctx: Context) -> Executor:
+    """rclpy's SingleThreadedExecutor (``single``) or the C++ EventsExecutor (``events``)."""
+    return EventsExecutor(context=ctx) if kind == "events" else SingleThreadedExecutor(
+        context=ctx)
+
+
+def build(options: RunOptions, ctx: Context) -> Loop:
+    """The nodes of a run in ``ctx`` (initialised with the scenario's arguments)."""
+    mon_args, plant_args = relay_remaps(options.relay is not None)
+    meter = TrafficMeter(context=ctx)
+    monitor = TriggerMonitor(context=ctx, cli_args=mon_args)
+    plant = PlantSim(context=ctx, cli_args=plant_args)
+    others = []
+    if options.relay is not None:
+        others.append(LossyRelay(context=ctx, parameter_overrides=[
+            Parameter(k, value=v) for k, v in options.relay.items()]))
+    loop = Loop(plant, monitor, meter, make_executor(options.executor, ctx), others)
+    for n in loop.nodes:
+        loop.executor.add_node(n)
+    return loop
+
+
+def spin(loop: Loop, timeout: float, progress: bool = False) -> None:
+    """Spin until the plant is done and the meter finished (complete or settled).
+
+    Raises
+    ------
+    RunError
+        When that takes more than ``timeout`` wall seconds.
+    """
+    plant, wall0 = loop.plant, time.monotonic()
+    next_progress = wall0 + 2.0
+    while not (plant.done and loop.meter.finished):
+        now = time.monotonic()
+        if progress and now > next_progress:
+            next_progress += 0.5
+            t_sim = plant.t_of(max(plant.k, 0))
+            sys.stderr.write(f"\rsim t = {t_sim:8.2f} / {plant.run.t_end:g} s  events "
+                             f"{loop.monitor.published:6d}  real-time factor "
+                             f"{t_sim / (now - wall0):6.1f}  ")
+            sys.stderr.flush()
+        if now - wall0 > timeout:
+            raise RunError(f"DDS run not finished after {timeout:g} s (plant at sample "
+                           f"{plant.k} of {plant.K}, meter has {len(loop.meter.controls)} "
+                           f"controls)")
+        loop.executor.spin_once(timeout_sec=0.05)
+    loop.wall_s = time.monotonic() - wall0
+    if progress and loop.wall_s > 2.0:
+        sys.stderr.write("\n")
+
+
+def collect(loop: Loop) -> RunResult:
+    """The meter's result, with every node's stats and the wall time."""
+    loop.meter.close_recorder()
+    res = loop.meter.result()
+    stats = {n.get_name(): n.stats() for n in loop.nodes}
+    return res.with_(dds={**res.dds, "nodes": stats, "wall_time_s": loop.wall_s,
+                          "processes": {"mode": "in-process",
+                                        "peak_rss_kb": {"lyapet": _peak_rss_kb(os.getpid())}}})
+
+
+def run_dds(scenario: Scenario, options: RunOptions = RunOptions()) -> RunResult:
+    """Run the nodes on ``scenario``; return the traffic meter's result.
+
+    Raises
+    ------
+    RunError
+        If the run does not finish within ``options.timeout`` or a node fails.
+    """
+    if options.processes:
+        return _run_processes(scenario, options)
+    ctx = Context()
+    kw = {} if options.domain_id is None else {"domain_id": options.domain_id}
+    rclpy.init(args=ros_arguments(scenario, _overrides(scenario, options)), context=ctx, **kw)
+    loop = None
+    try:
+        loop = build(options, ctx)
+        spin(loop, options.timeout, options.progress)
+        return collect(loop)
+    finally:
+        if loop is not None:
+            loop.close()
+        ctx.try_shutdown()
+
+
+def console_script(name: str) -> str:
+    """Path of one of the package console scripts (next to the running interpreter)."""
+    cand = Path(sys.executable).parent / name
+    if cand.exists():
+        return str(cand)
+    found = shutil.which(name)
+    if found is None:
+        raise RunError(f"console script '{name}' not found (is the package installed?)")
+    return found
+
+
+_NODES = ("traffic_meter", "trigger_monitor", "plant_sim")
+
+
+def _start(scenario: Scenario, options: RunOptions, tmp: Path) -> dict:
+    env = dict(os.environ)
+    if options.domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(options.domain_id)
+    common = _overrides(scenario, options)
+    procs = {}
+    for name in _NODES:
+        extra = {"report": str(tmp / "report.json"), "exit_when_complete": True} if (
+            name == "traffic_meter") else {}
+        # stderr to a file: a pipe nobody reads could fill up and stall the node
+        with open(tmp / f"{name}.stderr", "w") as err:
+            procs[name] = subprocess.Popen(
+                [console_script(name), *ros_arguments(scenario, {**common, **extra})],
+                env={**env, STATS_ENV: str(tmp / f"{name}.stats.json")},
+                stdout=subprocess.DEVNULL, stderr=err, text=True)
+    return procs
+
+
+def _run_processes(scenario: Scenario, options: RunOptions) -> RunResult:
+    with tempfile.TemporaryDirectory(prefix="lyapet-run-") as tmp_name:
+        tmp = Path(tmp_name)
+        rss: dict[str, int] = {}
+        procs = {}
+        try:
+            procs = _start(scenario, options, tmp)
+            wall0 = time.monotonic()
+            deadline = wall0 + options.timeout
+            for name in ("plant_sim", "traffic_meter"):
+                _wait(procs, name, deadline, tmp, rss)
+            procs["trigger_monitor"].send_signal(signal.SIGINT)
+            wall = time.monotonic() - wall0
+            _wait(procs, "trigger_monitor", time.monotonic() + 20, tmp, rss)
+        finally:
+            for p in procs.values():
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+        if not (tmp / "report.json").exists():
+            raise RunError("the traffic meter wrote no report")
+        res = RunResult.from_json(json.loads((tmp / "report.json").read_text()))
+        stats = {n: json.loads((tmp / f"{n}.stats.json").read_text()) for n in _NODES
+                 if (tmp / f"{n}.stats.json").exists()}
+    return res.with_(dds={**res.dds, "nodes": stats, "wall_time_s": wall,
+                          "processes": {"mode": "processes", "peak_rss_kb": rss}})
+
+
+def _peak_rss_kb(pid: int) -> int:
+    """VmHWM (peak resident set) of a live process, in kB (0 when gone)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1])
+    except OSError:
+        pass
+    return 0
+
+
+def _tail(path: Path, n: int = 1500) -> str:
+    try:
+        return path.read_text()[-n:]
+    except OSError:
+        return "(none)"
+
+
+def _wait(procs: dict, name: str, deadline: float, log_dir: Path, rss: dict) -> None:
+    """Wait for ``procs[name]`` to exit, polling every child's VmHWM into ``rss`` (kB)."""
+    proc = procs[name]
+    while True:
+        for n, p in procs.items():
+            rss[n] = max(rss.get(n, 0), _peak_rss_kb(p.pid))
+        pid, status = os.waitpid(proc.pid, os.WNOHANG)
+        if pid == proc.pid:
+            proc.returncode = os.waitstatus_to_exitcode(status)
+            if proc.returncode not in (0, -signal.SIGINT):
+                err = _tail(log_dir / f"{name}.stderr", 2000).strip()
+                raise RunError(f"{name} exited with {proc.returncode}: {err}")
+            return
+        if time.monotonic() > deadline:
+            logs = "\n".join(f"--- {n} stderr:\n" + _tail(log_dir / f"{n}.stderr")
+                             for n in procs)
+            raise RunError(f"{name} did not finish in time\n{logs}")
+        time.sleep(0.02)

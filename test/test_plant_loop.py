@@ -1,0 +1,120 @@
+"""The plant's logic without DDS: the control gate (graph injected), the lockstep
+handshake, and the sampled plant the node and the offline simulator share."""
+import numpy as np
+import pytest
+
+from lyapet_plant_sim.flow import ZohPropagator
+from lyapet_plant_sim.models import get_model
+from lyapet_plant_sim.params import ParameterError
+from lyapet_plant_sim.plant_loop import (
+    UNKNOWN_NODE,
+    ControlGate,
+    LockstepHandshake,
+    SampledPlant,
+    Writers,
+)
+from lyapet_ros.scenario import load_scenario
+
+
+class Graph:
+    """A scripted graph: what ``writers()`` answers, changed by the test."""
+
+    def __init__(self, *nodes, matched=None):
+        self.set(*nodes, matched=matched)
+
+    def set(self, *nodes, matched=None):
+        self.w = Writers(tuple(nodes), len(nodes) if matched is None else matched)
+
+    def __call__(self):
+        return self.w
+
+
+def gate(graph, **kw):
+    return ControlGate(("u",), kw.get("u_min", ()), kw.get("u_max", ()),
+                       kw.get("controller", "trigger_monitor"), graph)
+
+
+U = np.array([1.25])
+
+
+def test_the_controllers_control_is_applied_and_counted():
+    g = gate(Graph(("/", "trigger_monitor")))
+    assert g.judge(U, 0, None).action == "apply"
+    assert g.judge(U, 10, 20).action == "apply"
+    assert g.applied == 2 and g.rejected == {} and g.held == 0
+
+
+@pytest.mark.parametrize("lagging", [
+    Graph(matched=1),                                  # DDS matched it, the graph lists none
+    Graph(("/", UNKNOWN_NODE)),                        # listed before its node's name
+], ids=["matched-before-listed", "name-unknown"])
+def test_a_control_from_an_unnamed_writer_is_held_until_the_graph_names_it(lagging):
+    g = gate(lagging)
+    v = g.judge(U, 0, None)
+    assert v.action == "hold" and g.held == 1 and g.applied == 0
+    assert g.judge(U, 0, None, retry=True).action == "hold" and g.held == 1   # not twice
+    lagging.set(("/", "trigger_monitor"))              # the graph catches up
+    assert g.judge(U, 0, None, retry=True).action == "apply"
+    assert g.held == 1 and g.applied == 1 and g.rejected == {}
+
+
+def test_a_foreign_writer_makes_every_control_rejected_and_is_reported_once():
+    graph = Graph(("/", "trigger_monitor"), ("/", "rogue"))
+    g = gate(graph)
+    v1, v2 = g.judge(U, 0, None), g.judge(U, 0, None)
+    assert (v1.action, v1.kind, v1.new_rogues) == ("reject", "foreign_publisher",
+                                                   frozenset({"/rogue"}))
+    assert v2.action == "reject" and v2.new_rogues == frozenset()     # reported once
+    assert g.rejected == {"foreign_publisher": 2} and g.rogues == {"/rogue"}
+    graph.set(("/", "trigger_monitor"))                # the rogue has left
+    assert g.judge(U, 0, None).action == "apply"
+
+
+def test_limits_and_stamps_are_judged_before_anything_is_applied():
+    g = gate(Graph(("/", "trigger_monitor")), u_min=(-3.0,), u_max=(3.0,))
+    assert g.judge(np.array([7.0]), 0, None).kind == "out_of_limits"
+    assert g.judge(np.array([-3.5]), 0, None).kind == "out_of_limits"
+    assert g.judge(U, 30, 20).kind == "future_stamp"   # stamped after the next sample
+    assert g.judge(U, 20, 20).action == "apply"
+    assert g.rejected == {"out_of_limits": 2, "future_stamp": 1} and g.applied == 1
+
+
+def test_any_writer_is_accepted_without_a_configured_controller():
+    assert gate(Graph(("/", "a"), ("/x", "b")), controller="").judge(U, 0, None).action == \
+        "apply"
+
+
+@pytest.mark.parametrize("kw, needle", [({"u_min": (1.0, 2.0)}, "'u_min'"),
+                                         ({"u_min": (2.0,), "u_max": (1.0,)}, "u_min <= u_max")])
+def test_bad_limits_are_refused(kw, needle):
+    with pytest.raises(ParameterError, match=needle):
+        gate(Graph(), **kw)
+
+
+def test_lockstep_waits_for_the_ack_and_for_the_control_it_announces():
+    hs = LockstepHandshake()
+    assert not hs.may_advance(0)                       # sample 0 not acknowledged
+    hs.acknowledge(0, 0)                               # processed, fired a control at 0
+    assert not hs.may_advance(0)                       # ... which has not been applied
+    hs.applied(0, 0)
+    assert hs.may_advance(0)
+    hs.acknowledge(10, 0)                              # sample 10: no new control
+    assert hs.may_advance(10) and not hs.may_advance(20)
+    hs.applied(50, 20)                                 # a latched control of another run
+    assert hs.applied_ns == 0
+
+
+def test_sampled_plant_gives_the_offline_reference_states():
+    # the plant node integrates with SampledPlant; replaying the reference's events
+    # through it gives its states bit for bit
+    s = load_scenario("acc_speed").with_overrides(t_end=5.0)
+    ref = s.reference()
+    m = get_model("acc")
+    plant = SampledPlant(ZohPropagator(m, s.model_params), s.x0, 0.01)
+    ev = {round(t * 100): u for t, u in zip(ref.event_times, ref.controls)}
+    states = []
+    for k in range(501):
+        states.append(plant.advance(k).copy())
+        if k in ev:
+            plant.hold(ev[k])
+    np.testing.assert_array_equal(np.array(states), ref.p)
