@@ -11,9 +11,6 @@
     sigma: 0.9
     strategy: event
     clock_mode: lockstep   # or realtime (then real_time_factor applies)
-trigger_monitor:
-  ros__parameters:
-    use_sim_time: true
-traffic_meter:
-  ros__parameters:
-    use_sim_time: false   # it stamps arrivals on the steady clock, not on /clock
+# Node sections (plant_sim:, trigger_monitor:, traffic_meter:) may follow. No node needs
+# use_sim_time: the monitor's logic runs on the sim-time stamps of the samples it gets, and
+# the meter times arrivals on the steady clock.

@@ -4,13 +4,18 @@
 measured in the same run, a plain solve_ivp-with-terminal-events loop at the same
 event-time accuracy (1e-6 s against a tight reference). Target: ratio <= 0.5.
 ``dds`` (when the nodes exist): lockstep throughput against raw rclpy ping-pong, realtime
-latency against ping-pong latency, and peak RSS per node process.
+latency against ping-pong latency, the cost of each callback per sample, the realtime
+plant's pacing, and peak RSS per node process. ``--busy N`` runs N CPU burners meanwhile
+(and measures lockstep throughput and pacing only, unless ``--only`` says otherwise);
+compare the ``busy`` figures with those of an idle run. ``compare``: the wall time of
+``lyapet compare acc_distance``.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import platform
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -20,6 +25,8 @@ from scipy.integrate import solve_ivp
 
 from lyapet_ros.scenario import load_scenario
 from lyapet_ros.trigger import event_margin
+
+from bench_dds import bench_busy, bench_dds
 
 PAPER = ("acc_distance", "acc_speed", "anta_tabuada")
 ACCURACY = 1e-6
@@ -92,25 +99,43 @@ def main() -> None:
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--out", default="out/bench.json", help="JSON output file")
     ap.add_argument("--repeat", type=int, default=3, help="best of N timings")
-    ap.add_argument("--only", choices=("core", "dds", "all"), default="all",
+    ap.add_argument("--only", choices=("core", "dds", "compare", "all"), default="all",
                     help="which benchmarks to run")
+    ap.add_argument("--busy", type=int, default=0, metavar="N",
+                    help="run N CPU burner processes during the benchmarks")
     args = ap.parse_args()
-    result = {"machine": {"python": sys.version.split()[0], "platform": platform.platform()}}
-    if args.only in ("core", "all"):
-        result["core"] = bench_core(args.repeat)
-    if args.only in ("dds", "all"):
-        try:
-            from bench_dds import bench_dds
-        except ImportError:
-            result["dds"] = "not available"
-        else:
-            result["dds"] = bench_dds(args.repeat)
+    result = {"machine": {"python": sys.version.split()[0], "platform": platform.platform()},
+              "busy": args.busy}
+    burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
+               for _ in range(args.busy)]
+    try:
+        run(args, result)
+    finally:
+        for b in burners:
+            b.kill()
+            b.wait()
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")
     print(json.dumps(result, indent=1))
 
 
+def bench_compare() -> dict:
+    """Wall time of ``lyapet compare acc_distance`` (offline, every strategy)."""
+    t0 = time.perf_counter()
+    subprocess.run([str(Path(sys.executable).parent / "lyapet"), "compare", "acc_distance"],
+                   check=True, capture_output=True)
+    return {"scenario": "acc_distance", "wall_s": time.perf_counter() - t0, "target_s": 15.0}
+
+
+def run(args, result: dict) -> None:
+    if args.only in ("core", "all") and not args.busy:
+        result["core"] = bench_core(args.repeat)
+    if args.only in ("dds", "all"):
+        result["dds"] = bench_busy(args.repeat) if args.busy else bench_dds(args.repeat)
+    if args.only in ("compare", "all"):
+        result["compare"] = bench_compare()
+
+
 if __name__ == "__main__":
-    sys.path.insert(0, str(Path(__file__).parent))
     main()

@@ -18,7 +18,15 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from lyapet_ros.scenario import load_scenario
-from lyapet_ros.tools.runner import RunOptions, make_executor, run_dds
+from lyapet_ros.tools.runner import (
+    RunOptions,
+    build,
+    collect,
+    make_executor,
+    run_arguments,
+    run_dds,
+    spin,
+)
 from lyapet_ros.tools.topic import TopicTool
 from lyapet_ros.traffic_stats import rate_stats
 
@@ -102,6 +110,67 @@ def bench_executor(executor: str, repeat: int, domain_id: int) -> dict:
     return {"ping_pong": raw, "lockstep": lockstep, "realtime": realtime}
 
 
+def callback_costs(executor: str, domain_id: int, t_end: float = 20.0) -> dict:
+    """A lockstep run whose every callback is timed: wall microseconds per sample spent in
+    each callback, in the executor between callbacks, and in all."""
+    scen = load_scenario("acc_distance").with_overrides(t_end=t_end, clock_mode="lockstep")
+    ctx = Context()
+    rclpy.init(args=run_arguments(scen, RunOptions()), context=ctx, domain_id=domain_id)
+    loop = build(RunOptions(executor=executor), ctx)
+    spent: dict[str, list] = {}
+
+    def timed(key, cb):
+        acc = spent.setdefault(key, [0, 0])
+
+        def wrapper(*args):
+            t0 = time.perf_counter_ns()
+            try:
+                return cb(*args)
+            finally:
+                acc[0] += time.perf_counter_ns() - t0
+                acc[1] += 1
+        return wrapper
+    for node in loop.nodes:
+        for ent in (*node.subscriptions, *node.timers):
+            ent.callback = timed(f"{node.get_name()}: {getattr(ent, 'topic_name', 'timer')}",
+                                 ent.callback)
+    try:
+        t0 = time.perf_counter()
+        spin(loop, timeout=300)
+        wall = time.perf_counter() - t0
+        res = collect(loop)
+    finally:
+        loop.close()
+        ctx.try_shutdown()
+    n = res.dds["messages"]["state"]
+    per = {k: {"us_per_sample": v[0] / n * 1e-3, "calls": v[1]} for k, v in spent.items()}
+    inside = sum(v[0] for v in spent.values()) / n * 1e-3
+    return {"samples": n, "callbacks": per, "in_callbacks_us_per_sample": inside,
+            "total_us_per_sample": wall / n * 1e6,
+            "executor_us_per_sample": wall / n * 1e6 - inside}
+
+
+def pacing(domain_id: int) -> dict:
+    """A realtime plant's schedule at real-time factors 1 and 10: late samples, missed
+    ticks, the worst lateness and the factor achieved (the plant's own counts)."""
+    out = {}
+    for rtf, t_end in ((1.0, 10.0), (10.0, 20.0)):
+        s = load_scenario("acc_distance").with_overrides(t_end=t_end, clock_mode="realtime",
+                                                         real_time_factor=rtf)
+        rep = run_dds(s, RunOptions(domain_id=domain_id))
+        out[f"rtf_{rtf:g}"] = {"samples": rep.dds["nodes"]["plant_sim"]["samples_published"],
+                              **(rep.dds["nodes"]["plant_sim"].get("pacing") or {})}
+    return out
+
+
+def lockstep_rate(domain_id: int, executor: str, repeat: int) -> dict:
+    """Lockstep samples per wall second (first to last state), best of ``repeat``."""
+    scen = load_scenario("acc_distance").with_overrides(clock_mode="lockstep")
+    rates = [run_dds(scen, RunOptions(domain_id=domain_id, executor=executor)).dds[
+        "loop_samples_per_wall_s"] for _ in range(repeat)]
+    return {"samples_per_wall_s": max(rates), "runs": rates}
+
+
 def realtime_vs_reference(domain_id: int) -> dict:
     """Events of realtime runs at real-time factor 10 against the lockstep reference: the
     ~1 ms wall latency is ~10 ms of sim time there (timing-dependent, so not a test)."""
@@ -165,6 +234,18 @@ def bench_dds(repeat: int = 1, domain_id: int | None = None) -> dict:
     out["processes"] = {"wall_s": procs.dds["wall_time_s"],
                         "samples": procs.dds["messages"]["state"],
                         "peak_rss_kb": procs.dds["processes"]["peak_rss_kb"]}
+    out["callback_costs"] = {k: callback_costs(k, domain_id) for k in ("single", "events")}
+    out["pacing"] = pacing(domain_id)
     out["realtime_vs_reference"] = realtime_vs_reference(domain_id)
     out["topic_hz"] = topic_hz(domain_id)
     return out
+
+
+def bench_busy(repeat: int = 1, domain_id: int | None = None) -> dict:
+    """With the machine busy (burners started by the caller): lockstep throughput and the
+    realtime plant's pacing."""
+    domain_id = domain_id if domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID",
+                                                                           "77"))
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    return {"lockstep": {k: lockstep_rate(domain_id, k, repeat) for k in ("single", "events")},
+            "pacing": pacing(domain_id)}

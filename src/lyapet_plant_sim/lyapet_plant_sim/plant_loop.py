@@ -7,6 +7,7 @@ lockstep handshake. The ``plant_sim`` node only moves messages in and out of the
 * :class:`ControlGate` decides what happens to a received control: applied, rejected (by
   kind) or held until the ROS graph names its writer. The graph look-up is injected.
 * :class:`LockstepHandshake` says when a lockstep plant may publish the next sample.
+* :class:`Pace` keeps a realtime plant on its wall-clock schedule and counts late samples.
 
 The module is ROS-free.
 """
@@ -22,7 +23,7 @@ from .flow import ZohPropagator
 from .params import ParameterError
 from .sampling import sample_time
 
-__all__ = ["SampledPlant", "Writers", "Verdict", "ControlGate", "LockstepHandshake",
+__all__ = ["SampledPlant", "Writers", "Verdict", "ControlGate", "LockstepHandshake", "Pace",
            "UNKNOWN_NODE"]
 
 #: the node name the ROS graph lists for a writer whose node it has not discovered yet
@@ -31,6 +32,12 @@ UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
 
 class SampledPlant:
     """The plant's state at the samples ``t_k = k h`` under zero-order-hold controls.
+
+    An affine plant is propagated sample to sample with one cached transition matrix
+    ``expm(M h)`` of the augmented state ``z = [x; u; 1]`` (a control that arrives between
+    two samples, in realtime, costs two more: to its arrival and on to the next sample).
+    Other plants follow the flow from the last control change (dense output, asked by
+    integer sample offset).
 
     Parameters
     ----------
@@ -44,9 +51,13 @@ class SampledPlant:
 
     def __init__(self, prop: ZohPropagator, x0: Sequence[float], h: float):
         self.prop, self.h = prop, h
+        self.n = prop.model.n_states
         self.k = -1                                   # last sample advanced to
         self.p = np.array(x0, dtype=float)            # state at sample k (x0 before)
         self.u = np.zeros(prop.model.n_inputs)        # the control in force
+        self._z = np.concatenate([self.p, self.u, [1.0]])   # affine: [x; u; 1] at t_z
+        self._t_z = 0.0
+        self._step = prop.transitions(np.array([h]))[0] if prop.is_affine else None
         self.flow = prop.flow(self.p, self.u, 0.0)
         self._k_flow: int | None = 0                  # sample the flow starts on (None:
         #                                               between samples, realtime)
@@ -54,25 +65,53 @@ class SampledPlant:
     def advance(self, k: int) -> np.ndarray:
         """Move to sample ``k`` (not before the current one) and return its state."""
         if k > 0:
-            # flows that start on a sample are asked by integer offset, exactly as the
-            # offline simulator asks them; realtime flows may start between samples
-            self.p = (self.flow.sample(k - self._k_flow, self.h) if self._k_flow is not None
-                      else self.flow.state_at(sample_time(k, self.h)))
+            self.p = self._affine_to(k) if self._step is not None else self._flow_to(k)
         self.k = k
         return self.p
+
+    def _affine_to(self, k: int) -> np.ndarray:
+        t = sample_time(k, self.h)
+        if self._t_z != sample_time(self.k, self.h) or k != self.k + 1:
+            # the state is between samples (a realtime control) or samples were skipped
+            self._z = self.prop.transitions(np.array([t - self._t_z]))[0] @ self._z
+        else:
+            self._z = self._step @ self._z
+        self._t_z = t
+        return self._z[:self.n].copy()
+
+    def _flow_to(self, k: int) -> np.ndarray:
+        # flows that start on a sample are asked by integer offset, exactly as the offline
+        # simulator asks them; realtime flows may start between samples
+        if self._k_flow is not None:
+            return self.flow.sample(k - self._k_flow, self.h)
+        return self.flow.state_at(sample_time(k, self.h))
 
     def hold(self, u: np.ndarray) -> None:
         """Lockstep: ``u`` acts from the current sample on (from ``t_0`` before the start)."""
         k0 = max(self.k, 0)
         self.u = np.asarray(u, dtype=float)
-        self.flow = self.prop.flow(self.p, self.u, sample_time(k0, self.h))
-        self._k_flow = k0
+        self._z[self.n:-1] = self.u
+        self._t_z = sample_time(k0, self.h)
+        if self._step is None:
+            self.flow = self.prop.flow(self.p, self.u, self._t_z)
+            self._k_flow = k0
 
     def hold_from(self, u: np.ndarray, t0: float) -> None:
-        """Realtime: ``u`` acts from sim time ``t0`` (not before the current flow's start)."""
+        """Realtime: ``u`` acts from sim time ``t0`` (not before the last change)."""
         self.u = np.asarray(u, dtype=float)
+        if self._step is not None:
+            if t0 > self._t_z:
+                self._z = self.prop.transitions(np.array([t0 - self._t_z]))[0] @ self._z
+                self._t_z = t0
+            self._z[self.n:-1] = self.u
+            return
         self.flow = self.prop.flow(self.flow.state_at(t0), self.u, t0)
         self._k_flow = None
+
+    @property
+    def t0(self) -> float:
+        """Sim time from which the control in force acts."""
+        return self._t_z if self._step is not None else self.flow.t0
 
 
 class Writers(NamedTuple):
@@ -208,3 +247,52 @@ class LockstepHandshake:
             return False                  # the monitor has not processed this sample yet
         return not (self.applied_ns < self.needed_ns <= current_ns)   # a control is on
         #                                                                its way
+
+
+@dataclass
+class Pace:
+    """The wall-clock schedule of a realtime plant: sample ``k`` is due ``k`` periods after
+    the start. Samples are published on time, or late and counted, never skipped.
+
+    Times are integer steady-clock nanoseconds, passed in by the caller.
+    """
+
+    period_s: float                  # wall seconds per sample, h / real_time_factor
+    start_ns: int | None = None
+    late: int = 0                    # samples published more than one period after due
+    ticks_missed: int = 0            # timer ticks that did not come (caught up later)
+    max_lateness_ns: int = 0
+    last_ns: int | None = None       # when the last sample went out
+
+    @property
+    def period_ns(self) -> int:
+        """The period in nanoseconds."""
+        return int(round(self.period_s * 1e9))
+
+    def start(self, now_ns: int) -> None:
+        """Sample 0 goes out now."""
+        self.start_ns = self.last_ns = now_ns
+
+    def since_start(self, now_ns: int) -> float:
+        """Wall seconds since sample 0 (0 before the start)."""
+        return 0.0 if self.start_ns is None else (now_ns - self.start_ns) * 1e-9
+
+    def due(self, now_ns: int, k: int) -> int:
+        """How many samples after ``k`` are due by ``now_ns`` (at least one per tick)."""
+        behind = (now_ns - self.start_ns) // self.period_ns - k
+        return max(int(behind), 1)
+
+    def published(self, k: int, now_ns: int) -> None:
+        """Sample ``k`` went out at ``now_ns``: count it late if it is."""
+        lateness = now_ns - (self.start_ns + k * self.period_ns)
+        self.max_lateness_ns = max(self.max_lateness_ns, lateness)
+        self.late += lateness > self.period_ns
+        self.last_ns = now_ns
+
+    def stats(self, sim_t: float) -> dict:
+        """Late and missed counts, and the real-time factor achieved up to sim time ``sim_t``
+        (the last sample published)."""
+        wall = 0.0 if self.start_ns is None else (self.last_ns - self.start_ns) * 1e-9
+        return {"late_samples": self.late, "ticks_missed": self.ticks_missed,
+                "max_lateness_s": self.max_lateness_ns * 1e-9,
+                "achieved_real_time_factor": sim_t / wall if wall > 0 else None}

@@ -13,6 +13,7 @@ from __future__ import annotations
 import sys
 from collections import deque
 from collections.abc import Callable
+from time import monotonic_ns as steady_ns
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -24,9 +25,9 @@ from sensor_msgs.msg import JointState, TimeReference
 from .config import PlantConfig
 from .flow import ZohPropagator
 from .params import ParameterError
-from .plant_loop import ControlGate, LockstepHandshake, SampledPlant, Verdict, Writers
+from .plant_loop import ControlGate, LockstepHandshake, Pace, SampledPlant, Verdict, Writers
 from .ros import topics
-from .ros.codec import BadMessage, decode_joint_state, ns_to_time, state_msg, time_to_ns
+from .ros.codec import BadMessage, decode_joint_state, doubles, ns_to_time, state_msg, time_to_ns
 from .ros.diagnostics import diagnostic, health
 from .ros.main import run_node
 from .ros.parameters import declare_dataclass, declare_run
@@ -69,8 +70,8 @@ class PlantSim(Node):
         if self.K < 1:
             raise ParameterError("sample_period", h, f"at most t_end = {self.run.t_end}")
         self.plant = SampledPlant(ZohPropagator(self.model, model_params), self.run.x0, h)
-        self._control_sub = self.create_subscription(
-            JointState, topics.CONTROL.name, self._on_control, topics.QOS_LATCHED_LATEST)
+        self._control_sub = topics.subscription(self, topics.CONTROL, self._on_control,
+                                                topics.QOS_LATCHED_LATEST)
         self.gate = ControlGate(self.model.input_names, self.config.u_min, self.config.u_max,
                                 self.config.controller, writers or self._writers)
         self.lockstep = LockstepHandshake() if self.run.clock_mode == "lockstep" else None
@@ -80,24 +81,25 @@ class PlantSim(Node):
         self.control_lags: list[float] = []   # realtime: sim time a control came late
         #: the last controls applied, as (sample k, stamp ns, u) -- for inspection
         self.applied: deque = deque(maxlen=1000)
+        # wall-clock pacing, watchdogs and timers run on the steady clock (time.monotonic_ns
+        # is the same CLOCK_MONOTONIC as rclpy's STEADY_TIME); sim time is t_k = k h
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._wall_k = self._last_progress = 0   # steady ns: sample k out / last progress
+        self._last_progress = 0                  # steady ns of the last sample or ack
+        self.pace = Pace(self.run.sample_period / self.run.real_time_factor)
         self._held: JointState | None = None     # a control held for the graph
         self._held_since = 0
         self._make_endpoints()
 
     def _make_endpoints(self) -> None:
-        self._state_pub = self.create_publisher(JointState, topics.STATE.name, topics.STATE.qos)
-        self._diag_pub = self.create_publisher(topics.DIAGNOSTICS.type, topics.DIAGNOSTICS.name,
-                                               topics.DIAGNOSTICS.qos)
+        self._state_pub = topics.publisher(self, topics.STATE)
+        self._diag_pub = topics.publisher(self, topics.DIAGNOSTICS)
         self._state_msg = state_msg(self.model.state_names, 0, self.plant.p)   # reused
         self._clock_msg = ClockMsg()
-        self._clock_pub = (self.create_publisher(ClockMsg, topics.CLOCK.name, topics.CLOCK.qos)
-                           if self.config.publish_clock else None)
+        self._clock_pub = (topics.publisher(self, topics.CLOCK) if self.config.publish_clock
+                           else None)
         self._sync_sub = None
         if self.lockstep is not None:
-            self._sync_sub = self.create_subscription(TimeReference, topics.SYNC.name,
-                                                      self._on_sync, topics.SYNC.qos)
+            self._sync_sub = topics.subscription(self, topics.SYNC, self._on_sync)
         self._ready_ticks = 0
         self._tick = None
         self._start_timer = self.create_timer(0.01, self._try_start, clock=self._steady)
@@ -119,9 +121,8 @@ class PlantSim(Node):
         return sample_time(k, self.run.sample_period)
 
     def _now_sim(self) -> float:
-        """Realtime mode: sim time now, from the wall time since the last sample went out."""
-        wall = (self._steady.now().nanoseconds - self._wall_k) * 1e-9
-        return self.t_of(self.k) + wall * self.run.real_time_factor
+        """Realtime mode: sim time now, from the wall time since the start."""
+        return self.pace.since_start(steady_ns()) * self.run.real_time_factor
 
     def _writers(self) -> Writers:
         infos = self.get_publishers_info_by_topic(self._control_sub.topic_name)
@@ -135,7 +136,9 @@ class PlantSim(Node):
                 "controls_rejected": dict(self.gate.rejected),
                 "controls_held": self.gate.held, "resends": self.resends,
                 "foreign_publishers": sorted(self.gate.rogues),
-                "sim_lag_s": list(self.control_lags)}
+                "sim_lag_s": list(self.control_lags),
+                "pacing": (self.pace.stats(self.t_of(max(self.k, 0)))
+                           if self.run.clock_mode == "realtime" else None)}
 
     # -- start and samples --------------------------------------------------------------
     def _try_start(self) -> None:
@@ -147,22 +150,23 @@ class PlantSim(Node):
         self._ready_ticks = self._ready_ticks + 1 if ready else 0
         if self._ready_ticks < 3:          # ready for ~20 ms: a latched control has landed
             return
-        self._start_timer.cancel()
+        self.destroy_timer(self._start_timer)     # out of every wait set from now on
+        self.pace.start(steady_ns())
         self._publish(0)
         if self.run.clock_mode == "realtime":
-            period = self.run.sample_period / self.run.real_time_factor
-            self._tick = self.create_timer(period, self._on_tick, clock=self._steady)
+            self._tick = self.create_timer(self.pace.period_ns * 1e-9, self._on_tick,
+                                           clock=self._steady)
 
     def _publish(self, k: int) -> None:
         p = self.plant.advance(k)
         stamp = ns_to_time(to_ns(self.t_of(k)))
-        if self._clock_pub is not None:
-            self._clock_msg.clock = stamp
+        if self._clock_pub is not None and self._clock_pub.get_subscription_count():
+            self._clock_msg.clock = stamp          # (no reader, no serialisation)
             self._clock_pub.publish(self._clock_msg)
         self._state_msg.header.stamp = stamp
-        self._state_msg.position = p.tolist()
+        self._state_msg.position = doubles(p)
         self._state_pub.publish(self._state_msg)
-        self._wall_k = self._last_progress = self._steady.now().nanoseconds
+        self._last_progress = steady_ns()
         self.samples_published += 1
 
     def _finish_or_next(self) -> None:
@@ -174,7 +178,16 @@ class PlantSim(Node):
             self._publish(self.k + 1)
 
     def _on_tick(self) -> None:
-        if not self.done:
+        """Realtime: publish every sample that is due by now (one, unless ticks were missed);
+        samples are never skipped, a late one is counted."""
+        now = steady_ns()
+        due = self.pace.due(now, self.k)
+        self.pace.ticks_missed += max(due - 1, 0)
+        for _ in range(due):
+            if self.done:
+                return
+            if self.k < self.K:
+                self.pace.published(self.k + 1, now)
             self._finish_or_next()
 
     # -- lockstep handshake ---------------------------------------------------------------
@@ -188,17 +201,17 @@ class PlantSim(Node):
             self._on_control(msg, retry=True)
         if self.done or self.k < 0 or self.lockstep is None:
             return
-        idle = (self._steady.now().nanoseconds - self._last_progress) * 1e-9
+        idle = (steady_ns() - self._last_progress) * 1e-9
         if idle >= self.config.resend_after:
             self.resends += 1
             self.get_logger().warning(f"no acknowledgement of sample {self.k} for {idle:.1f} "
                                       f"s: publishing it again", throttle_duration_sec=5.0)
-            self._last_progress = self._steady.now().nanoseconds
+            self._last_progress = steady_ns()
             self._state_pub.publish(self._state_msg)
 
     def _on_sync(self, msg: TimeReference) -> None:
         self.lockstep.acknowledge(time_to_ns(msg.header.stamp), time_to_ns(msg.time_ref))
-        self._last_progress = self._steady.now().nanoseconds
+        self._last_progress = steady_ns()
         self._maybe_advance()
 
     def _maybe_advance(self) -> None:
@@ -210,7 +223,7 @@ class PlantSim(Node):
     def _on_control(self, msg: JointState, retry: bool = False) -> None:
         s_ns = time_to_ns(msg.header.stamp)
         try:
-            u = decode_joint_state(msg, self.model.input_names, "effort")
+            u = decode_joint_state(msg, list(self.model.input_names), "effort")
         except BadMessage as e:
             self._report(self.gate.refuse(e.kind, str(e)), msg)
             return
@@ -233,7 +246,7 @@ class PlantSim(Node):
             return
         t0 = 0.0
         if self.k >= 0:
-            t0 = min(max(self._now_sim(), self.plant.flow.t0), self.t_of(self.k + 1))
+            t0 = min(max(self._now_sim(), self.plant.t0), self.t_of(self.k + 1))
         self.control_lags.append(t0 - s_ns * 1e-9)
         self.plant.hold_from(u, t0)
 
@@ -241,7 +254,7 @@ class PlantSim(Node):
         """Keep a control whose writer the graph has not named; retried by the stall timer
         (a newer control replaces it)."""
         self._held = msg
-        now = self._steady.now().nanoseconds
+        now = steady_ns()
         if not retry:
             self._held_since = now
         elif now - self._held_since > HELD_WARN_NS:

@@ -93,9 +93,9 @@ def _run_parser(sub) -> None:
     _param_option(run, "--clock-mode", RunConfig, "clock_mode", True)
     _param_option(run, "--real-time-factor", RunConfig, "real_time_factor", True, metavar="F")
     _param_option(run, "--sample-period", RunConfig, "sample_period", True, metavar="H")
-    run.add_argument("--executor", choices=("single", "events"), default="single",
-                     help="in-process executor: rclpy's SingleThreadedExecutor or the "
-                          "experimental C++ EventsExecutor (default: single)")
+    run.add_argument("--executor", choices=("events", "single"), default="events",
+                     help="in-process executor: rclpy's experimental C++ EventsExecutor or "
+                          "the SingleThreadedExecutor (default: events)")
     run.add_argument("--timeout", type=float, default=900.0, metavar="S",
                      help="give up after this many wall seconds (default: 900)")
     run.add_argument("--record", metavar="RUN.mcap",
@@ -142,8 +142,8 @@ def _compare_parser(sub) -> None:
                       help="also run each strategy through the nodes (lockstep)")
     cmp_.add_argument("--markdown", metavar="OUT",
                       help="write a Markdown table (default: none)")
-    cmp_.add_argument("--executor", choices=("single", "events"), default="single",
-                      help="executor of the --dds runs (default: single)")
+    cmp_.add_argument("--executor", choices=("events", "single"), default="events",
+                      help="executor of the --dds runs (default: events)")
     cmp_.add_argument("--max-events", type=int, default=5000, metavar="N",
                       help="cap for guaranteed variants with tiny periods (default: 5000)")
 

@@ -6,15 +6,22 @@ periodic / petc (the practical ones at the scenario's sample period, flagged "no
 guarantee"), predictive, the Tabuada and Seuret baselines where they apply, and the
 continuous-time controller. Each rule states the dwell time the theory guarantees it.
 Guaranteed variants whose period is far below the horizon are capped at ``max_events``
-and say so in their status. A DDS run per row is made by the function the caller passes
-(the command line passes the runner's), so this module stays ROS-free.
+and say so in their status. The offline rows run in parallel worker processes (one per
+core, numpy on one thread each); a DDS run per row is made afterwards, one at a time, by
+the function the caller passes (the command line passes the runner's), so this module
+stays ROS-free.
 """
 from __future__ import annotations
 
+import math
+import multiprocessing
+import os
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from lyapet_plant_sim.numerics import one_thread
 from lyapet_plant_sim.params import ParameterError
 
 from . import dwell
@@ -59,25 +66,43 @@ def _row(v: Variant, r: RunResult, dwell_bound: float | None, scen: Scenario) ->
     }
 
 
-def compare(scen: Scenario, max_events: int = 5000, dds: DdsRun | None = None) -> dict:
+def _offline_row(scen: Scenario, v: Variant, max_events: int) -> dict:
+    """One row, offline; its dwell bound is NaN where the rule's is tau_min(x0) (filled in
+    by :func:`compare`, which computes tau_min once)."""
+    cfg = scen.sim_config(max_events=max_events, max_samples=max(20 * max_events, 100_000))
+    rule = scen.strategy(strategy=v.strategy, **v.overrides)
+    return _row(v, scen.simulate(cfg, rule), rule.dwell_bound(math.nan), scen)
+
+
+def _tau_min(scen: Scenario) -> float:
+    d = scen.design
+    return dwell.tau_min(d, d.to_design(scen.x0), scen.monitor.sigma)
+
+
+def compare(scen: Scenario, max_events: int = 5000, dds: DdsRun | None = None,
+            workers: int | None = None) -> dict:
     """Run every variant; return ``{"scenario", "rows": [...], ...}`` (one row per variant).
 
+    ``workers`` processes (default: one per core) run the offline rows and tau_min(x0);
     ``dds(scenario) -> RunResult``, when given, also runs each variant over DDS.
     """
-    d = scen.design
-    x0 = d.to_design(scen.x0)
-    sigma = scen.monitor.sigma
-    tmin = dwell.tau_min(d, x0, sigma)
-    cfg = scen.sim_config(max_events=max_events, max_samples=max(20 * max_events, 100_000))
-    rows = []
-    for v in variants(scen):
-        rule = scen.strategy(strategy=v.strategy, **v.overrides)
-        row = _row(v, scen.simulate(cfg, rule), rule.dwell_bound(tmin), scen)
-        if dds is not None:
+    vs = variants(scen)
+    n = workers or os.cpu_count() or 1
+    with ProcessPoolExecutor(max_workers=min(n, len(vs) + 1), initializer=one_thread,
+                             mp_context=multiprocessing.get_context("fork")) as pool:
+        tmin_job = pool.submit(_tau_min, scen)
+        jobs = [pool.submit(_offline_row, scen, v, max_events) for v in vs]
+        tmin, rows = tmin_job.result(), [j.result() for j in jobs]
+    for row in rows:
+        b = row["guaranteed_dwell_s"]
+        if b is not None and math.isnan(b):
+            row["guaranteed_dwell_s"] = tmin
+    if dds is not None:
+        for v, row in zip(vs, rows, strict=True):
             row["dds"] = _dds_row(scen.with_overrides(strategy=v.strategy, **v.overrides), dds)
-        rows.append(row)
+    d, x0 = scen.design, scen.design.to_design(scen.x0)
     c = dwell.dwell_constants(d, x0)
-    return {"scenario": scen.name, "sigma": sigma, "t_end": scen.run.t_end,
+    return {"scenario": scen.name, "sigma": scen.monitor.sigma, "t_end": scen.run.t_end,
             "sample_period": scen.run.sample_period, "tau_min_x0": tmin,
             "dwell_constants": {"kappa": c.kappa, "nu": c.nu, "M": c.M, "mu": c.mu,
                                 "rho": c.rho, "kind": c.kind}, "rows": rows}

@@ -167,12 +167,17 @@ class AccBackstepping(CLFDesign):
     def _make_rate(self) -> Rate:
         return LinearRate(2.0 * (self.params.k - 1.0))
 
-    def to_design(self, p: Array) -> Array:
-        p = np.asarray(p, dtype=float)
+    def __init__(self, model_params: Any, params: Any):
+        super().__init__(model_params, params)
         k, d0, v0 = self.params.k, self.params.d0, self.model_params.v0
-        x1 = p[..., 0] - d0
-        dv = v0 - p[..., 1]
-        return np.stack([x1, dv + k * x1, -p[..., 2] + 2 * k * dv + k * k * x1], axis=-1)
+        # the coordinate change of eq. (vehi1) is affine: x = T p + c
+        self._T = np.array([[1.0, 0.0, 0.0], [k, -1.0, 0.0], [k * k, -2.0 * k, -1.0]])
+        self._c = np.array([-d0, v0 - k * d0, 2.0 * k * v0 - k * k * d0])
+        self._loop = self.affine_loop()            # None with a tau(v) table
+
+    def to_design(self, p: Array) -> Array:
+        """x1 = d - d0, x2 = (v0 - v) + k x1, x3 = -a + 2k(v0 - v) + k^2 x1 (as x = T p + c)."""
+        return np.asarray(p, dtype=float) @ self._T.T + self._c
 
     def speed(self, x: Array) -> Array:
         """Vehicle speed v = v0 - (x2 - k x1), eq. (vehi1)."""
@@ -190,6 +195,8 @@ class AccBackstepping(CLFDesign):
     def F(self, x: Array, u: Array) -> Array:
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
+        if self._loop is not None:                 # constant tau: F(x, u) = A x + B u
+            return x @ self._loop.A.T + u @ self._loop.B.T
         k = self.params.k
         x1, x2, x3 = x[..., 0], x[..., 1], x[..., 2]
         tau = acc_tau(self.speed(x), self.model_params)

@@ -44,6 +44,10 @@ class Rate(ABC):
 
     def Gamma_inv(self, r):
         """Gamma^-1(r), with Gamma^-1(r) = 0 for r <= Gamma_low (eq. (Gamma))."""
+        if isinstance(r, float):                  # the per-sample path: no array work
+            if r >= self.Gamma_high:
+                raise ValueError(f"Gamma^-1 is defined below Gamma_high = {self.Gamma_high}")
+            return 0.0 if r <= self.Gamma_low else float(self._Gamma_inv_inner(r))
         r = np.asarray(r, dtype=float)
         if np.any(r >= self.Gamma_high):
             raise ValueError(f"Gamma^-1 is defined below Gamma_high = {self.Gamma_high}")

@@ -121,8 +121,7 @@ class LoopState:
     pending: bool = False
 
 
-@dataclass(frozen=True)
-class Decision:
+class Decision(NamedTuple):
     """Outcome of one sample: the trigger quantities and, on an event, the new control.
 
     ``W`` is W(x, u_n) with the control held before this sample (``nan`` on the first

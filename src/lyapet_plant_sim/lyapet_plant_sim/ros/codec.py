@@ -5,14 +5,16 @@ Decoding never lets a bad message through: :func:`decode_joint_state` raises
 """
 from __future__ import annotations
 
+import array
+import struct
 from collections.abc import Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
 from sensor_msgs.msg import JointState, TimeReference
 
-__all__ = ["BadMessage", "ns_to_time", "time_to_ns", "state_msg", "control_msg",
-           "decode_joint_state", "sync_msg", "NO_CONTROL"]
+__all__ = ["BadMessage", "ns_to_time", "time_to_ns", "doubles", "state_msg", "control_msg",
+           "decode_joint_state", "sync_msg", "header_stamp_ns", "NO_CONTROL"]
 
 
 class BadMessage(ValueError):
@@ -37,11 +39,17 @@ def time_to_ns(t: Time) -> int:
 NO_CONTROL = Time(sec=-1, nanosec=0)
 
 
+def doubles(values: np.ndarray) -> array.array:
+    """A float64 sequence field's value from an array: one copy, no per-element checks
+    (the generated setters check each element of a list, not an ``array('d')``)."""
+    return array.array("d", np.ascontiguousarray(values, dtype=float).tobytes())
+
+
 def _joint(names: Sequence[str], t_ns: int, field: str, values: np.ndarray) -> JointState:
     msg = JointState()
     msg.header.stamp = ns_to_time(t_ns)
     msg.name = list(names)
-    setattr(msg, field, [float(v) for v in values])
+    setattr(msg, field, doubles(values))
     return msg
 
 
@@ -55,8 +63,9 @@ def control_msg(names: Sequence[str], t_ns: int, u: np.ndarray) -> JointState:
     return _joint(names, t_ns, "effort", u)
 
 
-def decode_joint_state(msg: JointState, names: Sequence[str], field: str) -> np.ndarray:
-    """Values of ``field`` ('position' or 'effort') in the order of ``names``.
+def decode_joint_state(msg: JointState, names: list[str], field: str) -> np.ndarray:
+    """Values of ``field`` ('position' or 'effort') in the order of ``names`` (a list, as
+    the message's ``name`` field is).
 
     Raises
     ------
@@ -66,7 +75,7 @@ def decode_joint_state(msg: JointState, names: Sequence[str], field: str) -> np.
     """
     values = getattr(msg, field)
     got = msg.name
-    if len(values) == len(names) and list(got) == list(names):     # the usual case
+    if len(values) == len(names) and got == names:                 # the usual case
         arr = np.array(values, dtype=float)
     else:
         values, got = list(values), list(got)
@@ -77,7 +86,7 @@ def decode_joint_state(msg: JointState, names: Sequence[str], field: str) -> np.
             raise BadMessage("wrong_names", f"names {got}, expected {list(names)}")
         index = {n: i for i, n in enumerate(got)}
         arr = np.array([values[index[n]] for n in names], dtype=float)
-    if not np.all(np.isfinite(arr)):
+    if not np.isfinite(arr).all():
         raise BadMessage("non_finite", f"{field} {arr.tolist()}")
     return arr
 
@@ -93,3 +102,20 @@ def sync_msg(sample_ns: int, last_control_ns: int | None, source: str) -> TimeRe
     msg.time_ref = NO_CONTROL if last_control_ns is None else ns_to_time(last_control_ns)
     msg.source = source
     return msg
+
+
+_CDR_LE = b"\x00\x01"
+_STAMP = struct.Struct("<iI")
+
+
+def header_stamp_ns(data: bytes) -> int | None:
+    """The ``header.stamp`` of a serialised message that starts with a std_msgs/Header,
+    read without deserialising it (None when it is not little-endian CDR).
+
+    CDR puts the 4-byte encapsulation (``00 01 00 00``: CDR, little endian) first, then
+    the fields in order: ``stamp.sec`` (int32) and ``stamp.nanosec`` (uint32) at offset 4.
+    """
+    if len(data) < 12 or data[:2] != _CDR_LE:
+        return None
+    sec, nanosec = _STAMP.unpack_from(data, 4)
+    return sec * 1_000_000_000 + nanosec

@@ -18,6 +18,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
+from ..numerics import one_thread
 from ..params import ParameterError
 from ..params_file import ConfigError, read_params_file
 
@@ -51,8 +52,10 @@ def run_node(prog: str, make_node: Callable[[], Node], args: list | None = None,
              on_exit: Callable[[Node], None] = lambda n: None) -> int:
     """Init rclpy, build the node, spin until ``done(node)`` or Ctrl-C, clean up.
 
-    Returns the exit code: 0, or 2 for a user error (printed as one line).
+    Returns the exit code: 0, or 2 for a user error (printed as one line). numpy and
+    scipy stay on one thread (:func:`lyapet_plant_sim.numerics.one_thread`).
     """
+    one_thread()
     try:
         rclpy.init(args=args)
     except Exception as e:                       # rcl refuses the arguments

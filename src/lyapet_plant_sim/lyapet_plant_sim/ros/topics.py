@@ -19,19 +19,27 @@ Names are relative (``--ros-args -r __ns:=/car1`` and ``-r control:=/u`` move th
 ``/clock`` and ``/diagnostics``, which are global by ROS convention.
 
 QoS profiles are named by the role of the endpoint, not by the node that uses them.
+Endpoints are made with :func:`publisher` and :func:`subscription`, which install no QoS
+event handlers: rclpy's default ones (incompatible QoS, incompatible type) are two
+waitables per endpoint that every wait of a Python executor gathers, checks and adds again;
+lyapet's loop has no use for them (``ros2 topic info -v`` shows every endpoint's QoS).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.node import Node
+from rclpy.publisher import Publisher
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, TimeReference
 
-__all__ = ["Topic", "reliable", "QOS_STREAM", "QOS_STREAM_RECORDER", "QOS_LATCHED_HISTORY",
+__all__ = ["Topic", "reliable", "QOS_STREAM", "QOS_STREAM_LIVE", "QOS_LATCHED_HISTORY",
            "QOS_LATCHED_LATEST", "QOS_DIAGNOSTICS", "QOS_CLOCK", "STATE", "CONTROL", "EVENTS",
-           "SYNC", "CLOCK", "DIAGNOSTICS"]
+           "SYNC", "CLOCK", "DIAGNOSTICS", "publisher", "subscription"]
 
 
 def reliable(depth: int, latched: bool) -> QoSProfile:
@@ -41,12 +49,14 @@ def reliable(depth: int, latched: bool) -> QoSProfile:
                       else DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
 
 
-#: a sample stream: its writer, and readers inside the loop (they keep up by construction)
-QOS_STREAM = reliable(100, latched=False)
-#: readers of a stream that may fall behind it and must lose nothing (the traffic meter, a
-#: recorder): a keep-last-100 queue would overwrite samples not taken yet; keep-all would
-#: throttle the writer
-QOS_STREAM_RECORDER = reliable(10000, latched=False)
+#: a sample stream's writer, and its readers that must lose nothing (the traffic meter, a
+#: recorder) though they may fall behind or match late: a reliable writer repairs a reader
+#: only from its own history, so the history is deep (a reader across processes may match
+#: the writer a few hundred samples after the writer matched it); keep-all would throttle
+#: the writer on a stalled reader
+QOS_STREAM = reliable(10000, latched=False)
+#: readers inside the loop, which take each sample as it comes (the monitor, a relay)
+QOS_STREAM_LIVE = reliable(100, latched=False)
 #: latched records (controls, events): their writers, and readers that need every record
 #: ever written, also when they join late
 QOS_LATCHED_HISTORY = reliable(1000, latched=True)
@@ -76,3 +86,21 @@ EVENTS = Topic("events", DiagnosticArray, QOS_LATCHED_HISTORY)
 SYNC = Topic("sim_sync", TimeReference, QOS_LATCHED_LATEST)
 CLOCK = Topic("/clock", Clock, QOS_CLOCK)
 DIAGNOSTICS = Topic("/diagnostics", DiagnosticArray, QOS_DIAGNOSTICS)
+
+
+def publisher(node: Node, topic: Topic, qos: QoSProfile | None = None,
+              name: str | None = None) -> Publisher:
+    """A publisher on ``topic`` (its writer QoS unless ``qos``; ``name`` renames the topic,
+    e.g. a relay's output), without QoS event handlers."""
+    return node.create_publisher(topic.type, name or topic.name, qos or topic.qos,
+                                 event_callbacks=PublisherEventCallbacks(
+                                     use_default_callbacks=False))
+
+
+def subscription(node: Node, topic: Topic, callback, qos: QoSProfile | None = None,
+                 raw: bool = False, name: str | None = None) -> Subscription:
+    """A subscription to ``topic`` with the reader QoS ``qos`` (default: the writer's),
+    without QoS event handlers; ``raw`` delivers the serialised bytes, ``name`` renames."""
+    return node.create_subscription(topic.type, name or topic.name, callback, qos or topic.qos,
+                                    raw=raw, event_callbacks=SubscriptionEventCallbacks(
+                                        use_default_callbacks=False))

@@ -47,16 +47,12 @@ class LossyRelay(Node):
         self.dropped = 0
         self.forwarded = 0
         self.delivered = 0
-        self._state_out = self.create_publisher(JointState, "state_out", topics.STATE.qos)
-        self._control_out = self.create_publisher(JointState, "control_out",
-                                                  topics.CONTROL.qos)
-        self._sync_out = self.create_publisher(TimeReference, "sim_sync_out", topics.SYNC.qos)
-        self.create_subscription(JointState, topics.STATE.name, self._on_state,
-                                 topics.STATE.qos)
-        self.create_subscription(JointState, topics.CONTROL.name, self._on_control,
-                                 topics.QOS_LATCHED_HISTORY)
-        self.create_subscription(TimeReference, topics.SYNC.name, self._on_sync,
-                                 topics.SYNC.qos)
+        self._state_out = topics.publisher(self, topics.STATE, name="state_out")
+        self._control_out = topics.publisher(self, topics.CONTROL, name="control_out")
+        self._sync_out = topics.publisher(self, topics.SYNC, name="sim_sync_out")
+        topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM_LIVE)
+        topics.subscription(self, topics.CONTROL, self._on_control, topics.QOS_LATCHED_HISTORY)
+        topics.subscription(self, topics.SYNC, self._on_sync)
 
     def _release_due(self, now_ns: int) -> None:
         keep = []

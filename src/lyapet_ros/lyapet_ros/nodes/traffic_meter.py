@@ -2,7 +2,9 @@
 
 Subscribes to ``control``, ``events`` and ``state`` (and reads ``sim_sync`` only to know
 when the monitor has processed the final sample). It records every message with its
-stamp (sim time) and its arrival time on the steady clock, and builds a
+stamp (sim time) and its arrival time on the steady clock -- the states as the serialised
+bytes DDS delivered, with only their stamp read on arrival, so that the meter costs the
+loop next to nothing and holds a state in about a hundred bytes -- and builds a
 :class:`~lyapet_ros.result.RunResult` with ``source: "dds"`` whose ``dds`` section has the
 messages per topic, the tally (published = received = event records), inter-arrival times
 by stamp and by arrival, and the state-to-control latency. The run is over when every
@@ -12,15 +14,17 @@ final sample with something missing (``incomplete``, with the missing counts).
 from __future__ import annotations
 
 import sys
+from time import monotonic_ns as steady_ns
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState, TimeReference
 
 from lyapet_plant_sim.ros import topics
-from lyapet_plant_sim.ros.codec import BadMessage, decode_joint_state, time_to_ns
+from lyapet_plant_sim.ros.codec import BadMessage, decode_joint_state, header_stamp_ns, time_to_ns
 from lyapet_plant_sim.ros.diagnostics import diagnostic_values
 from lyapet_plant_sim.ros.main import run_node
 from lyapet_plant_sim.ros.parameters import declare_dataclass
@@ -46,32 +50,31 @@ class TrafficMeter(Node):
         self.last_sample_ns = to_ns(sample_time(last_sample(self.run.t_end, h), h))
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.controls: list[tuple[int, tuple, int]] = []    # stamp, u, arrival (ns)
-        self.states: list[tuple[int, np.ndarray, int]] = []
+        self.states: list[tuple[int, bytes, int]] = []      # stamp, CDR bytes, arrival
         self.events: list[dict] = []
         self.rejected = 0
-        self._state_arrival: dict[int, int] = {}
+        self._decoded: list[tuple[int, np.ndarray, int]] = []   # valid states, decoded
+        self._n_decoded = 0                                 # frames decoded so far
         self._final_control_ns: int | None = -1       # -1: final sync not seen yet
         self._final_seen_at: int | None = None         # steady ns of the final sync
         self._last_state_seen = False
         self.timed_out = False
         self.report_written = False
-        self.create_subscription(JointState, topics.CONTROL.name, self._on_control,
-                                 topics.QOS_LATCHED_HISTORY)
-        self.create_subscription(DiagnosticArray, topics.EVENTS.name, self._on_events,
-                                 topics.QOS_LATCHED_HISTORY)
-        self.create_subscription(JointState, topics.STATE.name, self._on_state,
-                                 topics.QOS_STREAM_RECORDER)
+        topics.subscription(self, topics.CONTROL, self._on_control, topics.QOS_LATCHED_HISTORY)
+        topics.subscription(self, topics.EVENTS, self._on_events, topics.QOS_LATCHED_HISTORY)
+        topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM,
+                            raw=True)
         # sim_sync acknowledges every lockstep sample; the meter needs only the final one,
         # so it subscribes when the last state has arrived (the acks are latched, last 10)
         self._sync_sub = None
         self.recorder = None
         if self.config.record:
             self.recorder = McapRecorder(self, self.config.record, [
-                (topics.STATE.name, JointState, topics.QOS_STREAM_RECORDER),
-                (topics.CONTROL.name, JointState, topics.QOS_LATCHED_HISTORY),
-                (topics.EVENTS.name, DiagnosticArray, topics.QOS_LATCHED_HISTORY),
-                (topics.CLOCK.name, topics.CLOCK.type, topics.QOS_STREAM_RECORDER)])
-        self.create_timer(0.1, self._check_settled, clock=self._steady)
+                (topics.STATE, topics.QOS_STREAM),
+                (topics.CONTROL, topics.QOS_LATCHED_HISTORY),
+                (topics.EVENTS, topics.QOS_LATCHED_HISTORY),
+                (topics.CLOCK, topics.QOS_STREAM)])
+        self._settle_timer = None      # made when the final sample is in
 
     def close_recorder(self) -> None:
         """Finish the MCAP file, if recording."""
@@ -79,7 +82,7 @@ class TrafficMeter(Node):
             self.recorder.close()
 
     def _now(self) -> int:
-        return self._steady.now().nanoseconds
+        return steady_ns()          # the same CLOCK_MONOTONIC as rclpy's STEADY_TIME
 
     def _decode(self, msg: JointState, names, field: str):
         """(stamp ns, values, arrival ns), or None for a malformed message (counted)."""
@@ -91,7 +94,7 @@ class TrafficMeter(Node):
         return time_to_ns(msg.header.stamp), values, self._now()
 
     def _on_control(self, msg: JointState) -> None:
-        got = self._decode(msg, self.design.model.input_names, "effort")
+        got = self._decode(msg, list(self.design.model.input_names), "effort")
         if got is not None:
             self.controls.append((got[0], tuple(got[1]), got[2]))
             self._maybe_finish()
@@ -100,17 +103,16 @@ class TrafficMeter(Node):
         self.events.extend(diagnostic_values(st) for st in msg.status)
         self._maybe_finish()
 
-    def _on_state(self, msg: JointState) -> None:
-        got = self._decode(msg, self.design.model.state_names, "position")
-        if got is None:
-            return
-        self.states.append(got)
-        self._state_arrival.setdefault(got[0], got[2])
-        if got[0] >= self.last_sample_ns:
+    def _on_state(self, data: bytes) -> None:
+        now = self._now()
+        stamp = header_stamp_ns(data)
+        if stamp is None:                           # not little-endian CDR: decode it all
+            stamp = time_to_ns(deserialize_message(data, JointState).header.stamp)
+        self.states.append((stamp, data, now))
+        if stamp >= self.last_sample_ns:
             self._last_state_seen = True
             if self._sync_sub is None:
-                self._sync_sub = self.create_subscription(
-                    TimeReference, topics.SYNC.name, self._on_sync, topics.SYNC.qos)
+                self._sync_sub = topics.subscription(self, topics.SYNC, self._on_sync)
             self._maybe_finish()
 
     def _on_sync(self, msg: TimeReference) -> None:
@@ -119,6 +121,8 @@ class TrafficMeter(Node):
             self._final_control_ns = None if ref < 0 else ref
             if self._final_seen_at is None:
                 self._final_seen_at = self._now()
+                self._settle_timer = self.create_timer(0.1, self._check_settled,
+                                                       clock=self._steady)
             self._maybe_finish()
 
     def _published(self) -> int:
@@ -143,6 +147,7 @@ class TrafficMeter(Node):
         if (not self.finished and self._final_seen_at is not None
                 and self._now() - self._final_seen_at > self.config.settle_timeout * 1e9):
             self.timed_out = True
+            self.destroy_timer(self._settle_timer)
             self.get_logger().warning("run incomplete: controls or event records are missing "
                                       f"{self.config.settle_timeout:g} s after the final sample")
             self._maybe_finish()
@@ -163,11 +168,26 @@ class TrafficMeter(Node):
                 "states": len(self.states), "rejected": self.rejected,
                 "complete": self.complete}
 
+    def decoded_states(self) -> list[tuple[int, np.ndarray, int]]:
+        """(stamp ns, state, arrival ns) of every valid state received so far, in arrival
+        order; each frame is decoded once (an invalid one is counted as rejected)."""
+        names = list(self.design.model.state_names)
+        for _, data, arrival in self.states[self._n_decoded:]:
+            msg = deserialize_message(data, JointState)
+            try:
+                p = decode_joint_state(msg, names, "position")
+            except BadMessage:
+                self.rejected += 1
+            else:
+                self._decoded.append((time_to_ns(msg.header.stamp), p, arrival))
+        self._n_decoded = len(self.states)
+        return self._decoded
+
     def result(self) -> RunResult:
         """The run as DDS delivered it so far."""
         d, mc = self.design, self.monitor_config
         ctrl = sorted(self.controls)
-        states = sorted(self.states, key=lambda s: s[0])
+        states = sorted(self.decoded_states(), key=lambda s: s[0])
         t = np.array([s[0] * 1e-9 for s in states])
         p = np.array([s[1] for s in states]).reshape(len(states), d.model.n_states)
         V, bound = certificate(d, mc.sigma, t, p)
@@ -185,16 +205,18 @@ class TrafficMeter(Node):
             V=V, bound=bound, dds=self._traffic(ctrl))
 
     def _traffic(self, ctrl: list) -> dict:
-        latency = [(a - self._state_arrival[s]) * 1e-9 for s, _, a in ctrl
-                   if s in self._state_arrival]
-        arrivals = [s[2] for s in self.states]
+        first_arrival: dict[int, int] = {}
+        for stamp, _, arrival in self._decoded:
+            first_arrival.setdefault(stamp, arrival)
+        latency = [(a - first_arrival[s]) * 1e-9 for s, _, a in ctrl if s in first_arrival]
+        arrivals = [s[2] for s in self._decoded]
         span = (max(arrivals) - min(arrivals)) * 1e-9 if len(arrivals) > 1 else 0.0
         sessions = monitor_sessions(self.events)
         published = sum(x["published"] for x in sessions)
         return {
             "clock_mode": self.run.clock_mode, "real_time_factor": self.run.real_time_factor,
             "messages": {"control": len(ctrl), "events": len(self.events),
-                         "state": len(self.states), "rejected": self.rejected},
+                         "state": len(self._decoded), "rejected": self.rejected},
             "monitor_published": published, "monitor_sessions": sessions,
             "tally_complete": len(ctrl) == published == len(self.events),
             "missing": {"controls": max(published - len(ctrl), 0),

@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import sys
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.node import Node
-from sensor_msgs.msg import JointState, TimeReference
+from sensor_msgs.msg import JointState
 
 from lyapet_plant_sim.params import ParameterError
 from lyapet_plant_sim.ros import topics
@@ -60,6 +60,7 @@ class TriggerMonitor(Node):
         super().__init__(node_name, **kwargs)
         self.run, self.config, self.design = declare_monitor(self, mutable=("sigma",))
         self.rule = self._make_rule(self.config)
+        self._state_names = list(self.design.model.state_names)
         log = self.get_logger().info if self.rule.guaranteed else self.get_logger().warning
         log(f"strategy {self.rule.name}: {self.rule.note}")
         # lockstep: acknowledge every sample; realtime: only the final one (for the meter)
@@ -73,16 +74,13 @@ class TriggerMonitor(Node):
         self._in_violation = False
         self._last_ns: int | None = None
         self._last_control_ns: int | None = None
-        self._control_pub = self.create_publisher(JointState, topics.CONTROL.name,
-                                                  topics.CONTROL.qos)
-        self._events_pub = self.create_publisher(DiagnosticArray, topics.EVENTS.name,
-                                                 topics.EVENTS.qos)
-        self._sync_pub = self.create_publisher(TimeReference, topics.SYNC.name, topics.SYNC.qos)
-        self._diag_pub = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS.name,
-                                               topics.DIAGNOSTICS.qos)
+        self._last_control_time = NO_CONTROL                  # its stamp, for the acks
+        self._control_pub = topics.publisher(self, topics.CONTROL)
+        self._events_pub = topics.publisher(self, topics.EVENTS)
+        self._sync_pub = topics.publisher(self, topics.SYNC)
+        self._diag_pub = topics.publisher(self, topics.DIAGNOSTICS)
         self._sync_msg = sync_msg(0, None, self.get_name())     # reused per sample
-        self.create_subscription(JointState, topics.STATE.name, self._on_state,
-                                 topics.STATE.qos)
+        topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM_LIVE)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _make_rule(self, config, table=None):
@@ -128,13 +126,14 @@ class TriggerMonitor(Node):
                                   f"to {t_ns * 1e-9:.3f} s: sim reset, re-initialising")
         self.loop = LoopState()
         self._last_ns = self._last_control_ns = None
+        self._last_control_time = NO_CONTROL
         self._in_violation = False
         self._health("sim reset", stamp)
 
     def _on_state(self, msg: JointState) -> None:
         t_ns = time_to_ns(msg.header.stamp)
         try:
-            p = decode_joint_state(msg, self.design.model.state_names, "position")
+            p = decode_joint_state(msg, self._state_names, "position")
             if self._last_ns is not None and t_ns <= self._last_ns:
                 if self._last_ns - t_ns >= self.config.reset_jump * 1e9:
                     self._reset(t_ns, msg.header.stamp)
@@ -148,8 +147,7 @@ class TriggerMonitor(Node):
         if self._sync_every or t_ns >= self._final_ns:
             m = self._sync_msg
             m.header.stamp = msg.header.stamp
-            m.time_ref = (NO_CONTROL if self._last_control_ns is None
-                          else ns_to_time(self._last_control_ns))
+            m.time_ref = self._last_control_time
             self._sync_pub.publish(m)
 
     def _process(self, t_ns: int, p, msg: JointState) -> None:
@@ -180,7 +178,7 @@ class TriggerMonitor(Node):
     def _publish_event(self, t_ns: int, dec: Decision, prev_t: float, stamp) -> None:
         names = self.design.model.input_names
         self._control_pub.publish(control_msg(names, t_ns, dec.u))
-        self._last_control_ns = t_ns
+        self._last_control_ns, self._last_control_time = t_ns, ns_to_time(t_ns)
         self.published += 1
         n = self.loop.n
         values = {"event_index": n, "t_n": self.loop.t_n, "V": dec.V, "W": dec.W,

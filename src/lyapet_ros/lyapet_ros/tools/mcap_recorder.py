@@ -14,20 +14,22 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
+from lyapet_plant_sim.ros import topics as wire
+
 from .msg_types import msg_definition, type_name
 
 __all__ = ["McapRecorder"]
 
 
 class McapRecorder:
-    """Record ``(topic, message class, qos)`` triples of ``node`` into an MCAP file.
+    """Record ``(topic, reader qos)`` pairs of ``node`` into an MCAP file.
 
     Message log times are the arrival times on the system clock (as rosbag2 records);
     ``publish_time`` is the same. Call :meth:`close` to finish the file.
     """
 
     def __init__(self, node: Node, path: str | Path,
-                 topics: Iterable[tuple[str, type, QoSProfile]]):
+                 topics: Iterable[tuple[wire.Topic, QoSProfile]]):
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
@@ -37,17 +39,17 @@ class McapRecorder:
         self.counts: dict[str, int] = {}
         self._subs = []
         schemas: dict[str, int] = {}
-        for topic, cls, qos in topics:
-            tname = type_name(cls)
+        for topic, qos in topics:
+            tname = type_name(topic.type)
             if tname not in schemas:
                 schemas[tname] = self._writer.register_schema(
                     name=tname, encoding="ros2msg", data=msg_definition(tname).encode())
-            full = node.resolve_topic_name(topic)
+            full = node.resolve_topic_name(topic.name)
             channel = self._writer.register_channel(topic=full, message_encoding="cdr",
                                                     schema_id=schemas[tname])
             self.counts[full] = 0
-            self._subs.append(node.create_subscription(
-                cls, topic, self._make_cb(channel, full), qos, raw=True))
+            self._subs.append(wire.subscription(node, topic, self._make_cb(channel, full), qos,
+                                                raw=True))
         self._closed = False
 
     def _make_cb(self, channel: int, topic: str):

@@ -29,7 +29,9 @@ from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.task import Future
 
+from lyapet_plant_sim.numerics import one_thread
 from lyapet_plant_sim.plant_sim_node import PlantSim
 from lyapet_plant_sim.ros.main import STATS_ENV
 
@@ -40,7 +42,7 @@ from ..result import RunResult
 from ..scenario import Scenario
 
 __all__ = ["RunOptions", "RunError", "Loop", "build", "spin", "collect", "run_dds",
-           "ros_arguments", "relay_remaps"]
+           "ros_arguments", "run_arguments", "relay_remaps", "make_executor"]
 
 
 class RunError(RuntimeError):
@@ -55,7 +57,8 @@ class RunOptions:
     timeout: float = 600.0                     # wall seconds before giving up
     domain_id: int | None = None               # None: ROS_DOMAIN_ID from the environment
     overrides: dict = field(default_factory=dict)   # more -p name:=value for every node
-    executor: str = "single"                   # "single" (SingleThreadedExecutor) or "events"
+    executor: str = "events"                   # "events" (rclpy's C++ EventsExecutor) or
+    #                                            "single" (the SingleThreadedExecutor)
     progress: bool = False                     # print sim time / events / RTF to stderr
     relay: dict | None = None                  # lossy_relay parameters (loss, delay, seed)
 
@@ -81,6 +84,11 @@ def _yaml_value(v: Any) -> str:
 def _overrides(scenario: Scenario, options: RunOptions) -> dict:
     return {"scenario": scenario.name, "wait_for_subscribers": 2,
             **scenario.ros_overrides(), **options.overrides}
+
+
+def run_arguments(scenario: Scenario, options: RunOptions) -> list[str]:
+    """The ROS arguments every node of a run gets (params file and overrides)."""
+    return ros_arguments(scenario, _overrides(scenario, options))
 
 
 def relay_remaps(relay: bool) -> tuple[list[str] | None, list[str] | None]:
@@ -141,27 +149,37 @@ def build(options: RunOptions, ctx: Context) -> Loop:
 def spin(loop: Loop, timeout: float, progress: bool = False) -> None:
     """Spin until the plant is done and the meter finished (complete or settled).
 
+    The executor runs its own loop (``spin_until_future_complete``); a 20 ms timer of the
+    runner's, on the meter node, completes the future when the run is over.
+
     Raises
     ------
     RunError
         When that takes more than ``timeout`` wall seconds.
     """
-    plant, wall0 = loop.plant, time.monotonic()
-    next_progress = wall0 + 2.0
-    while not (plant.done and loop.meter.finished):
-        now = time.monotonic()
-        if progress and now > next_progress:
-            next_progress += 0.5
-            t_sim = plant.t_of(max(plant.k, 0))
-            sys.stderr.write(f"\rsim t = {t_sim:8.2f} / {plant.run.t_end:g} s  events "
-                             f"{loop.monitor.published:6d}  real-time factor "
-                             f"{t_sim / (now - wall0):6.1f}  ")
-            sys.stderr.flush()
-        if now - wall0 > timeout:
-            raise RunError(f"DDS run not finished after {timeout:g} s (plant at sample "
-                           f"{plant.k} of {plant.K}, meter has {len(loop.meter.controls)} "
-                           f"controls)")
-        loop.executor.spin_once(timeout_sec=0.05)
+    plant, done, wall0 = loop.plant, Future(), time.monotonic()
+
+    def check() -> None:
+        if plant.done and loop.meter.finished and not done.done():
+            done.set_result(True)
+    watch = loop.meter.create_timer(0.02, check)
+    try:
+        while not done.done():
+            now = time.monotonic()
+            if now - wall0 > timeout:
+                raise RunError(f"DDS run not finished after {timeout:g} s (plant at sample "
+                               f"{plant.k} of {plant.K}, meter has "
+                               f"{len(loop.meter.controls)} controls)")
+            if progress and now - wall0 > 2.0:
+                t_sim = plant.t_of(max(plant.k, 0))
+                sys.stderr.write(f"\rsim t = {t_sim:8.2f} / {plant.run.t_end:g} s  events "
+                                 f"{loop.monitor.published:6d}  real-time factor "
+                                 f"{t_sim / (now - wall0):6.1f}  ")
+                sys.stderr.flush()
+            loop.executor.spin_until_future_complete(done, timeout_sec=min(
+                0.5, max(timeout - (now - wall0), 0.01)))
+    finally:
+        loop.meter.destroy_timer(watch)
     loop.wall_s = time.monotonic() - wall0
     if progress and loop.wall_s > 2.0:
         sys.stderr.write("\n")
@@ -187,9 +205,14 @@ def run_dds(scenario: Scenario, options: RunOptions = RunOptions()) -> RunResult
     """
     if options.processes:
         return _run_processes(scenario, options)
+    with one_thread():           # numpy / scipy on the loop's thread only
+        return _run_in_process(scenario, options)
+
+
+def _run_in_process(scenario: Scenario, options: RunOptions) -> RunResult:
     ctx = Context()
     kw = {} if options.domain_id is None else {"domain_id": options.domain_id}
-    rclpy.init(args=ros_arguments(scenario, _overrides(scenario, options)), context=ctx, **kw)
+    rclpy.init(args=run_arguments(scenario, options), context=ctx, **kw)
     loop = None
     try:
         loop = build(options, ctx)

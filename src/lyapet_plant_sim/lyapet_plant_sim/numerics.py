@@ -1,0 +1,22 @@
+"""Keep numpy / scipy on one thread in the control loop.
+
+NumPy and SciPy wheels bundle OpenBLAS, which starts a thread per core for a matrix
+function as small as a 4x4 ``expm``. Inside a loop that handles one small sample at a time,
+those threads only contend with the ROS executor, the other nodes and any other load for
+the two cores: measured here, a 4x4 ``scipy.linalg.expm`` took 17 ms on a busy machine
+with OpenBLAS threads and 12 us without. The console scripts, ``lyapet run`` and the
+workers of ``lyapet compare`` call :func:`one_thread` (threadpoolctl, the standard tool for
+this); setting ``OPENBLAS_NUM_THREADS=1`` before Python starts has the same effect. The
+module is ROS-free.
+"""
+from __future__ import annotations
+
+from threadpoolctl import threadpool_limits
+
+__all__ = ["one_thread"]
+
+
+def one_thread() -> threadpool_limits:
+    """Limit every BLAS / OpenMP pool loaded so far to one thread; returns the limiter
+    (use it as a context manager to restore the previous limits on exit)."""
+    return threadpool_limits(limits=1)
