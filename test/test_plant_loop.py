@@ -10,6 +10,7 @@ from lyapet_plant_sim.plant_loop import (
     UNKNOWN_NODE,
     ControlGate,
     LockstepHandshake,
+    Pace,
     SampledPlant,
     Writers,
 )
@@ -118,3 +119,50 @@ def test_sampled_plant_gives_the_offline_reference_states():
         if k in ev:
             plant.hold(ev[k])
     np.testing.assert_array_equal(np.array(states), ref.p)
+
+
+def test_pace_counts_late_samples_and_missed_ticks():
+    pace = Pace(period_s=0.001)                       # 1 ms per sample
+    pace.start(1_000_000_000)
+    ms = 1_000_000
+    assert pace.due(1_000_000_000 + 1 * ms, 0) == 1   # one tick, one sample
+    pace.published(1, 1_000_000_000 + 1 * ms)
+    assert pace.due(1_000_000_000 + 5 * ms, 1) == 4   # three ticks missed: catch up
+    for k in range(2, 6):
+        pace.published(k, 1_000_000_000 + 5 * ms)
+    assert pace.late == 2                               # samples 2 and 3 (> 1 ms late)
+    assert pace.max_lateness_ns == 3 * ms
+    s = pace.stats(sim_t=5 * 0.01)                    # h = 10 ms at factor 10
+    assert s["achieved_real_time_factor"] == pytest.approx(10.0)
+    assert s["late_samples"] == 2 and s["max_lateness_s"] == pytest.approx(0.003)
+
+
+def test_realtime_control_acts_from_its_arrival_rounded_to_a_substep():
+    # x' = u: a control arriving 0.3 h after sample 0 acts for 0.7 h until sample 1
+    m = get_model("integrator")
+    h = 0.01
+    plant = SampledPlant(ZohPropagator(m, m.make_params()), [0.0], h)
+    plant.advance(0)
+    plant.hold_from(np.array([1.0]), 0.3 * h + 1e-9)
+    j = round(0.3 * SampledPlant.SUBSTEPS)
+    assert plant.t0 == pytest.approx(j * h / SampledPlant.SUBSTEPS)
+    assert plant.advance(1)[0] == pytest.approx((SampledPlant.SUBSTEPS - j) * h
+                                                 / SampledPlant.SUBSTEPS, rel=1e-12)
+    assert plant.advance(2)[0] == pytest.approx(h + (SampledPlant.SUBSTEPS - j) * h
+                                       / SampledPlant.SUBSTEPS, rel=1e-12)
+
+
+def test_round_robin_is_set_for_the_block_and_restored():
+    import os
+
+    from lyapet_plant_sim.scheduling import round_robin
+    before = os.sched_getscheduler(0)
+    with round_robin(5) as refused:
+        if refused is None:                           # root (CI): really in SCHED_RR
+            assert os.sched_getscheduler(0) == os.SCHED_RR
+            assert os.sched_getparam(0).sched_priority == 5
+        else:
+            assert "needs root or CAP_SYS_NICE" in refused
+    assert os.sched_getscheduler(0) == before
+    with round_robin(0) as refused:                   # 0: the normal scheduler, untouched
+        assert refused is None and os.sched_getscheduler(0) == before

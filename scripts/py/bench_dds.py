@@ -33,8 +33,13 @@ from lyapet_ros.traffic_stats import rate_stats
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
-def ping_pong(n: int, domain_id: int, executor: str) -> dict:
-    """Round trips per second and round-trip latency of two nodes on one executor."""
+def ping_pong(n: int, domain_id: int, executor: str, period: float | None = None) -> dict:
+    """Round trips per second and round-trip latency of two nodes on one executor.
+
+    ``period`` None: back to back (the throughput baseline); otherwise one round trip
+    every ``period`` seconds from a timer, the executor idle in between (the latency
+    baseline of a realtime loop, whose process sleeps between samples too).
+    """
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
     a = rclpy.create_node("ping", context=ctx)
@@ -48,6 +53,8 @@ def ping_pong(n: int, domain_id: int, executor: str) -> dict:
     rtts, state = [], {"sent": 0, "t": 0}
 
     def send():
+        if state["sent"] >= n:
+            return
         msg = JointState(name=["d", "v", "a"], position=[1.0, 2.0, 3.0])
         state["t"] = time.perf_counter_ns()
         state["sent"] += 1
@@ -55,13 +62,15 @@ def ping_pong(n: int, domain_id: int, executor: str) -> dict:
 
     def on_pong(_msg):
         rtts.append(time.perf_counter_ns() - state["t"])
-        if state["sent"] < n:
+        if period is None:
             send()
 
     a.create_subscription(JointState, "bench_pong", on_pong, QOS)
     try:
         while ping.get_subscription_count() < 1 or pong.get_subscription_count() < 1:
             ex.spin_once(timeout_sec=0.05)
+        if period is not None:
+            a.create_timer(period, send)
         t0 = time.perf_counter()
         send()
         while len(rtts) < n:
@@ -74,8 +83,8 @@ def ping_pong(n: int, domain_id: int, executor: str) -> dict:
         ex.shutdown()
         ctx.try_shutdown()
     r = np.array(rtts[n // 10:]) * 1e-9          # drop the warm-up tenth
-    return {"round_trips": n, "per_wall_s": n / wall, "rtt_p50_s": float(np.percentile(r, 50)),
-            "rtt_p99_s": float(np.percentile(r, 99))}
+    return {"round_trips": n, "period_s": period, "per_wall_s": n / wall,
+            "rtt_p50_s": float(np.percentile(r, 50)), "rtt_p99_s": float(np.percentile(r, 99))}
 
 
 def bench_executor(executor: str, repeat: int, domain_id: int) -> dict:
@@ -150,23 +159,24 @@ def callback_costs(executor: str, domain_id: int, t_end: float = 20.0) -> dict:
             "executor_us_per_sample": wall / n * 1e6 - inside}
 
 
-def pacing(domain_id: int) -> dict:
+def pacing(domain_id: int, rt_priority: int = 0) -> dict:
     """A realtime plant's schedule at real-time factors 1 and 10: late samples, missed
     ticks, the worst lateness and the factor achieved (the plant's own counts)."""
     out = {}
     for rtf, t_end in ((1.0, 10.0), (10.0, 20.0)):
         s = load_scenario("acc_distance").with_overrides(t_end=t_end, clock_mode="realtime",
                                                          real_time_factor=rtf)
-        rep = run_dds(s, RunOptions(domain_id=domain_id))
+        rep = run_dds(s, RunOptions(domain_id=domain_id, rt_priority=rt_priority))
         out[f"rtf_{rtf:g}"] = {"samples": rep.dds["nodes"]["plant_sim"]["samples_published"],
                               **(rep.dds["nodes"]["plant_sim"].get("pacing") or {})}
     return out
 
 
-def lockstep_rate(domain_id: int, executor: str, repeat: int) -> dict:
+def lockstep_rate(domain_id: int, executor: str, repeat: int, rt_priority: int = 0) -> dict:
     """Lockstep samples per wall second (first to last state), best of ``repeat``."""
     scen = load_scenario("acc_distance").with_overrides(clock_mode="lockstep")
-    rates = [run_dds(scen, RunOptions(domain_id=domain_id, executor=executor)).dds[
+    rates = [run_dds(scen, RunOptions(domain_id=domain_id, executor=executor,
+                                      rt_priority=rt_priority)).dds[
         "loop_samples_per_wall_s"] for _ in range(repeat)]
     return {"samples_per_wall_s": max(rates), "runs": rates}
 
@@ -234,6 +244,10 @@ def bench_dds(repeat: int = 1, domain_id: int | None = None) -> dict:
     out["processes"] = {"wall_s": procs.dds["wall_time_s"],
                         "samples": procs.dds["messages"]["state"],
                         "peak_rss_kb": procs.dds["processes"]["peak_rss_kb"]}
+    out["lockstep_rt_priority_10"] = {k: lockstep_rate(domain_id, k, repeat, 10)
+                                      for k in ("single", "events")}
+    out["realtime_paced_ping_pong"] = {k: ping_pong(1000, domain_id, k, period=0.01)
+                                       for k in ("single", "events")}
     out["callback_costs"] = {k: callback_costs(k, domain_id) for k in ("single", "events")}
     out["pacing"] = pacing(domain_id)
     out["realtime_vs_reference"] = realtime_vs_reference(domain_id)
@@ -247,5 +261,10 @@ def bench_busy(repeat: int = 1, domain_id: int | None = None) -> dict:
     domain_id = domain_id if domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID",
                                                                            "77"))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    return {"lockstep": {k: lockstep_rate(domain_id, k, repeat) for k in ("single", "events")},
-            "pacing": pacing(domain_id)}
+    out = {}
+    for prio in (0, 10):        # the normal scheduler, and SCHED_RR (lyapet run --rt-priority)
+        out[f"rt_priority_{prio}"] = {
+            "lockstep": {k: lockstep_rate(domain_id, k, repeat, prio) for k in ("single",
+                                                                               "events")},
+            "pacing": pacing(domain_id, prio)}
+    return out

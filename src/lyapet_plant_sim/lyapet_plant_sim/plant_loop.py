@@ -34,10 +34,11 @@ class SampledPlant:
     """The plant's state at the samples ``t_k = k h`` under zero-order-hold controls.
 
     An affine plant is propagated sample to sample with one cached transition matrix
-    ``expm(M h)`` of the augmented state ``z = [x; u; 1]`` (a control that arrives between
-    two samples, in realtime, costs two more: to its arrival and on to the next sample).
-    Other plants follow the flow from the last control change (dense output, asked by
-    integer sample offset).
+    ``expm(M h)`` of the augmented state ``z = [x; u; 1]``. A control that arrives between
+    two samples (realtime) acts from its arrival time rounded to ``h / SUBSTEPS``, so the
+    two transitions it needs (to the arrival and on to the next sample) come from a cache
+    of at most ``2 SUBSTEPS`` matrices. Other plants follow the flow from the last control
+    change (dense output, asked by integer sample offset).
 
     Parameters
     ----------
@@ -49,14 +50,17 @@ class SampledPlant:
         The sample period.
     """
 
+    #: a realtime control acts from a multiple of h / SUBSTEPS after the last sample
+    SUBSTEPS = 1024
+
     def __init__(self, prop: ZohPropagator, x0: Sequence[float], h: float):
         self.prop, self.h = prop, h
         self.n = prop.model.n_states
         self.k = -1                                   # last sample advanced to
         self.p = np.array(x0, dtype=float)            # state at sample k (x0 before)
         self.u = np.zeros(prop.model.n_inputs)        # the control in force
-        self._z = np.concatenate([self.p, self.u, [1.0]])   # affine: [x; u; 1] at t_z
-        self._t_z = 0.0
+        self._z = np.concatenate([self.p, self.u, [1.0]])   # affine: [x; u; 1] ...
+        self._j = 0                                   # ... at t_k + j h / SUBSTEPS
         self._step = prop.transitions(np.array([h]))[0] if prop.is_affine else None
         self.flow = prop.flow(self.p, self.u, 0.0)
         self._k_flow: int | None = 0                  # sample the flow starts on (None:
@@ -69,14 +73,14 @@ class SampledPlant:
         self.k = k
         return self.p
 
+    def _transition(self, substeps: int) -> np.ndarray:
+        return self.prop.transitions(np.array([substeps * (self.h / self.SUBSTEPS)]))[0]
+
     def _affine_to(self, k: int) -> np.ndarray:
-        t = sample_time(k, self.h)
-        if self._t_z != sample_time(self.k, self.h) or k != self.k + 1:
-            # the state is between samples (a realtime control) or samples were skipped
-            self._z = self.prop.transitions(np.array([t - self._t_z]))[0] @ self._z
-        else:
-            self._z = self._step @ self._z
-        self._t_z = t
+        for _ in range(max(self.k, 0), k):
+            self._z = (self._step if self._j == 0 else
+                       self._transition(self.SUBSTEPS - self._j)) @ self._z
+            self._j = 0
         return self._z[:self.n].copy()
 
     def _flow_to(self, k: int) -> np.ndarray:
@@ -88,21 +92,23 @@ class SampledPlant:
 
     def hold(self, u: np.ndarray) -> None:
         """Lockstep: ``u`` acts from the current sample on (from ``t_0`` before the start)."""
-        k0 = max(self.k, 0)
         self.u = np.asarray(u, dtype=float)
         self._z[self.n:-1] = self.u
-        self._t_z = sample_time(k0, self.h)
         if self._step is None:
-            self.flow = self.prop.flow(self.p, self.u, self._t_z)
+            k0 = max(self.k, 0)
+            self.flow = self.prop.flow(self.p, self.u, sample_time(k0, self.h))
             self._k_flow = k0
 
     def hold_from(self, u: np.ndarray, t0: float) -> None:
-        """Realtime: ``u`` acts from sim time ``t0`` (not before the last change)."""
+        """Realtime: ``u`` acts from sim time ``t0`` (not before the last change, not after
+        the next sample)."""
         self.u = np.asarray(u, dtype=float)
         if self._step is not None:
-            if t0 > self._t_z:
-                self._z = self.prop.transitions(np.array([t0 - self._t_z]))[0] @ self._z
-                self._t_z = t0
+            t_k = sample_time(max(self.k, 0), self.h)
+            j = min(max(round((t0 - t_k) / (self.h / self.SUBSTEPS)), self._j), self.SUBSTEPS)
+            if j > self._j:
+                self._z = self._transition(j - self._j) @ self._z
+                self._j = j
             self._z[self.n:-1] = self.u
             return
         self.flow = self.prop.flow(self.flow.state_at(t0), self.u, t0)
@@ -111,7 +117,9 @@ class SampledPlant:
     @property
     def t0(self) -> float:
         """Sim time from which the control in force acts."""
-        return self._t_z if self._step is not None else self.flow.t0
+        if self._step is None:
+            return self.flow.t0
+        return sample_time(max(self.k, 0), self.h) + self._j * (self.h / self.SUBSTEPS)
 
 
 class Writers(NamedTuple):

@@ -25,7 +25,15 @@ from sensor_msgs.msg import JointState, TimeReference
 from .config import PlantConfig
 from .flow import ZohPropagator
 from .params import ParameterError
-from .plant_loop import ControlGate, LockstepHandshake, Pace, SampledPlant, Verdict, Writers
+from .plant_loop import (
+    UNKNOWN_NODE,
+    ControlGate,
+    LockstepHandshake,
+    Pace,
+    SampledPlant,
+    Verdict,
+    Writers,
+)
 from .ros import topics
 from .ros.codec import BadMessage, decode_joint_state, doubles, ns_to_time, state_msg, time_to_ns
 from .ros.diagnostics import diagnostic, health
@@ -36,6 +44,7 @@ from .sampling import last_sample, sample_time, to_ns
 __all__ = ["PlantSim", "main"]
 
 HELD_WARN_NS = 2_000_000_000       # warn when a control is held this long for the graph
+GRAPH_MAX_AGE_NS = 1_000_000_000   # ask the graph again after this long at the latest
 
 
 class PlantSim(Node):
@@ -87,6 +96,8 @@ class PlantSim(Node):
         self._last_progress = 0                  # steady ns of the last sample or ack
         self.pace = Pace(self.run.sample_period / self.run.real_time_factor)
         self._held: JointState | None = None     # a control held for the graph
+        self._graph: Writers | None = None       # the last answer of the graph
+        self._graph_at = 0
         self._held_since = 0
         self._make_endpoints()
 
@@ -125,9 +136,19 @@ class PlantSim(Node):
         return self.pace.since_start(steady_ns()) * self.run.real_time_factor
 
     def _writers(self) -> Writers:
-        infos = self.get_publishers_info_by_topic(self._control_sub.topic_name)
-        return Writers(tuple((i.node_namespace, i.node_name) for i in infos),
-                       self._control_sub.get_publisher_count())
+        """The control topic's writers: the graph is asked again when the matched count
+        changes, when it named every writer more than a second ago, and whenever some
+        writer was not named yet (a graph query costs about 0.2 ms; controls can come
+        every sample)."""
+        matched = self._control_sub.get_publisher_count()
+        now, w = steady_ns(), self._graph
+        if (w is None or w.matched != matched or now - self._graph_at > GRAPH_MAX_AGE_NS
+                or len(w.nodes) < matched or any(n == UNKNOWN_NODE for _, n in w.nodes)):
+            infos = self.get_publishers_info_by_topic(self._control_sub.topic_name)
+            w = self._graph = Writers(tuple((i.node_namespace, i.node_name) for i in infos),
+                                      matched)
+            self._graph_at = now
+        return w
 
     def stats(self) -> dict:
         """Counters of the run so far (read by the runner and written at exit)."""

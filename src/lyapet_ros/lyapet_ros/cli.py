@@ -96,6 +96,10 @@ def _run_parser(sub) -> None:
     run.add_argument("--executor", choices=("events", "single"), default="events",
                      help="in-process executor: rclpy's experimental C++ EventsExecutor or "
                           "the SingleThreadedExecutor (default: events)")
+    run.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                     help="run the nodes in SCHED_RR at priority N (1-99, as chrt -r N; "
+                          "needs root): keeps the pace on a busy machine (default: 0, the "
+                          "normal scheduler)")
     run.add_argument("--timeout", type=float, default=900.0, metavar="S",
                      help="give up after this many wall seconds (default: 900)")
     run.add_argument("--record", metavar="RUN.mcap",
@@ -203,6 +207,8 @@ def _progress_wanted() -> bool:
 def _cmd_run(args: argparse.Namespace) -> int:
     from .tools.runner import RunError, RunOptions, run_dds
 
+    if not 0 <= args.rt_priority <= 99:
+        raise ParameterError("--rt-priority", args.rt_priority, "0 <= N <= 99")
     scen = _load(args, clock_mode=args.clock_mode, real_time_factor=args.real_time_factor,
                  sample_period=args.sample_period)
     ref = scen.reference()
@@ -210,7 +216,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     try:
         result = run_dds(scen, RunOptions(processes=args.processes, timeout=args.timeout,
                                           overrides=extra, executor=args.executor,
-                                          progress=_progress_wanted()))
+                                          progress=_progress_wanted(),
+                                          rt_priority=args.rt_priority))
     except RunError as e:
         print(f"lyapet: error: {e}", file=sys.stderr)
         return 1

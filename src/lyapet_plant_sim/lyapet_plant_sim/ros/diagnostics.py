@@ -11,7 +11,7 @@ import math
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-__all__ = ["diagnostic", "health", "diagnostic_values"]
+__all__ = ["diagnostic", "health", "diagnostic_values", "Record"]
 
 
 def diagnostic(stamp: Time, name: str, message: str, values: dict,
@@ -44,3 +44,23 @@ def _fmt(v) -> str:
 def diagnostic_values(status: DiagnosticStatus) -> dict:
     """Key/values of a status back as a dict of strings."""
     return {kv.key: kv.value for kv in status.values}
+
+
+class Record:
+    """A one-status ``DiagnosticArray`` reused for every record with the same keys (the
+    monitor's event records): only the stamp, the message and the values change, so no
+    ``KeyValue`` is built per record."""
+
+    def __init__(self, name: str, keys: list[str], level: bytes = DiagnosticStatus.OK):
+        self.msg = DiagnosticArray()
+        self._kv = [KeyValue(key=k) for k in keys]
+        self._status = DiagnosticStatus(level=level, name=name, values=self._kv)
+        self.msg.status = [self._status]
+
+    def fill(self, stamp: Time, message: str, values: list) -> DiagnosticArray:
+        """The record with these ``values``, in the order of the keys."""
+        self.msg.header.stamp = stamp
+        self._status.message = message
+        for kv, v in zip(self._kv, values, strict=True):
+            kv.value = _fmt(v)
+        return self.msg

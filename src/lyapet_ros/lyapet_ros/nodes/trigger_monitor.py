@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import sys
 
-from diagnostic_msgs.msg import DiagnosticStatus
+import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
@@ -24,11 +24,12 @@ from lyapet_plant_sim.ros.codec import (
     BadMessage,
     control_msg,
     decode_joint_state,
+    doubles,
     ns_to_time,
     sync_msg,
     time_to_ns,
 )
-from lyapet_plant_sim.ros.diagnostics import diagnostic, health
+from lyapet_plant_sim.ros.diagnostics import Record, health
 from lyapet_plant_sim.ros.main import run_node
 from lyapet_plant_sim.ros.parameters import refuse, validated_update
 from lyapet_plant_sim.sampling import last_sample, sample_time, to_ns
@@ -37,7 +38,11 @@ from ..strategies import make_strategy
 from ..trigger import Decision, LoopState, step
 from .monitor_params import declare_monitor
 
-__all__ = ["TriggerMonitor", "main"]
+__all__ = ["TriggerMonitor", "main", "EVENT_KEYS"]
+
+#: the keys of an event record (then ``u.<input>`` for each input)
+EVENT_KEYS = ("event_index", "t_n", "V", "W", "threshold", "sigma", "dt_since_previous",
+              "frozen", "controls_published")
 
 
 class TriggerMonitor(Node):
@@ -80,6 +85,10 @@ class TriggerMonitor(Node):
         self._sync_pub = topics.publisher(self, topics.SYNC)
         self._diag_pub = topics.publisher(self, topics.DIAGNOSTICS)
         self._sync_msg = sync_msg(0, None, self.get_name())     # reused per sample
+        names = self.design.model.input_names
+        self._control_msg = control_msg(names, 0, np.zeros(len(names)))   # reused per event
+        self._event_record = Record(f"{self.get_name()}: event", [*EVENT_KEYS,
+                                                                  *(f"u.{k}" for k in names)])
         topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM_LIVE)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -176,18 +185,18 @@ class TriggerMonitor(Node):
         self._in_violation = bad
 
     def _publish_event(self, t_ns: int, dec: Decision, prev_t: float, stamp) -> None:
-        names = self.design.model.input_names
-        self._control_pub.publish(control_msg(names, t_ns, dec.u))
+        """The control first (the loop waits for it), then the event record; both messages
+        are reused from one event to the next."""
         self._last_control_ns, self._last_control_time = t_ns, ns_to_time(t_ns)
+        self._control_msg.header.stamp = self._last_control_time
+        self._control_msg.effort = doubles(dec.u)
+        self._control_pub.publish(self._control_msg)
         self.published += 1
         n = self.loop.n
-        values = {"event_index": n, "t_n": self.loop.t_n, "V": dec.V, "W": dec.W,
-                  "threshold": dec.threshold, "sigma": self.rule.sigma,
-                  "dt_since_previous": self.loop.t_n - prev_t if n > 0 else float("nan"),
-                  "frozen": self.loop.frozen, "controls_published": self.published}
-        values.update({f"u.{k}": float(v) for k, v in zip(names, dec.u)})
-        self._events_pub.publish(diagnostic(stamp, f"{self.get_name()}: event", f"event {n}",
-                                            values, DiagnosticStatus.OK))
+        self._events_pub.publish(self._event_record.fill(stamp, f"event {n}", [
+            n, self.loop.t_n, dec.V, dec.W, dec.threshold, self.rule.sigma,
+            self.loop.t_n - prev_t if n > 0 else float("nan"), self.loop.frozen,
+            self.published, *(float(v) for v in dec.u)]))
 
 
 def main(args=None) -> int:

@@ -34,6 +34,7 @@ from rclpy.task import Future
 from lyapet_plant_sim.numerics import one_thread
 from lyapet_plant_sim.plant_sim_node import PlantSim
 from lyapet_plant_sim.ros.main import STATS_ENV
+from lyapet_plant_sim.scheduling import round_robin, use_round_robin
 
 from ..nodes.lossy_relay import LossyRelay
 from ..nodes.traffic_meter import TrafficMeter
@@ -61,6 +62,7 @@ class RunOptions:
     #                                            "single" (the SingleThreadedExecutor)
     progress: bool = False                     # print sim time / events / RTF to stderr
     relay: dict | None = None                  # lossy_relay parameters (loss, delay, seed)
+    rt_priority: int = 0                       # > 0: run the nodes in SCHED_RR (chrt -r)
 
 
 def ros_arguments(scenario: Scenario, overrides: dict) -> list[str]:
@@ -205,7 +207,10 @@ def run_dds(scenario: Scenario, options: RunOptions = RunOptions()) -> RunResult
     """
     if options.processes:
         return _run_processes(scenario, options)
-    with one_thread():           # numpy / scipy on the loop's thread only
+    # numpy / scipy on the loop's thread only; SCHED_RR before rclpy starts its threads
+    with one_thread(), round_robin(options.rt_priority) as refused:
+        if refused:
+            print(f"lyapet: warning: {refused}", file=sys.stderr)
         return _run_in_process(scenario, options)
 
 
@@ -252,7 +257,9 @@ def _start(scenario: Scenario, options: RunOptions, tmp: Path) -> dict:
             procs[name] = subprocess.Popen(
                 [console_script(name), *ros_arguments(scenario, {**common, **extra})],
                 env={**env, STATS_ENV: str(tmp / f"{name}.stats.json")},
-                stdout=subprocess.DEVNULL, stderr=err, text=True)
+                stdout=subprocess.DEVNULL, stderr=err, text=True,
+                preexec_fn=(lambda: use_round_robin(options.rt_priority))
+                if options.rt_priority > 0 else None)
     return procs
 
 
