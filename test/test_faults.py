@@ -185,7 +185,7 @@ def test_a_meter_that_lags_the_whole_run_still_receives_every_state(ros):
         r.add(TriggerMonitor(context=r.ctx))
         plant = r.add(PlantSim(context=r.ctx))
         r.spin_until(lambda: plant.done, what="the loop")
-        assert meter.states == []
+        assert meter.states_received == 0
         spin_until(late, lambda: meter.complete, what="the meter catching up")
         res = meter.result()
         assert res.dds["messages"]["state"] == plant.samples_published == 2001
@@ -222,7 +222,7 @@ def test_a_dropped_control_ends_the_run_incomplete_not_in_a_timeout(ros):
         r.ex.remove_node(n)
         n.destroy_node()
     assert res.status == "incomplete" and res.dds["tally_complete"] is False
-    assert res.dds["missing"] == {"controls": 1, "events": 0}
+    assert res.dds["missing"] == {"controls": 1, "events": 0, "states": 0, "state_ranges": []}
     assert res.dds["monitor_published"] == mon.published == seen[0] == 21
     assert res.dds["messages"]["control"] == 20 and meter.timed_out
 

@@ -127,6 +127,9 @@ class PlantModel:
         ``affine(params) -> (A, B, c) or None``: the affine form when it exists.
     description : str
         One line, with the paper's equation label.
+    u_bound : float
+        The plant simulator's default actuator limit: each input within +-u_bound unless
+        ``u_min`` / ``u_max`` say otherwise (no control beyond it is integrated).
     """
 
     name: str
@@ -136,6 +139,7 @@ class PlantModel:
     f: Callable[[float, Array, Array, Any], Array]
     affine: Callable[[Any], tuple[Array, Array, Array] | None] | None
     description: str
+    u_bound: float = 1e3
 
     @property
     def n_states(self) -> int:
@@ -163,14 +167,17 @@ class PlantModel:
 MODELS: dict[str, PlantModel] = {
     m.name: m
     for m in (
+        # a car's commanded acceleration within +-10 m/s^2 (about 1 g; the paper's runs
+        # stay within 1.9)
         PlantModel("acc", ("d", "v", "a"), ("u",), AccParams, _acc_f, _acc_affine,
-                   "ACC vehicle, eq. (vehi): gap d to the platoon, speed v, acceleration a"),
+                   "ACC vehicle, eq. (vehi): gap d to the platoon, speed v, acceleration a",
+                   u_bound=10.0),
         PlantModel("anta_tabuada", ("x1", "x2"), ("u",), NoParams, _anta_f, None,
                    "homogeneous planar system, eq. (syst-anta)"),
         PlantModel("rotation", ("x1", "x2"), ("u1", "u2"), NoParams, _rotation_f,
                    _rotation_affine, "rotating planar system of Appendix B, eq. (system-polar)"),
         PlantModel("integrator", ("x",), ("u",), NoParams, _integrator_f, _integrator_affine,
-                   "scalar integrator x' = u (relay remark after Remark 3)"),
+                   "scalar integrator x' = u (relay remark after Remark 3)", u_bound=10.0),
     )
 }
 

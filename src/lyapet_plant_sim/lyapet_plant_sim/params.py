@@ -114,6 +114,13 @@ class ParamInfo:
             self._check_range(float(value), name, value)
             return int(value)
         if isinstance(self.default, (tuple, list)):
+            if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__iter__"):
+                raise ParameterError(name, value, self.allowed())
+            value = list(value)
+            if any(isinstance(v, (bool, int)) and not isinstance(v, float) for v in value):
+                # rcl reads [40, 20, 0] as an integer array: refused for a double array
+                raise ParameterError(name, value, self.allowed() + " (doubles: write 40.0, "
+                                     "not 40)")
             try:
                 seq = tuple(float(v) for v in value)
             except (TypeError, ValueError):
@@ -193,6 +200,9 @@ def from_mapping(cls: type, values: Mapping[str, Any], where: str = "") -> Any:
         Prefix for error messages (e.g. ``"model_params."``).
     """
     known = {f.name for f in dataclasses.fields(cls)}
+    if not isinstance(values, Mapping):
+        raise ParameterError(where.rstrip(".") or cls.__name__, values,
+                             "a mapping of " + (", ".join(sorted(known)) or "nothing"))
     for key in values:
         if key not in known:
             raise ParameterError(where + key, values[key],

@@ -10,6 +10,7 @@ simulator. In ``realtime`` mode samples follow the steady clock scaled by
 """
 from __future__ import annotations
 
+import secrets
 import sys
 from collections import deque
 from collections.abc import Callable
@@ -18,12 +19,13 @@ from time import monotonic_ns as steady_ns
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, TimeReference
 
 from .config import PlantConfig
-from .flow import ZohPropagator
+from .flow import IntegrationError, ZohPropagator
 from .params import ParameterError
 from .plant_loop import (
     UNKNOWN_NODE,
@@ -35,6 +37,7 @@ from .plant_loop import (
     Writers,
 )
 from .ros import topics
+from .ros.callbacks import timer
 from .ros.codec import BadMessage, decode_joint_state, doubles, ns_to_time, state_msg, time_to_ns
 from .ros.diagnostics import diagnostic, health
 from .ros.main import run_node
@@ -44,6 +47,8 @@ from .sampling import last_sample, sample_time, to_ns
 __all__ = ["PlantSim", "main"]
 
 HELD_WARN_NS = 2_000_000_000       # warn when a control is held this long for the graph
+ACK_EVERY = 5000                   # lockstep: wait for every state reader every so often
+ACK_WAIT_S = 30.0                  # ... for at most this long (a dead reader is let go)
 GRAPH_MAX_AGE_NS = 1_000_000_000   # ask the graph again after this long at the latest
 
 
@@ -81,10 +86,15 @@ class PlantSim(Node):
         self.plant = SampledPlant(ZohPropagator(self.model, model_params), self.run.x0, h)
         self._control_sub = topics.subscription(self, topics.CONTROL, self._on_control,
                                                 topics.QOS_LATCHED_LATEST)
-        self.gate = ControlGate(self.model.input_names, self.config.u_min, self.config.u_max,
-                                self.config.controller, writers or self._writers)
+        m, bound = self.model.n_inputs, self.model.u_bound
+        self.gate = ControlGate(self.model.input_names, self.config.u_min or (-bound,) * m,
+                                self.config.u_max or (bound,) * m, self.config.controller,
+                                writers or self._writers)
         self.lockstep = LockstepHandshake() if self.run.clock_mode == "lockstep" else None
         self.done = False
+        self.failed: str | None = None          # why the plant stopped early, if it did
+        self.session = secrets.token_hex(8)      # this run of the plant
+        self.callback_errors: dict[str, int] = {}
         self.samples_published = 0
         self.resends = 0
         self.control_lags: list[float] = []   # realtime: sim time a control came late
@@ -95,6 +105,7 @@ class PlantSim(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_progress = 0                  # steady ns of the last sample or ack
         self.pace = Pace(self.run.sample_period / self.run.real_time_factor)
+        self._pace_warned = False
         self._held: JointState | None = None     # a control held for the graph
         self._graph: Writers | None = None       # the last answer of the graph
         self._graph_at = 0
@@ -113,8 +124,8 @@ class PlantSim(Node):
             self._sync_sub = topics.subscription(self, topics.SYNC, self._on_sync)
         self._ready_ticks = 0
         self._tick = None
-        self._start_timer = self.create_timer(0.01, self._try_start, clock=self._steady)
-        self.create_timer(0.25, self._check_stall, clock=self._steady)
+        self._start_timer = timer(self, 0.01, self._try_start, "start timer", self._steady)
+        timer(self, 0.25, self._check_stall, "stall timer", self._steady)
 
     # -- time ------------------------------------------------------------------------
     @property
@@ -156,7 +167,8 @@ class PlantSim(Node):
                 "controls_applied": self.gate.applied,
                 "controls_rejected": dict(self.gate.rejected),
                 "controls_held": self.gate.held, "resends": self.resends,
-                "foreign_publishers": sorted(self.gate.rogues),
+                "foreign_publishers": sorted(self.gate.rogues), "session": self.session,
+                "failed": self.failed, "callback_errors": dict(self.callback_errors),
                 "sim_lag_s": list(self.control_lags),
                 "pacing": (self.pace.stats(self.t_of(max(self.k, 0)))
                            if self.run.clock_mode == "realtime" else None)}
@@ -175,11 +187,18 @@ class PlantSim(Node):
         self.pace.start(steady_ns())
         self._publish(0)
         if self.run.clock_mode == "realtime":
-            self._tick = self.create_timer(self.pace.period_ns * 1e-9, self._on_tick,
-                                           clock=self._steady)
+            self._tick = timer(self, self.pace.period_ns * 1e-9, self._on_tick, "tick",
+                               self._steady)
 
     def _publish(self, k: int) -> None:
-        p = self.plant.advance(k)
+        try:
+            p = self.plant.advance(k)
+        except IntegrationError as e:
+            self._fail(f"the integrator failed before sample {k}: {e}")
+            return
+        if not np.isfinite(p).all():
+            self._fail(f"the state at sample {k} is not finite: {p.tolist()}")
+            return
         stamp = ns_to_time(to_ns(self.t_of(k)))
         if self._clock_pub is not None and self._clock_pub.get_subscription_count():
             self._clock_msg.clock = stamp          # (no reader, no serialisation)
@@ -189,14 +208,38 @@ class PlantSim(Node):
         self._state_pub.publish(self._state_msg)
         self._last_progress = steady_ns()
         self.samples_published += 1
+        if self.lockstep is not None and self.samples_published % ACK_EVERY == 0:
+            # a reader that has not acknowledged half the writer's history yet (a paused
+            # traffic meter) would lose samples: wait for it, as long as it is alive
+            self._state_pub.wait_for_all_acked(Duration(seconds=ACK_WAIT_S))
 
     def _finish_or_next(self) -> None:
+        if self.done:
+            return
         if self.k >= self.K:
-            self.done = True
-            if self._tick is not None:
-                self._tick.cancel()
+            self._end()
         else:
             self._publish(self.k + 1)
+
+    def _end(self) -> None:
+        """The run is over: one record on /diagnostics says how many samples this session
+        published (the traffic meter's books check against it)."""
+        self.done = True
+        if self._tick is not None:
+            self._tick.cancel()
+        level = DiagnosticStatus.OK if self.failed is None else DiagnosticStatus.ERROR
+        self._diag_pub.publish(diagnostic(
+            ns_to_time(to_ns(self.t_of(max(self.k, 0)))), f"{self.get_name()}: run",
+            self.failed or "run complete", {"session": self.session,
+                                            "samples_published": self.samples_published,
+                                            "last_sample": self.k}, level))
+        self._diag_pub.wait_for_all_acked(Duration(seconds=1.0))
+
+    def _fail(self, reason: str) -> None:
+        """The plant cannot go on (never a crash): an ERROR, and the run ends here."""
+        self.failed = reason
+        self.get_logger().error(f"stopping the run: {reason}")
+        self._end()
 
     def _on_tick(self) -> None:
         """Realtime: publish every sample that is due by now (one, unless ticks were missed);
@@ -210,6 +253,19 @@ class PlantSim(Node):
             if self.k < self.K:
                 self.pace.published(self.k + 1, now)
             self._finish_or_next()
+        self._check_pace()
+
+    def _check_pace(self) -> None:
+        """Warn once when the run falls more than 5 % behind the requested factor."""
+        if self._pace_warned or self.k < 100 or self.k % 100:
+            return
+        achieved = self.pace.stats(self.t_of(self.k))["achieved_real_time_factor"]
+        if achieved is not None and achieved < 0.95 * self.run.real_time_factor:
+            self._pace_warned = True
+            self.get_logger().warning(
+                f"real-time factor {achieved:.2f} achieved, {self.run.real_time_factor:g} "
+                f"asked for: {self.pace.late} samples late so far (try lyapet run "
+                f"--rt-priority on a busy machine)")
 
     # -- lockstep handshake ---------------------------------------------------------------
     def _check_stall(self) -> None:

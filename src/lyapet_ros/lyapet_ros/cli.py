@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -22,6 +23,7 @@ from lyapet_plant_sim.params_file import ConfigError
 
 from .compare import compare, format_markdown, format_text
 from .config import MonitorConfig
+from .outputs import PLOT_SUFFIXES, output_path
 from .plot import plot_compare, plot_report
 from .recording import SimConfig
 from .report import compare_with_reference, format_comparison, format_summary
@@ -172,9 +174,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _load(args: argparse.Namespace, **more: Any) -> Scenario:
-    return load_scenario(args.config).with_overrides(
-        t_end=args.t_end, sigma=args.sigma, strategy=args.strategy, period=args.period,
-        tau_scale=args.tau_scale, **more)
+    """The scenario with the command line's overrides; its output paths checked first."""
+    args.json = output_path(args.json, "--json")
+    args.plot = output_path(args.plot, "--plot", PLOT_SUFFIXES, ".png")
+    scen = load_scenario(args.config)
+    for w in scen.warnings:
+        print(f"lyapet: warning: {w}", file=sys.stderr)
+    return scen.with_overrides(t_end=args.t_end, sigma=args.sigma, strategy=args.strategy,
+                               period=args.period, tau_scale=args.tau_scale, **more)
 
 
 def _outputs(args: argparse.Namespace, result: RunResult) -> None:
@@ -184,6 +191,15 @@ def _outputs(args: argparse.Namespace, result: RunResult) -> None:
         print(f"plot: {plot_report(result, args.plot)}")
 
 
+def _check_budget(scen: Scenario, cfg: SimConfig) -> None:
+    """Refuse a horizon that would not fit in memory, before the run."""
+    step, what = ((cfg.sample_period, "t_end / sample_period") if cfg.mode == "sampled"
+                  else (cfg.max_step, "t_end / max_step"))
+    if scen.run.t_end / step > cfg.max_samples:
+        raise ParameterError("--t-end", scen.run.t_end, f"{what} <= {cfg.max_samples} "
+                             f"(at most {cfg.max_samples * step:g} s)")
+
+
 def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.sample_period is not None and not args.sample_period > 0:
         raise ParameterError("--sample-period", args.sample_period, "H > 0")
@@ -191,6 +207,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     cfg = scen.sim_config(sample_period=args.sample_period or 0.0, max_step=args.max_step,
                           locator=args.locator, max_events=args.max_events,
                           zeno_gap=args.zeno_gap)
+    _check_budget(scen, cfg)
     rule = scen.strategy()
     result = scen.simulate(cfg, rule)
     print(f"strategy {rule.name}: {rule.note}")
@@ -209,10 +226,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     if not 0 <= args.rt_priority <= 99:
         raise ParameterError("--rt-priority", args.rt_priority, "0 <= N <= 99")
+    record = output_path(args.record, "--record", (".mcap",))
     scen = _load(args, clock_mode=args.clock_mode, real_time_factor=args.real_time_factor,
                  sample_period=args.sample_period)
+    _check_budget(scen, scen.sim_config(sample_period=scen.run.sample_period))
     ref = scen.reference()
-    extra = {"record": str(Path(args.record).resolve())} if args.record else {}
+    extra = {"record": str(record.resolve())} if record else {}
     try:
         result = run_dds(scen, RunOptions(processes=args.processes, timeout=args.timeout,
                                           overrides=extra, executor=args.executor,
@@ -238,6 +257,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _cmd_compare(args: argparse.Namespace) -> int:
     if args.max_events < 1:
         raise ParameterError("--max-events", args.max_events, "N >= 1")
+    markdown = output_path(args.markdown, "--markdown")
     scen = _load(args)
     dds = None
     if args.dds:
@@ -250,24 +270,28 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         print(f"report: {write_json(result, args.json)}")
     if args.plot:
         print(f"plot: {plot_compare(result, args.plot)}")
-    if args.markdown:
-        Path(args.markdown).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.markdown).write_text(format_markdown(result))
-        print(f"markdown: {args.markdown}")
+    if markdown:
+        markdown.write_text(format_markdown(result))
+        print(f"markdown: {markdown}")
     return 0
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
     path = Path(args.report)
+    out = output_path(args.out or str(path.with_suffix(".png")), "--out", PLOT_SUFFIXES,
+                      ".png")
     try:
-        result = RunResult.from_json(json.loads(path.read_text()))
+        result = RunResult.from_json(json.loads(path.read_text(encoding="utf-8")))
     except OSError as e:
         raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a JSON report (not UTF-8 text)") from None
     except json.JSONDecodeError as e:
         raise ConfigError(f"{path}:{e.lineno}: not a JSON report: {e.msg}") from None
-    except (KeyError, TypeError, ValueError):
-        raise ConfigError(f"{path}: not a lyapet run report") from None
-    print(f"plot: {plot_report(result, args.out or path.with_suffix('.png'))}")
+    except (KeyError, TypeError, ValueError, AttributeError):
+        raise ConfigError(f"{path}: not a lyapet run report (keys or values of another "
+                          f"schema)") from None
+    print(f"plot: {plot_report(result, out)}")
     return 0
 
 
@@ -280,14 +304,23 @@ COMMANDS = {"simulate": _cmd_simulate, "run": _cmd_run, "compare": _cmd_compare,
             "plot": _cmd_plot, "topic": _cmd_topic}
 
 
+def _terminate(signum, frame) -> None:
+    raise KeyboardInterrupt          # SIGTERM stops a run as Ctrl-C does (children too)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``lyapet`` console script."""
+    """Entry point of the ``lyapet`` console script: 0, 1 for a run that failed, 2 for a
+    user error (one line), 130 when interrupted (Ctrl-C or SIGTERM)."""
     args = build_parser().parse_args(argv)
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         return COMMANDS[args.command](args)
     except (ParameterError, ConfigError) as e:
         print(f"lyapet: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("lyapet: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

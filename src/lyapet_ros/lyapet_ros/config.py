@@ -47,6 +47,9 @@ class MeterConfig:
                                   "incomplete", low=0.0, low_open=True)
     record: str = param("", "record state, control, events and /clock to this MCAP file "
                         "('' = no)")
+    trajectory_points: int = param(20000, "trajectory points kept per session in the report "
+                                   "(every m-th sample, m doubling as needed; the certificate "
+                                   "is checked on every sample)", low=100)
 
     def __post_init__(self) -> None:
         validate(self)

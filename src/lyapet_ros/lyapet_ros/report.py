@@ -53,7 +53,7 @@ def format_summary(r: RunResult) -> str:
         f"inter-event min {fmt(ie['min'])} / mean {fmt(ie['mean'])} / max {fmt(ie['max'])} "
         f"s  rate {fmt(pm['average_frequency_hz'])} Hz after t1",
         f"decay bound V <= Gamma^-1(Gamma(V0) - sigma t) held: {'yes' if r.bound_ok else 'NO'}"
-        f" (worst V/bound {r.max_ratio:.9f} over {r.V.size} states)",
+        f" (worst V/bound {r.max_ratio:.9f} over {r.n_checked} states)",
         f"final state {state}  final control {ctrl}",
     ])
 

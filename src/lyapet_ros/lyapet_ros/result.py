@@ -127,6 +127,9 @@ class RunResult:
         The strategy's note (its source and any warning).
     dds : dict or None
         DDS runs: messages, tally, latency, monitor sessions, node stats.
+    checked : tuple of (int, float) or None
+        When ``t, p, V, bound`` are a decimated trajectory (a long DDS run): how many
+        states the certificate was checked on, and the worst V / bound over all of them.
     comparison : dict or None
         ``lyapet run``: the offline reference and the check against it.
     """
@@ -154,6 +157,7 @@ class RunResult:
     note: str = ""
     dds: dict | None = None
     comparison: dict | None = None
+    checked: tuple | None = None
     ratio: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -171,8 +175,15 @@ class RunResult:
 
     @property
     def max_ratio(self) -> float:
-        """Worst V(t) / bound(t) over the recorded trajectory."""
+        """Worst V(t) / bound(t) over every state checked."""
+        if self.checked is not None:
+            return float(self.checked[1])
         return float(np.max(self.ratio)) if self.ratio.size else 0.0
+
+    @property
+    def n_checked(self) -> int:
+        """How many states the certificate was checked on."""
+        return int(self.checked[0]) if self.checked is not None else int(self.V.size)
 
     @property
     def bound_ok(self) -> bool:
@@ -203,7 +214,8 @@ class RunResult:
             "inter_event": interval_stats(self.event_times),
             "paper_metrics": paper_metrics(self.event_times, self.t_end),
             "decay": {"bound_ok": self.bound_ok, "max_ratio": _finite(self.max_ratio),
-                      "n_checked": int(self.V.size)},
+                      "n_checked": self.n_checked,
+                      "trajectory_decimated": self.checked is not None},
             "final_state": self.p[-1].tolist() if len(self.p) else None,
             "final_control": ctrl[-1].tolist() if len(ctrl) else None,
             "trajectory": {"t": self.t.tolist(), "V": self.V.tolist(),
@@ -233,7 +245,9 @@ class RunResult:
             t=np.asarray(tr["t"], dtype=float), p=_arr(tr["p"], n),
             V=np.asarray(tr["V"], dtype=float), bound=np.asarray(tr["bound"], dtype=float),
             guaranteed=bool(data["guaranteed"]), note=data["note"], dds=data["dds"],
-            comparison=data["comparison"])
+            comparison=data["comparison"],
+            checked=((data["decay"]["n_checked"], data["decay"]["max_ratio"] or math.inf)
+                     if data["decay"].get("trajectory_decimated") else None))
 
 
 def write_json(data: Mapping[str, Any], path: str | Path) -> Path:

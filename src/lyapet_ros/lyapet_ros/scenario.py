@@ -22,19 +22,27 @@ from typing import Any
 import numpy as np
 
 from lyapet_plant_sim.config import PlantConfig, RunConfig
-from lyapet_plant_sim.models import get_model
+from lyapet_plant_sim.models import MODELS, get_model
 from lyapet_plant_sim.params import ParameterError
-from lyapet_plant_sim.params_file import ConfigError, node_parameters, read_params_file
+from lyapet_plant_sim.params_file import (
+    ConfigError,
+    closest,
+    flatten,
+    node_parameters,
+    prefixed,
+    read_params_file,
+)
 
-from .config import MonitorConfig
-from .designs import CLFDesign, make_design
+from .config import MeterConfig, MonitorConfig, RelayConfig
+from .designs import DESIGNS, CLFDesign, make_design
 from .recording import SimConfig
 from .result import RunResult
 from .simulate import simulate
 from .strategies import make_strategy
-from .trigger import Rule
+from .trigger import OutOfDomain, Rule, check_state
 
-__all__ = ["Scenario", "load_scenario", "find_scenario", "scenario_dirs"]
+__all__ = ["Scenario", "load_scenario", "find_scenario", "scenario_dirs", "known_parameters",
+           "unknown_parameters"]
 
 _SECTIONS = (RunConfig, PlantConfig, MonitorConfig)
 
@@ -55,6 +63,7 @@ class Scenario:
     model_params: Any
     design_params: Mapping[str, Any] = field(default_factory=dict)
     overridden: frozenset = frozenset()
+    warnings: tuple = ()                # unknown parameters of the file, one line each
 
     @property
     def x0(self) -> np.ndarray:
@@ -148,28 +157,72 @@ def _pick(cls: type, values: Mapping[str, Any]) -> Any:
     return cls(**{k: v for k, v in values.items() if k in names})
 
 
+def known_parameters() -> set[str]:
+    """Every parameter name a lyapet node declares (``model_params.*`` and
+    ``design_params.*`` for every model and design), and rclpy's own."""
+    names = {f.name for cls in (*_SECTIONS, MeterConfig, RelayConfig) for f in fields(cls)}
+    names |= {f"model_params.{f.name}" for m in MODELS.values() for f in fields(m.params_type)}
+    names |= {f"design_params.{f.name}" for d in DESIGNS.values()
+              for f in fields(d.params_type)}
+    return names | ROS_PARAMETERS
+
+
+#: parameters rclpy declares on every node
+ROS_PARAMETERS = frozenset({"use_sim_time", "start_type_description_service"})
+
+
+def unknown_parameters(data: Mapping[str, Any], path: Path) -> list[str]:
+    """One warning per parameter of the file that no lyapet node declares, naming the
+    closest known one."""
+    known, out = known_parameters(), []
+    for section, body in data.items():
+        params = body.get("ros__parameters") if isinstance(body, dict) else None
+        for key in flatten(params or {}):
+            if key not in known and not key.startswith("qos_overrides."):
+                out.append(f"{path}: unknown parameter '{key}' in section '{section}'"
+                           + closest(key, known))
+    return out
+
+
+def _mapping(flat: Mapping[str, Any], prefix: str, model_or_design: str) -> dict:
+    """The ``prefix`` parameters; a scalar where the mapping belongs is refused."""
+    name = prefix.rstrip(".")
+    if name in flat:
+        raise ParameterError(name, flat[name], f"a mapping of the parameters of "
+                             f"{model_or_design}")
+    return prefixed(flat, prefix)
+
+
 def load_scenario(name_or_path: str) -> Scenario:
-    """Load and validate a scenario params file, reading each section as its node would.
+    """Load and validate a scenario params file, reading each section as its node would
+    (with rcl's value types); unknown parameters are in :attr:`Scenario.warnings`.
 
     Raises
     ------
     ConfigError
         Unreadable or malformed file (the message names the file and line).
     ParameterError
-        A parameter outside its allowed range (the message names it).
+        A parameter outside its allowed range, or an initial state the design cannot be
+        evaluated at (the message names it).
     """
     path = find_scenario(name_or_path)
     data = read_params_file(path)
-    plant_p = node_parameters(data, "plant_sim", path)
-    mon_p = node_parameters(data, "trigger_monitor", path)
+    plant_p = flatten(node_parameters(data, "plant_sim", path))
+    mon_p = flatten(node_parameters(data, "trigger_monitor", path))
     run = _pick(RunConfig, plant_p)
+    model = get_model(run.model)
     if not run.x0:
-        raise ParameterError("x0", [], f"{get_model(run.model).n_states} finite numbers in "
-                             f"{path}")
-    model_params = get_model(run.model).make_params(plant_p.get("model_params") or {})
+        raise ParameterError("x0", [], f"{model.n_states} finite numbers in {path}")
+    model_params = model.make_params(_mapping(plant_p, "model_params.", f"model '{model.name}'"))
+    monitor = _pick(MonitorConfig, mon_p)
+    design_params = _mapping(mon_p, "design_params.", f"design '{monitor.design}'")
     scen = Scenario(name=run.scenario or path.stem, path=path, run=run,
-                    plant=_pick(PlantConfig, plant_p), monitor=_pick(MonitorConfig, mon_p),
-                    model_params=model_params,
-                    design_params=dict(mon_p.get("design_params") or {}))
-    _ = scen.design   # validates design, design_params and the design-model fit
+                    plant=_pick(PlantConfig, plant_p), monitor=monitor,
+                    model_params=model_params, design_params=design_params,
+                    warnings=tuple(unknown_parameters(data, path)))
+    try:   # validates design, design_params, the design-model fit, and x0 in the domain
+        check_state(scen.design, scen.x0)
+    except OutOfDomain as e:
+        raise ParameterError("x0", list(run.x0), f"a state the design can be evaluated "
+                             f"at ({e})") from None
     return scen

@@ -33,8 +33,8 @@ import numpy as np
 from .designs import CLFDesign
 
 __all__ = ["event_margin", "Rule", "MarginRule", "ScheduledRule", "CheckedRule",
-           "ContinuousRule", "Sample", "LoopState", "Decision", "observe", "step",
-           "new_control", "certificate_ratio", "TIME_EPS"]
+           "ContinuousRule", "Sample", "LoopState", "Decision", "OutOfDomain", "observe",
+           "step", "new_control", "certificate_ratio", "rebase", "check_state", "TIME_EPS"]
 
 #: a scheduled update is due at the first sample t >= t_next - TIME_EPS (float grids)
 TIME_EPS = 1e-9
@@ -66,6 +66,20 @@ def event_margin(W: Any, gamma_V: Any, sigma: float) -> tuple[Any, Any]:
     return margin, margin >= 0.0   # eq. (alg1): fire when W(x, u_n) >= -sigma gamma(V(x))
 
 
+class OutOfDomain(ValueError):
+    """A sample the design cannot be evaluated at, or whose control is not finite.
+
+    ``kind`` is the counter it goes to: ``out_of_domain`` (V, gamma(V), Gamma(V) or W not
+    finite, or V beyond the range of Gamma) or ``non_finite_control`` (U(x) not finite).
+    :func:`step` raises it before it changes anything, so no control is computed from
+    such a sample.
+    """
+
+    def __init__(self, kind: str, detail: str):
+        self.kind = kind
+        super().__init__(f"{kind}: {detail}")
+
+
 class Sample(NamedTuple):
     """The quantities of one sample, computed once: time, physical and design state,
     V(x) and gamma(V(x))."""
@@ -75,6 +89,18 @@ class Sample(NamedTuple):
     x: np.ndarray
     V: float
     gamma_V: float
+
+
+def check_state(design: CLFDesign, p: np.ndarray) -> None:
+    """Refuse a physical state at which V, gamma(V), Gamma(V) or U(x) is not finite (or
+    Gamma(V) is beyond Gamma's range): :class:`OutOfDomain`."""
+    s = observe(design, 0.0, np.asarray(p, dtype=float))
+    Gamma = float(design.rate.Gamma(s.V)) if s.V > 0 else -math.inf
+    if not (math.isfinite(s.V) and math.isfinite(s.gamma_V) and Gamma < design.rate.Gamma_high):
+        raise OutOfDomain("out_of_domain", f"V = {s.V:g}, gamma(V) = {s.gamma_V:g}")
+    u = np.asarray(design.U(s.x), dtype=float)
+    if not np.isfinite(u).all():
+        raise OutOfDomain("non_finite_control", f"U(x) = {u.tolist()}")
 
 
 def observe(design: CLFDesign, t: float, p: np.ndarray) -> Sample:
@@ -265,14 +291,22 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray
     or after t_n + min_inter_event (a dwell-time violation).
     """
     s = observe(rule.design, t, p)
+    if not (math.isfinite(s.V) and math.isfinite(s.gamma_V)):
+        raise OutOfDomain("out_of_domain", f"V = {s.V:g}, gamma(V) = {s.gamma_V:g}")
     threshold = -rule.sigma * s.gamma_V
     deferred = False
     if loop.n < 0:
         fire, W = True, float("nan")
-        loop = rule.first(replace(loop, t_start=s.t, V_start=s.V, Gamma_start=float(
-            rule.design.rate.Gamma(s.V)) if s.V > 0 else -math.inf), s.t)
+        rate = rule.design.rate
+        Gamma = float(rate.Gamma(s.V)) if s.V > 0 else -math.inf
+        if not Gamma < rate.Gamma_high:
+            raise OutOfDomain("out_of_domain", f"Gamma(V) = {Gamma:g} with V = {s.V:g}: "
+                              f"the bound needs Gamma(V) < {rate.Gamma_high:g}")
+        loop = rule.first(replace(loop, t_start=s.t, V_start=s.V, Gamma_start=Gamma), s.t)
     else:
         W = float(rule.design.W(s.x, loop.u_n))
+        if not math.isfinite(W):
+            raise OutOfDomain("out_of_domain", f"W(x, u_n) = {W:g}")
         fire, loop = (False, loop) if loop.frozen else rule.fires(s, W, loop)
         fire = fire or loop.pending
         if fire and s.t - loop.t_n < rule.min_inter_event - TIME_EPS:
@@ -282,6 +316,8 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray
     if not fire:
         return loop, Decision(False, s.V, W, threshold, deferred=deferred, ratio=ratio)
     u, frozen = new_control(rule, s.x, s.V)
+    if not np.isfinite(u).all():
+        raise OutOfDomain("non_finite_control", f"U(x) = {u.tolist()}")
     t_next = math.inf if frozen else rule.next_update(s.t, s.x, np.asarray(p, dtype=float), u)
     loop = replace(loop, n=loop.n + 1, t_n=s.t, u_n=u, x_n=np.array(s.x, dtype=float),
                    t_next=t_next, frozen=frozen, pending=False)
@@ -299,3 +335,17 @@ def certificate_ratio(rule: Rule, loop: LoopState, t: float, V: float) -> float:
         return math.inf
     b = float(rule.design.rate.Gamma_inv(loop.Gamma_start - rule.sigma * (t - loop.t_start)))
     return V / b if b > 0 else math.inf
+
+
+def rebase(loop: LoopState, sigma_before: float, t: float, rate) -> LoopState:
+    """The loop state for a new sigma from the sample at ``t`` on: the certificate goes on
+    piecewise, from the bound it had reached at ``t`` with the previous sigma.
+
+    Gamma of the bound at ``t`` is Gamma(V(x(t_0))) - sigma_before (t - t_0); the new
+    sigma's decay starts from there (eq. (conv-rate1) on each piece).
+    """
+    if loop.n < 0:
+        return loop
+    Gamma = loop.Gamma_start - sigma_before * (t - loop.t_start)
+    return replace(loop, t_start=t, Gamma_start=Gamma,
+                   V_start=float(rate.Gamma_inv(Gamma)) if Gamma > -math.inf else 0.0)

@@ -11,10 +11,11 @@ from collections.abc import Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState, TimeReference
 
 __all__ = ["BadMessage", "ns_to_time", "time_to_ns", "doubles", "state_msg", "control_msg",
-           "decode_joint_state", "sync_msg", "header_stamp_ns", "NO_CONTROL"]
+           "decode_joint_state", "sync_msg", "header_stamp_ns", "JointStateLayout", "NO_CONTROL"]
 
 
 class BadMessage(ValueError):
@@ -119,3 +120,35 @@ def header_stamp_ns(data: bytes) -> int | None:
         return None
     sec, nanosec = _STAMP.unpack_from(data, 4)
     return sec * 1_000_000_000 + nanosec
+
+
+class JointStateLayout:
+    """Where the values sit in the CDR bytes of a JointState with given names and no other
+    arrays -- what ``plant_sim`` publishes -- so that a stream of them is read without
+    deserialising each message.
+
+    :meth:`values` returns the ``field`` values of a frame, or None when the frame is laid
+    out otherwise (other names, a frame id, other arrays): the caller then deserialises it.
+    """
+
+    _SENTINEL = 1.2345678901234567e-300
+
+    def __init__(self, names: Sequence[str], field: str = "position"):
+        n = len(names)
+        msg = JointState(name=list(names))
+        setattr(msg, field, doubles(np.full(n, self._SENTINEL)))
+        data = serialize_message(msg)
+        mark = struct.pack("<d", self._SENTINEL)
+        self.n, self.size = n, len(data)
+        self.offset = data.index(mark)
+        # everything but the stamp (bytes 4..12) and the values must be the same bytes
+        self._head, self._tail = data[12:self.offset], data[self.offset + 8 * n:]
+        self._tail_at = self.offset + 8 * n
+        self._prefix = data[:4]
+
+    def values(self, data: bytes) -> np.ndarray | None:
+        """The values of one frame, or None when its layout differs."""
+        if (len(data) != self.size or data[:4] != self._prefix
+                or data[12:self.offset] != self._head or data[self._tail_at:] != self._tail):
+            return None
+        return np.frombuffer(data, dtype="<f8", count=self.n, offset=self.offset).copy()

@@ -37,6 +37,8 @@ from rclpy.subscription import Subscription
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState, TimeReference
 
+from .callbacks import guarded
+
 __all__ = ["Topic", "reliable", "QOS_STREAM", "QOS_STREAM_LIVE", "QOS_LATCHED_HISTORY",
            "QOS_LATCHED_LATEST", "QOS_DIAGNOSTICS", "QOS_CLOCK", "STATE", "CONTROL", "EVENTS",
            "SYNC", "CLOCK", "DIAGNOSTICS", "publisher", "subscription"]
@@ -100,7 +102,10 @@ def publisher(node: Node, topic: Topic, qos: QoSProfile | None = None,
 def subscription(node: Node, topic: Topic, callback, qos: QoSProfile | None = None,
                  raw: bool = False, name: str | None = None) -> Subscription:
     """A subscription to ``topic`` with the reader QoS ``qos`` (default: the writer's),
-    without QoS event handlers; ``raw`` delivers the serialised bytes, ``name`` renames."""
-    return node.create_subscription(topic.type, name or topic.name, callback, qos or topic.qos,
+    without QoS event handlers, its callback :func:`~.callbacks.guarded`; ``raw``
+    delivers the serialised bytes, ``name`` renames."""
+    topic_name = name or topic.name
+    callback = guarded(node, f"{topic_name} callback", callback)
+    return node.create_subscription(topic.type, topic_name, callback, qos or topic.qos,
                                     raw=raw, event_callbacks=SubscriptionEventCallbacks(
                                         use_default_callbacks=False))

@@ -36,6 +36,7 @@ class LossyRelay(Node):
 
     def __init__(self, node_name: str = "lossy_relay", **kwargs):
         super().__init__(node_name, **kwargs)
+        self.callback_errors: dict[str, int] = {}
         self.config = RelayConfig(**declare_dataclass(self, RelayConfig))
         self._rng = np.random.default_rng(self.config.seed)
         self._delay_ns = int(round(self.config.delay * 1e9))

@@ -1,19 +1,24 @@
-"""traffic_meter: measures the control traffic over DDS and builds the run's result.
+"""traffic_meter: measures the control traffic over DDS and keeps honest books of the run.
 
-Subscribes to ``control``, ``events`` and ``state`` (and reads ``sim_sync`` only to know
-when the monitor has processed the final sample). It records every message with its
-stamp (sim time) and its arrival time on the steady clock -- the states as the serialised
-bytes DDS delivered, with only their stamp read on arrival, so that the meter costs the
-loop next to nothing and holds a state in about a hundred bytes -- and builds a
-:class:`~lyapet_ros.result.RunResult` with ``source: "dds"`` whose ``dds`` section has the
-messages per topic, the tally (published = received = event records), inter-arrival times
-by stamp and by arrival, and the state-to-control latency. The run is over when every
-control and event record is in (``complete``) or ``settle_timeout`` wall seconds after the
-final sample with something missing (``incomplete``, with the missing counts).
+Subscribes to ``control``, ``events``, ``state``, the plant's run records on
+``/diagnostics`` (and ``sim_sync`` once the final sample is in). Controls and event records
+are kept as they come (compactly: a stamp, the values and the arrival time). States are
+taken as the serialised bytes DDS delivered, with only their stamp read on arrival, and
+digested in batches into a :class:`~lyapet_ros.stream_book.StreamBook`: sessions (a plant
+restart starts one), missing samples, the certificate on every state (piecewise when sigma
+changed) and a trajectory of bounded size -- so the meter costs the loop next to nothing
+and its memory does not grow with the run.
+
+A session is ``complete`` when the plant's record says how many samples it published and
+every one of them, every control and every event record the monitor published has
+arrived; ``settle_timeout`` wall seconds after the final sample with something missing,
+the run ends ``incomplete`` with the missing counts and time ranges.
 """
 from __future__ import annotations
 
+import array
 import sys
+from collections import OrderedDict
 from time import monotonic_ns as steady_ns
 
 import numpy as np
@@ -24,19 +29,30 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState, TimeReference
 
 from lyapet_plant_sim.ros import topics
-from lyapet_plant_sim.ros.codec import BadMessage, decode_joint_state, header_stamp_ns, time_to_ns
+from lyapet_plant_sim.ros.callbacks import timer
+from lyapet_plant_sim.ros.codec import (
+    BadMessage,
+    JointStateLayout,
+    decode_joint_state,
+    header_stamp_ns,
+    time_to_ns,
+)
 from lyapet_plant_sim.ros.diagnostics import diagnostic_values
 from lyapet_plant_sim.ros.main import run_node
 from lyapet_plant_sim.ros.parameters import declare_dataclass
 from lyapet_plant_sim.sampling import last_sample, sample_time, to_ns
 
 from ..config import MeterConfig
-from ..result import RunResult, certificate, interval_stats, write_json
+from ..result import RunResult, write_json
+from ..stream_book import StreamBook
 from ..tools.mcap_recorder import McapRecorder
-from ..traffic_stats import monitor_sessions, percentiles
+from .meter_report import monitor_sessions_of, session_controls, traffic
 from .monitor_params import declare_monitor
 
 __all__ = ["TrafficMeter", "main"]
+
+DIGEST_LAG = 200              # frames left undigested until the end (late sigma records)
+RECORDS_KEPT = 10000          # event records kept whole for the report
 
 
 class TrafficMeter(Node):
@@ -47,26 +63,21 @@ class TrafficMeter(Node):
         self.run, self.monitor_config, self.design = declare_monitor(self)
         self.config = MeterConfig(**declare_dataclass(self, MeterConfig))
         h = self.run.sample_period
-        self.last_sample_ns = to_ns(sample_time(last_sample(self.run.t_end, h), h))
+        self.K = last_sample(self.run.t_end, h)
+        self.last_sample_ns = to_ns(sample_time(self.K, h))
+        mc = self.monitor_config
+        self.book = StreamBook(self.design, h, mc.sigma, mc.v_zero, mc.reset_jump,
+                               self.config.trajectory_points)
+        self._layout = JointStateLayout(self.design.model.state_names)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self.controls: list[tuple[int, tuple, int]] = []    # stamp, u, arrival (ns)
-        self.states: list[tuple[int, bytes, int]] = []      # stamp, CDR bytes, arrival
-        self.events: list[dict] = []
-        self.rejected = 0
-        self._decoded: list[tuple[int, np.ndarray, int]] = []   # valid states, decoded
-        self._n_decoded = 0                                 # frames decoded so far
-        self._final_control_ns: int | None = -1       # -1: final sync not seen yet
-        self._final_seen_at: int | None = None         # steady ns of the final sync
-        self._last_state_seen = False
-        self.timed_out = False
-        self.report_written = False
+        self.callback_errors: dict[str, int] = {}
+        self._init_books()
         topics.subscription(self, topics.CONTROL, self._on_control, topics.QOS_LATCHED_HISTORY)
         topics.subscription(self, topics.EVENTS, self._on_events, topics.QOS_LATCHED_HISTORY)
-        topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM,
-                            raw=True)
-        # sim_sync acknowledges every lockstep sample; the meter needs only the final one,
-        # so it subscribes when the last state has arrived (the acks are latched, last 10)
-        self._sync_sub = None
+        topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM, raw=True)
+        topics.subscription(self, topics.DIAGNOSTICS, self._on_diagnostics,
+                            topics.reliable(100, latched=False))
+        self._sync_sub = None          # made when the last state is in (acks are latched)
         self.recorder = None
         if self.config.record:
             self.recorder = McapRecorder(self, self.config.record, [
@@ -74,46 +85,91 @@ class TrafficMeter(Node):
                 (topics.CONTROL, topics.QOS_LATCHED_HISTORY),
                 (topics.EVENTS, topics.QOS_LATCHED_HISTORY),
                 (topics.CLOCK, topics.QOS_STREAM)])
+        timer(self, 0.25, self._digest_timer, "digest timer", self._steady)
         self._settle_timer = None      # made when the final sample is in
 
-    def close_recorder(self) -> None:
-        """Finish the MCAP file, if recording."""
-        if self.recorder is not None:
-            self.recorder.close()
+    def _init_books(self) -> None:
+        n_u = self.design.model.n_inputs
+        self.ctl_stamps, self.ctl_arrivals = array.array("q"), array.array("q")
+        self.ctl_values = array.array("d")            # n_u per control
+        self.n_u = n_u
+        self.ev_index, self.ev_t, self.ev_published = (array.array("q"), array.array("d"),
+                                                       array.array("q"))
+        self.ev_arrivals = array.array("q")
+        self.event_records: list[dict] = []           # the first RECORDS_KEPT, whole
+        self.latency = array.array("d")               # state-to-control, wall seconds
+        self.event_states: dict[int, np.ndarray] = {}
+        self._ctl_set: set = set()
+        self.pending: list[tuple[int, bytes, int]] = []   # undigested state frames
+        self._arrival_by_stamp: OrderedDict[int, int] = OrderedDict()
+        self.states_received = 0
+        self.rejected = 0
+        self.plant_runs: list[dict] = []              # the plant's run records
+        self._final_control_ns: int | None = -1       # -1: final sync not seen yet
+        self._final_seen_at: int | None = None
+        self._last_state_seen = False
+        self.timed_out = False
+        self.report_written = False
 
+    # -- arrivals ---------------------------------------------------------------------
     def _now(self) -> int:
         return steady_ns()          # the same CLOCK_MONOTONIC as rclpy's STEADY_TIME
-
-    def _decode(self, msg: JointState, names, field: str):
-        """(stamp ns, values, arrival ns), or None for a malformed message (counted)."""
-        try:
-            values = decode_joint_state(msg, names, field)
-        except BadMessage:
-            self.rejected += 1
-            return None
-        return time_to_ns(msg.header.stamp), values, self._now()
-
-    def _on_control(self, msg: JointState) -> None:
-        got = self._decode(msg, list(self.design.model.input_names), "effort")
-        if got is not None:
-            self.controls.append((got[0], tuple(got[1]), got[2]))
-            self._maybe_finish()
-
-    def _on_events(self, msg: DiagnosticArray) -> None:
-        self.events.extend(diagnostic_values(st) for st in msg.status)
-        self._maybe_finish()
 
     def _on_state(self, data: bytes) -> None:
         now = self._now()
         stamp = header_stamp_ns(data)
         if stamp is None:                           # not little-endian CDR: decode it all
             stamp = time_to_ns(deserialize_message(data, JointState).header.stamp)
-        self.states.append((stamp, data, now))
+        self.pending.append((stamp, data, now))
+        self.states_received += 1
+        arrivals = self._arrival_by_stamp
+        if stamp not in arrivals:
+            arrivals[stamp] = now
+            if len(arrivals) > 20000:
+                arrivals.popitem(last=False)
         if stamp >= self.last_sample_ns:
             self._last_state_seen = True
             if self._sync_sub is None:
                 self._sync_sub = topics.subscription(self, topics.SYNC, self._on_sync)
             self._maybe_finish()
+
+    def _on_control(self, msg: JointState) -> None:
+        try:
+            u = decode_joint_state(msg, list(self.design.model.input_names), "effort")
+        except BadMessage:
+            self.rejected += 1
+            return
+        stamp, now = time_to_ns(msg.header.stamp), self._now()
+        self.ctl_stamps.append(stamp)
+        self.ctl_arrivals.append(now)
+        self.ctl_values.extend(u.tolist())
+        if stamp in self._arrival_by_stamp:
+            self.latency.append((now - self._arrival_by_stamp[stamp]) * 1e-9)
+        self._maybe_finish()
+
+    def _on_events(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            values = diagnostic_values(st)
+            if st.name.endswith(": parameter"):      # sigma changed from t on
+                self.book.sigma_from(float(values["t"]), float(values["sigma"]))
+                continue
+            self.ev_index.append(int(values.get("event_index", 0)))
+            self.ev_t.append(float(values.get("t_n", "nan")))
+            self.ev_published.append(int(values.get("controls_published", 0)))
+            self.ev_arrivals.append(self._now())
+            if len(self.event_records) < RECORDS_KEPT:
+                self.event_records.append(values)
+        self._maybe_finish()
+
+    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if st.name.endswith(": run") and "samples_published" in (
+                    v := diagnostic_values(st)):
+                self.plant_runs.append({"session": v.get("session", ""),
+                                        "samples_published": int(v["samples_published"]),
+                                        "last_sample": int(v.get("last_sample", -1)),
+                                        "message": st.message})
+        self._maybe_finish()
 
     def _on_sync(self, msg: TimeReference) -> None:
         if time_to_ns(msg.header.stamp) >= self.last_sample_ns:
@@ -121,22 +177,68 @@ class TrafficMeter(Node):
             self._final_control_ns = None if ref < 0 else ref
             if self._final_seen_at is None:
                 self._final_seen_at = self._now()
-                self._settle_timer = self.create_timer(0.1, self._check_settled,
-                                                       clock=self._steady)
+                self._settle_timer = timer(self, 0.1, self._check_settled, "settle timer",
+                                           self._steady)
             self._maybe_finish()
 
+    # -- digesting states -------------------------------------------------------------
+    def _digest_timer(self) -> None:
+        self.digest(keep=DIGEST_LAG)
+
+    def digest(self, keep: int = 0) -> None:
+        """Decode the pending state frames (all but the newest ``keep``) into the book."""
+        n = len(self.pending) - keep
+        if n <= 0:
+            return
+        batch, self.pending = self.pending[:n], self.pending[n:]
+        names = list(self.design.model.state_names)
+        stamps, P, arrivals = [], [], []
+        for stamp, data, arrival in batch:
+            p = self._layout.values(data)
+            if p is None:                            # laid out otherwise: decode it all
+                try:
+                    p = decode_joint_state(deserialize_message(data, JointState), names,
+                                           "position")
+                except BadMessage:
+                    self.rejected += 1
+                    continue
+            elif not np.isfinite(p).all():
+                self.rejected += 1
+                continue
+            stamps.append(stamp)
+            P.append(p)
+            arrivals.append(arrival)
+            if stamp in self._control_stamp_set():
+                self.event_states.setdefault(stamp, p)
+        if stamps:
+            self.book.add(np.array(stamps, dtype=np.int64), np.array(P),
+                          np.array(arrivals, dtype=np.int64))
+
+    def _control_stamp_set(self) -> set:
+        if len(self._ctl_set) != len(self.ctl_stamps):
+            self._ctl_set = set(self.ctl_stamps)
+        return self._ctl_set
+
+    # -- the end of the run -----------------------------------------------------------
     def _published(self) -> int:
-        return sum(s["published"] for s in monitor_sessions(self.events))
+        return sum(s["published"] for s in monitor_sessions_of(self))
 
     @property
     def complete(self) -> bool:
-        """The final sample arrived and was processed, and every control and event record
-        the monitor published has arrived."""
-        if self._final_control_ns == -1 or not self._last_state_seen:
+        """The final sample arrived and was processed, the plant said how many samples it
+        published, and every sample, control and event record of the run has arrived."""
+        if self._final_control_ns == -1 or not self._last_state_seen or not self.plant_runs:
             return False
-        last_ok = (self._final_control_ns is None
-                   or self._final_control_ns in {c[0] for c in self.controls})
-        return last_ok and len(self.controls) == len(self.events) == self._published()
+        if self._final_control_ns is not None and self._final_control_ns not in set(
+                self.ctl_stamps):
+            return False
+        n_ctl = len(self.ctl_stamps)
+        if not n_ctl == len(self.ev_index) == self._published():
+            return False
+        self.digest()
+        s = self.book.sessions[-1] if self.book.sessions else None
+        return (s is not None and s.states == self.plant_runs[-1]["samples_published"]
+                and s.missing == 0 and s.first_k == 0)
 
     @property
     def finished(self) -> bool:
@@ -148,13 +250,20 @@ class TrafficMeter(Node):
                 and self._now() - self._final_seen_at > self.config.settle_timeout * 1e9):
             self.timed_out = True
             self.destroy_timer(self._settle_timer)
-            self.get_logger().warning("run incomplete: controls or event records are missing "
-                                      f"{self.config.settle_timeout:g} s after the final sample")
+            self.get_logger().warning("run incomplete: states, controls or event records are "
+                                      f"missing {self.config.settle_timeout:g} s after the "
+                                      "final sample")
             self._maybe_finish()
 
     def _maybe_finish(self) -> None:
-        if self.config.report and not self.report_written and self.finished:
+        if self.config.report and not self.report_written and self._final_control_ns != -1 \
+                and self.finished:
             self.write_report()
+
+    def close_recorder(self) -> None:
+        """Finish the MCAP file, if recording."""
+        if self.recorder is not None:
+            self.recorder.close()
 
     def write_report(self) -> None:
         """Finish the recording and write the JSON report (once)."""
@@ -164,73 +273,32 @@ class TrafficMeter(Node):
 
     def stats(self) -> dict:
         """Counters of what the meter received (read by the runner and written at exit)."""
-        return {"controls": len(self.controls), "events": len(self.events),
-                "states": len(self.states), "rejected": self.rejected,
-                "complete": self.complete}
-
-    def decoded_states(self) -> list[tuple[int, np.ndarray, int]]:
-        """(stamp ns, state, arrival ns) of every valid state received so far, in arrival
-        order; each frame is decoded once (an invalid one is counted as rejected)."""
-        names = list(self.design.model.state_names)
-        for _, data, arrival in self.states[self._n_decoded:]:
-            msg = deserialize_message(data, JointState)
-            try:
-                p = decode_joint_state(msg, names, "position")
-            except BadMessage:
-                self.rejected += 1
-            else:
-                self._decoded.append((time_to_ns(msg.header.stamp), p, arrival))
-        self._n_decoded = len(self.states)
-        return self._decoded
+        return {"controls": len(self.ctl_stamps), "events": len(self.ev_index),
+                "states": self.states_received, "rejected": self.rejected,
+                "complete": self.complete, "callback_errors": dict(self.callback_errors)}
 
     def result(self) -> RunResult:
-        """The run as DDS delivered it so far."""
-        d, mc = self.design, self.monitor_config
-        ctrl = sorted(self.controls)
-        states = sorted(self.decoded_states(), key=lambda s: s[0])
-        t = np.array([s[0] * 1e-9 for s in states])
-        p = np.array([s[1] for s in states]).reshape(len(states), d.model.n_states)
-        V, bound = certificate(d, mc.sigma, t, p)
-        by_stamp = {s[0]: s[1] for s in states}
-        ev_states = [by_stamp.get(c[0], np.full(d.model.n_states, np.nan)) for c in ctrl]
+        """The run as DDS delivered it so far: its last session, with every session's books
+        in ``dds.sessions``."""
+        self.digest()
+        d, mc, book = self.design, self.monitor_config, self.book
+        session = book.sessions[-1] if book.sessions else None
+        t, p, V, bound = book.trajectory(session)
+        ctl = session_controls(self, session)
+        n, m = d.model.n_states, d.model.n_inputs
+        ev_states = [self.event_states.get(s, np.full(n, np.nan)) for s, _, _ in ctl]
         return RunResult(
             source="dds", scenario=self.run.scenario, strategy=mc.strategy, model=d.model.name,
             design=d.name, sigma=mc.sigma, v_zero=mc.v_zero, t_end=self.run.t_end,
             sample_period=self.run.sample_period,
             status="complete" if self.complete else "incomplete",
             state_names=d.model.state_names, input_names=d.model.input_names,
-            event_times=np.array([c[0] * 1e-9 for c in ctrl]),
-            controls=np.array([c[1] for c in ctrl]).reshape(len(ctrl), d.model.n_inputs),
-            event_states=np.array(ev_states).reshape(len(ctrl), d.model.n_states), t=t, p=p,
-            V=V, bound=bound, dds=self._traffic(ctrl))
-
-    def _traffic(self, ctrl: list) -> dict:
-        first_arrival: dict[int, int] = {}
-        for stamp, _, arrival in self._decoded:
-            first_arrival.setdefault(stamp, arrival)
-        latency = [(a - first_arrival[s]) * 1e-9 for s, _, a in ctrl if s in first_arrival]
-        arrivals = [s[2] for s in self._decoded]
-        span = (max(arrivals) - min(arrivals)) * 1e-9 if len(arrivals) > 1 else 0.0
-        sessions = monitor_sessions(self.events)
-        published = sum(x["published"] for x in sessions)
-        return {
-            "clock_mode": self.run.clock_mode, "real_time_factor": self.run.real_time_factor,
-            "messages": {"control": len(ctrl), "events": len(self.events),
-                         "state": len(self._decoded), "rejected": self.rejected},
-            "monitor_published": published, "monitor_sessions": sessions,
-            "tally_complete": len(ctrl) == published == len(self.events),
-            "missing": {"controls": max(published - len(ctrl), 0),
-                        "events": max(published - len(self.events), 0)},
-            "inter_arrival": {"by_stamp_sim_s": interval_stats([c[0] * 1e-9 for c in ctrl]),
-                              "by_arrival_wall_s": interval_stats([c[2] * 1e-9 for c in ctrl])},
-            "latency_wall_s": percentiles(latency),
-            # the loop's own pace: first to last state arrival (no discovery, no start-up)
-            "loop_samples_per_wall_s": (len(arrivals) - 1) / span if span > 0 else None,
-            "event_records": self.events,
-            "recorded": (None if self.recorder is None else
-                         {"path": str(self.recorder.path), "messages": self.recorder.counts}),
-            "nodes": {}, "processes": None, "wall_time_s": None,
-        }
+            event_times=np.array([s * 1e-9 for s, _, _ in ctl]),
+            controls=np.array([u for _, u, _ in ctl]).reshape(len(ctl), m),
+            event_states=np.array(ev_states).reshape(len(ctl), n), t=t, p=p, V=V,
+            bound=bound, dds=traffic(self, session, ctl),
+            checked=None if session is None or session.step == 1 else (session.states,
+                                                                       session.max_ratio))
 
 
 def _finish(node: TrafficMeter) -> None:

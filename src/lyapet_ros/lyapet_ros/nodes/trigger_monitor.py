@@ -35,7 +35,7 @@ from lyapet_plant_sim.ros.parameters import refuse, validated_update
 from lyapet_plant_sim.sampling import last_sample, sample_time, to_ns
 
 from ..strategies import make_strategy
-from ..trigger import Decision, LoopState, step
+from ..trigger import Decision, LoopState, OutOfDomain, check_state, rebase, step
 from .monitor_params import declare_monitor
 
 __all__ = ["TriggerMonitor", "main", "EVENT_KEYS"]
@@ -63,6 +63,7 @@ class TriggerMonitor(Node):
 
     def __init__(self, node_name: str = "trigger_monitor", **kwargs):
         super().__init__(node_name, **kwargs)
+        self.callback_errors: dict[str, int] = {}
         self.run, self.config, self.design = declare_monitor(self, mutable=("sigma",))
         self.rule = self._make_rule(self.config)
         self._state_names = list(self.design.model.state_names)
@@ -76,6 +77,7 @@ class TriggerMonitor(Node):
         self.published = self.samples = self.resets = self.dwell_violations = 0
         self.rejected: dict[str, int] = {}
         self.certificate_violations: list[tuple[float, float]] = []   # (t, V / bound)
+        self.sigma_changes: list[tuple[float, float]] = []            # (from t, sigma)
         self._in_violation = False
         self._last_ns: int | None = None
         self._last_control_ns: int | None = None
@@ -89,6 +91,8 @@ class TriggerMonitor(Node):
         self._control_msg = control_msg(names, 0, np.zeros(len(names)))   # reused per event
         self._event_record = Record(f"{self.get_name()}: event", [*EVENT_KEYS,
                                                                   *(f"u.{k}" for k in names)])
+        self._parameter_record = Record(f"{self.get_name()}: parameter", ["t", "sigma",
+                                                                          "previous"])
         topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM_LIVE)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -101,18 +105,33 @@ class TriggerMonitor(Node):
         new, result = validated_update(self.config, params)
         if result.successful and new != self.config:
             try:      # cheap: the constants tabulated at start-up are reused
-                self.rule = self._make_rule(new, getattr(self.rule, "table", None))
+                rule = self._make_rule(new, getattr(self.rule, "table", None))
             except ParameterError as e:
                 return refuse(e)
-            self.config = new
+            if rule.sigma != self.rule.sigma:
+                self._sigma_changed(self.rule.sigma, rule.sigma)
+            self.rule, self.config = rule, new
         return result
+
+    def _sigma_changed(self, before: float, after: float) -> None:
+        """The certificate goes on piecewise from the last sample with the new sigma; a
+        record on ``events`` says from when (the traffic meter checks the same pieces)."""
+        t = self._last_ns * 1e-9 if self._last_ns is not None else 0.0
+        self.loop = rebase(self.loop, before, t, self.design.rate)
+        self.sigma_changes.append((t, after))
+        self.get_logger().info(f"sigma {before:g} -> {after:g} from t = {t:.6f} s")
+        stamp = ns_to_time(self._last_ns or 0)
+        self._events_pub.publish(self._parameter_record.fill(
+            stamp, f"sigma {before:g} -> {after:g}", [t, after, before]))
 
     def stats(self) -> dict:
         """Counters of the run so far (read by the runner and written at exit)."""
         return {"published": self.published, "samples": self.samples,
                 "rejected": dict(self.rejected), "resets": self.resets,
                 "dwell_violations": self.dwell_violations,
-                "certificate_violations": [list(v) for v in self.certificate_violations]}
+                "certificate_violations": [list(v) for v in self.certificate_violations],
+                "sigma_changes": [list(v) for v in self.sigma_changes],
+                "callback_errors": dict(self.callback_errors)}
 
     def _health(self, message: str, stamp) -> None:
         """One WARN status on /diagnostics with every counter (published on each incident)."""
@@ -144,15 +163,14 @@ class TriggerMonitor(Node):
         try:
             p = decode_joint_state(msg, self._state_names, "position")
             if self._last_ns is not None and t_ns <= self._last_ns:
-                if self._last_ns - t_ns >= self.config.reset_jump * 1e9:
-                    self._reset(t_ns, msg.header.stamp)
-                else:
+                if self._last_ns - t_ns < self.config.reset_jump * 1e9:
                     raise BadMessage("stale", f"stamp {t_ns} ns is not after "
                                      f"{self._last_ns} ns (reordered or duplicate)")
-        except BadMessage as e:
-            self._reject(e.kind, str(e), msg.header.stamp)
-        else:
+                check_state(self.design, p)        # no reset from a state out of domain
+                self._reset(t_ns, msg.header.stamp)
             self._process(t_ns, p, msg)
+        except (BadMessage, OutOfDomain) as e:
+            self._reject(e.kind, str(e), msg.header.stamp)
         if self._sync_every or t_ns >= self._final_ns:
             m = self._sync_msg
             m.header.stamp = msg.header.stamp
@@ -160,10 +178,12 @@ class TriggerMonitor(Node):
             self._sync_pub.publish(m)
 
     def _process(self, t_ns: int, p, msg: JointState) -> None:
-        self._last_ns = t_ns
-        self.samples += 1
+        """One valid sample through the core (:class:`OutOfDomain` leaves everything as it
+        was: no control, no change of the loop, the stamp not taken as the last)."""
         prev_t = self.loop.t_n
         self.loop, dec = step(self.rule, self.loop, t_ns * 1e-9, p)
+        self._last_ns = t_ns
+        self.samples += 1
         if dec.deferred:
             self.dwell_violations += 1
             self.get_logger().warning(

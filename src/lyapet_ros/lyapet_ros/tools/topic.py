@@ -13,8 +13,10 @@ from typing import TextIO
 import rclpy
 from rclpy.clock import Clock, ClockType
 from rclpy.context import Context
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.validate_topic_name import validate_topic_name
 
 from ..report import fmt
 from ..result import interval_stats
@@ -137,6 +139,15 @@ def _fmt(st: dict) -> str:
 
 def main_topic(args) -> int:
     """Run one ``lyapet topic`` verb (``args`` from the CLI parser)."""
+    topic = getattr(args, "topic", None)
+    if topic is not None:
+        try:
+            validate_topic_name(topic)
+        except InvalidTopicNameException as e:
+            reason = str(e).splitlines()[0].split(": ", 1)[-1]
+            print(f"lyapet topic: error: '{topic}' is not a topic name: {reason}",
+                  file=sys.stderr)
+            return 2
     ctx = Context()
     rclpy.init(context=ctx, args=["--ros-args", *args.ros_args] if args.ros_args else None)
     tool = TopicTool(ctx)
