@@ -52,6 +52,7 @@ class Ros:
         for p in params:
             args += ["-p", p]
         rclpy.init(args=args, context=self.ctx, domain_id=domain_id)
+        self.ctx.lyapet_argv = args                # as the runner does: -p checks
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.nodes = []
 

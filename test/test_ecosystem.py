@@ -210,7 +210,7 @@ def test_colcon_build_and_run_from_the_install_space(domain_id, tmp_path):
                 p.terminate()
                 p.wait(timeout=30)
     rep = json.loads(report.read_text())
-    assert rep["n_events"] == 2 and rep["event_times"] == pytest.approx([0.0, 1.5])
+    assert rep["n_events"] == 2 and rep["event_times"] == pytest.approx([0.0, 1.5]), rep["dds"]
     which = subprocess.run(["bash", "-c", src + f"{sys.executable} -c 'import lyapet_ros; "
                             "print(lyapet_ros.__file__)'"], capture_output=True, text=True)
     assert str(inst) in which.stdout                     # the installed copy, not src/

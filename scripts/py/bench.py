@@ -26,7 +26,7 @@ from scipy.integrate import solve_ivp
 from lyapet_ros.scenario import load_scenario
 from lyapet_ros.trigger import event_margin
 
-from bench_dds import bench_busy, bench_dds
+from bench_dds import bench_busy, bench_dds, meter_memory
 
 PAPER = ("acc_distance", "acc_speed", "anta_tabuada")
 ACCURACY = 1e-6
@@ -99,7 +99,7 @@ def main() -> None:
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--out", default="out/bench.json", help="JSON output file")
     ap.add_argument("--repeat", type=int, default=3, help="best of N timings")
-    ap.add_argument("--only", choices=("core", "dds", "compare", "all"), default="all",
+    ap.add_argument("--only", choices=("core", "dds", "compare", "memory", "all"), default="all",
                     help="which benchmarks to run")
     ap.add_argument("--busy", type=int, default=0, metavar="N",
                     help="run N CPU burner processes during the benchmarks")
@@ -135,6 +135,8 @@ def run(args, result: dict) -> None:
         result["dds"] = bench_busy(args.repeat) if args.busy else bench_dds(args.repeat)
     if args.only in ("compare", "all"):
         result["compare"] = bench_compare()
+    if args.only in ("memory", "all") and not args.busy:
+        result["meter_memory"] = meter_memory()
 
 
 if __name__ == "__main__":

@@ -255,6 +255,20 @@ def bench_dds(repeat: int = 1, domain_id: int | None = None) -> dict:
     return out
 
 
+def meter_memory(t_ends=(60.0, 600.0, 3600.0)) -> dict:
+    """The traffic meter's peak RSS for lockstep runs of growing length (separate processes,
+    as ``lyapet run --processes``): bounded memory means flat numbers up to a one-hour run."""
+    out = {}
+    for t_end in t_ends:
+        scen = load_scenario("acc_distance").with_overrides(t_end=t_end, clock_mode="lockstep")
+        res = run_dds(scen, RunOptions(processes=True, timeout=4 * 3600))
+        out[f"t_end_{t_end:g}"] = {"states": res.dds["messages"]["state"],
+                                   "status": res.status,
+                                   "wall_s": res.dds["wall_time_s"],
+                                   "peak_rss_kb": res.dds["processes"]["peak_rss_kb"]}
+    return out
+
+
 def bench_busy(repeat: int = 1, domain_id: int | None = None) -> dict:
     """With the machine busy (burners started by the caller): lockstep throughput and the
     realtime plant's pacing."""

@@ -11,12 +11,20 @@ module is ROS-free.
 """
 from __future__ import annotations
 
+import numpy as np
 from threadpoolctl import threadpool_limits
 
-__all__ = ["one_thread"]
+__all__ = ["one_thread", "quiet_overflow"]
 
 
 def one_thread() -> threadpool_limits:
     """Limit every BLAS / OpenMP pool loaded so far to one thread; returns the limiter
     (use it as a context manager to restore the previous limits on exit)."""
     return threadpool_limits(limits=1)
+
+
+def quiet_overflow() -> None:
+    """No numpy warnings for overflow and invalid values in this process: the core checks
+    every result it uses for finiteness and refuses the rest by name (a process-wide
+    setting, made by the console scripts and the command line, not by the library)."""
+    np.seterr(over="ignore", invalid="ignore", divide="ignore")

@@ -106,6 +106,7 @@ class PlantSim(Node):
         self._last_progress = 0                  # steady ns of the last sample or ack
         self.pace = Pace(self.run.sample_period / self.run.real_time_factor)
         self._pace_warned = False
+        self._pace_checked_k = 0
         self._held: JointState | None = None     # a control held for the graph
         self._graph: Writers | None = None       # the last answer of the graph
         self._graph_at = 0
@@ -227,6 +228,7 @@ class PlantSim(Node):
         self.done = True
         if self._tick is not None:
             self._tick.cancel()
+            self._check_pace(final=True)
         level = DiagnosticStatus.OK if self.failed is None else DiagnosticStatus.ERROR
         self._diag_pub.publish(diagnostic(
             ns_to_time(to_ns(self.t_of(max(self.k, 0)))), f"{self.get_name()}: run",
@@ -255,10 +257,12 @@ class PlantSim(Node):
             self._finish_or_next()
         self._check_pace()
 
-    def _check_pace(self) -> None:
-        """Warn once when the run falls more than 5 % behind the requested factor."""
-        if self._pace_warned or self.k < 100 or self.k % 100:
+    def _check_pace(self, final: bool = False) -> None:
+        """Warn once when the run falls more than 5 % behind the requested factor (checked
+        every 100 samples and at the end)."""
+        if self._pace_warned or (self.k - self._pace_checked_k < 100 and not final):
             return
+        self._pace_checked_k = self.k
         achieved = self.pace.stats(self.t_of(self.k))["achieved_real_time_factor"]
         if achieved is not None and achieved < 0.95 * self.run.real_time_factor:
             self._pace_warned = True

@@ -11,16 +11,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from lyapet_plant_sim.config import RunConfig
+from lyapet_plant_sim.numerics import quiet_overflow
 from lyapet_plant_sim.params import ParameterError, param_info
 from lyapet_plant_sim.params_file import ConfigError
 
+from . import interrupt
 from .compare import compare, format_markdown, format_text
 from .config import MonitorConfig
 from .outputs import PLOT_SUFFIXES, output_path
@@ -304,15 +305,12 @@ COMMANDS = {"simulate": _cmd_simulate, "run": _cmd_run, "compare": _cmd_compare,
             "plot": _cmd_plot, "topic": _cmd_topic}
 
 
-def _terminate(signum, frame) -> None:
-    raise KeyboardInterrupt          # SIGTERM stops a run as Ctrl-C does (children too)
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``lyapet`` console script: 0, 1 for a run that failed, 2 for a
     user error (one line), 130 when interrupted (Ctrl-C or SIGTERM)."""
     args = build_parser().parse_args(argv)
-    signal.signal(signal.SIGTERM, _terminate)
+    interrupt.install()
+    quiet_overflow()
     try:
         return COMMANDS[args.command](args)
     except (ParameterError, ConfigError) as e:

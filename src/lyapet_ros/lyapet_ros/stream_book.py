@@ -46,6 +46,7 @@ class Session:
     last_point: tuple | None = None         # the last state, always in the trajectory
     first_k: int = -1
     last_arrival_ns: int = -1
+    out_of_domain: int = 0                  # states at which V cannot be evaluated
 
 
 class StreamBook:
@@ -93,14 +94,16 @@ class StreamBook:
     def add(self, stamps: np.ndarray, P: np.ndarray, arrivals: np.ndarray) -> None:
         """A batch of valid states (stamp ns, state, arrival ns), in arrival order."""
         start = 0
+        last = self.sessions[-1].last_ns if self.sessions else None   # within the batch too
         for i in range(len(stamps)):
-            s = self.sessions[-1] if self.sessions else None
-            if s is None or stamps[i] <= s.last_ns - self._reset_ns:
+            if last is None or stamps[i] <= last - self._reset_ns:
                 if i > start:
                     self._add(stamps[start:i], P[start:i], arrivals[start:i])
                 self.sessions.append(Session(len(self.sessions), int(stamps[i]),
                                              int(arrivals[i])))
                 start = i
+                last = int(stamps[i])
+            last = max(last, int(stamps[i]))
         if start < len(stamps):
             self._add(stamps[start:], P[start:], arrivals[start:])
 
@@ -117,12 +120,20 @@ class StreamBook:
             return
         t = stamps * 1e-9
         V = np.asarray(self.design.V(self.design.to_design(P)), dtype=float)
-        if s.states == 0:
-            s.t0 = float(t[0])
-            s.Gamma0 = float(self.design.rate.Gamma(V[0])) if V[0] > 0 else -math.inf
-        bound = (np.asarray(self.design.rate.Gamma_inv(s.Gamma0 - self._integral(s.t0, t)),
-                            dtype=float) if s.Gamma0 > -math.inf else np.zeros_like(t))
-        ratio = decay_ratio(V, bound, self.v_zero)
+        rate = self.design.rate
+        if math.isnan(s.Gamma0):               # the certificate starts at the first state
+            s.t0 = float(t[0])                  # at which it can be evaluated
+            s.Gamma0 = (float(rate.Gamma(V[0])) if math.isfinite(V[0]) and V[0] > 0
+                        else -math.inf if V[0] == 0 else math.nan)
+        ok = np.isfinite(V)
+        if not math.isnan(s.Gamma0) and s.Gamma0 < rate.Gamma_high:
+            r = s.Gamma0 - self._integral(s.t0, t)
+            bound = (np.asarray(rate.Gamma_inv(r), dtype=float) if s.Gamma0 > -math.inf
+                     else np.zeros_like(t))
+        else:                                   # V(x(t_0)) out of the rate's range
+            bound, ok = np.zeros_like(t), np.zeros_like(ok)
+        s.out_of_domain += int((~ok).sum())
+        ratio = np.where(ok, decay_ratio(np.where(ok, V, 0.0), bound, self.v_zero), np.inf)
         s.max_ratio = max(s.max_ratio, float(ratio.max()))
         k = np.rint(t / self.h).astype(np.int64)
         self._gaps(s, k)

@@ -76,7 +76,8 @@ def monitor_sessions(events: list[dict]) -> list[dict]:
     A sim reset also starts a new session. Each session: first and last event time,
     controls published (from the monitor's own running count); between two sessions
     ``outage_after_s`` is the sim time from the last event of one to the first of the next
-    (an upper bound of the outage, which began at some sample after that last event).
+    (an upper bound of the outage, which began at some sample after that last event), or
+    None after a sim reset (``sim_reset_after``: time went back).
     """
     out: list[dict] = []
     lo: list[int] = []
@@ -90,6 +91,9 @@ def monitor_sessions(events: list[dict]) -> list[dict]:
         # counts are consecutive within a session (a reset keeps counting, a restarted
         # process starts again at 1): published = highest - first + 1
         out[-1]["published"] = max(out[-1]["published"], cp - lo[-1] + 1)
-    for a, b in zip(out[:-1], out[1:]):
-        a["outage_after_s"] = b["first_event_s"] - a["last_event_s"]
+    for a, b in zip(out[:-1], out[1:], strict=True):
+        gap = b["first_event_s"] - a["last_event_s"]
+        # a sim reset (time went back) is no outage: the next session starts afresh
+        a["outage_after_s"] = gap if gap >= 0 else None
+        a["sim_reset_after"] = gap < 0
     return out

@@ -12,23 +12,30 @@ from __future__ import annotations
 import json
 import os
 import sys
-from collections.abc import Callable, Sequence
+import tempfile
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
-from ..numerics import one_thread
+from ..numerics import one_thread, quiet_overflow
 from ..params import ParameterError
-from ..params_file import ConfigError, read_params_file
+from ..params_file import ConfigError, parse_value, read_params_file
+from .parameters import ARGV_ATTR, cli_overrides
 
 __all__ = ["run_node", "params_file_error", "STATS_ENV"]
+
+RCLError = _rclpy.RCLError
 
 STATS_ENV = "LYAPET_STATS_OUT"
 
 
 def params_file_error(argv: Sequence[str]) -> str | None:
-    """The first ``--params-file`` of ``argv`` that is unreadable or malformed, as one line."""
+    """Why rcl refused ``argv``, as one line: the first ``--params-file`` that is unreadable
+    or malformed, or the first ``-p`` value rcl cannot read (None: neither)."""
     argv = list(argv)
     for i, a in enumerate(argv[:-1]):
         if a == "--params-file":
@@ -36,7 +43,30 @@ def params_file_error(argv: Sequence[str]) -> str | None:
                 read_params_file(argv[i + 1])
             except ConfigError as e:
                 return str(e)
+    for _, name, text in cli_overrides(argv):
+        try:
+            parse_value(text)
+        except ValueError as e:
+            return f"-p {name}:={text}: {str(e).replace('the value:1: ', '')}"
     return None
+
+
+@contextmanager
+def _stderr_held() -> Iterator[list]:
+    """Hold what C code writes to stderr meanwhile (rcl logs a parse error itself before
+    it raises); the list gets the text, for the caller to show or to replace."""
+    held: list[str] = []
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as tmp:
+        os.dup2(tmp.fileno(), 2)
+        try:
+            yield held
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            tmp.seek(0)
+            held.append(tmp.read().decode(errors="replace"))
 
 
 def _write_stats(node: Node) -> None:
@@ -50,18 +80,24 @@ def _write_stats(node: Node) -> None:
 def run_node(prog: str, make_node: Callable[[], Node], args: list | None = None,
              done: Callable[[Node], bool] = lambda n: False,
              on_exit: Callable[[Node], None] = lambda n: None) -> int:
-    """Init rclpy, build the node, spin until ``done(node)`` or Ctrl-C, clean up.
+    """Init rclpy, build the node, spin until ``done(node)``, Ctrl-C or SIGTERM, clean up.
 
-    Returns the exit code: 0, or 2 for a user error (printed as one line). numpy and
-    scipy stay on one thread (:func:`lyapet_plant_sim.numerics.one_thread`).
+    Returns the exit code: 0 (also when stopped by SIGINT or SIGTERM, however the process
+    was started), or 2 for a user error (printed as one line): an invalid parameter, a
+    params file that cannot be read, a ``-p`` override of another type than declared.
+    numpy and scipy stay on one thread (:func:`lyapet_plant_sim.numerics.one_thread`).
     """
     one_thread()
+    quiet_overflow()
+    argv = list(args if args is not None else sys.argv)
     try:
-        rclpy.init(args=args)
-    except Exception as e:                       # rcl refuses the arguments
-        reason = params_file_error(args if args is not None else sys.argv) or str(e)
-        print(f"{prog}: error: {reason}", file=sys.stderr)
+        with _stderr_held() as held:
+            rclpy.init(args=args)
+    except Exception as e:                       # rcl refuses the arguments: one line
+        print(f"{prog}: error: {params_file_error(argv) or e}", file=sys.stderr)
         return 2
+    sys.stderr.write(held[0])
+    setattr(rclpy.get_default_context(), ARGV_ATTR, argv)   # -p checks when declaring
     node = None
     try:
         node = make_node()
@@ -72,10 +108,22 @@ def run_node(prog: str, make_node: Callable[[], Node], args: list | None = None,
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        if rclpy.ok():
+            raise                              # not the shutdown racing a wait: a bug
     finally:
-        if node is not None:
-            on_exit(node)
-            _write_stats(node)
-            node.destroy_node()
+        _close(node, on_exit)
         rclpy.try_shutdown()
     return 0
+
+
+def _close(node: Node | None, on_exit: Callable[[Node], None]) -> None:
+    """The node's last words (report, stats), then its destruction; the rcl errors of a
+    context already shut down by a signal are not the user's problem."""
+    if node is None:
+        return
+    for step in (on_exit, _write_stats, lambda n: n.destroy_node()):
+        try:
+            step(node)
+        except RCLError:
+            pass

@@ -32,8 +32,10 @@ from rclpy.parameter import Parameter
 from ..config import RunConfig
 from ..models import PlantModel, get_model
 from ..params import ParameterError, ParamInfo, param_infos
+from ..params_file import parse_value
 
-__all__ = ["declare_dataclass", "declare_run", "validated_update", "refuse"]
+__all__ = ["declare_dataclass", "declare_run", "validated_update", "refuse", "cli_overrides",
+           "declared", "ARGV_ATTR"]
 
 _BIG = sys.float_info.max
 
@@ -78,12 +80,17 @@ def declare_dataclass(node: Node, cls: type, prefix: str = "", read_only: bool =
         When rclpy rejects an override (wrong type or outside the descriptor range).
     """
     out = {}
+    infos = declared(node)
+    overrides = _cli_values(node)
     only = None if only is None else set(only)
     mutable = set(mutable)
     for info in param_infos(cls):
         if only is not None and info.name not in only:
             continue
         name = prefix + info.name
+        infos[name] = info
+        if name in overrides:                    # a -p rcl may have dropped: check it
+            _check_cli(info, name, overrides[name])
         desc = _descriptor(info, read_only and info.name not in mutable)
         try:
             if isinstance(info.default, (tuple, list)):
@@ -92,7 +99,10 @@ def declare_dataclass(node: Node, cls: type, prefix: str = "", read_only: bool =
             else:
                 value = node.declare_parameter(name, info.default, desc).value
         except (InvalidParameterTypeException, InvalidParameterValueException):
-            raise ParameterError(name, _override(node, name), info.allowed()) from None
+            given = _override(node, name)
+            info.check(list(given) if isinstance(given, (list, tuple)) or type(
+                given).__name__ == "array" else given, name)     # says what is wrong
+            raise ParameterError(name, given, info.allowed()) from None
         except ParameterException as e:   # pragma: no cover - other rclpy refusals
             raise ParameterError(name, _override(node, name), str(e)) from None
         out[info.name] = value
@@ -135,3 +145,44 @@ def validated_update(current: Any, params: Iterable[Parameter], prefix: str = ""
 def refuse(error: ParameterError) -> SetParametersResult:
     """A refused ``set_parameters`` result carrying the error message."""
     return SetParametersResult(successful=False, reason=str(error))
+
+
+def declared(node: Node) -> dict[str, ParamInfo]:
+    """The parameters :func:`declare_dataclass` declared on ``node``, by full name."""
+    return node.__dict__.setdefault("_lyapet_params", {})
+
+
+def cli_overrides(argv: Iterable[str]) -> list[tuple[str | None, str, str]]:
+    """``(node or None, name, value text)`` of every ``-p [node:]name:=value`` in the
+    ``--ros-args`` sections of ``argv``."""
+    out, inside, it = [], False, iter(list(argv))
+    for a in it:
+        if a == "--ros-args":
+            inside = True
+        elif a == "--":
+            inside = False
+        elif inside and a in ("-p", "--param"):
+            name, sep, value = next(it, "").partition(":=")
+            if sep:
+                target, _, pname = name.rpartition(":")
+                out.append((target or None, pname, value))
+    return out
+
+
+ARGV_ATTR = "lyapet_argv"     # the arguments a Context was initialised with (set by lyapet)
+
+
+def _cli_values(node: Node) -> dict[str, str]:
+    """The ``-p`` value texts for ``node`` in the arguments its context was initialised
+    with (the runner and the console scripts record them on the context)."""
+    argv = getattr(node.context, ARGV_ATTR, None) or []
+    return {name: text for target, name, text in cli_overrides(argv)
+            if target in (None, node.get_name(), node.get_fully_qualified_name())}
+
+
+def _check_cli(info: ParamInfo, name: str, text: str) -> None:
+    try:
+        value = parse_value(text)
+    except ValueError as e:
+        raise ParameterError(name, text, str(e)) from None
+    info.check(value, name)

@@ -47,6 +47,7 @@ def session_books(meter) -> list[dict]:
         tail = max(meter.K - s.last_k, 0)
         out.append({"index": s.index, "first_t": s.first_ns * 1e-9, "last_t": s.last_ns * 1e-9,
                     "states": s.states, "duplicates": s.duplicates,
+                    "out_of_domain": s.out_of_domain,
                     "missing_states": s.missing + head + tail,
                     "missing_ranges": _ranges(meter, s), "max_ratio": s.max_ratio,
                     "trajectory_step": s.step})

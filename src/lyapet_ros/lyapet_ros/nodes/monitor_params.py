@@ -5,12 +5,14 @@ from __future__ import annotations
 from rclpy.node import Node
 
 from lyapet_plant_sim.config import RunConfig
+from lyapet_plant_sim.params_file import closest
 from lyapet_plant_sim.ros.parameters import declare_dataclass, declare_run
 
 from ..config import MonitorConfig
 from ..designs import DESIGNS, CLFDesign, make_design
+from ..scenario import known_parameters
 
-__all__ = ["declare_monitor"]
+__all__ = ["declare_monitor", "warn_unknown"]
 
 
 def declare_monitor(node: Node, mutable: tuple[str, ...] = ()
@@ -28,4 +30,17 @@ def declare_monitor(node: Node, mutable: tuple[str, ...] = ()
     run, model, model_params = declare_run(node)
     config = MonitorConfig(**declare_dataclass(node, MonitorConfig, mutable=mutable))
     dvals = declare_dataclass(node, DESIGNS[config.design].params_type, prefix="design_params.")
+    warn_unknown(node)
     return run, config, make_design(config.design, model.name, model_params, dvals)
+
+
+def warn_unknown(node: Node) -> list[str]:
+    """One WARN per parameter given to ``node`` (params file or ``-p``) that no lyapet node
+    declares, naming the closest known one; returns the names."""
+    known = known_parameters()
+    unknown = sorted(k for k in getattr(node, "_parameter_overrides", {})
+                     if k not in known and not k.startswith("qos_overrides."))
+    for k in unknown:
+        node.get_logger().warning(f"unknown parameter '{k}'{closest(k, known)}: no lyapet "
+                                  f"node declares it, it is ignored")
+    return unknown

@@ -32,10 +32,13 @@ from rclpy.parameter import Parameter
 from rclpy.task import Future
 
 from lyapet_plant_sim.numerics import one_thread
+from lyapet_plant_sim.params_file import ConfigError
 from lyapet_plant_sim.plant_sim_node import PlantSim
-from lyapet_plant_sim.ros.main import STATS_ENV
+from lyapet_plant_sim.ros.main import STATS_ENV, params_file_error
+from lyapet_plant_sim.ros.parameters import ARGV_ATTR
 from lyapet_plant_sim.scheduling import round_robin, use_round_robin
 
+from .. import interrupt
 from ..nodes.lossy_relay import LossyRelay
 from ..nodes.traffic_meter import TrafficMeter
 from ..nodes.trigger_monitor import TriggerMonitor
@@ -162,7 +165,7 @@ def spin(loop: Loop, timeout: float, progress: bool = False) -> None:
     plant, done, wall0 = loop.plant, Future(), time.monotonic()
 
     def check() -> None:
-        if plant.done and loop.meter.finished and not done.done():
+        if (interrupt.requested() or plant.done and loop.meter.finished) and not done.done():
             done.set_result(True)
     watch = loop.meter.create_timer(0.02, check)
     try:
@@ -178,8 +181,14 @@ def spin(loop: Loop, timeout: float, progress: bool = False) -> None:
                                  f"{loop.monitor.published:6d}  real-time factor "
                                  f"{t_sim / (now - wall0):6.1f}  ")
                 sys.stderr.flush()
-            loop.executor.spin_until_future_complete(done, timeout_sec=min(
-                0.5, max(timeout - (now - wall0), 0.01)))
+            try:
+                with interrupt.deferred():
+                    loop.executor.spin_until_future_complete(done, timeout_sec=min(
+                        0.5, max(timeout - (now - wall0), 0.01)))
+            except Exception:
+                interrupt.raise_if_requested()       # the context shut down by the signal
+                raise
+            interrupt.raise_if_requested()
     finally:
         loop.meter.destroy_timer(watch)
     loop.wall_s = time.monotonic() - wall0
@@ -217,7 +226,12 @@ def run_dds(scenario: Scenario, options: RunOptions = RunOptions()) -> RunResult
 def _run_in_process(scenario: Scenario, options: RunOptions) -> RunResult:
     ctx = Context()
     kw = {} if options.domain_id is None else {"domain_id": options.domain_id}
-    rclpy.init(args=run_arguments(scenario, options), context=ctx, **kw)
+    args = run_arguments(scenario, options)
+    try:
+        rclpy.init(args=args, context=ctx, **kw)
+    except Exception as e:                       # rcl refused the arguments
+        raise ConfigError(params_file_error(args) or str(e)) from None
+    setattr(ctx, ARGV_ATTR, args)              # -p checked when the nodes declare
     loop = None
     try:
         loop = build(options, ctx)
