@@ -36,6 +36,10 @@ class RunConfig:
                             choices=CLOCK_MODES)
     real_time_factor: float = param(1.0, "sim seconds per wall second (realtime mode)",
                                     low=0.0, low_open=True, high=1000.0)
+    auth_key_file: str = param("", "file with the run's secret key (owner-only permissions): "
+                               "state, control and the loop's plumbing are signed and "
+                               "checked with it; empty: unauthenticated (lyapet run makes "
+                               "a key per run)")
 
     def __post_init__(self) -> None:
         validate(self)

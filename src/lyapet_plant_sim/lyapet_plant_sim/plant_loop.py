@@ -149,9 +149,16 @@ class ControlGate:
     u_min, u_max : sequence of float
         Actuator limits, empty for none.
     controller : str
-        The only node allowed to write controls ('' = any).
+        The only node allowed to write controls ('' = any): a name relative to
+        ``namespace`` (``trigger_monitor``) or a fully qualified one (``/ns/monitor``).
     writers : callable
         ``writers() -> Writers``: the graph look-up, called for each control.
+    signed : bool
+        Controls are authenticated (checked before the gate): another writer on the
+        topic is reported (:attr:`Verdict.new_rogues`) but no longer stops the controller's
+        controls, and an unnamed writer holds nothing.
+    namespace : str
+        The plant's namespace.
 
     Raises
     ------
@@ -164,6 +171,8 @@ class ControlGate:
     u_max: Sequence[float]
     controller: str
     writers: Callable[[], Writers]
+    signed: bool = False
+    namespace: str = "/"
     rejected: dict = field(default_factory=dict)
     applied: int = 0
     held: int = 0
@@ -198,6 +207,11 @@ class ControlGate:
             return self.refuse("out_of_limits", f"u = {u.tolist()} outside "
                                f"[{self._lo.tolist()}, {self._hi.tolist()}]")
         rogue, unknown = self._foreign()
+        if self.signed:
+            new = frozenset(rogue - self.rogues)
+            self.rogues |= rogue
+            verdict = self._stamp_verdict(stamp_ns, next_sample_ns)
+            return verdict._replace(new_rogues=new)
         if unknown and not rogue:
             # held, not dropped: judged again once the graph names every writer
             self.held += 0 if retry else 1
@@ -210,11 +224,21 @@ class ControlGate:
             self.rogues |= rogue
             v = self.refuse("foreign_publisher", f"publishers {sorted(rogue)}")
             return v._replace(new_rogues=new)
+        return self._stamp_verdict(stamp_ns, next_sample_ns)
+
+    def _stamp_verdict(self, stamp_ns: int, next_sample_ns: int | None) -> Verdict:
         if next_sample_ns is not None and stamp_ns > next_sample_ns:
             return self.refuse("future_stamp", f"stamp {stamp_ns * 1e-9:.3f} s after the "
                                f"next sample {next_sample_ns * 1e-9:.3f} s")
         self.applied += 1
         return Verdict("apply")
+
+    @property
+    def controller_name(self) -> str:
+        """The controller's fully qualified node name."""
+        if self.controller.startswith("/"):
+            return self.controller
+        return f"{self.namespace.rstrip('/')}/{self.controller}"
 
     def _foreign(self) -> tuple[set[str], bool]:
         """Writers other than the controller, and whether some writer is unidentified:
@@ -224,9 +248,8 @@ class ControlGate:
             return set(), False
         w = self.writers()
         unknown = any(n == UNKNOWN_NODE for _, n in w.nodes) or w.matched > len(w.nodes)
-        rogue = {f"{ns.rstrip('/')}/{n}" for ns, n in w.nodes
-                 if n not in (self.controller, UNKNOWN_NODE)}
-        return rogue, unknown
+        full = {f"{ns.rstrip('/')}/{n}" for ns, n in w.nodes if n != UNKNOWN_NODE}
+        return full - {self.controller_name}, unknown
 
 
 @dataclass

@@ -10,7 +10,6 @@ simulator. In ``realtime`` mode samples follow the steady clock scaled by
 """
 from __future__ import annotations
 
-import secrets
 import sys
 from collections import deque
 from collections.abc import Callable
@@ -39,9 +38,10 @@ from .plant_loop import (
 from .ros import topics
 from .ros.callbacks import timer
 from .ros.codec import BadMessage, decode_joint_state, doubles, ns_to_time, state_msg, time_to_ns
-from .ros.diagnostics import diagnostic, health
+from .ros.diagnostics import Burst, diagnostic, health
 from .ros.main import run_node
 from .ros.parameters import declare_dataclass, declare_run
+from .ros.signing import AuthError, MessageAuth
 from .sampling import last_sample, sample_time, to_ns
 
 __all__ = ["PlantSim", "main"]
@@ -84,16 +84,19 @@ class PlantSim(Node):
         if self.K < 1:
             raise ParameterError("sample_period", h, f"at most t_end = {self.run.t_end}")
         self.plant = SampledPlant(ZohPropagator(self.model, model_params), self.run.x0, h)
+        self.auth = MessageAuth(self, self.run.auth_key_file)
         self._control_sub = topics.subscription(self, topics.CONTROL, self._on_control,
                                                 topics.QOS_LATCHED_LATEST)
         m, bound = self.model.n_inputs, self.model.u_bound
         self.gate = ControlGate(self.model.input_names, self.config.u_min or (-bound,) * m,
                                 self.config.u_max or (bound,) * m, self.config.controller,
-                                writers or self._writers)
+                                writers or self._writers, signed=self.auth.on,
+                                namespace=self.get_namespace())
         self.lockstep = LockstepHandshake() if self.run.clock_mode == "lockstep" else None
         self.done = False
         self.failed: str | None = None          # why the plant stopped early, if it did
-        self.session = secrets.token_hex(8)      # this run of the plant
+        self.session = self.auth.session         # this run of the plant
+        self._burst = Burst()                    # health records of rejected controls
         self.callback_errors: dict[str, int] = {}
         self.samples_published = 0
         self.resends = 0
@@ -169,6 +172,7 @@ class PlantSim(Node):
                 "controls_rejected": dict(self.gate.rejected),
                 "controls_held": self.gate.held, "resends": self.resends,
                 "foreign_publishers": sorted(self.gate.rogues), "session": self.session,
+                "auth": self.auth.stats(),
                 "failed": self.failed, "callback_errors": dict(self.callback_errors),
                 "sim_lag_s": list(self.control_lags),
                 "pacing": (self.pace.stats(self.t_of(max(self.k, 0)))
@@ -206,6 +210,7 @@ class PlantSim(Node):
             self._clock_pub.publish(self._clock_msg)
         self._state_msg.header.stamp = stamp
         self._state_msg.position = doubles(p)
+        self.auth.sign(topics.STATE, self._state_msg)
         self._state_pub.publish(self._state_msg)
         self._last_progress = steady_ns()
         self.samples_published += 1
@@ -230,7 +235,7 @@ class PlantSim(Node):
             self._tick.cancel()
             self._check_pace(final=True)
         level = DiagnosticStatus.OK if self.failed is None else DiagnosticStatus.ERROR
-        self._diag_pub.publish(diagnostic(
+        self._diagnostics(diagnostic(
             ns_to_time(to_ns(self.t_of(max(self.k, 0)))), f"{self.get_name()}: run",
             self.failed or "run complete", {"session": self.session,
                                             "samples_published": self.samples_published,
@@ -288,9 +293,32 @@ class PlantSim(Node):
             self.get_logger().warning(f"no acknowledgement of sample {self.k} for {idle:.1f} "
                                       f"s: publishing it again", throttle_duration_sec=5.0)
             self._last_progress = steady_ns()
+            self.auth.sign(topics.STATE, self._state_msg)    # a resend is a new message
             self._state_pub.publish(self._state_msg)
 
+    def _auth_failed(self, topic: str, e: AuthError, stamp) -> None:
+        """A message that failed authentication: never used; news (cross-talk, a second
+        controller) is an ERROR on the log and /diagnostics."""
+        text = self.auth.alarm(topic, e)
+        if text is not None:
+            self.get_logger().error(text)
+            self._diagnostics(diagnostic(stamp, f"{self.get_name()}: authentication", text,
+                                         {"topic": topic, "kind": e.kind},
+                                         DiagnosticStatus.ERROR))
+        elif topic != topics.CONTROL.name:           # controls are reported by _report
+            self.get_logger().warning(f"{topic} message rejected ({e})",
+                                      throttle_duration_sec=1.0)
+
+    def _diagnostics(self, msg) -> None:
+        self.auth.sign(topics.DIAGNOSTICS, msg)
+        self._diag_pub.publish(msg)
+
     def _on_sync(self, msg: TimeReference) -> None:
+        try:
+            self.auth.verify(topics.SYNC, msg)
+        except AuthError as e:
+            self._auth_failed(topics.SYNC.name, e, msg.header.stamp)
+            return
         self.lockstep.acknowledge(time_to_ns(msg.header.stamp), time_to_ns(msg.time_ref))
         self._last_progress = steady_ns()
         self._maybe_advance()
@@ -303,6 +331,13 @@ class PlantSim(Node):
     # -- control ----------------------------------------------------------------------
     def _on_control(self, msg: JointState, retry: bool = False) -> None:
         s_ns = time_to_ns(msg.header.stamp)
+        if not retry:
+            try:
+                self.auth.verify(topics.CONTROL, msg)
+            except AuthError as e:
+                self._auth_failed(topics.CONTROL.name, e, msg.header.stamp)
+                self._report(self.gate.refuse(e.kind, str(e)), msg)
+                return
         try:
             u = decode_joint_state(msg, list(self.model.input_names), "effort")
         except BadMessage as e:
@@ -311,6 +346,8 @@ class PlantSim(Node):
         nxt = to_ns(self.t_of(self.k + 1)) if self.k >= 0 else None
         verdict = self.gate.judge(u, s_ns, nxt, retry=retry)
         if verdict.action == "apply":
+            if verdict.new_rogues:
+                self._report(verdict, msg)
             self._apply(u, s_ns)
         elif verdict.action == "hold":
             self._hold(msg, retry)
@@ -348,16 +385,21 @@ class PlantSim(Node):
         /diagnostics with every counter); the last valid control stays in force."""
         if v.new_rogues:
             text = (f"second publisher(s) {sorted(self.gate.rogues)} on the control topic: "
-                    f"ignoring control messages while they are there")
-            self.get_logger().error(text)
-            self._diag_pub.publish(diagnostic(
+                    + ("their messages are checked like every control (signed)"
+                       if self.auth.on else "ignoring control messages while they are there"))
+            (self.get_logger().warning if self.auth.on else self.get_logger().error)(text)
+            self._diagnostics(diagnostic(
                 msg.header.stamp, f"{self.get_name()}: control writer", text,
                 {"allowed": self.config.controller, "foreign": ",".join(sorted(v.new_rogues))},
                 DiagnosticStatus.ERROR))
+        if v.action == "apply":
+            return
         self.get_logger().warning(f"control rejected ({v.kind}), holding the last valid one: "
                                   f"{v.detail}", throttle_duration_sec=1.0)
+        if not self._burst.allow(v.kind, steady_ns()):
+            return                             # a flood: the counters say how many
         s = self.stats()
-        self._diag_pub.publish(health(
+        self._diagnostics(health(
             ns_to_time(to_ns(self.t_of(max(self.k, 0)))), self.get_name(),
             f"control rejected: {v.kind}", self.gate.rejected,
             {k: s[k] for k in ("samples_published", "controls_applied", "controls_held",

@@ -13,7 +13,7 @@ from lyapet_plant_sim.params import param, validate
 from .designs import DESIGNS
 from .strategies import STRATEGIES, StrategyOptions
 
-__all__ = ["MonitorConfig", "MeterConfig", "RelayConfig"]
+__all__ = ["MonitorConfig", "MeterConfig", "RelayConfig", "RELAY_RUN_FIELDS"]
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,10 @@ class MeterConfig:
 
     def __post_init__(self) -> None:
         validate(self)
+
+
+#: the ``/**`` settings the relay declares too (it signs its acknowledgements)
+RELAY_RUN_FIELDS = ("auth_key_file",)
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from lyapet_plant_sim.config import PlantConfig, RunConfig
 from lyapet_plant_sim.models import MODELS
 from lyapet_plant_sim.params import param_infos
 
-from .config import MeterConfig, MonitorConfig, RelayConfig
+from .config import RELAY_RUN_FIELDS, MeterConfig, MonitorConfig, RelayConfig
 from .designs import DESIGNS
 
 __all__ = ["GROUPS", "markdown", "update_readme", "BEGIN", "END"]
@@ -48,7 +48,9 @@ def markdown() -> str:
     for cls, prefix, who in GROUPS:
         for i in param_infos(cls):
             allowed = i.allowed().replace("|", "\\|")
-            lines.append(f"| `{prefix}{i.name}` | `{_default(i.default)}` | {allowed} | {who} "
+            by = ("every node (`/**`)" if cls is RunConfig and i.name in RELAY_RUN_FIELDS
+                  else who)
+            lines.append(f"| `{prefix}{i.name}` | `{_default(i.default)}` | {allowed} | {by} "
                          f"| {i.description} |")
     return "\n".join(lines)
 

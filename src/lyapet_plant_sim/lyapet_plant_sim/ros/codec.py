@@ -127,28 +127,42 @@ class JointStateLayout:
     arrays -- what ``plant_sim`` publishes -- so that a stream of them is read without
     deserialising each message.
 
+    ``frame_id_length`` is the length of the frame id the frames carry (the signature tag
+    when messages are signed; 0 for none): its characters may differ from frame to frame,
+    everything else but the stamp and the values must be the template's bytes.
     :meth:`values` returns the ``field`` values of a frame, or None when the frame is laid
-    out otherwise (other names, a frame id, other arrays): the caller then deserialises it.
+    out otherwise (other names, another frame id length, other arrays): the caller then
+    deserialises it. :meth:`frame_id` reads the frame id of a frame :meth:`values` took.
     """
 
     _SENTINEL = 1.2345678901234567e-300
 
-    def __init__(self, names: Sequence[str], field: str = "position"):
+    def __init__(self, names: Sequence[str], field: str = "position", frame_id_length: int = 0):
         n = len(names)
         msg = JointState(name=list(names))
+        msg.header.frame_id = "#" * frame_id_length
         setattr(msg, field, doubles(np.full(n, self._SENTINEL)))
         data = serialize_message(msg)
         mark = struct.pack("<d", self._SENTINEL)
         self.n, self.size = n, len(data)
         self.offset = data.index(mark)
-        # everything but the stamp (bytes 4..12) and the values must be the same bytes
-        self._head, self._tail = data[12:self.offset], data[self.offset + 8 * n:]
+        # bytes 4..12: the stamp; 12..16: the frame id's length, then its characters
+        self._frame = (16, 16 + frame_id_length)
+        self._head = data[12:16] + data[self._frame[1]:self.offset]
         self._tail_at = self.offset + 8 * n
+        self._tail = data[self._tail_at:]
         self._prefix = data[:4]
 
     def values(self, data: bytes) -> np.ndarray | None:
         """The values of one frame, or None when its layout differs."""
+        a, b = self._frame
         if (len(data) != self.size or data[:4] != self._prefix
-                or data[12:self.offset] != self._head or data[self._tail_at:] != self._tail):
+                or data[12:16] + data[b:self.offset] != self._head
+                or data[self._tail_at:] != self._tail):
             return None
         return np.frombuffer(data, dtype="<f8", count=self.n, offset=self.offset).copy()
+
+    def frame_id(self, data: bytes) -> str:
+        """The frame id of a frame laid out as the template (see :meth:`values`)."""
+        a, b = self._frame
+        return data[a:b].decode("utf-8", "replace")

@@ -11,7 +11,7 @@ import math
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-__all__ = ["diagnostic", "health", "diagnostic_values", "Record"]
+__all__ = ["diagnostic", "health", "diagnostic_values", "Record", "Burst"]
 
 
 def diagnostic(stamp: Time, name: str, message: str, values: dict,
@@ -64,3 +64,21 @@ class Record:
         for kv, v in zip(self._kv, values, strict=True):
             kv.value = _fmt(v)
         return self.msg
+
+
+class Burst:
+    """At most ``n`` records per ``window_ns`` of the steady clock for each kind, so that a
+    flood of bad messages does not become a flood on ``/diagnostics`` (the counters in the
+    next record that passes still count every one)."""
+
+    def __init__(self, n: int = 10, window_ns: int = 1_000_000_000):
+        self.n, self.window_ns = n, window_ns
+        self._seen: dict[str, tuple[int, int]] = {}      # kind -> (window start, count)
+
+    def allow(self, kind: str, now_ns: int) -> bool:
+        """Whether a record of ``kind`` may go out at ``now_ns``."""
+        start, count = self._seen.get(kind, (now_ns, 0))
+        if now_ns - start >= self.window_ns:
+            start, count = now_ns, 0
+        self._seen[kind] = (start, count + 1)
+        return count < self.n

@@ -21,12 +21,14 @@ import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, TimeReference
 
+from lyapet_plant_sim.config import RunConfig
 from lyapet_plant_sim.ros import topics
 from lyapet_plant_sim.ros.codec import sync_msg, time_to_ns
 from lyapet_plant_sim.ros.main import run_node
 from lyapet_plant_sim.ros.parameters import declare_dataclass
+from lyapet_plant_sim.ros.signing import AuthError, MessageAuth
 
-from ..config import RelayConfig
+from ..config import RELAY_RUN_FIELDS, RelayConfig
 
 __all__ = ["LossyRelay", "main"]
 
@@ -39,6 +41,8 @@ class LossyRelay(Node):
         self.callback_errors: dict[str, int] = {}
         self.config = RelayConfig(**declare_dataclass(self, RelayConfig))
         self._rng = np.random.default_rng(self.config.seed)
+        key_file = declare_dataclass(self, RunConfig, only=RELAY_RUN_FIELDS)["auth_key_file"]
+        self.auth = MessageAuth(self, key_file)
         self._delay_ns = int(round(self.config.delay * 1e9))
         self._held: list[tuple[int, JointState]] = []    # (release at ns, control)
         self._released_ns: int | None = None
@@ -73,7 +77,7 @@ class LossyRelay(Node):
         self._release_due(self._last_state_ns)       # delay 0: straight through
         waiting, self._pending_sync = self._pending_sync, []
         for m in waiting:                             # acks that waited for this control
-            self._on_sync(m)
+            self._on_sync(m, verified=True)
 
     def _on_state(self, msg: JointState) -> None:
         t = time_to_ns(msg.header.stamp)
@@ -81,18 +85,30 @@ class LossyRelay(Node):
         self._release_due(t)
         if self.config.loss > 0 and self._rng.random() < self.config.loss:
             self.dropped += 1
-            self._sync_out.publish(sync_msg(t, self._released_ns, self.get_name()))
+            self._ack(t)
             return
         self.forwarded += 1
         self._state_out.publish(msg)
 
-    def _on_sync(self, msg: TimeReference) -> None:
+    def _ack(self, t: int) -> None:
+        """Acknowledge sample ``t`` to the plant, with the last control released (signed:
+        the relay is the plant's acknowledging peer)."""
+        m = sync_msg(t, self._released_ns, self.get_name())
+        self.auth.sign(topics.SYNC, m)
+        self._sync_out.publish(m)
+
+    def _on_sync(self, msg: TimeReference, verified: bool = False) -> None:
+        if not verified:
+            try:
+                self.auth.verify(topics.SYNC, msg)
+            except AuthError:
+                return                      # counted in the verifier, never relayed
         if time_to_ns(msg.time_ref) > self._seen_ns:
             self._pending_sync.append(msg)            # its control has not arrived yet
             return
         t = time_to_ns(msg.header.stamp)
         self._release_due(self._last_state_ns)
-        self._sync_out.publish(sync_msg(t, self._released_ns, self.get_name()))
+        self._ack(t)
 
 
     def stats(self) -> dict:

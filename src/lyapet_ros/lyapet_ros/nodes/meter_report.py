@@ -75,6 +75,7 @@ def traffic(meter, session, ctl: list) -> dict:
                     "events": max(published - n_ev, 0),
                     "states": last["missing_states"], "state_ranges": last["missing_ranges"]},
         "sessions": books, "plant_runs": list(meter.plant_runs),
+        **_auth_section(meter),
         "inter_arrival": {"by_stamp_sim_s": interval_stats([c[0] * 1e-9 for c in ctl]),
                           "by_arrival_wall_s": interval_stats([c[2] * 1e-9 for c in ctl])},
         "latency_wall_s": percentiles(np.frombuffer(meter.latency, dtype=float)
@@ -89,3 +90,11 @@ def traffic(meter, session, ctl: list) -> dict:
                      {"path": str(meter.recorder.path), "messages": meter.recorder.counts}),
         "nodes": {}, "processes": None, "wall_time_s": None,
     }
+
+
+def _auth_section(meter) -> dict:
+    """Authentication: whether it was on, and what failed it, by topic and kind (never
+    booked), other runs' key ids seen (cross-talk) and second writers."""
+    a = meter.auth.stats()
+    return {"authenticated": a["authenticated"], "foreign": a["rejected"],
+            "cross_talk": a["foreign_keys"], "second_sessions": a["second_sessions"]}

@@ -40,6 +40,7 @@ from lyapet_plant_sim.ros.codec import (
 from lyapet_plant_sim.ros.diagnostics import diagnostic_values
 from lyapet_plant_sim.ros.main import run_node
 from lyapet_plant_sim.ros.parameters import declare_dataclass
+from lyapet_plant_sim.ros.signing import TAG_LENGTH, AuthError, MessageAuth, joint_body
 from lyapet_plant_sim.sampling import last_sample, sample_time, to_ns
 
 from ..config import MeterConfig
@@ -68,7 +69,9 @@ class TrafficMeter(Node):
         mc = self.monitor_config
         self.book = StreamBook(self.design, h, mc.sigma, mc.v_zero, mc.reset_jump,
                                self.config.trajectory_points)
-        self._layout = JointStateLayout(self.design.model.state_names)
+        self.auth = MessageAuth(self, self.run.auth_key_file)
+        self._layout = JointStateLayout(self.design.model.state_names,
+                                        frame_id_length=TAG_LENGTH if self.auth.on else 0)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.callback_errors: dict[str, int] = {}
         self._init_books()
@@ -133,7 +136,25 @@ class TrafficMeter(Node):
                 self._sync_sub = topics.subscription(self, topics.SYNC, self._on_sync)
             self._maybe_finish()
 
+    def _authentic(self, topic, msg=None, tag: str = "", body: bytes = b"") -> bool:
+        """Whether ``msg`` (or the message with ``tag`` and canonical ``body``) passes
+        authentication (always, without a key); a message that fails is counted by topic
+        and kind (``dds.foreign``), never booked."""
+        try:
+            if msg is not None:
+                self.auth.verify(topic, msg)
+            else:
+                self.auth.verify_tag(topic, tag, body)
+            return True
+        except AuthError as e:
+            text = self.auth.alarm(topic.name, e)
+            if text is not None:
+                self.get_logger().error(text)
+            return False
+
     def _on_control(self, msg: JointState) -> None:
+        if not self._authentic(topics.CONTROL, msg):
+            return
         try:
             u = decode_joint_state(msg, list(self.design.model.input_names), "effort")
         except BadMessage:
@@ -148,6 +169,8 @@ class TrafficMeter(Node):
         self._maybe_finish()
 
     def _on_events(self, msg: DiagnosticArray) -> None:
+        if not self._authentic(topics.EVENTS, msg):
+            return
         for st in msg.status:
             values = diagnostic_values(st)
             if st.name.endswith(": parameter"):      # sigma changed from t on
@@ -162,24 +185,34 @@ class TrafficMeter(Node):
         self._maybe_finish()
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
-        for st in msg.status:
-            if st.name.endswith(": run") and "samples_published" in (
-                    v := diagnostic_values(st)):
+        runs = [st for st in msg.status if st.name.endswith(": run")]
+        if not runs or not self._authentic(topics.DIAGNOSTICS, msg):
+            return                              # only the plant's run records are used
+        for st in runs:
+            if "samples_published" in (v := diagnostic_values(st)):
                 self.plant_runs.append({"session": v.get("session", ""),
                                         "samples_published": int(v["samples_published"]),
                                         "last_sample": int(v.get("last_sample", -1)),
                                         "message": st.message})
+                self._start_settling()
         self._maybe_finish()
 
     def _on_sync(self, msg: TimeReference) -> None:
+        if not self._authentic(topics.SYNC, msg):
+            return
         if time_to_ns(msg.header.stamp) >= self.last_sample_ns:
             ref = time_to_ns(msg.time_ref)
             self._final_control_ns = None if ref < 0 else ref
-            if self._final_seen_at is None:
-                self._final_seen_at = self._now()
-                self._settle_timer = timer(self, 0.1, self._check_settled, "settle timer",
-                                           self._steady)
+            self._start_settling()
             self._maybe_finish()
+
+    def _start_settling(self) -> None:
+        """The run is over (the final acknowledgement or the plant's run record is in):
+        from now on ``settle_timeout`` wall seconds to complete."""
+        if self._final_seen_at is None:
+            self._final_seen_at = self._now()
+            self._settle_timer = timer(self, 0.1, self._check_settled, "settle timer",
+                                       self._steady)
 
     # -- digesting states -------------------------------------------------------------
     def _digest_timer(self) -> None:
@@ -196,12 +229,18 @@ class TrafficMeter(Node):
         for stamp, data, arrival in batch:
             p = self._layout.values(data)
             if p is None:                            # laid out otherwise: decode it all
+                msg = deserialize_message(data, JointState)
+                if not self._authentic(topics.STATE, msg):
+                    continue
                 try:
-                    p = decode_joint_state(deserialize_message(data, JointState), names,
-                                           "position")
+                    p = decode_joint_state(msg, names, "position")
                 except BadMessage:
                     self.rejected += 1
                     continue
+            elif self.auth.on and not self._authentic(
+                    topics.STATE, tag=self._layout.frame_id(data),
+                    body=joint_body(stamp, names, p.astype("<f8").tobytes())):
+                continue
             elif not np.isfinite(p).all():
                 self.rejected += 1
                 continue
@@ -256,8 +295,8 @@ class TrafficMeter(Node):
             self._maybe_finish()
 
     def _maybe_finish(self) -> None:
-        if self.config.report and not self.report_written and self._final_control_ns != -1 \
-                and self.finished:
+        if self.config.report and not self.report_written and (
+                self.timed_out or self._final_control_ns != -1 and self.complete):
             self.write_report()
 
     def close_recorder(self) -> None:
@@ -275,7 +314,8 @@ class TrafficMeter(Node):
         """Counters of what the meter received (read by the runner and written at exit)."""
         return {"controls": len(self.ctl_stamps), "events": len(self.ev_index),
                 "states": self.states_received, "rejected": self.rejected,
-                "complete": self.complete, "callback_errors": dict(self.callback_errors)}
+                "complete": self.complete, "callback_errors": dict(self.callback_errors),
+                "auth": self.auth.stats()}
 
     def result(self) -> RunResult:
         """The run as DDS delivered it so far: its last session, with every session's books

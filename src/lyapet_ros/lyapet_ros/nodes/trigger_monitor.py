@@ -12,6 +12,7 @@ tabulate their constants over B(x0) then), never in a callback.
 from __future__ import annotations
 
 import sys
+from time import monotonic_ns as steady_ns
 
 import numpy as np
 from rclpy.node import Node
@@ -29,9 +30,10 @@ from lyapet_plant_sim.ros.codec import (
     sync_msg,
     time_to_ns,
 )
-from lyapet_plant_sim.ros.diagnostics import Record, health
+from lyapet_plant_sim.ros.diagnostics import Burst, Record, health
 from lyapet_plant_sim.ros.main import run_node
 from lyapet_plant_sim.ros.parameters import refuse, validated_update
+from lyapet_plant_sim.ros.signing import AuthError, MessageAuth
 from lyapet_plant_sim.sampling import last_sample, sample_time, to_ns
 
 from ..strategies import make_strategy
@@ -66,6 +68,8 @@ class TriggerMonitor(Node):
         self.callback_errors: dict[str, int] = {}
         self.run, self.config, self.design = declare_monitor(self, mutable=("sigma",))
         self.rule = self._make_rule(self.config)
+        self.auth = MessageAuth(self, self.run.auth_key_file)
+        self._burst = Burst()                 # health records of unauthentic states
         self._state_names = list(self.design.model.state_names)
         log = self.get_logger().info if self.rule.guaranteed else self.get_logger().warning
         log(f"strategy {self.rule.name}: {self.rule.note}")
@@ -121,7 +125,7 @@ class TriggerMonitor(Node):
         self.sigma_changes.append((t, after))
         self.get_logger().info(f"sigma {before:g} -> {after:g} from t = {t:.6f} s")
         stamp = ns_to_time(self._last_ns or 0)
-        self._events_pub.publish(self._parameter_record.fill(
+        self._publish(self._events_pub, topics.EVENTS, self._parameter_record.fill(
             stamp, f"sigma {before:g} -> {after:g}", [t, after, before]))
 
     def stats(self) -> dict:
@@ -131,15 +135,21 @@ class TriggerMonitor(Node):
                 "dwell_violations": self.dwell_violations,
                 "certificate_violations": [list(v) for v in self.certificate_violations],
                 "sigma_changes": [list(v) for v in self.sigma_changes],
-                "callback_errors": dict(self.callback_errors)}
+                "callback_errors": dict(self.callback_errors), "auth": self.auth.stats()}
+
+    def _publish(self, pub, topic, msg) -> None:
+        """Sign (with a key) and publish."""
+        self.auth.sign(topic, msg)
+        pub.publish(msg)
 
     def _health(self, message: str, stamp) -> None:
         """One WARN status on /diagnostics with every counter (published on each incident)."""
         s = self.stats()
-        self._diag_pub.publish(health(stamp, self.get_name(), message, self.rejected, {
-            "samples": s["samples"], "controls_published": s["published"],
-            "resets": s["resets"], "dwell_violations": s["dwell_violations"],
-            "certificate_violations": len(s["certificate_violations"])}))
+        counts = {"samples": s["samples"], "controls_published": s["published"],
+                  "resets": s["resets"], "dwell_violations": s["dwell_violations"],
+                  "certificate_violations": len(s["certificate_violations"])}
+        self._publish(self._diag_pub, topics.DIAGNOSTICS,
+                      health(stamp, self.get_name(), message, self.rejected, counts))
 
     def _reject(self, kind: str, detail: str, stamp) -> None:
         self.rejected[kind] = self.rejected.get(kind, 0) + 1
@@ -158,8 +168,25 @@ class TriggerMonitor(Node):
         self._in_violation = False
         self._health("sim reset", stamp)
 
+    def _unauthentic(self, e: AuthError, stamp) -> None:
+        """A state that failed authentication: counted by kind, never used, not
+        acknowledged; news (another run's key, a second plant) is an ERROR."""
+        self.rejected[e.kind] = self.rejected.get(e.kind, 0) + 1
+        text = self.auth.alarm(topics.STATE.name, e)
+        if text is not None:
+            self.get_logger().error(text)
+        self.get_logger().warning(f"state sample rejected ({e}); not used",
+                                  throttle_duration_sec=1.0)
+        if text is not None or self._burst.allow(e.kind, steady_ns()):
+            self._health(text or f"sample rejected: {e.kind}", stamp)
+
     def _on_state(self, msg: JointState) -> None:
         t_ns = time_to_ns(msg.header.stamp)
+        try:
+            self.auth.verify(topics.STATE, msg)
+        except AuthError as e:
+            self._unauthentic(e, msg.header.stamp)
+            return
         try:
             p = decode_joint_state(msg, self._state_names, "position")
             if self._last_ns is not None and t_ns <= self._last_ns:
@@ -175,7 +202,7 @@ class TriggerMonitor(Node):
             m = self._sync_msg
             m.header.stamp = msg.header.stamp
             m.time_ref = self._last_control_time
-            self._sync_pub.publish(m)
+            self._publish(self._sync_pub, topics.SYNC, m)
 
     def _process(self, t_ns: int, p, msg: JointState) -> None:
         """One valid sample through the core (:class:`OutOfDomain` leaves everything as it
@@ -210,13 +237,14 @@ class TriggerMonitor(Node):
         self._last_control_ns, self._last_control_time = t_ns, ns_to_time(t_ns)
         self._control_msg.header.stamp = self._last_control_time
         self._control_msg.effort = doubles(dec.u)
-        self._control_pub.publish(self._control_msg)
+        self._publish(self._control_pub, topics.CONTROL, self._control_msg)
         self.published += 1
         n = self.loop.n
-        self._events_pub.publish(self._event_record.fill(stamp, f"event {n}", [
-            n, self.loop.t_n, dec.V, dec.W, dec.threshold, self.rule.sigma,
-            self.loop.t_n - prev_t if n > 0 else float("nan"), self.loop.frozen,
-            self.published, *(float(v) for v in dec.u)]))
+        values = [n, self.loop.t_n, dec.V, dec.W, dec.threshold, self.rule.sigma,
+                  self.loop.t_n - prev_t if n > 0 else float("nan"), self.loop.frozen,
+                  self.published, *(float(v) for v in dec.u)]
+        self._publish(self._events_pub, topics.EVENTS,
+                      self._event_record.fill(stamp, f"event {n}", values))
 
 
 def main(args=None) -> int:

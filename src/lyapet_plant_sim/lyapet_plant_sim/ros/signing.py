@@ -1,0 +1,154 @@
+"""A node's message signing and verification over :mod:`lyapet_plant_sim.auth`.
+
+The tag goes into ``header.frame_id``; the canonical bytes are built from the message's
+fields (JointState: the names, position, velocity and effort; TimeReference: time_ref and
+source; DiagnosticArray: every status with its key/values), so messages stay plain ROS
+messages that ``ros2 topic echo`` shows. Without a key (``auth_key_file`` empty) nothing
+is signed or checked and the node says so once at start.
+"""
+from __future__ import annotations
+
+import array
+import secrets
+import sys
+
+from diagnostic_msgs.msg import DiagnosticArray
+from sensor_msgs.msg import JointState, TimeReference
+
+from ..auth import TAG_LENGTH, AuthError, Key, Signer, Verifier, canonical, load_key
+from .codec import time_to_ns
+from .topics import Topic
+
+__all__ = ["MessageAuth", "joint_body", "AuthError", "TAG_LENGTH"]
+
+_SWAP = sys.byteorder == "big"
+
+
+def _le(values) -> bytes:
+    """float64 values as little-endian bytes (an ``array('d')`` field without a copy)."""
+    a = values if isinstance(values, array.array) else array.array("d", values)
+    if _SWAP:
+        a = array.array("d", a)
+        a.byteswap()
+    return a.tobytes()
+
+
+def joint_body(stamp_ns: int, names, position, velocity=b"", effort=b"") -> bytes:
+    """Canonical bytes of a JointState (arrays as float64 values or little-endian bytes)."""
+    return canonical(stamp_ns, names, [v if isinstance(v, bytes) else _le(v)
+                                       for v in (position, velocity, effort)])
+
+
+def _body(msg) -> bytes:
+    stamp = time_to_ns(msg.header.stamp)
+    if isinstance(msg, JointState):
+        return joint_body(stamp, msg.name, msg.position, msg.velocity, msg.effort)
+    if isinstance(msg, TimeReference):
+        return canonical(stamp, (msg.source,), (), (time_to_ns(msg.time_ref),))
+    if isinstance(msg, DiagnosticArray):
+        strings, ints = [], [len(msg.status)]
+        for st in msg.status:
+            level = st.level
+            ints += (level[0] if isinstance(level, bytes) else int(level), len(st.values))
+            strings += (st.name, st.message, st.hardware_id)
+            for kv in st.values:
+                strings += (kv.key, kv.value)
+        return canonical(stamp, strings, (), ints)
+    raise TypeError(f"cannot sign a {type(msg).__name__}")
+
+
+class MessageAuth:
+    """Signs what a node publishes and verifies what it takes (one per node).
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+        For the start-up warning without a key.
+    key_file : str
+        ``auth_key_file``; empty for none.
+
+    Raises
+    ------
+    ParameterError
+        The key file cannot be used (see :func:`~lyapet_plant_sim.auth.load_key`).
+    """
+
+    def __init__(self, node, key_file: str):
+        self.key: Key | None = load_key(key_file) if key_file else None
+        self.session = secrets.token_hex(8)          # this run of the node
+        self._signers: dict[str, Signer] = {}
+        self.verifiers: dict[str, Verifier] = {}
+        self._alarmed: set[str] = set()
+        if self.key is None:
+            node.get_logger().warning(
+                "auth_key_file is not set: state and control are NOT authenticated (any "
+                "node on this domain can steer the loop); lyapet run makes a key per run")
+
+    @property
+    def on(self) -> bool:
+        """Whether messages are signed and checked."""
+        return self.key is not None
+
+    def sign(self, topic: Topic, msg, body: bytes | None = None) -> None:
+        """Put the next tag of ``topic`` into ``msg.header.frame_id`` (no-op without a key);
+        ``body`` when the caller has the canonical bytes already."""
+        if self.key is None:
+            return
+        s = self._signers.get(topic.name)
+        if s is None:
+            s = self._signers[topic.name] = Signer(self.key, topic.name, self.session)
+        msg.header.frame_id = s.sign(_body(msg) if body is None else body)
+
+    def verifier(self, topic: Topic) -> Verifier:
+        """The verifier of ``topic`` (made on first use)."""
+        v = self.verifiers.get(topic.name)
+        if v is None:
+            v = self.verifiers[topic.name] = Verifier(self.key, topic.name)
+        return v
+
+    def verify(self, topic: Topic, msg, body: bytes | None = None) -> str | None:
+        """The writer session of ``msg`` (None without a key).
+
+        Raises
+        ------
+        AuthError
+            Unsigned, forged, tampered, replayed, or from a superseded second writer.
+        """
+        if self.key is None:
+            return None
+        return self.verify_tag(topic, msg.header.frame_id, _body(msg) if body is None
+                               else body)
+
+    def verify_tag(self, topic: Topic, tag: str, body: bytes) -> str | None:
+        """:meth:`verify` from the tag string and the canonical bytes (a message read
+        from its CDR bytes)."""
+        if self.key is None:
+            return None
+        return self.verifier(topic).verify(tag, body)
+
+    def alarm(self, topic: str, e: AuthError) -> str | None:
+        """The ERROR text when ``e`` reveals something new -- another run's key on the
+        domain (cross-talk) or a second writer with this run's key -- else None."""
+        if e.kid and e.kid not in self._alarmed:
+            self._alarmed.add(e.kid)
+            return (f"cross-talk: messages on '{topic}' signed with another key ({e.kid}): "
+                    f"another lyapet run on this ROS domain? They are rejected, never used")
+        if e.kind == "second_session" and e.session not in self._alarmed:
+            self._alarmed.add(e.session)
+            current = self.verifiers[topic].current if topic in self.verifiers else "?"
+            return (f"two writers with this run's key on '{topic}' (sessions {e.session} and "
+                    f"{current}): following {current}, the newest, only")
+        return None
+
+    def stats(self) -> dict:
+        """``authenticated``, this node's session, rejections by topic and kind, other
+        runs' keys seen (cross-talk) and superseded sessions still sending."""
+        vs = list(self.verifiers.values())
+        foreign: dict[str, int] = {}
+        for v in vs:
+            for k, n in v.foreign_keys.items():
+                foreign[k] = foreign.get(k, 0) + n
+        return {"authenticated": self.on, "session": self.session,
+                "rejected": {v.topic: dict(v.rejected) for v in vs if v.rejected},
+                "foreign_keys": foreign,
+                "second_sessions": sorted({s for v in vs for s in v.second_sessions})}
