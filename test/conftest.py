@@ -33,13 +33,15 @@ def domain_id(monkeypatch) -> int:
     return d
 
 
-def spin_until(executor, predicate, timeout: float = 60.0, what: str = "condition") -> None:
-    """Spin ``executor`` until ``predicate()`` holds; fail after ``timeout`` wall seconds."""
+def spin_until(executor, predicate, timeout: float = 60.0, what: str = "condition",
+               step: float = 0.05) -> None:
+    """Spin ``executor`` until ``predicate()`` holds; fail after ``timeout`` wall seconds
+    (``step``: the longest wait for work of one spin)."""
     deadline = time.monotonic() + timeout
     while not predicate():
         if time.monotonic() > deadline:
             raise AssertionError(f"timed out after {timeout} s waiting for {what}")
-        executor.spin_once(timeout_sec=0.05)
+        executor.spin_once(timeout_sec=step)
 
 
 class Ros:

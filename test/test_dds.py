@@ -31,6 +31,10 @@ def assert_same_as_reference(rep, ref, scen):
     assert nodes["trigger_monitor"]["published"] == rep.n_events
     assert nodes["plant_sim"]["controls_applied"] == rep.n_events
     assert nodes["plant_sim"]["samples_published"] == K + 1
+    # lyapet run signs every run with a key of its own; nothing failed authentication
+    assert rep.dds["authenticated"] and rep.dds["foreign"] == {} == rep.dds["cross_talk"]
+    assert all(n["auth"]["authenticated"] and n["auth"]["rejected"] == {}
+               for n in nodes.values() if "auth" in n)
 
 
 def test_acc_distance_in_process_lockstep_equals_offline_sampled(domain_id):

@@ -36,7 +36,7 @@ from pathlib import Path
 from .params import ParameterError
 
 __all__ = ["PREFIX", "Key", "AuthError", "load_key", "write_key", "canonical", "Signer",
-           "Verifier", "REJECTION_KINDS", "TAG_LENGTH"]
+           "Verifier", "REJECTION_KINDS", "TAG_LENGTH", "new_session"]
 
 PREFIX = "lyapet-hmac1"
 REJECTION_KINDS = ("unauthenticated", "bad_signature", "replayed", "second_session")
@@ -120,6 +120,17 @@ def canonical(stamp_ns: int, strings: Iterable[str] = (), arrays: Iterable[bytes
     return b"".join(parts)
 
 
+def new_session(now_s: float) -> str:
+    """A writer session id: 8 hex digits of its start time ``now_s`` (whole seconds of the
+    host's real-time clock, the one clock that orders runs of a node across restarts) and
+    8 random ones. A verifier refuses a session that started before the one it follows."""
+    return f"{int(now_s) & 0xFFFFFFFF:08x}{secrets.token_hex(4)}"
+
+
+def _started(session: str) -> int:
+    return int(session[:8], 16)
+
+
 def _tag(key: Key, head: str, body: bytes) -> str:
     return hmac.digest(key.secret, head.encode() + b"\0" + body, "sha256").hex()[:_TAG_HEX]
 
@@ -160,9 +171,11 @@ class _Session:
 class Verifier:
     """Verifies the messages of one topic and keeps its sessions (see the module docstring).
 
-    A new session with a valid tag supersedes the current one (a restarted writer); from
-    then on the old session's messages are ``replayed`` (counter not after its last one)
-    or ``second_session`` (still counting: two writers alive; :attr:`second_sessions`).
+    A new session with a valid tag supersedes the current one (a restarted writer) unless
+    it started before it (:func:`new_session`: then it is ``replayed``, a recording of an
+    earlier run); from then on the old session's messages are ``replayed`` (counter not
+    after its last one) or ``second_session`` (still counting: two writers alive;
+    :attr:`second_sessions`).
     Rejections are counted by kind in :attr:`rejected`; keys of other runs by id in
     :attr:`foreign_keys` (cross-talk).
     """
@@ -205,6 +218,10 @@ class Verifier:
             raise AuthError("bad_signature", "the tag does not match the message")
         counter = int(counter_hex, 16)
         s = self.sessions.get(session)
+        if s is None and self.current is not None and _started(session) < _started(
+                self.current):
+            raise AuthError("replayed", f"session {session} started before {self.current}, "
+                            "the one followed (a recording of an earlier run?)")
         if s is None:                                  # a new writer session
             if self.current is not None:
                 self.sessions[self.current].superseded = True

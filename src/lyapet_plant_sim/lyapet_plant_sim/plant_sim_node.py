@@ -86,7 +86,7 @@ class PlantSim(Node):
         self.plant = SampledPlant(ZohPropagator(self.model, model_params), self.run.x0, h)
         self.auth = MessageAuth(self, self.run.auth_key_file)
         self._control_sub = topics.subscription(self, topics.CONTROL, self._on_control,
-                                                topics.QOS_LATCHED_LATEST)
+                                                topics.QOS_LATCHED_ALL)
         m, bound = self.model.n_inputs, self.model.u_bound
         self.gate = ControlGate(self.model.input_names, self.config.u_min or (-bound,) * m,
                                 self.config.u_max or (bound,) * m, self.config.controller,
@@ -125,7 +125,8 @@ class PlantSim(Node):
                            else None)
         self._sync_sub = None
         if self.lockstep is not None:
-            self._sync_sub = topics.subscription(self, topics.SYNC, self._on_sync)
+            self._sync_sub = topics.subscription(self, topics.SYNC, self._on_sync,
+                                                 topics.QOS_LATCHED_ALL)
         self._ready_ticks = 0
         self._tick = None
         self._start_timer = timer(self, 0.01, self._try_start, "start timer", self._steady)

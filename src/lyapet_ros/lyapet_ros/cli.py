@@ -108,6 +108,14 @@ def _run_parser(sub) -> None:
     run.add_argument("--record", metavar="RUN.mcap",
                      help="record state, control, events and /clock to an MCAP file (ROS 2 "
                           "profile, as ros2 bag record -s mcap writes) (default: none)")
+    auth = run.add_mutually_exclusive_group()
+    auth.add_argument("--auth-key-file", metavar="FILE",
+                      help="sign and verify state and control with this key file (mode "
+                           "0600 or stricter) (default: a fresh key for this run, deleted "
+                           "afterwards)")
+    auth.add_argument("--no-auth", action="store_true",
+                      help="run unauthenticated: any writer on the domain can steer the "
+                           "plant (default: authenticated)")
 
 
 def _topic_parser(sub) -> None:
@@ -237,7 +245,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         result = run_dds(scen, RunOptions(processes=args.processes, timeout=args.timeout,
                                           overrides=extra, executor=args.executor,
                                           progress=_progress_wanted(),
-                                          rt_priority=args.rt_priority))
+                                          rt_priority=args.rt_priority,
+                                          auth_key_file="" if args.no_auth
+                                          else args.auth_key_file))
     except RunError as e:
         print(f"lyapet: error: {e}", file=sys.stderr)
         return 1

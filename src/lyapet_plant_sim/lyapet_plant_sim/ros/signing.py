@@ -9,13 +9,13 @@ is signed or checked and the node says so once at start.
 from __future__ import annotations
 
 import array
-import secrets
 import sys
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState, TimeReference
 
-from ..auth import TAG_LENGTH, AuthError, Key, Signer, Verifier, canonical, load_key
+from ..auth import TAG_LENGTH, AuthError, Key, Signer, Verifier, canonical, load_key, new_session
 from .codec import time_to_ns
 from .topics import Topic
 
@@ -75,7 +75,7 @@ class MessageAuth:
 
     def __init__(self, node, key_file: str):
         self.key: Key | None = load_key(key_file) if key_file else None
-        self.session = secrets.token_hex(8)          # this run of the node
+        self.session = new_session(time.time())      # this run of the node
         self._signers: dict[str, Signer] = {}
         self.verifiers: dict[str, Verifier] = {}
         self._alarmed: set[str] = set()

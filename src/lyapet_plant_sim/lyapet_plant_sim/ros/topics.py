@@ -40,15 +40,18 @@ from sensor_msgs.msg import JointState, TimeReference
 from .callbacks import guarded
 
 __all__ = ["Topic", "reliable", "QOS_STREAM", "QOS_STREAM_LIVE", "QOS_LATCHED_HISTORY",
-           "QOS_LATCHED_LATEST", "QOS_DIAGNOSTICS", "QOS_CLOCK", "STATE", "CONTROL", "EVENTS",
-           "SYNC", "CLOCK", "DIAGNOSTICS", "publisher", "subscription"]
+           "QOS_LATCHED_LATEST", "QOS_LATCHED_ALL", "QOS_DIAGNOSTICS", "QOS_CLOCK", "STATE",
+           "CONTROL", "EVENTS", "SYNC", "CLOCK", "DIAGNOSTICS", "publisher", "subscription"]
 
 
-def reliable(depth: int, latched: bool) -> QoSProfile:
-    """Reliable keep-last QoS; ``latched`` = transient local (late joiners get the history)."""
-    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE,
+def reliable(depth: int | None, latched: bool) -> QoSProfile:
+    """Reliable QoS, keep-last ``depth`` (keep-all for None); ``latched`` = transient local
+    (late joiners get the history)."""
+    return QoSProfile(depth=depth or 1, reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL if latched
-                      else DurabilityPolicy.VOLATILE, history=HistoryPolicy.KEEP_LAST)
+                      else DurabilityPolicy.VOLATILE,
+                      history=HistoryPolicy.KEEP_ALL if depth is None else
+                      HistoryPolicy.KEEP_LAST)
 
 
 #: a sample stream's writer, and its readers that must lose nothing (the traffic meter, a
@@ -57,15 +60,22 @@ def reliable(depth: int, latched: bool) -> QoSProfile:
 #: the writer a few hundred samples after the writer matched it); keep-all would throttle
 #: the writer on a stalled reader
 QOS_STREAM = reliable(10000, latched=False)
-#: readers inside the loop, which take each sample as it comes (the monitor, a relay)
-QOS_STREAM_LIVE = reliable(100, latched=False)
+#: readers inside the loop, which take each sample as it comes (the monitor, a relay):
+#: keep-all, because a reliable reader that drops a sample from a full keep-last queue
+#: (a burst of another writer's samples) waits for that sample before it hands on any
+#: later one of the same writer, and inside one process nothing repairs it: the loop
+#: would stall for good
+QOS_STREAM_LIVE = reliable(None, latched=False)
 #: latched records (controls, events): their writers, and readers that need every record
 #: ever written, also when they join late
 QOS_LATCHED_HISTORY = reliable(1000, latched=True)
-#: readers that need the latest few records in order (the plant's control reader: a late
-#: joiner receives the writer's history in order, and a depth-1 queue would let a fresh
-#: control overwrite it before it is taken), and the lockstep acknowledgements
+#: the lockstep acknowledgements' writer: a late joiner gets the latest few, in order
 QOS_LATCHED_LATEST = reliable(10, latched=True)
+#: readers of latched records that must not lose one to a flood of forged messages (the
+#: plant's control and acknowledgement readers, the meter's control and event readers):
+#: keep-all, so that a burst from another writer cannot push a genuine record out of the
+#: queue before it is taken and checked (keep-last would, whatever its depth)
+QOS_LATCHED_ALL = reliable(None, latched=True)
 #: ``/diagnostics``, as rclpy's default publisher profile (reliable, volatile, depth 10)
 QOS_DIAGNOSTICS = reliable(10, latched=False)
 #: ``/clock``: reliable for readers that want it; the ``use_sim_time`` subscriptions rclpy

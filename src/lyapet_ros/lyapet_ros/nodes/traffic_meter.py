@@ -75,8 +75,8 @@ class TrafficMeter(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.callback_errors: dict[str, int] = {}
         self._init_books()
-        topics.subscription(self, topics.CONTROL, self._on_control, topics.QOS_LATCHED_HISTORY)
-        topics.subscription(self, topics.EVENTS, self._on_events, topics.QOS_LATCHED_HISTORY)
+        topics.subscription(self, topics.CONTROL, self._on_control, topics.QOS_LATCHED_ALL)
+        topics.subscription(self, topics.EVENTS, self._on_events, topics.QOS_LATCHED_ALL)
         topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM, raw=True)
         topics.subscription(self, topics.DIAGNOSTICS, self._on_diagnostics,
                             topics.reliable(100, latched=False))

@@ -8,6 +8,10 @@ is finished (:func:`spin`), and collected (:func:`collect`): the meter's
 :class:`~lyapet_ros.result.RunResult` with every node's ``stats()`` in ``dds.nodes``. In
 ``--processes`` mode each node writes its stats at exit (``LYAPET_STATS_OUT``), so both
 forms give the same report.
+
+Every run is authenticated with a key of its own (:func:`run_key`): a fresh random key in
+a private temporary directory, handed to every node as ``auth_key_file`` and deleted when
+the run ends, so that a second run on the same domain is foreign traffic to this one.
 """
 from __future__ import annotations
 
@@ -19,7 +23,9 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +37,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
 
+from lyapet_plant_sim.auth import write_key
 from lyapet_plant_sim.numerics import one_thread
 from lyapet_plant_sim.params_file import ConfigError
 from lyapet_plant_sim.plant_sim_node import PlantSim
@@ -46,7 +53,7 @@ from ..result import RunResult
 from ..scenario import Scenario
 
 __all__ = ["RunOptions", "RunError", "Loop", "build", "spin", "collect", "run_dds",
-           "ros_arguments", "run_arguments", "relay_remaps", "make_executor"]
+           "ros_arguments", "run_arguments", "relay_remaps", "make_executor", "run_key"]
 
 
 class RunError(RuntimeError):
@@ -66,6 +73,30 @@ class RunOptions:
     progress: bool = False                     # print sim time / events / RTF to stderr
     relay: dict | None = None                  # lossy_relay parameters (loss, delay, seed)
     rt_priority: int = 0                       # > 0: run the nodes in SCHED_RR (chrt -r)
+    auth_key_file: str | None = None           # None: a fresh key for this run; "": no
+    #                                            authentication; else this key file
+
+
+@contextmanager
+def run_key(options: RunOptions) -> Iterator[RunOptions]:
+    """``options`` with the run's ``auth_key_file`` among the overrides.
+
+    With ``options.auth_key_file`` None (the default) that is a fresh random key, written
+    with mode 0600 into a directory of mode 0700 made for this run, and removed with the
+    directory when the ``with`` block ends (also on failure). An ``auth_key_file`` among
+    ``options.overrides`` wins over both.
+    """
+    if options.auth_key_file is not None:
+        yield replace(options, overrides={"auth_key_file": options.auth_key_file,
+                                          **options.overrides})
+        return
+    directory = tempfile.mkdtemp(prefix="lyapet-key-")      # mode 0700
+    try:
+        path = Path(directory) / "run.key"
+        write_key(path)
+        yield replace(options, overrides={"auth_key_file": str(path), **options.overrides})
+    finally:
+        shutil.rmtree(directory, ignore_errors=True)
 
 
 def ros_arguments(scenario: Scenario, overrides: dict) -> list[str]:
@@ -83,6 +114,8 @@ def _yaml_value(v: Any) -> str:
         return "[" + ", ".join(_yaml_value(x) for x in v) + "]"
     if isinstance(v, float):
         return repr(v)
+    if v == "":
+        return "''"                           # rcl reads an empty right-hand side as nothing
     return str(v)
 
 
@@ -214,13 +247,14 @@ def run_dds(scenario: Scenario, options: RunOptions = RunOptions()) -> RunResult
     RunError
         If the run does not finish within ``options.timeout`` or a node fails.
     """
-    if options.processes:
-        return _run_processes(scenario, options)
-    # numpy / scipy on the loop's thread only; SCHED_RR before rclpy starts its threads
-    with one_thread(), round_robin(options.rt_priority) as refused:
-        if refused:
-            print(f"lyapet: warning: {refused}", file=sys.stderr)
-        return _run_in_process(scenario, options)
+    with run_key(options) as keyed:
+        if keyed.processes:
+            return _run_processes(scenario, keyed)
+        # numpy / scipy on the loop's thread only; SCHED_RR before rclpy starts its threads
+        with one_thread(), round_robin(keyed.rt_priority) as refused:
+            if refused:
+                print(f"lyapet: warning: {refused}", file=sys.stderr)
+            return _run_in_process(scenario, keyed)
 
 
 def _run_in_process(scenario: Scenario, options: RunOptions) -> RunResult:

@@ -1,0 +1,331 @@
+"""Only the controller steers the plant (issue 12): every attack of the issue against a
+signed lockstep run. In each, no forged message is applied, the run's controls equal the
+offline sampled reference exactly, the tally closes and every rejection is counted by kind.
+"""
+import copy
+import json
+import os
+import struct
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from test_hostile import lyapet, one_line_exit_2
+
+from lyapet_plant_sim.auth import Key, Signer, new_session, write_key
+from lyapet_plant_sim.plant_sim_node import PlantSim
+from lyapet_plant_sim.ros import topics
+from lyapet_plant_sim.ros.codec import state_msg, time_to_ns
+from lyapet_plant_sim.ros.signing import MessageAuth, joint_body
+from lyapet_ros.nodes.traffic_meter import TrafficMeter
+from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
+from lyapet_ros.report import compare_with_reference
+from lyapet_ros.scenario import load_scenario
+
+from conftest import spin_until
+
+T_END = 20.0
+OTHER_RUN = Key(b"the key of another lyapet run..!")
+
+
+@pytest.fixture
+def key(tmp_path):
+    f = tmp_path / "run.key"
+    return f, write_key(f)
+
+
+def signed_run(ros, key_file, *params, extra=()):
+    """A lockstep acc_distance run with the key, its nodes built but not yet spun."""
+    r = ros(params=[f"auth_key_file:={key_file}", f"t_end:={T_END}", *params])
+    nodes = [r.add(TrafficMeter(context=r.ctx)), r.add(TriggerMonitor(context=r.ctx)),
+             r.add(PlantSim(context=r.ctx))]
+    return r, nodes
+
+
+def forge(kind, names, stamp_ns, values, field, topic, kid):
+    """A message as an attacker without the key can make it: no tag, another key's tag,
+    or this run's (public) key id with a made-up MAC."""
+    msg = JointState(name=list(names))
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 10**9)
+    setattr(msg, field, [float(x) for x in values])
+    if kind == "foreign_key":
+        body = joint_body(stamp_ns, msg.name, msg.position, msg.velocity, msg.effort)
+        msg.header.frame_id = Signer(OTHER_RUN, topic, new_session(0)).sign(body)
+    elif kind == "made_up_mac":
+        other = Signer(OTHER_RUN, topic, new_session(0)).sign(b"")
+        msg.header.frame_id = other.replace(OTHER_RUN.kid, kid, 1)
+    return msg
+
+
+def assert_clean(meter, plant, monitor):
+    """The books of the run equal the offline sampled reference."""
+    scen = load_scenario("acc_distance").with_overrides(t_end=T_END)
+    ref, rep = scen.reference(), meter.result()
+    assert compare_with_reference(rep, ref)["identical"]
+    assert rep.status == "complete" and rep.dds["tally_complete"]
+    assert rep.dds["messages"]["control"] == monitor.published == ref.n_events
+    assert plant.gate.applied == ref.n_events
+    assert rep.bound_ok and rep.dds["authenticated"]
+    return rep
+
+
+def wait_all_rejected(r, node, topic, expected, what):
+    def got():
+        return node.auth.stats()["rejected"].get(topic, {})
+    r.spin_until(lambda: sum(got().values()) >= sum(expected.values()), what=what)
+    assert got() == expected
+
+
+KINDS = ("unauthenticated", "foreign_key", "made_up_mac")
+
+
+@pytest.mark.parametrize("namespace", ["/", "/evil"])
+def test_forged_controls_stamped_like_real_states_are_never_applied(ros, key, namespace):
+    r, (meter, mon, plant) = signed_run(ros, key[0])
+    rogue = r.add(rclpy.create_node("trigger_monitor", namespace=namespace, context=r.ctx))
+    pub = rogue.create_publisher(JointState, "/control", topics.CONTROL.qos)
+    sent = {k: 0 for k in KINDS}
+
+    def on_state(s):                     # a control for every state, 4 m/s^2, as it was
+        kind = KINDS[sum(sent.values()) % 3]
+        pub.publish(forge(kind, ("u",), time_to_ns(s.header.stamp), [4.0], "effort",
+                          "control", key[1].kid))
+        sent[kind] += 1
+    rogue.create_subscription(JointState, "/state", on_state, topics.STATE.qos)
+    r.spin_until(lambda: plant.done and meter.finished, what="the run")
+    expected = {"unauthenticated": sent["unauthenticated"],
+                "bad_signature": sent["foreign_key"] + sent["made_up_mac"]}
+    wait_all_rejected(r, plant, "control", expected, "every forged control at the plant")
+    assert all(u != (4.0,) for _, _, u in plant.applied)
+    rep = assert_clean(meter, plant, mon)
+    wait_all_rejected(r, meter, "control", expected, "every forged control at the meter")
+    assert plant.auth.stats()["foreign_keys"] == {OTHER_RUN.kid: sent["foreign_key"]}
+    assert f"{namespace.rstrip('/')}/trigger_monitor" in plant.gate.rogues or \
+        plant.gate.rogues == set()       # same name as the controller: only the tag tells
+    assert sum(sent.values()) > 1000 and rep.dds["cross_talk"] == {
+        OTHER_RUN.kid: sent["foreign_key"]}
+
+
+def test_fake_states_neither_reset_nor_steer_the_controller(ros, key):
+    r, (meter, mon, plant) = signed_run(ros, key[0])
+    rogue = r.node("fake_plant")
+    pub = rogue.create_publisher(JointState, "/state", topics.STATE.qos)
+    r.spin_until(lambda: pub.get_subscription_count() >= 2, what="monitor and meter")
+    sent = {k: 0 for k in KINDS}
+
+    def fake(kind, stamp_ns, x):
+        pub.publish(forge(kind, ("d", "v", "a"), stamp_ns, x, "position", "state",
+                          key[1].kid))
+        sent[kind] += 1
+    for kind in KINDS:                    # a fake start: far away, stamp 0
+        fake(kind, 0, [100.0, 20.0, 0.0])
+
+    def between(s):                       # a plausible state 5 ms after each real one
+        d, v, a = s.position
+        fake(KINDS[sum(sent.values()) % 3], time_to_ns(s.header.stamp) + 5_000_000,
+             [d + 50.0, v - 5.0, a])
+    rogue.create_subscription(JointState, "/state", lambda s: between(s) if
+                              s.header.frame_id.startswith("lyapet") else None,
+                              topics.STATE.qos)
+    r.spin_until(lambda: plant.done and meter.finished, what="the run")
+    expected = {"unauthenticated": sent["unauthenticated"],
+                "bad_signature": sent["foreign_key"] + sent["made_up_mac"]}
+    r.spin_until(lambda: sum(mon.rejected.values()) >= sum(expected.values()),
+                 what="every fake state at the monitor")
+    assert mon.rejected == expected and mon.resets == 0
+    rep = assert_clean(meter, plant, mon)
+    assert rep.dds["messages"]["state"] == plant.K + 1          # no fake one booked
+    assert rep.dds["foreign"]["state"] == expected
+    assert sum(sent.values()) > 1000 and rep.max_ratio <= 1.0 + 1e-9
+
+
+@pytest.mark.parametrize("durability", [DurabilityPolicy.VOLATILE,
+                                        DurabilityPolicy.TRANSIENT_LOCAL])
+def test_a_second_control_writer_neither_stalls_lockstep_nor_refuses_the_controller(
+        ros, key, durability):
+    r, (meter, mon, plant) = signed_run(ros, key[0])
+    qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=durability)
+    silent = r.node("silent").create_publisher(JointState, "/control", qos)   # from the start
+    late, sent = r.node("rogue"), [0]
+    late_pub = [None]
+
+    def on_state(s):
+        k = plant.k
+        if k == 500:                                     # a writer joins mid-run ...
+            late_pub[0] = late.create_publisher(JointState, "/control", qos)
+        if late_pub[0] is not None and k < 1200:
+            late_pub[0].publish(forge("unauthenticated", ("u",), time_to_ns(s.header.stamp),
+                                      [4.0], "effort", "control", key[1].kid))
+            sent[0] += 1
+        if k == 1200 and late_pub[0] is not None:        # ... and leaves again
+            late.destroy_publisher(late_pub[0])
+            late_pub[0] = None
+    late.create_subscription(JointState, "/state", on_state, topics.STATE.qos)
+    r.spin_until(lambda: plant.done and meter.finished, what="the run, never stalled")
+    volatile = durability == DurabilityPolicy.VOLATILE
+    assert silent.get_subscription_count() == (0 if volatile else 2)    # plant and meter
+    assert_clean(meter, plant, mon)
+    assert "/silent" in plant.gate.rogues                # reported, not obeyed
+    delivered = plant.auth.stats()["rejected"].get("control", {})
+    if volatile:                                         # cannot match a transient-local
+        assert delivered == {}                           # reader: nothing arrives at all
+    else:
+        wait_all_rejected(r, plant, "control", {"unauthenticated": sent[0]}, "rejections")
+    assert sent[0] == 700
+
+
+def test_two_runs_on_one_domain_are_cross_talk_to_each_other(ros, key, tmp_path):
+    other_file = tmp_path / "other.key"
+    other_key = write_key(other_file)
+    a, (meter_a, mon_a, plant_a) = signed_run(ros, key[0], "wait_for_subscribers:=4")
+    b, (meter_b, mon_b, plant_b) = signed_run(ros, other_file, "wait_for_subscribers:=4")
+
+    def both_done():                                     # one thread, both runs, in turn
+        b.ex.spin_once(timeout_sec=0.002)
+        return all(p.done and m.finished for p, m in ((plant_a, meter_a), (plant_b, meter_b)))
+    spin_until(a.ex, both_done, timeout=120, what="both runs", step=0.002)
+    runs = ((meter_a, plant_a, mon_a, other_key, plant_b), (meter_b, plant_b, mon_b, key[1],
+                                                            plant_a))
+    for meter, plant, mon, other, other_plant in runs:
+        rep = assert_clean(meter, plant, mon)
+        assert set(rep.dds["cross_talk"]) == {other.kid}
+        # the other run's states reached this meter (all but those sent before its reader
+        # matched) and none was booked (assert_clean: K + 1 states)
+        foreign = rep.dds["foreign"]["state"]
+        assert set(foreign) == {"bad_signature"}
+        assert other_plant.K // 2 < foreign["bad_signature"] <= other_plant.K + 1 + \
+            other_plant.resends
+        p = plant.auth.stats()
+        assert set(p["foreign_keys"]) == {other.kid}
+        assert p["rejected"]["control"] == {"bad_signature": mon.published}
+        assert set(mon.rejected) == {"bad_signature"} and mon.resets == 0
+
+
+def test_a_replayed_or_tampered_genuine_control_is_rejected(ros, key):
+    r, (meter, mon, plant) = signed_run(ros, key[0])
+    rogue = r.node("recorder")
+    pub = rogue.create_publisher(JointState, "/control", topics.CONTROL.qos)
+    captured, sent = [], {"replayed": 0, "bad_signature": 0}
+
+    def on_control(c):
+        if c.header.frame_id.startswith("lyapet") and not captured:
+            captured.append(copy.deepcopy(c))
+    rogue.create_subscription(JointState, "/control", on_control, topics.CONTROL.qos)
+
+    def on_state(s):
+        if not captured or plant.k % 50:
+            return
+        pub.publish(captured[0])                              # the genuine message again
+        tampered = copy.deepcopy(captured[0])
+        tampered.effort = [tampered.effort[0] + 0.5]          # its tag, another value
+        pub.publish(tampered)
+        sent["replayed"] += 1
+        sent["bad_signature"] += 1
+    rogue.create_subscription(JointState, "/state", on_state, topics.STATE.qos)
+    r.spin_until(lambda: plant.done and meter.finished, what="the run")
+    wait_all_rejected(r, plant, "control", sent, "the replays at the plant")
+    assert sent["replayed"] >= 30
+    assert_clean(meter, plant, mon)
+    assert plant.auth.stats()["foreign_keys"] == {}           # the right key, misused
+
+
+def test_a_flood_of_10000_forged_controls_changes_nothing(ros, key):
+    r, (meter, mon, plant) = signed_run(ros, key[0])
+    rogue = r.node("flood")                  # a writer deep enough to deliver every one
+    pub = rogue.create_publisher(JointState, "/control", QoSProfile(
+        depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    template = forge("made_up_mac", ("u",), 10_000_000, [4.0], "effort", "control",
+                     key[1].kid)
+    sent = [0]
+
+    def burst():
+        for _ in range(min(250, 10_000 - sent[0])):
+            pub.publish(template)
+            sent[0] += 1
+    rogue.create_timer(0.01, burst)
+    r.spin_until(lambda: plant.done and meter.finished and sent[0] == 10_000, what="the run")
+    rep = assert_clean(meter, plant, mon)
+    # every forged message DDS delivered was rejected as such; DDS itself drops what does
+    # not fit a reader's queue (5,000 samples), the writer's problem, not the plant's
+    for node in (plant, meter):
+        got = node.auth.stats()["rejected"]["control"]
+        assert set(got) == {"bad_signature"} and 1000 <= got["bad_signature"] <= 10_000
+        assert node.auth.verifiers["control"].accepted == rep.n_events
+    print("flood delivered", plant.auth.stats()["rejected"], meter.auth.stats()["rejected"])
+
+
+def test_a_second_monitor_with_the_key_is_detected_and_one_session_followed(ros, key):
+    r, (meter, mon, plant) = signed_run(ros, key[0], "wait_for_subscribers:=3")
+    mon2 = r.add(TriggerMonitor(context=r.ctx, cli_args=[
+        "--ros-args", "-r", "__node:=trigger_monitor_2"]))
+    r.spin_until(lambda: plant.done and meter.finished, what="the run")
+    stats = plant.auth.stats()
+    sessions = {mon.auth.session, mon2.auth.session}
+    assert len(stats["second_sessions"]) == 1 and set(stats["second_sessions"]) < sessions
+    followed = (sessions - set(stats["second_sessions"])).pop()
+    assert plant.auth.verifiers["control"].current == followed
+    assert stats["rejected"]["control"]["second_session"] >= 1
+    rep = meter.result()
+    assert rep.dds["second_sessions"] == stats["second_sessions"]
+    # until the second one speaks again, a new session is a restart: one switch, then the
+    # plant and the meter follow the newest session only. Both monitors compute the same
+    # controls, so every control applied is the reference's control of its stamp
+    ref = load_scenario("acc_distance").with_overrides(t_end=T_END).reference()
+    by_stamp = dict(zip(np.round(ref.event_times * 1e9).astype(np.int64).tolist(),
+                        ref.controls[:, 0].tolist()))
+    assert {s for _, s, _ in plant.applied} == set(by_stamp)
+    assert all(u == (by_stamp[s],) for _, s, u in plant.applied)
+    assert len(rep.dds["monitor_sessions"]) == 2 and rep.dds["monitor_sessions"][0][
+        "published"] == 1
+    assert rep.n_events == ref.n_events + 1          # u0 from each, then one session
+
+
+def test_a_restarted_monitor_is_accepted_and_its_old_session_is_not(ros, key):
+    r, (meter, mon, plant) = signed_run(ros, key[0])
+    rogue = r.node("recorder")
+    pub = rogue.create_publisher(JointState, "/control", topics.CONTROL.qos)
+    captured = []
+    rogue.create_subscription(JointState, "/control", lambda c: captured.append(c),
+                              topics.CONTROL.qos)
+    r.spin_until(lambda: mon.published >= 5, what="five events")
+    r.remove(mon)                                              # killed ...
+    mon2 = r.add(TriggerMonitor(context=r.ctx))                # ... and restarted
+    r.spin_until(lambda: plant.done and meter.finished, what="the run")
+    assert plant.auth.verifiers["control"].current == mon2.auth.session
+    old = [c for c in captured if mon.auth.session in c.header.frame_id]
+    for c in old:
+        pub.publish(c)
+    wait_all_rejected(r, plant, "control", {"replayed": len(old)}, "the old session")
+    assert len(old) >= 5 and plant.auth.stats()["second_sessions"] == []
+
+
+def test_a_key_file_others_can_read_is_refused_by_name(ros, key, tmp_path):
+    os.chmod(key[0], 0o644)
+    r = ros(params=[f"auth_key_file:={key[0]}"])
+    with pytest.raises(Exception, match="auth_key_file.*only its owner.*0644"):
+        PlantSim(context=r.ctx)
+    p = lyapet("run", "acc_distance", "--t-end", "1", "--auth-key-file", str(key[0]))
+    one_line_exit_2(p, "auth_key_file")
+
+
+def test_without_a_key_one_warning_and_the_report_says_unauthenticated(tmp_path):
+    out = tmp_path / "r.json"
+    p = lyapet("run", "acc_distance", "--t-end", "2", "--no-auth", "--json", str(out))
+    assert p.returncode == 0, p.stderr
+    warnings = [ln for ln in p.stderr.splitlines() if "NOT authenticated" in ln]
+    assert len(warnings) == 3                                  # one per node
+    assert json.loads(out.read_text())["dds"]["authenticated"] is False
+
+
+def test_state_messages_stay_plain_joint_states(ros, key):
+    """The tag is in header.frame_id: the message is an ordinary JointState to any tool."""
+    x = np.array([40.0, 20.0, 0.0])
+    msg = state_msg(("d", "v", "a"), 10_000_000, x)
+    r = ros(params=[f"auth_key_file:={key[0]}"])
+    a = MessageAuth(r.node("signer"), str(key[0]))
+    a.sign(topics.STATE, msg)
+    assert msg.header.frame_id.startswith(f"lyapet-hmac1:{key[1].kid}:{a.session}:")
+    assert list(msg.position) == x.tolist() and struct.calcsize("<d") == 8
