@@ -329,3 +329,24 @@ def test_state_messages_stay_plain_joint_states(ros, key):
     a.sign(topics.STATE, msg)
     assert msg.header.frame_id.startswith(f"lyapet-hmac1:{key[1].kid}:{a.session}:")
     assert list(msg.position) == x.tolist() and struct.calcsize("<d") == 8
+
+
+def test_without_a_key_a_foreign_control_still_ends_in_a_report(ros, tmp_path):
+    """Unauthenticated, the meter cannot tell a foreign control from the monitor's: the
+    tally does not close, and the run still ends (settle_timeout) with its report."""
+    out = tmp_path / "report.json"
+    r = ros(params=[f"t_end:={T_END}", "settle_timeout:=1.0", f"report:={out}"])
+    meter, mon, plant = (r.add(TrafficMeter(context=r.ctx)), r.add(TriggerMonitor(
+        context=r.ctx)), r.add(PlantSim(context=r.ctx)))
+    rogue = r.node("rogue")
+    r.spin_until(lambda: plant.k >= 100, what="the run under way")
+    pub = rogue.create_publisher(JointState, "/control", topics.CONTROL.qos)
+    pub.publish(forge("unauthenticated", ("u",), 1_000_000_000, [0.0], "effort", "control",
+                      ""))
+    r.spin_until(lambda: len(meter.ctl_stamps) > mon.published, what="the meter fooled")
+    rogue.destroy_publisher(pub)          # unauthenticated, the plant holds while it exists
+    r.spin_until(lambda: plant.done and meter.report_written, what="the report")
+    rep = json.loads(out.read_text())
+    assert rep["dds"]["authenticated"] is False and meter.timed_out
+    assert rep["status"] == "incomplete" and rep["dds"]["tally_complete"] is False
+    assert rep["dds"]["messages"]["control"] == mon.published + 1

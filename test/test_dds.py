@@ -95,3 +95,11 @@ def test_other_strategies_over_dds_equal_their_offline_reference(domain_id, stra
     ref = scen.reference()
     assert rep.strategy == strategy and ref.strategy == strategy
     assert_same_as_reference(rep, ref, scen)
+
+
+def test_a_run_out_of_time_says_how_far_it_got(domain_id):
+    from lyapet_ros.tools.runner import RunError
+    scen = load_scenario("acc_distance")
+    with pytest.raises(RunError, match=r"not finished after 0.5 s \(plant at sample -?\d+ of "
+                                       r"\d+, meter has \d+ controls\)"):
+        run_dds(scen, RunOptions(domain_id=domain_id, timeout=0.5))

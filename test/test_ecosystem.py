@@ -11,6 +11,7 @@ import time
 import numpy as np
 import pytest
 import rclpy
+import yaml
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
@@ -152,6 +153,7 @@ def test_mcap_round_trip_has_every_control(domain_id, tmp_path):
     controls, counts = [], {}
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        channels = {c.topic: c for c in reader.get_summary().channels.values()}
         for schema, channel, _msg, ros_msg in reader.iter_decoded_messages():
             counts[channel.topic] = counts.get(channel.topic, 0) + 1
             assert schema.encoding == "ros2msg" and channel.message_encoding == "cdr"
@@ -162,6 +164,33 @@ def test_mcap_round_trip_has_every_control(domain_id, tmp_path):
     np.testing.assert_array_equal([c[1] for c in controls], rep.controls)
     assert counts["/state"] == 501 and counts["/events"] == rep.n_events
     assert counts["/clock"] >= 1
+    # the channel metadata rosbag2 writes: the writers' QoS (a replay offers /control
+    # transient local again) and the type hash (REP 2011)
+    qos = {t: yaml.safe_load(c.metadata["offered_qos_profiles"]) for t, c in channels.items()}
+    assert qos["/control"] == [{
+        "history": "keep_last", "depth": 1000, "reliability": "reliable",
+        "durability": "transient_local", "deadline": INFINITE, "lifespan": INFINITE,
+        "liveliness": "automatic", "liveliness_lease_duration": INFINITE,
+        "avoid_ros_namespace_conventions": False}]
+    assert qos["/state"][0]["durability"] == "volatile" and qos["/state"][0]["depth"] == 10000
+    assert channels["/control"].metadata["topic_type_hash"] == (
+        "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e")
+    assert channels["/events"].metadata["topic_type_hash"].startswith("RIHS01_")
+
+
+INFINITE = {"sec": 9223372036, "nsec": 854775807}
+
+
+def test_colcon_build_of_src_alone_fails_and_says_why(tmp_path):
+    ws = tmp_path / "ws"
+    ws.mkdir()
+    shutil.copytree(ROOT / "src", ws / "src")                 # config/ left behind
+    r = subprocess.run([str(BIN / "colcon"), "build", "--base-paths", "src"], cwd=ws,
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode != 0
+    assert "no scenario files in ../../config/*.yaml: put the whole lyapet repository " \
+        "into the workspace" in r.stdout + r.stderr
+    assert not (ws / "install" / "lyapet_ros" / "lib").exists()
 
 
 def test_colcon_build_and_run_from_the_install_space(domain_id, tmp_path):

@@ -4,9 +4,15 @@ import subprocess
 
 import numpy as np
 import pytest
+from rcl_interfaces.msg import Parameter as ParameterMsg
 from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
 
+from lyapet_plant_sim.config import RunConfig
+from lyapet_plant_sim.params import param_infos
+from lyapet_plant_sim.plant_sim_node import PlantSim
 from lyapet_plant_sim.ros.codec import state_msg
+from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
 
 from conftest import BIN, CONFIG
@@ -103,3 +109,35 @@ def test_scheduled_strategy_without_x0_is_refused_naming_x0(domain_id, tmp_path)
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2, proc.stderr
     assert "'x0' = []: allowed the initial state: strategy 'self' sizes B(x0)" in proc.stderr
+
+
+def test_every_parameter_has_a_value_for_param_dump(ros):
+    """What ``ros2 param dump`` does: ListParameters, then GetParameters of every name.
+    One parameter without a value makes rclpy's answer empty, so every one needs one; each
+    node has every ``/**`` setting the README lists for all nodes."""
+    r = ros(params=["x0:=[35.0, 20.0, 0.0]"])
+    nodes = [r.add(TriggerMonitor(context=r.ctx)), r.add(PlantSim(context=r.ctx)),
+             r.add(TrafficMeter(context=r.ctx))]
+    probe = r.node("param_dump")
+    for node in nodes:
+        client = AsyncParameterClient(probe, node.get_name())
+        names = r_call(r, client.list_parameters()).result.names
+        values = r_call(r, client.get_parameters(names)).values
+        assert len(values) == len(names) > 15
+        dump = {n: Parameter.from_parameter_msg(_msg(n, v)).value for n, v in zip(names, values)}
+        assert all(v.type != 0 for v in values), node.get_name()      # 0: NOT_SET
+        assert {f"{i.name}" for i in param_infos(RunConfig)} <= set(dump)
+        assert list(dump["x0"]) == [35.0, 20.0, 0.0]                 # the override
+        assert list(dump["model_params.tau_table_v"]) == []          # a default list
+        assert dump["scenario"] == "acc_distance" and dump["real_time_factor"] == 1.0
+        res = node.set_parameters([Parameter("x0", value=[1.0, 2.0, 3.0])])[0]
+        assert not res.successful                                   # still read-only
+
+
+def r_call(r, future):
+    r.spin_until(future.done, what="a parameter service answer")
+    return future.result()
+
+
+def _msg(name, value):
+    return ParameterMsg(name=name, value=value)

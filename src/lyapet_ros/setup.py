@@ -1,9 +1,18 @@
 """ament_python package lyapet_ros."""
+import sys
 from glob import glob
 
 from setuptools import find_packages, setup
 
 package_name = "lyapet_ros"
+# the scenario files live in the repository's config/, beside src/: a workspace made of
+# src/ alone would install none, and every node and `lyapet run NAME` would miss them
+# (colcon's package discovery reads this file with --dry-run: it fails in the build)
+configs = sorted(glob("../../config/*.yaml"))
+if not configs and "--dry-run" not in sys.argv:
+    sys.exit(f"{package_name}: no scenario files in ../../config/*.yaml: put the whole "
+             "lyapet repository into the workspace (ws/src/lyapet/{src,config}), not its "
+             "src/ directory alone")
 
 setup(
     name=package_name,
@@ -12,7 +21,7 @@ setup(
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
-        ("share/" + package_name + "/config", sorted(glob("../../config/*.yaml"))),
+        ("share/" + package_name + "/config", configs),
     ],
     install_requires=["setuptools"],
     zip_safe=True,

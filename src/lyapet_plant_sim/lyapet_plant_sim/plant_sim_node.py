@@ -129,6 +129,7 @@ class PlantSim(Node):
                                                  topics.QOS_LATCHED_ALL)
         self._ready_ticks = 0
         self._tick = None
+        self._u0_deadline: int | None = None      # realtime: waiting for u0 until then
         self._start_timer = timer(self, 0.01, self._try_start, "start timer", self._steady)
         timer(self, 0.25, self._check_stall, "stall timer", self._steady)
 
@@ -193,8 +194,16 @@ class PlantSim(Node):
         self.pace.start(steady_ns())
         self._publish(0)
         if self.run.clock_mode == "realtime":
-            self._tick = timer(self, self.pace.period_ns * 1e-9, self._on_tick, "tick",
-                               self._steady)
+            # sim time starts once u0 = U(x(0)) is in force (no start-up transient under the
+            # initial control); without an answer within resend_after, it starts anyway
+            self._u0_deadline = steady_ns() + int(self.config.resend_after * 1e9)
+
+    def _start_clock(self) -> None:
+        """Realtime: t = 0 is now; the samples follow the steady clock from here."""
+        self._u0_deadline = None
+        self.pace.start(steady_ns())
+        self._tick = timer(self, self.pace.period_ns * 1e-9, self._on_tick, "tick",
+                           self._steady)
 
     def _publish(self, k: int) -> None:
         try:
@@ -286,6 +295,11 @@ class PlantSim(Node):
         if self._held is not None:
             msg, self._held = self._held, None
             self._on_control(msg, retry=True)
+        if self._u0_deadline is not None and steady_ns() > self._u0_deadline:
+            self.get_logger().warning(
+                f"no control for sample 0 within {self.config.resend_after:g} s: starting "
+                "the clock under the initial control")
+            self._start_clock()
         if self.done or self.k < 0 or self.lockstep is None:
             return
         idle = (steady_ns() - self._last_progress) * 1e-9
@@ -364,7 +378,13 @@ class PlantSim(Node):
             self._maybe_advance()
             return
         t0 = 0.0
-        if self.k >= 0:
+        if self._u0_deadline is not None:
+            if s_ns == to_ns(self.t_of(0)):       # u0: in force from t = 0 exactly
+                self.plant.hold_from(u, self.plant.t0)
+                self.control_lags.append(0.0)
+                self._start_clock()
+                return
+        elif self.k >= 0:
             t0 = min(max(self._now_sim(), self.plant.t0), self.t_of(self.k + 1))
         self.control_lags.append(t0 - s_ns * 1e-9)
         self.plant.hold_from(u, t0)

@@ -92,7 +92,8 @@ def _run_parser(sub) -> None:
                                      "printed next to the offline sampled reference.")
     _scenario_args(run)
     run.add_argument("--processes", action="store_true",
-                     help="start the nodes as three processes from their console scripts")
+                     help="start the nodes as three processes from their console scripts "
+                          "(default: one process, one executor)")
     _param_option(run, "--clock-mode", RunConfig, "clock_mode", True)
     _param_option(run, "--real-time-factor", RunConfig, "real_time_factor", True, metavar="F")
     _param_option(run, "--sample-period", RunConfig, "sample_period", True, metavar="H")

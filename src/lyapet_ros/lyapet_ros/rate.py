@@ -20,7 +20,20 @@ import numpy as np
 from scipy.integrate import quad
 from scipy.optimize import brentq
 
-__all__ = ["Rate", "LinearRate", "PowerRate", "NumericRate", "decay_bound"]
+__all__ = ["FLOOR_FACTOR", "v_floor", "Rate", "LinearRate", "PowerRate", "NumericRate",
+           "decay_bound"]
+
+#: the certificate's floor, in units of v_zero: once V(x(t_n)) <= v_zero the control is
+#: frozen at U(0) (the equilibrium, status ``equilibrium``) and the loop runs open; V then
+#: drifts at the numerical floor while the bound keeps falling, so V is judged against
+#: max(bound, FLOOR_FACTOR v_zero): a drift beyond that floor is still a violation
+FLOOR_FACTOR = 1e3
+
+
+def v_floor(v_zero: float) -> float:
+    """The level under which V counts as at the equilibrium (``FLOOR_FACTOR`` v_zero)."""
+    return FLOOR_FACTOR * v_zero
+
 
 
 class Rate(ABC):

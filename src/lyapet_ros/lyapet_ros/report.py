@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from .rate import FLOOR_FACTOR, v_floor
 from .result import RunResult, interval_stats, paper_metrics
 
 __all__ = ["fmt", "format_table", "format_summary", "compare_with_reference",
@@ -53,7 +54,12 @@ def format_summary(r: RunResult) -> str:
         f"inter-event min {fmt(ie['min'])} / mean {fmt(ie['mean'])} / max {fmt(ie['max'])} "
         f"s  rate {fmt(pm['average_frequency_hz'])} Hz after t1",
         f"decay bound V <= Gamma^-1(Gamma(V0) - sigma t) held: {'yes' if r.bound_ok else 'NO'}"
-        f" (worst V/bound {r.max_ratio:.9f} over {r.n_checked} states)",
+        f" (worst V/bound {r.max_ratio:.9f} over {r.n_checked} states)"
+        + ("" if r.floor_since is None else
+           f"; from t = {r.floor_since:g} s the bound is under the numerical floor "
+           f"{v_floor(r.v_zero):g} = {FLOOR_FACTOR:g} v_zero and V is judged against the floor"
+           + (" (control frozen at U(0): the equilibrium)" if r.status == "equilibrium"
+              else "")),
         f"final state {state}  final control {ctrl}",
     ])
 

@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from .designs import CLFDesign
-from .rate import decay_bound
+from .rate import decay_bound, v_floor
 
 __all__ = ["RunResult", "certificate", "decay_ratio", "interval_stats", "paper_metrics",
            "write_json", "RATIO_TOL", "SOURCES"]
@@ -46,12 +46,13 @@ def certificate(design: CLFDesign, sigma: float, t: np.ndarray,
 
 
 def decay_ratio(V: np.ndarray, bound: np.ndarray, v_zero: float) -> np.ndarray:
-    """V / bound, with 0/0 = 0 and V/0 = inf where the bound has reached 0."""
+    """V / max(bound, v_floor(v_zero)), eq. (conv-rate1) down to the numerical floor;
+    where that is 0 (``v_zero`` = 0 and the bound reached 0): 0 for V = 0, else inf."""
     V = np.asarray(V, dtype=float)
-    bound = np.asarray(bound, dtype=float)
+    den = np.maximum(np.asarray(bound, dtype=float), v_floor(v_zero))
     out = np.where(V <= v_zero, 0.0, np.inf)
-    pos = bound > 0
-    out[pos] = V[pos] / bound[pos]
+    pos = den > 0
+    out[pos] = V[pos] / den[pos]
     return out
 
 
@@ -191,6 +192,13 @@ class RunResult:
         return self.max_ratio <= 1.0 + RATIO_TOL
 
     @property
+    def floor_since(self) -> float | None:
+        """When the bound fell under the numerical floor, from which on V is judged against
+        the floor instead (None: never, in the trajectory kept)."""
+        below = np.flatnonzero(self.bound < v_floor(self.v_zero)) if self.bound.size else []
+        return float(self.t[below[0]]) if len(below) else None
+
+    @property
     def final_state(self) -> np.ndarray:
         """Physical state at the end of the run."""
         return self.p[-1]
@@ -214,7 +222,8 @@ class RunResult:
             "inter_event": interval_stats(self.event_times),
             "paper_metrics": paper_metrics(self.event_times, self.t_end),
             "decay": {"bound_ok": self.bound_ok, "max_ratio": _finite(self.max_ratio),
-                      "n_checked": self.n_checked,
+                      "n_checked": self.n_checked, "floor": v_floor(self.v_zero),
+                      "floor_since": self.floor_since,
                       "trajectory_decimated": self.checked is not None},
             "final_state": self.p[-1].tolist() if len(self.p) else None,
             "final_control": ctrl[-1].tolist() if len(ctrl) else None,

@@ -31,6 +31,7 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 
 from .designs import CLFDesign
+from .rate import v_floor
 
 __all__ = ["event_margin", "Rule", "MarginRule", "ScheduledRule", "CheckedRule",
            "ContinuousRule", "Sample", "LoopState", "Decision", "OutOfDomain", "observe",
@@ -325,15 +326,18 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray
 
 
 def certificate_ratio(rule: Rule, loop: LoopState, t: float, V: float) -> float:
-    """V(x(t)) / Gamma^-1(Gamma(V(x(t_0))) - sigma (t - t_0)), eq. (conv-rate1).
+    """V(x(t)) / max(Gamma^-1(Gamma(V(x(t_0))) - sigma (t - t_0)), v_floor), eq.
+    (conv-rate1) down to the numerical floor (:func:`~lyapet_ros.rate.v_floor`).
 
-    0 when V = 0, inf when V > 0 after the bound has reached 0 (finite-time rates).
+    0 when V <= v_zero; inf when V > 0 after the bound has reached 0 and there is no floor.
     """
     if V <= rule.v_zero:
         return 0.0
+    floor = v_floor(rule.v_zero)
     if loop.V_start <= 0.0:
-        return math.inf
-    b = float(rule.design.rate.Gamma_inv(loop.Gamma_start - rule.sigma * (t - loop.t_start)))
+        return V / floor if floor > 0 else math.inf
+    b = max(float(rule.design.rate.Gamma_inv(loop.Gamma_start - rule.sigma * (
+        t - loop.t_start))), floor)
     return V / b if b > 0 else math.inf
 
 

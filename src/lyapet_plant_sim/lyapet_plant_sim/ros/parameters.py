@@ -70,8 +70,11 @@ def declare_dataclass(node: Node, cls: type, prefix: str = "", read_only: bool =
     ``only`` restricts the fields declared; fields in ``mutable`` stay settable at run
     time when ``read_only`` is set (the node then validates them in its callback).
 
-    List fields are declared as ``DOUBLE_ARRAY`` without a default (an unset list takes
-    the dataclass default). Values are not range-checked here beyond the descriptor:
+    List fields are declared as ``DOUBLE_ARRAY`` (rclpy cannot infer the type of an empty
+    default) and then given the dataclass default when nothing overrides them: a
+    parameter without a value makes rclpy's GetParameters answer nothing at all, and
+    ``ros2 param dump`` print ``ros__parameters: {}``. Values are not range-checked here
+    beyond the descriptor:
     build the dataclass from the returned mapping to validate them.
 
     Raises
@@ -94,8 +97,7 @@ def declare_dataclass(node: Node, cls: type, prefix: str = "", read_only: bool =
         desc = _descriptor(info, read_only and info.name not in mutable)
         try:
             if isinstance(info.default, (tuple, list)):
-                value = node.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY, desc).value
-                value = info.default if value is None else tuple(value)
+                value = _declare_list(node, name, info, desc)
             else:
                 value = node.declare_parameter(name, info.default, desc).value
         except (InvalidParameterTypeException, InvalidParameterValueException):
@@ -107,6 +109,21 @@ def declare_dataclass(node: Node, cls: type, prefix: str = "", read_only: bool =
             raise ParameterError(name, _override(node, name), str(e)) from None
         out[info.name] = value
     return out
+
+
+def _declare_list(node: Node, name: str, info: ParamInfo, desc: ParameterDescriptor
+                  ) -> tuple:
+    """A ``DOUBLE_ARRAY`` parameter that always has a value (the override, else the
+    default); read-only afterwards if ``desc`` says so."""
+    value = node.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY,
+                                   _descriptor(info, read_only=False)).value
+    if value is None:
+        value = tuple(float(x) for x in info.default)
+        node.set_parameters([Parameter(name, Parameter.Type.DOUBLE_ARRAY, list(value))])
+    if desc.read_only:
+        desc.type = Parameter.Type.DOUBLE_ARRAY.value
+        node.set_descriptor(name, desc)
+    return tuple(value)
 
 
 def declare_run(node: Node) -> tuple[RunConfig, PlantModel, Any]:

@@ -8,6 +8,7 @@ and a subscription QoS that matches the publishers on a topic.
 from __future__ import annotations
 
 import importlib
+import json
 import os
 import sys
 from pathlib import Path
@@ -92,6 +93,19 @@ def _msg_text(full: str) -> str:
         if f.is_file():
             return f.read_text()
     raise FileNotFoundError(f"no .msg definition for {full} under {_share_dirs()}")
+
+
+def type_hash(full: str) -> str:
+    """The ``RIHS01_...`` type hash of ``pkg/msg/Type`` (REP 2011), as rosidl generated it
+    next to the ``.msg`` file (the ``topic_type_hash`` rosbag2 records)."""
+    pkg, _, name = full.split("/")
+    for share in _share_dirs():
+        f = share / pkg / "msg" / f"{name}.json"
+        if f.is_file():
+            for h in json.loads(f.read_text())["type_hashes"]:
+                if h["type_name"] == full:
+                    return h["hash_string"]
+    raise FileNotFoundError(f"no type hash for {full} under {_share_dirs()}")
 
 
 def _deps(text: str, pkg: str) -> list[str]:
