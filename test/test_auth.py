@@ -104,7 +104,7 @@ def test_forged_controls_stamped_like_real_states_are_never_applied(ros, key, na
     assert plant.auth.stats()["foreign_keys"] == {OTHER_RUN.kid: sent["foreign_key"]}
     assert f"{namespace.rstrip('/')}/trigger_monitor" in plant.gate.rogues or \
         plant.gate.rogues == set()       # same name as the controller: only the tag tells
-    assert sum(sent.values()) > 1000 and rep.dds["cross_talk"] == {
+    assert sum(sent.values()) == plant.K + 1 and rep.dds["cross_talk"] == {
         OTHER_RUN.kid: sent["foreign_key"]}
 
 
@@ -115,9 +115,12 @@ def test_fake_states_neither_reset_nor_steer_the_controller(ros, key):
     r.spin_until(lambda: pub.get_subscription_count() >= 2, what="monitor and meter")
     sent = {k: 0 for k in KINDS}
 
+    mine = set()                          # the fakes come back to the rogue too
+
     def fake(kind, stamp_ns, x):
-        pub.publish(forge(kind, ("d", "v", "a"), stamp_ns, x, "position", "state",
-                          key[1].kid))
+        msg = forge(kind, ("d", "v", "a"), stamp_ns, x, "position", "state", key[1].kid)
+        mine.add(msg.header.frame_id)
+        pub.publish(msg)
         sent[kind] += 1
     for kind in KINDS:                    # a fake start: far away, stamp 0
         fake(kind, 0, [100.0, 20.0, 0.0])
@@ -126,9 +129,8 @@ def test_fake_states_neither_reset_nor_steer_the_controller(ros, key):
         d, v, a = s.position
         fake(KINDS[sum(sent.values()) % 3], time_to_ns(s.header.stamp) + 5_000_000,
              [d + 50.0, v - 5.0, a])
-    rogue.create_subscription(JointState, "/state", lambda s: between(s) if
-                              s.header.frame_id.startswith("lyapet") else None,
-                              topics.STATE.qos)
+    rogue.create_subscription(JointState, "/state", lambda s: None if
+                              s.header.frame_id in mine else between(s), topics.STATE.qos)
     r.spin_until(lambda: plant.done and meter.finished, what="the run")
     expected = {"unauthenticated": sent["unauthenticated"],
                 "bad_signature": sent["foreign_key"] + sent["made_up_mac"]}
@@ -138,7 +140,7 @@ def test_fake_states_neither_reset_nor_steer_the_controller(ros, key):
     rep = assert_clean(meter, plant, mon)
     assert rep.dds["messages"]["state"] == plant.K + 1          # no fake one booked
     assert rep.dds["foreign"]["state"] == expected
-    assert sum(sent.values()) > 1000 and rep.max_ratio <= 1.0 + 1e-9
+    assert sum(sent.values()) == 3 + plant.K + 1 and rep.max_ratio <= 1.0 + 1e-9
 
 
 @pytest.mark.parametrize("durability", [DurabilityPolicy.VOLATILE,
@@ -226,7 +228,7 @@ def test_a_replayed_or_tampered_genuine_control_is_rejected(ros, key):
     rogue.create_subscription(JointState, "/state", on_state, topics.STATE.qos)
     r.spin_until(lambda: plant.done and meter.finished, what="the run")
     wait_all_rejected(r, plant, "control", sent, "the replays at the plant")
-    assert sent["replayed"] >= 30
+    assert sent["replayed"] == plant.K // 50
     assert_clean(meter, plant, mon)
     assert plant.auth.stats()["foreign_keys"] == {}           # the right key, misused
 
@@ -350,3 +352,17 @@ def test_without_a_key_a_foreign_control_still_ends_in_a_report(ros, tmp_path):
     assert rep["dds"]["authenticated"] is False and meter.timed_out
     assert rep["status"] == "incomplete" and rep["dds"]["tally_complete"] is False
     assert rep["dds"]["messages"]["control"] == mon.published + 1
+
+
+def test_a_key_from_keygen_signs_a_three_process_run(tmp_path, domain_id):
+    f, out = tmp_path / "k", tmp_path / "r.json"
+    p = lyapet("keygen", str(f))
+    assert p.returncode == 0 and os.stat(f).st_mode & 0o777 == 0o600
+    one_line_exit_2(lyapet("keygen", str(f)), "a file that does not exist yet")
+    p = lyapet("run", "acc_distance", "--t-end", "5", "--processes", "--auth-key-file",
+               str(f), "--json", str(out), timeout=300)
+    assert p.returncode == 0, p.stderr
+    rep = json.loads(out.read_text())
+    assert rep["dds"]["authenticated"] and rep["dds"]["tally_complete"]
+    assert {n["auth"]["authenticated"] for n in rep["dds"]["nodes"].values()} == {True}
+    assert rep["comparison"]["check"]["identical"]

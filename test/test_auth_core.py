@@ -119,3 +119,25 @@ def test_key_files_only_their_owner_can_read(tmp_path):
         load_key(tmp_path / "missing")
     with pytest.raises(ParameterError, match="auth_key_file"):
         load_key(tmp_path)                                    # a directory
+
+
+def test_the_tag_is_standard_hmac_sha256():
+    import hmac
+
+    head = "lyapet-hmac1:" + KEY.kid + ":" + "ab" * 8 + ":" + "0" * 15 + "1"
+    ref = hmac.new(KEY.secret, ("control\0" + head).encode() + b"\0" + body(),
+                   "sha256").hexdigest()[:32]
+    assert Signer(KEY, "control", "ab" * 8).sign(body()) == f"{head}:{ref}"
+    long_key = Key(b"k" * 100)                                # longer than a block
+    assert long_key.mac(b"m") == hmac.new(b"k" * 100, b"m", "sha256").hexdigest()[:32]
+
+
+def test_the_cached_joint_encoding_is_the_canonical_one():
+    import array
+
+    from lyapet_plant_sim.ros.signing import joint_body
+    for names in (("d", "v", "a"), ("u",), (), ("ab", "c")):
+        pos = array.array("d", [1.5, -2.0, 3e300][:len(names)])
+        for _ in range(2):                                    # uncached, then cached
+            assert joint_body(7, list(names), pos, b"", [0.25]) == canonical(
+                7, names, [pos.tobytes(), b"", array.array("d", [0.25]).tobytes()])

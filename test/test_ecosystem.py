@@ -268,7 +268,7 @@ def test_every_command_lists_its_options_with_defaults():
         opts = [a for a in p._actions if a.option_strings and a.dest != "help"]
         for a in opts:
             assert a.option_strings[-1] in text, (name, a.dest)
-        assert "(default:" in text or name == "topic", name
+        assert "(default:" in text or name == "topic" or not opts, name
     topic = sub.choices["topic"]
     verbs = next(a for a in topic._actions if a.dest == "verb")
     for name, p in verbs.choices.items():

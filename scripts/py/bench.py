@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_auth import bench_auth
 from scipy.integrate import solve_ivp
 
 from lyapet_ros.scenario import load_scenario
@@ -99,8 +100,8 @@ def main() -> None:
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--out", default="out/bench.json", help="JSON output file")
     ap.add_argument("--repeat", type=int, default=3, help="best of N timings")
-    ap.add_argument("--only", choices=("core", "dds", "compare", "memory", "all"), default="all",
-                    help="which benchmarks to run")
+    ap.add_argument("--only", choices=("core", "dds", "compare", "memory", "auth", "all"),
+                    default="all", help="which benchmarks to run")
     ap.add_argument("--busy", type=int, default=0, metavar="N",
                     help="run N CPU burner processes during the benchmarks")
     args = ap.parse_args()
@@ -137,6 +138,8 @@ def run(args, result: dict) -> None:
         result["compare"] = bench_compare()
     if args.only in ("memory", "all") and not args.busy:
         result["meter_memory"] = meter_memory()
+    if args.only in ("auth", "all"):
+        result["auth"] = bench_auth(args.repeat)
 
 
 if __name__ == "__main__":

@@ -44,6 +44,7 @@ _TAG_HEX = 32                        # HMAC-SHA256 truncated to 128 bits
 #: length of the tag string: prefix, kid (8), session (16), counter (16), tag (32)
 TAG_LENGTH = len(PREFIX) + 1 + 8 + 1 + 16 + 1 + 16 + 1 + _TAG_HEX
 _MIN_KEY_BYTES = 16
+_BLOCK = 64                          # SHA-256's block size (RFC 2104's B)
 _Q = struct.Struct("<q")
 
 
@@ -60,10 +61,25 @@ class Key:
     """A shared secret and its public id (the first 4 bytes of a hash of it, in hex)."""
 
     secret: bytes = field(repr=False)
+    kid: str = field(init=False, compare=False)
 
-    @property
-    def kid(self) -> str:
-        return hashlib.sha256(b"lyapet-kid\0" + self.secret).hexdigest()[:8]
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "kid", hashlib.sha256(b"lyapet-kid\0" + self.secret)
+                           .hexdigest()[:8])
+        # HMAC (RFC 2104) with the keyed inner and outer states computed once: a tag costs
+        # two hash copies instead of a fresh HMAC (a third of the time here)
+        k = self.secret if len(self.secret) <= _BLOCK else hashlib.sha256(self.secret).digest()
+        k = k.ljust(_BLOCK, b"\0")
+        object.__setattr__(self, "_inner", hashlib.sha256(bytes(b ^ 0x36 for b in k)))
+        object.__setattr__(self, "_outer", hashlib.sha256(bytes(b ^ 0x5C for b in k)))
+
+    def mac(self, data: bytes) -> str:
+        """HMAC-SHA256(secret, data) in hex, truncated to 128 bits."""
+        inner = self._inner.copy()
+        inner.update(data)
+        outer = self._outer.copy()
+        outer.update(inner.digest())
+        return outer.hexdigest()[:_TAG_HEX]
 
 
 def load_key(path: str | os.PathLike, name: str = "auth_key_file") -> Key:
@@ -132,7 +148,7 @@ def _started(session: str) -> int:
 
 
 def _tag(key: Key, head: str, body: bytes) -> str:
-    return hmac.digest(key.secret, head.encode() + b"\0" + body, "sha256").hex()[:_TAG_HEX]
+    return key.mac(head.encode() + b"\0" + body)
 
 
 class Signer:

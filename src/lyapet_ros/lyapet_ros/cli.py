@@ -16,6 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from lyapet_plant_sim.auth import write_key
 from lyapet_plant_sim.config import RunConfig
 from lyapet_plant_sim.numerics import quiet_overflow
 from lyapet_plant_sim.params import ParameterError, param_info
@@ -180,6 +181,11 @@ def build_parser() -> argparse.ArgumentParser:
                       help="output file (default: the report's name with .png)")
     _topic_parser(sub)
     _compare_parser(sub)
+    key = sub.add_parser("keygen", help="write a fresh key file for auth_key_file",
+                         description="A random 256-bit key (64 hex digits) in a new file of "
+                                     "mode 0600, for nodes started by hand (ros2 run ... -p "
+                                     "auth_key_file:=FILE); lyapet run makes its own.")
+    key.add_argument("file", metavar="FILE", help="the key file to create (never overwritten)")
     return parser
 
 
@@ -307,13 +313,24 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_keygen(args: argparse.Namespace) -> int:
+    try:
+        key = write_key(args.file)
+    except FileExistsError:
+        raise ParameterError("FILE", args.file, "a file that does not exist yet") from None
+    except OSError as e:
+        raise ParameterError("FILE", args.file, f"a writable path ({e.strerror})") from None
+    print(f"key {key.kid} written to {args.file} (mode 0600)")
+    return 0
+
+
 def _cmd_topic(args: argparse.Namespace) -> int:
     from .tools.topic import main_topic
     return main_topic(args)
 
 
 COMMANDS = {"simulate": _cmd_simulate, "run": _cmd_run, "compare": _cmd_compare,
-            "plot": _cmd_plot, "topic": _cmd_topic}
+            "plot": _cmd_plot, "topic": _cmd_topic, "keygen": _cmd_keygen}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -9,6 +9,7 @@ is signed or checked and the node says so once at start.
 from __future__ import annotations
 
 import array
+import struct
 import sys
 import time
 
@@ -33,10 +34,25 @@ def _le(values) -> bytes:
     return a.tobytes()
 
 
+_NAMES: dict[tuple, bytes] = {}      # the encoded names of the few joint layouts in use
+_NAMES_MAX = 16                       # (names from the wire are attacker-chosen: bounded)
+_Q = struct.Struct("<q")
+
+
 def joint_body(stamp_ns: int, names, position, velocity=b"", effort=b"") -> bytes:
-    """Canonical bytes of a JointState (arrays as float64 values or little-endian bytes)."""
-    return canonical(stamp_ns, names, [v if isinstance(v, bytes) else _le(v)
-                                       for v in (position, velocity, effort)])
+    """Canonical bytes of a JointState (arrays as float64 values or little-endian bytes):
+    ``canonical(stamp_ns, names, [position, velocity, effort])``, the names' part cached."""
+    key = tuple(names)
+    head = _NAMES.get(key)
+    if head is None:
+        head = canonical(0, key)[_Q.size:]
+        if len(_NAMES) < _NAMES_MAX:
+            _NAMES[key] = head
+    parts = [_Q.pack(stamp_ns), head]
+    for v in (position, velocity, effort):
+        a = v if isinstance(v, bytes) else _le(v)
+        parts += (b"f", _Q.pack(len(a)), a)
+    return b"".join(parts)
 
 
 def _body(msg) -> bytes:
