@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import rclpy
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState
 from test_hostile import lyapet, one_line_exit_2
 
@@ -94,10 +95,23 @@ def test_forged_controls_stamped_like_real_states_are_never_applied(ros, key, na
                           "control", key[1].kid))
         sent[kind] += 1
     rogue.create_subscription(JointState, "/state", on_state, topics.STATE.qos)
+    diags = []
+    rogue.create_subscription(DiagnosticArray, "/diagnostics", diags.append,
+                              topics.QOS_DIAGNOSTICS)
     r.spin_until(lambda: plant.done and meter.finished, what="the run")
     expected = {"unauthenticated": sent["unauthenticated"],
                 "bad_signature": sent["foreign_key"] + sent["made_up_mac"]}
     wait_all_rejected(r, plant, "control", expected, "every forged control at the plant")
+    # on /diagnostics: WARN health records (at most 10 a second per kind), one ERROR for
+    # the other key (cross-talk), a WARN (not an ERROR) for the second writer
+    statuses = [(st.name, st.level, st.message) for d in diags for st in d.status]
+    for kind in expected:
+        assert ("plant_sim: health", b"\x01", f"control rejected: {kind}") in statuses
+    assert [s for s in statuses if s[1] == b"\x02"] == [(
+        "plant_sim: authentication", b"\x02", "cross-talk: messages on 'control' signed with "
+        f"another key ({OTHER_RUN.kid}): another lyapet run on this ROS domain? They are "
+        "rejected, never used")]
+    assert len(statuses) < 100
     assert all(u != (4.0,) for _, _, u in plant.applied)
     rep = assert_clean(meter, plant, mon)
     wait_all_rejected(r, meter, "control", expected, "every forged control at the meter")

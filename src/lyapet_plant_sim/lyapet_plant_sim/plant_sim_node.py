@@ -412,7 +412,7 @@ class PlantSim(Node):
             self._diagnostics(diagnostic(
                 msg.header.stamp, f"{self.get_name()}: control writer", text,
                 {"allowed": self.config.controller, "foreign": ",".join(sorted(v.new_rogues))},
-                DiagnosticStatus.ERROR))
+                DiagnosticStatus.WARN if self.auth.on else DiagnosticStatus.ERROR))
         if v.action == "apply":
             return
         self.get_logger().warning(f"control rejected ({v.kind}), holding the last valid one: "
