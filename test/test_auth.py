@@ -10,10 +10,9 @@ import struct
 import numpy as np
 import pytest
 import rclpy
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
-from test_hostile import lyapet, one_line_exit_2
 
 from lyapet_plant_sim.auth import Key, Signer, new_session, write_key
 from lyapet_plant_sim.plant_sim_node import PlantSim
@@ -26,6 +25,7 @@ from lyapet_ros.report import compare_with_reference
 from lyapet_ros.scenario import load_scenario
 
 from conftest import spin_until
+from test_hostile import lyapet, one_line_exit_2
 
 T_END = 20.0
 OTHER_RUN = Key(b"the key of another lyapet run..!")

@@ -4,12 +4,13 @@ import re
 
 import numpy as np
 import pytest
-from test_hostile import lyapet, one_line_exit_2, scenario_file
 
 from lyapet_ros.rate import FLOOR_FACTOR
 from lyapet_ros.result import decay_ratio
 from lyapet_ros.scenario import load_scenario
 from lyapet_ros.tools.runner import RunOptions, run_dds
+
+from test_hostile import lyapet, one_line_exit_2, scenario_file
 
 
 def test_sigma_tilde_is_checked_only_for_the_strategy_that_uses_it():

@@ -21,12 +21,12 @@ import time
 from pathlib import Path
 
 import numpy as np
-from bench_auth import bench_auth
 from scipy.integrate import solve_ivp
 
 from lyapet_ros.scenario import load_scenario
 from lyapet_ros.trigger import event_margin
 
+from bench_auth import bench_auth
 from bench_dds import bench_busy, bench_dds, meter_memory
 
 PAPER = ("acc_distance", "acc_speed", "anta_tabuada")
