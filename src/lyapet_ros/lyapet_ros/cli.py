@@ -12,7 +12,7 @@ import argparse
 import json
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -120,6 +120,32 @@ def _run_parser(sub) -> None:
                            "plant (default: authenticated)")
 
 
+def _net_parser(sub) -> None:
+    net = sub.add_parser("net", help="run the nodes on three emulated hosts (network "
+                                     "namespaces, root only)",
+                         description="plant_sim, trigger_monitor and traffic_meter each in a "
+                                     "network namespace of its own, joined by veth links to a "
+                                     "bridge; Fast DDS over UDPv4 only; the state link (plant "
+                                     "egress) and the control link (monitor egress) impaired "
+                                     "per direction. Everything is removed at the end.")
+    _scenario_args(net)
+    _param_option(net, "--clock-mode", RunConfig, "clock_mode", True)
+    _param_option(net, "--real-time-factor", RunConfig, "real_time_factor", True, metavar="F")
+    _param_option(net, "--sample-period", RunConfig, "sample_period", True, metavar="H")
+    for what, kw, help_ in (
+            ("loss", {"type": float, "metavar": "P"}, "drop probability of UDP packets, "
+             "0 <= P < 1"),
+            ("rate", {"metavar": "R"}, "link rate limit (tc tbf), like 1mbit or 20kbit"),
+            ("delay", {"metavar": "D"}, "fixed link delay (tc netem, where the kernel has it), "
+             "like 10ms")):
+        net.add_argument(f"--{what}", help=f"{help_}, both links (default: none)", **kw)
+        for d in ("state", "control"):
+            net.add_argument(f"--{what}-{d}", help=f"{what} of the {d} link only (default: "
+                             f"--{what})", **kw)
+    net.add_argument("--timeout", type=float, default=900.0, metavar="S",
+                     help="give up after this many wall seconds (default: 900)")
+
+
 def _topic_parser(sub) -> None:
     topic = sub.add_parser("topic", help="inspect ROS 2 topics (ros2 topic is not on PyPI)",
                            description="list, echo, hz and events for any ROS 2 topic.")
@@ -179,6 +205,7 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("report", metavar="REPORT.json", help="report of simulate or run")
     plot.add_argument("--out", metavar="OUT.png",
                       help="output file (default: the report's name with .png)")
+    _net_parser(sub)
     _topic_parser(sub)
     _compare_parser(sub)
     key = sub.add_parser("keygen", help="write a fresh key file for auth_key_file",
@@ -238,34 +265,65 @@ def _progress_wanted() -> bool:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .tools.runner import RunError, RunOptions, run_dds
+    from .tools.runner import RunOptions
 
     if not 0 <= args.rt_priority <= 99:
         raise ParameterError("--rt-priority", args.rt_priority, "0 <= N <= 99")
     record = output_path(args.record, "--record", (".mcap",))
+    extra = {"record": str(record.resolve())} if record else {}
+    return _run_and_report(args, RunOptions(
+        processes=args.processes, timeout=args.timeout, overrides=extra,
+        executor=args.executor, progress=_progress_wanted(), rt_priority=args.rt_priority,
+        auth_key_file="" if args.no_auth else args.auth_key_file),
+        "3 processes" if args.processes else "one process, one executor")
+
+
+def _cmd_net(args: argparse.Namespace) -> int:
+    from .tools.netbed import Link, NetBed, NetConfig, check_net
+    from .tools.runner import RunOptions
+
+    def link(d: str) -> Link:
+        return Link(loss=_either(args, "loss", d, 0.0), rate=_either(args, "rate", d, ""),
+                    delay=_either(args, "delay", d, ""))
+    net = NetConfig(state=link("state"), control=link("control"))
+    check_net(net)
+    with NetBed(net) as bed:
+        options = RunOptions(processes=True, timeout=args.timeout, env=bed.env,
+                             node_prefix={h: bed.prefix(h) for h in bed.ns})
+        return _run_and_report(args, options, "3 network namespaces, UDPv4 over a bridge",
+                               lambda: {"net": bed.describe()})
+
+
+def _either(args: argparse.Namespace, what: str, direction: str, default: Any) -> Any:
+    """``--WHAT-DIRECTION``, else ``--WHAT``, else ``default``."""
+    v = getattr(args, f"{what}_{direction}")
+    v = getattr(args, what) if v is None else v
+    return default if v is None else v
+
+
+def _run_and_report(args: argparse.Namespace, options, mode: str,
+                    more: Callable[[], dict] = dict) -> int:
+    """Run the scenario over DDS, print the traffic next to the offline reference, write the
+    outputs (``more()``: entries for the report's ``dds`` after the run); 1 when the run did
+    not finish."""
+    from .tools.runner import RunError, run_dds
+
     scen = _load(args, clock_mode=args.clock_mode, real_time_factor=args.real_time_factor,
                  sample_period=args.sample_period)
     _check_budget(scen, scen.sim_config(sample_period=scen.run.sample_period))
     ref = scen.reference()
-    extra = {"record": str(record.resolve())} if record else {}
     try:
-        result = run_dds(scen, RunOptions(processes=args.processes, timeout=args.timeout,
-                                          overrides=extra, executor=args.executor,
-                                          progress=_progress_wanted(),
-                                          rt_priority=args.rt_priority,
-                                          auth_key_file="" if args.no_auth
-                                          else args.auth_key_file))
+        result = run_dds(scen, options)
     except RunError as e:
         print(f"lyapet: error: {e}", file=sys.stderr)
         return 1
     check = compare_with_reference(result, ref) if scen.run.clock_mode == "lockstep" else None
     ref_json = ref.to_json()
-    result = result.with_(comparison={
+    result = result.with_(dds={**result.dds, **more()}, comparison={
         "reference": {k: ref_json[k] for k in ("source", "sample_period", "n_events",
                                                "event_times", "inter_event", "decay")},
         "check": check})
-    print(f"scenario {scen.name}: {scen.run.t_end:g} s of sim time over DDS "
-          f"({'3 processes' if args.processes else 'one process, one executor'}, "
+    print(f"scenario {scen.name}: {scen.run.t_end:g} s of sim time over DDS ({mode}, "
           f"{scen.run.clock_mode}) in {result.dds['wall_time_s']:.2f} s wall")
     print(format_comparison(result, ref, check))
     _outputs(args, result)
@@ -329,7 +387,7 @@ def _cmd_topic(args: argparse.Namespace) -> int:
     return main_topic(args)
 
 
-COMMANDS = {"simulate": _cmd_simulate, "run": _cmd_run, "compare": _cmd_compare,
+COMMANDS = {"simulate": _cmd_simulate, "run": _cmd_run, "net": _cmd_net, "compare": _cmd_compare,
             "plot": _cmd_plot, "topic": _cmd_topic, "keygen": _cmd_keygen}
 
 

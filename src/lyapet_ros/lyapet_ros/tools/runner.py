@@ -75,6 +75,9 @@ class RunOptions:
     rt_priority: int = 0                       # > 0: run the nodes in SCHED_RR (chrt -r)
     auth_key_file: str | None = None           # None: a fresh key for this run; "": no
     #                                            authentication; else this key file
+    node_prefix: dict = field(default_factory=dict)  # --processes: node -> argv prefix
+    #                                            (``ip netns exec NS`` for lyapet net)
+    env: dict = field(default_factory=dict)    # --processes: more environment for the nodes
 
 
 @contextmanager
@@ -292,7 +295,7 @@ _NODES = ("traffic_meter", "trigger_monitor", "plant_sim")
 
 
 def _start(scenario: Scenario, options: RunOptions, tmp: Path) -> dict:
-    env = dict(os.environ)
+    env = {**os.environ, **options.env}
     if options.domain_id is not None:
         env["ROS_DOMAIN_ID"] = str(options.domain_id)
     common = _overrides(scenario, options)
@@ -303,7 +306,8 @@ def _start(scenario: Scenario, options: RunOptions, tmp: Path) -> dict:
         # stderr to a file: a pipe nobody reads could fill up and stall the node
         with open(tmp / f"{name}.stderr", "w") as err:
             procs[name] = subprocess.Popen(
-                [console_script(name), *ros_arguments(scenario, {**common, **extra})],
+                [*options.node_prefix.get(name, ()), console_script(name),
+                 *ros_arguments(scenario, {**common, **extra})],
                 env={**env, STATS_ENV: str(tmp / f"{name}.stats.json")},
                 stdout=subprocess.DEVNULL, stderr=err, text=True,
                 preexec_fn=(lambda: use_round_robin(options.rt_priority))

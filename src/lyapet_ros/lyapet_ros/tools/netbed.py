@@ -1,0 +1,252 @@
+"""A test bed of hosts for ``lyapet net``: plant_sim, trigger_monitor and traffic_meter each
+in a Linux network namespace of its own, joined by veth links to a bridge in a namespace of
+its own, with the state and control links impaired per direction.
+
+Nothing leaves the bed: the addresses (10.213.0.0/24) exist only inside the namespaces made
+for the run, the bridge has no real interface and no namespace has a route out (only the
+multicast route DDS discovery needs, on each host's link). Fast DDS runs over UDPv4 only
+(no shared memory), so every sample crosses the emulated links. The state link is the plant's
+egress (states), the control link the monitor's (controls, events, acknowledgements): random
+loss with nftables (``numgen random``), a rate limit with ``tc tbf`` (a queue of up to one
+second where the link saturates), a fixed delay with ``tc netem`` where the kernel has it.
+:meth:`NetBed.down` removes every namespace (and with them the veths, the bridge and the
+rules) and kills what still runs in them; the ``with`` form calls it on any exit.
+"""
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+
+from lyapet_plant_sim.params import ParameterError
+from lyapet_plant_sim.params_file import ConfigError
+
+__all__ = ["Link", "NetConfig", "NetBed", "HOSTS", "NET_ENV", "FASTDDS_PROFILE", "check_net",
+           "has_netem", "rate_bps"]
+
+HOSTS = ("plant_sim", "trigger_monitor", "traffic_meter")
+_SHORT = {"plant_sim": "plant", "trigger_monitor": "mon", "traffic_meter": "meter"}
+_SUBNET = "10.213.0"
+_RATE = re.compile(r"^(\d+(?:\.\d+)?)(bit|kbit|mbit|gbit)$")
+_DELAY = re.compile(r"^\d+(?:\.\d+)?(us|ms|s)$")
+_UNITS = {"bit": 1, "kbit": 1e3, "mbit": 1e6, "gbit": 1e9}
+#: the nodes' environment in the bed: UDP only (every sample on the wire), discovery by
+#: multicast across the bridge, and the Fast DDS profile below
+NET_ENV = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4", "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
+#: Fast DDS defaults for a lossy link: UDPv4 only, and a reliable writer that announces
+#: what it has every 20 ms (the default 3 s heartbeat would stall a lockstep loop for up
+#: to 3 s at every lost packet) and repairs at once. Also what a real multi-host setup wants.
+FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>lyapet_udp</transport_id>
+        <type>UDPv4</type>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="lyapet_participant" is_default_profile="true">
+      <rtps>
+        <userTransports><transport_id>lyapet_udp</transport_id></userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+    <data_writer profile_name="lyapet_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod><sec>0</sec><nanosec>20000000</nanosec></heartbeatPeriod>
+        <nackResponseDelay><sec>0</sec><nanosec>0</nanosec></nackResponseDelay>
+      </times>
+    </data_writer>
+    <data_reader profile_name="lyapet_reader" is_default_profile="true">
+      <times>
+        <heartbeatResponseDelay><sec>0</sec><nanosec>0</nanosec></heartbeatResponseDelay>
+      </times>
+    </data_reader>
+  </profiles>
+</dds>
+"""
+
+
+@dataclass(frozen=True)
+class Link:
+    """One direction's impairment: drop probability, rate (``tc`` syntax) and delay."""
+
+    loss: float = 0.0
+    rate: str = ""
+    delay: str = ""
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """The state link (plant to the others) and the control link (monitor to the others)."""
+
+    state: Link = field(default_factory=Link)
+    control: Link = field(default_factory=Link)
+
+
+def rate_bps(rate: str) -> float:
+    """Bits per second of a ``tc`` rate such as ``1mbit`` or ``20kbit``."""
+    m = _RATE.match(rate)
+    if m is None:
+        raise ValueError(rate)
+    return float(m.group(1)) * _UNITS[m.group(2)]
+
+
+def _check_link(link: Link, direction: str) -> None:
+    if not 0.0 <= link.loss < 1.0:
+        raise ParameterError(f"--loss-{direction}", link.loss, "0 <= P < 1")
+    if link.rate and (not _RATE.match(link.rate) or rate_bps(link.rate) < 8000):
+        raise ParameterError(f"--rate-{direction}", link.rate,
+                             "a rate of at least 8kbit, like 1mbit, 100kbit or 20kbit")
+    if link.delay and not _DELAY.match(link.delay):
+        raise ParameterError(f"--delay-{direction}", link.delay, "a delay like 10ms")
+
+
+def _run(*cmd: str, ns: str | None = None, stdin: str | None = None) -> None:
+    full = (["ip", "netns", "exec", ns] if ns else []) + list(cmd)
+    p = subprocess.run(full, input=stdin, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise ConfigError(f"lyapet net: '{' '.join(full)}' failed: {p.stderr.strip()}")
+
+
+def has_netem() -> bool:
+    """Whether the kernel has the netem qdisc (tried on the loopback of a scratch namespace)."""
+    ns = f"lyprobe{os.getpid() % 100000}"
+    subprocess.run(["ip", "netns", "add", ns], capture_output=True)
+    try:
+        return subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", "lo",
+                               "root", "netem", "delay", "1ms"],
+                              capture_output=True).returncode == 0
+    finally:
+        subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+def check_net(net: NetConfig) -> None:
+    """Refuse, with one line, what the bed cannot do here: not root, tools missing, a
+    malformed impairment, a delay without netem.
+
+    Raises
+    ------
+    ConfigError, ParameterError
+    """
+    for link, direction in ((net.state, "state"), (net.control, "control")):
+        _check_link(link, direction)
+    if os.geteuid() != 0:
+        raise ConfigError("lyapet net needs root (network namespaces, veth links, nftables): "
+                          "run it as root")
+    links = (net.state, net.control)
+    tools = ["ip"] + (["nft"] if any(k.loss for k in links) else []) + (
+        ["tc"] if any(k.rate or k.delay for k in links) else [])
+    missing = [t for t in tools if shutil.which(t) is None]
+    if missing:
+        raise ConfigError(f"lyapet net: {', '.join(missing)} not found (scripts/setup installs "
+                          "iproute2 and nftables as root)")
+    if any(k.delay for k in links) and not has_netem():
+        raise ConfigError("lyapet net: --delay needs the netem qdisc, which this kernel does "
+                          "not have; use the ROS-level relay for delays (lossy_relay)")
+
+
+class NetBed:
+    """The namespaces of one run (``with NetBed(net) as bed:``); see the module docstring."""
+
+    def __init__(self, net: NetConfig, tag: str | None = None):
+        self.net = net
+        self.tag = tag or f"lyn{os.getpid() % 100000}"
+        self.bridge_ns = f"{self.tag}-br"
+        self.ns = {h: f"{self.tag}-{_SHORT[h]}" for h in HOSTS}
+        self.addr = {h: f"{_SUBNET}.{i + 1}" for i, h in enumerate(HOSTS)}
+        self._dir = tempfile.mkdtemp(prefix=f"{self.tag}-")
+        self.profile = os.path.join(self._dir, "fastdds_udp.xml")
+        with open(self.profile, "w") as f:
+            f.write(FASTDDS_PROFILE)
+        #: the nodes' environment (:data:`NET_ENV` and the profile)
+        self.env = {**NET_ENV, "FASTRTPS_DEFAULT_PROFILES_FILE": self.profile}
+
+    def __enter__(self) -> NetBed:
+        try:
+            self.up()
+        except BaseException:
+            self.down()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.down()
+
+    @property
+    def namespaces(self) -> list[str]:
+        return [self.bridge_ns, *self.ns.values()]
+
+    def prefix(self, host: str) -> list[str]:
+        """The command prefix that runs a program on ``host``."""
+        return ["ip", "netns", "exec", self.ns[host]]
+
+    def up(self) -> None:
+        """Make the namespaces, the bridge, the links and the impairments."""
+        br = self.bridge_ns
+        _run("ip", "netns", "add", br)
+        _run("ip", "link", "add", "br0", "type", "bridge", ns=br)
+        for dev in ("lo", "br0"):
+            _run("ip", "link", "set", dev, "up", ns=br)
+        for i, host in enumerate(HOSTS):
+            ns, a, b = self.ns[host], f"{self.tag}h{i}", f"{self.tag}b{i}"
+            _run("ip", "netns", "add", ns)
+            _run("ip", "link", "add", a, "netns", ns, "type", "veth", "peer", "name", b,
+                 "netns", br)
+            _run("ip", "link", "set", b, "master", "br0", "up", ns=br)
+            _run("ip", "link", "set", a, "name", "eth0", ns=ns)
+            _run("ip", "addr", "add", f"{self.addr[host]}/24", "dev", "eth0", ns=ns)
+            for dev in ("lo", "eth0"):
+                _run("ip", "link", "set", dev, "up", ns=ns)
+            _run("ip", "route", "add", "224.0.0.0/4", "dev", "eth0", ns=ns)
+        self._impair(self.ns["plant_sim"], self.net.state)
+        self._impair(self.ns["trigger_monitor"], self.net.control)
+
+    @staticmethod
+    def _impair(ns: str, link: Link) -> None:
+        if link.loss > 0:
+            _run("nft", "-f", "-", ns=ns, stdin=(
+                "table inet lyapet {\n chain out {\n  type filter hook output priority 0; "
+                "policy accept;\n  meta l4proto udp numgen random mod 1000000 < "
+                f"{round(link.loss * 1e6)} counter drop\n }}\n}}\n"))
+        if link.delay:
+            _run("tc", "qdisc", "add", "dev", "eth0", "root", "netem", "delay", link.delay,
+                 *(("rate", link.rate) if link.rate else ()), ns=ns)
+        elif link.rate:
+            burst = max(3200, int(rate_bps(link.rate) / 8 * 0.004))
+            _run("tc", "qdisc", "add", "dev", "eth0", "root", "tbf", "rate", link.rate,
+                 "burst", str(burst), "latency", "1s", ns=ns)
+
+    def down(self) -> None:
+        """Kill what runs in the bed's namespaces and delete them (never raises)."""
+        for ns in self.namespaces:
+            pids = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True)
+            for pid in pids.stdout.split():
+                try:
+                    os.kill(int(pid), signal.SIGKILL)
+                except (ProcessLookupError, ValueError):
+                    pass
+            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+        shutil.rmtree(self._dir, ignore_errors=True)
+
+    def dropped(self, host: str) -> dict | None:
+        """UDP packets and bytes the loss rule on ``host``'s egress dropped so far."""
+        p = subprocess.run(["ip", "netns", "exec", self.ns[host], "nft", "list", "table", "inet",
+                            "lyapet"], capture_output=True, text=True)
+        m = re.search(r"counter packets (\d+) bytes (\d+) drop", p.stdout)
+        return {"packets": int(m.group(1)), "bytes": int(m.group(2))} if m else None
+
+    def describe(self) -> dict:
+        """The bed for the report: namespaces, addresses, impairments, packets dropped."""
+        links = {"state": ("plant_sim", self.net.state),
+                 "control": ("trigger_monitor", self.net.control)}
+        return {"namespaces": self.ns | {"bridge": self.bridge_ns}, "addresses": self.addr,
+                "transport": "UDPv4 only", "links": {
+                    k: {"egress_of": host, "loss": v.loss, "rate": v.rate or None,
+                        "delay": v.delay or None,
+                        "dropped": self.dropped(host) if v.loss else None}
+                    for k, (host, v) in links.items()}}

@@ -1,0 +1,115 @@
+"""``lyapet net``: the nodes on three emulated hosts (network namespaces joined by a bridge,
+UDPv4 only), links impaired per direction, and nothing left behind (issue 11, part 1)."""
+import json
+import os
+import signal
+import subprocess
+import time
+
+import pytest
+
+from lyapet_ros.cli import main
+from lyapet_ros.tools.netbed import has_netem
+
+from conftest import BIN
+from test_hostile import lyapet, one_line_exit_2
+
+root = pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root")
+NODES = ("plant_sim", "trigger_monitor", "traffic_meter")
+
+
+def namespaces() -> set:
+    out = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    return {line.split()[0] for line in out.splitlines() if line.strip()}
+
+
+def links() -> set:
+    out = subprocess.run(["ip", "-o", "link"], capture_output=True, text=True).stdout
+    return {line.split(":")[1].strip() for line in out.splitlines()}
+
+
+def node_processes() -> list:
+    out = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    return [a for a in out.splitlines() if any(f"bin/{n} --ros-args" in a for n in NODES)]
+
+
+@pytest.fixture
+def clean():
+    """What exists before the test; afterwards the same, no more (no namespace, no link,
+    no node process left behind)."""
+    before = (namespaces(), links())
+    yield
+    assert namespaces() == before[0] and links() == before[1]
+    assert node_processes() == []
+
+
+@root
+def test_a_lossy_bed_gives_the_offline_reference_and_leaves_nothing(tmp_path, clean,
+                                                                    domain_id):
+    out = tmp_path / "r.json"
+    p = lyapet("net", "acc_distance", "--t-end", "5", "--loss", "0.05", "--rate-state",
+               "1mbit", "--json", str(out), timeout=300)
+    assert p.returncode == 0, p.stderr
+    rep = json.loads(out.read_text())
+    assert rep["comparison"]["check"]["identical"]          # reliable DDS repaired the loss
+    assert rep["status"] == "complete" and rep["dds"]["tally_complete"]
+    net = rep["dds"]["net"]
+    assert net["transport"] == "UDPv4 only" and set(net["namespaces"]) == {*NODES, "bridge"}
+    for link, host in (("state", "plant_sim"), ("control", "trigger_monitor")):
+        assert net["links"][link]["egress_of"] == host and net["links"][link]["loss"] == 0.05
+        assert net["links"][link]["dropped"]["packets"] > 0   # the rule really dropped some
+    assert net["links"]["state"]["rate"] == "1mbit" and net["links"]["control"]["rate"] is None
+    assert all(a.startswith("10.213.0.") for a in net["addresses"].values())
+
+
+@root
+def test_a_realtime_run_on_the_bed(tmp_path, clean, domain_id):
+    out = tmp_path / "r.json"
+    p = lyapet("net", "acc_distance", "--t-end", "3", "--clock-mode", "realtime", "--json",
+               str(out), timeout=300)
+    assert p.returncode == 0, p.stderr
+    rep = json.loads(out.read_text())
+    assert rep["status"] == "complete" and rep["dds"]["messages"]["state"] == 301
+
+
+@root
+def test_sigterm_mid_run_tears_everything_down(clean, domain_id):
+    before = namespaces()
+    proc = subprocess.Popen([str(BIN / "lyapet"), "net", "acc_distance", "--t-end", "300",
+                             "--loss", "0.05"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    while len(namespaces() - before) < 4 or len(node_processes()) < 3:
+        assert time.monotonic() < deadline and proc.poll() is None, "the bed never came up"
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and err.strip().splitlines()[-1] == "lyapet: interrupted"
+
+
+@root
+def test_a_delay_needs_netem(clean):
+    p = lyapet("net", "acc_distance", "--t-end", "1", "--delay", "10ms", timeout=300)
+    if has_netem():
+        assert p.returncode == 0, p.stderr
+    else:
+        one_line_exit_2(p, "--delay needs the netem qdisc, which this kernel does not have")
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["--loss", "1.0"], "'--loss-state' = 1.0: allowed 0 <= P < 1"),
+    (["--loss-control", "-0.1"], "'--loss-control' = -0.1: allowed 0 <= P < 1"),
+    (["--rate", "fast"], "'--rate-state' = 'fast': allowed a rate of at least 8kbit"),
+    (["--delay-control", "soon"], "'--delay-control' = 'soon': allowed a delay like 10ms"),
+])
+def test_bad_impairments_are_one_line(args, needle):
+    one_line_exit_2(lyapet("net", "acc_distance", *args), needle)
+
+
+def test_without_root_one_line(monkeypatch, capsys):
+    monkeypatch.setattr(os, "geteuid", lambda: 1000)
+    assert main(["net", "acc_distance"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["lyapet: error: lyapet net needs root (network namespaces, veth links, "
+                   "nftables): run it as root"]
+
