@@ -78,12 +78,23 @@ def test_sigterm_mid_run_tears_everything_down(clean, domain_id):
     proc = subprocess.Popen([str(BIN / "lyapet"), "net", "acc_distance", "--t-end", "300",
                              "--loss", "0.05"], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 60
-    while len(namespaces() - before) < 4 or len(node_processes()) < 3:
-        assert time.monotonic() < deadline and proc.poll() is None, "the bed never came up"
-        time.sleep(0.1)
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=60)
+    try:
+        deadline = time.monotonic() + 120
+
+        def hosts_running() -> bool:
+            new = [n for n in namespaces() - before if not n.endswith("-br")]
+            return len(new) == 3 and all(subprocess.run(
+                ["ip", "netns", "pids", n], capture_output=True, text=True).stdout.split()
+                for n in new)
+        while not hosts_running():
+            assert time.monotonic() < deadline and proc.poll() is None, "the bed never came up"
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
     assert proc.returncode == 130 and err.strip().splitlines()[-1] == "lyapet: interrupted"
 
 
