@@ -264,3 +264,23 @@ def test_malformed_params_yaml_names_file_and_line(tmp_path):
                            capture_output=True, text=True, timeout=60)
         assert p.returncode == 2
         assert f"{script}: error: {bad}:4: malformed params YAML" in p.stderr
+
+
+def test_a_control_that_reaches_the_meter_after_its_state_was_digested_keeps_its_state(ros):
+    # the meter's control reader can match the monitor's writer late (three processes):
+    # the latched u0 then arrives after state 0 was digested; its event state must not be NaN
+    r = ros(params=["wait_for_subscribers:=1"])
+    meter = r.add(TrafficMeter(context=r.ctx))
+    probe = r.node("probe")
+    spub = probe.create_publisher(JointState, topics.STATE.name, topics.STATE.qos)
+    cpub = probe.create_publisher(JointState, topics.CONTROL.name, topics.CONTROL.qos)
+    r.spin_until(lambda: spub.get_subscription_count() >= 1 and
+                 cpub.get_subscription_count() >= 1, what="the meter's readers")
+    x0 = np.array([40.0, 20.0, 0.0])
+    spub.publish(state_msg(("d", "v", "a"), 0, x0))
+    spub.publish(state_msg(("d", "v", "a"), 10_000_000, x0 + 0.1))
+    r.spin_until(lambda: len(meter.pending) == 2, what="two states")
+    meter.digest()                                      # state 0 is in the books ...
+    cpub.publish(control_msg(("u",), 0, np.array([0.5])))   # ... before its control
+    r.spin_until(lambda: len(meter.ctl_stamps) == 1, what="the control")
+    np.testing.assert_array_equal(meter.result().event_states, [x0])

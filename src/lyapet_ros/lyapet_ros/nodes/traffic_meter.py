@@ -53,6 +53,7 @@ from .monitor_params import declare_monitor
 __all__ = ["TrafficMeter", "main"]
 
 DIGEST_LAG = 200              # frames left undigested until the end (late sigma records)
+RECENT_STATES = 20000         # digested states kept by stamp for a control that comes late
 RECORDS_KEPT = 10000          # event records kept whole for the report
 
 
@@ -102,6 +103,9 @@ class TrafficMeter(Node):
         self.event_records: list[dict] = []           # the first RECORDS_KEPT, whole
         self.latency = array.array("d")               # state-to-control, wall seconds
         self.event_states: dict[int, np.ndarray] = {}
+        #: the last RECENT_STATES digested states by stamp: a control whose state was
+        #: digested before it arrived (its reader matched late) still finds its state
+        self._recent: OrderedDict[int, np.ndarray] = OrderedDict()
         self._ctl_set: set = set()
         self.pending: list[tuple[int, bytes, int]] = []   # undigested state frames
         self._arrival_by_stamp: OrderedDict[int, int] = OrderedDict()
@@ -164,6 +168,8 @@ class TrafficMeter(Node):
         self.ctl_stamps.append(stamp)
         self.ctl_arrivals.append(now)
         self.ctl_values.extend(u.tolist())
+        if stamp in self._recent:
+            self.event_states.setdefault(stamp, self._recent[stamp])
         if stamp in self._arrival_by_stamp:
             self.latency.append((now - self._arrival_by_stamp[stamp]) * 1e-9)
         self._maybe_finish()
@@ -249,6 +255,9 @@ class TrafficMeter(Node):
             arrivals.append(arrival)
             if stamp in self._control_stamp_set():
                 self.event_states.setdefault(stamp, p)
+            self._recent[stamp] = p
+            if len(self._recent) > RECENT_STATES:
+                self._recent.popitem(last=False)
         if stamps:
             self.book.add(np.array(stamps, dtype=np.int64), np.array(P),
                           np.array(arrivals, dtype=np.int64))
