@@ -380,3 +380,17 @@ def test_a_key_from_keygen_signs_a_three_process_run(tmp_path, domain_id):
     assert rep["dds"]["authenticated"] and rep["dds"]["tally_complete"]
     assert {n["auth"]["authenticated"] for n in rep["dds"]["nodes"].values()} == {True}
     assert rep["comparison"]["check"]["identical"]
+
+
+def test_a_restarted_plant_is_a_new_session_the_monitor_follows(ros, key):
+    r, (meter, mon, plant) = signed_run(ros, key[0], "clock_mode:=realtime",
+                                        "real_time_factor:=5.0")
+    r.spin_until(lambda: plant.k > 100, what="the first plant under way")
+    old = plant.auth.session
+    r.remove(plant)                                             # killed ...
+    plant2 = r.add(PlantSim(context=r.ctx))                     # ... and restarted
+    r.spin_until(lambda: plant2.done and mon.resets == 1, what="the second run")
+    v = mon.auth.verifiers["state"]
+    assert v.current == plant2.auth.session != old
+    assert mon.rejected == {} and plant2.auth.stats()["rejected"] == {}
+    assert plant2.gate.applied >= 1                             # the fresh u0, signed
