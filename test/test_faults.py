@@ -284,3 +284,21 @@ def test_a_control_that_reaches_the_meter_after_its_state_was_digested_keeps_its
     cpub.publish(control_msg(("u",), 0, np.array([0.5])))   # ... before its control
     r.spin_until(lambda: len(meter.ctl_stamps) == 1, what="the control")
     np.testing.assert_array_equal(meter.result().event_states, [x0])
+
+
+def test_a_plant_that_leaves_before_its_final_records_ends_the_run_incomplete(ros):
+    # a saturated link: the plant is done and gone, its last samples and its run record
+    # never arrive; the meter must still end (settle_timeout after the writer left)
+    r = ros(params=["wait_for_subscribers:=1", "settle_timeout:=0.5", "t_end:=1.0"])
+    meter = r.add(TrafficMeter(context=r.ctx))
+    probe = r.node("plant_stand_in")
+    pub = probe.create_publisher(JointState, topics.STATE.name, topics.STATE.qos)
+    r.spin_until(lambda: pub.get_subscription_count() >= 1, what="the meter's reader")
+    for k in range(3):
+        pub.publish(state_msg(("d", "v", "a"), k * 10_000_000, np.array([40.0, 20.0, 0.0])))
+    r.spin_until(lambda: meter.states_received == 3, what="three states")
+    probe.destroy_publisher(pub)
+    r.spin_until(lambda: meter.finished, what="the meter giving up")
+    res = meter.result()
+    assert meter.timed_out and res.status == "incomplete"
+    assert res.dds["missing"]["states"] == 98                  # samples 3..100 of t_end 1 s

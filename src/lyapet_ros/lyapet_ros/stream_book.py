@@ -12,7 +12,7 @@ more than ``budget`` points would be kept: memory stays bounded however long the
 from __future__ import annotations
 
 import math
-from collections import deque
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -49,6 +49,10 @@ class Session:
     out_of_domain: int = 0                  # states at which V cannot be evaluated
 
 
+#: how many digested states are kept by stamp (:meth:`StreamBook.state_at`)
+RECENT = 20000
+
+
 class StreamBook:
     """Books of one state stream (see the module docstring).
 
@@ -74,8 +78,9 @@ class StreamBook:
         self._reset_ns = int(round(reset_jump * 1e9))
         self.sigmas: list[tuple[float, float]] = [(-math.inf, sigma)]   # (from t, sigma)
         self.sessions: list[Session] = []
-        #: recent states by stamp: (state, arrival) of the last digested samples
-        self.recent: deque = deque(maxlen=10000)
+        #: the last RECENT digested states by stamp (a control whose reader matched late
+        #: arrives after its state was digested, and still finds it)
+        self.recent: OrderedDict[int, np.ndarray] = OrderedDict()
 
     def sigma_from(self, t: float, sigma: float) -> None:
         """sigma changes to ``sigma`` for the states after ``t``."""
@@ -144,7 +149,14 @@ class StreamBook:
         s.last_arrival_ns = int(arrivals[-1])
         self._keep(s, k, t, P, V, bound)
         s.last_point = (int(k[-1]), float(t[-1]), P[-1], float(V[-1]), float(bound[-1]))
-        self.recent.extend(zip(stamps.tolist(), P, arrivals.tolist(), strict=True))
+        for stamp, p in zip(stamps.tolist(), P, strict=True):
+            self.recent[stamp] = p
+        while len(self.recent) > RECENT:
+            self.recent.popitem(last=False)
+
+    def state_at(self, stamp_ns: int) -> np.ndarray | None:
+        """The digested state stamped ``stamp_ns``, if it is among the recent ones."""
+        return self.recent.get(stamp_ns)
 
     @staticmethod
     def _gaps(s: Session, k: np.ndarray) -> None:

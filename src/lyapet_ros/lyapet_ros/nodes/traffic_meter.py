@@ -53,7 +53,6 @@ from .monitor_params import declare_monitor
 __all__ = ["TrafficMeter", "main"]
 
 DIGEST_LAG = 200              # frames left undigested until the end (late sigma records)
-RECENT_STATES = 20000         # digested states kept by stamp for a control that comes late
 RECORDS_KEPT = 10000          # event records kept whole for the report
 
 
@@ -78,7 +77,8 @@ class TrafficMeter(Node):
         self._init_books()
         topics.subscription(self, topics.CONTROL, self._on_control, topics.QOS_LATCHED_ALL)
         topics.subscription(self, topics.EVENTS, self._on_events, topics.QOS_LATCHED_ALL)
-        topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM, raw=True)
+        self._state_sub = topics.subscription(self, topics.STATE, self._on_state,
+                                              topics.QOS_STREAM, raw=True)
         topics.subscription(self, topics.DIAGNOSTICS, self._on_diagnostics,
                             topics.reliable(100, latched=False))
         self._sync_sub = None          # made when the last state is in (acks are latched)
@@ -103,9 +103,6 @@ class TrafficMeter(Node):
         self.event_records: list[dict] = []           # the first RECORDS_KEPT, whole
         self.latency = array.array("d")               # state-to-control, wall seconds
         self.event_states: dict[int, np.ndarray] = {}
-        #: the last RECENT_STATES digested states by stamp: a control whose state was
-        #: digested before it arrived (its reader matched late) still finds its state
-        self._recent: OrderedDict[int, np.ndarray] = OrderedDict()
         self._ctl_set: set = set()
         self.pending: list[tuple[int, bytes, int]] = []   # undigested state frames
         self._arrival_by_stamp: OrderedDict[int, int] = OrderedDict()
@@ -114,6 +111,7 @@ class TrafficMeter(Node):
         self.plant_runs: list[dict] = []              # the plant's run records
         self._final_control_ns: int | None = -1       # -1: final sync not seen yet
         self._final_seen_at: int | None = None
+        self._writer_left = False       # settling because the state writer left
         self._last_state_seen = False
         self.timed_out = False
         self.report_written = False
@@ -129,6 +127,8 @@ class TrafficMeter(Node):
             stamp = time_to_ns(deserialize_message(data, JointState).header.stamp)
         self.pending.append((stamp, data, now))
         self.states_received += 1
+        if self._writer_left:                      # a plant is back (a restart): not over
+            self._cancel_settling()
         arrivals = self._arrival_by_stamp
         if stamp not in arrivals:
             arrivals[stamp] = now
@@ -168,8 +168,8 @@ class TrafficMeter(Node):
         self.ctl_stamps.append(stamp)
         self.ctl_arrivals.append(now)
         self.ctl_values.extend(u.tolist())
-        if stamp in self._recent:
-            self.event_states.setdefault(stamp, self._recent[stamp])
+        if (p := self.book.state_at(stamp)) is not None:   # digested before it came
+            self.event_states.setdefault(stamp, p)
         if stamp in self._arrival_by_stamp:
             self.latency.append((now - self._arrival_by_stamp[stamp]) * 1e-9)
         self._maybe_finish()
@@ -223,6 +223,23 @@ class TrafficMeter(Node):
     # -- digesting states -------------------------------------------------------------
     def _digest_timer(self) -> None:
         self.digest(keep=DIGEST_LAG)
+        if (self._final_seen_at is None and self.states_received
+                and self.count_publishers(self._state_sub.topic_name) == 0):
+            # the plant is gone before its final records reached us (a saturated link, a
+            # crash): what is still on its way dies with its writer; settle from now, unless
+            # states come again (a restarted plant)
+            self.get_logger().warning("the state publisher left before the run's final "
+                                      "records arrived: the run ends incomplete unless a "
+                                      "plant is back within settle_timeout = "
+                                      f"{self.config.settle_timeout:g} s")
+            self._writer_left = True
+            self._start_settling()
+
+    def _cancel_settling(self) -> None:
+        self._writer_left = False
+        if self._settle_timer is not None and not self.finished:
+            self.destroy_timer(self._settle_timer)
+            self._settle_timer, self._final_seen_at = None, None
 
     def digest(self, keep: int = 0) -> None:
         """Decode the pending state frames (all but the newest ``keep``) into the book."""
@@ -255,9 +272,6 @@ class TrafficMeter(Node):
             arrivals.append(arrival)
             if stamp in self._control_stamp_set():
                 self.event_states.setdefault(stamp, p)
-            self._recent[stamp] = p
-            if len(self._recent) > RECENT_STATES:
-                self._recent.popitem(last=False)
         if stamps:
             self.book.add(np.array(stamps, dtype=np.int64), np.array(P),
                           np.array(arrivals, dtype=np.int64))
