@@ -111,7 +111,7 @@ def test_forged_controls_stamped_like_real_states_are_never_applied(ros, key, na
         "plant_sim: authentication", b"\x02", "cross-talk: messages on 'control' signed with "
         f"another key ({OTHER_RUN.kid}): another lyapet run on this ROS domain? They are "
         "rejected, never used")]
-    assert len(statuses) < 100
+    assert len(statuses) < sum(expected.values()) / 4     # rate-limited (Burst, below)
     assert all(u != (4.0,) for _, _, u in plant.applied)
     rep = assert_clean(meter, plant, mon)
     wait_all_rejected(r, meter, "control", expected, "every forged control at the meter")
@@ -394,3 +394,12 @@ def test_a_restarted_plant_is_a_new_session_the_monitor_follows(ros, key):
     assert v.current == plant2.auth.session != old
     assert mon.rejected == {} and plant2.auth.stats()["rejected"] == {}
     assert plant2.gate.applied >= 1                             # the fresh u0, signed
+
+
+def test_health_records_are_rate_limited_per_kind():
+    from lyapet_plant_sim.ros.diagnostics import Burst
+    b = Burst(n=10, window_ns=1_000_000_000)
+    sent = [b.allow(kind, t) for t in range(0, 2_000_000_000, 1_000_000)
+            for kind in ("unauthenticated", "bad_signature")]       # 2,000 of each in 2 s
+    assert sum(sent) == 2 * 2 * 10                                   # 10 per kind per second
+    assert b.allow("replayed", 0) and b.allow("unauthenticated", 2_000_000_000)
