@@ -220,8 +220,7 @@ class PlantSim(Node):
             self._clock_pub.publish(self._clock_msg)
         self._state_msg.header.stamp = stamp
         self._state_msg.position = doubles(p)
-        self.auth.sign(topics.STATE, self._state_msg)
-        self._state_pub.publish(self._state_msg)
+        self.auth.publish(self._state_pub, topics.STATE, self._state_msg)
         self._last_progress = steady_ns()
         self.samples_published += 1
         if self.lockstep is not None and self.samples_published % ACK_EVERY == 0:
@@ -308,15 +307,13 @@ class PlantSim(Node):
             self.get_logger().warning(f"no acknowledgement of sample {self.k} for {idle:.1f} "
                                       f"s: publishing it again", throttle_duration_sec=5.0)
             self._last_progress = steady_ns()
-            self.auth.sign(topics.STATE, self._state_msg)    # a resend is a new message
-            self._state_pub.publish(self._state_msg)
+            self.auth.publish(self._state_pub, topics.STATE, self._state_msg)   # a new tag
 
     def _auth_failed(self, topic: str, e: AuthError, stamp) -> None:
         """A message that failed authentication: never used; news (cross-talk, a second
         controller) is an ERROR on the log and /diagnostics."""
         text = self.auth.alarm(topic, e)
         if text is not None:
-            self.get_logger().error(text)
             self._diagnostics(diagnostic(stamp, f"{self.get_name()}: authentication", text,
                                          {"topic": topic, "kind": e.kind},
                                          DiagnosticStatus.ERROR))
@@ -325,8 +322,7 @@ class PlantSim(Node):
                                       throttle_duration_sec=1.0)
 
     def _diagnostics(self, msg) -> None:
-        self.auth.sign(topics.DIAGNOSTICS, msg)
-        self._diag_pub.publish(msg)
+        self.auth.publish(self._diag_pub, topics.DIAGNOSTICS, msg)
 
     def _on_sync(self, msg: TimeReference) -> None:
         try:

@@ -95,6 +95,7 @@ class MessageAuth:
         self._signers: dict[str, Signer] = {}
         self.verifiers: dict[str, Verifier] = {}
         self._alarmed: set[str] = set()
+        self._log = node.get_logger()
         if self.key is None:
             node.get_logger().warning(
                 "auth_key_file is not set: state and control are NOT authenticated (any "
@@ -114,6 +115,11 @@ class MessageAuth:
         if s is None:
             s = self._signers[topic.name] = Signer(self.key, topic.name, self.session)
         msg.header.frame_id = s.sign(_body(msg) if body is None else body)
+
+    def publish(self, pub, topic: Topic, msg) -> None:
+        """Sign ``msg`` (:meth:`sign`) and publish it on ``pub``."""
+        self.sign(topic, msg)
+        pub.publish(msg)
 
     def verifier(self, topic: Topic) -> Verifier:
         """The verifier of ``topic`` (made on first use)."""
@@ -143,8 +149,15 @@ class MessageAuth:
         return self.verifier(topic).verify(tag, body)
 
     def alarm(self, topic: str, e: AuthError) -> str | None:
-        """The ERROR text when ``e`` reveals something new -- another run's key on the
-        domain (cross-talk) or a second writer with this run's key -- else None."""
+        """When ``e`` reveals something new -- another run's key on the domain (cross-talk)
+        or a second writer with this run's key -- log it as an ERROR and return the text
+        (for the node's /diagnostics record), else None."""
+        text = self._news(topic, e)
+        if text is not None:
+            self._log.error(text)
+        return text
+
+    def _news(self, topic: str, e: AuthError) -> str | None:
         if e.kid and e.kid not in self._alarmed:
             self._alarmed.add(e.kid)
             return (f"cross-talk: messages on '{topic}' signed with another key ({e.kid}): "

@@ -94,8 +94,7 @@ class LossyRelay(Node):
         """Acknowledge sample ``t`` to the plant, with the last control released (signed:
         the relay is the plant's acknowledging peer)."""
         m = sync_msg(t, self._released_ns, self.get_name())
-        self.auth.sign(topics.SYNC, m)
-        self._sync_out.publish(m)
+        self.auth.publish(self._sync_out, topics.SYNC, m)
 
     def _on_sync(self, msg: TimeReference, verified: bool = False) -> None:
         if not verified:

@@ -151,9 +151,7 @@ class TrafficMeter(Node):
                 self.auth.verify_tag(topic, tag, body)
             return True
         except AuthError as e:
-            text = self.auth.alarm(topic.name, e)
-            if text is not None:
-                self.get_logger().error(text)
+            self.auth.alarm(topic.name, e)         # news is an ERROR, once
             return False
 
     def _on_control(self, msg: JointState) -> None:

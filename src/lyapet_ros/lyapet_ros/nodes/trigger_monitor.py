@@ -125,7 +125,7 @@ class TriggerMonitor(Node):
         self.sigma_changes.append((t, after))
         self.get_logger().info(f"sigma {before:g} -> {after:g} from t = {t:.6f} s")
         stamp = ns_to_time(self._last_ns or 0)
-        self._publish(self._events_pub, topics.EVENTS, self._parameter_record.fill(
+        self.auth.publish(self._events_pub, topics.EVENTS, self._parameter_record.fill(
             stamp, f"sigma {before:g} -> {after:g}", [t, after, before]))
 
     def stats(self) -> dict:
@@ -137,18 +137,13 @@ class TriggerMonitor(Node):
                 "sigma_changes": [list(v) for v in self.sigma_changes],
                 "callback_errors": dict(self.callback_errors), "auth": self.auth.stats()}
 
-    def _publish(self, pub, topic, msg) -> None:
-        """Sign (with a key) and publish."""
-        self.auth.sign(topic, msg)
-        pub.publish(msg)
-
     def _health(self, message: str, stamp) -> None:
         """One WARN status on /diagnostics with every counter (published on each incident)."""
         s = self.stats()
         counts = {"samples": s["samples"], "controls_published": s["published"],
                   "resets": s["resets"], "dwell_violations": s["dwell_violations"],
                   "certificate_violations": len(s["certificate_violations"])}
-        self._publish(self._diag_pub, topics.DIAGNOSTICS,
+        self.auth.publish(self._diag_pub, topics.DIAGNOSTICS,
                       health(stamp, self.get_name(), message, self.rejected, counts))
 
     def _reject(self, kind: str, detail: str, stamp) -> None:
@@ -173,8 +168,6 @@ class TriggerMonitor(Node):
         acknowledged; news (another run's key, a second plant) is an ERROR."""
         self.rejected[e.kind] = self.rejected.get(e.kind, 0) + 1
         text = self.auth.alarm(topics.STATE.name, e)
-        if text is not None:
-            self.get_logger().error(text)
         self.get_logger().warning(f"state sample rejected ({e}); not used",
                                   throttle_duration_sec=1.0)
         if text is not None or self._burst.allow(e.kind, steady_ns()):
@@ -202,7 +195,7 @@ class TriggerMonitor(Node):
             m = self._sync_msg
             m.header.stamp = msg.header.stamp
             m.time_ref = self._last_control_time
-            self._publish(self._sync_pub, topics.SYNC, m)
+            self.auth.publish(self._sync_pub, topics.SYNC, m)
 
     def _process(self, t_ns: int, p, msg: JointState) -> None:
         """One valid sample through the core (:class:`OutOfDomain` leaves everything as it
@@ -237,13 +230,13 @@ class TriggerMonitor(Node):
         self._last_control_ns, self._last_control_time = t_ns, ns_to_time(t_ns)
         self._control_msg.header.stamp = self._last_control_time
         self._control_msg.effort = doubles(dec.u)
-        self._publish(self._control_pub, topics.CONTROL, self._control_msg)
+        self.auth.publish(self._control_pub, topics.CONTROL, self._control_msg)
         self.published += 1
         n = self.loop.n
         values = [n, self.loop.t_n, dec.V, dec.W, dec.threshold, self.rule.sigma,
                   self.loop.t_n - prev_t if n > 0 else float("nan"), self.loop.frozen,
                   self.published, *(float(v) for v in dec.u)]
-        self._publish(self._events_pub, topics.EVENTS,
+        self.auth.publish(self._events_pub, topics.EVENTS,
                       self._event_record.fill(stamp, f"event {n}", values))
 
 
