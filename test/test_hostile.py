@@ -312,8 +312,11 @@ def test_a_real_time_factor_out_of_reach_is_warned_and_reported(ros):
     r.add(TriggerMonitor(context=r.ctx))
     plant = r.add(PlantSim(context=r.ctx))
     r.spin_until(lambda: plant.done and meter.finished, timeout=120, what="the run")
+    # 1 us of wall time per sample (publish, sign, integrate) is out of reach, so the plant
+    # falls behind; what is asserted is that it says so, and that plant and meter agree
     pacing = plant.stats()["pacing"]
-    assert pacing["achieved_real_time_factor"] < 950 and plant._pace_warned
+    achieved = pacing["achieved_real_time_factor"]
+    assert plant._pace_warned == (achieved < 950) and plant._pace_warned
     assert pacing["late_samples"] > 0
     assert meter.result().dds["achieved_real_time_factor"] < 950
 

@@ -260,14 +260,13 @@ class PlantSim(Node):
     def _on_tick(self) -> None:
         """Realtime: publish every sample that is due by now (one, unless ticks were missed);
         samples are never skipped, a late one is counted."""
-        now = steady_ns()
-        due = self.pace.due(now, self.k)
+        due = self.pace.due(steady_ns(), self.k)
         self.pace.ticks_missed += max(due - 1, 0)
         for _ in range(due):
             if self.done:
                 return
-            if self.k < self.K:
-                self.pace.published(self.k + 1, now)
+            if self.k < self.K:           # each sample stamped when it goes out: a catch-up
+                self.pace.published(self.k + 1, steady_ns())   # burst is not free
             self._finish_or_next()
         self._check_pace()
 
