@@ -1,14 +1,17 @@
 """``lyapet net``: the nodes on three emulated hosts (network namespaces joined by a bridge,
-UDPv4 only), links impaired per direction, and nothing left behind (issue 11, part 1)."""
+UDPv4 only), links impaired per direction, the wires captured and decoded, and nothing left
+behind (issue 11, parts 1, 2 and 5)."""
 import json
 import os
 import signal
 import subprocess
 import time
+from collections import Counter
 
 import pytest
 
 from lyapet_ros.cli import main
+from lyapet_ros.tools import rtps
 from lyapet_ros.tools.netbed import has_netem
 
 from conftest import BIN
@@ -43,12 +46,52 @@ def clean():
     assert node_processes() == []
 
 
+#: the RTPS submessages that name a writer (Wireshark gives them a wrEntityId, in order)
+_WRITER_KINDS = {0x06: rtps.ACKNACK, 0x07: rtps.HEARTBEAT, 0x08: rtps.GAP, 0x12: 0x12,
+                 0x13: 0x13, 0x15: rtps.DATA, 0x16: rtps.DATA_FRAG}
+
+
+def wireshark_counts(path) -> tuple[Counter, set]:
+    """Submessages by (source, kind, writer entity) and the SEDP (endpoint GUID, topic)
+    pairs, as Wireshark's own RTPS dissector reads the capture (RTPS tried before the
+    port-based dissectors, or a DDS port such as 7000 is decoded as AFS)."""
+    out = subprocess.run(
+        ["tshark", "-o", "udp.try_heuristic_first:TRUE", "-r", str(path), "-Y", "rtps",
+         "-T", "fields", "-e", "ip.src", "-e", "rtps.sm.id", "-e", "rtps.sm.wrEntityId",
+         "-e", "rtps.param.endpoint_guid", "-e", "rtps.param.topicName"],
+        capture_output=True, text=True, check=True).stdout
+    counts, topics = Counter(), set()
+    for line in out.splitlines():
+        src, ids, writers, guids, names = (line.split("\t") + [""] * 5)[:5]
+        kinds = [int(i, 16) for i in ids.split(",") if int(i, 16) in _WRITER_KINDS]
+        writers = [int(w, 16) for w in writers.split(",") if w]
+        assert len(kinds) == len(writers), line
+        counts.update((src, _WRITER_KINDS[k], w) for k, w in zip(kinds, writers))
+        guids, names = [g for g in guids.split(",") if g], [n for n in names.split(",") if n]
+        if len(guids) == len(names):
+            topics.update(zip(guids, names))
+    return counts, topics
+
+
+def lyapet_counts(path) -> tuple[Counter, set]:
+    """The same from lyapet's decoder."""
+    counts, topics = Counter(), set()
+    for p in rtps.read_pcap(path):
+        for s in rtps.parse_rtps(p.payload):
+            counts[(p.src, s.kind, s.writer_id)] += 1
+            if s.kind == rtps.DATA and s.writer_id in (rtps.SEDP_PUB, rtps.SEDP_SUB):
+                ep = rtps._endpoint(s.payload)
+                if ep is not None:
+                    topics.add((ep[0].hex(), ep[1]))
+    return counts, topics
+
+
 @root
-def test_a_lossy_bed_gives_the_offline_reference_and_leaves_nothing(tmp_path, clean,
-                                                                    domain_id):
-    out = tmp_path / "r.json"
-    p = lyapet("net", "acc_distance", "--t-end", "5", "--loss", "0.05", "--rate-state",
-               "1mbit", "--json", str(out), timeout=300)
+def test_a_lossy_bed_gives_the_offline_reference_and_the_wire_agrees(tmp_path, clean,
+                                                                      domain_id):
+    out, pcaps = tmp_path / "r.json", tmp_path / "pcap"
+    p = lyapet("net", "acc_distance", "--t-end", "20", "--loss", "0.05", "--rate-state",
+               "1mbit", "--json", str(out), "--pcap", str(pcaps), timeout=300)
     assert p.returncode == 0, p.stderr
     rep = json.loads(out.read_text())
     assert rep["comparison"]["check"]["identical"]          # reliable DDS repaired the loss
@@ -60,6 +103,29 @@ def test_a_lossy_bed_gives_the_offline_reference_and_leaves_nothing(tmp_path, cl
         assert net["links"][link]["dropped"]["packets"] > 0   # the rule really dropped some
     assert net["links"]["state"]["rate"] == "1mbit" and net["links"]["control"]["rate"] is None
     assert all(a.startswith("10.213.0.") for a in net["addresses"].values())
+
+    # the wire: every control sample once (first transmission), as many as the monitor
+    # published and the meter received; the lost ones were repaired
+    wire, n = rep["dds"]["wire"], rep["n_events"]
+    assert n == 21 == rep["comparison"]["reference"]["n_events"]
+    assert wire["/control"]["data_samples"] == rep["dds"]["messages"]["control"] == n
+    assert rep["dds"]["nodes"]["trigger_monitor"]["published"] == n
+    assert wire["/state"]["data_samples"] == rep["dds"]["messages"]["state"] == 2001
+    assert wire["/state"]["transmissions"] == 2 * 2001      # to the monitor and the meter
+    dropped = net["links"]["state"]["dropped"]["packets"]
+    assert 0 < wire["/state"]["repairs"] <= dropped + wire["/state"]["acknacks_nacking"]
+    assert all(h["dropped"] == 0 for h in wire["capture"]["hosts"].values())
+    assert wire["discovery"]["bytes"] > 0
+    assert "on the wire" in p.stdout and (
+        f"control samples: {n} on the wire (first transmissions), {n} received by the "
+        f"meter, {n} published by the monitor") in p.stdout
+
+    # lyapet's decoder reads the captures as Wireshark's dissector does
+    for host in NODES:
+        theirs, ours = wireshark_counts(pcaps / f"{host}.pcap"), lyapet_counts(
+            pcaps / f"{host}.pcap")
+        assert theirs[0] == ours[0] and theirs[1] == ours[1], host
+        assert sum(ours[0].values()) > 100
 
 
 @root

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -25,12 +26,13 @@ from lyapet_plant_sim.params_file import ConfigError
 from . import interrupt
 from .compare import compare, format_markdown, format_text
 from .config import MonitorConfig
-from .outputs import PLOT_SUFFIXES, output_path
+from .outputs import PLOT_SUFFIXES, output_dir, output_path
 from .plot import plot_compare, plot_report
 from .recording import SimConfig
 from .report import compare_with_reference, format_comparison, format_summary
 from .result import RunResult, write_json
 from .scenario import Scenario, load_scenario
+from .wire_report import format_wire
 
 __all__ = ["main", "build_parser"]
 
@@ -142,6 +144,11 @@ def _net_parser(sub) -> None:
         for d in ("state", "control"):
             net.add_argument(f"--{what}-{d}", help=f"{what} of the {d} link only (default: "
                              f"--{what})", **kw)
+    net.add_argument("--no-capture", action="store_true",
+                     help="do not capture the wires (default: dumpcap on every host, RTPS "
+                          "decoded into the report's dds.wire)")
+    net.add_argument("--pcap", metavar="DIR",
+                     help="keep the captures (one pcap per host) in DIR (default: deleted)")
     net.add_argument("--timeout", type=float, default=900.0, metavar="S",
                      help="give up after this many wall seconds (default: 900)")
 
@@ -279,6 +286,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_net(args: argparse.Namespace) -> int:
+    from .tools.capture import Capture, check_capture
     from .tools.netbed import Link, NetBed, NetConfig, check_net
     from .tools.runner import RunOptions
 
@@ -287,11 +295,26 @@ def _cmd_net(args: argparse.Namespace) -> int:
                     delay=_either(args, "delay", d, ""))
     net = NetConfig(state=link("state"), control=link("control"))
     check_net(net)
+    if not args.no_capture:
+        check_capture()
+    pcap = output_dir(args.pcap, "--pcap")
     with NetBed(net) as bed:
         options = RunOptions(processes=True, timeout=args.timeout, env=bed.env,
                              node_prefix={h: bed.prefix(h) for h in bed.ns})
+        cap = None if args.no_capture else Capture(bed, bed.dir)
+        if cap is not None:
+            cap.start()
+
+        def more() -> dict:
+            out = {"net": bed.describe()}
+            if cap is not None:
+                out["wire"] = cap.report()
+                if pcap is not None:
+                    for f in cap.files.values():
+                        shutil.copy(f, pcap / f.name)
+            return out
         return _run_and_report(args, options, "3 network namespaces, UDPv4 over a bridge",
-                               lambda: {"net": bed.describe()})
+                               more)
 
 
 def _either(args: argparse.Namespace, what: str, direction: str, default: Any) -> Any:
@@ -326,6 +349,8 @@ def _run_and_report(args: argparse.Namespace, options, mode: str,
     print(f"scenario {scen.name}: {scen.run.t_end:g} s of sim time over DDS ({mode}, "
           f"{scen.run.clock_mode}) in {result.dds['wall_time_s']:.2f} s wall")
     print(format_comparison(result, ref, check))
+    if "wire" in result.dds:
+        print(format_wire(result))
     _outputs(args, result)
     return 0
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from lyapet_plant_sim.params import ParameterError
 
-__all__ = ["output_path", "PLOT_SUFFIXES"]
+__all__ = ["output_path", "output_dir", "PLOT_SUFFIXES"]
 
 #: the formats matplotlib writes (``savefig``); a plot path without a suffix gets ``.png``
 PLOT_SUFFIXES = (".png", ".pdf", ".svg", ".svgz", ".eps", ".ps", ".jpg", ".jpeg", ".tif",
@@ -46,4 +46,27 @@ def output_path(path: str | None, option: str, suffixes: tuple[str, ...] = (),
         raise ParameterError(option, str(path), f"a writable file ({e.strerror})") from None
     if not existed:
         p.unlink()
+    return p
+
+
+def output_dir(path: str | None, option: str) -> Path | None:
+    """``path`` as a writable directory (made when missing), or None for no output.
+
+    Raises
+    ------
+    ParameterError
+        The path is a file, or the directory cannot be made or written to.
+    """
+    if path is None:
+        return None
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ParameterError(option, str(path), "a directory, not a file")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        probe = p / ".lyapet-probe"
+        probe.touch()
+        probe.unlink()
+    except OSError as e:
+        raise ParameterError(option, str(path), f"a writable directory ({e.strerror})") from None
     return p

@@ -7,7 +7,8 @@ for the run, the bridge has no real interface and no namespace has a route out (
 multicast route DDS discovery needs, on each host's link). Fast DDS runs over UDPv4 only
 (no shared memory), so every sample crosses the emulated links. The state link is the plant's
 egress (states), the control link the monitor's (controls, events, acknowledgements): random
-loss with nftables (``numgen random``), a rate limit with ``tc tbf`` (a queue of up to one
+loss with nftables (``numgen random``, in the bridge, so that what a host sent is on its
+wire even when the link then loses it), a rate limit with ``tc tbf`` (a queue of up to one
 second where the link saturates), a fixed delay with ``tc netem`` where the kernel has it.
 :meth:`NetBed.down` removes every namespace (and with them the veths, the bridge and the
 rules) and kills what still runs in them; the ``with`` form calls it on any exit.
@@ -159,8 +160,8 @@ class NetBed:
         self.bridge_ns = f"{self.tag}-br"
         self.ns = {h: f"{self.tag}-{_SHORT[h]}" for h in HOSTS}
         self.addr = {h: f"{_SUBNET}.{i + 1}" for i, h in enumerate(HOSTS)}
-        self._dir = tempfile.mkdtemp(prefix=f"{self.tag}-")
-        self.profile = os.path.join(self._dir, "fastdds_udp.xml")
+        self.dir = tempfile.mkdtemp(prefix=f"{self.tag}-")
+        self.profile = os.path.join(self.dir, "fastdds_udp.xml")
         with open(self.profile, "w") as f:
             f.write(FASTDDS_PROFILE)
         #: the nodes' environment (:data:`NET_ENV` and the profile)
@@ -203,16 +204,33 @@ class NetBed:
             for dev in ("lo", "eth0"):
                 _run("ip", "link", "set", dev, "up", ns=ns)
             _run("ip", "route", "add", "224.0.0.0/4", "dev", "eth0", ns=ns)
-        self._impair(self.ns["plant_sim"], self.net.state)
-        self._impair(self.ns["trigger_monitor"], self.net.control)
+        self._lose()
+        self._shape(self.ns["plant_sim"], self.net.state)
+        self._shape(self.ns["trigger_monitor"], self.net.control)
+
+    def _port(self, host: str) -> str:
+        """The bridge port of ``host``'s link."""
+        return f"{self.tag}b{HOSTS.index(host)}"
+
+    def _links(self) -> list[tuple[str, str, Link]]:
+        """(link name, the host whose egress it is, its impairment)."""
+        return [("state", "plant_sim", self.net.state),
+                ("control", "trigger_monitor", self.net.control)]
+
+    def _lose(self) -> None:
+        """Random loss on the links, in the bridge: a packet the host sent is on its wire
+        (and in its capture) and may then be lost, each copy to each receiver alike."""
+        rules = [f'  iifname "{self._port(host)}" meta l4proto udp numgen random mod 1000000 '
+                 f'< {round(link.loss * 1e6)} counter drop comment "{name}"\n'
+                 for name, host, link in self._links() if link.loss > 0]
+        if rules:
+            _run("nft", "-f", "-", ns=self.bridge_ns, stdin=(
+                "table bridge lyapet {\n chain links {\n  type filter hook forward priority "
+                "0; policy accept;\n" + "".join(rules) + " }\n}\n"))
 
     @staticmethod
-    def _impair(ns: str, link: Link) -> None:
-        if link.loss > 0:
-            _run("nft", "-f", "-", ns=ns, stdin=(
-                "table inet lyapet {\n chain out {\n  type filter hook output priority 0; "
-                "policy accept;\n  meta l4proto udp numgen random mod 1000000 < "
-                f"{round(link.loss * 1e6)} counter drop\n }}\n}}\n"))
+    def _shape(ns: str, link: Link) -> None:
+        """Rate and delay on ``ns``'s egress: what leaves the qdisc is on the wire."""
         if link.delay:
             _run("tc", "qdisc", "add", "dev", "eth0", "root", "netem", "delay", link.delay,
                  *(("rate", link.rate) if link.rate else ()), ns=ns)
@@ -231,22 +249,21 @@ class NetBed:
                 except (ProcessLookupError, ValueError):
                     pass
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
-        shutil.rmtree(self._dir, ignore_errors=True)
+        shutil.rmtree(self.dir, ignore_errors=True)
 
-    def dropped(self, host: str) -> dict | None:
-        """UDP packets and bytes the loss rule on ``host``'s egress dropped so far."""
-        p = subprocess.run(["ip", "netns", "exec", self.ns[host], "nft", "list", "table", "inet",
-                            "lyapet"], capture_output=True, text=True)
-        m = re.search(r"counter packets (\d+) bytes (\d+) drop", p.stdout)
-        return {"packets": int(m.group(1)), "bytes": int(m.group(2))} if m else None
+    def dropped(self) -> dict[str, dict]:
+        """UDP packets and bytes the loss rules dropped so far, by link name."""
+        p = subprocess.run(["ip", "netns", "exec", self.bridge_ns, "nft", "list", "table",
+                            "bridge", "lyapet"], capture_output=True, text=True)
+        return {m.group(3): {"packets": int(m.group(1)), "bytes": int(m.group(2))}
+                for m in re.finditer(r'counter packets (\d+) bytes (\d+) drop comment "(\w+)"',
+                                     p.stdout)}
 
     def describe(self) -> dict:
         """The bed for the report: namespaces, addresses, impairments, packets dropped."""
-        links = {"state": ("plant_sim", self.net.state),
-                 "control": ("trigger_monitor", self.net.control)}
+        dropped = self.dropped()
         return {"namespaces": self.ns | {"bridge": self.bridge_ns}, "addresses": self.addr,
                 "transport": "UDPv4 only", "links": {
-                    k: {"egress_of": host, "loss": v.loss, "rate": v.rate or None,
-                        "delay": v.delay or None,
-                        "dropped": self.dropped(host) if v.loss else None}
-                    for k, (host, v) in links.items()}}
+                    name: {"egress_of": host, "loss": v.loss, "rate": v.rate or None,
+                           "delay": v.delay or None, "dropped": dropped.get(name)}
+                    for name, host, v in self._links()}}
