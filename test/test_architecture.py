@@ -16,7 +16,7 @@ ROS_MODULES = re.compile(r"^(lyapet_plant_sim\.ros(\..*)?|lyapet_plant_sim\.plan
 ROS_PACKAGES = {"rclpy", "rcl_interfaces", "sensor_msgs", "diagnostic_msgs", "rosgraph_msgs",
                 "builtin_interfaces", "std_msgs", "mcap", "mcap_ros2"}
 #: the command line may load a command (and with it ROS) when it runs
-LAZY_OK = {"lyapet_ros.cli"}
+LAZY_OK = {"lyapet_ros.cli", "lyapet_ros.cli_fleet"}
 MAX_LINES = 60
 
 

@@ -14,7 +14,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from lyapet_plant_sim.auth import Key, Signer, new_session, write_key
+from lyapet_plant_sim.auth import AuthError, Key, Signer, new_session, write_key
 from lyapet_plant_sim.plant_sim_node import PlantSim
 from lyapet_plant_sim.ros import topics
 from lyapet_plant_sim.ros.codec import state_msg, time_to_ns
@@ -403,3 +403,20 @@ def test_health_records_are_rate_limited_per_kind():
             for kind in ("unauthenticated", "bad_signature")]       # 2,000 of each in 2 s
     assert sum(sent) == 2 * 2 * 10                                   # 10 per kind per second
     assert b.allow("replayed", 0) and b.allow("unauthenticated", 2_000_000_000)
+
+
+def test_one_vehicles_state_is_a_bad_signature_on_another_vehicles_topic(ros, key):
+    """A fleet shares one key; the namespace is inside every tag (``/car1/state``), so a
+    state of /car1 replayed on /car2/state does not verify, while /car1's own does."""
+    msg = state_msg(("d", "v", "a"), 10_000_000, np.array([40.0, 20.0, 0.0]))
+    r = ros(params=[f"auth_key_file:={key[0]}"])
+    car1, car2, car1_reader = (MessageAuth(r.add(rclpy.create_node(
+        n, namespace=ns, context=r.ctx)), str(key[0])) for n, ns in (
+        ("plant", "/car1"), ("monitor", "/car2"), ("monitor", "/car1")))
+    assert car1.signed_name(topics.STATE) == "/car1/state"
+    assert car1.signed_name(topics.DIAGNOSTICS) == "/diagnostics"
+    car1.sign(topics.STATE, msg)
+    assert car1_reader.verify(topics.STATE, msg) == car1.session
+    with pytest.raises(AuthError) as e:
+        car2.verify(topics.STATE, msg)
+    assert e.value.kind == "bad_signature"

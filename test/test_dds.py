@@ -31,6 +31,9 @@ def assert_same_as_reference(rep, ref, scen):
     assert nodes["trigger_monitor"]["published"] == rep.n_events
     assert nodes["plant_sim"]["controls_applied"] == rep.n_events
     assert nodes["plant_sim"]["samples_published"] == K + 1
+    # the meter read every state from its CDR bytes as DDS delivered them (the frame
+    # without serialize_message's trailing padding), never through the slow full decode
+    assert nodes["traffic_meter"]["states_deserialised"] == 0
     # lyapet run signs every run with a key of its own; nothing failed authentication
     assert rep.dds["authenticated"] and rep.dds["foreign"] == {} == rep.dds["cross_talk"]
     assert all(n["auth"]["authenticated"] and n["auth"]["rejected"] == {}

@@ -7,14 +7,15 @@ import signal
 import subprocess
 import time
 from collections import Counter
+from xml.etree import ElementTree
 
 import pytest
 
 from lyapet_ros.cli import main
 from lyapet_ros.tools import rtps
-from lyapet_ros.tools.netbed import has_netem
+from lyapet_ros.tools.netbed import FASTDDS_PROFILE, has_netem
 
-from conftest import BIN
+from conftest import BIN, ROOT
 from test_hostile import lyapet, one_line_exit_2
 
 root = pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root")
@@ -173,6 +174,14 @@ def test_a_delay_needs_netem(clean):
         one_line_exit_2(p, "--delay needs the netem qdisc, which this kernel does not have")
 
 
+@root
+def test_a_pcap_path_that_is_a_file_is_one_line(tmp_path, clean):
+    f = tmp_path / "file"
+    f.write_text("x")
+    one_line_exit_2(lyapet("net", "acc_distance", "--pcap", str(f)),
+                    f"'--pcap' = '{f}': allowed a directory, not a file")
+
+
 @pytest.mark.parametrize("args, needle", [
     (["--loss", "1.0"], "'--loss-state' = 1.0: allowed 0 <= P < 1"),
     (["--loss-control", "-0.1"], "'--loss-control' = -0.1: allowed 0 <= P < 1"),
@@ -190,3 +199,12 @@ def test_without_root_one_line(monkeypatch, capsys):
     assert err == ["lyapet: error: lyapet net needs root (network namespaces, veth links, "
                    "nftables): run it as root"]
 
+
+
+def test_the_shipped_fast_dds_profile_is_the_beds():
+    shipped = (ROOT / "config" / "fastdds_udp.xml").read_text()
+    assert shipped == FASTDDS_PROFILE
+    ns = {"f": "http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles"}
+    root = ElementTree.fromstring(shipped)
+    assert root.find(".//f:transport_descriptor/f:type", ns).text == "UDPv4"
+    assert root.find(".//f:heartbeatPeriod/f:nanosec", ns).text == "20000000"

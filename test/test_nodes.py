@@ -7,11 +7,14 @@ import pytest
 from rcl_interfaces.msg import Parameter as ParameterMsg
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
+from rclpy.serialization import deserialize_message, serialize_message
+from sensor_msgs.msg import JointState
 
+from lyapet_plant_sim.auth import TAG_LENGTH
 from lyapet_plant_sim.config import RunConfig
 from lyapet_plant_sim.params import param_infos
 from lyapet_plant_sim.plant_sim_node import PlantSim
-from lyapet_plant_sim.ros.codec import state_msg
+from lyapet_plant_sim.ros.codec import JointStateLayout, state_msg
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
 
@@ -141,3 +144,52 @@ def r_call(r, future):
 
 def _msg(name, value):
     return ParameterMsg(name=name, value=value)
+
+
+def test_the_state_layout_reads_frames_as_dds_delivers_them():
+    """DDS delivers a JointState without the alignment padding serialize_message appends
+    (172 bytes against 180 for a signed 3-state frame): both read, other layouts do not."""
+    x = np.array([40.0, 20.0, -0.5])
+    msg = state_msg(("d", "v", "a"), 1_230_000_000, x)
+    msg.header.frame_id = "t" * TAG_LENGTH
+    data = serialize_message(msg)
+    layout = JointStateLayout(("d", "v", "a"), frame_id_length=TAG_LENGTH)
+    assert layout.end == 172 and len(data) == 180
+    np.testing.assert_array_equal(layout.values(data[:layout.end]), x)
+    np.testing.assert_array_equal(layout.values(data), x)
+    assert layout.frame_id(data[:layout.end]) == "t" * TAG_LENGTH
+    # the alignment padding is whatever the writer left there: it is not compared
+    padded = bytearray(layout.frame(1_230_000_000, "t" * TAG_LENGTH, x.tobytes()))
+    pads = [i for i in range(4, layout.end) if not any(
+        a <= i < b for a, b, _ in layout._checks) and not (
+        layout.offset <= i < layout.offset + 24 or 4 <= i < 12
+        or layout._frame[0] <= i < layout._frame[1])]
+    assert len(pads) == 3 + 2 + 2 + 2            # after the frame id, "d", "v" and "a"
+    for i in pads:
+        padded[i] = 0xAA
+    np.testing.assert_array_equal(layout.values(bytes(padded)), x)
+    padded[layout._checks[1][0]] ^= 1            # a meaningful byte: another layout
+    assert layout.values(bytes(padded)) is None
+    assert layout.values(data[:layout.end - 4]) is None          # an array cut off
+    msg.velocity = [1.0]
+    assert layout.values(serialize_message(msg)) is None         # another layout
+    other = state_msg(("d", "w", "a"), 1_230_000_000, x)
+    other.header.frame_id = "t" * TAG_LENGTH
+    assert layout.values(serialize_message(other)) is None       # other names
+
+
+def test_a_state_frame_built_from_the_layout_is_the_serialised_message():
+    """plant_sim publishes states as frames built from the layout: byte for byte what
+    serialize_message gives for the same JointState (without its trailing padding), and
+    it deserialises to the same message."""
+    x = np.array([40.25, 19.5, -0.125])
+    msg = state_msg(("d", "v", "a"), 12_340_000_000, x)
+    msg.header.frame_id = "lyapet-" + "t" * (TAG_LENGTH - 7)
+    layout = JointStateLayout(("d", "v", "a"), frame_id_length=TAG_LENGTH)
+    frame = layout.frame(12_340_000_000, msg.header.frame_id, x.astype("<f8").tobytes())
+    data = serialize_message(msg)[:layout.end]
+    assert len(frame) == len(data) and [i for i in range(len(data)) if frame[i] != data[i]
+                                        and frame[i] != 0] == []   # differ in padding only
+    back = deserialize_message(frame, JointState)
+    assert back == msg
+    np.testing.assert_array_equal(layout.values(frame), x)

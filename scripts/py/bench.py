@@ -28,6 +28,7 @@ from lyapet_ros.trigger import event_margin
 
 from bench_auth import bench_auth
 from bench_dds import bench_busy, bench_dds, meter_memory
+from bench_fleet import bench_fleet
 
 PAPER = ("acc_distance", "acc_speed", "anta_tabuada")
 ACCURACY = 1e-6
@@ -100,7 +101,7 @@ def main() -> None:
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--out", default="out/bench.json", help="JSON output file")
     ap.add_argument("--repeat", type=int, default=3, help="best of N timings")
-    ap.add_argument("--only", choices=("core", "dds", "compare", "memory", "auth", "all"),
+    ap.add_argument("--only", choices=("core", "dds", "compare", "memory", "auth", "fleet", "all"),
                     default="all", help="which benchmarks to run")
     ap.add_argument("--busy", type=int, default=0, metavar="N",
                     help="run N CPU burner processes during the benchmarks")
@@ -140,6 +141,8 @@ def run(args, result: dict) -> None:
         result["meter_memory"] = meter_memory()
     if args.only in ("auth", "all"):
         result["auth"] = bench_auth(args.repeat)
+    if args.only in ("fleet", "all"):
+        result["fleet"] = bench_fleet(min(args.repeat, 2))
 
 
 if __name__ == "__main__":

@@ -37,11 +37,17 @@ from .plant_loop import (
 )
 from .ros import topics
 from .ros.callbacks import timer
-from .ros.codec import BadMessage, decode_joint_state, doubles, ns_to_time, state_msg, time_to_ns
+from .ros.codec import (
+    BadMessage,
+    JointStateLayout,
+    decode_joint_state,
+    ns_to_time,
+    time_to_ns,
+)
 from .ros.diagnostics import Burst, diagnostic, health
 from .ros.main import run_node
 from .ros.parameters import declare_dataclass, declare_run
-from .ros.signing import AuthError, MessageAuth
+from .ros.signing import TAG_LENGTH, AuthError, MessageAuth, joint_body
 from .sampling import last_sample, sample_time, to_ns
 
 __all__ = ["PlantSim", "main"]
@@ -119,7 +125,12 @@ class PlantSim(Node):
     def _make_endpoints(self) -> None:
         self._state_pub = topics.publisher(self, topics.STATE)
         self._diag_pub = topics.publisher(self, topics.DIAGNOSTICS)
-        self._state_msg = state_msg(self.model.state_names, 0, self.plant.p)   # reused
+        # states go out as CDR frames built from their layout (no message object to fill
+        # and convert); the last one is kept for a lockstep resend
+        self._state_names = list(self.model.state_names)
+        self._state_layout = JointStateLayout(self._state_names, frame_id_length=(
+            TAG_LENGTH if self.auth.on else 0))
+        self._last_state: tuple[int, bytes] | None = None
         self._clock_msg = ClockMsg()
         self._clock_pub = (topics.publisher(self, topics.CLOCK) if self.config.publish_clock
                            else None)
@@ -214,19 +225,24 @@ class PlantSim(Node):
         if not np.isfinite(p).all():
             self._fail(f"the state at sample {k} is not finite: {p.tolist()}")
             return
-        stamp = ns_to_time(to_ns(self.t_of(k)))
+        t_ns = to_ns(self.t_of(k))
         if self._clock_pub is not None and self._clock_pub.get_subscription_count():
-            self._clock_msg.clock = stamp          # (no reader, no serialisation)
+            self._clock_msg.clock = ns_to_time(t_ns)   # (no reader, no serialisation)
             self._clock_pub.publish(self._clock_msg)
-        self._state_msg.header.stamp = stamp
-        self._state_msg.position = doubles(p)
-        self.auth.publish(self._state_pub, topics.STATE, self._state_msg)
+        self._send_state(t_ns, np.ascontiguousarray(p, dtype="<f8").tobytes())
         self._last_progress = steady_ns()
         self.samples_published += 1
         if self.lockstep is not None and self.samples_published % ACK_EVERY == 0:
             # a reader that has not acknowledged half the writer's history yet (a paused
             # traffic meter) would lose samples: wait for it, as long as it is alive
             self._state_pub.wait_for_all_acked(Duration(seconds=ACK_WAIT_S))
+
+    def _send_state(self, t_ns: int, values: bytes) -> None:
+        """Publish the state of sample time ``t_ns`` (``values``: little-endian float64),
+        signed with the next tag, as the serialised JointState DDS carries."""
+        tag = self.auth.tag(topics.STATE, joint_body(t_ns, self._state_names, values))
+        self._state_pub.publish(self._state_layout.frame(t_ns, tag, values))
+        self._last_state = (t_ns, values)
 
     def _finish_or_next(self) -> None:
         if self.done:
@@ -306,7 +322,7 @@ class PlantSim(Node):
             self.get_logger().warning(f"no acknowledgement of sample {self.k} for {idle:.1f} "
                                       f"s: publishing it again", throttle_duration_sec=5.0)
             self._last_progress = steady_ns()
-            self.auth.publish(self._state_pub, topics.STATE, self._state_msg)   # a new tag
+            self._send_state(*self._last_state)                             # a new tag
 
     def _auth_failed(self, topic: str, e: AuthError, stamp) -> None:
         """A message that failed authentication: never used; news (cross-talk, a second

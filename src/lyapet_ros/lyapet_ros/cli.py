@@ -1,5 +1,6 @@
-"""The ``lyapet`` command line: ``simulate`` (offline), ``run`` (over DDS), ``compare``,
-``plot`` and ``topic``.
+"""The ``lyapet`` command line: ``simulate`` (offline), ``run`` (over DDS), ``net`` (on
+emulated hosts), ``fleet`` (:mod:`.cli_fleet`), ``compare``, ``plot``, ``topic`` and
+``keygen``.
 
 User errors (a missing file, an unknown scenario, a parameter out of range) print one
 line and exit with code 2, never a traceback. Defaults, choices and ranges in ``--help``
@@ -20,10 +21,12 @@ from typing import Any
 from lyapet_plant_sim.auth import write_key
 from lyapet_plant_sim.config import RunConfig
 from lyapet_plant_sim.numerics import quiet_overflow
-from lyapet_plant_sim.params import ParameterError, param_info
+from lyapet_plant_sim.params import ParameterError
 from lyapet_plant_sim.params_file import ConfigError
 
 from . import interrupt
+from .cli_args import param_option as _param_option
+from .cli_fleet import cmd_fleet, fleet_parser
 from .compare import compare, format_markdown, format_text
 from .config import MonitorConfig
 from .outputs import PLOT_SUFFIXES, output_dir, output_path
@@ -42,21 +45,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str) -> None:  # noqa: D401 - argparse API
         self.exit(2, f"{self.prog}: error: {message}\n")
-
-
-def _param_option(p: argparse.ArgumentParser, flag: str, cls: type, name: str,
-                  scenario: bool = False, **kw: Any) -> None:
-    """An option for the parameter ``cls.name``: its help, type and choices from the
-    metadata; ``scenario`` options default to the scenario file's value."""
-    info = param_info(cls, name)
-    kinds = {bool: None, int: int, float: float, str: str}
-    kw.setdefault("type", kinds[type(info.default)])
-    if info.choices:
-        kw.setdefault("choices", info.choices)
-    default = "the scenario's" if scenario else repr(info.default)
-    kw.setdefault("default", None if scenario else info.default)
-    p.add_argument(flag, help=f"{info.description}; allowed {info.allowed()} "
-                              f"(default: {default})", **kw)
 
 
 def _scenario_args(p: argparse.ArgumentParser) -> None:
@@ -144,6 +132,9 @@ def _net_parser(sub) -> None:
         for d in ("state", "control"):
             net.add_argument(f"--{what}-{d}", help=f"{what} of the {d} link only (default: "
                              f"--{what})", **kw)
+    net.add_argument("--heartbeat", type=float, default=20.0, metavar="MS",
+                     help="Fast DDS reliable writers' heartbeat period, 1 <= MS <= 10000 "
+                          "(default: 20; Fast DDS's own is 3000)")
     net.add_argument("--no-capture", action="store_true",
                      help="do not capture the wires (default: dumpcap on every host, RTPS "
                           "decoded into the report's dds.wire)")
@@ -213,6 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("--out", metavar="OUT.png",
                       help="output file (default: the report's name with .png)")
     _net_parser(sub)
+    fleet_parser(sub)
     _topic_parser(sub)
     _compare_parser(sub)
     key = sub.add_parser("keygen", help="write a fresh key file for auth_key_file",
@@ -293,7 +285,8 @@ def _cmd_net(args: argparse.Namespace) -> int:
     def link(d: str) -> Link:
         return Link(loss=_either(args, "loss", d, 0.0), rate=_either(args, "rate", d, ""),
                     delay=_either(args, "delay", d, ""))
-    net = NetConfig(state=link("state"), control=link("control"))
+    net = NetConfig(state=link("state"), control=link("control"),
+                    heartbeat_ms=args.heartbeat)
     check_net(net)
     if not args.no_capture:
         check_capture()
@@ -412,7 +405,8 @@ def _cmd_topic(args: argparse.Namespace) -> int:
     return main_topic(args)
 
 
-COMMANDS = {"simulate": _cmd_simulate, "run": _cmd_run, "net": _cmd_net, "compare": _cmd_compare,
+COMMANDS = {"simulate": _cmd_simulate, "run": _cmd_run, "net": _cmd_net, "fleet": cmd_fleet,
+            "compare": _cmd_compare,
             "plot": _cmd_plot, "topic": _cmd_topic, "keygen": _cmd_keygen}
 
 

@@ -1,6 +1,6 @@
-"""The wire table of ``lyapet net``: what each topic put on the emulated network, next to
-what the nodes counted and what a periodic controller would have sent. ROS-free.
-"""
+"""The network tables, ROS-free: ``lyapet net``'s wire (what each topic put on the emulated
+network, next to what the nodes counted and what a periodic controller would have sent) and
+``lyapet fleet``'s vehicles with their aggregate."""
 from __future__ import annotations
 
 import math
@@ -8,7 +8,8 @@ import math
 from .report import fmt, format_table
 from .result import RunResult
 
-__all__ = ["LOOP_TOPICS", "GRAPH", "wire_rows", "periodic_estimate", "format_wire"]
+__all__ = ["LOOP_TOPICS", "GRAPH", "wire_rows", "periodic_estimate", "format_wire",
+           "format_fleet"]
 
 #: the control loop's topics, in the table's order
 LOOP_TOPICS = ("/state", "/control", "/events", "/sim_sync", "/diagnostics")
@@ -74,9 +75,41 @@ def format_wire(r: RunResult) -> str:
                    f"x {est['readers']:g} readers x {est['frame_bytes']:.0f} B = "
                    f"{est['bytes']:.0f} B of /control (without its heartbeats and "
                    f"acknowledgements), against {c.get('bytes', 0)} B here")
-    drops = [f"{h} {s['dropped']}" for h, s in wire.get("capture", {}).get(
-        "hosts", {}).items() if s.get("dropped")]
+    hosts = wire.get("capture", {}).get("hosts", {})
+    wall = r.dds.get("wall_time_s")
+    for link, host in (("state", "plant_sim"), ("control", "trigger_monitor")):
+        st = hosts.get(host, {})
+        if st.get("bytes") and wall:
+            out.append(f"{link} link ({host}'s egress): {st['frames']} frames, {st['bytes']} "
+                       f"B, {8e-3 * st['bytes'] / wall:.1f} kbit/s over the "
+                       f"{wall:.1f} s of the run")
+    drops = [f"{h} {s['dropped']}" for h, s in hosts.items() if s.get("dropped")]
     if drops:
         out.append("WARNING: the capture itself dropped packets (" + ", ".join(drops) +
                    "): the wire counts are short")
     return "\n".join(out)
+
+
+def format_fleet(report: dict) -> str:
+    """The vehicles of a ``lyapet fleet`` report, one row each, and the aggregate."""
+    a = report["aggregate"]
+    rows = [[c["name"], ", ".join(f"{v:.4g}" for v in c["x0"]), c["n_events"],
+             c["messages"]["state"], "yes" if c["tally_complete"] else "NO",
+             f"{'yes' if c['certificate_held'] else 'NO'} ({c['worst_v_over_bound']:.6f})",
+             c["late_samples"]] for c in report["vehicles"]]
+    late = a["late_fraction"]
+    return "\n".join([
+        f"fleet {report['scenario']} ({report['strategy']}): {a['n_vehicles']} vehicles in "
+        f"{a['processes']} processes, {a['t_end']:g} s at real-time factor "
+        f"{a['real_time_factor']:g}, {a['wall_time_s']:.1f} s wall",
+        format_table(["vehicle", "x0", "events", "states", "tally closed",
+                      "bound held (worst V/bound)", "late"], rows),
+        f"control messages: {a['control_per_s']:.1f}/s for the fleet, against "
+        f"{a['periodic_control_per_s']:.0f}/s periodic at h = {a['sample_period']:g} s "
+        f"({100 * (a['control_fraction_of_periodic'] or 0):.2f} %); states "
+        f"{a['state_per_s']:.0f}/s",
+        f"late samples: {a['late_samples']} of {a['samples_published']} "
+        f"({fmt(100 * late if late is not None else None, '.3f')} %); CPU "
+        f"{fmt(a['cpu_per_vehicle'] and 100 * a['cpu_per_vehicle'], '.2f')} % of a core "
+        f"per vehicle; every tally closed: {'yes' if a['all_tallies_closed'] else 'NO'}; "
+        f"every certificate held: {'yes' if a['all_certificates_held'] else 'NO'}"])

@@ -11,11 +11,11 @@ from collections.abc import Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
-from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState, TimeReference
 
 __all__ = ["BadMessage", "ns_to_time", "time_to_ns", "doubles", "state_msg", "control_msg",
-           "decode_joint_state", "sync_msg", "header_stamp_ns", "JointStateLayout", "NO_CONTROL"]
+           "decode_joint_state", "finite", "sync_msg", "header_stamp_ns", "JointStateLayout",
+           "NO_CONTROL"]
 
 
 class BadMessage(ValueError):
@@ -87,6 +87,17 @@ def decode_joint_state(msg: JointState, names: list[str], field: str) -> np.ndar
             raise BadMessage("wrong_names", f"names {got}, expected {list(names)}")
         index = {n: i for i, n in enumerate(got)}
         arr = np.array([values[index[n]] for n in names], dtype=float)
+    return finite(arr, field)
+
+
+def finite(arr: np.ndarray, field: str) -> np.ndarray:
+    """``arr`` when every value is finite.
+
+    Raises
+    ------
+    BadMessage
+        ``non_finite`` (NaN or Inf in ``field``).
+    """
     if not np.isfinite(arr).all():
         raise BadMessage("non_finite", f"{field} {arr.tolist()}")
     return arr
@@ -124,43 +135,85 @@ def header_stamp_ns(data: bytes) -> int | None:
 
 class JointStateLayout:
     """Where the values sit in the CDR bytes of a JointState with given names and no other
-    arrays -- what ``plant_sim`` publishes -- so that a stream of them is read without
-    deserialising each message.
+    arrays -- what ``plant_sim`` publishes -- so that a stream of them is read (and
+    written) without a message object.
 
-    ``frame_id_length`` is the length of the frame id the frames carry (the signature tag
-    when messages are signed; 0 for none): its characters may differ from frame to frame,
-    everything else but the stamp and the values must be the template's bytes.
-    :meth:`values` returns the ``field`` values of a frame, or None when the frame is laid
-    out otherwise (other names, another frame id length, other arrays): the caller then
-    deserialises it. :meth:`frame_id` reads the frame id of a frame :meth:`values` took.
+    The layout is computed from the CDR rules (XCDR1, little endian: each primitive
+    aligned to its size, counted from the end of the 4-byte encapsulation header), not
+    copied from a serialised template: the alignment padding is whatever the writer left
+    (Fast CDR leaves it uninitialised), so :meth:`values` compares only the bytes that
+    mean something, and :meth:`frame` writes zeros there. ``frame_id_length`` is the
+    length of the frame id the frames carry (the signature tag when messages are signed;
+    0 for none): its characters may differ from frame to frame, as the stamp and the
+    values do. :meth:`values` returns the ``field`` values of a frame, or None when the
+    frame is laid out otherwise (other names, another frame id length, other arrays): the
+    caller then deserialises it. :meth:`frame_id` reads the frame id of a frame
+    :meth:`values` took.
     """
 
-    _SENTINEL = 1.2345678901234567e-300
-
     def __init__(self, names: Sequence[str], field: str = "position", frame_id_length: int = 0):
-        n = len(names)
-        msg = JointState(name=list(names))
-        msg.header.frame_id = "#" * frame_id_length
-        setattr(msg, field, doubles(np.full(n, self._SENTINEL)))
-        data = serialize_message(msg)
-        mark = struct.pack("<d", self._SENTINEL)
-        self.n, self.size = n, len(data)
-        self.offset = data.index(mark)
-        # bytes 4..12: the stamp; 12..16: the frame id's length, then its characters
-        self._frame = (16, 16 + frame_id_length)
-        self._head = data[12:16] + data[self._frame[1]:self.offset]
-        self._tail_at = self.offset + 8 * n
-        self._tail = data[self._tail_at:]
-        self._prefix = data[:4]
+        self.n = n = len(names)
+        tpl = bytearray(_CDR_LE + b"\x00\x00")
+        fixed: list[tuple[int, int]] = []            # byte ranges that must match
+
+        def put(data: bytes, align: int, meaningful: bool = True) -> int:
+            tpl.extend(b"\x00" * (-(len(tpl) - 4) % align))
+            at = len(tpl)
+            tpl.extend(data)
+            if meaningful:
+                fixed.append((at, len(tpl)))
+            return at
+
+        put(b"\x00" * 8, 4, meaningful=False)                        # stamp sec, nanosec
+        put(struct.pack("<I", frame_id_length + 1), 4)
+        self._frame = (len(tpl), len(tpl) + frame_id_length)
+        put(b"#" * frame_id_length, 1, meaningful=False)
+        put(b"\x00", 1)                                               # its terminator
+        put(struct.pack("<I", n), 4)
+        for name in names:
+            s = name.encode("utf-8")
+            put(struct.pack("<I", len(s) + 1) + s + b"\x00", 4)
+        for array_name in ("position", "velocity", "effort"):
+            put(struct.pack("<I", n if array_name == field else 0), 4)
+            if array_name == field and n:
+                self.offset = put(b"\x00" * 8 * n, 8, meaningful=False)
+        if not n:
+            self.offset = len(tpl)
+        self.end = len(tpl)
+        #: a frame may carry up to 8 bytes of trailing padding (serialize_message does)
+        self.size = self.end + 8
+        self._tpl = bytes(tpl)
+        merged: list[list[int]] = []
+        for a, b in fixed:
+            if merged and merged[-1][1] == a:
+                merged[-1][1] = b
+            else:
+                merged.append([a, b])
+        self._checks = [(a, b, self._tpl[a:b]) for a, b in merged]
+        fa, fb = self._frame
+        self._before_stamp = self._tpl[:4]
+        self._between = self._tpl[12:fa]                # the frame id's length
+        self._after_frame = self._tpl[fb:self.offset]
+        self._after_values = self._tpl[self.offset + 8 * n:]
 
     def values(self, data: bytes) -> np.ndarray | None:
         """The values of one frame, or None when its layout differs."""
-        a, b = self._frame
-        if (len(data) != self.size or data[:4] != self._prefix
-                or data[12:16] + data[b:self.offset] != self._head
-                or data[self._tail_at:] != self._tail):
+        if not self.end <= len(data) <= self.size or data[:2] != _CDR_LE:
             return None
+        for a, b, want in self._checks:
+            if data[a:b] != want:
+                return None
         return np.frombuffer(data, dtype="<f8", count=self.n, offset=self.offset).copy()
+
+    def frame(self, stamp_ns: int, frame_id: str, values: bytes) -> bytes:
+        """The frame of a message of this layout, as DDS delivers it (no trailing padding,
+        zeros in the alignment padding): ``stamp_ns`` (>= 0), ``frame_id`` (ASCII, of the
+        layout's length) and the field's values as little-endian float64 bytes. What
+        ``plant_sim`` publishes, serialised without building a message."""
+        sec, nanosec = divmod(stamp_ns, 1_000_000_000)
+        return b"".join((self._before_stamp, _STAMP.pack(sec, nanosec), self._between,
+                         frame_id.encode("ascii"), self._after_frame, values,
+                         self._after_values))
 
     def frame_id(self, data: bytes) -> str:
         """The frame id of a frame laid out as the template (see :meth:`values`)."""

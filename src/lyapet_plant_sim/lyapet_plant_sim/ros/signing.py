@@ -96,6 +96,7 @@ class MessageAuth:
         self.verifiers: dict[str, Verifier] = {}
         self._alarmed: set[str] = set()
         self._log = node.get_logger()
+        self._ns = node.get_namespace().rstrip("/")
         if self.key is None:
             node.get_logger().warning(
                 "auth_key_file is not set: state and control are NOT authenticated (any "
@@ -111,10 +112,17 @@ class MessageAuth:
         ``body`` when the caller has the canonical bytes already."""
         if self.key is None:
             return
+        msg.header.frame_id = self.tag(topic, _body(msg) if body is None else body)
+
+    def tag(self, topic: Topic, body: bytes) -> str:
+        """The next tag of ``topic`` for the canonical bytes ``body`` ("" without a key)."""
+        if self.key is None:
+            return ""
         s = self._signers.get(topic.name)
         if s is None:
-            s = self._signers[topic.name] = Signer(self.key, topic.name, self.session)
-        msg.header.frame_id = s.sign(_body(msg) if body is None else body)
+            s = self._signers[topic.name] = Signer(self.key, self.signed_name(topic),
+                                                   self.session)
+        return s.sign(body)
 
     def publish(self, pub, topic: Topic, msg) -> None:
         """Sign ``msg`` (:meth:`sign`) and publish it on ``pub``."""
@@ -125,8 +133,15 @@ class MessageAuth:
         """The verifier of ``topic`` (made on first use)."""
         v = self.verifiers.get(topic.name)
         if v is None:
-            v = self.verifiers[topic.name] = Verifier(self.key, topic.name)
+            v = self.verifiers[topic.name] = Verifier(self.key, self.signed_name(topic))
         return v
+
+    def signed_name(self, topic: Topic) -> str:
+        """The topic name inside the tags: namespaced as the node is (``/car2/state``), so
+        that a message of one vehicle replayed on another's topic is a bad signature; the
+        global topics (``/clock``, ``/diagnostics``) as they are. Remappings are not
+        applied: a relay in between forwards what it got."""
+        return topic.name if topic.name.startswith("/") else f"{self._ns}/{topic.name}"
 
     def verify(self, topic: Topic, msg, body: bytes | None = None) -> str | None:
         """The writer session of ``msg`` (None without a key).
@@ -178,6 +193,7 @@ class MessageAuth:
             for k, n in v.foreign_keys.items():
                 foreign[k] = foreign.get(k, 0) + n
         return {"authenticated": self.on, "session": self.session,
-                "rejected": {v.topic: dict(v.rejected) for v in vs if v.rejected},
+                "rejected": {name: dict(v.rejected) for name, v in self.verifiers.items()
+                             if v.rejected},
                 "foreign_keys": foreign,
                 "second_sessions": sorted({s for v in vs for s in v.second_sessions})}

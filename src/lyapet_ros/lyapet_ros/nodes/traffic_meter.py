@@ -115,6 +115,7 @@ class TrafficMeter(Node):
         self._last_state_seen = False
         self.timed_out = False
         self.report_written = False
+        self.states_deserialised = 0    # frames not laid out as the plant's (slow path)
 
     # -- arrivals ---------------------------------------------------------------------
     def _now(self) -> int:
@@ -250,6 +251,7 @@ class TrafficMeter(Node):
         for stamp, data, arrival in batch:
             p = self._layout.values(data)
             if p is None:                            # laid out otherwise: decode it all
+                self.states_deserialised += 1
                 msg = deserialize_message(data, JointState)
                 if not self._authentic(topics.STATE, msg):
                     continue
@@ -336,6 +338,7 @@ class TrafficMeter(Node):
         return {"controls": len(self.ctl_stamps), "events": len(self.ev_index),
                 "states": self.states_received, "rejected": self.rejected,
                 "complete": self.complete, "callback_errors": dict(self.callback_errors),
+                "states_deserialised": self.states_deserialised,
                 "auth": self.auth.stats()}
 
     def result(self) -> RunResult:

@@ -16,6 +16,7 @@ from time import monotonic_ns as steady_ns
 
 import numpy as np
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
 from lyapet_plant_sim.params import ParameterError
@@ -23,9 +24,12 @@ from lyapet_plant_sim.ros import topics
 from lyapet_plant_sim.ros.codec import (
     NO_CONTROL,
     BadMessage,
+    JointStateLayout,
     control_msg,
     decode_joint_state,
     doubles,
+    finite,
+    header_stamp_ns,
     ns_to_time,
     sync_msg,
     time_to_ns,
@@ -33,7 +37,7 @@ from lyapet_plant_sim.ros.codec import (
 from lyapet_plant_sim.ros.diagnostics import Burst, Record, health
 from lyapet_plant_sim.ros.main import run_node
 from lyapet_plant_sim.ros.parameters import refuse, validated_update
-from lyapet_plant_sim.ros.signing import AuthError, MessageAuth
+from lyapet_plant_sim.ros.signing import TAG_LENGTH, AuthError, MessageAuth, joint_body
 from lyapet_plant_sim.sampling import last_sample, sample_time, to_ns
 
 from ..strategies import make_strategy
@@ -97,7 +101,12 @@ class TriggerMonitor(Node):
                                                                   *(f"u.{k}" for k in names)])
         self._parameter_record = Record(f"{self.get_name()}: parameter", ["t", "sigma",
                                                                           "previous"])
-        topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM_LIVE)
+        # states arrive as CDR bytes: the plant's frames are read from their layout, any
+        # other frame is decoded whole (and checked field by field)
+        self._layout = JointStateLayout(self._state_names, frame_id_length=(
+            TAG_LENGTH if self.auth.on else 0))
+        topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM_LIVE,
+                            raw=True)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     def _make_rule(self, config, table=None):
@@ -173,31 +182,60 @@ class TriggerMonitor(Node):
         if text is not None or self._burst.allow(e.kind, steady_ns()):
             self._health(text or f"sample rejected: {e.kind}", stamp)
 
-    def _on_state(self, msg: JointState) -> None:
-        t_ns = time_to_ns(msg.header.stamp)
+    def _on_state(self, data: bytes) -> None:
+        """A state sample as DDS delivered it (serialised): authenticated, decoded, taken."""
+        layout = self._layout
+        p = layout.values(data)
+        if p is None:                              # not the plant's layout: decode it all
+            try:
+                msg = deserialize_message(data, JointState)
+            except Exception as e:                 # not a JointState's CDR (a raw writer)
+                self._reject("malformed", f"undecodable ({e})", ns_to_time(self._last_ns or 0))
+                return
+            self._on_message(msg)
+            return
+        t_ns = header_stamp_ns(data)
+        a = layout.offset
+        try:
+            self.auth.verify_tag(topics.STATE, layout.frame_id(data), joint_body(
+                t_ns, self._state_names, data[a:a + 8 * layout.n]))
+        except AuthError as e:
+            self._unauthentic(e, ns_to_time(t_ns))
+            return
+        self._take(t_ns, lambda: finite(p, "position"))
+
+    def _on_message(self, msg: JointState) -> None:
+        """A state decoded whole (another layout than the plant's frames)."""
         try:
             self.auth.verify(topics.STATE, msg)
         except AuthError as e:
             self._unauthentic(e, msg.header.stamp)
             return
+        self._take(time_to_ns(msg.header.stamp),
+                   lambda: decode_joint_state(msg, self._state_names, "position"))
+
+    def _take(self, t_ns: int, decode) -> None:
+        """An authentic sample of sim time ``t_ns``; ``decode()`` gives its state or raises
+        :class:`BadMessage`. Acknowledged on ``sim_sync`` whatever came of it."""
+        stamp = ns_to_time(t_ns)
         try:
-            p = decode_joint_state(msg, self._state_names, "position")
+            p = decode()
             if self._last_ns is not None and t_ns <= self._last_ns:
                 if self._last_ns - t_ns < self.config.reset_jump * 1e9:
                     raise BadMessage("stale", f"stamp {t_ns} ns is not after "
                                      f"{self._last_ns} ns (reordered or duplicate)")
                 check_state(self.design, p)        # no reset from a state out of domain
-                self._reset(t_ns, msg.header.stamp)
-            self._process(t_ns, p, msg)
+                self._reset(t_ns, stamp)
+            self._process(t_ns, p, stamp)
         except (BadMessage, OutOfDomain) as e:
-            self._reject(e.kind, str(e), msg.header.stamp)
+            self._reject(e.kind, str(e), stamp)
         if self._sync_every or t_ns >= self._final_ns:
             m = self._sync_msg
-            m.header.stamp = msg.header.stamp
+            m.header.stamp = stamp
             m.time_ref = self._last_control_time
             self.auth.publish(self._sync_pub, topics.SYNC, m)
 
-    def _process(self, t_ns: int, p, msg: JointState) -> None:
+    def _process(self, t_ns: int, p, stamp) -> None:
         """One valid sample through the core (:class:`OutOfDomain` leaves everything as it
         was: no control, no change of the loop, the stamp not taken as the last)."""
         prev_t = self.loop.t_n
@@ -210,10 +248,10 @@ class TriggerMonitor(Node):
                 f"dwell-time violation at t = {t_ns * 1e-9:.6f} s: event deferred to "
                 f"t_n + min_inter_event = {self.loop.t_n + self.rule.min_inter_event:.6f} s",
                 throttle_duration_sec=1.0)
-            self._health("dwell-time violation: event deferred", msg.header.stamp)
-        self._check_certificate(t_ns, dec, msg.header.stamp)
+            self._health("dwell-time violation: event deferred", stamp)
+        self._check_certificate(t_ns, dec, stamp)
         if dec.fire:
-            self._publish_event(t_ns, dec, prev_t, msg.header.stamp)
+            self._publish_event(t_ns, dec, prev_t, stamp)
 
     def _check_certificate(self, t_ns: int, dec: Decision, stamp) -> None:
         bad = dec.ratio > 1.0 + self.config.certificate_tol

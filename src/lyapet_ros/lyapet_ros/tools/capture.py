@@ -97,14 +97,21 @@ class Capture:
                 m) else {"received": None, "dropped": None}
 
     def packets(self) -> Iterator[Packet]:
-        """Every captured datagram, host by host."""
+        """Every captured datagram, host by host (each host's egress totals, frames and
+        bytes, counted into :attr:`stats` on the way)."""
         for host in HOSTS:
+            st = self.stats.setdefault(host, {})
+            st["frames"] = st["bytes"] = 0
             if self.files[host].exists():
-                yield from read_pcap(self.files[host])
+                for p in read_pcap(self.files[host]):
+                    st["frames"] += p.frames
+                    st["bytes"] += p.wire_len
+                    yield p
 
     def report(self) -> dict:
         """Stop, decode and tally: the report's ``wire`` (topics, ``discovery``, and
-        ``capture``: per host, packets received and dropped by the capture itself)."""
+        ``capture``: per host, what it sent -- frames and bytes, its link's load -- and
+        the packets the capture itself received and dropped)."""
         self.stop()
         return {**tally(self.packets()), "capture": {
             "tool": "dumpcap", "point": "each host's eth0, its own egress",

@@ -26,7 +26,8 @@ from dataclasses import dataclass, field
 from lyapet_plant_sim.params import ParameterError
 from lyapet_plant_sim.params_file import ConfigError
 
-__all__ = ["Link", "NetConfig", "NetBed", "HOSTS", "NET_ENV", "FASTDDS_PROFILE", "check_net",
+__all__ = ["Link", "NetConfig", "NetBed", "HOSTS", "NET_ENV", "FASTDDS_PROFILE", "fastdds_profile",
+           "check_net",
            "has_netem", "rate_bps"]
 
 HOSTS = ("plant_sim", "trigger_monitor", "traffic_meter")
@@ -41,7 +42,7 @@ NET_ENV = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4", "ROS_AUTOMATIC_DISCOVERY_RANGE
 #: Fast DDS defaults for a lossy link: UDPv4 only, and a reliable writer that announces
 #: what it has every 20 ms (the default 3 s heartbeat would stall a lockstep loop for up
 #: to 3 s at every lost packet) and repairs at once. Also what a real multi-host setup wants.
-FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 <dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
   <profiles>
     <transport_descriptors>
@@ -58,7 +59,7 @@ FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
     </participant>
     <data_writer profile_name="lyapet_writer" is_default_profile="true">
       <times>
-        <heartbeatPeriod><sec>0</sec><nanosec>20000000</nanosec></heartbeatPeriod>
+        <heartbeatPeriod><sec>{sec}</sec><nanosec>{nanosec}</nanosec></heartbeatPeriod>
         <nackResponseDelay><sec>0</sec><nanosec>0</nanosec></nackResponseDelay>
       </times>
     </data_writer>
@@ -72,6 +73,17 @@ FASTDDS_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
 """
 
 
+def fastdds_profile(heartbeat_ms: float = 20.0) -> str:
+    """The Fast DDS profile of the bed (and of real hosts): UDPv4 only, NACKs answered at
+    once, a reliable writer's heartbeat every ``heartbeat_ms``."""
+    ns = round(heartbeat_ms * 1e6)
+    return _PROFILE.format(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+#: the profile with the default 20 ms heartbeat (``config/fastdds_udp.xml``)
+FASTDDS_PROFILE = fastdds_profile()
+
+
 @dataclass(frozen=True)
 class Link:
     """One direction's impairment: drop probability, rate (``tc`` syntax) and delay."""
@@ -83,10 +95,12 @@ class Link:
 
 @dataclass(frozen=True)
 class NetConfig:
-    """The state link (plant to the others) and the control link (monitor to the others)."""
+    """The state link (plant to the others), the control link (monitor to the others) and
+    the Fast DDS heartbeat period."""
 
     state: Link = field(default_factory=Link)
     control: Link = field(default_factory=Link)
+    heartbeat_ms: float = 20.0      # the reliable writers' heartbeat period (Fast DDS)
 
 
 def rate_bps(rate: str) -> float:
@@ -136,6 +150,8 @@ def check_net(net: NetConfig) -> None:
     """
     for link, direction in ((net.state, "state"), (net.control, "control")):
         _check_link(link, direction)
+    if not 1.0 <= net.heartbeat_ms <= 10000.0:
+        raise ParameterError("--heartbeat", net.heartbeat_ms, "1 <= MS <= 10000")
     if os.geteuid() != 0:
         raise ConfigError("lyapet net needs root (network namespaces, veth links, nftables): "
                           "run it as root")
@@ -163,7 +179,7 @@ class NetBed:
         self.dir = tempfile.mkdtemp(prefix=f"{self.tag}-")
         self.profile = os.path.join(self.dir, "fastdds_udp.xml")
         with open(self.profile, "w") as f:
-            f.write(FASTDDS_PROFILE)
+            f.write(fastdds_profile(net.heartbeat_ms))
         #: the nodes' environment (:data:`NET_ENV` and the profile)
         self.env = {**NET_ENV, "FASTRTPS_DEFAULT_PROFILES_FILE": self.profile}
 
@@ -263,7 +279,7 @@ class NetBed:
         """The bed for the report: namespaces, addresses, impairments, packets dropped."""
         dropped = self.dropped()
         return {"namespaces": self.ns | {"bridge": self.bridge_ns}, "addresses": self.addr,
-                "transport": "UDPv4 only", "links": {
+                "transport": "UDPv4 only", "heartbeat_ms": self.net.heartbeat_ms, "links": {
                     name: {"egress_of": host, "loss": v.loss, "rate": v.rate or None,
                            "delay": v.delay or None, "dropped": dropped.get(name)}
                     for name, host, v in self._links()}}

@@ -1,0 +1,90 @@
+"""Fleet scaling for scripts/bench (``--only fleet``): ``lyapet fleet`` at real-time factor 1
+for a growing number of vehicles, event-triggered and periodic (h = 0.01 s), each size run
+``repeat`` times. Reported per size and strategy: the range over the runs of late samples
+(%), CPU per vehicle (% of a core), control and state messages per second; and the largest
+N at which every event-triggered run kept late samples under 1 % (the target: 50 on this
+2-core machine). A late sample is one the plant published more than one period after it
+was due (``pacing.late_samples``)."""
+from __future__ import annotations
+
+from lyapet_ros.scenario import load_scenario
+from lyapet_ros.tools.fleet import FleetOptions, run_fleet
+
+SIZES = (5, 10, 20, 30, 40, 50)
+LATE_TARGET = 0.01
+
+
+def _range(values: list[float]) -> list[float]:
+    return [min(values), max(values)]
+
+
+def bench_fleet(repeat: int, t_end: float = 10.0, sizes: tuple = SIZES) -> dict:
+    """Run the sweep; stop growing a strategy's fleet once a size misses the target in
+    every run (a larger one cannot do better)."""
+    scen = load_scenario("acc_distance")
+    out: dict = {"scenario": "acc_distance", "t_end": t_end, "real_time_factor": 1.0,
+                 "late_target": LATE_TARGET, "sizes": {}}
+    for strategy, period in (("event", 0.0), ("periodic", 0.01)):
+        run = scen.with_overrides(t_end=t_end, strategy=strategy, period=period,
+                                  clock_mode="realtime", real_time_factor=1.0)
+        rows = {}
+        for n in sizes:
+            aggs = [run_fleet(run, FleetOptions(vehicles=n, processes=2))["aggregate"]
+                    for _ in range(repeat)]
+            rows[n] = {
+                "late_percent": _range([100 * a["late_fraction"] for a in aggs]),
+                "cpu_percent_per_vehicle": _range([100 * a["cpu_per_vehicle"] for a in aggs]),
+                "control_per_s": _range([a["control_per_s"] for a in aggs]),
+                "state_per_s": _range([a["state_per_s"] for a in aggs]),
+                "periodic_control_per_s": aggs[0]["periodic_control_per_s"],
+                "tallies_closed": all(a["all_tallies_closed"] for a in aggs),
+                "certificates_held": all(a["all_certificates_held"] for a in aggs)}
+            print(f"fleet {strategy} N={n}: {rows[n]}", flush=True)
+            if min(a["late_fraction"] for a in aggs) > 5 * LATE_TARGET:
+                break
+        out["sizes"][strategy] = rows
+        holds = [n for n, r in rows.items() if r["late_percent"][1] < 100 * LATE_TARGET]
+        out[f"largest_n_{strategy}"] = max(holds) if holds else 0
+    return out
+
+
+def plot_fleet(fleet: dict, path: str) -> None:
+    """Control messages per second against N (the range over the runs), event-triggered
+    against periodic, with the periodic ideal N / h and the state stream."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for strategy, style in (("event", "o-"), ("periodic", "s-")):
+        rows = fleet["sizes"].get(strategy, {})
+        n = [int(k) for k in rows]
+        lo = [r["control_per_s"][0] for r in rows.values()]
+        hi = [r["control_per_s"][1] for r in rows.values()]
+        ax.plot(n, [(a + b) / 2 for a, b in zip(lo, hi)], style,
+                label=f"{strategy}: control messages/s")
+        ax.fill_between(n, lo, hi, alpha=0.3)
+        missed = [(k, (a + b) / 2) for k, a, b, r in zip(n, lo, hi, rows.values())
+                  if r["late_percent"][1] >= 100 * fleet["late_target"]]
+        if missed:
+            ax.plot(*zip(*missed), "rx", ms=10, mew=2)
+    ax.plot([], [], "rx", ms=10, mew=2, label="a run with >= 1 % late samples")
+    sizes = sorted({int(k) for rows in fleet["sizes"].values() for k in rows})
+    h = 0.01
+    ax.plot(sizes, [n / h for n in sizes], "k--", lw=0.8, label="periodic ideal N / h")
+    ax.set_xlabel("vehicles N")
+    ax.set_ylabel("messages per second (fleet)")
+    ax.set_yscale("log")
+    ax.set_title(f"lyapet fleet acc_distance, real-time factor 1, {fleet['t_end']:g} s")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    import json
+    import sys
+
+    plot_fleet(json.load(open(sys.argv[1]))["fleet"], sys.argv[2])

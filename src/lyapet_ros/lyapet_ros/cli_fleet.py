@@ -1,0 +1,76 @@
+"""``lyapet fleet``: its options and its command (see :mod:`.tools.fleet`)."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from lyapet_plant_sim.config import RunConfig
+from lyapet_plant_sim.params import ParameterError
+
+from .cli_args import param_option
+from .config import MonitorConfig
+from .outputs import output_path
+from .result import write_json
+from .scenario import load_scenario
+from .wire_report import format_fleet
+
+__all__ = ["fleet_parser", "cmd_fleet"]
+
+
+def fleet_parser(sub) -> None:
+    fleet = sub.add_parser("fleet", help="run N vehicles (plant, monitor, meter each) in ROS "
+                                         "namespaces /car1 .. /carN, in realtime",
+                           description="N plant_sim / trigger_monitor / traffic_meter trios, "
+                                       "each in its own ROS namespace, on one DDS domain, "
+                                       "in realtime; the vehicles' initial states vary "
+                                       "deterministically from --seed; the nodes are grouped "
+                                       "into --processes worker processes.")
+    fleet.add_argument("config", metavar="CONFIG",
+                       help="scenario params file (config/*.yaml) or scenario name")
+    fleet.add_argument("--vehicles", type=int, default=5, metavar="N",
+                       help="number of vehicles, 1 <= N <= 500 (default: 5)")
+    param_option(fleet, "--t-end", RunConfig, "t_end", True, metavar="T")
+    param_option(fleet, "--sigma", MonitorConfig, "sigma", True, metavar="S")
+    param_option(fleet, "--strategy", MonitorConfig, "strategy", True)
+    param_option(fleet, "--period", MonitorConfig, "period", True, metavar="P")
+    param_option(fleet, "--real-time-factor", RunConfig, "real_time_factor", True,
+                  metavar="F")
+    fleet.add_argument("--processes", type=int, default=os.cpu_count() or 2, metavar="P",
+                       help="worker processes the vehicles are spread over, P >= 1 "
+                            "(default: the number of CPUs)")
+    fleet.add_argument("--seed", type=int, default=0, metavar="S",
+                       help="seed of the vehicles' initial states (default: 0)")
+    fleet.add_argument("--json", metavar="OUT", help="write the JSON report here (default: "
+                                                     "none)")
+    fleet.add_argument("--no-auth", action="store_true",
+                       help="run unauthenticated (default: one fresh key for the fleet)")
+    fleet.add_argument("--timeout", type=float, default=900.0, metavar="S",
+                       help="give up after this many wall seconds (default: 900)")
+
+
+def cmd_fleet(args: argparse.Namespace) -> int:
+    """Run the fleet, print its table, write the report; 1 when it did not finish (ROS is
+    loaded here, when the command runs)."""
+    from .tools.fleet import FleetOptions, run_fleet
+    from .tools.runner import RunError, RunOptions
+
+    if not 1 <= args.vehicles <= 500:
+        raise ParameterError("--vehicles", args.vehicles, "1 <= N <= 500")
+    if args.processes < 1:
+        raise ParameterError("--processes", args.processes, "P >= 1")
+    json_out = output_path(args.json, "--json")
+    scen = load_scenario(args.config).with_overrides(
+        t_end=args.t_end, sigma=args.sigma, strategy=args.strategy, period=args.period,
+        real_time_factor=args.real_time_factor, clock_mode="realtime")
+    fleet = FleetOptions(vehicles=args.vehicles, processes=args.processes, seed=args.seed,
+                         timeout=args.timeout)
+    try:
+        report = run_fleet(scen, fleet, RunOptions(auth_key_file="" if args.no_auth else None))
+    except RunError as e:
+        print(f"lyapet: error: {e}", file=sys.stderr)
+        return 1
+    print(format_fleet(report))
+    if json_out:
+        print(f"report: {write_json(report, json_out)}")
+    return 0
