@@ -66,6 +66,30 @@ def row(strategy: str, loss: float, rate: str, rep: dict) -> str:
             f"| {rep['status']} |")
 
 
+def summary(runs: list) -> list[str]:
+    """Per control-link rate and strategy, over the loss levels: how many runs completed and
+    kept the certificate, the worst p99 latency and the heaviest control-link load."""
+    out = ["## Per link and strategy (over the four loss levels; computed from the table)", "",
+           "| control link | strategy | runs complete | certificate held "
+           "| worst p99 latency ms | control link kbit/s (max) |", "|---|---|---|---|---|---|"]
+    for rate in RATE:
+        for name, _ in STRATEGY:
+            reps = [r for s, q, r in runs if s == name and q == rate]
+            ok = [r for r in reps if "error" not in r]
+            done = sum(r["status"] == "complete" for r in ok)
+            held = sum(bool(r["decay"]["bound_ok"]) for r in ok)
+            p99 = [(r["dds"].get("latency_wall_s") or {}).get("p99") for r in ok]
+            p99 = [v for v in p99 if v is not None]
+            kbit = [8e-3 * r["dds"].get("wire", {}).get("capture", {}).get("hosts", {})
+                    .get("trigger_monitor", {}).get("bytes", 0) / r["dds"]["wall_time_s"]
+                    for r in ok if r["dds"].get("wall_time_s")]
+            out.append(f"| {rate or 'unlimited'} | {name} | {done} of {len(reps)} "
+                       f"| {held} of {len(reps)} "
+                       f"| {f'{1e3 * max(p99):.1f}' if p99 else '-'} "
+                       f"| {f'{max(kbit):.0f}' if kbit else '-'} |")
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--out", default="docs/network.md")
@@ -102,12 +126,15 @@ def main() -> None:
         "| frames | bytes | control link kbit/s | latency ms (p50 / p99 / max) "
         "| worst V/bound | bound held | status |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    runs = []
     for strategy in STRATEGY:
         for rate in RATE:
             for loss in LOSS:
                 rep = one_run(strategy, loss, rate, args.t_end, args.timeout)
+                runs.append((strategy[0], rate, rep))
                 lines.append(row(strategy[0], loss, rate, rep))
                 print(lines[-1], flush=True)
+    lines += ["", *summary(runs)]
     Path(args.out).write_text("\n".join(lines) + "\n")
     print(f"wrote {args.out}")
 
