@@ -115,8 +115,15 @@ def test_a_lossy_bed_gives_the_offline_reference_and_the_wire_agrees(tmp_path, c
     assert wire["/state"]["transmissions"] == 2 * 2001      # to the monitor and the meter
     dropped = net["links"]["state"]["dropped"]["packets"]
     assert 0 < wire["/state"]["repairs"] <= dropped + wire["/state"]["acknacks_nacking"]
-    assert all(h["dropped"] == 0 for h in wire["capture"]["hosts"].values())
+    hosts = wire["capture"]["hosts"]
+    assert all(h["dropped"] == 0 for h in hosts.values())
     assert wire["discovery"]["bytes"] > 0
+    # each link's bytes, topic by topic: the state stream is all on the plant's link, the
+    # controls all on the monitor's, and every link's topics add up to what it carried
+    assert hosts["plant_sim"]["topics"]["/state"] > 0.5 * wire["/state"]["bytes"]
+    assert hosts["trigger_monitor"]["topics"]["/control"] > 0.5 * wire["/control"]["bytes"]
+    for h in hosts.values():
+        assert sum(h["topics"].values()) == pytest.approx(h["bytes"], abs=len(h["topics"]))
     assert "on the wire" in p.stdout and (
         f"control samples: {n} on the wire (first transmissions), {n} received by the "
         f"meter, {n} published by the monitor") in p.stdout

@@ -122,9 +122,16 @@ def test_topics_samples_repairs_and_reliability_traffic_are_booked(tmp_path):
 
 def test_bytes_are_the_frames_on_the_wire(tmp_path):
     packets = capture(tmp_path)
-    w = rtps.tally(packets)
+    sources: dict = {}
+    w = rtps.tally(packets, sources)
     rtps_packets = [p for p in packets if rtps.parse_rtps(p.payload)]
     assert sum(b["bytes"] for b in w.values()) == sum(p.wire_len for p in rtps_packets)
+    # each sender's link, topic by topic, adds up to the topics and to the sender's frames
+    for topic, book in w.items():
+        assert sum(s.get(topic, 0) for s in sources.values()) == pytest.approx(book["bytes"])
+    for src, topics in sources.items():
+        assert sum(topics.values()) == pytest.approx(
+            sum(p.wire_len for p in rtps_packets if p.src == src))
     # the repair frame carries /control DATA and a heartbeat: all of it is /control's
     assert w["/control"]["data_frames"] == 7 and w["/control"]["data_bytes"] == sum(
         p.wire_len for p in rtps_packets

@@ -18,6 +18,17 @@ def _range(values: list[float]) -> list[float]:
     return [min(values), max(values)]
 
 
+def _largest_holding(rows: dict) -> int:
+    """The largest N up to which every size, in every run, kept late samples under the
+    target (a size that holds beyond one that missed does not count)."""
+    largest = 0
+    for n in sorted(rows):
+        if rows[n]["late_percent"][1] >= 100 * LATE_TARGET:
+            break
+        largest = n
+    return largest
+
+
 def bench_fleet(repeat: int, t_end: float = 10.0, sizes: tuple = SIZES) -> dict:
     """Run the sweep; stop growing a strategy's fleet once a size misses the target in
     every run (a larger one cannot do better)."""
@@ -43,8 +54,7 @@ def bench_fleet(repeat: int, t_end: float = 10.0, sizes: tuple = SIZES) -> dict:
             if min(a["late_fraction"] for a in aggs) > 5 * LATE_TARGET:
                 break
         out["sizes"][strategy] = rows
-        holds = [n for n, r in rows.items() if r["late_percent"][1] < 100 * LATE_TARGET]
-        out[f"largest_n_{strategy}"] = max(holds) if holds else 0
+        out[f"largest_n_{strategy}"] = _largest_holding(rows)
     return out
 
 

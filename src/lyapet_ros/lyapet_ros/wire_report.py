@@ -80,9 +80,11 @@ def format_wire(r: RunResult) -> str:
     for link, host in (("state", "plant_sim"), ("control", "trigger_monitor")):
         st = hosts.get(host, {})
         if st.get("bytes") and wall:
+            top = ", ".join(f"{t} {100 * b / st['bytes']:.0f} %"
+                            for t, b in list(st.get("topics", {}).items())[:4])
             out.append(f"{link} link ({host}'s egress): {st['frames']} frames, {st['bytes']} "
                        f"B, {8e-3 * st['bytes'] / wall:.1f} kbit/s over the "
-                       f"{wall:.1f} s of the run")
+                       f"{wall:.1f} s of the run" + (f" ({top})" if top else ""))
     drops = [f"{h} {s['dropped']}" for h, s in hosts.items() if s.get("dropped")]
     if drops:
         out.append("WARNING: the capture itself dropped packets (" + ", ".join(drops) +

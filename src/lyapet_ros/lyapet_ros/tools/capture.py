@@ -113,6 +113,12 @@ class Capture:
         ``capture``: per host, what it sent -- frames and bytes, its link's load -- and
         the packets the capture itself received and dropped)."""
         self.stop()
-        return {**tally(self.packets()), "capture": {
+        sources: dict = {}
+        wire = tally(self.packets(), sources)
+        for host, addr in self.bed.addr.items():
+            topics = sources.get(addr, {})
+            self.stats.setdefault(host, {})["topics"] = {
+                k: round(v) for k, v in sorted(topics.items(), key=lambda kv: -kv[1])}
+        return {**wire, "capture": {
             "tool": "dumpcap", "point": "each host's eth0, its own egress",
             "hosts": self.stats}}

@@ -288,14 +288,16 @@ class _Book:
                 "data_bytes": round(self.data_bytes)}
 
 
-def tally(packets: Iterable[Packet]) -> dict:
+def tally(packets: Iterable[Packet], by_source: dict | None = None) -> dict:
     """Per-topic wire counts of ``packets`` (all hosts' captures, each host's egress).
 
     Returns ``{"/control": {...}, "/state": {...}, ..., "discovery": {...},
     "unmapped": {...}}`` (``unmapped``: user endpoints whose announcement the capture
     missed), each with packets (frames), bytes, data_samples, transmissions, repairs,
     heartbeats, acknacks, acknacks_nacking, gaps, and data_frames / data_bytes (the frames
-    that carried the topic's samples, first transmissions and repairs).
+    that carried the topic's samples, first transmissions and repairs). When given,
+    ``by_source`` is filled with ``{source address: {topic: bytes}}``: what each sender's
+    link carried, topic by topic.
     """
     decoded = [(p, parse_rtps(p.payload)) for p in packets]
     topics: dict[bytes, str] = {}
@@ -337,6 +339,9 @@ def tally(packets: Iterable[Packet]) -> dict:
             b = books[name]
             b.packets += share * p.frames
             b.bytes += share * p.wire_len
+            if by_source is not None:
+                src = by_source.setdefault(p.src, {})
+                src[name] = src.get(name, 0.0) + share * p.wire_len
             if name in carries_data:
                 b.data_frames += share * p.frames
                 b.data_bytes += share * p.wire_len
