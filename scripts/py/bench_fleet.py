@@ -43,6 +43,7 @@ def bench_fleet(repeat: int, t_end: float = 10.0, sizes: tuple = SIZES) -> dict:
             aggs = [run_fleet(run, FleetOptions(vehicles=n, processes=2))["aggregate"]
                     for _ in range(repeat)]
             rows[n] = {
+                "runs": repeat,
                 "late_percent": _range([100 * a["late_fraction"] for a in aggs]),
                 "cpu_percent_per_vehicle": _range([100 * a["cpu_per_vehicle"] for a in aggs]),
                 "control_per_s": _range([a["control_per_s"] for a in aggs]),
@@ -55,6 +56,32 @@ def bench_fleet(repeat: int, t_end: float = 10.0, sizes: tuple = SIZES) -> dict:
                 break
         out["sizes"][strategy] = rows
         out[f"largest_n_{strategy}"] = _largest_holding(rows)
+    return out
+
+
+def merge_fleet(benches: list[dict]) -> dict:
+    """Several invocations' ``fleet`` sections as one: per size, the range over every run,
+    ``runs`` counted, flags and-ed; the largest N over the merged rows and per invocation."""
+    out = {k: benches[0][k] for k in ("scenario", "t_end", "real_time_factor", "late_target")}
+    out["sizes"] = {}
+    for strategy in ("event", "periodic"):
+        rows: dict = {}
+        for b in benches:
+            for n, row in b["sizes"].get(strategy, {}).items():
+                m = rows.setdefault(int(n), {"runs": 0, "tallies_closed": True,
+                                             "certificates_held": True})
+                m["runs"] += row.get("runs", 2)
+                for k in ("late_percent", "cpu_percent_per_vehicle", "control_per_s",
+                          "state_per_s"):
+                    lo, hi = m.get(k, row[k])
+                    m[k] = [min(lo, row[k][0]), max(hi, row[k][1])]
+                m["periodic_control_per_s"] = row["periodic_control_per_s"]
+                m["tallies_closed"] &= row["tallies_closed"]
+                m["certificates_held"] &= row["certificates_held"]
+        out["sizes"][strategy] = dict(sorted(rows.items()))
+        out[f"largest_n_{strategy}"] = _largest_holding(out["sizes"][strategy])
+        out[f"largest_n_{strategy}_per_invocation"] = [b[f"largest_n_{strategy}"]
+                                                       for b in benches]
     return out
 
 
@@ -97,4 +124,6 @@ if __name__ == "__main__":
     import json
     import sys
 
-    plot_fleet(json.load(open(sys.argv[1]))["fleet"], sys.argv[2])
+    # bench_fleet.py OUT1.json [OUT2.json ...] PLOT.png: the runs of every invocation merged
+    benches = [json.load(open(path))["fleet"] for path in sys.argv[1:-1]]
+    plot_fleet(merge_fleet(benches) if len(benches) > 1 else benches[0], sys.argv[-1])
