@@ -14,6 +14,7 @@ import pytest
 from lyapet_ros.cli import main
 from lyapet_ros.tools import rtps
 from lyapet_ros.tools.netbed import FASTDDS_PROFILE, has_netem
+from lyapet_ros.wire_report import heaviest_topics
 
 from conftest import BIN, ROOT
 from test_hostile import lyapet, one_line_exit_2
@@ -124,6 +125,7 @@ def test_a_lossy_bed_gives_the_offline_reference_and_the_wire_agrees(tmp_path, c
     assert hosts["trigger_monitor"]["topics"]["/control"] > 0.5 * wire["/control"]["bytes"]
     for h in hosts.values():
         assert sum(h["topics"].values()) == pytest.approx(h["bytes"], abs=len(h["topics"]))
+    assert f"({heaviest_topics(hosts['trigger_monitor'], 4)})" in p.stdout
     assert "on the wire" in p.stdout and (
         f"control samples: {n} on the wire (first transmissions), {n} received by the "
         f"meter, {n} published by the monitor") in p.stdout

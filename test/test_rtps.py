@@ -7,7 +7,7 @@ import struct
 import pytest
 
 from lyapet_ros.tools import rtps
-from lyapet_ros.wire_report import periodic_estimate, wire_rows
+from lyapet_ros.wire_report import heaviest_topics, periodic_estimate, wire_rows
 
 PREFIX_MON = bytes(range(1, 13))          # the monitor's participant
 PREFIX_PLANT = bytes(range(21, 33))
@@ -132,6 +132,13 @@ def test_bytes_are_the_frames_on_the_wire(tmp_path):
     for src, topics in sources.items():
         assert sum(topics.values()) == pytest.approx(
             sum(p.wire_len for p in rtps_packets if p.src == src))
+    # a link's heaviest topics, as the per-link line prints them
+    mon = sources[MON]
+    top = sorted(mon.items(), key=lambda kv: -kv[1])
+    link = {"bytes": sum(mon.values()), "topics": dict(top)}
+    assert heaviest_topics(link, 1) == f"{top[0][0]} {100 * top[0][1] / link['bytes']:.0f} %"
+    assert heaviest_topics(link, 99).count(" %") == len(top)
+    assert heaviest_topics({"bytes": 0}, 3) == ""
     # the repair frame carries /control DATA and a heartbeat: all of it is /control's
     assert w["/control"]["data_frames"] == 7 and w["/control"]["data_bytes"] == sum(
         p.wire_len for p in rtps_packets

@@ -70,7 +70,7 @@ def merge_fleet(benches: list[dict]) -> dict:
             for n, row in b["sizes"].get(strategy, {}).items():
                 m = rows.setdefault(int(n), {"runs": 0, "tallies_closed": True,
                                              "certificates_held": True})
-                m["runs"] += row.get("runs", 2)
+                m["runs"] += row.get("runs", 2)     # (rows of older outputs: 2 runs)
                 for k in ("late_percent", "cpu_percent_per_vehicle", "control_per_s",
                           "state_per_s"):
                     lo, hi = m.get(k, row[k])

@@ -17,6 +17,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from lyapet_ros.wire_report import heaviest_topics
+
 LOSS = (0.0, 0.01, 0.05, 0.20)
 RATE = ("", "1mbit", "100kbit", "20kbit")
 STRATEGY = (("event", ()), ("petc", ("--period", "0.01")), ("periodic", ("--period", "0.01")))
@@ -57,22 +59,23 @@ def row(strategy: str, loss: float, rate: str, rep: dict) -> str:
     lat = dds.get("latency_wall_s") or {}
     ms = (lambda v: f"{1e3 * v:.1f}" if v is not None else "-")
     decay = rep["decay"]
-    mon = wire.get("capture", {}).get("hosts", {}).get("trigger_monitor", {})
-    kbit = 8e-3 * mon.get("bytes", 0) / dds["wall_time_s"] if dds.get("wall_time_s") else 0
+    mon, kbit = _control_link(rep)
     return (head + f"| {dds['nodes'].get('trigger_monitor', {}).get('published', '-')} "
             f"| {dds['messages']['control']} | {c.get('data_samples', 0)} "
             f"| {c.get('repairs', 0)} | {c.get('packets', 0)} | {c.get('bytes', 0)} "
-            f"| {kbit:.0f} | {_carried(mon)} "
+            f"| {kbit or 0:.0f} | {heaviest_topics(mon, 3) or '-'} "
             f"| {ms(lat.get('p50'))} / {ms(lat.get('p99'))} / {ms(lat.get('max'))} "
             f"| {decay['max_ratio']:.6f} | {'yes' if decay['bound_ok'] else 'NO'} "
             f"| {rep['status']} |")
 
 
-def _carried(host: dict) -> str:
-    """What a link carried, its three heaviest topics by share of the bytes."""
-    total = host.get("bytes") or 0
-    return ", ".join(f"{t} {100 * b / total:.0f} %"
-                     for t, b in list(host.get("topics", {}).items())[:3]) if total else "-"
+def _control_link(rep: dict) -> tuple[dict, float | None]:
+    """The control link's capture (the monitor's egress) and its load in kbit/s over the
+    run's wall time."""
+    dds = rep["dds"]
+    host = dds.get("wire", {}).get("capture", {}).get("hosts", {}).get("trigger_monitor", {})
+    wall = dds.get("wall_time_s")
+    return host, 8e-3 * host.get("bytes", 0) / wall if wall else None
 
 
 def summary(runs: list) -> list[str]:
@@ -89,9 +92,7 @@ def summary(runs: list) -> list[str]:
             held = sum(bool(r["decay"]["bound_ok"]) for r in ok)
             p99 = [(r["dds"].get("latency_wall_s") or {}).get("p99") for r in ok]
             p99 = [v for v in p99 if v is not None]
-            kbit = [8e-3 * r["dds"].get("wire", {}).get("capture", {}).get("hosts", {})
-                    .get("trigger_monitor", {}).get("bytes", 0) / r["dds"]["wall_time_s"]
-                    for r in ok if r["dds"].get("wall_time_s")]
+            kbit = [k for k in (_control_link(r)[1] for r in ok) if k is not None]
             out.append(f"| {rate or 'unlimited'} | {name} | {done} of {len(reps)} "
                        f"| {held} of {len(reps)} "
                        f"| {f'{1e3 * max(p99):.1f}' if p99 else '-'} "

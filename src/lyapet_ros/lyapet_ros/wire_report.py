@@ -8,7 +8,8 @@ import math
 from .report import fmt, format_table
 from .result import RunResult
 
-__all__ = ["LOOP_TOPICS", "GRAPH", "wire_rows", "periodic_estimate", "format_wire",
+__all__ = ["LOOP_TOPICS", "GRAPH", "wire_rows", "periodic_estimate", "heaviest_topics",
+           "format_wire",
            "format_fleet"]
 
 #: the control loop's topics, in the table's order
@@ -50,6 +51,14 @@ def periodic_estimate(wire: dict, n_samples: int) -> dict | None:
             "bytes": n_samples * readers * frame}
 
 
+def heaviest_topics(host: dict, n: int) -> str:
+    """A link's ``n`` heaviest topics by share of its bytes (``capture.hosts[h]``, whose
+    ``topics`` are sorted heaviest first), e.g. ``"discovery 38 %, /control 16 %"``."""
+    total = host.get("bytes") or 0
+    return ", ".join(f"{t} {100 * b / total:.0f} %"
+                     for t, b in list(host.get("topics", {}).items())[:n]) if total else ""
+
+
 def format_wire(r: RunResult) -> str:
     """The wire table and the control cross-check of a ``lyapet net`` report."""
     wire = r.dds.get("wire")
@@ -80,8 +89,7 @@ def format_wire(r: RunResult) -> str:
     for link, host in (("state", "plant_sim"), ("control", "trigger_monitor")):
         st = hosts.get(host, {})
         if st.get("bytes") and wall:
-            top = ", ".join(f"{t} {100 * b / st['bytes']:.0f} %"
-                            for t, b in list(st.get("topics", {}).items())[:4])
+            top = heaviest_topics(st, 4)
             out.append(f"{link} link ({host}'s egress): {st['frames']} frames, {st['bytes']} "
                        f"B, {8e-3 * st['bytes'] / wall:.1f} kbit/s over the "
                        f"{wall:.1f} s of the run" + (f" ({top})" if top else ""))
