@@ -1,5 +1,8 @@
 """The one ROS harness of the tests: DDS on loopback only, one ROS_DOMAIN_ID and one rclpy
-Context per test, waits on conditions with a deadline (never fixed sleeps)."""
+Context per test, waits on conditions with a deadline (never fixed sleeps), and no callback
+error anywhere: every node a test made in this process and every node of every run it
+made (in-process or ``--processes``) must end with ``callback_errors`` empty, unless the
+test is marked ``callback_errors`` (it injects the fault)."""
 import itertools
 import os
 import sys
@@ -8,11 +11,14 @@ from pathlib import Path
 
 import pytest
 import rclpy
+import rclpy.node
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 
+from lyapet_plant_sim.auth import write_key
 from lyapet_plant_sim.ros import topics
+from lyapet_ros.tools import runner
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.pop("ROS_LOCALHOST_ONLY", None)
@@ -23,6 +29,44 @@ BIN = Path(sys.executable).parent
 
 # domains 1..100, offset by the process id so that concurrent runs rarely meet
 _DOMAINS = itertools.count((os.getpid() * 7) % 50)
+
+
+@pytest.fixture(autouse=True)
+def no_callback_errors(request, monkeypatch):
+    """Fail a test after which a node (in this process, or of a run's node processes)
+    counted an exception in a callback, unless the test is marked ``callback_errors``."""
+    nodes: list = []
+    reports: list = []
+    init = rclpy.node.Node.__init__
+
+    def recording_init(self, *a, **k):
+        init(self, *a, **k)
+        nodes.append(self)            # kept (not weakly): the harness destroys nodes first
+    monkeypatch.setattr(rclpy.node.Node, "__init__", recording_init)
+    for name in ("collect", "_run_processes"):
+        real = getattr(runner, name)
+
+        def recorded(*a, _real=real, **k):
+            res = _real(*a, **k)
+            reports.append(res.dds.get("nodes", {}))
+            return res
+        monkeypatch.setattr(runner, name, recorded)
+    yield
+    if request.node.get_closest_marker("callback_errors"):
+        return
+    errors = {n.get_fully_qualified_name(): n.callback_errors for n in nodes
+              if getattr(n, "callback_errors", None)}
+    for stats in reports:
+        errors.update({name: s["callback_errors"] for name, s in stats.items()
+                       if s.get("callback_errors")})
+    assert errors == {}, f"callback errors: {errors}"
+
+
+@pytest.fixture
+def key(tmp_path):
+    """``(path, Key)``: a fresh key file of this test's own (mode 0600)."""
+    f = tmp_path / "run.key"
+    return f, write_key(f)
 
 
 @pytest.fixture

@@ -6,6 +6,7 @@ import copy
 import json
 import os
 import struct
+import time
 
 import numpy as np
 import pytest
@@ -31,12 +32,6 @@ T_END = 20.0
 OTHER_RUN = Key(b"the key of another lyapet run..!")
 
 
-@pytest.fixture
-def key(tmp_path):
-    f = tmp_path / "run.key"
-    return f, write_key(f)
-
-
 def signed_run(ros, key_file, *params, extra=()):
     """A lockstep acc_distance run with the key, its nodes built but not yet spun."""
     r = ros(params=[f"auth_key_file:={key_file}", f"t_end:={T_END}", *params])
@@ -53,9 +48,10 @@ def forge(kind, names, stamp_ns, values, field, topic, kid):
     setattr(msg, field, [float(x) for x in values])
     if kind == "foreign_key":
         body = joint_body(stamp_ns, msg.name, msg.position, msg.velocity, msg.effort)
-        msg.header.frame_id = Signer(OTHER_RUN, topic, new_session(0)).sign(body)
+        msg.header.frame_id = Signer(OTHER_RUN, topic, new_session(0)).sign(
+            body, time.time_ns())
     elif kind == "made_up_mac":
-        other = Signer(OTHER_RUN, topic, new_session(0)).sign(b"")
+        other = Signer(OTHER_RUN, topic, new_session(0)).sign(b"", time.time_ns())
         msg.header.frame_id = other.replace(OTHER_RUN.kid, kid, 1)
     return msg
 
@@ -273,30 +269,25 @@ def test_a_flood_of_10000_forged_controls_changes_nothing(ros, key):
     print("flood delivered", plant.auth.stats()["rejected"], meter.auth.stats()["rejected"])
 
 
-def test_a_second_monitor_with_the_key_is_detected_and_one_session_followed(ros, key):
+def test_a_second_monitor_with_the_key_ends_the_run_failed_with_a_conflict(ros, key):
     r, (meter, mon, plant) = signed_run(ros, key[0], "wait_for_subscribers:=3")
     mon2 = r.add(TriggerMonitor(context=r.ctx, cli_args=[
         "--ros-args", "-r", "__node:=trigger_monitor_2"]))
-    r.spin_until(lambda: plant.done and meter.finished, what="the run")
+    r.spin_until(lambda: plant.done and meter.finished, what="the run, ended")
     stats = plant.auth.stats()
     sessions = {mon.auth.session, mon2.auth.session}
     assert len(stats["second_sessions"]) == 1 and set(stats["second_sessions"]) < sessions
-    followed = (sessions - set(stats["second_sessions"])).pop()
-    assert plant.auth.verifiers["control"].current == followed
-    assert stats["rejected"]["control"]["second_session"] >= 1
+    assert plant.failed.startswith("conflict on 'control'") or plant.failed.startswith(
+        "conflict on 'sim_sync'")
+    assert plant.k < plant.K                            # stopped at once, not at t_end
     rep = meter.result()
-    assert rep.dds["second_sessions"] == stats["second_sessions"]
-    # until the second one speaks again, a new session is a restart: one switch, then the
-    # plant and the meter follow the newest session only. Both monitors compute the same
-    # controls, so every control applied is the reference's control of its stamp
+    assert rep.status == "failed" and rep.dds["failure"] == f"plant_sim: {plant.failed}"
+    # until then both monitors computed the same controls: every control applied is the
+    # reference's control of its stamp
     ref = load_scenario("acc_distance").with_overrides(t_end=T_END).reference()
     by_stamp = dict(zip(np.round(ref.event_times * 1e9).astype(np.int64).tolist(),
                         ref.controls[:, 0].tolist()))
-    assert {s for _, s, _ in plant.applied} == set(by_stamp)
     assert all(u == (by_stamp[s],) for _, s, u in plant.applied)
-    assert len(rep.dds["monitor_sessions"]) == 2 and rep.dds["monitor_sessions"][0][
-        "published"] == 1
-    assert rep.n_events == ref.n_events + 1          # u0 from each, then one session
 
 
 def test_a_restarted_monitor_is_accepted_and_its_old_session_is_not(ros, key):
@@ -343,7 +334,7 @@ def test_state_messages_stay_plain_joint_states(ros, key):
     r = ros(params=[f"auth_key_file:={key[0]}"])
     a = MessageAuth(r.node("signer"), str(key[0]))
     a.sign(topics.STATE, msg)
-    assert msg.header.frame_id.startswith(f"lyapet-hmac1:{key[1].kid}:{a.session}:")
+    assert msg.header.frame_id.startswith(f"lyapet-hmac2:{key[1].kid}:{a.session}:")
     assert list(msg.position) == x.tolist() and struct.calcsize("<d") == 8
 
 
@@ -392,8 +383,12 @@ def test_a_restarted_plant_is_a_new_session_the_monitor_follows(ros, key):
     r.spin_until(lambda: plant2.done and mon.resets == 1, what="the second run")
     v = mon.auth.verifiers["state"]
     assert v.current == plant2.auth.session != old
-    assert mon.rejected == {} and plant2.auth.stats()["rejected"] == {}
-    assert plant2.gate.applied >= 1                             # the fresh u0, signed
+    assert mon.rejected == {} and plant2.failed is None
+    # the controller's latched history answers the first plant: never applied to the
+    # second (signed before it started, or answering another session), and no conflict
+    refused = plant2.auth.stats()["rejected"].get("control", {})
+    assert set(refused) <= {"replayed", "other_session"}
+    assert plant2.gate.applied >= 1 and plant2.applied[0][1] == 0    # the fresh u0
 
 
 def test_health_records_are_rate_limited_per_kind():
@@ -416,7 +411,7 @@ def test_one_vehicles_state_is_a_bad_signature_on_another_vehicles_topic(ros, ke
     assert car1.signed_name(topics.STATE) == "/car1/state"
     assert car1.signed_name(topics.DIAGNOSTICS) == "/diagnostics"
     car1.sign(topics.STATE, msg)
-    assert car1_reader.verify(topics.STATE, msg) == car1.session
+    assert car1_reader.verify(topics.STATE, msg).session == car1.session
     with pytest.raises(AuthError) as e:
         car2.verify(topics.STATE, msg)
     assert e.value.kind == "bad_signature"

@@ -1,9 +1,12 @@
-"""Message authentication without ROS: tags, keys, sessions, replay (lyapet_plant_sim.auth)."""
+"""Message authentication without ROS: tags, keys, sessions, replay, freshness, binding
+(lyapet_plant_sim.auth)."""
 import os
 
 import pytest
 
 from lyapet_plant_sim.auth import (
+    NO_PEER,
+    OTHER_KEYS,
     TAG_LENGTH,
     AuthError,
     Key,
@@ -12,12 +15,27 @@ from lyapet_plant_sim.auth import (
     canonical,
     load_key,
     new_session,
+    parse_tag,
     write_key,
 )
 from lyapet_plant_sim.params import ParameterError
 
 KEY = Key(b"0123456789abcdef0123456789abcdef")
 T0 = 1_797_000_000                       # a session start, seconds
+NS = 1_000_000_000
+
+
+def signer(topic="control", start=T0, key=KEY):
+    return Signer(key, topic, new_session(start))
+
+
+def verifier(topic="control", started=T0):
+    """A receiver that started at ``started`` seconds (1 s of clock skew allowed)."""
+    return Verifier(KEY, topic, started * NS)
+
+
+def sign(s, b, at=T0 + 1, peer=NO_PEER):
+    return s.sign(b, int(at * NS), peer)
 
 
 def body(u=1.5, stamp=10_000_000, names=("u",)):
@@ -25,39 +43,66 @@ def body(u=1.5, stamp=10_000_000, names=("u",)):
     return canonical(stamp, names, [struct.pack("<d", u)])
 
 
-def rejected_as(v, tag, b, kind):
+def rejected_as(v, tag, b, kind, peer=None):
     with pytest.raises(AuthError) as e:
-        v.verify(tag, b)
+        v.verify(tag, b, peer)
     assert e.value.kind == kind
     return e.value
 
 
 def test_a_signed_message_verifies_and_every_change_is_a_bad_signature():
-    s, v = Signer(KEY, "control", new_session(T0)), Verifier(KEY, "control")
-    tag = s.sign(body())
-    assert len(tag) == TAG_LENGTH and tag.startswith(f"lyapet-hmac1:{KEY.kid}:")
-    assert v.verify(tag, body()) == s.session
-    t2 = s.sign(body())
+    s, v = signer(), verifier()
+    tag = sign(s, body())
+    assert len(tag) == TAG_LENGTH and tag.startswith(f"lyapet-hmac2:{KEY.kid}:")
+    assert v.verify(tag, body()) == (s.session, (T0 + 1) * NS, NO_PEER)
+    t2 = sign(s, body())
     for changed in (body(u=1.5000000000000002), body(stamp=10_000_001), body(names=("v",))):
         rejected_as(v, t2, changed, "bad_signature")
     # the topic is signed too: a control copied onto state does not verify there
-    rejected_as(Verifier(KEY, "state"), t2, body(), "bad_signature")
+    rejected_as(verifier("state"), t2, body(), "bad_signature")
     flipped = t2[:-1] + ("0" if t2[-1] != "0" else "1")
     rejected_as(v, flipped, body(), "bad_signature")
-    assert v.verify(t2, body()) == s.session          # the genuine one still passes
+    assert v.verify(t2, body()).session == s.session   # the genuine one still passes
     assert v.rejected == {"bad_signature": 4} and v.accepted == 2
 
 
-def test_no_tag_is_unauthenticated_and_another_key_is_foreign():
-    v = Verifier(KEY, "control")
-    for tag in ("", "map", "lyapet-hmac1:" + "0" * 80):
+def test_no_tag_is_unauthenticated_a_malformed_one_a_bad_signature_another_key_foreign():
+    v = verifier()
+    for tag in ("", "map", "x" * 10_000_000):
         rejected_as(v, tag, body(), "unauthenticated")
+    good = sign(signer(), body())
+    head = good[:-32]
+    for bad in ("lyapet-hmac1:" + "0" * 80,                  # another version's tag
+                "lyapet-hmac2:" + "0" * 10_000_000,           # 10 MB: refused by length
+                head + "é" * 32,                              # non-ASCII, right length
+                head + good[-32:].upper(),                    # not lowercase hex
+                head + "g" * 32, good[:-1] + "\n", good.encode("latin-1")[:-1] + b"\xe9"):
+        rejected_as(v, bad, body(), "bad_signature")
     other = Key(b"another run's key, 32 bytes long")
-    e = rejected_as(v, Signer(other, "control", new_session(T0)).sign(body()), body(),
-                    "bad_signature")
+    e = rejected_as(v, sign(signer(key=other), body()), body(), "bad_signature")
     assert e.kid == other.kid != KEY.kid
-    assert v.rejected == {"unauthenticated": 3, "bad_signature": 1}
+    assert v.rejected == {"unauthenticated": 3, "bad_signature": 8}
     assert v.foreign_keys == {other.kid: 1}
+    assert v.verify(good, body()).session == good.split(":")[2]    # nothing was broken
+
+
+def test_a_tag_is_parsed_as_ascii_bytes_of_one_length_before_any_comparison():
+    good = sign(signer(), body())
+    t = parse_tag(good)
+    assert parse_tag(good.encode()) == t and len(t.mac) == 32 and t.time_ns == (T0 + 1) * NS
+    assert t.head == good[:-33].encode() and t.peer == NO_PEER
+    with pytest.raises(AuthError, match="not ASCII"):
+        parse_tag(good[:-32] + "é" * 32)          # once hmac.compare_digest's TypeError
+    with pytest.raises(AuthError, match="10000105 characters"):
+        parse_tag(good + "0" * 10_000_000)
+
+
+def test_other_runs_key_ids_are_counted_in_a_bounded_book():
+    v = verifier()
+    for i in range(1000):                            # a flood of random key ids
+        rejected_as(v, sign(signer(key=Key(b"%032d" % i)), body()), body(), "bad_signature")
+    assert len(v.foreign_keys) == 17 and v.foreign_keys[OTHER_KEYS] == 1000 - 16
+    assert sum(v.foreign_keys.values()) == 1000 == v.rejected["bad_signature"]
 
 
 def test_canonical_encoding_has_no_two_messages_alike():
@@ -68,31 +113,73 @@ def test_canonical_encoding_has_no_two_messages_alike():
 
 
 def test_a_replay_is_rejected_and_a_restart_is_accepted():
-    v = Verifier(KEY, "control")
-    a = Signer(KEY, "control", new_session(T0))
-    tags = [a.sign(body(u)) for u in (1.0, 2.0, 3.0)]
+    v = verifier()
+    a = signer()
+    tags = [sign(a, body(u)) for u in (1.0, 2.0, 3.0)]       # one clock reading: the
+    assert len({t.split(":")[3] for t in tags}) == 3          # time field still increases
     for t, u in zip(tags, (1.0, 2.0, 3.0)):
         v.verify(t, body(u))
     rejected_as(v, tags[1], body(2.0), "replayed")           # an old message again
-    b = Signer(KEY, "control", new_session(T0 + 5))           # the writer restarted
-    assert v.verify(b.sign(body(4.0)), body(4.0)) == b.session == v.current
+    b = signer(start=T0 + 5)                                  # the writer restarted
+    assert v.verify(sign(b, body(4.0), T0 + 5), body(4.0)).session == b.session == v.current
     rejected_as(v, tags[2], body(3.0), "replayed")           # the old session's last one
-    # the old session still sending new messages: two writers alive, not followed
-    e = rejected_as(v, a.sign(body(5.0)), body(5.0), "second_session")
-    assert e.session == a.session and v.second_sessions == {a.session}
+    # the old session still sending new messages: two writers alive, a conflict
+    e = rejected_as(v, sign(a, body(5.0), T0 + 6), body(5.0), "second_session")
+    assert e.session == a.session and v.second_sessions == {a.session} and e.conflict
     assert v.current == b.session
     assert v.rejected == {"replayed": 2, "second_session": 1}
 
 
 def test_a_recording_of_an_earlier_run_never_supersedes_the_current_writer():
-    old = Signer(KEY, "state", new_session(T0))
-    recorded = [(old.sign(body(u)), body(u)) for u in (1.0, 2.0)]
-    v = Verifier(KEY, "state")                               # a receiver started later
-    now = Signer(KEY, "state", new_session(T0 + 60))
-    v.verify(now.sign(body(9.0)), body(9.0))
+    old = signer("state")
+    recorded = [(sign(old, body(u)), body(u)) for u in (1.0, 2.0)]
+    v = verifier("state", T0 + 30)                           # a receiver started later
+    now = signer("state", T0 + 60)
+    v.verify(sign(now, body(9.0), T0 + 60), body(9.0))
     for tag, b in recorded:
         rejected_as(v, tag, b, "replayed")
     assert v.current == now.session and v.rejected == {"replayed": 2}
+
+
+def test_a_live_writer_that_started_before_the_one_followed_is_a_second_session():
+    v = verifier("state", T0)
+    first, second = signer("state", T0), signer("state", T0 + 2)
+    v.verify(sign(second, body(), T0 + 3), body())          # the newer one seen first
+    e = rejected_as(v, sign(first, body(), T0 + 4), body(), "second_session")
+    assert e.conflict and v.current == second.session and v.second_sessions == {
+        first.session}
+    rejected_as(v, sign(first, body(), T0 + 5), body(), "second_session")   # and so on
+
+
+def test_a_recording_is_replayed_even_when_it_is_the_first_session_a_receiver_sees():
+    # run A signs at T0 + 1 ... T0 + 3; run B's receiver starts at T0 + 10 and sees the
+    # recording before any genuine message: refused, however much of it comes
+    run_a = signer("state")
+    recording = [(sign(run_a, body(u), T0 + 1 + u), body(u)) for u in (0.0, 1.0, 2.0)]
+    v = verifier("state", T0 + 10)
+    for tag, b in recording:
+        e = rejected_as(v, tag, b, "replayed")
+    assert "before this node started" in str(e) and v.current is None
+    # within the allowed skew (1 s) a writer whose clock is behind is still accepted
+    late_clock = signer("state", T0 + 9)
+    assert v.verify(sign(late_clock, body(), T0 + 9.2), body()).session == late_clock.session
+    assert v.rejected == {"replayed": 3}
+
+
+def test_a_message_answering_another_session_is_refused_and_a_live_one_is_a_conflict():
+    plant_a, plant_b = new_session(T0), new_session(T0)
+    v = verifier("control", T0)                  # plant_a's control reader
+    monitor = signer("control", T0)
+    assert v.verify(sign(monitor, body(), T0 + 0.5, plant_a), body(), plant_a).peer == plant_a
+    # within the skew of the receiver's start: the tail of an earlier run (not a conflict)
+    e = rejected_as(v, sign(monitor, body(), T0 + 0.9, plant_b), body(), "other_session",
+                    peer=plant_a)
+    assert not e.conflict
+    # signed well after it started: a live controller answering another plant
+    e = rejected_as(v, sign(monitor, body(), T0 + 5, plant_b), body(), "other_session",
+                    peer=plant_a)
+    assert e.conflict and "another live run" in str(e)
+    assert v.rejected == {"other_session": 2} and v.accepted == 1
 
 
 def test_session_ids_carry_their_start_and_differ():
@@ -124,10 +211,10 @@ def test_key_files_only_their_owner_can_read(tmp_path):
 def test_the_tag_is_standard_hmac_sha256():
     import hmac
 
-    head = "lyapet-hmac1:" + KEY.kid + ":" + "ab" * 8 + ":" + "0" * 15 + "1"
+    head = f"lyapet-hmac2:{KEY.kid}:{'ab' * 8}:{(T0 * NS):016x}:{'cd' * 8}"
     ref = hmac.new(KEY.secret, ("control\0" + head).encode() + b"\0" + body(),
                    "sha256").hexdigest()[:32]
-    assert Signer(KEY, "control", "ab" * 8).sign(body()) == f"{head}:{ref}"
+    assert Signer(KEY, "control", "ab" * 8).sign(body(), T0 * NS, "cd" * 8) == f"{head}:{ref}"
     long_key = Key(b"k" * 100)                                # longer than a block
     assert long_key.mac(b"m") == hmac.new(b"k" * 100, b"m", "sha256").hexdigest()[:32]
 

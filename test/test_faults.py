@@ -117,6 +117,7 @@ def test_monitor_restart_mid_run(ros):
     plant = r.add(PlantSim(context=r.ctx))
     r.spin_until(lambda: mon.published >= 3 and plant.t_of(plant.k) > 15.0, timeout=120,
                  what="events before the outage")
+    r.spin_until(lambda: plant.gate.applied == mon.published, what="the last control in")
     before, u_before = mon.published, plant.u.copy()
     r.remove(mon)                                     # killed
     k0 = plant.k

@@ -89,6 +89,7 @@ def test_a_state_at_the_start_far_out_of_domain_neither_crashes_nor_stalls(ros):
     assert mon.callback_errors == {} and meter.callback_errors == {}
 
 
+@pytest.mark.callback_errors
 def test_an_unexpected_exception_in_a_callback_is_counted_not_fatal(ros):
     r = ros()
     mon = r.add(TriggerMonitor(context=r.ctx))
@@ -355,4 +356,6 @@ def test_the_meter_keeps_a_bounded_trajectory_but_checks_every_state(domain_id):
 def test_plot_without_a_suffix_prints_the_file_it_wrote(tmp_path):
     p = lyapet("simulate", "relay", "--plot", str(tmp_path / "x"))
     assert p.returncode == 0, p.stderr
-    assert f"plot: {tmp_path / 'x.png'}" in p.stdout and (tmp_path / "x.png").is_file()
+    # the path as given (issue 17: never another one), a PNG
+    assert f"plot: {tmp_path / 'x'}" in p.stdout.splitlines()
+    assert (tmp_path / "x").read_bytes()[:4] == b"\x89PNG" and not (tmp_path / "x.png").exists()

@@ -148,23 +148,33 @@ def test_a_realtime_run_on_the_bed(tmp_path, clean, domain_id):
     assert rep["status"] == "complete" and rep["dds"]["messages"]["state"] == 301
 
 
+def ns_pids(n) -> list[int]:
+    out = subprocess.run(["ip", "netns", "pids", n], capture_output=True, text=True).stdout
+    return [int(p) for p in out.split()]
+
+
+def start_bed(before, *args) -> subprocess.Popen:
+    """``lyapet net`` started, once its capture and its node run in each host namespace."""
+    proc = subprocess.Popen([str(BIN / "lyapet"), "net", "acc_distance", "--t-end", "300",
+                             *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            text=True)
+    deadline = time.monotonic() + 120
+
+    def hosts_running() -> bool:
+        new = [n for n in namespaces() - before if not n.endswith("-br")]
+        return len(new) == 3 and all(len(ns_pids(n)) >= 2 for n in new)
+    while not hosts_running():
+        if time.monotonic() > deadline or proc.poll() is not None:
+            proc.kill()
+            raise AssertionError(f"the bed never came up: {proc.communicate()[1][-500:]}")
+        time.sleep(0.1)
+    return proc
+
+
 @root
 def test_sigterm_mid_run_tears_everything_down(clean, domain_id):
-    before = namespaces()
-    proc = subprocess.Popen([str(BIN / "lyapet"), "net", "acc_distance", "--t-end", "300",
-                             "--loss", "0.05"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+    proc = start_bed(namespaces(), "--loss", "0.05")
     try:
-        deadline = time.monotonic() + 120
-
-        def hosts_running() -> bool:
-            new = [n for n in namespaces() - before if not n.endswith("-br")]
-            return len(new) == 3 and all(subprocess.run(
-                ["ip", "netns", "pids", n], capture_output=True, text=True).stdout.split()
-                for n in new)
-        while not hosts_running():
-            assert time.monotonic() < deadline and proc.poll() is None, "the bed never came up"
-            time.sleep(0.1)
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=60)
     finally:
@@ -172,6 +182,39 @@ def test_sigterm_mid_run_tears_everything_down(clean, domain_id):
             proc.kill()
             proc.communicate()
     assert proc.returncode == 130 and err.strip().splitlines()[-1] == "lyapet: interrupted"
+
+
+@root
+@pytest.mark.parametrize("then", ["lyapet net --cleanup", "the next lyapet net"])
+def test_after_a_sigkill_nothing_runs_on_and_the_bed_is_removed_later(clean, domain_id,
+                                                                     then):
+    """SIGKILL of lyapet net: its nodes and captures die with it (parent-death signal);
+    the namespaces, which outlive every process, are removed by ``--cleanup`` or by the
+    next run, which finds the bed's owner gone."""
+    from lyapet_ros.tools.netbed import RECORDS
+    before = namespaces()
+    proc = start_bed(before)
+    bed = sorted(namespaces() - before)
+    tag = bed[0].split("-")[0]
+    pids = [p for n in bed for p in ns_pids(n)]
+    record = json.loads((RECORDS / f"{tag}.json").read_text())
+    assert len(pids) >= 6 and record["pid"] == proc.pid      # 3 nodes, 3 dumpcaps
+    proc.kill()
+    proc.communicate()
+    deadline = time.monotonic() + 60
+    while any(os.path.exists(f"/proc/{p}") for p in pids) or node_processes():
+        assert time.monotonic() < deadline, "a child of the killed run lives on"
+        time.sleep(0.05)
+    assert set(bed) <= namespaces() and os.path.isdir(record["dir"])   # left behind
+    if then == "lyapet net --cleanup":
+        p = lyapet("net", "--cleanup")
+        assert p.returncode == 0 and p.stdout.strip() == f"removed the stale beds {tag}"
+    else:
+        p = lyapet("net", "acc_distance", "--t-end", "1", "--no-capture", timeout=300)
+        assert p.returncode == 0, p.stderr
+    assert namespaces() == before and not os.path.exists(record["dir"])
+    assert not (RECORDS / f"{tag}.json").exists()
+    assert lyapet("net", "--cleanup").stdout.strip() == "no stale beds"
 
 
 @root
@@ -192,9 +235,10 @@ def test_a_pcap_path_that_is_a_file_is_one_line(tmp_path, clean):
 
 
 @pytest.mark.parametrize("args, needle", [
-    (["--loss", "1.0"], "'--loss-state' = 1.0: allowed 0 <= P < 1"),
+    (["--loss", "1.0"], "'--loss' = 1.0: allowed 0 <= P < 1"),
+    (["--loss", "-1"], "'--loss' = -1.0: allowed 0 <= P < 1"),
     (["--loss-control", "-0.1"], "'--loss-control' = -0.1: allowed 0 <= P < 1"),
-    (["--rate", "fast"], "'--rate-state' = 'fast': allowed a rate of at least 8kbit"),
+    (["--rate", "fast"], "'--rate' = 'fast': allowed a rate of at least 8kbit"),
     (["--delay-control", "soon"], "'--delay-control' = 'soon': allowed a delay like 10ms"),
 ])
 def test_bad_impairments_are_one_line(args, needle):

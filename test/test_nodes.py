@@ -148,23 +148,23 @@ def _msg(name, value):
 
 def test_the_state_layout_reads_frames_as_dds_delivers_them():
     """DDS delivers a JointState without the alignment padding serialize_message appends
-    (172 bytes against 180 for a signed 3-state frame): both read, other layouts do not."""
+    (188 bytes against 196 for a signed 3-state frame): both read, other layouts do not."""
     x = np.array([40.0, 20.0, -0.5])
     msg = state_msg(("d", "v", "a"), 1_230_000_000, x)
     msg.header.frame_id = "t" * TAG_LENGTH
     data = serialize_message(msg)
     layout = JointStateLayout(("d", "v", "a"), frame_id_length=TAG_LENGTH)
-    assert layout.end == 172 and len(data) == 180
+    assert layout.end == 188 and len(data) == 196
     np.testing.assert_array_equal(layout.values(data[:layout.end]), x)
     np.testing.assert_array_equal(layout.values(data), x)
-    assert layout.frame_id(data[:layout.end]) == "t" * TAG_LENGTH
+    assert layout.frame_id(data[:layout.end]) == b"t" * TAG_LENGTH
     # the alignment padding is whatever the writer left there: it is not compared
     padded = bytearray(layout.frame(1_230_000_000, "t" * TAG_LENGTH, x.tobytes()))
     pads = [i for i in range(4, layout.end) if not any(
         a <= i < b for a, b, _ in layout._checks) and not (
         layout.offset <= i < layout.offset + 24 or 4 <= i < 12
         or layout._frame[0] <= i < layout._frame[1])]
-    assert len(pads) == 3 + 2 + 2 + 2            # after the frame id, "d", "v" and "a"
+    assert len(pads) == 2 + 2 + 2 + 2            # after the frame id, "d", "v" and "a"
     for i in pads:
         padded[i] = 0xAA
     np.testing.assert_array_equal(layout.values(bytes(padded)), x)

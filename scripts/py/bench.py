@@ -26,6 +26,7 @@ from scipy.integrate import solve_ivp
 from lyapet_ros.scenario import load_scenario
 from lyapet_ros.trigger import event_margin
 
+from bench_attacks import bench_attacks
 from bench_auth import bench_auth
 from bench_dds import bench_busy, bench_dds, meter_memory
 from bench_fleet import bench_fleet
@@ -101,7 +102,8 @@ def main() -> None:
                                  formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     ap.add_argument("--out", default="out/bench.json", help="JSON output file")
     ap.add_argument("--repeat", type=int, default=3, help="best of N timings")
-    ap.add_argument("--only", choices=("core", "dds", "compare", "memory", "auth", "fleet", "all"),
+    ap.add_argument("--only", choices=("core", "dds", "compare", "memory", "auth", "attacks",
+                                       "fleet", "all"),
                     default="all", help="which benchmarks to run")
     ap.add_argument("--busy", type=int, default=0, metavar="N",
                     help="run N CPU burner processes during the benchmarks")
@@ -141,6 +143,8 @@ def run(args, result: dict) -> None:
         result["meter_memory"] = meter_memory()
     if args.only in ("auth", "all"):
         result["auth"] = bench_auth(args.repeat)
+    if args.only in ("attacks", "all"):
+        result["attacks"] = bench_attacks(min(args.repeat, 2))
     if args.only in ("fleet", "all"):
         result["fleet"] = bench_fleet(min(args.repeat, 2))
 

@@ -23,7 +23,8 @@ setup(
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", configs),
     ],
-    install_requires=["setuptools"],
+    # what the code imports (rosdep keys in package.xml; the pins in requirements.txt)
+    install_requires=["setuptools", "numpy", "scipy", "PyYAML", "threadpoolctl"],
     zip_safe=True,
     maintainer="lyapet maintainers",
     maintainer_email="maintainers@lyapet.dev",

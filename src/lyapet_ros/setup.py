@@ -22,8 +22,11 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
         ("share/" + package_name + "/config", configs + sorted(glob("../../config/*.xml"))),
+        ("share/" + package_name + "/launch", sorted(glob("launch/*.launch.py"))),
     ],
-    install_requires=["setuptools"],
+    # what the code imports (rosdep keys in package.xml; the pins in requirements.txt)
+    install_requires=["setuptools", "numpy", "scipy", "PyYAML", "threadpoolctl",
+                      "matplotlib", "mcap"],
     zip_safe=True,
     maintainer="lyapet maintainers",
     maintainer_email="maintainers@lyapet.dev",

@@ -40,6 +40,10 @@ class RunConfig:
                                "state, control and the loop's plumbing are signed and "
                                "checked with it; empty: unauthenticated (lyapet run makes "
                                "a key per run)")
+    auth_clock_skew: float = param(1.0, "how far the hosts' real-time clocks may differ "
+                                   "[s]: a message that opens a writer session must be "
+                                   "signed after the receiver started, less this",
+                                   low=0.0, high=3600.0)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -62,8 +66,12 @@ class PlantConfig:
     controller: str = param("trigger_monitor", "name of the only node allowed to publish "
                             "on the control topic ('' = accept any)")
     resend_after: float = param(1.0, "lockstep: re-publish the current sample when no "
-                                "acknowledgement came for this many wall seconds", low=0.0,
-                                low_open=True)
+                                "acknowledgement came for this many wall seconds (realtime: "
+                                "sample 0, while u0 is awaited)", low=0.0, low_open=True)
+    stall_timeout: float = param(30.0, "end the run (status failed, naming who stopped) "
+                                 "when the controller has not answered for this many wall "
+                                 "seconds: no acknowledgement (lockstep), or no u0 before "
+                                 "the clock starts (realtime)", low=0.0, low_open=True)
 
     def __post_init__(self) -> None:
         validate(self)

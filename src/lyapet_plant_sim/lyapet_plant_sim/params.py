@@ -30,6 +30,8 @@ __all__ = [
     "param_info",
     "param_from",
     "from_mapping",
+    "format_default",
+    "node_usage",
 ]
 
 
@@ -51,6 +53,9 @@ class ParameterError(ValueError):
         self.value = value
         self.allowed = allowed
         super().__init__(f"invalid parameter '{name}' = {value!r}: allowed {allowed}")
+
+    def __reduce__(self):                 # picklable: raised in worker processes too
+        return type(self), (self.name, self.value, self.allowed)
 
 
 @dataclass(frozen=True)
@@ -211,3 +216,34 @@ def from_mapping(cls: type, values: Mapping[str, Any], where: str = "") -> Any:
         return cls(**dict(values))
     except ParameterError as e:
         raise ParameterError(where + e.name, e.value, e.allowed) from None
+
+
+def format_default(v: Any) -> str:
+    """A default as a params file writes it (``[40, 20, 0]``, ``true``, ``'acc'``, ``0.9``)."""
+    if isinstance(v, (tuple, list)):
+        return "[" + ", ".join(f"{x:g}" for x in v) + "]"
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return f"'{v}'" if isinstance(v, str) else f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def node_usage(prog: str, summary: str,
+               groups: list[tuple[type, str, str, tuple | None]]) -> str:
+    """What a node prints for ``--help``: how it is started and every parameter it declares,
+    from the dataclass metadata. ``groups``: (dataclass, name prefix, heading, the field
+    names declared or None for all)."""
+    out = [f"usage: {prog} [--help] [--ros-args [--params-file FILE] [-p NAME:=VALUE] "
+           f"[-r FROM:=TO] ...]", "", summary, "",
+           "Parameters (--ros-args -p NAME:=VALUE, or a params file):"]
+    for cls, prefix, heading, only in groups:
+        infos = [i for i in param_infos(cls) if only is None or i.name in only]
+        if not infos:
+            continue
+        out += ["", f"  {heading}:"]
+        for i in infos:
+            out.append(f"    {prefix}{i.name} (default {format_default(i.default)}; allowed "
+                       f"{i.allowed()})")
+            out.append(f"        {i.description}")
+    out += ["", "Exits 0 when the run is over or on Ctrl-C / SIGTERM, 2 with one line for an "
+            "invalid parameter or params file."]
+    return "\n".join(out)

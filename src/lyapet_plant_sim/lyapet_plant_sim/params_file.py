@@ -12,7 +12,10 @@ to ``lyapet simulate`` as to the nodes:
   type"), so ``[40, 20.0, 0.0]`` is refused, naming the line.
 
 An unreadable or malformed file is one line naming the file and, for YAML errors, the line
-(:class:`ConfigError`). The module is ROS-free.
+(:class:`ConfigError`). Before anything is built from it, a file is checked against what
+no params file needs (:func:`check_params_text`): more than 1 MiB, nesting deeper than 32
+levels, or an alias (``*name``: rcl refuses every one, "Will not support aliasing", so a
+billion-laughs file is refused at its first alias, at once). The module is ROS-free.
 """
 from __future__ import annotations
 
@@ -25,8 +28,14 @@ from typing import Any
 
 import yaml
 
-__all__ = ["ConfigError", "read_params_file", "node_parameters", "flatten", "prefixed",
-           "rcl_scalar", "parse_value", "closest"]
+__all__ = ["ConfigError", "read_params_file", "check_params_file", "check_params_text",
+           "node_parameters", "flatten", "prefixed", "rcl_scalar", "parse_value", "closest",
+           "MAX_FILE_BYTES", "MAX_DEPTH"]
+
+#: the largest params file read (lyapet's are about 1 KB)
+MAX_FILE_BYTES = 1 << 20
+#: the deepest nesting of mappings and sequences read (a params file needs about 6)
+MAX_DEPTH = 32
 
 _TRUE = {"Y", "y", "yes", "Yes", "YES", "true", "True", "TRUE", "on", "On", "ON"}
 _FALSE = {"N", "n", "no", "No", "NO", "false", "False", "FALSE", "off", "Off", "OFF"}
@@ -73,8 +82,49 @@ def rcl_scalar(text: str, quoted: bool = False) -> Any:
     return text
 
 
+def check_params_text(text: str, where: str) -> None:
+    """Refuse YAML that no params file needs, before it is composed into anything: more
+    than :data:`MAX_FILE_BYTES`, nesting deeper than :data:`MAX_DEPTH`, or an alias.
+
+    The check walks the parser's events (a flat stream: no recursion, no node is built),
+    so it costs one pass whatever the file holds.
+
+    Raises
+    ------
+    ConfigError
+        ``WHERE:LINE: ...`` naming what is refused.
+    yaml.YAMLError
+        The text is not YAML (the caller names the line).
+    """
+    if len(text) > MAX_FILE_BYTES:
+        raise ConfigError(f"{where}: a params file of at most {MAX_FILE_BYTES} bytes (this one "
+                          f"has {len(text)})")
+    depth = 0
+    for ev in yaml.parse(text, Loader=yaml.SafeLoader):
+        if isinstance(ev, yaml.AliasEvent):
+            raise ConfigError(f"{where}:{ev.start_mark.line + 1}: aliases (*{ev.anchor}) are "
+                              "not allowed in params files (rcl: 'Will not support aliasing')")
+        if isinstance(ev, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+            depth += 1
+            if depth > MAX_DEPTH:
+                raise ConfigError(f"{where}:{ev.start_mark.line + 1}: nesting deeper than "
+                                  f"{MAX_DEPTH} levels (a params file needs a handful)")
+        elif isinstance(ev, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+            depth -= 1
+
+
 def parse_value(text: str) -> Any:
-    """A ``-p name:=value`` value as rcl reads it (a YAML scalar or a flow sequence)."""
+    """A ``-p name:=value`` value as rcl reads it (a YAML scalar or a flow sequence).
+
+    Raises
+    ------
+    ValueError
+        Not YAML, or YAML no params value needs (:func:`check_params_text`).
+    """
+    try:
+        check_params_text(text, "the value")
+    except ConfigError as e:
+        raise ValueError(str(e)) from None
     node = yaml.compose(text, Loader=yaml.SafeLoader)
     return _convert(node, "the value") if node is not None else text
 
@@ -113,14 +163,9 @@ def read_params_file(path: str | Path) -> dict:
         YAML: ...``), has a sequence of mixed types, or is not a mapping of node names.
     """
     path = Path(path)
+    text = _read_text(path)
     try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as e:
-        raise ConfigError(f"{path}: cannot read params file: {e.strerror}") from None
-    except UnicodeDecodeError as e:
-        raise ConfigError(f"{path}: not a params file: byte {e.start} is not UTF-8 "
-                          f"text") from None
-    try:
+        check_params_text(text, str(path))
         node = yaml.compose(text, Loader=yaml.SafeLoader)
         data = _convert(node, str(path)) if node is not None else None
     except yaml.YAMLError as e:
@@ -133,6 +178,42 @@ def read_params_file(path: str | Path) -> dict:
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: a params file maps node names to 'ros__parameters'")
     return data
+
+
+def _read_text(path: Path) -> str:
+    """The text of a params file, its size checked before it is read."""
+    try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise ConfigError(f"{path}: a params file of at most {MAX_FILE_BYTES} bytes "
+                              f"(this one has {size})")
+        with open(path, "rb") as f:             # a FIFO or a device: never past the limit
+            data = f.read(MAX_FILE_BYTES + 1)
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read params file: {e.strerror}") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ConfigError(f"{path}: a params file of at most {MAX_FILE_BYTES} bytes")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{path}: not a params file: byte {e.start} is not UTF-8 "
+                          f"text") from None
+
+
+def check_params_file(path: str | Path) -> None:
+    """What :func:`read_params_file` refuses before it builds anything (size, nesting,
+    aliases), for a file rcl is about to read.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the file (and line).
+    """
+    text = _read_text(Path(path))
+    try:
+        check_params_text(text, str(path))
+    except yaml.YAMLError:
+        pass                          # malformed: rcl's parse says where (params_file_error)
 
 
 def flatten(params: Mapping[str, Any], prefix: str = "") -> dict:

@@ -23,9 +23,10 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, TimeReference
 
-from .config import PlantConfig
+from .config import PlantConfig, RunConfig
 from .flow import IntegrationError, ZohPropagator
-from .params import ParameterError
+from .models import MODELS
+from .params import ParameterError, node_usage
 from .plant_loop import (
     UNKNOWN_NODE,
     ControlGate,
@@ -41,6 +42,7 @@ from .ros.codec import (
     BadMessage,
     JointStateLayout,
     decode_joint_state,
+    decode_raw,
     ns_to_time,
     time_to_ns,
 )
@@ -90,9 +92,9 @@ class PlantSim(Node):
         if self.K < 1:
             raise ParameterError("sample_period", h, f"at most t_end = {self.run.t_end}")
         self.plant = SampledPlant(ZohPropagator(self.model, model_params), self.run.x0, h)
-        self.auth = MessageAuth(self, self.run.auth_key_file)
-        self._control_sub = topics.subscription(self, topics.CONTROL, self._on_control,
-                                                topics.QOS_LATCHED_ALL)
+        self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
+        self._control_sub = topics.subscription(self, topics.CONTROL, self._on_control_data,
+                                                topics.QOS_LATCHED_ALL, raw=True)
         m, bound = self.model.n_inputs, self.model.u_bound
         self.gate = ControlGate(self.model.input_names, self.config.u_min or (-bound,) * m,
                                 self.config.u_max or (bound,) * m, self.config.controller,
@@ -104,6 +106,7 @@ class PlantSim(Node):
         self.session = self.auth.session         # this run of the plant
         self._burst = Burst()                    # health records of rejected controls
         self.callback_errors: dict[str, int] = {}
+        self.sync_rejected: dict[str, int] = {}   # acknowledgements refused, by kind
         self.samples_published = 0
         self.resends = 0
         self.control_lags: list[float] = []   # realtime: sim time a control came late
@@ -112,7 +115,8 @@ class PlantSim(Node):
         # wall-clock pacing, watchdogs and timers run on the steady clock (time.monotonic_ns
         # is the same CLOCK_MONOTONIC as rclpy's STEADY_TIME); sim time is t_k = k h
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._last_progress = 0                  # steady ns of the last sample or ack
+        self._last_progress = 0                  # steady ns of the last sample, ack, resend
+        self._answered_at = 0                    # steady ns of the last sample or ack
         self.pace = Pace(self.run.sample_period / self.run.real_time_factor)
         self._pace_warned = False
         self._pace_checked_k = 0
@@ -137,7 +141,7 @@ class PlantSim(Node):
         self._sync_sub = None
         if self.lockstep is not None:
             self._sync_sub = topics.subscription(self, topics.SYNC, self._on_sync,
-                                                 topics.QOS_LATCHED_ALL)
+                                                 topics.QOS_LATCHED_ALL, raw=True)
         self._ready_ticks = 0
         self._tick = None
         self._u0_deadline: int | None = None      # realtime: waiting for u0 until then
@@ -184,6 +188,7 @@ class PlantSim(Node):
                 "controls_applied": self.gate.applied,
                 "controls_rejected": dict(self.gate.rejected),
                 "controls_held": self.gate.held, "resends": self.resends,
+                "sync_rejected": dict(self.sync_rejected),
                 "foreign_publishers": sorted(self.gate.rogues), "session": self.session,
                 "auth": self.auth.stats(),
                 "failed": self.failed, "callback_errors": dict(self.callback_errors),
@@ -203,11 +208,12 @@ class PlantSim(Node):
             return
         self.destroy_timer(self._start_timer)     # out of every wait set from now on
         self.pace.start(steady_ns())
-        self._publish(0)
         if self.run.clock_mode == "realtime":
             # sim time starts once u0 = U(x(0)) is in force (no start-up transient under the
-            # initial control); without an answer within resend_after, it starts anyway
-            self._u0_deadline = steady_ns() + int(self.config.resend_after * 1e9)
+            # initial control): sample 0 goes out again every resend_after until it is, and
+            # the run ends failed when stall_timeout passes without it
+            self._u0_deadline = steady_ns() + int(self.config.stall_timeout * 1e9)
+        self._publish(0)
 
     def _start_clock(self) -> None:
         """Realtime: t = 0 is now; the samples follow the steady clock from here."""
@@ -230,7 +236,7 @@ class PlantSim(Node):
             self._clock_msg.clock = ns_to_time(t_ns)   # (no reader, no serialisation)
             self._clock_pub.publish(self._clock_msg)
         self._send_state(t_ns, np.ascontiguousarray(p, dtype="<f8").tobytes())
-        self._last_progress = steady_ns()
+        self._last_progress = self._answered_at = steady_ns()
         self.samples_published += 1
         if self.lockstep is not None and self.samples_published % ACK_EVERY == 0:
             # a reader that has not acknowledged half the writer's history yet (a paused
@@ -309,12 +315,17 @@ class PlantSim(Node):
         if self._held is not None:
             msg, self._held = self._held, None
             self._on_control(msg, retry=True)
-        if self._u0_deadline is not None and steady_ns() > self._u0_deadline:
-            self.get_logger().warning(
-                f"no control for sample 0 within {self.config.resend_after:g} s: starting "
-                "the clock under the initial control")
-            self._start_clock()
-        if self.done or self.k < 0 or self.lockstep is None:
+        if self.done or self.k < 0:
+            return
+        if self._u0_deadline is not None:
+            self._await_u0()
+        if self.lockstep is None:
+            return
+        silent = (steady_ns() - self._answered_at) * 1e-9
+        if silent >= self.config.stall_timeout:
+            self._fail(f"the controller stopped answering: no acknowledgement of sample "
+                       f"{self.k} for {silent:.0f} s (lockstep, stall_timeout = "
+                       f"{self.config.stall_timeout:g} s)")
             return
         idle = (steady_ns() - self._last_progress) * 1e-9
         if idle >= self.config.resend_after:
@@ -324,10 +335,27 @@ class PlantSim(Node):
             self._last_progress = steady_ns()
             self._send_state(*self._last_state)                             # a new tag
 
+    def _await_u0(self) -> None:
+        """Realtime start: sample 0 again every resend_after (the monitor may have matched
+        after it went out) until u0 is in force; after stall_timeout the run ends failed."""
+        now = steady_ns()
+        if now > self._u0_deadline:
+            self._fail(f"no control for sample 0 within stall_timeout = "
+                       f"{self.config.stall_timeout:g} s: the controller never answered, and "
+                       "the clock never started without u0 in force")
+        elif (now - self._last_progress) * 1e-9 >= self.config.resend_after:
+            self.resends += 1
+            self._last_progress = now
+            self._send_state(*self._last_state)
+
     def _auth_failed(self, topic: str, e: AuthError, stamp) -> None:
         """A message that failed authentication: never used; news (cross-talk, a second
-        controller) is an ERROR on the log and /diagnostics."""
+        controller) is an ERROR on the log and /diagnostics. Evidence of a second live run
+        with this run's key (a second controller session still sending, or a live one
+        answering another plant) ends the run: neither run can trust its loop."""
         text = self.auth.alarm(topic, e)
+        if e.conflict and not self.done:
+            self._fail(f"conflict on '{topic}': {e}")
         if text is not None:
             self._diagnostics(diagnostic(stamp, f"{self.get_name()}: authentication", text,
                                          {"topic": topic, "kind": e.kind},
@@ -339,14 +367,21 @@ class PlantSim(Node):
     def _diagnostics(self, msg) -> None:
         self.auth.publish(self._diag_pub, topics.DIAGNOSTICS, msg)
 
-    def _on_sync(self, msg: TimeReference) -> None:
+    def _on_sync(self, data: bytes) -> None:
         try:
-            self.auth.verify(topics.SYNC, msg)
+            msg = decode_raw(data, TimeReference, topics.SYNC.max_bytes)
+        except BadMessage as e:
+            self.sync_rejected[e.kind] = self.sync_rejected.get(e.kind, 0) + 1
+            self.get_logger().warning(f"acknowledgement rejected ({e})",
+                                      throttle_duration_sec=1.0)
+            return
+        try:
+            self.auth.verify(topics.SYNC, msg, peer=self.session if self.auth.on else None)
         except AuthError as e:
             self._auth_failed(topics.SYNC.name, e, msg.header.stamp)
             return
         self.lockstep.acknowledge(time_to_ns(msg.header.stamp), time_to_ns(msg.time_ref))
-        self._last_progress = steady_ns()
+        self._last_progress = self._answered_at = steady_ns()
         self._maybe_advance()
 
     def _maybe_advance(self) -> None:
@@ -355,11 +390,21 @@ class PlantSim(Node):
             self._finish_or_next()
 
     # -- control ----------------------------------------------------------------------
+    def _on_control_data(self, data: bytes) -> None:
+        """A control as DDS delivered it: deserialised only when it is of a control's size."""
+        try:
+            msg = decode_raw(data, JointState, topics.CONTROL.max_bytes)
+        except BadMessage as e:
+            self._report(self.gate.refuse(e.kind, str(e)), None)
+            return
+        self._on_control(msg)
+
     def _on_control(self, msg: JointState, retry: bool = False) -> None:
         s_ns = time_to_ns(msg.header.stamp)
         if not retry:
-            try:
-                self.auth.verify(topics.CONTROL, msg)
+            try:       # signed controls answer this plant session, or are not for it
+                self.auth.verify(topics.CONTROL, msg,
+                                 peer=self.session if self.auth.on else None)
             except AuthError as e:
                 self._auth_failed(topics.CONTROL.name, e, msg.header.stamp)
                 self._report(self.gate.refuse(e.kind, str(e)), msg)
@@ -412,10 +457,11 @@ class PlantSim(Node):
                 "control held for more than 2 s: a writer on the control topic is still not "
                 "named in the ROS graph (a non-ROS DDS writer?)", throttle_duration_sec=5.0)
 
-    def _report(self, v: Verdict, msg: JointState) -> None:
+    def _report(self, v: Verdict, msg: JointState | None) -> None:
         """Log and publish a refused control (WARN, rate-limited, one WARN status on
-        /diagnostics with every counter); the last valid control stays in force."""
-        if v.new_rogues:
+        /diagnostics with every counter); the last valid control stays in force. ``msg``
+        is None for bytes that never became a message (oversized, malformed)."""
+        if v.new_rogues and msg is not None:
             text = (f"second publisher(s) {sorted(self.gate.rogues)} on the control topic: "
                     + ("their messages are checked like every control (signed)"
                        if self.auth.on else "ignoring control messages while they are there"))
@@ -438,9 +484,20 @@ class PlantSim(Node):
                                "resends")} | {"u": ", ".join(f"{x!r}" for x in self.u.tolist())}))
 
 
+def usage() -> str:
+    """``plant_sim --help``: the module's summary and every parameter the node declares."""
+    groups = [(RunConfig, "", "the run (every node, the /** section)", None)]
+    groups += [(m.params_type, "model_params.", f"model '{m.name}'", None)
+               for m in MODELS.values()]
+    groups += [(PlantConfig, "", "plant_sim", None)]
+    return node_usage("plant_sim", __doc__.strip(), groups)
+
+
 def main(args=None) -> int:
-    """Console script ``plant_sim`` (``ros2 run lyapet_plant_sim plant_sim --ros-args ...``)."""
-    return run_node("plant_sim", PlantSim, args, done=lambda n: n.done)
+    """Console script ``plant_sim`` (``ros2 run lyapet_plant_sim plant_sim --ros-args ...``);
+    exits 1 when the run failed (the reason is in its run record and on the log)."""
+    return run_node("plant_sim", PlantSim, args, done=lambda n: n.done, usage=usage,
+                    failed=lambda n: n.failed is not None)
 
 
 if __name__ == "__main__":

@@ -1,19 +1,45 @@
-"""Real-time scheduling for a simulation loop that must keep its pace on a busy machine.
+"""OS process settings of lyapet's processes: real-time scheduling for a simulation loop
+that must keep its pace on a busy machine, and children that die with their parent.
 
 Under the default scheduler a process that waits for a message every millisecond competes
 with every busy process on the machine and wakes up late (measured here with two CPU
 burners on two cores: a realtime plant at real-time factor 10 published 57 of 2001
 samples late, lockstep throughput fell by 45 %). ``SCHED_RR`` at a modest priority -- what
 ``chrt -r`` does -- lets the loop preempt them; Linux keeps 5 % of every second for other
-work (``sched_rt_runtime_us``). It needs root or ``CAP_SYS_NICE``. The module is ROS-free.
+work (``sched_rt_runtime_us``). It needs root or ``CAP_SYS_NICE``.
+
+A child started with :func:`child_setup` receives SIGTERM when the process that started it
+dies, however it dies (``prctl(PR_SET_PDEATHSIG)``, kept across ``exec``, also through
+``ip netns exec``): a SIGKILL of ``lyapet run --processes`` or ``lyapet net`` leaves no node
+or capture running. The module is ROS-free.
 """
 from __future__ import annotations
 
+import ctypes
 import os
-from collections.abc import Iterator
+import signal
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-__all__ = ["round_robin", "use_round_robin"]
+__all__ = ["round_robin", "use_round_robin", "child_setup"]
+
+_PR_SET_PDEATHSIG = 1
+
+
+def child_setup(priority: int = 0) -> Callable[[], None]:
+    """A ``preexec_fn`` for ``subprocess.Popen``: the child gets SIGTERM when its parent
+    dies (and exits at once if the parent is already gone), and runs in ``SCHED_RR`` at
+    ``priority`` when that is > 0."""
+    parent = os.getpid()
+
+    def setup() -> None:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0)
+        if os.getppid() != parent:           # the parent died before the prctl
+            os._exit(1)
+        if priority > 0:
+            use_round_robin(priority)
+    return setup
 
 
 def use_round_robin(priority: int) -> None:

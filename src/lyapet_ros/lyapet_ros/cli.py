@@ -25,16 +25,18 @@ from lyapet_plant_sim.params import ParameterError
 from lyapet_plant_sim.params_file import ConfigError
 
 from . import interrupt
+from .cli_args import check_horizon, check_timeout, timeout_option
 from .cli_args import param_option as _param_option
 from .cli_fleet import cmd_fleet, fleet_parser
 from .compare import compare, format_markdown, format_text
 from .config import MonitorConfig
-from .outputs import PLOT_SUFFIXES, output_dir, output_path
+from .outputs import PLOT_SUFFIXES, output_dir, output_path, write_output
 from .plot import plot_compare, plot_report
 from .recording import SimConfig
 from .report import compare_with_reference, format_comparison, format_summary
 from .result import RunResult, write_json
 from .scenario import Scenario, load_scenario
+from .trigger import CheckedRule
 from .wire_report import format_wire
 
 __all__ = ["main", "build_parser"]
@@ -47,8 +49,8 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
-def _scenario_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("config", metavar="CONFIG",
+def _scenario_args(p: argparse.ArgumentParser, optional: bool = False) -> None:
+    p.add_argument("config", metavar="CONFIG", nargs="?" if optional else None,
                    help="scenario params file (config/*.yaml) or scenario name, "
                         "e.g. acc_distance")
     _param_option(p, "--t-end", RunConfig, "t_end", True, metavar="T")
@@ -95,8 +97,7 @@ def _run_parser(sub) -> None:
                      help="run the nodes in SCHED_RR at priority N (1-99, as chrt -r N; "
                           "needs root): keeps the pace on a busy machine (default: 0, the "
                           "normal scheduler)")
-    run.add_argument("--timeout", type=float, default=900.0, metavar="S",
-                     help="give up after this many wall seconds (default: 900)")
+    timeout_option(run)
     run.add_argument("--record", metavar="RUN.mcap",
                      help="record state, control, events and /clock to an MCAP file (ROS 2 "
                           "profile, as ros2 bag record -s mcap writes) (default: none)")
@@ -118,7 +119,7 @@ def _net_parser(sub) -> None:
                                      "bridge; Fast DDS over UDPv4 only; the state link (plant "
                                      "egress) and the control link (monitor egress) impaired "
                                      "per direction. Everything is removed at the end.")
-    _scenario_args(net)
+    _scenario_args(net, optional=True)             # (none with --cleanup)
     _param_option(net, "--clock-mode", RunConfig, "clock_mode", True)
     _param_option(net, "--real-time-factor", RunConfig, "real_time_factor", True, metavar="F")
     _param_option(net, "--sample-period", RunConfig, "sample_period", True, metavar="H")
@@ -140,8 +141,10 @@ def _net_parser(sub) -> None:
                           "decoded into the report's dds.wire)")
     net.add_argument("--pcap", metavar="DIR",
                      help="keep the captures (one pcap per host) in DIR (default: deleted)")
-    net.add_argument("--timeout", type=float, default=900.0, metavar="S",
-                     help="give up after this many wall seconds (default: 900)")
+    net.add_argument("--cleanup", action="store_true",
+                     help="only remove the beds of runs whose owner is gone (a SIGKILLed "
+                          "lyapet net), then exit; every run does this first anyway")
+    timeout_option(net)
 
 
 def _topic_parser(sub) -> None:
@@ -218,7 +221,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _load(args: argparse.Namespace, **more: Any) -> Scenario:
     """The scenario with the command line's overrides; its output paths checked first."""
     args.json = output_path(args.json, "--json")
-    args.plot = output_path(args.plot, "--plot", PLOT_SUFFIXES, ".png")
+    args.plot = output_path(args.plot, "--plot", PLOT_SUFFIXES)
     scen = load_scenario(args.config)
     for w in scen.warnings:
         print(f"lyapet: warning: {w}", file=sys.stderr)
@@ -228,18 +231,27 @@ def _load(args: argparse.Namespace, **more: Any) -> Scenario:
 
 def _outputs(args: argparse.Namespace, result: RunResult) -> None:
     if args.json:
-        print(f"report: {write_json(result.to_json(), args.json)}")
+        write_output(args.json, lambda p: write_json(result.to_json(), p))
+        print(f"report: {args.json}")
     if args.plot:
-        print(f"plot: {plot_report(result, args.plot)}")
+        write_output(args.plot, lambda p: plot_report(result, p))
+        print(f"plot: {args.plot}")
 
 
-def _check_budget(scen: Scenario, cfg: SimConfig) -> None:
-    """Refuse a horizon that would not fit in memory, before the run."""
+def _check_budget(scen: Scenario, cfg: SimConfig, rule=None) -> None:
+    """Refuse a horizon that would not fit in memory, and a checked rule (petc) whose
+    period would spend the sample budget on a sliver of the horizon, before the run."""
     step, what = ((cfg.sample_period, "t_end / sample_period") if cfg.mode == "sampled"
                   else (cfg.max_step, "t_end / max_step"))
     if scen.run.t_end / step > cfg.max_samples:
         raise ParameterError("--t-end", scen.run.t_end, f"{what} <= {cfg.max_samples} "
                              f"(at most {cfg.max_samples * step:g} s)")
+    if isinstance(rule, CheckedRule) and cfg.mode == "exact" and (
+            scen.run.t_end / rule.period > cfg.max_samples):
+        raise ParameterError("--period", rule.period, f"a {rule.name} check period of at "
+                             f"least t_end / max_samples = "
+                             f"{scen.run.t_end / cfg.max_samples:.3g} s (the theory's period "
+                             f"on B(x0) is {rule.period:.3g} s: give --period)")
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
@@ -251,6 +263,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
                           zeno_gap=args.zeno_gap)
     _check_budget(scen, cfg)
     rule = scen.strategy()
+    _check_budget(scen, cfg, rule)
     result = scen.simulate(cfg, rule)
     print(f"strategy {rule.name}: {rule.note}")
     print(format_summary(result))
@@ -268,6 +281,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     if not 0 <= args.rt_priority <= 99:
         raise ParameterError("--rt-priority", args.rt_priority, "0 <= N <= 99")
+    if args.auth_key_file == "":
+        raise ParameterError("--auth-key-file", "", "a key file (lyapet keygen FILE makes "
+                             "one); --no-auth runs unauthenticated")
     record = output_path(args.record, "--record", (".mcap",))
     extra = {"record": str(record.resolve())} if record else {}
     return _run_and_report(args, RunOptions(
@@ -279,12 +295,23 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_net(args: argparse.Namespace) -> int:
     from .tools.capture import Capture, check_capture
-    from .tools.netbed import Link, NetBed, NetConfig, check_net
+    from .tools.netbed import Link, NetBed, NetConfig, check_link, check_net, remove_stale_beds
     from .tools.runner import RunOptions
+
+    if args.cleanup:
+        check_net(NetConfig())                         # root, ip
+        removed = remove_stale_beds()
+        print("removed the stale beds " + ", ".join(removed) if removed else
+              "no stale beds")
+        return 0
+    if args.config is None:
+        raise ParameterError("CONFIG", None, "a scenario params file or name (or --cleanup)")
 
     def link(d: str) -> Link:
         return Link(loss=_either(args, "loss", d, 0.0), rate=_either(args, "rate", d, ""),
                     delay=_either(args, "delay", d, ""))
+    check_link(Link(loss=args.loss or 0.0, rate=args.rate or "", delay=args.delay or ""),
+               "")                                     # --loss, --rate, --delay by name
     net = NetConfig(state=link("state"), control=link("control"),
                     heartbeat_ms=args.heartbeat)
     check_net(net)
@@ -321,11 +348,13 @@ def _run_and_report(args: argparse.Namespace, options, mode: str,
                     more: Callable[[], dict] = dict) -> int:
     """Run the scenario over DDS, print the traffic next to the offline reference, write the
     outputs (``more()``: entries for the report's ``dds`` after the run); 1 when the run did
-    not finish."""
+    not finish or failed (a node died, the loop stalled, a conflict: the report says why)."""
     from .tools.runner import RunError, run_dds
 
+    check_timeout(args.timeout)
     scen = _load(args, clock_mode=args.clock_mode, real_time_factor=args.real_time_factor,
                  sample_period=args.sample_period)
+    check_horizon(scen.run.t_end, scen.run.sample_period)
     _check_budget(scen, scen.sim_config(sample_period=scen.run.sample_period))
     ref = scen.reference()
     try:
@@ -345,7 +374,7 @@ def _run_and_report(args: argparse.Namespace, options, mode: str,
     if "wire" in result.dds:
         print(format_wire(result))
     _outputs(args, result)
-    return 0
+    return 1 if result.status == "failed" else 0
 
 
 def _cmd_compare(args: argparse.Namespace) -> int:
@@ -353,6 +382,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         raise ParameterError("--max-events", args.max_events, "N >= 1")
     markdown = output_path(args.markdown, "--markdown")
     scen = _load(args)
+    check_horizon(scen.run.t_end, scen.run.sample_period)
     dds = None
     if args.dds:
         from .tools.runner import RunOptions, run_dds
@@ -361,19 +391,20 @@ def _cmd_compare(args: argparse.Namespace) -> int:
     result = compare(scen, max_events=args.max_events, dds=dds)
     print(format_text(result))
     if args.json:
-        print(f"report: {write_json(result, args.json)}")
+        write_output(args.json, lambda p: write_json(result, p))
+        print(f"report: {args.json}")
     if args.plot:
-        print(f"plot: {plot_compare(result, args.plot)}")
+        write_output(args.plot, lambda p: plot_compare(result, p))
+        print(f"plot: {args.plot}")
     if markdown:
-        markdown.write_text(format_markdown(result))
+        write_output(markdown, lambda p: p.write_text(format_markdown(result)))
         print(f"markdown: {markdown}")
     return 0
 
 
 def _cmd_plot(args: argparse.Namespace) -> int:
     path = Path(args.report)
-    out = output_path(args.out or str(path.with_suffix(".png")), "--out", PLOT_SUFFIXES,
-                      ".png")
+    out = output_path(args.out or str(path.with_suffix(".png")), "--out", PLOT_SUFFIXES)
     try:
         result = RunResult.from_json(json.loads(path.read_text(encoding="utf-8")))
     except OSError as e:
@@ -385,7 +416,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     except (KeyError, TypeError, ValueError, AttributeError):
         raise ConfigError(f"{path}: not a lyapet run report (keys or values of another "
                           f"schema)") from None
-    print(f"plot: {plot_report(result, out)}")
+    write_output(out, lambda p: plot_report(result, p))
+    print(f"plot: {out}")
     return 0
 
 

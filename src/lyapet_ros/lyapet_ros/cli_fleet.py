@@ -8,9 +8,9 @@ import sys
 from lyapet_plant_sim.config import RunConfig
 from lyapet_plant_sim.params import ParameterError
 
-from .cli_args import param_option
+from .cli_args import check_horizon, check_timeout, param_option, timeout_option
 from .config import MonitorConfig
-from .outputs import output_path
+from .outputs import output_path, write_output
 from .result import write_json
 from .scenario import load_scenario
 from .wire_report import format_fleet
@@ -40,31 +40,34 @@ def fleet_parser(sub) -> None:
                        help="worker processes the vehicles are spread over, P >= 1 "
                             "(default: the number of CPUs)")
     fleet.add_argument("--seed", type=int, default=0, metavar="S",
-                       help="seed of the vehicles' initial states (default: 0)")
+                       help="seed of the vehicles' initial states, S >= 0 (default: 0)")
     fleet.add_argument("--json", metavar="OUT", help="write the JSON report here (default: "
                                                      "none)")
     fleet.add_argument("--no-auth", action="store_true",
                        help="run unauthenticated (default: one fresh key for the fleet)")
-    fleet.add_argument("--timeout", type=float, default=900.0, metavar="S",
-                       help="give up after this many wall seconds (default: 900)")
+    timeout_option(fleet)
 
 
 def cmd_fleet(args: argparse.Namespace) -> int:
     """Run the fleet, print its table, write the report; 1 when it did not finish (ROS is
     loaded here, when the command runs)."""
     from .tools.fleet import FleetOptions, run_fleet
-    from .tools.runner import RunError, RunOptions
+    from .tools.runner import RunError, RunOptions, default_timeout
 
     if not 1 <= args.vehicles <= 500:
         raise ParameterError("--vehicles", args.vehicles, "1 <= N <= 500")
     if args.processes < 1:
         raise ParameterError("--processes", args.processes, "P >= 1")
+    if args.seed < 0:
+        raise ParameterError("--seed", args.seed, "S >= 0 (a seed of numpy's default_rng)")
+    check_timeout(args.timeout)
     json_out = output_path(args.json, "--json")
     scen = load_scenario(args.config).with_overrides(
         t_end=args.t_end, sigma=args.sigma, strategy=args.strategy, period=args.period,
         real_time_factor=args.real_time_factor, clock_mode="realtime")
+    check_horizon(scen.run.t_end, scen.run.sample_period)
     fleet = FleetOptions(vehicles=args.vehicles, processes=args.processes, seed=args.seed,
-                         timeout=args.timeout)
+                         timeout=args.timeout or default_timeout(scen.run))
     try:
         report = run_fleet(scen, fleet, RunOptions(auth_key_file="" if args.no_auth else None))
     except RunError as e:
@@ -72,5 +75,6 @@ def cmd_fleet(args: argparse.Namespace) -> int:
         return 1
     print(format_fleet(report))
     if json_out:
-        print(f"report: {write_json(report, json_out)}")
+        write_output(json_out, lambda p: write_json(report, p))
+        print(f"report: {json_out}")
     return 0

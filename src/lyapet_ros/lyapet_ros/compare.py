@@ -16,8 +16,8 @@ from __future__ import annotations
 import math
 import multiprocessing
 import os
+import signal
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
@@ -74,6 +74,14 @@ def _offline_row(scen: Scenario, v: Variant, max_events: int) -> dict:
     return _row(v, scen.simulate(cfg, rule), rule.dwell_bound(math.nan), scen)
 
 
+def _worker_init() -> None:
+    """A compare worker: numpy on one thread; a signal stops the parent, which ends the
+    workers (Ctrl-C reaches the whole process group: the workers leave it to the parent)."""
+    one_thread()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def _tau_min(scen: Scenario) -> float:
     d = scen.design
     return dwell.tau_min(d, d.to_design(scen.x0), scen.monitor.sigma)
@@ -88,11 +96,16 @@ def compare(scen: Scenario, max_events: int = 5000, dds: DdsRun | None = None,
     """
     vs = variants(scen)
     n = workers or os.cpu_count() or 1
-    with ProcessPoolExecutor(max_workers=min(n, len(vs) + 1), initializer=one_thread,
-                             mp_context=multiprocessing.get_context("fork")) as pool:
-        tmin_job = pool.submit(_tau_min, scen)
-        jobs = [pool.submit(_offline_row, scen, v, max_events) for v in vs]
-        tmin, rows = tmin_job.result(), [j.result() for j in jobs]
+    pool = multiprocessing.get_context("fork").Pool(min(n, len(vs) + 1),
+                                                    initializer=_worker_init)
+    try:                  # an interrupt (or an error) ends every worker, never waits on one
+        tmin_job = pool.apply_async(_tau_min, (scen,))
+        jobs = [pool.apply_async(_offline_row, (scen, v, max_events)) for v in vs]
+        tmin, rows = tmin_job.get(), [j.get() for j in jobs]
+        pool.close()
+    finally:
+        pool.terminate()
+        pool.join()
     for row in rows:
         b = row["guaranteed_dwell_s"]
         if b is not None and math.isnan(b):

@@ -56,7 +56,7 @@ class MeterConfig:
 
 
 #: the ``/**`` settings the relay declares too (it signs its acknowledgements)
-RELAY_RUN_FIELDS = ("auth_key_file",)
+RELAY_RUN_FIELDS = ("auth_key_file", "auth_clock_skew")
 
 
 @dataclass(frozen=True)

@@ -92,17 +92,35 @@ def _sup_over_ball(f, R: float, n: int, rng: np.random.Generator, samples: int,
         pts = pts[np.linalg.norm(pts, axis=1) > 1e-9 * max(R, 1e-300)]
     vals = np.asarray(f(pts), dtype=float)
     best = float(np.max(vals))
+    if best >= UNBOUNDED:
+        return best
     for i in np.argsort(vals)[-3:]:
         def neg(y):
             ny = np.linalg.norm(y)
             y = y if ny <= R else y * (R / ny)             # project onto the ball
             if exclude_zero and np.linalg.norm(y) == 0:
                 return 0.0
-            return -float(np.asarray(f(y[None, :]))[0])
-        res = minimize(neg, pts[i], method="Nelder-Mead",
-                       options={"xatol": 1e-9 * max(R, 1e-12), "fatol": 1e-12, "maxiter": 400})
+            v = float(np.asarray(f(y[None, :]))[0])
+            if v >= UNBOUNDED:
+                raise _Unbounded(v)
+            return -v
+        try:
+            res = minimize(neg, pts[i], method="Nelder-Mead", options={
+                "xatol": 1e-9 * max(R, 1e-12), "fatol": 1e-12, "maxiter": 400})
+        except _Unbounded as e:
+            return e.value
         best = max(best, -float(res.fun))
     return best
+
+
+#: a sup estimate that reaches this is taken as unbounded on the ball and not refined
+#: further (the relay's M grows like 1 / |x| at the origin: Assumption 4 fails there)
+UNBOUNDED = 1e12
+
+
+class _Unbounded(Exception):
+    def __init__(self, value: float):
+        self.value = value
 
 
 def estimate_constants(design: CLFDesign, x_star: np.ndarray, samples: int = 4000,

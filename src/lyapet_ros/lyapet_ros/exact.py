@@ -91,10 +91,32 @@ def simulate_piecewise(rule: Rule, prop: ZohPropagator, p0: np.ndarray, config: 
     return _event_loop(rule, p0, config, scenario, advance)
 
 
+class _Budget(Exception):
+    """The integrator's right-hand-side evaluations are spent (``max_evaluations``)."""
+
+
+class _Counted:
+    """A right-hand side that counts its evaluations against ``config.max_evaluations``
+    (a chattering closed loop, such as the relay's, would otherwise integrate forever)."""
+
+    def __init__(self, config: SimConfig):
+        self.left = config.max_evaluations
+
+    def __call__(self, f: Callable) -> Callable:
+        def counted(t: float, p: np.ndarray) -> np.ndarray:
+            self.left -= 1
+            if self.left < 0:
+                raise _Budget
+            return f(t, p)
+        return counted
+
+
 def simulate_margin_ivp(rule: MarginRule, p0: np.ndarray, config: SimConfig,
                         scenario: str = "") -> RunResult:
-    """Margin rules with ``solve_ivp`` terminal events (the reference locator)."""
+    """Margin rules with ``solve_ivp`` terminal events (the reference locator); the run
+    ends with status ``max_evaluations`` when the evaluation budget is spent."""
     model, mp, d = rule.design.model, rule.design.model_params, rule.design
+    budget = _Counted(config)
 
     def advance(rec, t_n, p_n, u, frozen):
         x_n = d.to_design(p_n)
@@ -103,9 +125,13 @@ def simulate_margin_ivp(rule: MarginRule, p0: np.ndarray, config: SimConfig,
             return float(rule.margin(d.to_design(p), u, x_n)[0])
 
         margin.terminal, margin.direction = True, 1.0
-        res = solve_ivp(lambda t, p: model.f(t, p, u, mp), (t_n, config.t_end), p_n,
-                        method="DOP853", rtol=config.rtol, atol=config.atol,
-                        max_step=config.max_step, events=None if frozen else margin)
+        try:
+            res = solve_ivp(budget(lambda t, p: model.f(t, p, u, mp)), (t_n, config.t_end),
+                            p_n, method="DOP853", rtol=config.rtol, atol=config.atol,
+                            max_step=config.max_step, events=None if frozen else margin)
+        except _Budget:
+            rec.path([t_n], p_n)
+            return "max_evaluations"
         if res.status < 0:
             raise IntegrationError(f"{model.name}: solve_ivp failed after t = {t_n}: "
                                    f"{res.message}")
@@ -118,21 +144,33 @@ def simulate_margin_ivp(rule: MarginRule, p0: np.ndarray, config: SimConfig,
     return _event_loop(rule, p0, config, scenario, advance)
 
 
+_SEGMENT = 50            # grid points per solve_ivp call of the closed loop
+
+
 def simulate_continuous(rule: Rule, p0: np.ndarray, config: SimConfig,
                         scenario: str = "") -> RunResult:
-    """The continuous rule: the closed loop x' = F(x, U(x)) (a single 'event' at t_0)."""
+    """The continuous rule: the closed loop x' = F(x, U(x)) (a single 'event' at t_0),
+    integrated in segments of the ``max_step`` grid; when the evaluation budget is spent
+    the run ends with status ``max_evaluations`` and the segments done so far."""
     d = rule.design
     model, mp = d.model, d.model_params
-
-    def rhs(t: float, p: np.ndarray) -> np.ndarray:
-        return model.f(t, p, d.U(d.to_design(p)), mp)
-
+    rhs = _Counted(config)(lambda t, p: model.f(t, p, d.U(d.to_design(p)), mp))
     grid = np.linspace(0.0, config.t_end, int(round(config.t_end / config.max_step)) + 1)
-    res = solve_ivp(rhs, (0.0, config.t_end), p0, method="DOP853", rtol=config.rtol,
-                    atol=config.atol, t_eval=grid)
-    if res.status < 0:
-        raise IntegrationError(f"{model.name}: closed-loop solve_ivp failed: {res.message}")
     rec = Recorder(rule, config, scenario)
     rec.add_event(0.0, p0, d.U(d.to_design(p0)), False)
-    rec.path(res.t, res.y.T)
-    return rec.result("offline-continuous", "t_end")
+    rec.path([0.0], p0)
+    status, p = "t_end", np.asarray(p0, dtype=float)
+    for a in range(0, grid.size - 1, _SEGMENT):
+        seg = grid[a:a + _SEGMENT + 1]
+        try:
+            res = solve_ivp(rhs, (seg[0], seg[-1]), p, method="DOP853", rtol=config.rtol,
+                            atol=config.atol, t_eval=seg)
+        except _Budget:
+            status = "max_evaluations"
+            break
+        if res.status < 0:
+            raise IntegrationError(f"{model.name}: closed-loop solve_ivp failed: "
+                                   f"{res.message}")
+        rec.path(res.t[1:], res.y.T[1:])
+        p = res.y[:, -1]
+    return rec.result("offline-continuous", status)

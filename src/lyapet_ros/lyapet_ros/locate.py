@@ -20,6 +20,7 @@ from .designs import CLFDesign
 __all__ = ["Margin", "scan_interval"]
 
 _SCAN_CHUNK = 256
+_FIRST_CHUNK = 8
 #: design states (..., d) -> (margin (...), fires (...)), as MarginRule.margin returns
 Margin = Callable[[np.ndarray], tuple[Any, Any]]
 
@@ -37,9 +38,9 @@ def scan_interval(design: CLFDesign, flow: ZohFlow, margin: Margin, remaining: f
     offsets = step * np.arange(1, J + 1)
     offsets = offsets[offsets < remaining - 1e-12]
     ts, ps = [np.zeros(1)], [flow.x0[None, :]]
-    found = -1
-    for j0 in range(0, offsets.size, _SCAN_CHUNK):
-        P = flow.states_after(offsets[j0:j0 + _SCAN_CHUNK])
+    found, j0, chunk = -1, 0, _FIRST_CHUNK
+    while j0 < offsets.size:          # chunks of 8, 16, ... 256 offsets: an event within a
+        P = flow.states_after(offsets[j0:j0 + chunk])       # few steps costs a few states
         hit = np.flatnonzero(margin(design.to_design(P))[1])
         keep = P.shape[0] if hit.size == 0 else int(hit[0])
         ts.append(offsets[j0:j0 + keep])
@@ -47,6 +48,7 @@ def scan_interval(design: CLFDesign, flow: ZohFlow, margin: Margin, remaining: f
         if hit.size:
             found = j0 + int(hit[0])
             break
+        j0, chunk = j0 + chunk, min(2 * chunk, _SCAN_CHUNK)
 
     def g(s: float) -> float:
         return float(margin(design.to_design(flow.states_after(np.array([s]))[0]))[0])

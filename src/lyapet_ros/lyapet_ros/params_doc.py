@@ -12,7 +12,7 @@ from pathlib import Path
 
 from lyapet_plant_sim.config import PlantConfig, RunConfig
 from lyapet_plant_sim.models import MODELS
-from lyapet_plant_sim.params import param_infos
+from lyapet_plant_sim.params import format_default, param_infos
 
 from .config import RELAY_RUN_FIELDS, MeterConfig, MonitorConfig, RelayConfig
 from .designs import DESIGNS
@@ -33,14 +33,6 @@ GROUPS += [(d.params_type, "design_params.", f"trigger_monitor, traffic_meter, d
 GROUPS += [(MeterConfig, "", "traffic_meter"), (RelayConfig, "", "lossy_relay")]
 
 
-def _default(v) -> str:
-    if isinstance(v, (tuple, list)):
-        return "[" + ", ".join(f"{x:g}" for x in v) + "]"
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    return f"'{v}'" if isinstance(v, str) else f"{v:g}" if isinstance(v, float) else str(v)
-
-
 def markdown() -> str:
     """The parameter table, one row per parameter, from the dataclass metadata."""
     lines = ["| parameter | default | allowed | declared by | description |",
@@ -50,7 +42,7 @@ def markdown() -> str:
             allowed = i.allowed().replace("|", "\\|")
             by = ("every node (`/**`)" if cls is RunConfig and i.name in RELAY_RUN_FIELDS
                   else who)
-            lines.append(f"| `{prefix}{i.name}` | `{_default(i.default)}` | {allowed} | {by} "
+            lines.append(f"| `{prefix}{i.name}` | `{format_default(i.default)}` | {allowed} | {by} "
                          f"| {i.description} |")
     return "\n".join(lines)
 

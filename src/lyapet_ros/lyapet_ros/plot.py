@@ -67,7 +67,7 @@ def plot_report(result: RunResult, path: str | Path, title: str | None = None) -
     fig.suptitle(title or f"{result.scenario}: {result.strategy} ({result.source})")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, format=None if Path(path).suffix else "png")
     plt.close(fig)
     return path
 
@@ -95,6 +95,6 @@ def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:
     fig.suptitle(f"{result['scenario']}: strategies compared (orange: practical variants)")
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
+    fig.savefig(path, dpi=90, format=None if Path(path).suffix else "png")
     plt.close(fig)
     return path

@@ -36,10 +36,13 @@ class SimConfig:
     locator: str = param("scan", "exact-event locator: 'scan' (ZOH flow on a max_step grid "
                          "+ brentq) or 'ivp' (solve_ivp terminal events)",
                          choices=("scan", "ivp"))
-    max_events: int = param(100000, "Zeno guard: end the run (status max_events) after "
+    max_events: int = param(20000, "Zeno guard: end the run (status max_events) after "
                             "this many events", low=1)
     max_samples: int = param(2_000_000, "sampled runs: stop after this many samples "
                              "(status max_samples)", low=1)
+    max_evaluations: int = param(100_000, "closed-loop (continuous) and ivp-locator runs: "
+                                 "stop after this many right-hand-side evaluations of the "
+                                 "integrator (status max_evaluations)", low=1)
     zeno_gap: float = param(0.0, "Zeno guard: end the run (status zeno_gap) when two "
                             "events are closer than this [s]; 0 = off", low=0.0)
 

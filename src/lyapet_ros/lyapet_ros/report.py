@@ -13,7 +13,7 @@ from .rate import FLOOR_FACTOR, v_floor
 from .result import RunResult, interval_stats, paper_metrics
 
 __all__ = ["fmt", "format_table", "format_summary", "compare_with_reference",
-           "format_comparison"]
+           "format_comparison", "certificate_verdict"]
 
 
 def fmt(x: Any, spec: str = ".4g") -> str:
@@ -38,6 +38,22 @@ def format_table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
 
 def _held(r: RunResult) -> str:
     return f"{'yes' if r.bound_ok else 'NO'} ({r.max_ratio:.6f})"
+
+
+def certificate_verdict(r: RunResult) -> str:
+    """The decay certificate of eq. (conv-rate1) in words: held or BROKEN (where, and by
+    how much), and on how many states of the run it was checked when some are missing."""
+    if r.bound_ok:
+        out = f"certificate held (worst V/bound {r.max_ratio:.6f})"
+    else:
+        bad = np.flatnonzero(r.ratio > 1.0) if r.ratio.size else []
+        where = f" at t = {r.t[bad[0]]:.6g} s" if len(bad) else ""
+        out = f"CERTIFICATE BROKEN (V/bound {r.max_ratio:.6f}{where})"
+    expected = (r.dds or {}).get("messages", {})
+    missing = (r.dds or {}).get("missing", {}).get("states", 0)
+    if expected and missing:
+        out += f", checked on {r.n_checked} states only ({missing} missing)"
+    return out
 
 
 def format_summary(r: RunResult) -> str:
@@ -105,5 +121,7 @@ def format_comparison(run: RunResult, reference: RunResult, check: dict | None) 
                    f"{msgs['state']} a periodic controller at h = {run.sample_period:g} "
                    f"s would send")
     out.append(f"messages: {msgs}; tally complete (published = received = events): "
-               f"{dds.get('tally_complete')}; status {run.status}")
+               f"{dds.get('tally_complete')}")
+    failure = f" ({dds['failure']})" if dds.get("failure") else ""
+    out.append(f"status {run.status}{failure}; {certificate_verdict(run)}")
     return "\n".join(out)

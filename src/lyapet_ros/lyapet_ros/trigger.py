@@ -77,8 +77,11 @@ class OutOfDomain(ValueError):
     """
 
     def __init__(self, kind: str, detail: str):
-        self.kind = kind
+        self.kind, self.detail = kind, detail
         super().__init__(f"{kind}: {detail}")
+
+    def __reduce__(self):                 # picklable: raised in worker processes too
+        return type(self), (self.kind, self.detail)
 
 
 class Sample(NamedTuple):

@@ -11,19 +11,42 @@ from collections.abc import Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Time
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState, TimeReference
 
-__all__ = ["BadMessage", "ns_to_time", "time_to_ns", "doubles", "state_msg", "control_msg",
-           "decode_joint_state", "finite", "sync_msg", "header_stamp_ns", "JointStateLayout",
-           "NO_CONTROL"]
+__all__ = ["BadMessage", "decode_raw", "ns_to_time", "time_to_ns", "doubles", "state_msg",
+           "control_msg", "decode_joint_state", "finite", "sync_msg", "header_stamp_ns",
+           "JointStateLayout", "NO_CONTROL"]
 
 
 class BadMessage(ValueError):
     """A message that must not be used; ``kind`` is the counter it goes to."""
 
     def __init__(self, kind: str, detail: str):
-        self.kind = kind
+        self.kind, self.detail = kind, detail
         super().__init__(f"{kind}: {detail}")
+
+    def __reduce__(self):
+        return type(self), (self.kind, self.detail)
+
+
+def decode_raw(data: bytes, msg_type: type, max_bytes: int):
+    """The message of type ``msg_type`` serialised in ``data``, deserialised only when it
+    is at most ``max_bytes`` long.
+
+    Raises
+    ------
+    BadMessage
+        ``oversized`` (longer than ``max_bytes``: nothing was allocated for it) or
+        ``malformed`` (not the CDR of a ``msg_type``).
+    """
+    if len(data) > max_bytes:
+        raise BadMessage("oversized", f"{len(data)} bytes, more than the {max_bytes} a "
+                         f"{msg_type.__name__} of lyapet's carries")
+    try:
+        return deserialize_message(data, msg_type)
+    except Exception as e:                    # a raw writer's bytes, not this type's CDR
+        raise BadMessage("malformed", f"not a {msg_type.__name__} ({e})") from None
 
 
 def ns_to_time(ns: int) -> Time:
@@ -215,7 +238,8 @@ class JointStateLayout:
                          frame_id.encode("ascii"), self._after_frame, values,
                          self._after_values))
 
-    def frame_id(self, data: bytes) -> str:
-        """The frame id of a frame laid out as the template (see :meth:`values`)."""
+    def frame_id(self, data: bytes) -> bytes:
+        """The frame id of a frame laid out as the template (see :meth:`values`), as the
+        bytes on the wire (a tag is parsed as ASCII bytes: nothing is decoded here)."""
         a, b = self._frame
-        return data[a:b].decode("utf-8", "replace")
+        return data[a:b]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import sys
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
@@ -23,7 +24,7 @@ from rclpy.node import Node
 
 from ..numerics import one_thread, quiet_overflow
 from ..params import ParameterError
-from ..params_file import ConfigError, parse_value, read_params_file
+from ..params_file import ConfigError, check_params_file, parse_value, read_params_file
 from .parameters import ARGV_ATTR, cli_overrides
 
 __all__ = ["run_node", "params_file_error", "STATS_ENV"]
@@ -31,6 +32,12 @@ __all__ = ["run_node", "params_file_error", "STATS_ENV"]
 RCLError = _rclpy.RCLError
 
 STATS_ENV = "LYAPET_STATS_OUT"
+
+
+def params_files(argv: Sequence[str]) -> list[str]:
+    """The files named by ``--params-file`` in ``argv``."""
+    argv = list(argv)
+    return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--params-file"]
 
 
 def params_file_error(argv: Sequence[str]) -> str | None:
@@ -77,19 +84,40 @@ def _write_stats(node: Node) -> None:
             json.dump(stats(), f)
 
 
+def _wants_help(argv: Sequence[str]) -> bool:
+    """``--help`` / ``-h`` among the node's own arguments (before any ``--ros-args``)."""
+    own = list(argv[1:])
+    if "--ros-args" in own:
+        own = own[:own.index("--ros-args")]
+    return "--help" in own or "-h" in own
+
+
 def run_node(prog: str, make_node: Callable[[], Node], args: list | None = None,
              done: Callable[[Node], bool] = lambda n: False,
-             on_exit: Callable[[Node], None] = lambda n: None) -> int:
+             on_exit: Callable[[Node], None] = lambda n: None,
+             usage: Callable[[], str] | None = None,
+             failed: Callable[[Node], bool] = lambda n: False) -> int:
     """Init rclpy, build the node, spin until ``done(node)``, Ctrl-C or SIGTERM, clean up.
 
-    Returns the exit code: 0 (also when stopped by SIGINT or SIGTERM, however the process
-    was started), or 2 for a user error (printed as one line): an invalid parameter, a
-    params file that cannot be read, a ``-p`` override of another type than declared.
-    numpy and scipy stay on one thread (:func:`lyapet_plant_sim.numerics.one_thread`).
+    Returns the exit code: 0 (also when stopped by SIGINT or SIGTERM, in every phase,
+    however the process was started), 1 when ``failed(node)`` (the run could not go on),
+    or 2 for a user error (printed as one line): an invalid parameter, a params file that
+    cannot be read, a ``-p`` override of another type than declared. ``--help`` prints
+    ``usage()`` and returns 0. numpy and scipy stay on one thread
+    (:func:`lyapet_plant_sim.numerics.one_thread`).
     """
+    argv = list(args if args is not None else sys.argv)
+    if usage is not None and _wants_help(argv):
+        print(usage())
+        return 0
     one_thread()
     quiet_overflow()
-    argv = list(args if args is not None else sys.argv)
+    try:                       # what no params file needs is refused before rcl reads it
+        for f in params_files(argv):
+            check_params_file(f)
+    except ConfigError as e:
+        print(f"{prog}: error: {e}", file=sys.stderr)
+        return 2
     try:
         with _stderr_held() as held:
             rclpy.init(args=args)
@@ -112,9 +140,13 @@ def run_node(prog: str, make_node: Callable[[], Node], args: list | None = None,
         if rclpy.ok():
             raise                              # not the shutdown racing a wait: a bug
     finally:
+        # a second Ctrl-C (launch sends SIGINT, then SIGTERM) must not cut the report and
+        # stats short, nor turn exit 0 into death by a signal: the node is finishing
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
         _close(node, on_exit)
         rclpy.try_shutdown()
-    return 0
+    return 1 if node is not None and failed(node) else 0
 
 
 def _close(node: Node | None, on_exit: Callable[[Node], None]) -> None:

@@ -85,19 +85,26 @@ QOS_CLOCK = reliable(10, latched=False)
 
 @dataclass(frozen=True)
 class Topic:
-    """A topic of the wire contract: its name, message type and writer QoS."""
+    """A topic of the wire contract: its name, message type, writer QoS, and the largest
+    serialised message a lyapet reader takes from it (``max_bytes``: anything larger is
+    refused as ``oversized`` before it is deserialised, so that a writer on the domain
+    cannot make a reader allocate what it likes)."""
 
     name: str
     type: type
     qos: QoSProfile
+    max_bytes: int
 
 
-STATE = Topic("state", JointState, QOS_STREAM)
-CONTROL = Topic("control", JointState, QOS_LATCHED_HISTORY)
-EVENTS = Topic("events", DiagnosticArray, QOS_LATCHED_HISTORY)
-SYNC = Topic("sim_sync", TimeReference, QOS_LATCHED_LATEST)
-CLOCK = Topic("/clock", Clock, QOS_CLOCK)
-DIAGNOSTICS = Topic("/diagnostics", DiagnosticArray, QOS_DIAGNOSTICS)
+#: a JointState of up to 64 named values carries fewer bytes than this (with its tag)
+_JOINT_BYTES = 8192
+STATE = Topic("state", JointState, QOS_STREAM, _JOINT_BYTES)
+CONTROL = Topic("control", JointState, QOS_LATCHED_HISTORY, _JOINT_BYTES)
+EVENTS = Topic("events", DiagnosticArray, QOS_LATCHED_HISTORY, 16384)
+SYNC = Topic("sim_sync", TimeReference, QOS_LATCHED_LATEST, 1024)
+CLOCK = Topic("/clock", Clock, QOS_CLOCK, 64)
+#: other nodes' diagnostics share the topic; lyapet reads only its run records
+DIAGNOSTICS = Topic("/diagnostics", DiagnosticArray, QOS_DIAGNOSTICS, 65536)
 
 
 def publisher(node: Node, topic: Topic, qos: QoSProfile | None = None,

@@ -22,8 +22,9 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState, TimeReference
 
 from lyapet_plant_sim.config import RunConfig
+from lyapet_plant_sim.params import node_usage
 from lyapet_plant_sim.ros import topics
-from lyapet_plant_sim.ros.codec import sync_msg, time_to_ns
+from lyapet_plant_sim.ros.codec import BadMessage, decode_raw, sync_msg, time_to_ns
 from lyapet_plant_sim.ros.main import run_node
 from lyapet_plant_sim.ros.parameters import declare_dataclass
 from lyapet_plant_sim.ros.signing import AuthError, MessageAuth
@@ -41,23 +42,38 @@ class LossyRelay(Node):
         self.callback_errors: dict[str, int] = {}
         self.config = RelayConfig(**declare_dataclass(self, RelayConfig))
         self._rng = np.random.default_rng(self.config.seed)
-        key_file = declare_dataclass(self, RunConfig, only=RELAY_RUN_FIELDS)["auth_key_file"]
-        self.auth = MessageAuth(self, key_file)
+        run = declare_dataclass(self, RunConfig, only=RELAY_RUN_FIELDS)
+        self.auth = MessageAuth(self, run["auth_key_file"], run["auth_clock_skew"])
         self._delay_ns = int(round(self.config.delay * 1e9))
         self._held: list[tuple[int, JointState]] = []    # (release at ns, control)
         self._released_ns: int | None = None
         self._seen_ns = -(2 ** 62)                      # newest control received
         self._pending_sync: list[TimeReference] = []
         self._last_state_ns = -1
+        self._peer: str | None = None      # the plant session the states come from
+        self.refused = 0                   # messages too big, undecodable or unauthentic
         self.dropped = 0
         self.forwarded = 0
         self.delivered = 0
         self._state_out = topics.publisher(self, topics.STATE, name="state_out")
         self._control_out = topics.publisher(self, topics.CONTROL, name="control_out")
         self._sync_out = topics.publisher(self, topics.SYNC, name="sim_sync_out")
-        topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM_LIVE)
-        topics.subscription(self, topics.CONTROL, self._on_control, topics.QOS_LATCHED_HISTORY)
-        topics.subscription(self, topics.SYNC, self._on_sync)
+        for topic, take, qos in ((topics.STATE, self._on_state, topics.QOS_STREAM_LIVE),
+                                 (topics.CONTROL, self._on_control, topics.QOS_LATCHED_HISTORY),
+                                 (topics.SYNC, self._on_sync, None)):
+            topics.subscription(self, topic, self._reader(topic, take), qos, raw=True)
+
+    def _reader(self, topic, take):
+        """A raw reader of ``topic`` that hands ``take`` the messages of a size lyapet's
+        carry (the others are counted in :attr:`refused`)."""
+        def read(data: bytes) -> None:
+            try:
+                msg = decode_raw(data, topic.type, topic.max_bytes)
+            except BadMessage:
+                self.refused += 1
+                return
+            take(msg)
+        return read
 
     def _release_due(self, now_ns: int) -> None:
         keep = []
@@ -80,6 +96,12 @@ class LossyRelay(Node):
             self._on_sync(m, verified=True)
 
     def _on_state(self, msg: JointState) -> None:
+        try:          # only the plant's states are relayed; the acks answer its session
+            v = self.auth.verify(topics.STATE, msg)
+        except AuthError:
+            self.refused += 1
+            return
+        self._peer = v.session if v is not None else None
         t = time_to_ns(msg.header.stamp)
         self._last_state_ns = t
         self._release_due(t)
@@ -94,7 +116,7 @@ class LossyRelay(Node):
         """Acknowledge sample ``t`` to the plant, with the last control released (signed:
         the relay is the plant's acknowledging peer)."""
         m = sync_msg(t, self._released_ns, self.get_name())
-        self.auth.publish(self._sync_out, topics.SYNC, m)
+        self.auth.publish(self._sync_out, topics.SYNC, m, peer=self._peer)
 
     def _on_sync(self, msg: TimeReference, verified: bool = False) -> None:
         if not verified:
@@ -113,13 +135,15 @@ class LossyRelay(Node):
     def stats(self) -> dict:
         """What the relay did (read by the runner and written at exit)."""
         return {"loss": self.config.loss, "delay": self.config.delay, "seed": self.config.seed,
-                "dropped": self.dropped, "forwarded": self.forwarded,
+                "dropped": self.dropped, "forwarded": self.forwarded, "refused": self.refused,
                 "delivered": self.delivered}
 
 
 def main(args=None) -> int:
     """Console script ``lossy_relay``."""
-    return run_node("lossy_relay", LossyRelay, args)
+    return run_node("lossy_relay", LossyRelay, args, usage=lambda: node_usage(
+        "lossy_relay", __doc__.strip(), [(RunConfig, "", "the run", RELAY_RUN_FIELDS),
+                                         (RelayConfig, "", "lossy_relay", None)]))
 
 
 if __name__ == "__main__":

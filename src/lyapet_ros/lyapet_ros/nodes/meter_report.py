@@ -68,7 +68,11 @@ def traffic(meter, session, ctl: list) -> dict:
     return {
         "clock_mode": meter.run.clock_mode, "real_time_factor": meter.run.real_time_factor,
         "messages": {"control": n_ctl, "events": n_ev, "state": last["states"],
-                     "state_received": meter.states_received, "rejected": meter.rejected},
+                     "state_received": meter.states_received,
+                     "rejected": sum(n for kinds in meter.rejected.values()
+                                     for n in kinds.values())},
+        "rejected": {topic: dict(kinds) for topic, kinds in meter.rejected.items()},
+        "failure": meter.failure, "conflicts": list(meter.conflicts),
         "monitor_published": published, "monitor_sessions": sessions,
         "tally_complete": n_ctl == published == n_ev,
         "missing": {"controls": max(published - n_ctl, 0),

@@ -5,6 +5,7 @@ from __future__ import annotations
 from rclpy.node import Node
 
 from lyapet_plant_sim.config import RunConfig
+from lyapet_plant_sim.models import MODELS
 from lyapet_plant_sim.params_file import closest
 from lyapet_plant_sim.ros.parameters import declare_dataclass, declare_run
 
@@ -12,7 +13,7 @@ from ..config import MonitorConfig
 from ..designs import DESIGNS, CLFDesign, make_design
 from ..scenario import known_parameters
 
-__all__ = ["declare_monitor", "warn_unknown"]
+__all__ = ["declare_monitor", "warn_unknown", "monitor_usage_groups"]
 
 
 def declare_monitor(node: Node, mutable: tuple[str, ...] = ()
@@ -44,3 +45,15 @@ def warn_unknown(node: Node) -> list[str]:
         node.get_logger().warning(f"unknown parameter '{k}'{closest(k, known)}: no lyapet "
                                   f"node declares it, it is ignored")
     return unknown
+
+
+def monitor_usage_groups() -> list:
+    """The parameters the monitor and the meter declare, for ``--help``
+    (:func:`~lyapet_plant_sim.params.node_usage`)."""
+    groups = [(RunConfig, "", "the run (every node, the /** section)", None)]
+    groups += [(m.params_type, "model_params.", f"model '{m.name}'", None)
+               for m in MODELS.values()]
+    groups += [(MonitorConfig, "", "the monitor's strategy and checks", None)]
+    groups += [(d.params_type, "design_params.", f"design '{d.name}'", None)
+               for d in DESIGNS.values()]
+    return groups

@@ -2,9 +2,11 @@
 
 Subscribes to ``control``, ``events``, ``state``, the plant's run records on
 ``/diagnostics`` (and ``sim_sync`` once the final sample is in). Controls and event records
-are kept as they come (compactly: a stamp, the values and the arrival time). States are
-taken as the serialised bytes DDS delivered, with only their stamp read on arrival, and
-digested in batches into a :class:`~lyapet_ros.stream_book.StreamBook`: sessions (a plant
+are kept as they come (compactly: a stamp, the values and the arrival time). Every reader
+takes the serialised bytes and checks their size before anything is deserialised. States are
+authenticated on arrival (a forged one never becomes an arrival time), their values read
+from the plant's frame layout, and digested in batches into a
+:class:`~lyapet_ros.stream_book.StreamBook`, each on its own: sessions (a plant
 restart starts one), missing samples, the certificate on every state (piecewise when sigma
 changed) and a trajectory of bounded size -- so the meter costs the loop next to nothing
 and its memory does not grow with the run.
@@ -22,18 +24,20 @@ from collections import OrderedDict
 from time import monotonic_ns as steady_ns
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
-from sensor_msgs.msg import JointState, TimeReference
+from sensor_msgs.msg import JointState
 
+from lyapet_plant_sim.params import node_usage
 from lyapet_plant_sim.ros import topics
 from lyapet_plant_sim.ros.callbacks import timer
 from lyapet_plant_sim.ros.codec import (
     BadMessage,
     JointStateLayout,
     decode_joint_state,
+    decode_raw,
+    finite,
     header_stamp_ns,
     time_to_ns,
 )
@@ -48,7 +52,7 @@ from ..result import RunResult, write_json
 from ..stream_book import StreamBook
 from ..tools.mcap_recorder import McapRecorder
 from .meter_report import monitor_sessions_of, session_controls, traffic
-from .monitor_params import declare_monitor
+from .monitor_params import declare_monitor, monitor_usage_groups
 
 __all__ = ["TrafficMeter", "main"]
 
@@ -69,18 +73,22 @@ class TrafficMeter(Node):
         mc = self.monitor_config
         self.book = StreamBook(self.design, h, mc.sigma, mc.v_zero, mc.reset_jump,
                                self.config.trajectory_points)
-        self.auth = MessageAuth(self, self.run.auth_key_file)
-        self._layout = JointStateLayout(self.design.model.state_names,
+        self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
+        self._state_names = list(self.design.model.state_names)
+        self._layout = JointStateLayout(self._state_names,
                                         frame_id_length=TAG_LENGTH if self.auth.on else 0)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.callback_errors: dict[str, int] = {}
         self._init_books()
-        topics.subscription(self, topics.CONTROL, self._on_control, topics.QOS_LATCHED_ALL)
-        topics.subscription(self, topics.EVENTS, self._on_events, topics.QOS_LATCHED_ALL)
+        # every reader takes bytes: a message is deserialised only once its size is known
+        topics.subscription(self, topics.CONTROL, self._on_control, topics.QOS_LATCHED_ALL,
+                            raw=True)
+        topics.subscription(self, topics.EVENTS, self._on_events, topics.QOS_LATCHED_ALL,
+                            raw=True)
         self._state_sub = topics.subscription(self, topics.STATE, self._on_state,
                                               topics.QOS_STREAM, raw=True)
         topics.subscription(self, topics.DIAGNOSTICS, self._on_diagnostics,
-                            topics.reliable(100, latched=False))
+                            topics.reliable(100, latched=False), raw=True)
         self._sync_sub = None          # made when the last state is in (acks are latched)
         self.recorder = None
         if self.config.record:
@@ -104,10 +112,11 @@ class TrafficMeter(Node):
         self.latency = array.array("d")               # state-to-control, wall seconds
         self.event_states: dict[int, np.ndarray] = {}
         self._ctl_set: set = set()
-        self.pending: list[tuple[int, bytes, int]] = []   # undigested state frames
+        self.pending: list[tuple] = []   # undigested states: (stamp, values or msg, arrival)
         self._arrival_by_stamp: OrderedDict[int, int] = OrderedDict()
         self.states_received = 0
-        self.rejected = 0
+        self.rejected: dict[str, dict[str, int]] = {}  # by topic and kind (content, size)
+        self.conflicts: list[str] = []                 # a second live run with this key
         self.plant_runs: list[dict] = []              # the plant's run records
         self._final_control_ns: int | None = -1       # -1: final sync not seen yet
         self._final_seen_at: int | None = None
@@ -122,11 +131,26 @@ class TrafficMeter(Node):
         return steady_ns()          # the same CLOCK_MONOTONIC as rclpy's STEADY_TIME
 
     def _on_state(self, data: bytes) -> None:
+        """A state as DDS delivered it: authenticated now (a forged stamp never reaches the
+        books, not even as an arrival time), decoded later in batches."""
         now = self._now()
-        stamp = header_stamp_ns(data)
-        if stamp is None:                           # not little-endian CDR: decode it all
-            stamp = time_to_ns(deserialize_message(data, JointState).header.stamp)
-        self.pending.append((stamp, data, now))
+        p = self._layout.values(data)
+        if p is not None:
+            stamp = header_stamp_ns(data)
+            a = self._layout.offset
+            if self.auth.on and not self._authentic(
+                    topics.STATE, tag=self._layout.frame_id(data),
+                    body=joint_body(stamp, self._state_names, data[a:a + 8 * self._layout.n])):
+                return
+            item = p                                # its values, read once
+        else:                                       # laid out otherwise: decode it now
+            msg = self._decoded(topics.STATE, data)
+            if msg is None or not self._authentic(topics.STATE, msg):
+                return
+            self.states_deserialised += 1
+            stamp = time_to_ns(msg.header.stamp)
+            item = msg
+        self.pending.append((stamp, item, now))
         self.states_received += 1
         if self._writer_left:                      # a plant is back (a restart): not over
             self._cancel_settling()
@@ -137,14 +161,31 @@ class TrafficMeter(Node):
                 arrivals.popitem(last=False)
         if stamp >= self.last_sample_ns:
             self._last_state_seen = True
-            if self._sync_sub is None:
-                self._sync_sub = topics.subscription(self, topics.SYNC, self._on_sync)
+            if self._sync_sub is None:      # keep-all: another writer's latched acks on
+                self._sync_sub = topics.subscription(    # the topic (another run) cannot
+                    self, topics.SYNC, self._on_sync,    # push the final one out
+                    topics.QOS_LATCHED_ALL, raw=True)
             self._maybe_finish()
 
-    def _authentic(self, topic, msg=None, tag: str = "", body: bytes = b"") -> bool:
+    def _refuse(self, topic: str, kind: str) -> None:
+        """Count a message refused for its content or size (never booked)."""
+        book = self.rejected.setdefault(topic, {})
+        book[kind] = book.get(kind, 0) + 1
+
+    def _decoded(self, topic, data: bytes):
+        """The message in ``data`` if it is of a size ``topic`` carries and decodes, else
+        None (counted)."""
+        try:
+            return decode_raw(data, topic.type, topic.max_bytes)
+        except BadMessage as e:
+            self._refuse(topic.name, e.kind)
+            return None
+
+    def _authentic(self, topic, msg=None, tag: str | bytes = "", body: bytes = b"") -> bool:
         """Whether ``msg`` (or the message with ``tag`` and canonical ``body``) passes
         authentication (always, without a key); a message that fails is counted by topic
-        and kind (``dds.foreign``), never booked."""
+        and kind (``dds.foreign``), never booked. A second live session with this run's
+        key is a conflict: the run's books cannot be trusted (status ``failed``)."""
         try:
             if msg is not None:
                 self.auth.verify(topic, msg)
@@ -152,16 +193,20 @@ class TrafficMeter(Node):
                 self.auth.verify_tag(topic, tag, body)
             return True
         except AuthError as e:
-            self.auth.alarm(topic.name, e)         # news is an ERROR, once
+            text = self.auth.alarm(topic.name, e)      # news is an ERROR, once
+            if e.conflict and text is not None:
+                self.conflicts.append(text)
+                self._start_settling()                 # over within settle_timeout
             return False
 
-    def _on_control(self, msg: JointState) -> None:
-        if not self._authentic(topics.CONTROL, msg):
+    def _on_control(self, data: bytes) -> None:
+        msg = self._decoded(topics.CONTROL, data)
+        if msg is None or not self._authentic(topics.CONTROL, msg):
             return
         try:
             u = decode_joint_state(msg, list(self.design.model.input_names), "effort")
-        except BadMessage:
-            self.rejected += 1
+        except BadMessage as e:
+            self._refuse(topics.CONTROL.name, e.kind)
             return
         stamp, now = time_to_ns(msg.header.stamp), self._now()
         self.ctl_stamps.append(stamp)
@@ -173,8 +218,9 @@ class TrafficMeter(Node):
             self.latency.append((now - self._arrival_by_stamp[stamp]) * 1e-9)
         self._maybe_finish()
 
-    def _on_events(self, msg: DiagnosticArray) -> None:
-        if not self._authentic(topics.EVENTS, msg):
+    def _on_events(self, data: bytes) -> None:
+        msg = self._decoded(topics.EVENTS, data)
+        if msg is None or not self._authentic(topics.EVENTS, msg):
             return
         for st in msg.status:
             values = diagnostic_values(st)
@@ -189,8 +235,9 @@ class TrafficMeter(Node):
                 self.event_records.append(values)
         self._maybe_finish()
 
-    def _on_diagnostics(self, msg: DiagnosticArray) -> None:
-        runs = [st for st in msg.status if st.name.endswith(": run")]
+    def _on_diagnostics(self, data: bytes) -> None:
+        msg = self._decoded(topics.DIAGNOSTICS, data)
+        runs = [] if msg is None else [st for st in msg.status if st.name.endswith(": run")]
         if not runs or not self._authentic(topics.DIAGNOSTICS, msg):
             return                              # only the plant's run records are used
         for st in runs:
@@ -198,12 +245,14 @@ class TrafficMeter(Node):
                 self.plant_runs.append({"session": v.get("session", ""),
                                         "samples_published": int(v["samples_published"]),
                                         "last_sample": int(v.get("last_sample", -1)),
-                                        "message": st.message})
+                                        "message": st.message,
+                                        "failed": st.level == DiagnosticStatus.ERROR})
                 self._start_settling()
         self._maybe_finish()
 
-    def _on_sync(self, msg: TimeReference) -> None:
-        if not self._authentic(topics.SYNC, msg):
+    def _on_sync(self, data: bytes) -> None:
+        msg = self._decoded(topics.SYNC, data)
+        if msg is None or not self._authentic(topics.SYNC, msg):
             return
         if time_to_ns(msg.header.stamp) >= self.last_sample_ns:
             ref = time_to_ns(msg.time_ref)
@@ -241,31 +290,18 @@ class TrafficMeter(Node):
             self._settle_timer, self._final_seen_at = None, None
 
     def digest(self, keep: int = 0) -> None:
-        """Decode the pending state frames (all but the newest ``keep``) into the book."""
+        """Decode the pending states (all but the newest ``keep``) into the book; each one
+        on its own (an undecodable one is counted and costs no other)."""
         n = len(self.pending) - keep
         if n <= 0:
             return
         batch, self.pending = self.pending[:n], self.pending[n:]
-        names = list(self.design.model.state_names)
         stamps, P, arrivals = [], [], []
-        for stamp, data, arrival in batch:
-            p = self._layout.values(data)
-            if p is None:                            # laid out otherwise: decode it all
-                self.states_deserialised += 1
-                msg = deserialize_message(data, JointState)
-                if not self._authentic(topics.STATE, msg):
-                    continue
-                try:
-                    p = decode_joint_state(msg, names, "position")
-                except BadMessage:
-                    self.rejected += 1
-                    continue
-            elif self.auth.on and not self._authentic(
-                    topics.STATE, tag=self._layout.frame_id(data),
-                    body=joint_body(stamp, names, p.astype("<f8").tobytes())):
-                continue
-            elif not np.isfinite(p).all():
-                self.rejected += 1
+        for stamp, item, arrival in batch:
+            try:
+                p = self._state_of(item)
+            except BadMessage as e:
+                self._refuse(topics.STATE.name, e.kind)
                 continue
             stamps.append(stamp)
             P.append(p)
@@ -275,6 +311,19 @@ class TrafficMeter(Node):
         if stamps:
             self.book.add(np.array(stamps, dtype=np.int64), np.array(P),
                           np.array(arrivals, dtype=np.int64))
+
+    def _state_of(self, item) -> np.ndarray:
+        """The physical state of an authentic pending state (the values read from its frame,
+        or the message it was decoded into).
+
+        Raises
+        ------
+        BadMessage
+            Wrong names or size, or not finite.
+        """
+        if isinstance(item, JointState):
+            return decode_joint_state(item, self._state_names, "position")
+        return finite(item, "position")
 
     def _control_stamp_set(self) -> set:
         if len(self._ctl_set) != len(self.ctl_stamps):
@@ -303,9 +352,27 @@ class TrafficMeter(Node):
                 and s.missing == 0 and s.first_k == 0)
 
     @property
+    def failure(self) -> str | None:
+        """Why the run failed: the plant's run record says it stopped early (an integrator
+        failure, a conflict, a controller that stopped answering), or this meter saw a
+        second live run with this run's key; None otherwise."""
+        if self.plant_runs and self.plant_runs[-1].get("failed"):
+            return f"plant_sim: {self.plant_runs[-1]['message']}"
+        return self.conflicts[0] if self.conflicts else None
+
+    @property
+    def status(self) -> str:
+        """``complete``, ``failed`` (see :attr:`failure`) or ``incomplete``."""
+        if self.failure is not None:
+            return "failed"
+        return "complete" if self.complete else "incomplete"
+
+    @property
     def finished(self) -> bool:
-        """The run is over for the meter: complete, or given up on after settle_timeout."""
-        return self.complete or self.timed_out
+        """The run is over for the meter: complete, failed at the plant, or given up on
+        settle_timeout after the final sample (or after a conflict)."""
+        failed = bool(self.plant_runs) and self.plant_runs[-1].get("failed", False)
+        return failed or self.complete or self.timed_out
 
     def _check_settled(self) -> None:
         if (not self.finished and self._final_seen_at is not None
@@ -319,7 +386,8 @@ class TrafficMeter(Node):
 
     def _maybe_finish(self) -> None:
         if self.config.report and not self.report_written and (
-                self.timed_out or self._final_control_ns != -1 and self.complete):
+                self.timed_out or self._final_control_ns != -1 and self.complete
+                or self.plant_runs and self.plant_runs[-1].get("failed")):
             self.write_report()
 
     def close_recorder(self) -> None:
@@ -355,7 +423,7 @@ class TrafficMeter(Node):
             source="dds", scenario=self.run.scenario, strategy=mc.strategy, model=d.model.name,
             design=d.name, sigma=mc.sigma, v_zero=mc.v_zero, t_end=self.run.t_end,
             sample_period=self.run.sample_period,
-            status="complete" if self.complete else "incomplete",
+            status=self.status,
             state_names=d.model.state_names, input_names=d.model.input_names,
             event_times=np.array([s * 1e-9 for s, _, _ in ctl]),
             controls=np.array([u for _, u, _ in ctl]).reshape(len(ctl), m),
@@ -375,7 +443,9 @@ def main(args=None) -> int:
     """Console script ``traffic_meter``: writes ``report`` when the run is over or at Ctrl-C."""
     return run_node("traffic_meter", TrafficMeter, args,
                     done=lambda n: n.config.exit_when_complete and n.report_written,
-                    on_exit=_finish)
+                    on_exit=_finish, usage=lambda: node_usage(
+                        "traffic_meter", __doc__.strip(), [*monitor_usage_groups(), (
+                            MeterConfig, "", "traffic_meter", None)]))
 
 
 if __name__ == "__main__":

@@ -16,10 +16,9 @@ from time import monotonic_ns as steady_ns
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState
 
-from lyapet_plant_sim.params import ParameterError
+from lyapet_plant_sim.params import ParameterError, node_usage
 from lyapet_plant_sim.ros import topics
 from lyapet_plant_sim.ros.codec import (
     NO_CONTROL,
@@ -27,6 +26,7 @@ from lyapet_plant_sim.ros.codec import (
     JointStateLayout,
     control_msg,
     decode_joint_state,
+    decode_raw,
     doubles,
     finite,
     header_stamp_ns,
@@ -42,7 +42,7 @@ from lyapet_plant_sim.sampling import last_sample, sample_time, to_ns
 
 from ..strategies import make_strategy
 from ..trigger import Decision, LoopState, OutOfDomain, check_state, rebase, step
-from .monitor_params import declare_monitor
+from .monitor_params import declare_monitor, monitor_usage_groups
 
 __all__ = ["TriggerMonitor", "main", "EVENT_KEYS"]
 
@@ -72,7 +72,7 @@ class TriggerMonitor(Node):
         self.callback_errors: dict[str, int] = {}
         self.run, self.config, self.design = declare_monitor(self, mutable=("sigma",))
         self.rule = self._make_rule(self.config)
-        self.auth = MessageAuth(self, self.run.auth_key_file)
+        self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
         self._burst = Burst()                 # health records of unauthentic states
         self._state_names = list(self.design.model.state_names)
         log = self.get_logger().info if self.rule.guaranteed else self.get_logger().warning
@@ -90,6 +90,7 @@ class TriggerMonitor(Node):
         self._last_ns: int | None = None
         self._last_control_ns: int | None = None
         self._last_control_time = NO_CONTROL                  # its stamp, for the acks
+        self._peer: str | None = None      # the plant session of the sample in hand
         self._control_pub = topics.publisher(self, topics.CONTROL)
         self._events_pub = topics.publisher(self, topics.EVENTS)
         self._sync_pub = topics.publisher(self, topics.SYNC)
@@ -135,7 +136,7 @@ class TriggerMonitor(Node):
         self.get_logger().info(f"sigma {before:g} -> {after:g} from t = {t:.6f} s")
         stamp = ns_to_time(self._last_ns or 0)
         self.auth.publish(self._events_pub, topics.EVENTS, self._parameter_record.fill(
-            stamp, f"sigma {before:g} -> {after:g}", [t, after, before]))
+            stamp, f"sigma {before:g} -> {after:g}", [t, after, before]), peer=self._peer)
 
     def stats(self) -> dict:
         """Counters of the run so far (read by the runner and written at exit)."""
@@ -153,13 +154,16 @@ class TriggerMonitor(Node):
                   "resets": s["resets"], "dwell_violations": s["dwell_violations"],
                   "certificate_violations": len(s["certificate_violations"])}
         self.auth.publish(self._diag_pub, topics.DIAGNOSTICS,
-                      health(stamp, self.get_name(), message, self.rejected, counts))
+                          health(stamp, self.get_name(), message, self.rejected, counts))
 
     def _reject(self, kind: str, detail: str, stamp) -> None:
+        """A sample refused for its content: counted, logged (throttled) and reported on
+        /diagnostics (at most 10 records a second per kind; the counters count all)."""
         self.rejected[kind] = self.rejected.get(kind, 0) + 1
-        self.get_logger().warning(f"state sample rejected ({kind}): {detail}; no control "
-                                  f"computed from it", throttle_duration_sec=1.0)
-        self._health(f"sample rejected: {kind}", stamp)
+        self.get_logger().warning(f"state sample rejected ({kind}): {detail[:200]}; no "
+                                  f"control computed from it", throttle_duration_sec=1.0)
+        if self._burst.allow(kind, steady_ns()):
+            self._health(f"sample rejected: {kind}", stamp)
 
     def _reset(self, t_ns: int, stamp) -> None:
         """Sim reset (time jumped back): forget the loop; the next sample is a fresh t_0."""
@@ -183,34 +187,37 @@ class TriggerMonitor(Node):
             self._health(text or f"sample rejected: {e.kind}", stamp)
 
     def _on_state(self, data: bytes) -> None:
-        """A state sample as DDS delivered it (serialised): authenticated, decoded, taken."""
+        """A state sample as DDS delivered it (serialised): its size checked, then
+        authenticated, decoded and taken."""
         layout = self._layout
-        p = layout.values(data)
+        p = layout.values(data)                    # None for any other layout or size
         if p is None:                              # not the plant's layout: decode it all
             try:
-                msg = deserialize_message(data, JointState)
-            except Exception as e:                 # not a JointState's CDR (a raw writer)
-                self._reject("malformed", f"undecodable ({e})", ns_to_time(self._last_ns or 0))
+                msg = decode_raw(data, JointState, topics.STATE.max_bytes)
+            except BadMessage as e:                # too big to look at, or not a JointState
+                self._reject(e.kind, str(e), ns_to_time(self._last_ns or 0))
                 return
             self._on_message(msg)
             return
         t_ns = header_stamp_ns(data)
         a = layout.offset
         try:
-            self.auth.verify_tag(topics.STATE, layout.frame_id(data), joint_body(
+            v = self.auth.verify_tag(topics.STATE, layout.frame_id(data), joint_body(
                 t_ns, self._state_names, data[a:a + 8 * layout.n]))
         except AuthError as e:
             self._unauthentic(e, ns_to_time(t_ns))
             return
+        self._peer = v.session if v is not None else None
         self._take(t_ns, lambda: finite(p, "position"))
 
     def _on_message(self, msg: JointState) -> None:
         """A state decoded whole (another layout than the plant's frames)."""
         try:
-            self.auth.verify(topics.STATE, msg)
+            v = self.auth.verify(topics.STATE, msg)
         except AuthError as e:
             self._unauthentic(e, msg.header.stamp)
             return
+        self._peer = v.session if v is not None else None
         self._take(time_to_ns(msg.header.stamp),
                    lambda: decode_joint_state(msg, self._state_names, "position"))
 
@@ -233,7 +240,7 @@ class TriggerMonitor(Node):
             m = self._sync_msg
             m.header.stamp = stamp
             m.time_ref = self._last_control_time
-            self.auth.publish(self._sync_pub, topics.SYNC, m)
+            self.auth.publish(self._sync_pub, topics.SYNC, m, peer=self._peer)
 
     def _process(self, t_ns: int, p, stamp) -> None:
         """One valid sample through the core (:class:`OutOfDomain` leaves everything as it
@@ -268,14 +275,17 @@ class TriggerMonitor(Node):
         self._last_control_ns, self._last_control_time = t_ns, ns_to_time(t_ns)
         self._control_msg.header.stamp = self._last_control_time
         self._control_msg.effort = doubles(dec.u)
-        self.auth.publish(self._control_pub, topics.CONTROL, self._control_msg)
+        # the control answers the plant session whose sample fired it: a plant applies
+        # only controls meant for it (another run with the same key file, a restart)
+        self.auth.publish(self._control_pub, topics.CONTROL, self._control_msg,
+                          peer=self._peer)
         self.published += 1
         n = self.loop.n
         values = [n, self.loop.t_n, dec.V, dec.W, dec.threshold, self.rule.sigma,
                   self.loop.t_n - prev_t if n > 0 else float("nan"), self.loop.frozen,
                   self.published, *(float(v) for v in dec.u)]
         self.auth.publish(self._events_pub, topics.EVENTS,
-                      self._event_record.fill(stamp, f"event {n}", values))
+                          self._event_record.fill(stamp, f"event {n}", values), peer=self._peer)
 
 
 def main(args=None) -> int:
@@ -283,7 +293,8 @@ def main(args=None) -> int:
 
     Same as ``ros2 run lyapet_ros trigger_monitor --ros-args ...`` in a workspace.
     """
-    return run_node("trigger_monitor", TriggerMonitor, args)
+    return run_node("trigger_monitor", TriggerMonitor, args, usage=lambda: node_usage(
+        "trigger_monitor", __doc__.strip(), monitor_usage_groups()))
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from lyapet_plant_sim.params_file import ConfigError
+from lyapet_plant_sim.scheduling import child_setup
 
 from .netbed import HOSTS, NetBed
 from .rtps import Packet, read_pcap, tally
@@ -65,7 +66,8 @@ class Capture:
                 [*self.bed.prefix(host), "dumpcap", "-i", "eth0", "-f",
                  f"udp and src host {self.bed.addr[host]}", "-P", "-a",
                  f"filesize:{_MAX_KB}", "-w", str(self.files[host])],
-                stdout=subprocess.DEVNULL, stderr=err, stdin=subprocess.DEVNULL)
+                stdout=subprocess.DEVNULL, stderr=err, stdin=subprocess.DEVNULL,
+                preexec_fn=child_setup())
             err.close()
         deadline = time.monotonic() + timeout
         for host, proc in self._procs.items():

@@ -35,6 +35,7 @@ from rclpy.task import Future
 from lyapet_plant_sim.numerics import one_thread
 from lyapet_plant_sim.plant_sim_node import PlantSim
 from lyapet_plant_sim.ros.parameters import ARGV_ATTR
+from lyapet_plant_sim.scheduling import child_setup
 
 from .. import interrupt
 from ..nodes.traffic_meter import TrafficMeter
@@ -97,7 +98,8 @@ def run_fleet(scenario: Scenario, fleet: FleetOptions,
                 err = open(tmp / f"w{w}.stderr", "w")
                 procs.append(subprocess.Popen(
                     [sys.executable, "-m", "lyapet_ros.tools.fleet", str(tmp / f"w{w}.spec.json")],
-                    stdout=subprocess.DEVNULL, stderr=err, env={**os.environ, **keyed.env}))
+                    stdout=subprocess.DEVNULL, stderr=err, env={**os.environ, **keyed.env},
+                    preexec_fn=child_setup()))
                 err.close()
             for w, p in enumerate(procs):
                 left = fleet.timeout + 30 - (time.monotonic() - wall0)

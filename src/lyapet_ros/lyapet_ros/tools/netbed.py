@@ -12,9 +12,16 @@ wire even when the link then loses it), a rate limit with ``tc tbf`` (a queue of
 second where the link saturates), a fixed delay with ``tc netem`` where the kernel has it.
 :meth:`NetBed.down` removes every namespace (and with them the veths, the bridge and the
 rules) and kills what still runs in them; the ``with`` form calls it on any exit.
+
+A bed that its owner could not take down (the owner was SIGKILLed: its children die with it,
+but namespaces outlive every process) is found by the next bed and removed
+(:func:`remove_stale_beds`, also ``lyapet net --cleanup``): every bed writes a record of its
+owner (pid and start time) under :data:`RECORDS` before it makes anything, and a bed whose
+owner is gone is stale.
 """
 from __future__ import annotations
 
+import json
 import os
 import re
 import shutil
@@ -22,13 +29,18 @@ import signal
 import subprocess
 import tempfile
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from lyapet_plant_sim.params import ParameterError
 from lyapet_plant_sim.params_file import ConfigError
 
-__all__ = ["Link", "NetConfig", "NetBed", "HOSTS", "NET_ENV", "FASTDDS_PROFILE", "fastdds_profile",
-           "check_net",
-           "has_netem", "rate_bps"]
+__all__ = ["Link", "NetConfig", "NetBed", "HOSTS", "NET_ENV", "FASTDDS_PROFILE",
+           "fastdds_profile", "check_net", "check_link", "has_netem", "rate_bps",
+           "remove_stale_beds", "RECORDS"]
+
+#: where beds record their owners (a tmpfs: gone at reboot, as the namespaces are)
+RECORDS = Path("/run/lyapet-net")
+_TAG = re.compile(r"^lyn(\d+)-(br|plant|mon|meter)$")
 
 HOSTS = ("plant_sim", "trigger_monitor", "traffic_meter")
 _SHORT = {"plant_sim": "plant", "trigger_monitor": "mon", "traffic_meter": "meter"}
@@ -111,14 +123,22 @@ def rate_bps(rate: str) -> float:
     return float(m.group(1)) * _UNITS[m.group(2)]
 
 
-def _check_link(link: Link, direction: str) -> None:
+def check_link(link: Link, direction: str) -> None:
+    """Refuse an impairment of one link (``direction`` ``state`` or ``control``, or ""
+    for the options that set both), naming the option as the user wrote it.
+
+    Raises
+    ------
+    ParameterError
+    """
+    suffix = f"-{direction}" if direction else ""
     if not 0.0 <= link.loss < 1.0:
-        raise ParameterError(f"--loss-{direction}", link.loss, "0 <= P < 1")
+        raise ParameterError(f"--loss{suffix}", link.loss, "0 <= P < 1")
     if link.rate and (not _RATE.match(link.rate) or rate_bps(link.rate) < 8000):
-        raise ParameterError(f"--rate-{direction}", link.rate,
+        raise ParameterError(f"--rate{suffix}", link.rate,
                              "a rate of at least 8kbit, like 1mbit, 100kbit or 20kbit")
     if link.delay and not _DELAY.match(link.delay):
-        raise ParameterError(f"--delay-{direction}", link.delay, "a delay like 10ms")
+        raise ParameterError(f"--delay{suffix}", link.delay, "a delay like 10ms")
 
 
 def _run(*cmd: str, ns: str | None = None, stdin: str | None = None) -> None:
@@ -149,7 +169,7 @@ def check_net(net: NetConfig) -> None:
     ConfigError, ParameterError
     """
     for link, direction in ((net.state, "state"), (net.control, "control")):
-        _check_link(link, direction)
+        check_link(link, direction)
     if not 1.0 <= net.heartbeat_ms <= 10000.0:
         raise ParameterError("--heartbeat", net.heartbeat_ms, "1 <= MS <= 10000")
     if os.geteuid() != 0:
@@ -167,12 +187,63 @@ def check_net(net: NetConfig) -> None:
                           "not have; use the ROS-level relay for delays (lossy_relay)")
 
 
+def _start_time(pid: int) -> str | None:
+    """The start time of process ``pid`` (field 22 of /proc/PID/stat), None when gone: a
+    pid and its start time name one process, even after the pid is reused."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return None
+
+
+def _kill_and_delete(namespaces: list[str]) -> None:
+    """Kill what runs in the namespaces and delete them (never raises)."""
+    for ns in namespaces:
+        pids = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True)
+        for pid in pids.stdout.split():
+            try:
+                os.kill(int(pid), signal.SIGKILL)
+            except (ProcessLookupError, ValueError):
+                pass
+        subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+def remove_stale_beds() -> list[str]:
+    """Remove every bed whose owner is gone (its namespaces, what runs in them, its
+    directory and record); a namespace of lyapet's naming without a record (the owner died
+    between making it and recording it) is removed when its owner's pid is gone. Returns
+    the tags of the beds removed. Beds of live owners are never touched."""
+    removed = []
+    RECORDS.mkdir(parents=True, exist_ok=True)
+    for rec in sorted(RECORDS.glob("lyn*.json")):
+        try:
+            bed = json.loads(rec.read_text())
+        except (OSError, ValueError):
+            rec.unlink(missing_ok=True)
+            continue
+        if _start_time(bed["pid"]) == bed["start_time"]:
+            continue                                # its owner is alive: not ours
+        _kill_and_delete(bed["namespaces"])
+        shutil.rmtree(bed["dir"], ignore_errors=True)
+        rec.unlink(missing_ok=True)
+        removed.append(bed["tag"])
+    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    for line in listed.splitlines():
+        m = _TAG.match(line.split()[0]) if line.strip() else None
+        if m and _start_time(int(m.group(1))) is None and not (
+                RECORDS / f"lyn{m.group(1)}.json").exists():
+            _kill_and_delete([m.group(0)])
+            removed.append(f"lyn{m.group(1)}")
+    return sorted(set(removed))
+
+
 class NetBed:
     """The namespaces of one run (``with NetBed(net) as bed:``); see the module docstring."""
 
     def __init__(self, net: NetConfig, tag: str | None = None):
         self.net = net
-        self.tag = tag or f"lyn{os.getpid() % 100000}"
+        self.tag = tag or f"lyn{os.getpid()}"
         self.bridge_ns = f"{self.tag}-br"
         self.ns = {h: f"{self.tag}-{_SHORT[h]}" for h in HOSTS}
         self.addr = {h: f"{_SUBNET}.{i + 1}" for i, h in enumerate(HOSTS)}
@@ -184,6 +255,7 @@ class NetBed:
         self.env = {**NET_ENV, "FASTRTPS_DEFAULT_PROFILES_FILE": self.profile}
 
     def __enter__(self) -> NetBed:
+        remove_stale_beds()                         # what a killed run left behind
         try:
             self.up()
         except BaseException:
@@ -202,8 +274,18 @@ class NetBed:
         """The command prefix that runs a program on ``host``."""
         return ["ip", "netns", "exec", self.ns[host]]
 
+    @property
+    def record(self) -> Path:
+        """The bed's record of its owner."""
+        return RECORDS / f"{self.tag}.json"
+
     def up(self) -> None:
-        """Make the namespaces, the bridge, the links and the impairments."""
+        """Record the owner, then make the namespaces, the bridge, the links and the
+        impairments."""
+        RECORDS.mkdir(parents=True, exist_ok=True)
+        self.record.write_text(json.dumps({
+            "tag": self.tag, "pid": os.getpid(), "start_time": _start_time(os.getpid()),
+            "namespaces": self.namespaces, "dir": self.dir}))
         br = self.bridge_ns
         _run("ip", "netns", "add", br)
         _run("ip", "link", "add", "br0", "type", "bridge", ns=br)
@@ -256,16 +338,11 @@ class NetBed:
                  "burst", str(burst), "latency", "1s", ns=ns)
 
     def down(self) -> None:
-        """Kill what runs in the bed's namespaces and delete them (never raises)."""
-        for ns in self.namespaces:
-            pids = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True)
-            for pid in pids.stdout.split():
-                try:
-                    os.kill(int(pid), signal.SIGKILL)
-                except (ProcessLookupError, ValueError):
-                    pass
-            subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+        """Kill what runs in the bed's namespaces, delete them, its directory and its
+        record (never raises)."""
+        _kill_and_delete(self.namespaces)
         shutil.rmtree(self.dir, ignore_errors=True)
+        self.record.unlink(missing_ok=True)
 
     def dropped(self) -> dict[str, dict]:
         """UDP packets and bytes the loss rules dropped so far, by link name."""

@@ -38,12 +38,14 @@ from rclpy.parameter import Parameter
 from rclpy.task import Future
 
 from lyapet_plant_sim.auth import write_key
+from lyapet_plant_sim.config import RunConfig
 from lyapet_plant_sim.numerics import one_thread
 from lyapet_plant_sim.params_file import ConfigError
 from lyapet_plant_sim.plant_sim_node import PlantSim
 from lyapet_plant_sim.ros.main import STATS_ENV, params_file_error
 from lyapet_plant_sim.ros.parameters import ARGV_ATTR
-from lyapet_plant_sim.scheduling import round_robin, use_round_robin
+from lyapet_plant_sim.sampling import last_sample
+from lyapet_plant_sim.scheduling import child_setup, round_robin
 
 from .. import interrupt
 from ..nodes.lossy_relay import LossyRelay
@@ -65,7 +67,8 @@ class RunOptions:
     """How to run a scenario over DDS."""
 
     processes: bool = False
-    timeout: float = 600.0                     # wall seconds before giving up
+    timeout: float | None = None               # wall seconds before giving up (None:
+    #                                            default_timeout of the scenario's run)
     domain_id: int | None = None               # None: ROS_DOMAIN_ID from the environment
     overrides: dict = field(default_factory=dict)   # more -p name:=value for every node
     executor: str = "events"                   # "events" (rclpy's C++ EventsExecutor) or
@@ -78,6 +81,16 @@ class RunOptions:
     node_prefix: dict = field(default_factory=dict)  # --processes: node -> argv prefix
     #                                            (``ip netns exec NS`` for lyapet net)
     env: dict = field(default_factory=dict)    # --processes: more environment for the nodes
+
+
+def default_timeout(run: RunConfig) -> float:
+    """Wall seconds a run may take before the runner gives up, from its horizon: two
+    minutes of start-up and discovery, plus 20 ms per lockstep sample (a loop that keeps
+    up takes under 1 ms) or twice the realtime run's wall time. A loop that stops being
+    answered ends long before (the plant's ``stall_timeout``)."""
+    if run.clock_mode == "lockstep":
+        return 120.0 + 0.02 * (last_sample(run.t_end, run.sample_period) + 1)
+    return 120.0 + 2.0 * run.t_end / run.real_time_factor
 
 
 @contextmanager
@@ -250,6 +263,8 @@ def run_dds(scenario: Scenario, options: RunOptions = RunOptions()) -> RunResult
     RunError
         If the run does not finish within ``options.timeout`` or a node fails.
     """
+    if options.timeout is None:
+        options = replace(options, timeout=default_timeout(scenario.run))
     with run_key(options) as keyed:
         if keyed.processes:
             return _run_processes(scenario, keyed)
@@ -310,8 +325,7 @@ def _start(scenario: Scenario, options: RunOptions, tmp: Path) -> dict:
                  *ros_arguments(scenario, {**common, **extra})],
                 env={**env, STATS_ENV: str(tmp / f"{name}.stats.json")},
                 stdout=subprocess.DEVNULL, stderr=err, text=True,
-                preexec_fn=(lambda: use_round_robin(options.rt_priority))
-                if options.rt_priority > 0 else None)
+                preexec_fn=child_setup(options.rt_priority))
     return procs
 
 
@@ -323,24 +337,67 @@ def _run_processes(scenario: Scenario, options: RunOptions) -> RunResult:
         try:
             procs = _start(scenario, options, tmp)
             wall0 = time.monotonic()
-            deadline = wall0 + options.timeout
-            for name in ("plant_sim", "traffic_meter"):
-                _wait(procs, name, deadline, tmp, rss)
-            procs["trigger_monitor"].send_signal(signal.SIGINT)
+            failure = _supervise(procs, wall0 + options.timeout, tmp, rss)
             wall = time.monotonic() - wall0
-            _wait(procs, "trigger_monitor", time.monotonic() + 20, tmp, rss)
+            for name in ("trigger_monitor", "traffic_meter", "plant_sim"):
+                if procs[name].poll() is None:        # the others stop on SIGINT, and the
+                    procs[name].send_signal(signal.SIGINT)   # meter writes what it has
+            for name in procs:
+                _wait(procs, name, time.monotonic() + 20, rss)
         finally:
             for p in procs.values():
                 if p.poll() is None:
                     p.kill()
                     p.wait()
         if not (tmp / "report.json").exists():
-            raise RunError("the traffic meter wrote no report")
+            raise RunError(f"{failure}: the traffic meter wrote no report" if failure else
+                           "the traffic meter wrote no report")
         res = RunResult.from_json(json.loads((tmp / "report.json").read_text()))
         stats = {n: json.loads((tmp / f"{n}.stats.json").read_text()) for n in _NODES
                  if (tmp / f"{n}.stats.json").exists()}
-    return res.with_(dds={**res.dds, "nodes": stats, "wall_time_s": wall,
-                          "processes": {"mode": "processes", "peak_rss_kb": rss}})
+    dds = {**res.dds, "nodes": stats, "wall_time_s": wall,
+           "processes": {"mode": "processes", "peak_rss_kb": rss}}
+    if failure is not None:
+        dds["failure"] = failure
+        return res.with_(status="failed", dds=dds)
+    return res.with_(dds=dds)
+
+
+def _exit_text(name: str, code: int) -> str:
+    if code < 0:
+        return f"{name} was killed by {signal.Signals(-code).name}"
+    return f"{name} exited with code {code}"
+
+
+def _supervise(procs: dict, deadline: float, log_dir: Path, rss: dict) -> str | None:
+    """Wait until the plant and the meter have exited; None when both ended as they should,
+    else why the run failed: a node that died or exited early (noticed within 20 ms,
+    named with its signal or exit code).
+
+    Raises
+    ------
+    RunError
+        The run took longer than the deadline (every node's stderr attached).
+    """
+    # how the plant and the meter may end (a plant that failed exits 1; the meter's report
+    # says why); any other exit, and any exit of the monitor before them, is a failure
+    ending = {"plant_sim": (0, 1, -signal.SIGINT), "traffic_meter": (0, -signal.SIGINT)}
+    while True:
+        for n, p in procs.items():
+            rss[n] = max(rss.get(n, 0), _peak_rss_kb(p.pid))
+            code = p.poll()
+            if code is not None and code not in ending.get(n, ()):
+                err = _tail(log_dir / f"{n}.stderr", 600).strip() if code > 0 else ""
+                return _exit_text(n, code) + (f" (stderr: ...{err[-300:]})" if err else "")
+        if all(procs[n].poll() is not None for n in ending):
+            return None
+        if time.monotonic() > deadline:
+            logs = "\n".join(f"--- {n} stderr:\n" + _tail(log_dir / f"{n}.stderr")
+                             for n in procs)
+            running = ", ".join(n for n in procs if procs[n].poll() is None)
+            raise RunError(f"the run did not finish in time (still running: {running})\n"
+                           f"{logs}")
+        time.sleep(0.02)
 
 
 def _peak_rss_kb(pid: int) -> int:
@@ -362,21 +419,15 @@ def _tail(path: Path, n: int = 1500) -> str:
         return "(none)"
 
 
-def _wait(procs: dict, name: str, deadline: float, log_dir: Path, rss: dict) -> None:
-    """Wait for ``procs[name]`` to exit, polling every child's VmHWM into ``rss`` (kB)."""
+def _wait(procs: dict, name: str, deadline: float, rss: dict) -> None:
+    """Wait for ``procs[name]`` to exit (killed after ``deadline``), polling every child's
+    VmHWM into ``rss`` (kB)."""
     proc = procs[name]
-    while True:
+    while proc.poll() is None:
         for n, p in procs.items():
             rss[n] = max(rss.get(n, 0), _peak_rss_kb(p.pid))
-        pid, status = os.waitpid(proc.pid, os.WNOHANG)
-        if pid == proc.pid:
-            proc.returncode = os.waitstatus_to_exitcode(status)
-            if proc.returncode not in (0, -signal.SIGINT):
-                err = _tail(log_dir / f"{name}.stderr", 2000).strip()
-                raise RunError(f"{name} exited with {proc.returncode}: {err}")
-            return
         if time.monotonic() > deadline:
-            logs = "\n".join(f"--- {n} stderr:\n" + _tail(log_dir / f"{n}.stderr")
-                             for n in procs)
-            raise RunError(f"{name} did not finish in time\n{logs}")
+            proc.kill()
+            proc.wait()
+            break
         time.sleep(0.02)

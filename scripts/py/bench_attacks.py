@@ -1,0 +1,158 @@
+"""Floods from writers without the key, for scripts/bench (``--only attacks``): issue 17's
+attacks on a real ``lyapet run --processes`` (lockstep, acc_distance, 20 s), each against
+an unattacked run alternated with it in the same bench run. Reported per attack, as the
+range over the repetitions: the run's wall time and each node's peak RSS as ratios to the
+unattacked run, whether the run was complete and identical to the offline reference, and
+what the nodes counted. Targets: peak RSS within 1.5x, wall time within 2x.
+
+The attacker is a process of its own on the run's domain (``python bench_attacks.py
+--attacker KIND --kid KID``), publishing raw CDR frames as fast as the kind says:
+
+* ``non_ascii``: states and controls whose tag has the run's key id and a MAC of non-ASCII
+  characters, 300 a second each;
+* ``million_names``: a JointState of 10^6 names (12 MB) on state and control, 2 a second;
+* ``big_frame_id``: a 10 MB frame id on state and control, 2 a second;
+* ``random_key_ids``: 2,000 states a second, each signed with a key id never seen before.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ATTACKS = ("non_ascii", "million_names", "big_frame_id", "random_key_ids")
+NAMES = ("d", "v", "a")
+
+
+def frame(names, stamp_ns: int, frame_id: bytes, values, field: str = "position") -> bytes:
+    """A JointState's CDR bytes, as any writer can put them on the wire."""
+    from lyapet_plant_sim.ros.codec import JointStateLayout
+    layout = JointStateLayout(names, field, frame_id_length=len(frame_id))
+    a, b = layout._frame                       # noqa: SLF001 - the frame id's bytes, raw
+    data = bytearray(layout.frame(stamp_ns, "#" * len(frame_id),
+                                  np.asarray(values, dtype="<f8").tobytes()))
+    data[a:b] = frame_id
+    return bytes(data)
+
+
+def attacker(kind: str, kid: str) -> None:
+    """Publish the flood of ``kind`` until killed."""
+    import rclpy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from lyapet_plant_sim.auth import NO_PEER, Key
+    rclpy.init()
+    node = rclpy.create_node("attacker")
+    qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+    state, control = (node.create_publisher(JointState, t, qos) for t in ("state", "control"))
+    head = f"lyapet-hmac2:{kid}:{'0' * 16}:{'0' * 15}1:{NO_PEER}:"
+    if kind == "non_ascii":
+        batch, period = [(state, frame(NAMES, 5_000_000, (head + "é" * 16).encode(),
+                                       [0.0] * 3)),
+                         (control, frame(("u",), 5_000_000, (head + "é" * 32).encode(), [0.0],
+                                         "effort"))], 1 / 300
+    elif kind == "million_names":
+        names = [f"n{i}" for i in range(1_000_000)]
+        batch, period = [(state, frame(names, 5_000_000, b"", np.zeros(len(names)))),
+                         (control, frame(names, 5_000_000, b"", np.zeros(len(names)),
+                                         "effort"))], 0.5
+    elif kind == "big_frame_id":
+        batch, period = [(state, frame(NAMES, 5_000_000, b"lyapet-hmac2:" + b"0" * 10_000_000,
+                                       [0.0] * 3)),
+                         (control, frame(("u",), 5_000_000, b"x" * 10_000_000, [0.0],
+                                         "effort"))], 0.5
+    else:
+        frames = [frame(NAMES, 5_000_000, (f"lyapet-hmac2:{Key(b'%032d' % i).kid}:{'0' * 16}:"
+                                           f"{'0' * 15}1:{NO_PEER}:{'0' * 32}").encode(),
+                        [0.0] * 3) for i in range(20_000)]
+        batch, period = [(state, f) for f in frames], 0.01
+    sent = [0]
+
+    def send():                        # one period's share of the batch, round the batch
+        n = max(1, len(batch) // 200) if kind == "random_key_ids" else len(batch)
+        for i in range(sent[0], sent[0] + n):
+            pub, data = batch[i % len(batch)]
+            pub.publish(data)
+        sent[0] += n
+    node.create_timer(period, send)
+    rclpy.spin(node)
+
+
+def one_run(attack: str | None, key_file: Path, kid: str, domain_id: int) -> dict:
+    from lyapet_ros.report import compare_with_reference
+    from lyapet_ros.scenario import load_scenario
+    from lyapet_ros.tools.runner import RunOptions, run_dds
+    scen = load_scenario("acc_distance").with_overrides(t_end=20.0, clock_mode="lockstep")
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
+    proc = None if attack is None else subprocess.Popen(
+        [sys.executable, __file__, "--attacker", attack, "--kid", kid], env=env,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        time.sleep(0 if proc is None else 2.0)       # the flood is on before the run starts
+        rep = run_dds(scen, RunOptions(processes=True, domain_id=domain_id,
+                                       auth_key_file=str(key_file)))
+    finally:
+        if proc is not None:
+            proc.kill()
+            proc.wait()
+    nodes = rep.dds["nodes"]
+    return {"wall_s": rep.dds["wall_time_s"], "peak_rss_kb": rep.dds["processes"]["peak_rss_kb"],
+            "status": rep.status,
+            "identical": compare_with_reference(rep, scen.reference())["identical"],
+            "monitor_rejected": nodes.get("trigger_monitor", {}).get("rejected"),
+            "plant_rejected": nodes.get("plant_sim", {}).get("controls_rejected"),
+            "meter_rejected": rep.dds.get("rejected"), "meter_foreign": rep.dds["foreign"],
+            "cross_talk_entries": len(rep.dds["cross_talk"]),
+            "callback_errors": {n: s.get("callback_errors") for n, s in nodes.items()
+                                if s.get("callback_errors")}}
+
+
+def bench_attacks(repeat: int = 2, domain_id: int | None = None) -> dict:
+    """Every attack against an unattacked run, alternated ``repeat`` times."""
+    from lyapet_plant_sim.auth import write_key
+    domain_id = domain_id if domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID",
+                                                                           "78"))
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    out: dict = {"targets": {"peak_rss_ratio": 1.5, "wall_ratio": 2.0}}
+    with tempfile.TemporaryDirectory() as tmp:
+        key_file = Path(tmp) / "run.key"
+        kid = write_key(key_file).kid
+        for attack in ATTACKS:
+            runs = []
+            for _ in range(repeat):
+                base = one_run(None, key_file, kid, domain_id)
+                hit = one_run(attack, key_file, kid, domain_id)
+                runs.append({"baseline": base, "attacked": hit,
+                             "wall_ratio": hit["wall_s"] / base["wall_s"],
+                             "peak_rss_ratio": {n: hit["peak_rss_kb"][n] / base["peak_rss_kb"][n]
+                                                for n in base["peak_rss_kb"]}})
+            walls = [r["wall_ratio"] for r in runs]
+            rss = [max(r["peak_rss_ratio"].values()) for r in runs]
+            out[attack] = {"wall_ratio": [min(walls), max(walls)],
+                           "worst_peak_rss_ratio": [min(rss), max(rss)],
+                           "all_complete_and_identical": all(
+                               r["attacked"]["status"] == "complete" and r["attacked"][
+                                   "identical"] for r in runs),
+                           "runs": runs}
+    return out
+
+
+if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--attacker", choices=ATTACKS)
+    ap.add_argument("--kid", default="00000000")
+    ap.add_argument("--repeat", type=int, default=2)
+    a = ap.parse_args()
+    if a.attacker:
+        attacker(a.attacker, a.kid)
+    else:
+        import json
+        print(json.dumps(bench_attacks(a.repeat), indent=1))
