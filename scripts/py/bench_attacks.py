@@ -48,11 +48,13 @@ def attacker(kind: str, kid: str) -> None:
     from sensor_msgs.msg import JointState
 
     from lyapet_plant_sim.auth import NO_PEER, Key
+    from lyapet_plant_sim.ros import topics
     rclpy.init()
     node = rclpy.create_node("attacker")
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
-    state, control = (node.create_publisher(JointState, t, qos) for t in ("state", "control"))
+    state = node.create_publisher(JointState, "state", qos)
+    control = node.create_publisher(JointState, "control", topics.CONTROL.qos)   # matches
     head = f"lyapet-hmac2:{kid}:{'0' * 16}:{'0' * 15}1:{NO_PEER}:"
     if kind == "non_ascii":
         batch, period = [(state, frame(NAMES, 5_000_000, (head + "é" * 16).encode(),
@@ -77,7 +79,7 @@ def attacker(kind: str, kid: str) -> None:
     sent = [0]
 
     def send():                        # one period's share of the batch, round the batch
-        n = max(1, len(batch) // 200) if kind == "random_key_ids" else len(batch)
+        n = 20 if kind == "random_key_ids" else len(batch)     # 2,000 a second
         for i in range(sent[0], sent[0] + n):
             pub, data = batch[i % len(batch)]
             pub.publish(data)

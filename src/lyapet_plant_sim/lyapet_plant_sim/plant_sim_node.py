@@ -46,7 +46,7 @@ from .ros.codec import (
     ns_to_time,
     time_to_ns,
 )
-from .ros.diagnostics import Burst, diagnostic, health
+from .ros.diagnostics import Burst, LogLimit, diagnostic, health
 from .ros.main import run_node
 from .ros.parameters import declare_dataclass, declare_run
 from .ros.signing import TAG_LENGTH, AuthError, MessageAuth, joint_body
@@ -105,6 +105,7 @@ class PlantSim(Node):
         self.failed: str | None = None          # why the plant stopped early, if it did
         self.session = self.auth.session         # this run of the plant
         self._burst = Burst()                    # health records of rejected controls
+        self._log = LogLimit(self.get_logger())  # and log lines of refused messages
         self.callback_errors: dict[str, int] = {}
         self.sync_rejected: dict[str, int] = {}   # acknowledgements refused, by kind
         self.samples_published = 0
@@ -361,8 +362,7 @@ class PlantSim(Node):
                                          {"topic": topic, "kind": e.kind},
                                          DiagnosticStatus.ERROR))
         elif topic != topics.CONTROL.name:           # controls are reported by _report
-            self.get_logger().warning(f"{topic} message rejected ({e})",
-                                      throttle_duration_sec=1.0)
+            self._log.warning(topic, steady_ns(), lambda: f"{topic} message rejected ({e})")
 
     def _diagnostics(self, msg) -> None:
         self.auth.publish(self._diag_pub, topics.DIAGNOSTICS, msg)
@@ -372,8 +372,8 @@ class PlantSim(Node):
             msg = decode_raw(data, TimeReference, topics.SYNC.max_bytes)
         except BadMessage as e:
             self.sync_rejected[e.kind] = self.sync_rejected.get(e.kind, 0) + 1
-            self.get_logger().warning(f"acknowledgement rejected ({e})",
-                                      throttle_duration_sec=1.0)
+            why = str(e)
+            self._log.warning("sync", steady_ns(), lambda: f"acknowledgement rejected ({why})")
             return
         try:
             self.auth.verify(topics.SYNC, msg, peer=self.session if self.auth.on else None)
@@ -472,9 +472,10 @@ class PlantSim(Node):
                 DiagnosticStatus.WARN if self.auth.on else DiagnosticStatus.ERROR))
         if v.action == "apply":
             return
-        self.get_logger().warning(f"control rejected ({v.kind}), holding the last valid one: "
-                                  f"{v.detail}", throttle_duration_sec=1.0)
-        if not self._burst.allow(v.kind, steady_ns()):
+        now = steady_ns()
+        self._log.warning(f"control {v.kind}", now, lambda: (
+            f"control rejected ({v.kind}), holding the last valid one: {v.detail[:200]}"))
+        if not self._burst.allow(v.kind, now):
             return                             # a flood: the counters say how many
         s = self.stats()
         self._diagnostics(health(

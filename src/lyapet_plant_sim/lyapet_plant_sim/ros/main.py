@@ -19,6 +19,7 @@ from contextlib import contextmanager
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.experimental import EventsExecutor
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
@@ -129,8 +130,13 @@ def run_node(prog: str, make_node: Callable[[], Node], args: list | None = None,
     node = None
     try:
         node = make_node()
+        # one executor for the node's life (rclpy.spin_once(node) adds and removes the node
+        # on the global executor at every call: a flood of forged messages, each a callback,
+        # then costs a millisecond apiece); the C++ EventsExecutor, as lyapet run uses
+        executor = EventsExecutor(context=node.context)
+        executor.add_node(node)
         while rclpy.ok() and not done(node):
-            rclpy.spin_once(node, timeout_sec=0.1)
+            executor.spin_once(timeout_sec=0.1)
     except ParameterError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
         return 2

@@ -34,7 +34,7 @@ from lyapet_plant_sim.ros.codec import (
     sync_msg,
     time_to_ns,
 )
-from lyapet_plant_sim.ros.diagnostics import Burst, Record, health
+from lyapet_plant_sim.ros.diagnostics import Burst, LogLimit, Record, health
 from lyapet_plant_sim.ros.main import run_node
 from lyapet_plant_sim.ros.parameters import refuse, validated_update
 from lyapet_plant_sim.ros.signing import TAG_LENGTH, AuthError, MessageAuth, joint_body
@@ -74,6 +74,7 @@ class TriggerMonitor(Node):
         self.rule = self._make_rule(self.config)
         self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
         self._burst = Burst()                 # health records of unauthentic states
+        self._log = LogLimit(self.get_logger())   # and log lines of refused samples
         self._state_names = list(self.design.model.state_names)
         log = self.get_logger().info if self.rule.guaranteed else self.get_logger().warning
         log(f"strategy {self.rule.name}: {self.rule.note}")
@@ -160,9 +161,10 @@ class TriggerMonitor(Node):
         """A sample refused for its content: counted, logged (throttled) and reported on
         /diagnostics (at most 10 records a second per kind; the counters count all)."""
         self.rejected[kind] = self.rejected.get(kind, 0) + 1
-        self.get_logger().warning(f"state sample rejected ({kind}): {detail[:200]}; no "
-                                  f"control computed from it", throttle_duration_sec=1.0)
-        if self._burst.allow(kind, steady_ns()):
+        now = steady_ns()
+        self._log.warning(kind, now, lambda: f"state sample rejected ({kind}): "
+                          f"{detail[:200]}; no control computed from it")
+        if self._burst.allow(kind, now):
             self._health(f"sample rejected: {kind}", stamp)
 
     def _reset(self, t_ns: int, stamp) -> None:
@@ -181,9 +183,9 @@ class TriggerMonitor(Node):
         acknowledged; news (another run's key, a second plant) is an ERROR."""
         self.rejected[e.kind] = self.rejected.get(e.kind, 0) + 1
         text = self.auth.alarm(topics.STATE.name, e)
-        self.get_logger().warning(f"state sample rejected ({e}); not used",
-                                  throttle_duration_sec=1.0)
-        if text is not None or self._burst.allow(e.kind, steady_ns()):
+        now = steady_ns()
+        self._log.warning(e.kind, now, lambda: f"state sample rejected ({e}); not used")
+        if text is not None or self._burst.allow(e.kind, now):
             self._health(text or f"sample rejected: {e.kind}", stamp)
 
     def _on_state(self, data: bytes) -> None:
@@ -251,10 +253,9 @@ class TriggerMonitor(Node):
         self.samples += 1
         if dec.deferred:
             self.dwell_violations += 1
-            self.get_logger().warning(
+            self._log.warning("dwell", steady_ns(), lambda: (
                 f"dwell-time violation at t = {t_ns * 1e-9:.6f} s: event deferred to "
-                f"t_n + min_inter_event = {self.loop.t_n + self.rule.min_inter_event:.6f} s",
-                throttle_duration_sec=1.0)
+                f"t_n + min_inter_event = {self.loop.t_n + self.rule.min_inter_event:.6f} s"))
             self._health("dwell-time violation: event deferred", stamp)
         self._check_certificate(t_ns, dec, stamp)
         if dec.fire:
