@@ -17,6 +17,7 @@ The attacker is a process of its own on the run's domain (``python bench_attacks
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import subprocess
 import sys
@@ -91,7 +92,7 @@ def attacker(kind: str, kid: str) -> None:
 def one_run(attack: str | None, key_file: Path, kid: str, domain_id: int) -> dict:
     from lyapet_ros.report import compare_with_reference
     from lyapet_ros.scenario import load_scenario
-    from lyapet_ros.tools.runner import RunOptions, run_dds
+    from lyapet_ros.tools.runner import RunError, RunOptions, run_dds
     scen = load_scenario("acc_distance").with_overrides(t_end=20.0, clock_mode="lockstep")
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
     proc = None if attack is None else subprocess.Popen(
@@ -99,8 +100,12 @@ def one_run(attack: str | None, key_file: Path, kid: str, domain_id: int) -> dic
         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         time.sleep(0 if proc is None else 2.0)       # the flood is on before the run starts
-        rep = run_dds(scen, RunOptions(processes=True, domain_id=domain_id,
-                                       auth_key_file=str(key_file)))
+        try:
+            rep = run_dds(scen, RunOptions(processes=True, domain_id=domain_id,
+                                           auth_key_file=str(key_file)))
+        except RunError as e:                        # reported, not hidden: the range says
+            return {"status": "did not finish", "error": str(e)[:300], "wall_s": math.inf,
+                    "peak_rss_kb": {}, "identical": False}
     finally:
         if proc is not None:
             proc.kill()
@@ -134,7 +139,8 @@ def bench_attacks(repeat: int = 2, domain_id: int | None = None) -> dict:
                 hit = one_run(attack, key_file, kid, domain_id)
                 runs.append({"baseline": base, "attacked": hit,
                              "wall_ratio": hit["wall_s"] / base["wall_s"],
-                             "peak_rss_ratio": {n: hit["peak_rss_kb"][n] / base["peak_rss_kb"][n]
+                             "peak_rss_ratio": {n: hit["peak_rss_kb"].get(n, math.inf)
+                                                / base["peak_rss_kb"][n]
                                                 for n in base["peak_rss_kb"]}})
             walls = [r["wall_ratio"] for r in runs]
             rss = [max(r["peak_rss_ratio"].values()) for r in runs]
