@@ -28,14 +28,11 @@ DEEP = QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
                   durability=DurabilityPolicy.VOLATILE)
 
 
-def frame(names, stamp_ns, frame_id: bytes, values, field="position") -> bytes:
-    """The CDR bytes of a JointState as any writer can put them on the wire."""
-    layout = JointStateLayout(names, field, frame_id_length=len(frame_id))
-    a, b = layout._frame                    # noqa: SLF001 - the frame id's bytes, raw
-    data = bytearray(layout.frame(stamp_ns, "#" * len(frame_id),
-                                  np.asarray(values, dtype="<f8").tobytes()))
-    data[a:b] = frame_id
-    return bytes(data)
+def frame(names, stamp_ns: int, frame_id: bytes, values, field: str = "position") -> bytes:
+    """A JointState's CDR bytes, with any frame id bytes, as any writer can put them on the
+    wire."""
+    return JointStateLayout(names, field, frame_id_length=len(frame_id)).frame(
+        stamp_ns, frame_id, np.asarray(values, dtype="<f8").tobytes())
 
 
 def non_ascii_tags(kid: str) -> list[bytes]:

@@ -27,19 +27,17 @@ from pathlib import Path
 
 import numpy as np
 
+from lyapet_plant_sim.ros.codec import JointStateLayout
+
 ATTACKS = ("non_ascii", "million_names", "big_frame_id", "random_key_ids")
 NAMES = ("d", "v", "a")
 
 
 def frame(names, stamp_ns: int, frame_id: bytes, values, field: str = "position") -> bytes:
-    """A JointState's CDR bytes, as any writer can put them on the wire."""
-    from lyapet_plant_sim.ros.codec import JointStateLayout
-    layout = JointStateLayout(names, field, frame_id_length=len(frame_id))
-    a, b = layout._frame                       # noqa: SLF001 - the frame id's bytes, raw
-    data = bytearray(layout.frame(stamp_ns, "#" * len(frame_id),
-                                  np.asarray(values, dtype="<f8").tobytes()))
-    data[a:b] = frame_id
-    return bytes(data)
+    """A JointState's CDR bytes, with any frame id bytes, as any writer can put them on the
+    wire."""
+    return JointStateLayout(names, field, frame_id_length=len(frame_id)).frame(
+        stamp_ns, frame_id, np.asarray(values, dtype="<f8").tobytes())
 
 
 def attacker(kind: str, kid: str) -> None:

@@ -228,15 +228,16 @@ class JointStateLayout:
                 return None
         return np.frombuffer(data, dtype="<f8", count=self.n, offset=self.offset).copy()
 
-    def frame(self, stamp_ns: int, frame_id: str, values: bytes) -> bytes:
+    def frame(self, stamp_ns: int, frame_id: str | bytes, values: bytes) -> bytes:
         """The frame of a message of this layout, as DDS delivers it (no trailing padding,
-        zeros in the alignment padding): ``stamp_ns`` (>= 0), ``frame_id`` (ASCII, of the
-        layout's length) and the field's values as little-endian float64 bytes. What
-        ``plant_sim`` publishes, serialised without building a message."""
+        zeros in the alignment padding): ``stamp_ns`` (>= 0), ``frame_id`` (ASCII text, or
+        the bytes themselves, of the layout's length) and the field's values as
+        little-endian float64 bytes. What ``plant_sim`` publishes, serialised without
+        building a message."""
         sec, nanosec = divmod(stamp_ns, 1_000_000_000)
-        return b"".join((self._before_stamp, _STAMP.pack(sec, nanosec), self._between,
-                         frame_id.encode("ascii"), self._after_frame, values,
-                         self._after_values))
+        fid = frame_id if isinstance(frame_id, bytes) else frame_id.encode("ascii")
+        return b"".join((self._before_stamp, _STAMP.pack(sec, nanosec), self._between, fid,
+                         self._after_frame, values, self._after_values))
 
     def frame_id(self, data: bytes) -> bytes:
         """The frame id of a frame laid out as the template (see :meth:`values`), as the
