@@ -115,6 +115,7 @@ class TrafficMeter(Node):
         self.pending: list[tuple] = []   # undigested states: (stamp, values or msg, arrival)
         self._arrival_by_stamp: OrderedDict[int, int] = OrderedDict()
         self.states_received = 0
+        self._last_state_at = 0                        # steady ns of the last authentic one
         self.rejected: dict[str, dict[str, int]] = {}  # by topic and kind (content, size)
         self.conflicts: list[str] = []                 # a second live run with this key
         self.plant_runs: list[dict] = []              # the plant's run records
@@ -152,6 +153,7 @@ class TrafficMeter(Node):
             item = msg
         self.pending.append((stamp, item, now))
         self.states_received += 1
+        self._last_state_at = now
         if self._writer_left:                      # a plant is back (a restart): not over
             self._cancel_settling()
         arrivals = self._arrival_by_stamp
@@ -271,17 +273,20 @@ class TrafficMeter(Node):
     # -- digesting states -------------------------------------------------------------
     def _digest_timer(self) -> None:
         self.digest(keep=DIGEST_LAG)
-        if (self._final_seen_at is None and self.states_received
-                and self.count_publishers(self._state_sub.topic_name) == 0):
-            # the plant is gone before its final records reached us (a saturated link, a
-            # crash): what is still on its way dies with its writer; settle from now, unless
-            # states come again (a restarted plant)
-            self.get_logger().warning("the state publisher left before the run's final "
+        if self._final_seen_at is not None or not self.states_received:
+            return
+        # the plant is gone before its final records reached us (a saturated link, a crash):
+        # what is still on its way dies with its writer. Gone: no state writer in the graph,
+        # or no authentic state for settle_timeout (another writer on the topic -- a flood
+        # -- keeps the graph's count up; a live plant sends at least every resend_after)
+        silent = self._now() - self._last_state_at > self.config.settle_timeout * 1e9
+        if silent or self.count_publishers(self._state_sub.topic_name) == 0:
+            self.get_logger().warning("the plant's states stopped before the run's final "
                                       "records arrived: the run ends incomplete unless a "
                                       "plant is back within settle_timeout = "
                                       f"{self.config.settle_timeout:g} s")
-            self._writer_left = True
-            self._start_settling()
+            self._writer_left = True      # settle from now, unless states come again
+            self._start_settling()        # (a restarted plant)
 
     def _cancel_settling(self) -> None:
         self._writer_left = False
