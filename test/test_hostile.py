@@ -280,7 +280,7 @@ def test_sigterm_of_lyapet_run_processes_stops_every_node(ros, domain_id):
     p.send_signal(signal.SIGTERM)
     err = p.communicate(timeout=60)[1]
     assert p.returncode == 130 and "interrupted" in err
-    ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    ps = subprocess.run(["ps", "-eww", "-o", "args"], capture_output=True, text=True).stdout
     assert not [ln for ln in ps.splitlines() if f"t_end:={t_end}" in ln], ps
 
 

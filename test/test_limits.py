@@ -5,6 +5,7 @@ import json
 import signal
 import subprocess
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,11 +22,18 @@ from test_hostile import lyapet, one_line_exit_2, wait_for_states
 
 
 def children(pid: int) -> list[tuple[int, str]]:
-    """(pid, command line) of the processes ``pid`` started."""
-    out = subprocess.run(["ps", "--ppid", str(pid), "-o", "pid=,args="], capture_output=True,
-                         text=True).stdout
-    return [(int(a.split(None, 1)[0]), a.split(None, 1)[1]) for a in out.splitlines()
-            if len(a.split()) > 1]
+    """(pid, whole command line) of the processes ``pid`` started (from /proc: ``ps``
+    cuts command lines to the terminal's width, 80 columns without one)."""
+    out = []
+    for d in Path("/proc").iterdir():
+        try:
+            if d.name.isdigit() and int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]
+                                        ) == pid:
+                out.append((int(d.name), (d / "cmdline").read_bytes().replace(
+                    b"\0", b" ").decode(errors="replace")))
+        except (OSError, IndexError, ValueError):
+            continue                              # gone meanwhile
+    return out
 
 
 # -- 5: a dead child, a stalled handshake, no u0 ------------------------------------------

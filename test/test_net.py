@@ -34,7 +34,8 @@ def links() -> set:
 
 
 def node_processes() -> list:
-    out = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    out = subprocess.run(["ps", "-eww", "-o", "args"], capture_output=True,   # whole lines
+                         text=True).stdout
     return [a for a in out.splitlines() if any(f"bin/{n} --ros-args" in a for n in NODES)]
 
 
