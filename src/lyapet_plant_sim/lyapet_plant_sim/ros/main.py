@@ -44,13 +44,11 @@ def params_files(argv: Sequence[str]) -> list[str]:
 def params_file_error(argv: Sequence[str]) -> str | None:
     """Why rcl refused ``argv``, as one line: the first ``--params-file`` that is unreadable
     or malformed, or the first ``-p`` value rcl cannot read (None: neither)."""
-    argv = list(argv)
-    for i, a in enumerate(argv[:-1]):
-        if a == "--params-file":
-            try:
-                read_params_file(argv[i + 1])
-            except ConfigError as e:
-                return str(e)
+    for f in params_files(argv):
+        try:
+            read_params_file(f)
+        except ConfigError as e:
+            return str(e)
     for _, name, text in cli_overrides(argv):
         try:
             parse_value(text)
