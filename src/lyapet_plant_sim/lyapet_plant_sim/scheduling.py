@@ -11,7 +11,14 @@ work (``sched_rt_runtime_us``). It needs root or ``CAP_SYS_NICE``.
 A child started with :func:`child_setup` receives SIGTERM when the process that started it
 dies, however it dies (``prctl(PR_SET_PDEATHSIG)``, kept across ``exec``, also through
 ``ip netns exec``): a SIGKILL of ``lyapet run --processes`` or ``lyapet net`` leaves no node
-or capture running. The module is ROS-free.
+or capture running.
+
+:func:`return_large_buffers` makes glibc give every buffer of 128 KiB or more back to the
+system when it is freed. By default glibc raises its mmap threshold to the largest buffer
+freed so far (up to 32 MiB), so after one 10 MB message from a flooding writer every later
+one comes from the heap, whose top pages stay resident: measured here under a flood of
+10 MB frame ids (issue 17), the plant's peak RSS was 224 MB with the default and 116 MB
+with the fixed threshold (unattacked: 116 MB). The module is ROS-free.
 """
 from __future__ import annotations
 
@@ -21,9 +28,24 @@ import signal
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
-__all__ = ["round_robin", "use_round_robin", "child_setup"]
+__all__ = ["round_robin", "use_round_robin", "child_setup", "return_large_buffers"]
 
 _PR_SET_PDEATHSIG = 1
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+LARGE_BUFFER = 128 * 1024
+
+
+def return_large_buffers() -> bool:
+    """Fix glibc's mmap and trim thresholds at :data:`LARGE_BUFFER` for this process
+    (``mallopt``; what ``MALLOC_MMAP_THRESHOLD_`` does before start-up), so that a freed
+    large message leaves no resident pages behind. Returns False where the C library has
+    no ``mallopt`` (not glibc): nothing changes there."""
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except AttributeError:
+        return False
+    return bool(mallopt(_M_MMAP_THRESHOLD, LARGE_BUFFER)
+                and mallopt(_M_TRIM_THRESHOLD, LARGE_BUFFER))
 
 
 def child_setup(priority: int = 0) -> Callable[[], None]:

@@ -23,6 +23,7 @@ from lyapet_plant_sim.config import RunConfig
 from lyapet_plant_sim.numerics import quiet_overflow
 from lyapet_plant_sim.params import ParameterError
 from lyapet_plant_sim.params_file import ConfigError
+from lyapet_plant_sim.scheduling import return_large_buffers
 
 from . import interrupt
 from .cli_args import check_horizon, check_timeout, timeout_option
@@ -448,6 +449,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     interrupt.install()
     quiet_overflow()
+    return_large_buffers()
     try:
         return COMMANDS[args.command](args)
     except (ParameterError, ConfigError) as e:

@@ -26,6 +26,7 @@ from rclpy.node import Node
 from ..numerics import one_thread, quiet_overflow
 from ..params import ParameterError
 from ..params_file import ConfigError, check_params_file, parse_value, read_params_file
+from ..scheduling import return_large_buffers
 from .parameters import ARGV_ATTR, cli_overrides
 
 __all__ = ["run_node", "params_file_error", "STATS_ENV"]
@@ -83,6 +84,13 @@ def _write_stats(node: Node) -> None:
             json.dump(stats(), f)
 
 
+def _process_settings() -> None:
+    """numpy / scipy on one thread, no overflow warnings, large buffers returned."""
+    one_thread()
+    quiet_overflow()
+    return_large_buffers()
+
+
 def _wants_help(argv: Sequence[str]) -> bool:
     """``--help`` / ``-h`` among the node's own arguments (before any ``--ros-args``)."""
     own = list(argv[1:])
@@ -103,14 +111,14 @@ def run_node(prog: str, make_node: Callable[[], Node], args: list | None = None,
     or 2 for a user error (printed as one line): an invalid parameter, a params file that
     cannot be read, a ``-p`` override of another type than declared. ``--help`` prints
     ``usage()`` and returns 0. numpy and scipy stay on one thread
-    (:func:`lyapet_plant_sim.numerics.one_thread`).
+    (:func:`lyapet_plant_sim.numerics.one_thread`); freed large buffers go back to the
+    system (:func:`lyapet_plant_sim.scheduling.return_large_buffers`).
     """
     argv = list(args if args is not None else sys.argv)
     if usage is not None and _wants_help(argv):
         print(usage())
         return 0
-    one_thread()
-    quiet_overflow()
+    _process_settings()
     try:                       # what no params file needs is refused before rcl reads it
         for f in params_files(argv):
             check_params_file(f)
