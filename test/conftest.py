@@ -16,8 +16,8 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 
-from lyapet_plant_sim.auth import write_key
-from lyapet_plant_sim.ros import topics
+from lyapet_plant_sim.wire import topics
+from lyapet_plant_sim.wire.auth import write_key
 from lyapet_ros.tools import runner
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"

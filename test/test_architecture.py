@@ -1,7 +1,9 @@
-"""The shape of the code, checked on its syntax trees: a ROS-free core, no import cycles,
-no project import hidden in a function, short functions, one home for the event rule."""
+"""The shape of the code, checked on its syntax trees: layers as folders with a rule per
+folder (which may import ROS, which may import which), no import cycles, no project import
+hidden in a function, short functions, one home for the event rule."""
 import ast
-import re
+import subprocess
+import sys
 
 import pytest
 
@@ -10,13 +12,32 @@ from conftest import ROOT
 SRC = ROOT / "src"
 PACKAGES = {"lyapet_plant_sim": SRC / "lyapet_plant_sim" / "lyapet_plant_sim",
             "lyapet_ros": SRC / "lyapet_ros" / "lyapet_ros"}
-#: the ROS side: the wire contract, the nodes and the ROS tools
-ROS_MODULES = re.compile(r"^(lyapet_plant_sim\.ros(\..*)?|lyapet_plant_sim\.plant_sim_node|"
-                         r"lyapet_ros\.nodes(\..*)?|lyapet_ros\.tools(\..*)?)$")
 ROS_PACKAGES = {"rclpy", "rcl_interfaces", "sensor_msgs", "diagnostic_msgs", "rosgraph_msgs",
                 "builtin_interfaces", "std_msgs", "mcap", "mcap_ros2"}
-#: the command line may load a command (and with it ROS) when it runs
-LAZY_OK = {"lyapet_ros.cli", "lyapet_ros.cli_fleet"}
+PS, LR = "lyapet_plant_sim", "lyapet_ros"
+#: folder -> (may import ROS, the folders it may import from); a folder may import itself
+LAYERS = {
+    f"{PS}.core": (False, set()),
+    f"{PS}.wire": (True, {f"{PS}.core"}),
+    f"{PS}.node": (True, {f"{PS}.core", f"{PS}.wire"}),
+    f"{LR}.core": (False, {f"{PS}.core"}),
+    f"{LR}.offline": (False, {f"{PS}.core", f"{LR}.core"}),
+    f"{LR}.meter": (False, {f"{PS}.core", f"{LR}.core"}),
+    f"{LR}.report": (False, {f"{PS}.core", f"{LR}.core", f"{LR}.offline", f"{LR}.meter"}),
+    f"{LR}.net": (False, {f"{PS}.core"}),
+    f"{LR}.ros_io": (True, {f"{PS}.core", f"{PS}.wire"}),
+    f"{LR}.nodes": (True, {f"{PS}.core", f"{PS}.wire", f"{PS}.node", f"{LR}.core",
+                           f"{LR}.meter", f"{LR}.ros_io"}),
+    f"{LR}.tools": (True, {f"{PS}.core", f"{PS}.wire", f"{PS}.node", f"{LR}.core",
+                           f"{LR}.offline", f"{LR}.meter", f"{LR}.report", f"{LR}.ros_io",
+                           f"{LR}.nodes", f"{LR}.net"}),
+    # the command line loads a command (and with it ROS) only when it runs (LAZY_OK)
+    f"{LR}.cli": (False, {f"{PS}.core", f"{PS}.wire", f"{LR}.core", f"{LR}.offline",
+                          f"{LR}.meter", f"{LR}.report", f"{LR}.net", f"{LR}.tools"}),
+}
+LAZY_OK = {f"{LR}.cli.main", f"{LR}.cli.fleet"}
+NODE_MODULES = (f"{PS}.node.plant_sim", f"{LR}.nodes.trigger_monitor",
+                f"{LR}.nodes.traffic_meter", f"{LR}.nodes.lossy_relay")
 MAX_LINES = 60
 
 
@@ -64,18 +85,46 @@ def project(mod):
     return mod.split(".")[0] in PACKAGES
 
 
-def test_the_core_imports_no_ros():
+def layer(mod):
+    """The folder (layer) of a project module; the package itself for its __init__."""
+    parts = mod.split(".")
+    return ".".join(parts[:2]) if len(parts) > 2 else mod
+
+
+def test_every_module_lives_in_a_layer_folder():
+    roots = [n for n in MODULES if n.count(".") == 1 and n not in LAYERS]
+    assert not roots, f"modules at a package root: {roots}"
+    folders = {layer(n) for n in MODULES if n.count(".") >= 1}
+    assert folders == set(LAYERS), folders ^ set(LAYERS)
+
+
+def test_each_folder_imports_only_what_its_rule_allows():
     bad = []
     for name, path in MODULES.items():
-        if ROS_MODULES.match(name):
+        if name in PACKAGES:                 # the packages' __init__: a docstring
+            assert not imports(name, path), name
             continue
+        ros_ok, allowed = LAYERS[layer(name)]
         for mod, line, in_fn in imports(name, path):
             if in_fn and name in LAZY_OK:
                 continue
-            if mod.split(".")[0] in ROS_PACKAGES or (project(mod) and ROS_MODULES.match(mod)):
-                bad.append(f"{path.relative_to(ROOT)}:{line} imports {mod}")
+            where = f"{path.relative_to(ROOT)}:{line} imports {mod}"
+            if mod.split(".")[0] in ROS_PACKAGES and not ros_ok:
+                bad.append(where + f" (no ROS in {layer(name)})")
+            elif project(mod) and layer(mod) not in allowed | {layer(name)}:
+                bad.append(where + f" ({layer(name)} may import {sorted(allowed)})")
     assert not bad, "\n".join(bad)
-    assert len([n for n in MODULES if not ROS_MODULES.match(n)]) >= 20   # the test sees them
+    seen = sum(not LAYERS[layer(n)][0] for n in MODULES if n not in PACKAGES)
+    assert seen >= 30   # the test sees them
+
+
+@pytest.mark.parametrize("module", NODE_MODULES)
+def test_nodes_import_no_offline_simulator_and_no_scipy_integrate(module):
+    code = (f"import sys, {module}; print(sorted(m for m in sys.modules if "
+            "m.startswith(('lyapet_ros.offline', 'lyapet_ros.report', 'scipy.integrate'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "[]", out
 
 
 def test_no_project_import_is_hidden_in_a_function():
@@ -119,12 +168,31 @@ def test_functions_are_short():
     assert not long_, "\n".join(long_)
 
 
+def _names(node):
+    return {n.id for n in ast.walk(node) if isinstance(n, ast.Name)}
+
+
 def test_the_event_rule_comparison_has_one_home():
-    hits = [(p, i, line) for p in MODULES.values()
-            for i, line in enumerate(p.read_text().splitlines(), 1) if "alg1" in line]
-    assert len(hits) == 1, hits
-    path, _, line = hits[0]
-    assert path.name == "trigger.py" and ">= 0.0" in line and "return" in line
+    """eq. (alg1) is computed once: the margin W + sigma gamma(V) and its comparison with 0,
+    in core/trigger.py; no other module compares W with sigma gamma(V)."""
+    margins, compares = [], []
+    for name, path in MODULES.items():
+        for node in ast.walk(ast.parse(path.read_text())):
+            if (isinstance(node, ast.BinOp) and isinstance(node.op, ast.Add)
+                    and isinstance(node.left, ast.Name) and node.left.id == "W"
+                    and isinstance(node.right, ast.BinOp) and "sigma" in _names(node.right)):
+                margins.append((name, node.lineno))
+            if isinstance(node, ast.Compare) and {"W", "sigma"} <= _names(node):
+                compares.append((name, node.lineno))
+    assert [m for m, _ in margins] == [f"{LR}.core.trigger"] and not compares, \
+        (margins, compares)
+    fn = next(f for f in ast.walk(ast.parse(MODULES[f"{LR}.core.trigger"].read_text()))
+              if isinstance(f, ast.FunctionDef) and f.name == "event_margin")
+    assign = next(a for a in fn.body if isinstance(a, ast.Assign))
+    ret = next(r for r in fn.body if isinstance(r, ast.Return))
+    fires = ret.value.elts[1]
+    assert isinstance(fires, ast.Compare) and isinstance(fires.ops[0], ast.GtE)
+    assert fires.left.id == assign.targets[0].id and fires.comparators[0].value == 0.0
 
 
 @pytest.mark.parametrize("name", sorted(MODULES))

@@ -9,16 +9,16 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from lyapet_plant_sim.auth import NO_PEER, TAG_LENGTH, Key
-from lyapet_plant_sim.flow import ZohPropagator
-from lyapet_plant_sim.plant_loop import SampledPlant
-from lyapet_plant_sim.plant_sim_node import PlantSim
-from lyapet_plant_sim.ros import topics
-from lyapet_plant_sim.ros.codec import JointStateLayout, time_to_ns
-from lyapet_plant_sim.sampling import to_ns
+from lyapet_plant_sim.core.flow import ZohPropagator
+from lyapet_plant_sim.core.plant_loop import SampledPlant
+from lyapet_plant_sim.core.sampling import to_ns
+from lyapet_plant_sim.node.plant_sim import PlantSim
+from lyapet_plant_sim.wire import topics
+from lyapet_plant_sim.wire.auth import NO_PEER, TAG_LENGTH, Key
+from lyapet_plant_sim.wire.codec import JointStateLayout, time_to_ns
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
-from lyapet_ros.scenario import load_scenario
+from lyapet_ros.offline.scenario import load_scenario
 
 from conftest import spin_until
 from test_auth import T_END, assert_clean, signed_run

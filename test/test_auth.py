@@ -15,15 +15,15 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from lyapet_plant_sim.auth import AuthError, Key, Signer, new_session, write_key
-from lyapet_plant_sim.plant_sim_node import PlantSim
-from lyapet_plant_sim.ros import topics
-from lyapet_plant_sim.ros.codec import state_msg, time_to_ns
-from lyapet_plant_sim.ros.signing import MessageAuth, joint_body
+from lyapet_plant_sim.node.plant_sim import PlantSim
+from lyapet_plant_sim.wire import topics
+from lyapet_plant_sim.wire.auth import AuthError, Key, Signer, new_session, write_key
+from lyapet_plant_sim.wire.codec import state_msg, time_to_ns
+from lyapet_plant_sim.wire.signing import MessageAuth, joint_body
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
-from lyapet_ros.report import compare_with_reference
-from lyapet_ros.scenario import load_scenario
+from lyapet_ros.offline.scenario import load_scenario
+from lyapet_ros.report.text import compare_with_reference
 
 from conftest import spin_until
 from test_hostile import lyapet, one_line_exit_2
@@ -392,7 +392,7 @@ def test_a_restarted_plant_is_a_new_session_the_monitor_follows(ros, key):
 
 
 def test_health_records_are_rate_limited_per_kind():
-    from lyapet_plant_sim.ros.diagnostics import Burst
+    from lyapet_plant_sim.wire.diagnostics import Burst
     b = Burst(n=10, window_ns=1_000_000_000)
     sent = [b.allow(kind, t) for t in range(0, 2_000_000_000, 1_000_000)
             for kind in ("unauthenticated", "bad_signature")]       # 2,000 of each in 2 s

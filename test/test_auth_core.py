@@ -1,10 +1,11 @@
 """Message authentication without ROS: tags, keys, sessions, replay, freshness, binding
-(lyapet_plant_sim.auth)."""
+(lyapet_plant_sim.wire.auth)."""
 import os
 
 import pytest
 
-from lyapet_plant_sim.auth import (
+from lyapet_plant_sim.core.params import ParameterError
+from lyapet_plant_sim.wire.auth import (
     NO_PEER,
     OTHER_KEYS,
     TAG_LENGTH,
@@ -18,7 +19,6 @@ from lyapet_plant_sim.auth import (
     parse_tag,
     write_key,
 )
-from lyapet_plant_sim.params import ParameterError
 
 KEY = Key(b"0123456789abcdef0123456789abcdef")
 T0 = 1_797_000_000                       # a session start, seconds
@@ -222,7 +222,7 @@ def test_the_tag_is_standard_hmac_sha256():
 def test_the_cached_joint_encoding_is_the_canonical_one():
     import array
 
-    from lyapet_plant_sim.ros.signing import joint_body
+    from lyapet_plant_sim.wire.signing import joint_body
     for names in (("d", "v", "a"), ("u",), (), ("ab", "c")):
         pos = array.array("d", [1.5, -2.0, 3e300][:len(names)])
         for _ in range(2):                                    # uncached, then cached

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from lyapet_plant_sim.flow import IntegrationError, ZohPropagator
-from lyapet_plant_sim.models import NoParams, PlantModel
+from lyapet_plant_sim.core.flow import IntegrationError, ZohPropagator
+from lyapet_plant_sim.core.models import NoParams, PlantModel
 
 BIN = Path(sys.executable).parent
 

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from lyapet_plant_sim.sampling import last_sample
-from lyapet_ros.report import compare_with_reference
-from lyapet_ros.result import RunResult
-from lyapet_ros.scenario import load_scenario
+from lyapet_plant_sim.core.sampling import last_sample
+from lyapet_ros.core.result import RunResult
+from lyapet_ros.offline.scenario import load_scenario
+from lyapet_ros.report.text import compare_with_reference
 from lyapet_ros.tools.runner import RunOptions, run_dds
 
 

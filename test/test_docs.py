@@ -4,7 +4,7 @@ import ast
 
 import pytest
 
-from lyapet_ros.params_doc import BEGIN, END, markdown, update_readme
+from lyapet_ros.report.params_doc import BEGIN, END, markdown, update_readme
 
 from conftest import ROOT
 
@@ -13,7 +13,8 @@ README = (ROOT / "README.md").read_text()
 
 def test_parameter_table_is_generated_from_the_metadata():
     assert README.count(BEGIN) == 1 and README.count(END) == 1
-    assert update_readme(README) == README, "run: python -m lyapet_ros.params_doc --write README.md"
+    assert update_readme(README) == README, \
+        "run: python -m lyapet_ros.report.params_doc --write README.md"
     table = markdown()
     for name in ("`sigma`", "`x0`", "`model_params.tau`", "`design_params.k`", "`u_min`",
                  "`settle_timeout`", "`loss`"):

@@ -18,11 +18,11 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from lyapet_ros.cli import build_parser
-from lyapet_ros.scenario import load_scenario
+from lyapet_ros.cli.main import build_parser
+from lyapet_ros.meter.traffic_stats import format_rate, rate_stats
+from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.tools.runner import RunOptions, run_dds
 from lyapet_ros.tools.topic import TopicTool
-from lyapet_ros.traffic_stats import format_rate, rate_stats
 
 from conftest import BIN, ROOT
 

@@ -8,16 +8,16 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 
-from lyapet_plant_sim.plant_loop import Writers
-from lyapet_plant_sim.plant_sim_node import PlantSim
-from lyapet_plant_sim.ros import topics
-from lyapet_plant_sim.ros.codec import control_msg, state_msg, time_to_ns
-from lyapet_plant_sim.ros.diagnostics import diagnostic_values
-from lyapet_plant_sim.sampling import to_ns
+from lyapet_plant_sim.core.plant_loop import Writers
+from lyapet_plant_sim.core.sampling import to_ns
+from lyapet_plant_sim.node.plant_sim import PlantSim
+from lyapet_plant_sim.wire import topics
+from lyapet_plant_sim.wire.codec import control_msg, state_msg, time_to_ns
+from lyapet_plant_sim.wire.diagnostics import diagnostic_values
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
-from lyapet_ros.report import compare_with_reference
-from lyapet_ros.scenario import load_scenario
+from lyapet_ros.offline.scenario import load_scenario
+from lyapet_ros.report.text import compare_with_reference
 from lyapet_ros.tools.runner import Loop, RunOptions, collect, run_dds, spin
 
 from conftest import BIN, spin_until

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from lyapet_ros.scenario import load_scenario
+from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.tools.fleet import SPREAD, vehicle_x0
 
 from test_hostile import lyapet, one_line_exit_2

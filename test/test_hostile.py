@@ -10,13 +10,13 @@ import pytest
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
-from lyapet_plant_sim.plant_sim_node import PlantSim
-from lyapet_plant_sim.ros import topics
-from lyapet_plant_sim.ros.codec import state_msg
-from lyapet_plant_sim.sampling import to_ns
+from lyapet_plant_sim.core.sampling import to_ns
+from lyapet_plant_sim.node.plant_sim import PlantSim
+from lyapet_plant_sim.wire import topics
+from lyapet_plant_sim.wire.codec import state_msg
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
-from lyapet_ros.scenario import load_scenario
+from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.tools.runner import RunOptions, run_dds
 
 from conftest import BIN, CONFIG

@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from lyapet_plant_sim.plant_sim_node import PlantSim
+from lyapet_plant_sim.node.plant_sim import PlantSim
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
-from lyapet_ros.report import certificate_verdict, format_comparison
-from lyapet_ros.scenario import load_scenario
+from lyapet_ros.offline.scenario import load_scenario
+from lyapet_ros.report.text import certificate_verdict, format_comparison
 from lyapet_ros.tools.runner import RunOptions, run_dds
 
 from conftest import BIN

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from lyapet_plant_sim.flow import FlowOptions, ZohPropagator
-from lyapet_plant_sim.models import MODELS, get_model
-from lyapet_plant_sim.params import ParameterError
-from lyapet_ros.designs import DESIGNS, make_design
+from lyapet_plant_sim.core.flow import FlowOptions, ZohPropagator
+from lyapet_plant_sim.core.models import MODELS, get_model
+from lyapet_plant_sim.core.params import ParameterError
+from lyapet_ros.core.designs import DESIGNS, make_design
 
 RNG = np.random.default_rng(7)
 

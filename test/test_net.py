@@ -11,10 +11,10 @@ from xml.etree import ElementTree
 
 import pytest
 
-from lyapet_ros.cli import main
-from lyapet_ros.tools import rtps
-from lyapet_ros.tools.netbed import FASTDDS_PROFILE, has_netem
-from lyapet_ros.wire_report import heaviest_topics
+from lyapet_ros.cli.main import main
+from lyapet_ros.net import rtps
+from lyapet_ros.net.netbed import FASTDDS_PROFILE, has_netem
+from lyapet_ros.report.wire import heaviest_topics
 
 from conftest import BIN, ROOT
 from test_hostile import lyapet, one_line_exit_2
@@ -192,7 +192,7 @@ def test_after_a_sigkill_nothing_runs_on_and_the_bed_is_removed_later(clean, dom
     """SIGKILL of lyapet net: its nodes and captures die with it (parent-death signal);
     the namespaces, which outlive every process, are removed by ``--cleanup`` or by the
     next run, which finds the bed's owner gone."""
-    from lyapet_ros.tools.netbed import RECORDS
+    from lyapet_ros.net.netbed import RECORDS
     before = namespaces()
     proc = start_bed(before)
     bed = sorted(namespaces() - before)

@@ -10,11 +10,11 @@ from rclpy.parameter_client import AsyncParameterClient
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
-from lyapet_plant_sim.auth import TAG_LENGTH
-from lyapet_plant_sim.config import RunConfig
-from lyapet_plant_sim.params import param_infos
-from lyapet_plant_sim.plant_sim_node import PlantSim
-from lyapet_plant_sim.ros.codec import JointStateLayout, state_msg
+from lyapet_plant_sim.core.params import param_infos
+from lyapet_plant_sim.core.run_config import RunConfig
+from lyapet_plant_sim.node.plant_sim import PlantSim
+from lyapet_plant_sim.wire.auth import TAG_LENGTH
+from lyapet_plant_sim.wire.codec import JointStateLayout, state_msg
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
 

@@ -1,6 +1,6 @@
 """The numbers Section V reports, reproduced by the offline simulator.
 
-Definitions that make them match (see ``lyapet_ros.result.paper_metrics``): horizon
+Definitions that make them match (see ``lyapet_ros.core.result.paper_metrics``): horizon
 40 s for the ACC cases, "maximal time between events" excludes the silent stretch
 [t0, t1], and "average frequency" counts the events after t0 per second of [t1, 40 s].
 Each value is compared at the precision the paper prints.
@@ -8,10 +8,10 @@ Each value is compared at the precision the paper prints.
 import numpy as np
 import pytest
 
-from lyapet_ros.result import paper_metrics
-from lyapet_ros.scenario import load_scenario
-from lyapet_ros.simulate import SimConfig, simulate
-from lyapet_ros.trigger import event_margin
+from lyapet_ros.core.result import paper_metrics
+from lyapet_ros.core.trigger import event_margin
+from lyapet_ros.offline.scenario import load_scenario
+from lyapet_ros.offline.simulate import SimConfig, simulate
 
 
 def run(name, h=0.0, **kw):

@@ -3,10 +3,10 @@ handshake, and the sampled plant the node and the offline simulator share."""
 import numpy as np
 import pytest
 
-from lyapet_plant_sim.flow import ZohPropagator
-from lyapet_plant_sim.models import get_model
-from lyapet_plant_sim.params import ParameterError
-from lyapet_plant_sim.plant_loop import (
+from lyapet_plant_sim.core.flow import ZohPropagator
+from lyapet_plant_sim.core.models import get_model
+from lyapet_plant_sim.core.params import ParameterError
+from lyapet_plant_sim.core.plant_loop import (
     UNKNOWN_NODE,
     ControlGate,
     LockstepHandshake,
@@ -14,7 +14,7 @@ from lyapet_plant_sim.plant_loop import (
     SampledPlant,
     Writers,
 )
-from lyapet_ros.scenario import load_scenario
+from lyapet_ros.offline.scenario import load_scenario
 
 
 class Graph:
@@ -155,7 +155,7 @@ def test_realtime_control_acts_from_its_arrival_rounded_to_a_substep():
 def test_round_robin_is_set_for_the_block_and_restored():
     import os
 
-    from lyapet_plant_sim.scheduling import round_robin
+    from lyapet_plant_sim.core.process import round_robin
     before = os.sched_getscheduler(0)
     with round_robin(5) as refused:
         if refused is None:                           # root (CI): really in SCHED_RR

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from lyapet_ros.rate import LinearRate, NumericRate, PowerRate, decay_bound
+from lyapet_ros.core.rate import LinearRate, NumericRate, PowerRate, decay_bound
 
 CASES = [LinearRate(0.02), LinearRate(2.0), PowerRate(1.0, 2.0), PowerRate(0.5, 3.0),
          PowerRate(2.0, 0.5), PowerRate(1.5, 0.25)]

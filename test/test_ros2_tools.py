@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from lyapet_plant_sim.auth import write_key
+from lyapet_plant_sim.wire.auth import write_key
 
 from conftest import CONFIG, ROOT
 from test_hostile import wait_for_states

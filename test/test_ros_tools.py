@@ -5,9 +5,9 @@ import re
 import numpy as np
 import pytest
 
-from lyapet_ros.rate import FLOOR_FACTOR
-from lyapet_ros.result import decay_ratio
-from lyapet_ros.scenario import load_scenario
+from lyapet_ros.core.rate import FLOOR_FACTOR
+from lyapet_ros.core.result import decay_ratio
+from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.tools.runner import RunOptions, run_dds
 
 from test_hostile import lyapet, one_line_exit_2, scenario_file

@@ -6,8 +6,8 @@ import struct
 
 import pytest
 
-from lyapet_ros.tools import rtps
-from lyapet_ros.wire_report import heaviest_topics, periodic_estimate, wire_rows
+from lyapet_ros.net import rtps
+from lyapet_ros.report.wire import heaviest_topics, periodic_estimate, wire_rows
 
 PREFIX_MON = bytes(range(1, 13))          # the monitor's participant
 PREFIX_PLANT = bytes(range(21, 33))

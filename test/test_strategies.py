@@ -4,13 +4,13 @@ import math
 import numpy as np
 import pytest
 
-from lyapet_plant_sim.params import ParameterError
-from lyapet_ros import dwell
-from lyapet_ros.compare import compare
-from lyapet_ros.scenario import load_scenario
-from lyapet_ros.simulate import SimConfig, simulate
-from lyapet_ros.strategies import STRATEGIES, StrategyOptions, make_strategy
-from lyapet_ros.trigger import event_margin
+from lyapet_plant_sim.core.params import ParameterError
+from lyapet_ros.core import dwell
+from lyapet_ros.core.strategies import STRATEGIES, StrategyOptions, make_strategy
+from lyapet_ros.core.trigger import event_margin
+from lyapet_ros.offline.scenario import load_scenario
+from lyapet_ros.offline.simulate import SimConfig, simulate
+from lyapet_ros.report.compare import compare
 
 RNG = np.random.default_rng(3)
 

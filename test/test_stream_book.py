@@ -8,8 +8,8 @@ x(t) = x0 - sigma t sits exactly on it.
 import numpy as np
 import pytest
 
-from lyapet_ros.designs import make_design
-from lyapet_ros.stream_book import StreamBook
+from lyapet_ros.core.designs import make_design
+from lyapet_ros.meter.stream_book import StreamBook
 
 H = 0.01
 NS = 10**7                                        # one sample period in ns

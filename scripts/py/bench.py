@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from lyapet_ros.scenario import load_scenario
-from lyapet_ros.trigger import event_margin
+from lyapet_ros.core.trigger import event_margin
+from lyapet_ros.offline.scenario import load_scenario
 
 from bench_attacks import bench_attacks
 from bench_auth import bench_auth

@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from lyapet_plant_sim.ros.codec import JointStateLayout
+from lyapet_plant_sim.wire.codec import JointStateLayout
 
 ATTACKS = ("non_ascii", "million_names", "big_frame_id", "random_key_ids")
 NAMES = ("d", "v", "a")
@@ -46,8 +46,8 @@ def attacker(kind: str, kid: str) -> None:
     from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from lyapet_plant_sim.auth import NO_PEER, Key
-    from lyapet_plant_sim.ros import topics
+    from lyapet_plant_sim.wire import topics
+    from lyapet_plant_sim.wire.auth import NO_PEER, Key
     rclpy.init()
     node = rclpy.create_node("attacker")
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
@@ -88,8 +88,8 @@ def attacker(kind: str, kid: str) -> None:
 
 
 def one_run(attack: str | None, key_file: Path, kid: str, domain_id: int) -> dict:
-    from lyapet_ros.report import compare_with_reference
-    from lyapet_ros.scenario import load_scenario
+    from lyapet_ros.offline.scenario import load_scenario
+    from lyapet_ros.report.text import compare_with_reference
     from lyapet_ros.tools.runner import RunError, RunOptions, run_dds
     scen = load_scenario("acc_distance").with_overrides(t_end=20.0, clock_mode="lockstep")
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id)}
@@ -122,7 +122,7 @@ def one_run(attack: str | None, key_file: Path, kid: str, domain_id: int) -> dic
 
 def bench_attacks(repeat: int = 2, domain_id: int | None = None) -> dict:
     """Every attack against an unattacked run, alternated ``repeat`` times."""
-    from lyapet_plant_sim.auth import write_key
+    from lyapet_plant_sim.wire.auth import write_key
     domain_id = domain_id if domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID",
                                                                            "78"))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

@@ -17,7 +17,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from lyapet_ros.scenario import load_scenario
+from lyapet_ros.meter.traffic_stats import rate_stats
+from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.tools.runner import (
     RunOptions,
     build,
@@ -28,7 +29,6 @@ from lyapet_ros.tools.runner import (
     spin,
 )
 from lyapet_ros.tools.topic import TopicTool
-from lyapet_ros.traffic_stats import rate_stats
 
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 

@@ -7,7 +7,7 @@ N at which every event-triggered run kept late samples under 1 % (the target: 50
 was due (``pacing.late_samples``)."""
 from __future__ import annotations
 
-from lyapet_ros.scenario import load_scenario
+from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.tools.fleet import FleetOptions, run_fleet
 
 SIZES = (5, 10, 20, 30, 40, 50, 60, 70, 80)

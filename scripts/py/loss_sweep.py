@@ -9,7 +9,7 @@ import argparse
 import os
 from pathlib import Path
 
-from lyapet_ros.scenario import load_scenario
+from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.tools.runner import RunOptions, run_dds
 
 LOSS = (0.0, 0.01, 0.10, 0.30)

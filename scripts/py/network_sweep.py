@@ -17,7 +17,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from lyapet_ros.wire_report import heaviest_topics
+from lyapet_ros.report.wire import heaviest_topics
 
 LOSS = (0.0, 0.01, 0.05, 0.20)
 RATE = ("", "1mbit", "100kbit", "20kbit")

@@ -14,8 +14,8 @@ import numpy as np
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from lyapet_ros.result import paper_metrics  # noqa: E402
-from lyapet_ros.scenario import load_scenario  # noqa: E402
+from lyapet_ros.core.result import paper_metrics  # noqa: E402
+from lyapet_ros.offline.scenario import load_scenario  # noqa: E402
 
 
 def run(name: str, h: float = 0.0):

@@ -32,7 +32,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "plant_sim = lyapet_plant_sim.plant_sim_node:main",
+            "plant_sim = lyapet_plant_sim.node.plant_sim:main",
         ],
     },
 )

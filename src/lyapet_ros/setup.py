@@ -34,7 +34,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "lyapet = lyapet_ros.cli:main",
+            "lyapet = lyapet_ros.cli.main:main",
             "trigger_monitor = lyapet_ros.nodes.trigger_monitor:main",
             "traffic_meter = lyapet_ros.nodes.traffic_meter:main",
             "lossy_relay = lyapet_ros.nodes.lossy_relay:main",

@@ -1,10 +1,10 @@
 """lyapet_plant_sim: the base package of lyapet.
 
-* ROS-free core: parameter dataclasses (:mod:`.params`, :mod:`.params_file`), sampling
-  arithmetic (:mod:`.sampling`), plant models (:mod:`.models`), zero-order-hold flows
-  (:mod:`.flow`), the settings every node shares (:mod:`.config`) and the plant's loop
-  logic (:mod:`.plant_loop`).
-* :mod:`.ros`: the wire contract both packages' nodes use (topics, QoS, codecs,
-  diagnostics, parameters, the console scripts' ``main``).
-* :mod:`.plant_sim_node`: the ``plant_sim`` node.
+* :mod:`.core` -- ROS-free: parameter dataclasses and params files, plant models,
+  zero-order-hold flows, sampling arithmetic, the run and plant settings, the plant's loop
+  logic, process settings.
+* :mod:`.wire` -- the wire contract both packages' nodes use: topics and QoS, codecs,
+  message authentication, the records that go over DDS, diagnostics.
+* :mod:`.node` -- the ``plant_sim`` node and what every lyapet node shares (its ``main``,
+  parameters declared from the dataclasses).
 """

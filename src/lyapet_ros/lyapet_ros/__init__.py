@@ -1,1 +1,2 @@
-"""lyapet_ros: event-triggered CLF control core (ROS-free) and its ROS 2 nodes."""
+"""lyapet_ros: the event-triggered CLF control core (ROS-free), its offline simulator, its
+ROS 2 nodes and the ``lyapet`` command line, one layer per folder (README, "Layout")."""

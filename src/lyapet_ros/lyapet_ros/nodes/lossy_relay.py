@@ -21,15 +21,14 @@ import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState, TimeReference
 
-from lyapet_plant_sim.config import RunConfig
-from lyapet_plant_sim.params import node_usage
-from lyapet_plant_sim.ros import topics
-from lyapet_plant_sim.ros.codec import BadMessage, decode_raw, sync_msg, time_to_ns
-from lyapet_plant_sim.ros.main import run_node
-from lyapet_plant_sim.ros.parameters import declare_dataclass
-from lyapet_plant_sim.ros.signing import AuthError, MessageAuth
-
-from ..config import RELAY_RUN_FIELDS, RelayConfig
+from lyapet_plant_sim.core.params import node_usage
+from lyapet_plant_sim.core.run_config import RunConfig
+from lyapet_plant_sim.node.main import run_node
+from lyapet_plant_sim.node.parameters import declare_dataclass
+from lyapet_plant_sim.wire import topics
+from lyapet_plant_sim.wire.codec import BadMessage, decode_raw, sync_msg, time_to_ns
+from lyapet_plant_sim.wire.signing import AuthError, MessageAuth
+from lyapet_ros.core.node_config import RELAY_RUN_FIELDS, RelayConfig
 
 __all__ = ["LossyRelay", "main"]
 

@@ -4,14 +4,12 @@ from __future__ import annotations
 
 from rclpy.node import Node
 
-from lyapet_plant_sim.config import RunConfig
-from lyapet_plant_sim.models import MODELS
-from lyapet_plant_sim.params_file import closest
-from lyapet_plant_sim.ros.parameters import declare_dataclass, declare_run
-
-from ..config import MonitorConfig
-from ..designs import DESIGNS, CLFDesign, make_design
-from ..scenario import known_parameters
+from lyapet_plant_sim.core.models import MODELS
+from lyapet_plant_sim.core.params_file import closest
+from lyapet_plant_sim.core.run_config import RunConfig
+from lyapet_plant_sim.node.parameters import declare_dataclass, declare_run
+from lyapet_ros.core.designs import DESIGNS, CLFDesign, make_design
+from lyapet_ros.core.node_config import MonitorConfig, known_parameters
 
 __all__ = ["declare_monitor", "warn_unknown", "monitor_usage_groups"]
 
@@ -49,7 +47,7 @@ def warn_unknown(node: Node) -> list[str]:
 
 def monitor_usage_groups() -> list:
     """The parameters the monitor and the meter declare, for ``--help``
-    (:func:`~lyapet_plant_sim.params.node_usage`)."""
+    (:func:`~lyapet_plant_sim.core.params.node_usage`)."""
     groups = [(RunConfig, "", "the run (every node, the /** section)", None)]
     groups += [(m.params_type, "model_params.", f"model '{m.name}'", None)
                for m in MODELS.values()]

@@ -6,7 +6,7 @@ are kept as they come (compactly: a stamp, the values and the arrival time). Eve
 takes the serialised bytes and checks their size before anything is deserialised. States are
 authenticated on arrival (a forged one never becomes an arrival time), their values read
 from the plant's frame layout, and digested in batches into a
-:class:`~lyapet_ros.stream_book.StreamBook`, each on its own: sessions (a plant
+:class:`~lyapet_ros.meter.stream_book.StreamBook`, each on its own: sessions (a plant
 restart starts one), missing samples, the certificate on every state (piecewise when sigma
 changed) and a trajectory of bounded size -- so the meter costs the loop next to nothing
 and its memory does not grow with the run.
@@ -29,10 +29,13 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from lyapet_plant_sim.params import node_usage
-from lyapet_plant_sim.ros import topics
-from lyapet_plant_sim.ros.callbacks import timer
-from lyapet_plant_sim.ros.codec import (
+from lyapet_plant_sim.core.params import node_usage
+from lyapet_plant_sim.core.sampling import last_sample, sample_time, to_ns
+from lyapet_plant_sim.node.main import run_node
+from lyapet_plant_sim.node.parameters import declare_dataclass
+from lyapet_plant_sim.wire import topics
+from lyapet_plant_sim.wire.callbacks import timer
+from lyapet_plant_sim.wire.codec import (
     BadMessage,
     JointStateLayout,
     decode_joint_state,
@@ -41,18 +44,14 @@ from lyapet_plant_sim.ros.codec import (
     header_stamp_ns,
     time_to_ns,
 )
-from lyapet_plant_sim.ros.diagnostics import diagnostic_values
-from lyapet_plant_sim.ros.main import run_node
-from lyapet_plant_sim.ros.parameters import declare_dataclass
-from lyapet_plant_sim.ros.signing import TAG_LENGTH, AuthError, MessageAuth, joint_body
-from lyapet_plant_sim.sampling import last_sample, sample_time, to_ns
-
-from ..config import MeterConfig
-from ..result import RunResult, write_json
-from ..stream_book import StreamBook
-from ..tools.mcap_recorder import McapRecorder
-from .meter_report import monitor_sessions_of, session_controls, traffic
-from .monitor_params import declare_monitor, monitor_usage_groups
+from lyapet_plant_sim.wire.diagnostics import diagnostic_values
+from lyapet_plant_sim.wire.signing import TAG_LENGTH, AuthError, MessageAuth, joint_body
+from lyapet_ros.core.node_config import MeterConfig
+from lyapet_ros.core.result import RunResult, write_json
+from lyapet_ros.meter.stream_book import StreamBook
+from lyapet_ros.meter.summary import monitor_sessions_of, session_controls, traffic
+from lyapet_ros.nodes.monitor_params import declare_monitor, monitor_usage_groups
+from lyapet_ros.ros_io.bag import McapRecorder
 
 __all__ = ["TrafficMeter", "main"]
 

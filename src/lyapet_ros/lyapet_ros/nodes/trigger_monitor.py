@@ -1,6 +1,6 @@
 """trigger_monitor: evaluates W(x, u_n) against -sigma gamma(V(x)) and publishes u only on events.
 
-A thin adapter over :func:`lyapet_ros.trigger.step`: each ``state`` message is decoded
+A thin adapter over :func:`lyapet_ros.core.trigger.step`: each ``state`` message is decoded
 and handed to the core with the loop state. On the first sample and whenever the rule
 fires it publishes ``u_n = U(x)`` on ``control`` (stamped with the sample's sim time) and
 one record on ``events``; nothing is published on ``control`` between events. In lockstep
@@ -18,9 +18,12 @@ import numpy as np
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
-from lyapet_plant_sim.params import ParameterError, node_usage
-from lyapet_plant_sim.ros import topics
-from lyapet_plant_sim.ros.codec import (
+from lyapet_plant_sim.core.params import ParameterError, node_usage
+from lyapet_plant_sim.core.sampling import last_sample, sample_time, to_ns
+from lyapet_plant_sim.node.main import run_node
+from lyapet_plant_sim.node.parameters import refuse, validated_update
+from lyapet_plant_sim.wire import topics
+from lyapet_plant_sim.wire.codec import (
     NO_CONTROL,
     BadMessage,
     JointStateLayout,
@@ -34,15 +37,11 @@ from lyapet_plant_sim.ros.codec import (
     sync_msg,
     time_to_ns,
 )
-from lyapet_plant_sim.ros.diagnostics import Burst, LogLimit, Record, health
-from lyapet_plant_sim.ros.main import run_node
-from lyapet_plant_sim.ros.parameters import refuse, validated_update
-from lyapet_plant_sim.ros.signing import TAG_LENGTH, AuthError, MessageAuth, joint_body
-from lyapet_plant_sim.sampling import last_sample, sample_time, to_ns
-
-from ..strategies import make_strategy
-from ..trigger import Decision, LoopState, OutOfDomain, check_state, rebase, step
-from .monitor_params import declare_monitor, monitor_usage_groups
+from lyapet_plant_sim.wire.diagnostics import Burst, LogLimit, Record, health
+from lyapet_plant_sim.wire.signing import TAG_LENGTH, AuthError, MessageAuth, joint_body
+from lyapet_ros.core.strategies import make_strategy
+from lyapet_ros.core.trigger import Decision, LoopState, OutOfDomain, check_state, rebase, step
+from lyapet_ros.nodes.monitor_params import declare_monitor, monitor_usage_groups
 
 __all__ = ["TriggerMonitor", "main", "EVENT_KEYS"]
 

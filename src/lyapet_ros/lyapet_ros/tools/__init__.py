@@ -1,2 +1,2 @@
-"""ROS 2 tools of lyapet: the launch-free runner behind ``lyapet run``, the ``lyapet topic``
-verbs and the MCAP recorder."""
+"""ROS 2 tools: the launch-free runner behind ``lyapet run``, the fleet and the ``lyapet
+topic`` verbs."""

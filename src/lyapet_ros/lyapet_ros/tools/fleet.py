@@ -32,16 +32,15 @@ from rclpy.context import Context
 from rclpy.parameter import Parameter
 from rclpy.task import Future
 
-from lyapet_plant_sim.numerics import one_thread
-from lyapet_plant_sim.plant_sim_node import PlantSim
-from lyapet_plant_sim.ros.parameters import ARGV_ATTR
-from lyapet_plant_sim.scheduling import child_setup
-
-from .. import interrupt
-from ..nodes.traffic_meter import TrafficMeter
-from ..nodes.trigger_monitor import TriggerMonitor
-from ..scenario import Scenario
-from .runner import RunError, RunOptions, make_executor, ros_arguments, run_key
+from lyapet_plant_sim.core.numerics import one_thread
+from lyapet_plant_sim.core.process import child_setup
+from lyapet_plant_sim.node.parameters import ARGV_ATTR
+from lyapet_plant_sim.node.plant_sim import PlantSim
+from lyapet_ros.nodes.traffic_meter import TrafficMeter
+from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
+from lyapet_ros.offline.scenario import Scenario
+from lyapet_ros.tools import interrupt
+from lyapet_ros.tools.runner import RunError, RunOptions, make_executor, ros_arguments, run_key
 
 __all__ = ["FleetOptions", "vehicle_x0", "run_fleet", "fleet_report", "worker_main"]
 

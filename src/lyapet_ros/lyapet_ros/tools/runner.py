@@ -5,7 +5,7 @@ Both forms pass the scenario file with ``--ros-args --params-file CONFIG`` (plus
 scenario's ``-p name:=value`` overrides), exactly as ``ros2 run`` would. A run is built
 (:func:`build`), spun until the plant has published its last sample and the traffic meter
 is finished (:func:`spin`), and collected (:func:`collect`): the meter's
-:class:`~lyapet_ros.result.RunResult` with every node's ``stats()`` in ``dds.nodes``. In
+:class:`~lyapet_ros.core.result.RunResult` with every node's ``stats()`` in ``dds.nodes``. In
 ``--processes`` mode each node writes its stats at exit (``LYAPET_STATS_OUT``), so both
 forms give the same report.
 
@@ -37,22 +37,21 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.task import Future
 
-from lyapet_plant_sim.auth import write_key
-from lyapet_plant_sim.config import RunConfig
-from lyapet_plant_sim.numerics import one_thread
-from lyapet_plant_sim.params_file import ConfigError
-from lyapet_plant_sim.plant_sim_node import PlantSim
-from lyapet_plant_sim.ros.main import STATS_ENV, params_file_error
-from lyapet_plant_sim.ros.parameters import ARGV_ATTR
-from lyapet_plant_sim.sampling import last_sample
-from lyapet_plant_sim.scheduling import child_setup, round_robin
-
-from .. import interrupt
-from ..nodes.lossy_relay import LossyRelay
-from ..nodes.traffic_meter import TrafficMeter
-from ..nodes.trigger_monitor import TriggerMonitor
-from ..result import RunResult
-from ..scenario import Scenario
+from lyapet_plant_sim.core.numerics import one_thread
+from lyapet_plant_sim.core.params_file import ConfigError
+from lyapet_plant_sim.core.process import child_setup, round_robin
+from lyapet_plant_sim.core.run_config import RunConfig
+from lyapet_plant_sim.core.sampling import last_sample
+from lyapet_plant_sim.node.main import STATS_ENV, params_file_error
+from lyapet_plant_sim.node.parameters import ARGV_ATTR
+from lyapet_plant_sim.node.plant_sim import PlantSim
+from lyapet_plant_sim.wire.auth import write_key
+from lyapet_ros.core.result import RunResult
+from lyapet_ros.nodes.lossy_relay import LossyRelay
+from lyapet_ros.nodes.traffic_meter import TrafficMeter
+from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
+from lyapet_ros.offline.scenario import Scenario
+from lyapet_ros.tools import interrupt
 
 __all__ = ["RunOptions", "RunError", "Loop", "build", "spin", "collect", "run_dds",
            "ros_arguments", "run_arguments", "relay_remaps", "make_executor", "run_key"]

@@ -18,10 +18,10 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.validate_topic_name import validate_topic_name
 
-from ..report import fmt
-from ..result import interval_stats
-from ..traffic_stats import format_rate, rate_stats, text_histogram
-from .msg_types import get_message_class, matching_qos, message_to_data, to_yaml
+from lyapet_ros.core.result import interval_stats
+from lyapet_ros.meter.traffic_stats import format_rate, rate_stats, text_histogram
+from lyapet_ros.report.text import fmt
+from lyapet_ros.ros_io.msg_types import get_message_class, matching_qos, message_to_data, to_yaml
 
 __all__ = ["TopicTool", "main_topic"]
 

@@ -1,0 +1,190 @@
+"""Plant models of the paper, as ``f(t, x, u, params)`` with named components.
+
+All right-hand sides broadcast over leading axes: ``x`` has shape ``(..., n)`` and
+``u`` shape ``(..., m)``; the result has the shape of ``x``. Models that are affine
+in ``(x, u)`` for their parameters also give ``(A, B, c)`` with
+``x' = A x + B u + c``, which the propagator uses for exact matrix-exponential flows.
+
+The module is ROS-free.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from lyapet_plant_sim.core.params import ParameterError, from_mapping, param, validate
+
+__all__ = [
+    "PlantModel",
+    "AccParams",
+    "NoParams",
+    "MODELS",
+    "get_model",
+    "acc_tau",
+]
+
+Array = np.ndarray
+
+
+@dataclass(frozen=True)
+class NoParams:
+    """Parameters of a model that has none."""
+
+
+@dataclass(frozen=True)
+class AccParams:
+    """Parameters of the ACC vehicle, eq. (vehi).
+
+    ``tau`` is the driveline lag tau(v) when ``tau_table_v`` is empty; otherwise
+    tau(v) is the piecewise-linear interpolation of ``tau_table_tau`` over the
+    increasing speeds ``tau_table_v`` (held constant outside the table).
+    """
+
+    v0: float = param(20.0, "platoon speed [m/s]", low=0.0)
+    tau: float = param(0.3, "driveline lag tau(v) when no table is given [s]",
+                       low=0.0, low_open=True)
+    tau_table_v: tuple = param((), "speeds of the tau(v) table [m/s] (empty: constant tau)")
+    tau_table_tau: tuple = param((), "driveline lags of the tau(v) table [s]",
+                                 low=0.0, low_open=True)
+
+    def __post_init__(self) -> None:
+        validate(self)
+        tv, tt = self.tau_table_v, self.tau_table_tau
+        if len(tv) != len(tt):
+            raise ParameterError("tau_table_tau", list(tt),
+                                 f"the same length as tau_table_v ({len(tv)})")
+        if len(tv) == 1 or np.any(np.diff(tv) <= 0):
+            raise ParameterError("tau_table_v", list(tv),
+                                 "empty, or at least two strictly increasing speeds")
+
+
+def acc_tau(v: Array | float, p: AccParams) -> Array:
+    """Driveline lag tau(v) of eq. (vehi) for the speed(s) ``v``."""
+    if not p.tau_table_v:
+        return np.full(np.shape(v), p.tau)
+    return np.interp(v, p.tau_table_v, p.tau_table_tau)
+
+
+def _acc_f(t: float, x: Array, u: Array, p: AccParams) -> Array:
+    """ACC vehicle, eq. (vehi): d' = v0 - v, v' = a, tau(v) a' + a = u."""
+    d, v, a = x[..., 0], x[..., 1], x[..., 2]
+    del d
+    tau = acc_tau(v, p)
+    return np.stack([p.v0 - v, a, (u[..., 0] - a) / tau], axis=-1)
+
+
+def _acc_affine(p: AccParams) -> tuple[Array, Array, Array] | None:
+    if p.tau_table_v:
+        return None
+    A = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, -1.0 / p.tau]])
+    B = np.array([[0.0], [0.0], [1.0 / p.tau]])
+    c = np.array([p.v0, 0.0, 0.0])
+    return A, B, c
+
+
+def _anta_f(t: float, x: Array, u: Array, p: NoParams) -> Array:
+    """Anta-Tabuada homogeneous system, eq. (syst-anta)."""
+    x1, x2 = x[..., 0], x[..., 1]
+    return np.stack([-x1**3 + x1 * x2**2, x1 * x2**2 + u[..., 0] - x1**2 * x2], axis=-1)
+
+
+def _rotation_f(t: float, x: Array, u: Array, p: NoParams) -> Array:
+    """Rotating planar system of Appendix B, eq. (system-polar)."""
+    return np.stack([x[..., 1] + u[..., 0], -x[..., 0] + u[..., 1]], axis=-1)
+
+
+def _rotation_affine(p: NoParams) -> tuple[Array, Array, Array]:
+    return np.array([[0.0, 1.0], [-1.0, 0.0]]), np.eye(2), np.zeros(2)
+
+
+def _integrator_f(t: float, x: Array, u: Array, p: NoParams) -> Array:
+    """Scalar integrator x' = u (the relay remark after Remark 3)."""
+    return np.broadcast_to(u, np.broadcast_shapes(np.shape(x), np.shape(u))).astype(float)
+
+
+def _integrator_affine(p: NoParams) -> tuple[Array, Array, Array]:
+    return np.zeros((1, 1)), np.ones((1, 1)), np.zeros(1)
+
+
+@dataclass(frozen=True)
+class PlantModel:
+    """A plant ``x' = f(t, x, u, params)`` with named state and input components.
+
+    Attributes
+    ----------
+    name : str
+        Registry key (the ``model`` parameter).
+    state_names, input_names : tuple of str
+        Component names, as published in ``sensor_msgs/JointState.name``.
+    params_type : type
+        Frozen dataclass of the model's parameters.
+    f : callable
+        Right-hand side ``f(t, x, u, params)``, broadcasting over leading axes.
+    affine : callable or None
+        ``affine(params) -> (A, B, c) or None``: the affine form when it exists.
+    description : str
+        One line, with the paper's equation label.
+    u_bound : float
+        The plant simulator's default actuator limit: each input within +-u_bound unless
+        ``u_min`` / ``u_max`` say otherwise (no control beyond it is integrated).
+    """
+
+    name: str
+    state_names: tuple[str, ...]
+    input_names: tuple[str, ...]
+    params_type: type
+    f: Callable[[float, Array, Array, Any], Array]
+    affine: Callable[[Any], tuple[Array, Array, Array] | None] | None
+    description: str
+    u_bound: float = 1e3
+
+    @property
+    def n_states(self) -> int:
+        """Number of state components."""
+        return len(self.state_names)
+
+    @property
+    def n_inputs(self) -> int:
+        """Number of input components."""
+        return len(self.input_names)
+
+    def make_params(self, values: Mapping[str, Any] | None = None) -> Any:
+        """Validated parameters from a mapping (errors name ``model_params.<field>``)."""
+        return from_mapping(self.params_type, values or {}, where="model_params.")
+
+    def check_state(self, x: Any, name: str = "x0") -> Array:
+        """Return ``x`` as a finite float vector of the right length or raise."""
+        arr = np.asarray(x, dtype=float).reshape(-1) if np.ndim(x) <= 1 else None
+        if arr is None or arr.size != self.n_states or not np.all(np.isfinite(arr)):
+            raise ParameterError(name, np.ravel(x).tolist() if arr is not None else x,
+                                 f"{self.n_states} finite numbers ({', '.join(self.state_names)})")
+        return arr
+
+
+MODELS: dict[str, PlantModel] = {
+    m.name: m
+    for m in (
+        # a car's commanded acceleration within +-10 m/s^2 (about 1 g; the paper's runs
+        # stay within 1.9)
+        PlantModel("acc", ("d", "v", "a"), ("u",), AccParams, _acc_f, _acc_affine,
+                   "ACC vehicle, eq. (vehi): gap d to the platoon, speed v, acceleration a",
+                   u_bound=10.0),
+        PlantModel("anta_tabuada", ("x1", "x2"), ("u",), NoParams, _anta_f, None,
+                   "homogeneous planar system, eq. (syst-anta)"),
+        PlantModel("rotation", ("x1", "x2"), ("u1", "u2"), NoParams, _rotation_f,
+                   _rotation_affine, "rotating planar system of Appendix B, eq. (system-polar)"),
+        PlantModel("integrator", ("x",), ("u",), NoParams, _integrator_f, _integrator_affine,
+                   "scalar integrator x' = u (relay remark after Remark 3)", u_bound=10.0),
+    )
+}
+
+
+def get_model(name: str) -> PlantModel:
+    """Look a model up by name, raising :class:`ParameterError` for an unknown one."""
+    try:
+        return MODELS[name]
+    except KeyError:
+        raise ParameterError("model", name, "one of " + ", ".join(map(repr, MODELS))) from None

@@ -1,0 +1,329 @@
+"""The plant simulator's logic without ROS: the sampled plant, the control gate and the
+lockstep handshake. The ``plant_sim`` node only moves messages in and out of these.
+
+* :class:`SampledPlant` integrates the plant under zero-order-hold controls and gives the
+  state at the samples ``t_k = k h``; the offline sampled simulator uses the same class, so
+  the states the node publishes are the same floats the offline reference computes.
+* :class:`ControlGate` decides what happens to a received control: applied, rejected (by
+  kind) or held until the ROS graph names its writer. The graph look-up is injected.
+* :class:`LockstepHandshake` says when a lockstep plant may publish the next sample.
+* :class:`Pace` keeps a realtime plant on its wall-clock schedule and counts late samples.
+
+The module is ROS-free.
+"""
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from lyapet_plant_sim.core.flow import ZohPropagator
+from lyapet_plant_sim.core.params import ParameterError
+from lyapet_plant_sim.core.sampling import sample_time
+
+__all__ = ["SampledPlant", "Writers", "Verdict", "ControlGate", "LockstepHandshake", "Pace",
+           "UNKNOWN_NODE"]
+
+#: the node name the ROS graph lists for a writer whose node it has not discovered yet
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
+
+
+class SampledPlant:
+    """The plant's state at the samples ``t_k = k h`` under zero-order-hold controls.
+
+    An affine plant is propagated sample to sample with one cached transition matrix
+    ``expm(M h)`` of the augmented state ``z = [x; u; 1]``. A control that arrives between
+    two samples (realtime) acts from its arrival time rounded to ``h / SUBSTEPS``, so the
+    two transitions it needs (to the arrival and on to the next sample) come from a cache
+    of at most ``2 SUBSTEPS`` matrices. Other plants follow the flow from the last control
+    change (dense output, asked by integer sample offset).
+
+    Parameters
+    ----------
+    prop : ZohPropagator
+        The plant's propagator.
+    x0 : array_like
+        The state at ``t_0 = 0`` (physical coordinates).
+    h : float
+        The sample period.
+    """
+
+    #: a realtime control acts from a multiple of h / SUBSTEPS after the last sample
+    SUBSTEPS = 1024
+
+    def __init__(self, prop: ZohPropagator, x0: Sequence[float], h: float):
+        self.prop, self.h = prop, h
+        self.n = prop.model.n_states
+        self.k = -1                                   # last sample advanced to
+        self.p = np.array(x0, dtype=float)            # state at sample k (x0 before)
+        self.u = np.zeros(prop.model.n_inputs)        # the control in force
+        self._z = np.concatenate([self.p, self.u, [1.0]])   # affine: [x; u; 1] ...
+        self._j = 0                                   # ... at t_k + j h / SUBSTEPS
+        self._step = prop.transitions(np.array([h]))[0] if prop.is_affine else None
+        self.flow = prop.flow(self.p, self.u, 0.0)
+        self._k_flow: int | None = 0                  # sample the flow starts on (None:
+        #                                               between samples, realtime)
+
+    def advance(self, k: int) -> np.ndarray:
+        """Move to sample ``k`` (not before the current one) and return its state."""
+        if k > 0:
+            self.p = self._affine_to(k) if self._step is not None else self._flow_to(k)
+        self.k = k
+        return self.p
+
+    def _transition(self, substeps: int) -> np.ndarray:
+        return self.prop.transitions(np.array([substeps * (self.h / self.SUBSTEPS)]))[0]
+
+    def _affine_to(self, k: int) -> np.ndarray:
+        for _ in range(max(self.k, 0), k):
+            self._z = (self._step if self._j == 0 else
+                       self._transition(self.SUBSTEPS - self._j)) @ self._z
+            self._j = 0
+        return self._z[:self.n].copy()
+
+    def _flow_to(self, k: int) -> np.ndarray:
+        # flows that start on a sample are asked by integer offset, exactly as the offline
+        # simulator asks them; realtime flows may start between samples
+        if self._k_flow is not None:
+            return self.flow.sample(k - self._k_flow, self.h)
+        return self.flow.state_at(sample_time(k, self.h))
+
+    def hold(self, u: np.ndarray) -> None:
+        """Lockstep: ``u`` acts from the current sample on (from ``t_0`` before the start)."""
+        self.u = np.asarray(u, dtype=float)
+        self._z[self.n:-1] = self.u
+        if self._step is None:
+            k0 = max(self.k, 0)
+            self.flow = self.prop.flow(self.p, self.u, sample_time(k0, self.h))
+            self._k_flow = k0
+
+    def hold_from(self, u: np.ndarray, t0: float) -> None:
+        """Realtime: ``u`` acts from sim time ``t0`` (not before the last change, not after
+        the next sample)."""
+        self.u = np.asarray(u, dtype=float)
+        if self._step is not None:
+            t_k = sample_time(max(self.k, 0), self.h)
+            j = min(max(round((t0 - t_k) / (self.h / self.SUBSTEPS)), self._j), self.SUBSTEPS)
+            if j > self._j:
+                self._z = self._transition(j - self._j) @ self._z
+                self._j = j
+            self._z[self.n:-1] = self.u
+            return
+        self.flow = self.prop.flow(self.flow.state_at(t0), self.u, t0)
+        self._k_flow = None
+
+    @property
+    def t0(self) -> float:
+        """Sim time from which the control in force acts."""
+        if self._step is None:
+            return self.flow.t0
+        return sample_time(max(self.k, 0), self.h) + self._j * (self.h / self.SUBSTEPS)
+
+
+class Writers(NamedTuple):
+    """What the ROS graph and DDS say about the writers of the control topic."""
+
+    nodes: tuple[tuple[str, str], ...]   # (namespace, node name) of each listed writer
+    matched: int                         # writers the subscription has matched (DDS)
+
+
+class Verdict(NamedTuple):
+    """What to do with one control: ``apply``, ``reject`` (counted as ``kind``) or ``hold``."""
+
+    action: str
+    kind: str = ""
+    detail: str = ""
+    new_rogues: frozenset = frozenset()   # foreign writers seen for the first time
+
+
+@dataclass
+class ControlGate:
+    """Judges received controls (content, actuator limits, writer, stamp) and counts them.
+
+    Parameters
+    ----------
+    input_names : sequence of str
+        The model's inputs (for messages).
+    u_min, u_max : sequence of float
+        Actuator limits, empty for none.
+    controller : str
+        The only node allowed to write controls ('' = any): a name relative to
+        ``namespace`` (``trigger_monitor``) or a fully qualified one (``/ns/monitor``).
+    writers : callable
+        ``writers() -> Writers``: the graph look-up, called for each control.
+    signed : bool
+        Controls are authenticated (checked before the gate): another writer on the
+        topic is reported (:attr:`Verdict.new_rogues`) but no longer stops the controller's
+        controls, and an unnamed writer holds nothing.
+    namespace : str
+        The plant's namespace.
+
+    Raises
+    ------
+    ParameterError
+        Limits of the wrong length or with ``u_min > u_max``.
+    """
+
+    input_names: Sequence[str]
+    u_min: Sequence[float]
+    u_max: Sequence[float]
+    controller: str
+    writers: Callable[[], Writers]
+    signed: bool = False
+    namespace: str = "/"
+    rejected: dict = field(default_factory=dict)
+    applied: int = 0
+    held: int = 0
+    rogues: set = field(default_factory=set)
+
+    def __post_init__(self) -> None:
+        m = len(self.input_names)
+        for name in ("u_min", "u_max"):
+            lim = getattr(self, name)
+            if lim and len(lim) != m:
+                raise ParameterError(name, list(lim), f"empty or {m} numbers "
+                                     f"({', '.join(self.input_names)})")
+        self._lo = np.array(self.u_min or [-np.inf] * m, dtype=float)
+        self._hi = np.array(self.u_max or [np.inf] * m, dtype=float)
+        if np.any(self._lo > self._hi):
+            raise ParameterError("u_min", list(self.u_min), "u_min <= u_max")
+
+    def refuse(self, kind: str, detail: str) -> Verdict:
+        """Count a rejection of ``kind``."""
+        self.rejected[kind] = self.rejected.get(kind, 0) + 1
+        return Verdict("reject", kind, detail)
+
+    def judge(self, u: np.ndarray, stamp_ns: int, next_sample_ns: int | None,
+              retry: bool = False) -> Verdict:
+        """The verdict on a decoded control ``u`` stamped ``stamp_ns``.
+
+        ``next_sample_ns`` is the stamp of the plant's next sample (None before the
+        start): a control stamped later belongs to an earlier run. ``retry`` marks a
+        held control judged again (it is not counted as held twice).
+        """
+        if np.any(u < self._lo) or np.any(u > self._hi):
+            return self.refuse("out_of_limits", f"u = {u.tolist()} outside "
+                               f"[{self._lo.tolist()}, {self._hi.tolist()}]")
+        rogue, unknown = self._foreign()
+        if self.signed:
+            new = frozenset(rogue - self.rogues)
+            self.rogues |= rogue
+            verdict = self._stamp_verdict(stamp_ns, next_sample_ns)
+            return verdict._replace(new_rogues=new)
+        if unknown and not rogue:
+            # held, not dropped: judged again once the graph names every writer
+            self.held += 0 if retry else 1
+            return Verdict("hold", "unidentified_writer",
+                           "a writer on the control topic is not named in the graph yet")
+        if rogue:
+            # rclpy on Jazzy gives no publisher GID per message, so a message cannot be
+            # attributed: while another writer is on the topic no control is trusted
+            new = frozenset(rogue - self.rogues)
+            self.rogues |= rogue
+            v = self.refuse("foreign_publisher", f"publishers {sorted(rogue)}")
+            return v._replace(new_rogues=new)
+        return self._stamp_verdict(stamp_ns, next_sample_ns)
+
+    def _stamp_verdict(self, stamp_ns: int, next_sample_ns: int | None) -> Verdict:
+        if next_sample_ns is not None and stamp_ns > next_sample_ns:
+            return self.refuse("future_stamp", f"stamp {stamp_ns * 1e-9:.3f} s after the "
+                               f"next sample {next_sample_ns * 1e-9:.3f} s")
+        self.applied += 1
+        return Verdict("apply")
+
+    @property
+    def controller_name(self) -> str:
+        """The controller's fully qualified node name."""
+        if self.controller.startswith("/"):
+            return self.controller
+        return f"{self.namespace.rstrip('/')}/{self.controller}"
+
+    def _foreign(self) -> tuple[set[str], bool]:
+        """Writers other than the controller, and whether some writer is unidentified:
+        discovery knows an endpoint before its node's name, and DDS may have matched a
+        writer that the graph does not list yet."""
+        if not self.controller:
+            return set(), False
+        w = self.writers()
+        unknown = any(n == UNKNOWN_NODE for _, n in w.nodes) or w.matched > len(w.nodes)
+        full = {f"{ns.rstrip('/')}/{n}" for ns, n in w.nodes if n != UNKNOWN_NODE}
+        return full - {self.controller_name}, unknown
+
+
+@dataclass
+class LockstepHandshake:
+    """When a lockstep plant may publish sample ``k + 1``: the monitor has acknowledged
+    sample ``k`` and any control it fired from sample ``k`` has been applied."""
+
+    acked_ns: int = -1       # last sample acknowledged
+    needed_ns: int = -1      # stamp of the last control the monitor published
+    applied_ns: int = -1     # stamp of the last control applied while running
+
+    def acknowledge(self, sample_ns: int, last_control_ns: int) -> None:
+        """The monitor processed ``sample_ns``; its last control is stamped
+        ``last_control_ns`` (negative: none yet)."""
+        self.acked_ns, self.needed_ns = sample_ns, last_control_ns
+
+    def applied(self, stamp_ns: int, current_ns: int) -> None:
+        """A control stamped ``stamp_ns`` was applied at sample ``current_ns`` (a control
+        of an earlier run, stamped later, does not count)."""
+        if stamp_ns <= current_ns:
+            self.applied_ns = max(self.applied_ns, stamp_ns)
+
+    def may_advance(self, current_ns: int) -> bool:
+        """Whether the plant at sample ``current_ns`` may publish the next one."""
+        if self.acked_ns != current_ns:
+            return False                  # the monitor has not processed this sample yet
+        return not (self.applied_ns < self.needed_ns <= current_ns)   # a control is on
+        #                                                                its way
+
+
+@dataclass
+class Pace:
+    """The wall-clock schedule of a realtime plant: sample ``k`` is due ``k`` periods after
+    the start. Samples are published on time, or late and counted, never skipped.
+
+    Times are integer steady-clock nanoseconds, passed in by the caller.
+    """
+
+    period_s: float                  # wall seconds per sample, h / real_time_factor
+    start_ns: int | None = None
+    late: int = 0                    # samples published more than one period after due
+    ticks_missed: int = 0            # timer ticks that did not come (caught up later)
+    max_lateness_ns: int = 0
+    last_ns: int | None = None       # when the last sample went out
+
+    @property
+    def period_ns(self) -> int:
+        """The period in nanoseconds."""
+        return int(round(self.period_s * 1e9))
+
+    def start(self, now_ns: int) -> None:
+        """Sample 0 goes out now."""
+        self.start_ns = self.last_ns = now_ns
+
+    def since_start(self, now_ns: int) -> float:
+        """Wall seconds since sample 0 (0 before the start)."""
+        return 0.0 if self.start_ns is None else (now_ns - self.start_ns) * 1e-9
+
+    def due(self, now_ns: int, k: int) -> int:
+        """How many samples after ``k`` are due by ``now_ns`` (at least one per tick)."""
+        behind = (now_ns - self.start_ns) // self.period_ns - k
+        return max(int(behind), 1)
+
+    def published(self, k: int, now_ns: int) -> None:
+        """Sample ``k`` went out at ``now_ns``: count it late if it is."""
+        lateness = now_ns - (self.start_ns + k * self.period_ns)
+        self.max_lateness_ns = max(self.max_lateness_ns, lateness)
+        self.late += lateness > self.period_ns
+        self.last_ns = now_ns
+
+    def stats(self, sim_t: float) -> dict:
+        """Late and missed counts, and the real-time factor achieved up to sim time ``sim_t``
+        (the last sample published)."""
+        wall = 0.0 if self.start_ns is None else (self.last_ns - self.start_ns) * 1e-9
+        return {"late_samples": self.late, "ticks_missed": self.ticks_missed,
+                "max_lateness_s": self.max_lateness_ns * 1e-9,
+                "achieved_real_time_factor": sim_t / wall if wall > 0 else None}

@@ -1,0 +1,77 @@
+"""Settings every node shares (:class:`RunConfig`, the params file's ``/**`` section) and the
+plant simulator's own (:class:`PlantConfig`).
+
+The module is ROS-free; the nodes declare one ROS parameter per field
+(:func:`lyapet_plant_sim.node.parameters.declare_dataclass`).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from lyapet_plant_sim.core.models import MODELS, get_model
+from lyapet_plant_sim.core.params import param, validate
+
+__all__ = ["RunConfig", "PlantConfig", "CLOCK_MODES"]
+
+CLOCK_MODES = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """The run every node takes part in: scenario, plant model, initial state, sampling.
+
+    Declared by every node (the ``/**`` section of a params file). The model's own
+    parameters are the ``model_params.*`` dataclass of the model (:mod:`.models`).
+    """
+
+    scenario: str = param("", "scenario name, written into reports")
+    model: str = param("acc", "plant model", choices=tuple(MODELS))
+    x0: tuple = param((), "initial state in physical coordinates, one value per state; the "
+                      "monitor sizes B(x0) for the scheduled strategies from it")
+    sample_period: float = param(0.01, "sim seconds between published states h [s]",
+                                 low=0.0, low_open=True)
+    t_end: float = param(40.0, "sim time at which the run ends [s]", low=0.0, low_open=True)
+    clock_mode: str = param("lockstep", "lockstep: the plant advances once the monitor has "
+                            "processed each sample; realtime: it follows the steady clock",
+                            choices=CLOCK_MODES)
+    real_time_factor: float = param(1.0, "sim seconds per wall second (realtime mode)",
+                                    low=0.0, low_open=True, high=1000.0)
+    auth_key_file: str = param("", "file with the run's secret key (owner-only permissions): "
+                               "state, control and the loop's plumbing are signed and "
+                               "checked with it; empty: unauthenticated (lyapet run makes "
+                               "a key per run)")
+    auth_clock_skew: float = param(1.0, "how far the hosts' real-time clocks may differ "
+                                   "[s]: a message that opens a writer session must be "
+                                   "signed after the receiver started, less this",
+                                   low=0.0, high=3600.0)
+
+    def __post_init__(self) -> None:
+        validate(self)
+        if self.x0:
+            object.__setattr__(self, "x0", tuple(get_model(self.model).check_state(
+                self.x0, "x0").tolist()))
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Settings of the plant simulator alone (``plant_sim``)."""
+
+    publish_clock: bool = param(True, "publish /clock (rosgraph_msgs/Clock) at every sample")
+    wait_for_subscribers: int = param(1, "start only when this many subscriptions to the "
+                                      "state topic are matched", low=0, high=64)
+    u_min: tuple = param((), "actuator lower limits, one per input (empty: -u_bound of the "
+                         "model: 10 for acc and integrator, 1000 otherwise)")
+    u_max: tuple = param((), "actuator upper limits, one per input (empty: +u_bound of the "
+                         "model)")
+    controller: str = param("trigger_monitor", "name of the only node allowed to publish "
+                            "on the control topic ('' = accept any)")
+    resend_after: float = param(1.0, "lockstep: re-publish the current sample when no "
+                                "acknowledgement came for this many wall seconds (realtime: "
+                                "sample 0, while u0 is awaited)", low=0.0, low_open=True)
+    stall_timeout: float = param(30.0, "end the run (status failed, naming who stopped) "
+                                 "when the controller has not answered for this many wall "
+                                 "seconds: no acknowledgement (lockstep), or no u0 before "
+                                 "the clock starts (realtime)", low=0.0, low_open=True)
+
+    def __post_init__(self) -> None:
+        validate(self)

@@ -1,0 +1,505 @@
+"""plant_sim: integrates a plant model under the last received control and publishes state.
+
+A thin adapter over :mod:`lyapet_plant_sim.core.plant_loop`. Sample ``k`` has sim time
+``t_k = k h`` and is published on ``state`` (sensor_msgs/JointState) after ``/clock``. In
+``lockstep`` mode the plant publishes sample ``k + 1`` only once the monitor has
+acknowledged sample ``k`` on ``sim_sync`` and any control it fired from sample ``k`` has
+arrived; that control then acts on ``[t_k, t_{k+1})``, exactly as in the offline sampled
+simulator. In ``realtime`` mode samples follow the steady clock scaled by
+``real_time_factor`` and a control acts from the sim time it arrives.
+"""
+from __future__ import annotations
+
+import sys
+from collections import deque
+from collections.abc import Callable
+from time import monotonic_ns as steady_ns
+
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticStatus
+from rclpy.clock import Clock, ClockType
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState, TimeReference
+
+from lyapet_plant_sim.core.flow import IntegrationError, ZohPropagator
+from lyapet_plant_sim.core.models import MODELS
+from lyapet_plant_sim.core.params import ParameterError, node_usage
+from lyapet_plant_sim.core.plant_loop import (
+    UNKNOWN_NODE,
+    ControlGate,
+    LockstepHandshake,
+    Pace,
+    SampledPlant,
+    Verdict,
+    Writers,
+)
+from lyapet_plant_sim.core.run_config import PlantConfig, RunConfig
+from lyapet_plant_sim.core.sampling import last_sample, sample_time, to_ns
+from lyapet_plant_sim.node.main import run_node
+from lyapet_plant_sim.node.parameters import declare_dataclass, declare_run
+from lyapet_plant_sim.wire import topics
+from lyapet_plant_sim.wire.callbacks import timer
+from lyapet_plant_sim.wire.codec import (
+    BadMessage,
+    JointStateLayout,
+    decode_joint_state,
+    decode_raw,
+    ns_to_time,
+    time_to_ns,
+)
+from lyapet_plant_sim.wire.diagnostics import Burst, LogLimit, diagnostic, health
+from lyapet_plant_sim.wire.signing import TAG_LENGTH, AuthError, MessageAuth, joint_body
+
+__all__ = ["PlantSim", "main"]
+
+HELD_WARN_NS = 2_000_000_000       # warn when a control is held this long for the graph
+ACK_EVERY = 5000                   # lockstep: wait for every state reader every so often
+ACK_WAIT_S = 30.0                  # ... for at most this long (a dead reader is let go)
+GRAPH_MAX_AGE_NS = 1_000_000_000   # ask the graph again after this long at the latest
+
+
+class PlantSim(Node):
+    """The plant-simulator node (see the module docstring).
+
+    Parameters
+    ----------
+    node_name : str
+        Node name (default ``plant_sim``).
+    writers : callable, optional
+        ``writers() -> Writers``: who writes on the control topic (default: the ROS graph
+        and the subscription's matched count).
+    **kwargs
+        Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``, ...).
+
+    Raises
+    ------
+    ParameterError
+        For an invalid parameter (named, with its allowed range).
+    """
+
+    def __init__(self, node_name: str = "plant_sim",
+                 writers: Callable[[], Writers] | None = None, **kwargs):
+        super().__init__(node_name, **kwargs)
+        self.run, self.model, model_params = declare_run(self)
+        self.config = PlantConfig(**declare_dataclass(self, PlantConfig))
+        if not self.run.x0:
+            raise ParameterError("x0", [], f"{self.model.n_states} finite numbers "
+                                 f"({', '.join(self.model.state_names)})")
+        h = self.run.sample_period
+        self.K = last_sample(self.run.t_end, h)
+        if self.K < 1:
+            raise ParameterError("sample_period", h, f"at most t_end = {self.run.t_end}")
+        self.plant = SampledPlant(ZohPropagator(self.model, model_params), self.run.x0, h)
+        self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
+        self._control_sub = topics.subscription(self, topics.CONTROL, self._on_control_data,
+                                                topics.QOS_LATCHED_ALL, raw=True)
+        m, bound = self.model.n_inputs, self.model.u_bound
+        self.gate = ControlGate(self.model.input_names, self.config.u_min or (-bound,) * m,
+                                self.config.u_max or (bound,) * m, self.config.controller,
+                                writers or self._writers, signed=self.auth.on,
+                                namespace=self.get_namespace())
+        self.lockstep = LockstepHandshake() if self.run.clock_mode == "lockstep" else None
+        self.done = False
+        self.failed: str | None = None          # why the plant stopped early, if it did
+        self.session = self.auth.session         # this run of the plant
+        self._burst = Burst()                    # health records of rejected controls
+        self._log = LogLimit(self.get_logger())  # and log lines of refused messages
+        self.callback_errors: dict[str, int] = {}
+        self.sync_rejected: dict[str, int] = {}   # acknowledgements refused, by kind
+        self.samples_published = 0
+        self.resends = 0
+        self.control_lags: list[float] = []   # realtime: sim time a control came late
+        #: the last controls applied, as (sample k, stamp ns, u) -- for inspection
+        self.applied: deque = deque(maxlen=1000)
+        # wall-clock pacing, watchdogs and timers run on the steady clock (time.monotonic_ns
+        # is the same CLOCK_MONOTONIC as rclpy's STEADY_TIME); sim time is t_k = k h
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._last_progress = 0                  # steady ns of the last sample, ack, resend
+        self._answered_at = 0                    # steady ns of the last sample or ack
+        self.pace = Pace(self.run.sample_period / self.run.real_time_factor)
+        self._pace_warned = False
+        self._pace_checked_k = 0
+        self._held: JointState | None = None     # a control held for the graph
+        self._graph: Writers | None = None       # the last answer of the graph
+        self._graph_at = 0
+        self._held_since = 0
+        self._make_endpoints()
+
+    def _make_endpoints(self) -> None:
+        self._state_pub = topics.publisher(self, topics.STATE)
+        self._diag_pub = topics.publisher(self, topics.DIAGNOSTICS)
+        # states go out as CDR frames built from their layout (no message object to fill
+        # and convert); the last one is kept for a lockstep resend
+        self._state_names = list(self.model.state_names)
+        self._state_layout = JointStateLayout(self._state_names, frame_id_length=(
+            TAG_LENGTH if self.auth.on else 0))
+        self._last_state: tuple[int, bytes] | None = None
+        self._clock_msg = ClockMsg()
+        self._clock_pub = (topics.publisher(self, topics.CLOCK) if self.config.publish_clock
+                           else None)
+        self._sync_sub = None
+        if self.lockstep is not None:
+            self._sync_sub = topics.subscription(self, topics.SYNC, self._on_sync,
+                                                 topics.QOS_LATCHED_ALL, raw=True)
+        self._ready_ticks = 0
+        self._tick = None
+        self._u0_deadline: int | None = None      # realtime: waiting for u0 until then
+        self._start_timer = timer(self, 0.01, self._try_start, "start timer", self._steady)
+        timer(self, 0.25, self._check_stall, "stall timer", self._steady)
+
+    # -- time ------------------------------------------------------------------------
+    @property
+    def k(self) -> int:
+        """Index of the last published sample (-1 before the start)."""
+        return self.plant.k
+
+    @property
+    def u(self) -> np.ndarray:
+        """The control in force."""
+        return self.plant.u
+
+    def t_of(self, k: int) -> float:
+        """Sim time of sample ``k`` (the same float the offline simulator uses)."""
+        return sample_time(k, self.run.sample_period)
+
+    def _now_sim(self) -> float:
+        """Realtime mode: sim time now, from the wall time since the start."""
+        return self.pace.since_start(steady_ns()) * self.run.real_time_factor
+
+    def _writers(self) -> Writers:
+        """The control topic's writers: the graph is asked again when the matched count
+        changes, when it named every writer more than a second ago, and whenever some
+        writer was not named yet (a graph query costs about 0.2 ms; controls can come
+        every sample)."""
+        matched = self._control_sub.get_publisher_count()
+        now, w = steady_ns(), self._graph
+        if (w is None or w.matched != matched or now - self._graph_at > GRAPH_MAX_AGE_NS
+                or len(w.nodes) < matched or any(n == UNKNOWN_NODE for _, n in w.nodes)):
+            infos = self.get_publishers_info_by_topic(self._control_sub.topic_name)
+            w = self._graph = Writers(tuple((i.node_namespace, i.node_name) for i in infos),
+                                      matched)
+            self._graph_at = now
+        return w
+
+    def stats(self) -> dict:
+        """Counters of the run so far (read by the runner and written at exit)."""
+        return {"samples_published": self.samples_published,
+                "controls_applied": self.gate.applied,
+                "controls_rejected": dict(self.gate.rejected),
+                "controls_held": self.gate.held, "resends": self.resends,
+                "sync_rejected": dict(self.sync_rejected),
+                "foreign_publishers": sorted(self.gate.rogues), "session": self.session,
+                "auth": self.auth.stats(),
+                "failed": self.failed, "callback_errors": dict(self.callback_errors),
+                "sim_lag_s": list(self.control_lags),
+                "pacing": (self.pace.stats(self.t_of(max(self.k, 0)))
+                           if self.run.clock_mode == "realtime" else None)}
+
+    # -- start and samples --------------------------------------------------------------
+    def _try_start(self) -> None:
+        ready = self._state_pub.get_subscription_count() >= self.config.wait_for_subscribers
+        if self._sync_sub is not None:
+            ready = ready and self.count_publishers(self._sync_sub.topic_name) >= 1
+            # a controller is matched, so its latched last control (if any) is on its way
+            ready = ready and self._control_sub.get_publisher_count() >= 1
+        self._ready_ticks = self._ready_ticks + 1 if ready else 0
+        if self._ready_ticks < 3:          # ready for ~20 ms: a latched control has landed
+            return
+        self.destroy_timer(self._start_timer)     # out of every wait set from now on
+        self.pace.start(steady_ns())
+        if self.run.clock_mode == "realtime":
+            # sim time starts once u0 = U(x(0)) is in force (no start-up transient under the
+            # initial control): sample 0 goes out again every resend_after until it is, and
+            # the run ends failed when stall_timeout passes without it
+            self._u0_deadline = steady_ns() + int(self.config.stall_timeout * 1e9)
+        self._publish(0)
+
+    def _start_clock(self) -> None:
+        """Realtime: t = 0 is now; the samples follow the steady clock from here."""
+        self._u0_deadline = None
+        self.pace.start(steady_ns())
+        self._tick = timer(self, self.pace.period_ns * 1e-9, self._on_tick, "tick",
+                           self._steady)
+
+    def _publish(self, k: int) -> None:
+        try:
+            p = self.plant.advance(k)
+        except IntegrationError as e:
+            self._fail(f"the integrator failed before sample {k}: {e}")
+            return
+        if not np.isfinite(p).all():
+            self._fail(f"the state at sample {k} is not finite: {p.tolist()}")
+            return
+        t_ns = to_ns(self.t_of(k))
+        if self._clock_pub is not None and self._clock_pub.get_subscription_count():
+            self._clock_msg.clock = ns_to_time(t_ns)   # (no reader, no serialisation)
+            self._clock_pub.publish(self._clock_msg)
+        self._send_state(t_ns, np.ascontiguousarray(p, dtype="<f8").tobytes())
+        self._last_progress = self._answered_at = steady_ns()
+        self.samples_published += 1
+        if self.lockstep is not None and self.samples_published % ACK_EVERY == 0:
+            # a reader that has not acknowledged half the writer's history yet (a paused
+            # traffic meter) would lose samples: wait for it, as long as it is alive
+            self._state_pub.wait_for_all_acked(Duration(seconds=ACK_WAIT_S))
+
+    def _send_state(self, t_ns: int, values: bytes) -> None:
+        """Publish the state of sample time ``t_ns`` (``values``: little-endian float64),
+        signed with the next tag, as the serialised JointState DDS carries."""
+        tag = self.auth.tag(topics.STATE, joint_body(t_ns, self._state_names, values))
+        self._state_pub.publish(self._state_layout.frame(t_ns, tag, values))
+        self._last_state = (t_ns, values)
+
+    def _finish_or_next(self) -> None:
+        if self.done:
+            return
+        if self.k >= self.K:
+            self._end()
+        else:
+            self._publish(self.k + 1)
+
+    def _end(self) -> None:
+        """The run is over: one record on /diagnostics says how many samples this session
+        published (the traffic meter's books check against it)."""
+        self.done = True
+        if self._tick is not None:
+            self._tick.cancel()
+            self._check_pace(final=True)
+        level = DiagnosticStatus.OK if self.failed is None else DiagnosticStatus.ERROR
+        self._diagnostics(diagnostic(
+            ns_to_time(to_ns(self.t_of(max(self.k, 0)))), f"{self.get_name()}: run",
+            self.failed or "run complete", {"session": self.session,
+                                            "samples_published": self.samples_published,
+                                            "last_sample": self.k}, level))
+        self._diag_pub.wait_for_all_acked(Duration(seconds=1.0))
+
+    def _fail(self, reason: str) -> None:
+        """The plant cannot go on (never a crash): an ERROR, and the run ends here."""
+        self.failed = reason
+        self.get_logger().error(f"stopping the run: {reason}")
+        self._end()
+
+    def _on_tick(self) -> None:
+        """Realtime: publish every sample that is due by now (one, unless ticks were missed);
+        samples are never skipped, a late one is counted."""
+        due = self.pace.due(steady_ns(), self.k)
+        self.pace.ticks_missed += max(due - 1, 0)
+        for _ in range(due):
+            if self.done:
+                return
+            if self.k < self.K:           # each sample stamped when it goes out: a catch-up
+                self.pace.published(self.k + 1, steady_ns())   # burst is not free
+            self._finish_or_next()
+        self._check_pace()
+
+    def _check_pace(self, final: bool = False) -> None:
+        """Warn once when the run falls more than 5 % behind the requested factor (checked
+        every 100 samples and at the end)."""
+        if self._pace_warned or (self.k - self._pace_checked_k < 100 and not final):
+            return
+        self._pace_checked_k = self.k
+        achieved = self.pace.stats(self.t_of(self.k))["achieved_real_time_factor"]
+        if achieved is not None and achieved < 0.95 * self.run.real_time_factor:
+            self._pace_warned = True
+            self.get_logger().warning(
+                f"real-time factor {achieved:.2f} achieved, {self.run.real_time_factor:g} "
+                f"asked for: {self.pace.late} samples late so far (try lyapet run "
+                f"--rt-priority on a busy machine)")
+
+    # -- lockstep handshake ---------------------------------------------------------------
+    def _check_stall(self) -> None:
+        """Retry a control held until the graph names its writer; in lockstep, when no
+        acknowledgement came for ``resend_after`` s (a monitor restarting, a lost message),
+        publish the current sample again. Monitors reject the duplicate stamp as stale but
+        acknowledge it; a fresh monitor takes it as its first sample."""
+        if self._held is not None:
+            msg, self._held = self._held, None
+            self._on_control(msg, retry=True)
+        if self.done or self.k < 0:
+            return
+        if self._u0_deadline is not None:
+            self._await_u0()
+        if self.lockstep is None:
+            return
+        silent = (steady_ns() - self._answered_at) * 1e-9
+        if silent >= self.config.stall_timeout:
+            self._fail(f"the controller stopped answering: no acknowledgement of sample "
+                       f"{self.k} for {silent:.0f} s (lockstep, stall_timeout = "
+                       f"{self.config.stall_timeout:g} s)")
+            return
+        idle = (steady_ns() - self._last_progress) * 1e-9
+        if idle >= self.config.resend_after:
+            self.resends += 1
+            self.get_logger().warning(f"no acknowledgement of sample {self.k} for {idle:.1f} "
+                                      f"s: publishing it again", throttle_duration_sec=5.0)
+            self._last_progress = steady_ns()
+            self._send_state(*self._last_state)                             # a new tag
+
+    def _await_u0(self) -> None:
+        """Realtime start: sample 0 again every resend_after (the monitor may have matched
+        after it went out) until u0 is in force; after stall_timeout the run ends failed."""
+        now = steady_ns()
+        if now > self._u0_deadline:
+            self._fail(f"no control for sample 0 within stall_timeout = "
+                       f"{self.config.stall_timeout:g} s: the controller never answered, and "
+                       "the clock never started without u0 in force")
+        elif (now - self._last_progress) * 1e-9 >= self.config.resend_after:
+            self.resends += 1
+            self._last_progress = now
+            self._send_state(*self._last_state)
+
+    def _auth_failed(self, topic: str, e: AuthError, stamp) -> None:
+        """A message that failed authentication: never used; news (cross-talk, a second
+        controller) is an ERROR on the log and /diagnostics. Evidence of a second live run
+        with this run's key (a second controller session still sending, or a live one
+        answering another plant) ends the run: neither run can trust its loop."""
+        text = self.auth.alarm(topic, e)
+        if e.conflict and not self.done:
+            self._fail(f"conflict on '{topic}': {e}")
+        if text is not None:
+            self._diagnostics(diagnostic(stamp, f"{self.get_name()}: authentication", text,
+                                         {"topic": topic, "kind": e.kind},
+                                         DiagnosticStatus.ERROR))
+        elif topic != topics.CONTROL.name:           # controls are reported by _report
+            self._log.warning(topic, steady_ns(), lambda: f"{topic} message rejected ({e})")
+
+    def _diagnostics(self, msg) -> None:
+        self.auth.publish(self._diag_pub, topics.DIAGNOSTICS, msg)
+
+    def _on_sync(self, data: bytes) -> None:
+        try:
+            msg = decode_raw(data, TimeReference, topics.SYNC.max_bytes)
+        except BadMessage as e:
+            self.sync_rejected[e.kind] = self.sync_rejected.get(e.kind, 0) + 1
+            why = str(e)
+            self._log.warning("sync", steady_ns(), lambda: f"acknowledgement rejected ({why})")
+            return
+        try:
+            self.auth.verify(topics.SYNC, msg, peer=self.session if self.auth.on else None)
+        except AuthError as e:
+            self._auth_failed(topics.SYNC.name, e, msg.header.stamp)
+            return
+        self.lockstep.acknowledge(time_to_ns(msg.header.stamp), time_to_ns(msg.time_ref))
+        self._last_progress = self._answered_at = steady_ns()
+        self._maybe_advance()
+
+    def _maybe_advance(self) -> None:
+        if not self.done and self.k >= 0 and self.lockstep.may_advance(
+                to_ns(self.t_of(self.k))):
+            self._finish_or_next()
+
+    # -- control ----------------------------------------------------------------------
+    def _on_control_data(self, data: bytes) -> None:
+        """A control as DDS delivered it: deserialised only when it is of a control's size."""
+        try:
+            msg = decode_raw(data, JointState, topics.CONTROL.max_bytes)
+        except BadMessage as e:
+            self._report(self.gate.refuse(e.kind, str(e)), None)
+            return
+        self._on_control(msg)
+
+    def _on_control(self, msg: JointState, retry: bool = False) -> None:
+        s_ns = time_to_ns(msg.header.stamp)
+        if not retry:
+            try:       # signed controls answer this plant session, or are not for it
+                self.auth.verify(topics.CONTROL, msg,
+                                 peer=self.session if self.auth.on else None)
+            except AuthError as e:
+                self._auth_failed(topics.CONTROL.name, e, msg.header.stamp)
+                self._report(self.gate.refuse(e.kind, str(e)), msg)
+                return
+        try:
+            u = decode_joint_state(msg, list(self.model.input_names), "effort")
+        except BadMessage as e:
+            self._report(self.gate.refuse(e.kind, str(e)), msg)
+            return
+        nxt = to_ns(self.t_of(self.k + 1)) if self.k >= 0 else None
+        verdict = self.gate.judge(u, s_ns, nxt, retry=retry)
+        if verdict.action == "apply":
+            if verdict.new_rogues:
+                self._report(verdict, msg)
+            self._apply(u, s_ns)
+        elif verdict.action == "hold":
+            self._hold(msg, retry)
+        else:
+            self._report(verdict, msg)
+
+    def _apply(self, u: np.ndarray, s_ns: int) -> None:
+        self.applied.append((self.k, s_ns, tuple(u.tolist())))
+        if self.lockstep is not None:
+            self.plant.hold(u)             # acts from the current sample
+            if self.k >= 0:
+                self.lockstep.applied(s_ns, to_ns(self.t_of(self.k)))
+            self._maybe_advance()
+            return
+        t0 = 0.0
+        if self._u0_deadline is not None:
+            if s_ns == to_ns(self.t_of(0)):       # u0: in force from t = 0 exactly
+                self.plant.hold_from(u, self.plant.t0)
+                self.control_lags.append(0.0)
+                self._start_clock()
+                return
+        elif self.k >= 0:
+            t0 = min(max(self._now_sim(), self.plant.t0), self.t_of(self.k + 1))
+        self.control_lags.append(t0 - s_ns * 1e-9)
+        self.plant.hold_from(u, t0)
+
+    def _hold(self, msg: JointState, retry: bool) -> None:
+        """Keep a control whose writer the graph has not named; retried by the stall timer
+        (a newer control replaces it)."""
+        self._held = msg
+        now = steady_ns()
+        if not retry:
+            self._held_since = now
+        elif now - self._held_since > HELD_WARN_NS:
+            self.get_logger().warning(
+                "control held for more than 2 s: a writer on the control topic is still not "
+                "named in the ROS graph (a non-ROS DDS writer?)", throttle_duration_sec=5.0)
+
+    def _report(self, v: Verdict, msg: JointState | None) -> None:
+        """Log and publish a refused control (WARN, rate-limited, one WARN status on
+        /diagnostics with every counter); the last valid control stays in force. ``msg``
+        is None for bytes that never became a message (oversized, malformed)."""
+        if v.new_rogues and msg is not None:
+            text = (f"second publisher(s) {sorted(self.gate.rogues)} on the control topic: "
+                    + ("their messages are checked like every control (signed)"
+                       if self.auth.on else "ignoring control messages while they are there"))
+            (self.get_logger().warning if self.auth.on else self.get_logger().error)(text)
+            self._diagnostics(diagnostic(
+                msg.header.stamp, f"{self.get_name()}: control writer", text,
+                {"allowed": self.config.controller, "foreign": ",".join(sorted(v.new_rogues))},
+                DiagnosticStatus.WARN if self.auth.on else DiagnosticStatus.ERROR))
+        if v.action == "apply":
+            return
+        now = steady_ns()
+        self._log.warning(f"control {v.kind}", now, lambda: (
+            f"control rejected ({v.kind}), holding the last valid one: {v.detail[:200]}"))
+        if not self._burst.allow(v.kind, now):
+            return                             # a flood: the counters say how many
+        s = self.stats()
+        self._diagnostics(health(
+            ns_to_time(to_ns(self.t_of(max(self.k, 0)))), self.get_name(),
+            f"control rejected: {v.kind}", self.gate.rejected,
+            {k: s[k] for k in ("samples_published", "controls_applied", "controls_held",
+                               "resends")} | {"u": ", ".join(f"{x!r}" for x in self.u.tolist())}))
+
+
+def usage() -> str:
+    """``plant_sim --help``: the module's summary and every parameter the node declares."""
+    groups = [(RunConfig, "", "the run (every node, the /** section)", None)]
+    groups += [(m.params_type, "model_params.", f"model '{m.name}'", None)
+               for m in MODELS.values()]
+    groups += [(PlantConfig, "", "plant_sim", None)]
+    return node_usage("plant_sim", __doc__.strip(), groups)
+
+
+def main(args=None) -> int:
+    """Console script ``plant_sim`` (``ros2 run lyapet_plant_sim plant_sim --ros-args ...``);
+    exits 1 when the run failed (the reason is in its run record and on the log)."""
+    return run_node("plant_sim", PlantSim, args, done=lambda n: n.done, usage=usage,
+                    failed=lambda n: n.failed is not None)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The ``lyapet`` command line (:mod:`.main`): its options, outputs and interrupt handling."""

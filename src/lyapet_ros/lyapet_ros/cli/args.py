@@ -1,0 +1,55 @@
+"""Command-line options made from the parameter metadata (shared by the ``lyapet``
+commands). ROS-free."""
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from lyapet_plant_sim.core.params import ParameterError, param_info
+
+__all__ = ["param_option", "timeout_option", "check_timeout", "check_horizon"]
+
+
+def param_option(p: argparse.ArgumentParser, flag: str, cls: type, name: str,
+                  scenario: bool = False, **kw: Any) -> None:
+    """An option for the parameter ``cls.name``: its help, type and choices from the
+    metadata; ``scenario`` options default to the scenario file's value."""
+    info = param_info(cls, name)
+    kinds = {bool: None, int: int, float: float, str: str}
+    kw.setdefault("type", kinds[type(info.default)])
+    if info.choices:
+        kw.setdefault("choices", info.choices)
+    default = "the scenario's" if scenario else repr(info.default)
+    kw.setdefault("default", None if scenario else info.default)
+    p.add_argument(flag, help=f"{info.description}; allowed {info.allowed()} "
+                              f"(default: {default})", **kw)
+
+
+def timeout_option(p: argparse.ArgumentParser) -> None:
+    """``--timeout S`` of the commands that run nodes (default: from the horizon)."""
+    p.add_argument("--timeout", type=float, default=None, metavar="S",
+                   help="give up after this many wall seconds, S > 0 (default: from the "
+                        "horizon: 120 s plus 20 ms per lockstep sample, or twice the "
+                        "realtime run's wall time)")
+
+
+def check_timeout(value: float | None) -> None:
+    """Refuse a ``--timeout`` that is not a positive number of seconds.
+
+    Raises
+    ------
+    ParameterError
+    """
+    if value is not None and not value > 0:       # (NaN too)
+        raise ParameterError("--timeout", value, "S > 0 seconds")
+
+
+def check_horizon(t_end: float, h: float) -> None:
+    """Refuse a horizon shorter than one sample period: a sampled run needs sample 1.
+
+    Raises
+    ------
+    ParameterError
+    """
+    if t_end < h:
+        raise ParameterError("--t-end", t_end, f"at least the sample period h = {h:g} s")

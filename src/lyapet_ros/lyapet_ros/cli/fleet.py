@@ -1,0 +1,79 @@
+"""``lyapet fleet``: its options and its command (see :mod:`lyapet_ros.tools.fleet`)."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from lyapet_plant_sim.core.params import ParameterError
+from lyapet_plant_sim.core.run_config import RunConfig
+from lyapet_ros.cli.args import check_horizon, check_timeout, param_option, timeout_option
+from lyapet_ros.cli.outputs import output_path, write_output
+from lyapet_ros.core.node_config import MonitorConfig
+from lyapet_ros.core.result import write_json
+from lyapet_ros.offline.scenario import load_scenario
+from lyapet_ros.report.wire import format_fleet
+
+__all__ = ["fleet_parser", "cmd_fleet"]
+
+
+def fleet_parser(sub) -> None:
+    fleet = sub.add_parser("fleet", help="run N vehicles (plant, monitor, meter each) in ROS "
+                                         "namespaces /car1 .. /carN, in realtime",
+                           description="N plant_sim / trigger_monitor / traffic_meter trios, "
+                                       "each in its own ROS namespace, on one DDS domain, "
+                                       "in realtime; the vehicles' initial states vary "
+                                       "deterministically from --seed; the nodes are grouped "
+                                       "into --processes worker processes.")
+    fleet.add_argument("config", metavar="CONFIG",
+                       help="scenario params file (config/*.yaml) or scenario name")
+    fleet.add_argument("--vehicles", type=int, default=5, metavar="N",
+                       help="number of vehicles, 1 <= N <= 500 (default: 5)")
+    param_option(fleet, "--t-end", RunConfig, "t_end", True, metavar="T")
+    param_option(fleet, "--sigma", MonitorConfig, "sigma", True, metavar="S")
+    param_option(fleet, "--strategy", MonitorConfig, "strategy", True)
+    param_option(fleet, "--period", MonitorConfig, "period", True, metavar="P")
+    param_option(fleet, "--real-time-factor", RunConfig, "real_time_factor", True,
+                  metavar="F")
+    fleet.add_argument("--processes", type=int, default=os.cpu_count() or 2, metavar="P",
+                       help="worker processes the vehicles are spread over, P >= 1 "
+                            "(default: the number of CPUs)")
+    fleet.add_argument("--seed", type=int, default=0, metavar="S",
+                       help="seed of the vehicles' initial states, S >= 0 (default: 0)")
+    fleet.add_argument("--json", metavar="OUT", help="write the JSON report here (default: "
+                                                     "none)")
+    fleet.add_argument("--no-auth", action="store_true",
+                       help="run unauthenticated (default: one fresh key for the fleet)")
+    timeout_option(fleet)
+
+
+def cmd_fleet(args: argparse.Namespace) -> int:
+    """Run the fleet, print its table, write the report; 1 when it did not finish (ROS is
+    loaded here, when the command runs)."""
+    from lyapet_ros.tools.fleet import FleetOptions, run_fleet
+    from lyapet_ros.tools.runner import RunError, RunOptions, default_timeout
+
+    if not 1 <= args.vehicles <= 500:
+        raise ParameterError("--vehicles", args.vehicles, "1 <= N <= 500")
+    if args.processes < 1:
+        raise ParameterError("--processes", args.processes, "P >= 1")
+    if args.seed < 0:
+        raise ParameterError("--seed", args.seed, "S >= 0 (a seed of numpy's default_rng)")
+    check_timeout(args.timeout)
+    json_out = output_path(args.json, "--json")
+    scen = load_scenario(args.config).with_overrides(
+        t_end=args.t_end, sigma=args.sigma, strategy=args.strategy, period=args.period,
+        real_time_factor=args.real_time_factor, clock_mode="realtime")
+    check_horizon(scen.run.t_end, scen.run.sample_period)
+    fleet = FleetOptions(vehicles=args.vehicles, processes=args.processes, seed=args.seed,
+                         timeout=args.timeout or default_timeout(scen.run))
+    try:
+        report = run_fleet(scen, fleet, RunOptions(auth_key_file="" if args.no_auth else None))
+    except RunError as e:
+        print(f"lyapet: error: {e}", file=sys.stderr)
+        return 1
+    print(format_fleet(report))
+    if json_out:
+        write_output(json_out, lambda p: write_json(report, p))
+        print(f"report: {json_out}")
+    return 0

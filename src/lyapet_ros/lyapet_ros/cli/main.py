@@ -1,0 +1,470 @@
+"""The ``lyapet`` command line: ``simulate`` (offline), ``run`` (over DDS), ``net`` (on
+emulated hosts), ``fleet`` (:mod:`.fleet`), ``compare``, ``plot``, ``topic`` and
+``keygen``.
+
+User errors (a missing file, an unknown scenario, a parameter out of range) print one
+line and exit with code 2, never a traceback. Defaults, choices and ranges in ``--help``
+come from the parameter dataclasses. Commands that need ROS load it when they run, so the
+offline commands never import rclpy.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from lyapet_plant_sim.core.numerics import quiet_overflow
+from lyapet_plant_sim.core.params import ParameterError
+from lyapet_plant_sim.core.params_file import ConfigError
+from lyapet_plant_sim.core.process import return_large_buffers
+from lyapet_plant_sim.core.run_config import RunConfig
+from lyapet_plant_sim.wire.auth import write_key
+from lyapet_ros.cli.args import check_horizon, check_timeout, timeout_option
+from lyapet_ros.cli.args import param_option as _param_option
+from lyapet_ros.cli.fleet import cmd_fleet, fleet_parser
+from lyapet_ros.cli.outputs import PLOT_SUFFIXES, output_dir, output_path, write_output
+from lyapet_ros.core.node_config import MonitorConfig
+from lyapet_ros.core.result import RunResult, write_json
+from lyapet_ros.core.trigger import CheckedRule
+from lyapet_ros.offline.recorder import SimConfig
+from lyapet_ros.offline.scenario import Scenario, load_scenario
+from lyapet_ros.report.compare import compare, format_markdown, format_text
+from lyapet_ros.report.plot import plot_compare, plot_report
+from lyapet_ros.report.text import compare_with_reference, format_comparison, format_summary
+from lyapet_ros.report.wire import format_wire
+from lyapet_ros.tools import interrupt
+
+__all__ = ["main", "build_parser"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors and exit code 2."""
+
+    def error(self, message: str) -> None:  # noqa: D401 - argparse API
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _scenario_args(p: argparse.ArgumentParser, optional: bool = False) -> None:
+    p.add_argument("config", metavar="CONFIG", nargs="?" if optional else None,
+                   help="scenario params file (config/*.yaml) or scenario name, "
+                        "e.g. acc_distance")
+    _param_option(p, "--t-end", RunConfig, "t_end", True, metavar="T")
+    _param_option(p, "--sigma", MonitorConfig, "sigma", True, metavar="S")
+    _param_option(p, "--strategy", MonitorConfig, "strategy", True)
+    _param_option(p, "--period", MonitorConfig, "period", True, metavar="P")
+    _param_option(p, "--tau-scale", MonitorConfig, "tau_scale", True, metavar="C")
+    p.add_argument("--json", metavar="OUT", help="write the JSON report here (default: none)")
+    p.add_argument("--plot", metavar="OUT.png", help="write a PNG plot here (default: none)")
+
+
+def _simulate_parser(sub) -> None:
+    sim = sub.add_parser("simulate", help="offline run of a triggering strategy",
+                         description="Offline run: exact event localisation, or the trigger "
+                                     "checked every H seconds (--sample-period H, the DDS "
+                                     "reference).")
+    _scenario_args(sim)
+    sim.add_argument("--sample-period", type=float, metavar="H",
+                     help="check the trigger only at t = k H (the DDS reference); "
+                          "(default: exact, continuous monitoring)")
+    for flag, name, meta in (("--max-step", "max_step", "D"), ("--locator", "locator", None),
+                             ("--max-events", "max_events", "N"),
+                             ("--zeno-gap", "zeno_gap", "T")):
+        _param_option(sim, flag, SimConfig, name, metavar=meta)
+
+
+def _run_parser(sub) -> None:
+    run = sub.add_parser("run", help="run plant_sim, trigger_monitor and traffic_meter over DDS",
+                         description="Launch-free DDS run of the scenario: the three nodes in "
+                                     "one process on one executor (default) or as three OS "
+                                     "processes (--processes), with the DDS-measured traffic "
+                                     "printed next to the offline sampled reference.")
+    _scenario_args(run)
+    run.add_argument("--processes", action="store_true",
+                     help="start the nodes as three processes from their console scripts "
+                          "(default: one process, one executor)")
+    _param_option(run, "--clock-mode", RunConfig, "clock_mode", True)
+    _param_option(run, "--real-time-factor", RunConfig, "real_time_factor", True, metavar="F")
+    _param_option(run, "--sample-period", RunConfig, "sample_period", True, metavar="H")
+    run.add_argument("--executor", choices=("events", "single"), default="events",
+                     help="in-process executor: rclpy's experimental C++ EventsExecutor or "
+                          "the SingleThreadedExecutor (default: events)")
+    run.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                     help="run the nodes in SCHED_RR at priority N (1-99, as chrt -r N; "
+                          "needs root): keeps the pace on a busy machine (default: 0, the "
+                          "normal scheduler)")
+    timeout_option(run)
+    run.add_argument("--record", metavar="RUN.mcap",
+                     help="record state, control, events and /clock to an MCAP file (ROS 2 "
+                          "profile, as ros2 bag record -s mcap writes) (default: none)")
+    auth = run.add_mutually_exclusive_group()
+    auth.add_argument("--auth-key-file", metavar="FILE",
+                      help="sign and verify state and control with this key file (mode "
+                           "0600 or stricter) (default: a fresh key for this run, deleted "
+                           "afterwards)")
+    auth.add_argument("--no-auth", action="store_true",
+                      help="run unauthenticated: any writer on the domain can steer the "
+                           "plant (default: authenticated)")
+
+
+def _net_parser(sub) -> None:
+    net = sub.add_parser("net", help="run the nodes on three emulated hosts (network "
+                                     "namespaces, root only)",
+                         description="plant_sim, trigger_monitor and traffic_meter each in a "
+                                     "network namespace of its own, joined by veth links to a "
+                                     "bridge; Fast DDS over UDPv4 only; the state link (plant "
+                                     "egress) and the control link (monitor egress) impaired "
+                                     "per direction. Everything is removed at the end.")
+    _scenario_args(net, optional=True)             # (none with --cleanup)
+    _param_option(net, "--clock-mode", RunConfig, "clock_mode", True)
+    _param_option(net, "--real-time-factor", RunConfig, "real_time_factor", True, metavar="F")
+    _param_option(net, "--sample-period", RunConfig, "sample_period", True, metavar="H")
+    for what, kw, help_ in (
+            ("loss", {"type": float, "metavar": "P"}, "drop probability of UDP packets, "
+             "0 <= P < 1"),
+            ("rate", {"metavar": "R"}, "link rate limit (tc tbf), like 1mbit or 20kbit"),
+            ("delay", {"metavar": "D"}, "fixed link delay (tc netem, where the kernel has it), "
+             "like 10ms")):
+        net.add_argument(f"--{what}", help=f"{help_}, both links (default: none)", **kw)
+        for d in ("state", "control"):
+            net.add_argument(f"--{what}-{d}", help=f"{what} of the {d} link only (default: "
+                             f"--{what})", **kw)
+    net.add_argument("--heartbeat", type=float, default=20.0, metavar="MS",
+                     help="Fast DDS reliable writers' heartbeat period, 1 <= MS <= 10000 "
+                          "(default: 20; Fast DDS's own is 3000)")
+    net.add_argument("--no-capture", action="store_true",
+                     help="do not capture the wires (default: dumpcap on every host, RTPS "
+                          "decoded into the report's dds.wire)")
+    net.add_argument("--pcap", metavar="DIR",
+                     help="keep the captures (one pcap per host) in DIR (default: deleted)")
+    net.add_argument("--cleanup", action="store_true",
+                     help="only remove the beds of runs whose owner is gone (a SIGKILLed "
+                          "lyapet net), then exit; every run does this first anyway")
+    timeout_option(net)
+
+
+def _topic_parser(sub) -> None:
+    topic = sub.add_parser("topic", help="inspect ROS 2 topics (ros2 topic is not on PyPI)",
+                           description="list, echo, hz and events for any ROS 2 topic.")
+    verbs = topic.add_subparsers(dest="verb", required=True, parser_class=_Parser)
+    tl = verbs.add_parser("list", help="topics in the graph")
+    tl.add_argument("-t", "--show-types", action="store_true", help="show the types")
+    tl.add_argument("--wait", type=float, default=2.0,
+                    help="discovery time [s] (default: 2.0)")
+    for verb, text in (("echo", "print messages as YAML"),
+                       ("hz", "rate from arrival times, like ros2 topic hz"),
+                       ("events", "sparse event traffic: count, inter-arrival times by "
+                                  "stamp and by arrival, histogram")):
+        v = verbs.add_parser(verb, help=text, description=text)
+        v.add_argument("topic", metavar="TOPIC")
+        v.add_argument("--duration", type=float, default=float("inf"), metavar="S",
+                       help="stop after S seconds (default: until Ctrl-C)")
+        if verb == "echo":
+            v.add_argument("--once", action="store_true", help="print one message and exit")
+        if verb == "hz":
+            v.add_argument("--window", type=int, default=10000, metavar="N",
+                           help="intervals in the rate window (default: 10000)")
+        if verb == "events":
+            v.add_argument("--quiet", action="store_true", help="no live histogram")
+    for v in verbs.choices.values():
+        v.add_argument("--ros-args", nargs=argparse.REMAINDER, default=None,
+                       dest="ros_args", help="ROS arguments, e.g. -r __ns:=/car1 "
+                                             "(default: none)")
+
+
+def _compare_parser(sub) -> None:
+    cmp_ = sub.add_parser("compare", help="every strategy on one scenario, side by side",
+                          description="Run every registered strategy (guaranteed and "
+                                      "practical variants) on the scenario and print one "
+                                      "table.")
+    _scenario_args(cmp_)
+    cmp_.add_argument("--dds", action="store_true",
+                      help="also run each strategy through the nodes (lockstep)")
+    cmp_.add_argument("--markdown", metavar="OUT",
+                      help="write a Markdown table (default: none)")
+    cmp_.add_argument("--executor", choices=("events", "single"), default="events",
+                      help="executor of the --dds runs (default: events)")
+    cmp_.add_argument("--max-events", type=int, default=5000, metavar="N",
+                      help="cap for guaranteed variants with tiny periods (default: 5000)")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``lyapet`` (``--help`` lists every option with its default)."""
+    parser = _Parser(prog="lyapet",
+                     description="Lyapunov event-triggered control with a known convergence "
+                                 "rate (Proskurnikov & Mazo): offline simulation and ROS 2 runs.")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    _simulate_parser(sub)
+    _run_parser(sub)
+    plot = sub.add_parser("plot", help="plot a JSON report as one PNG",
+                          description="States, V against its bound (log scale), control, an "
+                                      "event raster and an inter-event histogram.")
+    plot.add_argument("report", metavar="REPORT.json", help="report of simulate or run")
+    plot.add_argument("--out", metavar="OUT.png",
+                      help="output file (default: the report's name with .png)")
+    _net_parser(sub)
+    fleet_parser(sub)
+    _topic_parser(sub)
+    _compare_parser(sub)
+    key = sub.add_parser("keygen", help="write a fresh key file for auth_key_file",
+                         description="A random 256-bit key (64 hex digits) in a new file of "
+                                     "mode 0600, for nodes started by hand (ros2 run ... -p "
+                                     "auth_key_file:=FILE); lyapet run makes its own.")
+    key.add_argument("file", metavar="FILE", help="the key file to create (never overwritten)")
+    return parser
+
+
+def _load(args: argparse.Namespace, **more: Any) -> Scenario:
+    """The scenario with the command line's overrides; its output paths checked first."""
+    args.json = output_path(args.json, "--json")
+    args.plot = output_path(args.plot, "--plot", PLOT_SUFFIXES)
+    scen = load_scenario(args.config)
+    for w in scen.warnings:
+        print(f"lyapet: warning: {w}", file=sys.stderr)
+    return scen.with_overrides(t_end=args.t_end, sigma=args.sigma, strategy=args.strategy,
+                               period=args.period, tau_scale=args.tau_scale, **more)
+
+
+def _outputs(args: argparse.Namespace, result: RunResult) -> None:
+    if args.json:
+        write_output(args.json, lambda p: write_json(result.to_json(), p))
+        print(f"report: {args.json}")
+    if args.plot:
+        write_output(args.plot, lambda p: plot_report(result, p))
+        print(f"plot: {args.plot}")
+
+
+def _check_budget(scen: Scenario, cfg: SimConfig, rule=None) -> None:
+    """Refuse a horizon that would not fit in memory, and a checked rule (petc) whose
+    period would spend the sample budget on a sliver of the horizon, before the run."""
+    step, what = ((cfg.sample_period, "t_end / sample_period") if cfg.mode == "sampled"
+                  else (cfg.max_step, "t_end / max_step"))
+    if scen.run.t_end / step > cfg.max_samples:
+        raise ParameterError("--t-end", scen.run.t_end, f"{what} <= {cfg.max_samples} "
+                             f"(at most {cfg.max_samples * step:g} s)")
+    if isinstance(rule, CheckedRule) and cfg.mode == "exact" and (
+            scen.run.t_end / rule.period > cfg.max_samples):
+        raise ParameterError("--period", rule.period, f"a {rule.name} check period of at "
+                             f"least t_end / max_samples = "
+                             f"{scen.run.t_end / cfg.max_samples:.3g} s (the theory's period "
+                             f"on B(x0) is {rule.period:.3g} s: give --period)")
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    if args.sample_period is not None and not args.sample_period > 0:
+        raise ParameterError("--sample-period", args.sample_period, "H > 0")
+    scen = _load(args)
+    cfg = scen.sim_config(sample_period=args.sample_period or 0.0, max_step=args.max_step,
+                          locator=args.locator, max_events=args.max_events,
+                          zeno_gap=args.zeno_gap)
+    _check_budget(scen, cfg)
+    rule = scen.strategy()
+    _check_budget(scen, cfg, rule)
+    result = scen.simulate(cfg, rule)
+    print(f"strategy {rule.name}: {rule.note}")
+    print(format_summary(result))
+    _outputs(args, result)
+    return 0
+
+
+def _progress_wanted() -> bool:
+    """Progress lines only on a terminal, never in CI or when piped."""
+    return sys.stderr.isatty() and not os.environ.get("CI")
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from lyapet_ros.tools.runner import RunOptions
+
+    if not 0 <= args.rt_priority <= 99:
+        raise ParameterError("--rt-priority", args.rt_priority, "0 <= N <= 99")
+    if args.auth_key_file == "":
+        raise ParameterError("--auth-key-file", "", "a key file (lyapet keygen FILE makes "
+                             "one); --no-auth runs unauthenticated")
+    record = output_path(args.record, "--record", (".mcap",))
+    extra = {"record": str(record.resolve())} if record else {}
+    return _run_and_report(args, RunOptions(
+        processes=args.processes, timeout=args.timeout, overrides=extra,
+        executor=args.executor, progress=_progress_wanted(), rt_priority=args.rt_priority,
+        auth_key_file="" if args.no_auth else args.auth_key_file),
+        "3 processes" if args.processes else "one process, one executor")
+
+
+def _cmd_net(args: argparse.Namespace) -> int:
+    from lyapet_ros.net.capture import Capture, check_capture
+    from lyapet_ros.net.netbed import (
+        Link,
+        NetBed,
+        NetConfig,
+        check_link,
+        check_net,
+        remove_stale_beds,
+    )
+    from lyapet_ros.tools.runner import RunOptions
+
+    if args.cleanup:
+        check_net(NetConfig())                         # root, ip
+        removed = remove_stale_beds()
+        print("removed the stale beds " + ", ".join(removed) if removed else
+              "no stale beds")
+        return 0
+    if args.config is None:
+        raise ParameterError("CONFIG", None, "a scenario params file or name (or --cleanup)")
+
+    def link(d: str) -> Link:
+        return Link(loss=_either(args, "loss", d, 0.0), rate=_either(args, "rate", d, ""),
+                    delay=_either(args, "delay", d, ""))
+    check_link(Link(loss=args.loss or 0.0, rate=args.rate or "", delay=args.delay or ""),
+               "")                                     # --loss, --rate, --delay by name
+    net = NetConfig(state=link("state"), control=link("control"),
+                    heartbeat_ms=args.heartbeat)
+    check_net(net)
+    if not args.no_capture:
+        check_capture()
+    pcap = output_dir(args.pcap, "--pcap")
+    with NetBed(net) as bed:
+        options = RunOptions(processes=True, timeout=args.timeout, env=bed.env,
+                             node_prefix={h: bed.prefix(h) for h in bed.ns})
+        cap = None if args.no_capture else Capture(bed, bed.dir)
+        if cap is not None:
+            cap.start()
+
+        def more() -> dict:
+            out = {"net": bed.describe()}
+            if cap is not None:
+                out["wire"] = cap.report()
+                if pcap is not None:
+                    for f in cap.files.values():
+                        shutil.copy(f, pcap / f.name)
+            return out
+        return _run_and_report(args, options, "3 network namespaces, UDPv4 over a bridge",
+                               more)
+
+
+def _either(args: argparse.Namespace, what: str, direction: str, default: Any) -> Any:
+    """``--WHAT-DIRECTION``, else ``--WHAT``, else ``default``."""
+    v = getattr(args, f"{what}_{direction}")
+    v = getattr(args, what) if v is None else v
+    return default if v is None else v
+
+
+def _run_and_report(args: argparse.Namespace, options, mode: str,
+                    more: Callable[[], dict] = dict) -> int:
+    """Run the scenario over DDS, print the traffic next to the offline reference, write the
+    outputs (``more()``: entries for the report's ``dds`` after the run); 1 when the run did
+    not finish or failed (a node died, the loop stalled, a conflict: the report says why)."""
+    from lyapet_ros.tools.runner import RunError, run_dds
+
+    check_timeout(args.timeout)
+    scen = _load(args, clock_mode=args.clock_mode, real_time_factor=args.real_time_factor,
+                 sample_period=args.sample_period)
+    check_horizon(scen.run.t_end, scen.run.sample_period)
+    _check_budget(scen, scen.sim_config(sample_period=scen.run.sample_period))
+    ref = scen.reference()
+    try:
+        result = run_dds(scen, options)
+    except RunError as e:
+        print(f"lyapet: error: {e}", file=sys.stderr)
+        return 1
+    check = compare_with_reference(result, ref) if scen.run.clock_mode == "lockstep" else None
+    ref_json = ref.to_json()
+    result = result.with_(dds={**result.dds, **more()}, comparison={
+        "reference": {k: ref_json[k] for k in ("source", "sample_period", "n_events",
+                                               "event_times", "inter_event", "decay")},
+        "check": check})
+    print(f"scenario {scen.name}: {scen.run.t_end:g} s of sim time over DDS ({mode}, "
+          f"{scen.run.clock_mode}) in {result.dds['wall_time_s']:.2f} s wall")
+    print(format_comparison(result, ref, check))
+    if "wire" in result.dds:
+        print(format_wire(result))
+    _outputs(args, result)
+    return 1 if result.status == "failed" else 0
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    if args.max_events < 1:
+        raise ParameterError("--max-events", args.max_events, "N >= 1")
+    markdown = output_path(args.markdown, "--markdown")
+    scen = _load(args)
+    check_horizon(scen.run.t_end, scen.run.sample_period)
+    dds = None
+    if args.dds:
+        from lyapet_ros.tools.runner import RunOptions, run_dds
+        options = RunOptions(executor=args.executor)
+        dds = (lambda s: run_dds(s, options))
+    result = compare(scen, max_events=args.max_events, dds=dds)
+    print(format_text(result))
+    if args.json:
+        write_output(args.json, lambda p: write_json(result, p))
+        print(f"report: {args.json}")
+    if args.plot:
+        write_output(args.plot, lambda p: plot_compare(result, p))
+        print(f"plot: {args.plot}")
+    if markdown:
+        write_output(markdown, lambda p: p.write_text(format_markdown(result)))
+        print(f"markdown: {markdown}")
+    return 0
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    path = Path(args.report)
+    out = output_path(args.out or str(path.with_suffix(".png")), "--out", PLOT_SUFFIXES)
+    try:
+        result = RunResult.from_json(json.loads(path.read_text(encoding="utf-8")))
+    except OSError as e:
+        raise ConfigError(f"{path}: cannot read: {e.strerror}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a JSON report (not UTF-8 text)") from None
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{path}:{e.lineno}: not a JSON report: {e.msg}") from None
+    except (KeyError, TypeError, ValueError, AttributeError):
+        raise ConfigError(f"{path}: not a lyapet run report (keys or values of another "
+                          f"schema)") from None
+    write_output(out, lambda p: plot_report(result, p))
+    print(f"plot: {out}")
+    return 0
+
+
+def _cmd_keygen(args: argparse.Namespace) -> int:
+    try:
+        key = write_key(args.file)
+    except FileExistsError:
+        raise ParameterError("FILE", args.file, "a file that does not exist yet") from None
+    except OSError as e:
+        raise ParameterError("FILE", args.file, f"a writable path ({e.strerror})") from None
+    print(f"key {key.kid} written to {args.file} (mode 0600)")
+    return 0
+
+
+def _cmd_topic(args: argparse.Namespace) -> int:
+    from lyapet_ros.tools.topic import main_topic
+    return main_topic(args)
+
+
+COMMANDS = {"simulate": _cmd_simulate, "run": _cmd_run, "net": _cmd_net, "fleet": cmd_fleet,
+            "compare": _cmd_compare,
+            "plot": _cmd_plot, "topic": _cmd_topic, "keygen": _cmd_keygen}
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``lyapet`` console script: 0, 1 for a run that failed, 2 for a
+    user error (one line), 130 when interrupted (Ctrl-C or SIGTERM)."""
+    args = build_parser().parse_args(argv)
+    interrupt.install()
+    quiet_overflow()
+    return_large_buffers()
+    try:
+        return COMMANDS[args.command](args)
+    except (ParameterError, ConfigError) as e:
+        print(f"lyapet: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("lyapet: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

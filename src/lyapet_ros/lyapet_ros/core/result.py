@@ -1,0 +1,268 @@
+"""The result of a run, offline or over DDS: :class:`RunResult`, one type and one JSON
+schema for every mode (in the spirit of python-control's ``TimeResponseData``).
+
+The offline simulators (:mod:`lyapet_ros.offline.simulate`) and the traffic meter node
+both produce it;
+``to_json`` / ``from_json`` give the report files ``lyapet`` writes and reads. A DDS run
+adds its traffic measurements in ``dds`` (None offline); ``lyapet run`` adds its check
+against the offline reference in ``comparison``. The module is ROS-free.
+"""
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from lyapet_ros.core.designs import CLFDesign
+from lyapet_ros.core.rate import decay_bound, v_floor
+
+__all__ = ["RunResult", "certificate", "decay_ratio", "interval_stats", "paper_metrics",
+           "write_json", "RATIO_TOL", "SOURCES"]
+
+#: V may exceed its bound by this fraction (float noise) and still count as held
+RATIO_TOL = 1e-6
+
+#: where a result comes from
+SOURCES = ("offline-exact", "offline-sampled", "offline-continuous", "dds")
+
+
+def certificate(design: CLFDesign, sigma: float, t: np.ndarray,
+                p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """V(x(t)) and its bound Gamma^-1(Gamma(V(x(t_0))) - sigma (t - t_0)), eq. (conv-rate1).
+
+    ``t`` ascending with ``t[0]`` = t_0; ``p`` the physical states, shape ``(N, n)``.
+    Both results have shape ``(N,)`` (empty for an empty trajectory).
+    """
+    t = np.asarray(t, dtype=float)
+    p = np.asarray(p, dtype=float).reshape(len(t), design.model.n_states)
+    if not len(t):
+        return np.zeros(0), np.zeros(0)
+    V = np.asarray(design.V(design.to_design(p)), dtype=float)
+    return V, np.asarray(decay_bound(design.rate, float(V[0]), sigma, t - t[0]), dtype=float)
+
+
+def decay_ratio(V: np.ndarray, bound: np.ndarray, v_zero: float) -> np.ndarray:
+    """V / max(bound, v_floor(v_zero)), eq. (conv-rate1) down to the numerical floor;
+    where that is 0 (``v_zero`` = 0 and the bound reached 0): 0 for V = 0, else inf."""
+    V = np.asarray(V, dtype=float)
+    den = np.maximum(np.asarray(bound, dtype=float), v_floor(v_zero))
+    out = np.where(V <= v_zero, 0.0, np.inf)
+    pos = den > 0
+    out[pos] = V[pos] / den[pos]
+    return out
+
+
+def interval_stats(times: Sequence[float]) -> dict:
+    """``{min, max, mean}`` of the differences of ``times`` (``None`` for fewer than two)."""
+    d = np.diff(np.asarray(times, dtype=float))
+    if d.size == 0:
+        return {"min": None, "max": None, "mean": None}
+    return {"min": float(d.min()), "max": float(d.max()), "mean": float(d.mean())}
+
+
+def paper_metrics(event_times: Sequence[float], t_end: float) -> dict:
+    """The event statistics Section V reports, with the definitions that reproduce them.
+
+    * ``first_event``: t_1, the first event after t_0 = 0;
+    * ``min_inter_event``: min over n of t_{n+1} - t_n (t_0 included);
+    * ``max_inter_event_after_first``: max of t_{n+1} - t_n over n >= 1 (the silent
+      stretch [t_0, t_1] excluded);
+    * ``average_frequency_hz``: events after t_0 per second of [t_1, t_end].
+    """
+    t = np.asarray(event_times, dtype=float)
+    out: dict[str, Any] = {"first_event": None, "min_inter_event": None,
+                           "max_inter_event_after_first": None, "average_frequency_hz": None}
+    if t.size >= 2:
+        out["first_event"] = float(t[1])
+        out["min_inter_event"] = float(np.diff(t).min())
+        if t_end > t[1]:
+            out["average_frequency_hz"] = float((t.size - 1) / (t_end - t[1]))
+    if t.size >= 3:
+        out["max_inter_event_after_first"] = float(np.diff(t[1:]).max())
+    return out
+
+
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def _arr(v: Any, cols: int) -> np.ndarray:
+    return np.asarray(v, dtype=float).reshape(-1, cols)
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """One run: its events, its trajectory with the decay certificate, and where it came from.
+
+    Attributes
+    ----------
+    source : str
+        One of :data:`SOURCES`.
+    scenario, strategy, model, design : str
+        What ran.
+    sigma, v_zero, t_end : float
+        The certificate's rate fraction, the V(x) = 0 level, the horizon.
+    sample_period : float or None
+        The state period h of a sampled or DDS run (None for exact runs).
+    status : str
+        Why the run ended: ``t_end``, ``equilibrium`` (V = 0, u frozen), ``max_events`` or
+        ``zeno_gap`` (Zeno guards), ``max_samples``; over DDS ``complete`` or ``incomplete``.
+    state_names, input_names : tuple of str
+    event_times : ndarray, shape (N,)
+        t_0, t_1, ... (all events within the horizon).
+    controls : ndarray, shape (N, m)
+        u_n = U(x(t_n)).
+    event_states : ndarray, shape (N, n)
+        Physical state at each event.
+    t, p : ndarray, shapes (K,) and (K, n)
+        The recorded trajectory (scan grid and events, or the samples k h).
+    V, bound : ndarray, shape (K,)
+        V(x(t)) and Gamma^-1(Gamma(V(x(t_0))) - sigma (t - t_0)), eq. (conv-rate1).
+    guaranteed : bool
+        Whether the theory guarantees the bound for the strategy's configuration.
+    note : str
+        The strategy's note (its source and any warning).
+    dds : dict or None
+        DDS runs: messages, tally, latency, monitor sessions, node stats.
+    checked : tuple of (int, float) or None
+        When ``t, p, V, bound`` are a decimated trajectory (a long DDS run): how many
+        states the certificate was checked on, and the worst V / bound over all of them.
+    comparison : dict or None
+        ``lyapet run``: the offline reference and the check against it.
+    """
+
+    source: str
+    scenario: str
+    strategy: str
+    model: str
+    design: str
+    sigma: float
+    v_zero: float
+    t_end: float
+    sample_period: float | None
+    status: str
+    state_names: tuple
+    input_names: tuple
+    event_times: np.ndarray
+    controls: np.ndarray
+    event_states: np.ndarray
+    t: np.ndarray
+    p: np.ndarray
+    V: np.ndarray
+    bound: np.ndarray
+    guaranteed: bool = True
+    note: str = ""
+    dds: dict | None = None
+    comparison: dict | None = None
+    checked: tuple | None = None
+    ratio: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "ratio", decay_ratio(self.V, self.bound, self.v_zero))
+
+    @property
+    def n_events(self) -> int:
+        """Number of events, t_0 included."""
+        return int(self.event_times.size)
+
+    @property
+    def inter_event(self) -> np.ndarray:
+        """Inter-event times t_{n+1} - t_n."""
+        return np.diff(self.event_times)
+
+    @property
+    def max_ratio(self) -> float:
+        """Worst V(t) / bound(t) over every state checked."""
+        if self.checked is not None:
+            return float(self.checked[1])
+        return float(np.max(self.ratio)) if self.ratio.size else 0.0
+
+    @property
+    def n_checked(self) -> int:
+        """How many states the certificate was checked on."""
+        return int(self.checked[0]) if self.checked is not None else int(self.V.size)
+
+    @property
+    def bound_ok(self) -> bool:
+        """True when V stayed under the bound everywhere (ratio <= 1 + RATIO_TOL)."""
+        return self.max_ratio <= 1.0 + RATIO_TOL
+
+    @property
+    def floor_since(self) -> float | None:
+        """When the bound fell under the numerical floor, from which on V is judged against
+        the floor instead (None: never, in the trajectory kept)."""
+        below = np.flatnonzero(self.bound < v_floor(self.v_zero)) if self.bound.size else []
+        return float(self.t[below[0]]) if len(below) else None
+
+    @property
+    def final_state(self) -> np.ndarray:
+        """Physical state at the end of the run."""
+        return self.p[-1]
+
+    def with_(self, **changes: Any) -> RunResult:
+        """A copy with fields replaced."""
+        return replace(self, **changes)
+
+    def to_json(self) -> dict:
+        """The report: plain JSON data, the same keys for every source."""
+        ctrl = self.controls
+        return {
+            "scenario": self.scenario, "strategy": self.strategy, "source": self.source,
+            "model": self.model, "design": self.design, "sigma": self.sigma,
+            "v_zero": self.v_zero, "t_end": self.t_end, "sample_period": self.sample_period,
+            "status": self.status, "guaranteed": self.guaranteed, "note": self.note,
+            "state_names": list(self.state_names), "input_names": list(self.input_names),
+            "x0": self.p[0].tolist() if len(self.p) else None,
+            "event_times": self.event_times.tolist(), "controls": ctrl.tolist(),
+            "event_states": self.event_states.tolist(), "n_events": self.n_events,
+            "inter_event": interval_stats(self.event_times),
+            "paper_metrics": paper_metrics(self.event_times, self.t_end),
+            "decay": {"bound_ok": self.bound_ok, "max_ratio": _finite(self.max_ratio),
+                      "n_checked": self.n_checked, "floor": v_floor(self.v_zero),
+                      "floor_since": self.floor_since,
+                      "trajectory_decimated": self.checked is not None},
+            "final_state": self.p[-1].tolist() if len(self.p) else None,
+            "final_control": ctrl[-1].tolist() if len(ctrl) else None,
+            "trajectory": {"t": self.t.tolist(), "V": self.V.tolist(),
+                           "bound": self.bound.tolist(), "p": self.p.tolist()},
+            "dds": self.dds, "comparison": self.comparison,
+        }
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> RunResult:
+        """A result back from :meth:`to_json` data.
+
+        Raises
+        ------
+        KeyError, TypeError, ValueError
+            When ``data`` is not a report of this schema.
+        """
+        n, m = len(data["state_names"]), len(data["input_names"])
+        tr = data["trajectory"]
+        return cls(
+            source=data["source"], scenario=data["scenario"], strategy=data["strategy"],
+            model=data["model"], design=data["design"], sigma=float(data["sigma"]),
+            v_zero=float(data["v_zero"]), t_end=float(data["t_end"]),
+            sample_period=data["sample_period"], status=data["status"],
+            state_names=tuple(data["state_names"]), input_names=tuple(data["input_names"]),
+            event_times=np.asarray(data["event_times"], dtype=float),
+            controls=_arr(data["controls"], m), event_states=_arr(data["event_states"], n),
+            t=np.asarray(tr["t"], dtype=float), p=_arr(tr["p"], n),
+            V=np.asarray(tr["V"], dtype=float), bound=np.asarray(tr["bound"], dtype=float),
+            guaranteed=bool(data["guaranteed"]), note=data["note"], dds=data["dds"],
+            comparison=data["comparison"],
+            checked=((data["decay"]["n_checked"], data["decay"]["max_ratio"] or math.inf)
+                     if data["decay"].get("trajectory_decimated") else None))
+
+
+def write_json(data: Mapping[str, Any], path: str | Path) -> Path:
+    """Write report data as JSON (creating parent directories)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data, indent=1) + "\n")
+    return path

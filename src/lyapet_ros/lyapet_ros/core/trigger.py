@@ -1,0 +1,358 @@
+"""The triggering logic of one sample, shared by the node, the offline simulators and the
+predictor; home of the event rule's comparison (:func:`event_margin`).
+
+:func:`step` is a pure function: given a configured :class:`Rule`, the loop state after
+the previous sample and a new sample ``(t, p)``, it returns the new loop state and a
+:class:`Decision`. The ``trigger_monitor`` node keeps the :class:`LoopState` between
+messages; the offline simulator keeps it between loop iterations. Both call the same
+function on the same numbers, so their events are identical. V(x) and gamma(V(x)) are
+computed once per sample (:class:`Sample`) and handed to the rule.
+
+Rules come in four families, each asked for what it owns:
+
+* :class:`MarginRule` -- fires when its margin, a function of the state, reaches 0
+  (the event rule, Seuret's and Tabuada's); the exact simulator locates the crossing;
+* :class:`ScheduledRule` -- the next update time is fixed at an event (self-triggered,
+  time-triggered, predictive);
+* :class:`CheckedRule` -- a predicate checked on its own periodic grid (periodic
+  event-triggered control);
+* :class:`ContinuousRule` -- a new control at every sample.
+
+The concrete rules and their registry are in :mod:`lyapet_ros.core.strategies`. The module is
+ROS-free.
+"""
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field, replace
+from typing import Any, ClassVar, NamedTuple
+
+import numpy as np
+
+from lyapet_ros.core.designs import CLFDesign
+from lyapet_ros.core.rate import v_floor
+
+__all__ = ["event_margin", "Rule", "MarginRule", "ScheduledRule", "CheckedRule",
+           "ContinuousRule", "Sample", "LoopState", "Decision", "OutOfDomain", "observe",
+           "step", "new_control", "certificate_ratio", "rebase", "check_state", "TIME_EPS"]
+
+#: a scheduled update is due at the first sample t >= t_next - TIME_EPS (float grids)
+TIME_EPS = 1e-9
+
+_EMPTY = np.zeros(0)
+
+
+def event_margin(W: Any, gamma_V: Any, sigma: float) -> tuple[Any, Any]:
+    """The margin ``W(x, u_n) + sigma gamma(V(x))`` and whether the event fires.
+
+    The next event t_{n+1} is the first time the margin reaches 0 from below, eq.
+    (inf-u-sigma-eq-n). Broadcasts over arrays (the exact locator scans with it).
+
+    Parameters
+    ----------
+    W : float or ndarray
+        W(x, u_n) = V'(x) F(x, u_n), eq. (w), with the control held since t_n.
+    gamma_V : float or ndarray
+        gamma(V(x)).
+    sigma : float
+        The fraction of the rate kept, 0 < sigma < 1.
+
+    Returns
+    -------
+    margin, fires
+        The margin (its zero is the event) and the comparison.
+    """
+    margin = W + sigma * gamma_V
+    return margin, margin >= 0.0   # eq. (alg1): fire when W(x, u_n) >= -sigma gamma(V(x))
+
+
+class OutOfDomain(ValueError):
+    """A sample the design cannot be evaluated at, or whose control is not finite.
+
+    ``kind`` is the counter it goes to: ``out_of_domain`` (V, gamma(V), Gamma(V) or W not
+    finite, or V beyond the range of Gamma) or ``non_finite_control`` (U(x) not finite).
+    :func:`step` raises it before it changes anything, so no control is computed from
+    such a sample.
+    """
+
+    def __init__(self, kind: str, detail: str):
+        self.kind, self.detail = kind, detail
+        super().__init__(f"{kind}: {detail}")
+
+    def __reduce__(self):                 # picklable: raised in worker processes too
+        return type(self), (self.kind, self.detail)
+
+
+class Sample(NamedTuple):
+    """The quantities of one sample, computed once: time, physical and design state,
+    V(x) and gamma(V(x))."""
+
+    t: float
+    p: np.ndarray
+    x: np.ndarray
+    V: float
+    gamma_V: float
+
+
+def check_state(design: CLFDesign, p: np.ndarray) -> None:
+    """Refuse a physical state at which V, gamma(V), Gamma(V) or U(x) is not finite (or
+    Gamma(V) is beyond Gamma's range): :class:`OutOfDomain`."""
+    s = observe(design, 0.0, np.asarray(p, dtype=float))
+    Gamma = float(design.rate.Gamma(s.V)) if s.V > 0 else -math.inf
+    if not (math.isfinite(s.V) and math.isfinite(s.gamma_V) and Gamma < design.rate.Gamma_high):
+        raise OutOfDomain("out_of_domain", f"V = {s.V:g}, gamma(V) = {s.gamma_V:g}")
+    u = np.asarray(design.U(s.x), dtype=float)
+    if not np.isfinite(u).all():
+        raise OutOfDomain("non_finite_control", f"U(x) = {u.tolist()}")
+
+
+def observe(design: CLFDesign, t: float, p: np.ndarray) -> Sample:
+    """The :class:`Sample` of the physical state ``p`` at time ``t``."""
+    x = design.to_design(p)
+    V = float(design.V(x))
+    return Sample(float(t), p, x, V, float(design.gamma(V)))
+
+
+@dataclass(frozen=True)
+class LoopState:
+    """What the monitor remembers between samples.
+
+    Attributes
+    ----------
+    n : int
+        Index of the last event (-1 before the first sample).
+    t_n : float
+        Time of the last event t_n.
+    u_n, x_n : ndarray
+        The held control u_n = U(x(t_n)) and the design state x(t_n).
+    t_next : float
+        Scheduled rules: time of the next update.
+    t_check : float
+        Checked rules: time of the next check of the predicate.
+    t_start, V_start, Gamma_start : float
+        Time, V(x) and Gamma(V(x)) of the first sample (the start of the certificate).
+    frozen : bool
+        V(x(t_n)) = 0 was reached: u is frozen at U(0), no further event.
+    pending : bool
+        An event deferred by ``min_inter_event`` is waiting.
+    """
+
+    n: int = -1
+    t_n: float = float("nan")
+    u_n: np.ndarray = field(default_factory=lambda: _EMPTY, compare=False)
+    x_n: np.ndarray = field(default_factory=lambda: _EMPTY, compare=False)
+    t_next: float = math.inf
+    t_check: float = math.inf
+    t_start: float = float("nan")
+    V_start: float = float("nan")
+    Gamma_start: float = float("nan")
+    frozen: bool = False
+    pending: bool = False
+
+
+class Decision(NamedTuple):
+    """Outcome of one sample: the trigger quantities and, on an event, the new control.
+
+    ``W`` is W(x, u_n) with the control held before this sample (``nan`` on the first
+    sample) and ``threshold`` is -sigma gamma(V(x)); ``u`` is None between events.
+    ``deferred`` marks a trigger held back by ``min_inter_event`` (a dwell-time violation);
+    ``ratio`` is V(x(t)) / Gamma^-1(Gamma(V(x(t_0))) - sigma (t - t_0)), the certificate.
+    """
+
+    fire: bool
+    V: float
+    W: float
+    threshold: float
+    u: np.ndarray | None = None
+    deferred: bool = False
+    ratio: float = 1.0
+
+
+@dataclass(frozen=True)
+class Rule(ABC):
+    """A triggering rule configured for one design (built by :mod:`.strategies`).
+
+    Attributes
+    ----------
+    design : CLFDesign
+        The CLF, its feedback and the plant.
+    sigma : float
+        The fraction of the continuous-time rate the certificate keeps.
+    v_zero : float
+        V at or below it counts as V(x) = 0 (the control freezes at U(0)).
+    min_inter_event : float
+        Events closer than this are deferred to t_n + min_inter_event (0 = off).
+    guaranteed : bool
+        Whether the theory guarantees the decay bound for this configuration.
+    note : str
+        Where the rule's numbers come from, and any warning.
+    """
+
+    name: ClassVar[str] = ""
+    label: ClassVar[str] = ""        # the rule's source, e.g. its equation in the paper
+
+    design: CLFDesign = field(repr=False, compare=False)
+    sigma: float = float("nan")
+    v_zero: float = 0.0
+    min_inter_event: float = 0.0
+    guaranteed: bool = True
+    note: str = ""
+
+    def first(self, loop: LoopState, t: float) -> LoopState:
+        """The loop state after the first sample at ``t`` (a checked rule sets its grid)."""
+        return loop
+
+    @abstractmethod
+    def fires(self, s: Sample, W: float, loop: LoopState) -> tuple[bool, LoopState]:
+        """Whether sample ``s`` triggers an event (W = W(x, u_n)); the rule may update
+        its part of the loop state."""
+
+    def next_update(self, t_n: float, x_n: np.ndarray, p_n: np.ndarray,
+                    u_n: np.ndarray) -> float:
+        """Time of the next update scheduled at an event at t_n (inf: none)."""
+        return math.inf
+
+    def dwell_bound(self, tau_min: float) -> float | None:
+        """The dwell time the theory guarantees for this configuration, given tau_min(x0)
+        of eq. (tau-min); None when it guarantees none."""
+        return None
+
+
+class MarginRule(Rule):
+    """A rule that fires when its margin, a function of the state, reaches 0."""
+
+    @abstractmethod
+    def margin(self, X: np.ndarray, u_n: np.ndarray, x_n: np.ndarray,
+               W: Any = None, gamma_V: Any = None) -> tuple[Any, Any]:
+        """``(margin, fires)`` at design states ``X`` (broadcasts); ``W`` = W(X, u_n) and
+        ``gamma_V`` = gamma(V(X)) when the caller has them already."""
+
+    def fires(self, s: Sample, W: float, loop: LoopState) -> tuple[bool, LoopState]:
+        return bool(self.margin(s.x, loop.u_n, loop.x_n, W=W, gamma_V=s.gamma_V)[1]), loop
+
+
+class ScheduledRule(Rule):
+    """A rule whose next update time is fixed at each event (:meth:`next_update`)."""
+
+    def fires(self, s: Sample, W: float, loop: LoopState) -> tuple[bool, LoopState]:
+        return s.t >= loop.t_next - TIME_EPS, loop
+
+    @abstractmethod
+    def next_update(self, t_n: float, x_n: np.ndarray, p_n: np.ndarray,
+                    u_n: np.ndarray) -> float:
+        """Time of the next update after an event at t_n."""
+
+
+@dataclass(frozen=True)
+class CheckedRule(Rule):
+    """A predicate checked every ``period`` on its own grid from t_0; fires when false."""
+
+    period: float = float("nan")
+
+    def first(self, loop: LoopState, t: float) -> LoopState:
+        return replace(loop, t_check=t + self.period)
+
+    @abstractmethod
+    def P(self, x: np.ndarray, u: np.ndarray, W: float | None = None,
+          V: float | None = None) -> bool:
+        """The predicate; the rule keeps u_n while it holds."""
+
+    def fires(self, s: Sample, W: float, loop: LoopState) -> tuple[bool, LoopState]:
+        if s.t < loop.t_check - TIME_EPS:
+            return False, loop
+        k = math.floor((s.t - loop.t_start) / self.period + TIME_EPS) + 1
+        loop = replace(loop, t_check=loop.t_start + k * self.period)
+        return not self.P(s.x, loop.u_n, W=W, V=s.V), loop
+
+
+class ContinuousRule(Rule):
+    """A new control at every sample: the continuous-time controller, sampled."""
+
+    def fires(self, s: Sample, W: float, loop: LoopState) -> tuple[bool, LoopState]:
+        return True, loop
+
+
+def new_control(rule: Rule, x: np.ndarray, V: float | None = None
+                ) -> tuple[np.ndarray, bool]:
+    """The control u_n = U(x(t_n)) computed at an event, and whether it is frozen.
+
+    If V(x(t_n)) <= ``v_zero`` the system is at the equilibrium: u is frozen at U(0)
+    and no further event is fired (the pseudocode form of the algorithm).
+    """
+    d = rule.design
+    V = float(d.V(x)) if V is None else V
+    frozen = V <= rule.v_zero
+    return np.asarray(d.U(np.zeros_like(x) if frozen else x), dtype=float), frozen
+
+
+def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray
+         ) -> tuple[LoopState, Decision]:
+    """Process one sample of the physical state ``p = p(t)``.
+
+    The first sample always fires (u_0 = U(x(t_0))); later ones fire as the rule says.
+    A trigger closer than ``min_inter_event`` to t_n is deferred to the first sample at
+    or after t_n + min_inter_event (a dwell-time violation).
+    """
+    s = observe(rule.design, t, p)
+    if not (math.isfinite(s.V) and math.isfinite(s.gamma_V)):
+        raise OutOfDomain("out_of_domain", f"V = {s.V:g}, gamma(V) = {s.gamma_V:g}")
+    threshold = -rule.sigma * s.gamma_V
+    deferred = False
+    if loop.n < 0:
+        fire, W = True, float("nan")
+        rate = rule.design.rate
+        Gamma = float(rate.Gamma(s.V)) if s.V > 0 else -math.inf
+        if not Gamma < rate.Gamma_high:
+            raise OutOfDomain("out_of_domain", f"Gamma(V) = {Gamma:g} with V = {s.V:g}: "
+                              f"the bound needs Gamma(V) < {rate.Gamma_high:g}")
+        loop = rule.first(replace(loop, t_start=s.t, V_start=s.V, Gamma_start=Gamma), s.t)
+    else:
+        W = float(rule.design.W(s.x, loop.u_n))
+        if not math.isfinite(W):
+            raise OutOfDomain("out_of_domain", f"W(x, u_n) = {W:g}")
+        fire, loop = (False, loop) if loop.frozen else rule.fires(s, W, loop)
+        fire = fire or loop.pending
+        if fire and s.t - loop.t_n < rule.min_inter_event - TIME_EPS:
+            deferred, fire = not loop.pending, False
+            loop = replace(loop, pending=True)
+    ratio = certificate_ratio(rule, loop, s.t, s.V)
+    if not fire:
+        return loop, Decision(False, s.V, W, threshold, deferred=deferred, ratio=ratio)
+    u, frozen = new_control(rule, s.x, s.V)
+    if not np.isfinite(u).all():
+        raise OutOfDomain("non_finite_control", f"U(x) = {u.tolist()}")
+    t_next = math.inf if frozen else rule.next_update(s.t, s.x, np.asarray(p, dtype=float), u)
+    loop = replace(loop, n=loop.n + 1, t_n=s.t, u_n=u, x_n=np.array(s.x, dtype=float),
+                   t_next=t_next, frozen=frozen, pending=False)
+    return loop, Decision(True, s.V, W, threshold, u, ratio=ratio)
+
+
+def certificate_ratio(rule: Rule, loop: LoopState, t: float, V: float) -> float:
+    """V(x(t)) / max(Gamma^-1(Gamma(V(x(t_0))) - sigma (t - t_0)), v_floor), eq.
+    (conv-rate1) down to the numerical floor (:func:`~lyapet_ros.core.rate.v_floor`).
+
+    0 when V <= v_zero; inf when V > 0 after the bound has reached 0 and there is no floor.
+    """
+    if V <= rule.v_zero:
+        return 0.0
+    floor = v_floor(rule.v_zero)
+    if loop.V_start <= 0.0:
+        return V / floor if floor > 0 else math.inf
+    b = max(float(rule.design.rate.Gamma_inv(loop.Gamma_start - rule.sigma * (
+        t - loop.t_start))), floor)
+    return V / b if b > 0 else math.inf
+
+
+def rebase(loop: LoopState, sigma_before: float, t: float, rate) -> LoopState:
+    """The loop state for a new sigma from the sample at ``t`` on: the certificate goes on
+    piecewise, from the bound it had reached at ``t`` with the previous sigma.
+
+    Gamma of the bound at ``t`` is Gamma(V(x(t_0))) - sigma_before (t - t_0); the new
+    sigma's decay starts from there (eq. (conv-rate1) on each piece).
+    """
+    if loop.n < 0:
+        return loop
+    Gamma = loop.Gamma_start - sigma_before * (t - loop.t_start)
+    return replace(loop, t_start=t, Gamma_start=Gamma,
+                   V_start=float(rate.Gamma_inv(Gamma)) if Gamma > -math.inf else 0.0)

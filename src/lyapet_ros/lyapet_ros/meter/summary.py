@@ -1,0 +1,104 @@
+"""The ``dds`` section of the traffic meter's result: what arrived, what is missing, and
+the traffic statistics, from the meter's books (no ROS calls here)."""
+from __future__ import annotations
+
+import numpy as np
+
+from lyapet_ros.core.result import interval_stats
+from lyapet_ros.meter.traffic_stats import monitor_sessions, percentiles
+
+__all__ = ["session_controls", "monitor_sessions_of", "traffic", "session_books"]
+
+
+def session_controls(meter, session) -> list[tuple[int, tuple, int]]:
+    """(stamp, u, arrival) of the controls of ``session``, by stamp: those that arrived
+    after the previous session's last state (a session's u0 may arrive before its first
+    state does)."""
+    m = meter.n_u
+    i = session.index if session is not None else 0
+    start = meter.book.sessions[i - 1].last_arrival_ns if i > 0 else -1
+    out = [(stamp, tuple(meter.ctl_values[i * m:(i + 1) * m]), arrival)
+           for i, (stamp, arrival) in enumerate(zip(meter.ctl_stamps, meter.ctl_arrivals,
+                                                    strict=True)) if arrival >= start]
+    return sorted(out)
+
+
+def monitor_sessions_of(meter) -> list[dict]:
+    """The monitor's sessions, from its event records."""
+    return monitor_sessions([{"event_index": i, "t_n": t, "controls_published": c}
+                             for i, t, c in zip(meter.ev_index, meter.ev_t,
+                                                meter.ev_published, strict=True)])
+
+
+def _ranges(meter, s) -> list[list[float]]:
+    """The sim-time ranges of the samples missing from a session, at most 100."""
+    h = meter.run.sample_period
+    gaps = ([[0, s.first_k - 1]] if s.first_k > 0 else []) + s.gaps
+    if s.last_k < meter.K:
+        gaps.append([s.last_k + 1, meter.K])
+    return [[a * h, b * h] for a, b in gaps[:100]]
+
+
+def session_books(meter) -> list[dict]:
+    """One entry per plant session the state stream showed."""
+    out = []
+    for s in meter.book.sessions:
+        head = s.first_k if s.first_k > 0 else 0
+        tail = max(meter.K - s.last_k, 0)
+        out.append({"index": s.index, "first_t": s.first_ns * 1e-9, "last_t": s.last_ns * 1e-9,
+                    "states": s.states, "duplicates": s.duplicates,
+                    "out_of_domain": s.out_of_domain,
+                    "missing_states": s.missing + head + tail,
+                    "missing_ranges": _ranges(meter, s), "max_ratio": s.max_ratio,
+                    "trajectory_step": s.step})
+    return out
+
+
+def traffic(meter, session, ctl: list) -> dict:
+    """The ``dds`` section (the runner adds ``nodes``, ``processes`` and the wall time)."""
+    sessions = monitor_sessions_of(meter)
+    published = sum(x["published"] for x in sessions)
+    n_ctl, n_ev = len(meter.ctl_stamps), len(meter.ev_index)
+    books = session_books(meter)
+    last = books[-1] if books else {"states": 0, "missing_states": meter.K + 1,
+                                    "missing_ranges": []}
+    span = ((session.last_arrival_ns - session.first_arrival_ns) * 1e-9
+            if session is not None and session.states > 1 else 0.0)
+    sim_span = (session.last_ns - session.first_ns) * 1e-9 if session is not None else 0.0
+    return {
+        "clock_mode": meter.run.clock_mode, "real_time_factor": meter.run.real_time_factor,
+        "messages": {"control": n_ctl, "events": n_ev, "state": last["states"],
+                     "state_received": meter.states_received,
+                     "rejected": sum(n for kinds in meter.rejected.values()
+                                     for n in kinds.values())},
+        "rejected": {topic: dict(kinds) for topic, kinds in meter.rejected.items()},
+        "failure": meter.failure, "conflicts": list(meter.conflicts),
+        "monitor_published": published, "monitor_sessions": sessions,
+        "tally_complete": n_ctl == published == n_ev,
+        "missing": {"controls": max(published - n_ctl, 0),
+                    "events": max(published - n_ev, 0),
+                    "states": last["missing_states"], "state_ranges": last["missing_ranges"]},
+        "sessions": books, "plant_runs": list(meter.plant_runs),
+        **_auth_section(meter),
+        "inter_arrival": {"by_stamp_sim_s": interval_stats([c[0] * 1e-9 for c in ctl]),
+                          "by_arrival_wall_s": interval_stats([c[2] * 1e-9 for c in ctl])},
+        "latency_wall_s": percentiles(np.frombuffer(meter.latency, dtype=float)
+                                      if len(meter.latency) else []),
+        # the loop's own pace: first to last state arrival (no discovery, no start-up)
+        "loop_samples_per_wall_s": (session.states - 1) / span if span > 0 else None,
+        "achieved_real_time_factor": sim_span / span if span > 0 else None,
+        "sigma_changes": [list(x) for x in meter.book.sigmas[1:]],
+        "event_records": list(meter.event_records),
+        "event_records_truncated": n_ev > len(meter.event_records),
+        "recorded": (None if meter.recorder is None else
+                     {"path": str(meter.recorder.path), "messages": meter.recorder.counts}),
+        "nodes": {}, "processes": None, "wall_time_s": None,
+    }
+
+
+def _auth_section(meter) -> dict:
+    """Authentication: whether it was on, and what failed it, by topic and kind (never
+    booked), other runs' key ids seen (cross-talk) and second writers."""
+    a = meter.auth.stats()
+    return {"authenticated": a["authenticated"], "foreign": a["rejected"],
+            "cross_talk": a["foreign_keys"], "second_sessions": a["second_sessions"]}

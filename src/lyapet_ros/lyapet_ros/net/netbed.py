@@ -1,0 +1,362 @@
+"""A test bed of hosts for ``lyapet net``: plant_sim, trigger_monitor and traffic_meter each
+in a Linux network namespace of its own, joined by veth links to a bridge in a namespace of
+its own, with the state and control links impaired per direction.
+
+Nothing leaves the bed: the addresses (10.213.0.0/24) exist only inside the namespaces made
+for the run, the bridge has no real interface and no namespace has a route out (only the
+multicast route DDS discovery needs, on each host's link). Fast DDS runs over UDPv4 only
+(no shared memory), so every sample crosses the emulated links. The state link is the plant's
+egress (states), the control link the monitor's (controls, events, acknowledgements): random
+loss with nftables (``numgen random``, in the bridge, so that what a host sent is on its
+wire even when the link then loses it), a rate limit with ``tc tbf`` (a queue of up to one
+second where the link saturates), a fixed delay with ``tc netem`` where the kernel has it.
+:meth:`NetBed.down` removes every namespace (and with them the veths, the bridge and the
+rules) and kills what still runs in them; the ``with`` form calls it on any exit.
+
+A bed that its owner could not take down (the owner was SIGKILLed: its children die with it,
+but namespaces outlive every process) is found by the next bed and removed
+(:func:`remove_stale_beds`, also ``lyapet net --cleanup``): every bed writes a record of its
+owner (pid and start time) under :data:`RECORDS` before it makes anything, and a bed whose
+owner is gone is stale.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from lyapet_plant_sim.core.params import ParameterError
+from lyapet_plant_sim.core.params_file import ConfigError
+
+__all__ = ["Link", "NetConfig", "NetBed", "HOSTS", "NET_ENV", "FASTDDS_PROFILE",
+           "fastdds_profile", "check_net", "check_link", "has_netem", "rate_bps",
+           "remove_stale_beds", "RECORDS"]
+
+#: where beds record their owners (a tmpfs: gone at reboot, as the namespaces are)
+RECORDS = Path("/run/lyapet-net")
+_TAG = re.compile(r"^lyn(\d+)-(br|plant|mon|meter)$")
+
+HOSTS = ("plant_sim", "trigger_monitor", "traffic_meter")
+_SHORT = {"plant_sim": "plant", "trigger_monitor": "mon", "traffic_meter": "meter"}
+_SUBNET = "10.213.0"
+_RATE = re.compile(r"^(\d+(?:\.\d+)?)(bit|kbit|mbit|gbit)$")
+_DELAY = re.compile(r"^\d+(?:\.\d+)?(us|ms|s)$")
+_UNITS = {"bit": 1, "kbit": 1e3, "mbit": 1e6, "gbit": 1e9}
+#: the nodes' environment in the bed: UDP only (every sample on the wire), discovery by
+#: multicast across the bridge, and the Fast DDS profile below
+NET_ENV = {"FASTDDS_BUILTIN_TRANSPORTS": "UDPv4", "ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET"}
+#: Fast DDS defaults for a lossy link: UDPv4 only, and a reliable writer that announces
+#: what it has every 20 ms (the default 3 s heartbeat would stall a lockstep loop for up
+#: to 3 s at every lost packet) and repairs at once. Also what a real multi-host setup wants.
+_PROFILE = """<?xml version="1.0" encoding="UTF-8" ?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>lyapet_udp</transport_id>
+        <type>UDPv4</type>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="lyapet_participant" is_default_profile="true">
+      <rtps>
+        <userTransports><transport_id>lyapet_udp</transport_id></userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+    <data_writer profile_name="lyapet_writer" is_default_profile="true">
+      <times>
+        <heartbeatPeriod><sec>{sec}</sec><nanosec>{nanosec}</nanosec></heartbeatPeriod>
+        <nackResponseDelay><sec>0</sec><nanosec>0</nanosec></nackResponseDelay>
+      </times>
+    </data_writer>
+    <data_reader profile_name="lyapet_reader" is_default_profile="true">
+      <times>
+        <heartbeatResponseDelay><sec>0</sec><nanosec>0</nanosec></heartbeatResponseDelay>
+      </times>
+    </data_reader>
+  </profiles>
+</dds>
+"""
+
+
+def fastdds_profile(heartbeat_ms: float = 20.0) -> str:
+    """The Fast DDS profile of the bed (and of real hosts): UDPv4 only, NACKs answered at
+    once, a reliable writer's heartbeat every ``heartbeat_ms``."""
+    ns = round(heartbeat_ms * 1e6)
+    return _PROFILE.format(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+#: the profile with the default 20 ms heartbeat (``config/fastdds_udp.xml``)
+FASTDDS_PROFILE = fastdds_profile()
+
+
+@dataclass(frozen=True)
+class Link:
+    """One direction's impairment: drop probability, rate (``tc`` syntax) and delay."""
+
+    loss: float = 0.0
+    rate: str = ""
+    delay: str = ""
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """The state link (plant to the others), the control link (monitor to the others) and
+    the Fast DDS heartbeat period."""
+
+    state: Link = field(default_factory=Link)
+    control: Link = field(default_factory=Link)
+    heartbeat_ms: float = 20.0      # the reliable writers' heartbeat period (Fast DDS)
+
+
+def rate_bps(rate: str) -> float:
+    """Bits per second of a ``tc`` rate such as ``1mbit`` or ``20kbit``."""
+    m = _RATE.match(rate)
+    if m is None:
+        raise ValueError(rate)
+    return float(m.group(1)) * _UNITS[m.group(2)]
+
+
+def check_link(link: Link, direction: str) -> None:
+    """Refuse an impairment of one link (``direction`` ``state`` or ``control``, or ""
+    for the options that set both), naming the option as the user wrote it.
+
+    Raises
+    ------
+    ParameterError
+    """
+    suffix = f"-{direction}" if direction else ""
+    if not 0.0 <= link.loss < 1.0:
+        raise ParameterError(f"--loss{suffix}", link.loss, "0 <= P < 1")
+    if link.rate and (not _RATE.match(link.rate) or rate_bps(link.rate) < 8000):
+        raise ParameterError(f"--rate{suffix}", link.rate,
+                             "a rate of at least 8kbit, like 1mbit, 100kbit or 20kbit")
+    if link.delay and not _DELAY.match(link.delay):
+        raise ParameterError(f"--delay{suffix}", link.delay, "a delay like 10ms")
+
+
+def _run(*cmd: str, ns: str | None = None, stdin: str | None = None) -> None:
+    full = (["ip", "netns", "exec", ns] if ns else []) + list(cmd)
+    p = subprocess.run(full, input=stdin, capture_output=True, text=True)
+    if p.returncode != 0:
+        raise ConfigError(f"lyapet net: '{' '.join(full)}' failed: {p.stderr.strip()}")
+
+
+def has_netem() -> bool:
+    """Whether the kernel has the netem qdisc (tried on the loopback of a scratch namespace)."""
+    ns = f"lyprobe{os.getpid() % 100000}"
+    subprocess.run(["ip", "netns", "add", ns], capture_output=True)
+    try:
+        return subprocess.run(["ip", "netns", "exec", ns, "tc", "qdisc", "add", "dev", "lo",
+                               "root", "netem", "delay", "1ms"],
+                              capture_output=True).returncode == 0
+    finally:
+        subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+def check_net(net: NetConfig) -> None:
+    """Refuse, with one line, what the bed cannot do here: not root, tools missing, a
+    malformed impairment, a delay without netem.
+
+    Raises
+    ------
+    ConfigError, ParameterError
+    """
+    for link, direction in ((net.state, "state"), (net.control, "control")):
+        check_link(link, direction)
+    if not 1.0 <= net.heartbeat_ms <= 10000.0:
+        raise ParameterError("--heartbeat", net.heartbeat_ms, "1 <= MS <= 10000")
+    if os.geteuid() != 0:
+        raise ConfigError("lyapet net needs root (network namespaces, veth links, nftables): "
+                          "run it as root")
+    links = (net.state, net.control)
+    tools = ["ip"] + (["nft"] if any(k.loss for k in links) else []) + (
+        ["tc"] if any(k.rate or k.delay for k in links) else [])
+    missing = [t for t in tools if shutil.which(t) is None]
+    if missing:
+        raise ConfigError(f"lyapet net: {', '.join(missing)} not found (scripts/setup installs "
+                          "iproute2 and nftables as root)")
+    if any(k.delay for k in links) and not has_netem():
+        raise ConfigError("lyapet net: --delay needs the netem qdisc, which this kernel does "
+                          "not have; use the ROS-level relay for delays (lossy_relay)")
+
+
+def _start_time(pid: int) -> str | None:
+    """The start time of process ``pid`` (field 22 of /proc/PID/stat), None when gone: a
+    pid and its start time name one process, even after the pid is reused."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return None
+
+
+def _kill_and_delete(namespaces: list[str]) -> None:
+    """Kill what runs in the namespaces and delete them (never raises)."""
+    for ns in namespaces:
+        pids = subprocess.run(["ip", "netns", "pids", ns], capture_output=True, text=True)
+        for pid in pids.stdout.split():
+            try:
+                os.kill(int(pid), signal.SIGKILL)
+            except (ProcessLookupError, ValueError):
+                pass
+        subprocess.run(["ip", "netns", "del", ns], capture_output=True)
+
+
+def remove_stale_beds() -> list[str]:
+    """Remove every bed whose owner is gone (its namespaces, what runs in them, its
+    directory and record); a namespace of lyapet's naming without a record (the owner died
+    between making it and recording it) is removed when its owner's pid is gone. Returns
+    the tags of the beds removed. Beds of live owners are never touched."""
+    removed = []
+    RECORDS.mkdir(parents=True, exist_ok=True)
+    for rec in sorted(RECORDS.glob("lyn*.json")):
+        try:
+            bed = json.loads(rec.read_text())
+        except (OSError, ValueError):
+            rec.unlink(missing_ok=True)
+            continue
+        if _start_time(bed["pid"]) == bed["start_time"]:
+            continue                                # its owner is alive: not ours
+        _kill_and_delete(bed["namespaces"])
+        shutil.rmtree(bed["dir"], ignore_errors=True)
+        rec.unlink(missing_ok=True)
+        removed.append(bed["tag"])
+    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    for line in listed.splitlines():
+        m = _TAG.match(line.split()[0]) if line.strip() else None
+        if m and _start_time(int(m.group(1))) is None and not (
+                RECORDS / f"lyn{m.group(1)}.json").exists():
+            _kill_and_delete([m.group(0)])
+            removed.append(f"lyn{m.group(1)}")
+    return sorted(set(removed))
+
+
+class NetBed:
+    """The namespaces of one run (``with NetBed(net) as bed:``); see the module docstring."""
+
+    def __init__(self, net: NetConfig, tag: str | None = None):
+        self.net = net
+        self.tag = tag or f"lyn{os.getpid()}"
+        self.bridge_ns = f"{self.tag}-br"
+        self.ns = {h: f"{self.tag}-{_SHORT[h]}" for h in HOSTS}
+        self.addr = {h: f"{_SUBNET}.{i + 1}" for i, h in enumerate(HOSTS)}
+        self.dir = tempfile.mkdtemp(prefix=f"{self.tag}-")
+        self.profile = os.path.join(self.dir, "fastdds_udp.xml")
+        with open(self.profile, "w") as f:
+            f.write(fastdds_profile(net.heartbeat_ms))
+        #: the nodes' environment (:data:`NET_ENV` and the profile)
+        self.env = {**NET_ENV, "FASTRTPS_DEFAULT_PROFILES_FILE": self.profile}
+
+    def __enter__(self) -> NetBed:
+        remove_stale_beds()                         # what a killed run left behind
+        try:
+            self.up()
+        except BaseException:
+            self.down()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.down()
+
+    @property
+    def namespaces(self) -> list[str]:
+        return [self.bridge_ns, *self.ns.values()]
+
+    def prefix(self, host: str) -> list[str]:
+        """The command prefix that runs a program on ``host``."""
+        return ["ip", "netns", "exec", self.ns[host]]
+
+    @property
+    def record(self) -> Path:
+        """The bed's record of its owner."""
+        return RECORDS / f"{self.tag}.json"
+
+    def up(self) -> None:
+        """Record the owner, then make the namespaces, the bridge, the links and the
+        impairments."""
+        RECORDS.mkdir(parents=True, exist_ok=True)
+        self.record.write_text(json.dumps({
+            "tag": self.tag, "pid": os.getpid(), "start_time": _start_time(os.getpid()),
+            "namespaces": self.namespaces, "dir": self.dir}))
+        br = self.bridge_ns
+        _run("ip", "netns", "add", br)
+        _run("ip", "link", "add", "br0", "type", "bridge", ns=br)
+        for dev in ("lo", "br0"):
+            _run("ip", "link", "set", dev, "up", ns=br)
+        for i, host in enumerate(HOSTS):
+            ns, a, b = self.ns[host], f"{self.tag}h{i}", f"{self.tag}b{i}"
+            _run("ip", "netns", "add", ns)
+            _run("ip", "link", "add", a, "netns", ns, "type", "veth", "peer", "name", b,
+                 "netns", br)
+            _run("ip", "link", "set", b, "master", "br0", "up", ns=br)
+            _run("ip", "link", "set", a, "name", "eth0", ns=ns)
+            _run("ip", "addr", "add", f"{self.addr[host]}/24", "dev", "eth0", ns=ns)
+            for dev in ("lo", "eth0"):
+                _run("ip", "link", "set", dev, "up", ns=ns)
+            _run("ip", "route", "add", "224.0.0.0/4", "dev", "eth0", ns=ns)
+        self._lose()
+        self._shape(self.ns["plant_sim"], self.net.state)
+        self._shape(self.ns["trigger_monitor"], self.net.control)
+
+    def _port(self, host: str) -> str:
+        """The bridge port of ``host``'s link."""
+        return f"{self.tag}b{HOSTS.index(host)}"
+
+    def _links(self) -> list[tuple[str, str, Link]]:
+        """(link name, the host whose egress it is, its impairment)."""
+        return [("state", "plant_sim", self.net.state),
+                ("control", "trigger_monitor", self.net.control)]
+
+    def _lose(self) -> None:
+        """Random loss on the links, in the bridge: a packet the host sent is on its wire
+        (and in its capture) and may then be lost, each copy to each receiver alike."""
+        rules = [f'  iifname "{self._port(host)}" meta l4proto udp numgen random mod 1000000 '
+                 f'< {round(link.loss * 1e6)} counter drop comment "{name}"\n'
+                 for name, host, link in self._links() if link.loss > 0]
+        if rules:
+            _run("nft", "-f", "-", ns=self.bridge_ns, stdin=(
+                "table bridge lyapet {\n chain links {\n  type filter hook forward priority "
+                "0; policy accept;\n" + "".join(rules) + " }\n}\n"))
+
+    @staticmethod
+    def _shape(ns: str, link: Link) -> None:
+        """Rate and delay on ``ns``'s egress: what leaves the qdisc is on the wire."""
+        if link.delay:
+            _run("tc", "qdisc", "add", "dev", "eth0", "root", "netem", "delay", link.delay,
+                 *(("rate", link.rate) if link.rate else ()), ns=ns)
+        elif link.rate:
+            burst = max(3200, int(rate_bps(link.rate) / 8 * 0.004))
+            _run("tc", "qdisc", "add", "dev", "eth0", "root", "tbf", "rate", link.rate,
+                 "burst", str(burst), "latency", "1s", ns=ns)
+
+    def down(self) -> None:
+        """Kill what runs in the bed's namespaces, delete them, its directory and its
+        record (never raises)."""
+        _kill_and_delete(self.namespaces)
+        shutil.rmtree(self.dir, ignore_errors=True)
+        self.record.unlink(missing_ok=True)
+
+    def dropped(self) -> dict[str, dict]:
+        """UDP packets and bytes the loss rules dropped so far, by link name."""
+        p = subprocess.run(["ip", "netns", "exec", self.bridge_ns, "nft", "list", "table",
+                            "bridge", "lyapet"], capture_output=True, text=True)
+        return {m.group(3): {"packets": int(m.group(1)), "bytes": int(m.group(2))}
+                for m in re.finditer(r'counter packets (\d+) bytes (\d+) drop comment "(\w+)"',
+                                     p.stdout)}
+
+    def describe(self) -> dict:
+        """The bed for the report: namespaces, addresses, impairments, packets dropped."""
+        dropped = self.dropped()
+        return {"namespaces": self.ns | {"bridge": self.bridge_ns}, "addresses": self.addr,
+                "transport": "UDPv4 only", "heartbeat_ms": self.net.heartbeat_ms, "links": {
+                    name: {"egress_of": host, "loss": v.loss, "rate": v.rate or None,
+                           "delay": v.delay or None, "dropped": dropped.get(name)}
+                    for name, host, v in self._links()}}

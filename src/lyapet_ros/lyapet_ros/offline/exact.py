@@ -1,0 +1,175 @@
+"""Exact (continuous-monitoring) offline runs, by rule family.
+
+* margin rules (event, tabuada, seuret): the first upward zero crossing of the rule's
+  margin after t_n, on a ``max_step`` scan of the ZOH flow refined by ``brentq``
+  (:func:`lyapet_ros.core.locate.scan_interval`), or with ``solve_ivp`` terminal events
+  (``locator="ivp"``, the reference implementation);
+* scheduled rules (self, periodic, predictive): updates at the scheduled times;
+* checked rules (petc): on their own check grid (the algorithm is sampled by definition,
+  see :func:`lyapet_ros.offline.simulate.simulate`);
+* the continuous rule: the closed loop x' = F(x, U(x)).
+
+The module is ROS-free.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from lyapet_plant_sim.core.flow import IntegrationError, ZohFlow, ZohPropagator
+from lyapet_ros.core.locate import scan_interval
+from lyapet_ros.core.result import RunResult
+from lyapet_ros.core.trigger import MarginRule, Rule
+from lyapet_ros.offline.recorder import Recorder, SimConfig
+
+__all__ = ["simulate_piecewise", "simulate_margin_ivp", "simulate_continuous"]
+
+
+def _finite(rule: Rule, t: float, p: np.ndarray) -> np.ndarray:
+    """``p`` if finite; a solver that produced NaN/Inf raises, never silently."""
+    if not np.all(np.isfinite(p)):
+        raise IntegrationError(f"{rule.design.model.name}: non-finite state at t = {t}")
+    return p
+
+
+def _next_event(rule: Rule, flow: ZohFlow, t_n: float, p_n: np.ndarray, u: np.ndarray,
+                config: SimConfig, rec: Recorder) -> float | None:
+    """Record ``flow`` from the event (t_n, p_n) up to the next event; its offset, or None."""
+    remaining = config.t_end - t_n
+    x_n = rule.design.to_design(p_n)
+    if isinstance(rule, MarginRule):
+        s, ts, ps = scan_interval(rule.design, flow, lambda X: rule.margin(X, u, x_n),
+                                  remaining, config.max_step, config.event_tol)
+    else:
+        s = rule.next_update(t_n, x_n, p_n, u) - t_n
+        s = s if s < remaining else None
+        end = remaining if s is None else s
+        ts = config.max_step * np.arange(0, int(math.ceil(end / config.max_step)))
+        ps = flow.states_after(ts)
+    rec.path(t_n + ts, ps)
+    if s is None:
+        rec.path([config.t_end], flow.states_after(np.array([remaining])))
+    return s
+
+
+def _event_loop(rule: Rule, p0: np.ndarray, config: SimConfig, scenario: str,
+                advance: Callable) -> RunResult:
+    """Event to event: ``advance(rec, t_n, p_n, u_n, frozen)`` records the trajectory up to
+    the next event and returns its ``(t, p)``, or the status that ends the run."""
+    rec = Recorder(rule, config, scenario)
+    t_n, p_n = 0.0, p0
+    while True:
+        u, frozen, stop = rec.event(t_n, p_n)
+        if stop is not None and not frozen:
+            rec.path([t_n], p_n)
+            return rec.result("offline-exact", stop)
+        nxt = advance(rec, t_n, p_n, u, frozen)
+        if isinstance(nxt, str):
+            return rec.result("offline-exact", nxt)
+        t_n, p_n = nxt[0], _finite(rule, nxt[0], nxt[1])
+
+
+def simulate_piecewise(rule: Rule, prop: ZohPropagator, p0: np.ndarray, config: SimConfig,
+                       scenario: str = "") -> RunResult:
+    """Margin and scheduled rules: event to event along the ZOH flow."""
+    def advance(rec, t_n, p_n, u, frozen):
+        flow = prop.flow(p_n, u, t_n)
+        if frozen:
+            remaining = config.t_end - t_n
+            grid = config.max_step * np.arange(0, int(math.ceil(remaining / config.max_step)))
+            rec.path(t_n + grid, flow.states_after(grid))
+            rec.path([config.t_end], flow.states_after(np.array([remaining])))
+            return "equilibrium"
+        s = _next_event(rule, flow, t_n, p_n, u, config, rec)
+        if s is None:
+            return "t_end"
+        return t_n + s, flow.states_after(np.array([s]))[0]
+    return _event_loop(rule, p0, config, scenario, advance)
+
+
+class _Budget(Exception):
+    """The integrator's right-hand-side evaluations are spent (``max_evaluations``)."""
+
+
+class _Counted:
+    """A right-hand side that counts its evaluations against ``config.max_evaluations``
+    (a chattering closed loop, such as the relay's, would otherwise integrate forever)."""
+
+    def __init__(self, config: SimConfig):
+        self.left = config.max_evaluations
+
+    def __call__(self, f: Callable) -> Callable:
+        def counted(t: float, p: np.ndarray) -> np.ndarray:
+            self.left -= 1
+            if self.left < 0:
+                raise _Budget
+            return f(t, p)
+        return counted
+
+
+def simulate_margin_ivp(rule: MarginRule, p0: np.ndarray, config: SimConfig,
+                        scenario: str = "") -> RunResult:
+    """Margin rules with ``solve_ivp`` terminal events (the reference locator); the run
+    ends with status ``max_evaluations`` when the evaluation budget is spent."""
+    model, mp, d = rule.design.model, rule.design.model_params, rule.design
+    budget = _Counted(config)
+
+    def advance(rec, t_n, p_n, u, frozen):
+        x_n = d.to_design(p_n)
+
+        def margin(t: float, p: np.ndarray) -> float:
+            return float(rule.margin(d.to_design(p), u, x_n)[0])
+
+        margin.terminal, margin.direction = True, 1.0
+        try:
+            res = solve_ivp(budget(lambda t, p: model.f(t, p, u, mp)), (t_n, config.t_end),
+                            p_n, method="DOP853", rtol=config.rtol, atol=config.atol,
+                            max_step=config.max_step, events=None if frozen else margin)
+        except _Budget:
+            rec.path([t_n], p_n)
+            return "max_evaluations"
+        if res.status < 0:
+            raise IntegrationError(f"{model.name}: solve_ivp failed after t = {t_n}: "
+                                   f"{res.message}")
+        rec.path(res.t, res.y.T)
+        if frozen:
+            return "equilibrium"
+        if res.status == 0:      # reached t_end without an event
+            return "t_end"
+        return float(res.t_events[0][0]), res.y_events[0][0].copy()
+    return _event_loop(rule, p0, config, scenario, advance)
+
+
+_SEGMENT = 50            # grid points per solve_ivp call of the closed loop
+
+
+def simulate_continuous(rule: Rule, p0: np.ndarray, config: SimConfig,
+                        scenario: str = "") -> RunResult:
+    """The continuous rule: the closed loop x' = F(x, U(x)) (a single 'event' at t_0),
+    integrated in segments of the ``max_step`` grid; when the evaluation budget is spent
+    the run ends with status ``max_evaluations`` and the segments done so far."""
+    d = rule.design
+    model, mp = d.model, d.model_params
+    rhs = _Counted(config)(lambda t, p: model.f(t, p, d.U(d.to_design(p)), mp))
+    grid = np.linspace(0.0, config.t_end, int(round(config.t_end / config.max_step)) + 1)
+    rec = Recorder(rule, config, scenario)
+    rec.add_event(0.0, p0, d.U(d.to_design(p0)), False)
+    rec.path([0.0], p0)
+    status, p = "t_end", np.asarray(p0, dtype=float)
+    for a in range(0, grid.size - 1, _SEGMENT):
+        seg = grid[a:a + _SEGMENT + 1]
+        try:
+            res = solve_ivp(rhs, (seg[0], seg[-1]), p, method="DOP853", rtol=config.rtol,
+                            atol=config.atol, t_eval=seg)
+        except _Budget:
+            status = "max_evaluations"
+            break
+        if res.status < 0:
+            raise IntegrationError(f"{model.name}: closed-loop solve_ivp failed: "
+                                   f"{res.message}")
+        rec.path(res.t[1:], res.y.T[1:])
+        p = res.y[:, -1]
+    return rec.result("offline-continuous", status)

@@ -1,0 +1,113 @@
+"""How an offline run is configured (:class:`SimConfig`) and recorded (:class:`Recorder`).
+
+Shared by the sampled simulator (:mod:`.simulate`) and the exact ones (:mod:`.exact`).
+The module is ROS-free.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from lyapet_plant_sim.core.flow import FlowOptions
+from lyapet_plant_sim.core.params import param, param_from, validate
+from lyapet_plant_sim.core.run_config import RunConfig
+from lyapet_ros.core.result import RunResult, certificate
+from lyapet_ros.core.trigger import Rule, new_control
+
+__all__ = ["SimConfig", "Recorder"]
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Horizon, mode and numerics of one offline run (the strategy has its own options)."""
+
+    t_end: float = param_from(RunConfig, "t_end", description="simulated horizon [s]")
+    sample_period: float = param(0.0, "trigger check period h [s]; 0 = exact (continuous "
+                                 "monitoring)", low=0.0)
+    max_step: float = param(0.01, "largest integration / event-scan step [s]",
+                            low=0.0, low_open=True)
+    rtol: float = param(1e-10, "relative tolerance of solve_ivp", low=0.0, low_open=True)
+    atol: float = param(1e-12, "absolute tolerance of solve_ivp", low=0.0, low_open=True)
+    event_tol: float = param(1e-12, "event-time tolerance of brentq [s]", low=0.0,
+                             low_open=True)
+    locator: str = param("scan", "exact-event locator: 'scan' (ZOH flow on a max_step grid "
+                         "+ brentq) or 'ivp' (solve_ivp terminal events)",
+                         choices=("scan", "ivp"))
+    max_events: int = param(20000, "Zeno guard: end the run (status max_events) after "
+                            "this many events", low=1)
+    max_samples: int = param(2_000_000, "sampled runs: stop after this many samples "
+                             "(status max_samples)", low=1)
+    max_evaluations: int = param(100_000, "closed-loop (continuous) and ivp-locator runs: "
+                                 "stop after this many right-hand-side evaluations of the "
+                                 "integrator (status max_evaluations)", low=1)
+    zeno_gap: float = param(0.0, "Zeno guard: end the run (status zeno_gap) when two "
+                            "events are closer than this [s]; 0 = off", low=0.0)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    @property
+    def mode(self) -> str:
+        """``"exact"`` or ``"sampled"``."""
+        return "sampled" if self.sample_period > 0 else "exact"
+
+    @property
+    def flow(self) -> FlowOptions:
+        """The integrator settings."""
+        return FlowOptions(rtol=self.rtol, atol=self.atol)
+
+
+class Recorder:
+    """Accumulates the events and trajectory pieces of one run into a :class:`RunResult`."""
+
+    def __init__(self, rule: Rule, config: SimConfig, scenario: str = ""):
+        self.rule, self.config, self.scenario = rule, config, scenario
+        self.n_states = rule.design.model.n_states
+        self.events: list[float] = []
+        self.controls: list[np.ndarray] = []
+        self.states: list[np.ndarray] = []
+        self.t: list[np.ndarray] = []
+        self.p: list[np.ndarray] = []
+
+    def add_event(self, t: float, p: np.ndarray, u: np.ndarray, frozen: bool) -> str | None:
+        """Record an event; return why the run must end now, or None to go on."""
+        self.events.append(float(t))
+        self.controls.append(np.asarray(u, dtype=float))
+        self.states.append(np.array(p, dtype=float))
+        if frozen:
+            return "equilibrium"
+        if len(self.events) >= self.config.max_events:
+            return "max_events"
+        ev, gap = self.events, self.config.zeno_gap
+        if len(ev) > 1 and gap > 0 and ev[-1] - ev[-2] < gap:
+            return "zeno_gap"
+        return None
+
+    def event(self, t: float, p: np.ndarray) -> tuple[np.ndarray, bool, str | None]:
+        """Compute u_n at an exact event (t, p) and record it: (u_n, frozen, stop)."""
+        u, frozen = new_control(self.rule, self.rule.design.to_design(p))
+        return u, frozen, self.add_event(t, p, u, frozen)
+
+    def path(self, t: Any, p: Any) -> None:
+        """Add a piece of trajectory (times and physical states)."""
+        self.t.append(np.asarray(t, dtype=float).reshape(-1))
+        self.p.append(np.asarray(p, dtype=float).reshape(-1, self.n_states))
+
+    def result(self, source: str, status: str) -> RunResult:
+        """The recorded run, sorted by time, with its certificate."""
+        t, p = np.concatenate(self.t), np.concatenate(self.p)
+        order = np.argsort(t, kind="stable")
+        t, p = t[order], p[order]
+        d, cfg = self.rule.design, self.config
+        V, bound = certificate(d, self.rule.sigma, t, p)
+        m = d.model.n_inputs
+        return RunResult(
+            source=source, scenario=self.scenario, strategy=self.rule.name,
+            model=d.model.name, design=d.name, sigma=self.rule.sigma, v_zero=self.rule.v_zero,
+            t_end=cfg.t_end, sample_period=cfg.sample_period if cfg.mode == "sampled" else None,
+            status=status, state_names=d.model.state_names, input_names=d.model.input_names,
+            event_times=np.array(self.events), controls=np.array(self.controls).reshape(-1, m),
+            event_states=np.array(self.states).reshape(-1, self.n_states), t=t, p=p, V=V,
+            bound=bound, guaranteed=self.rule.guaranteed, note=self.rule.note)

@@ -1,0 +1,102 @@
+"""The offline simulator: any strategy from an initial state, exact or sampled.
+
+``exact`` (``sample_period`` = 0)
+    Continuous monitoring (:mod:`.exact`): margin rules fire at the first upward zero
+    crossing of their margin, scheduled rules update at their scheduled times, a checked
+    rule (petc) runs on its own grid, the continuous rule is the closed loop.
+``sampled``
+    The rule is consulted only at ``t_k = k h``, with :func:`lyapet_ros.core.trigger.step` and
+    :class:`lyapet_plant_sim.core.plant_loop.SampledPlant` -- exactly what the
+    ``trigger_monitor`` node sees from a state stream of period ``h``, and the same
+    arithmetic the ``plant_sim`` node integrates with. This is the DDS reference.
+
+Both return a :class:`~lyapet_ros.core.result.RunResult` whose ``source`` is
+``offline-exact``, ``offline-sampled`` or ``offline-continuous``. A solver failure raises
+:class:`~lyapet_plant_sim.core.flow.IntegrationError`. The module is ROS-free.
+"""
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+from lyapet_plant_sim.core.flow import ZohPropagator
+from lyapet_plant_sim.core.params import ParameterError
+from lyapet_plant_sim.core.plant_loop import SampledPlant
+from lyapet_plant_sim.core.sampling import last_sample, sample_time
+from lyapet_ros.core.designs import CLFDesign
+from lyapet_ros.core.result import RunResult
+from lyapet_ros.core.strategies import StrategyOptions, make_strategy
+from lyapet_ros.core.trigger import CheckedRule, ContinuousRule, LoopState, MarginRule, Rule, step
+from lyapet_ros.offline.exact import simulate_continuous, simulate_margin_ivp, simulate_piecewise
+from lyapet_ros.offline.recorder import Recorder, SimConfig
+
+__all__ = ["simulate", "SimConfig"]
+
+
+def simulate(design: CLFDesign, p0: Any, config: SimConfig, rule: Rule | None = None,
+             scenario: str = "") -> RunResult:
+    """Run a triggering rule from the physical state ``p0`` over ``[0, config.t_end]``.
+
+    Parameters
+    ----------
+    design : CLFDesign
+        CLF, feedback and plant model.
+    p0 : array_like
+        Initial physical state x(0) of the plant model.
+    config : SimConfig
+        Horizon, mode and numerical settings.
+    rule : Rule, optional
+        The configured strategy; default: the event rule with default options.
+    scenario : str
+        Name written into the result.
+
+    Raises
+    ------
+    ParameterError
+        If ``p0`` does not fit the model.
+    IntegrationError
+        If the ODE solver fails.
+    """
+    p0 = design.model.check_state(p0, "x0")
+    prop = ZohPropagator(design.model, design.model_params, config.flow)
+    if rule is None:
+        rule = make_strategy("event", design, StrategyOptions())
+    if config.mode == "sampled":
+        return _sampled(rule, prop, p0, config, scenario)
+    if isinstance(rule, CheckedRule):
+        res = _sampled(rule, prop, p0, replace(config, sample_period=rule.period), scenario)
+        return res.with_(source="offline-exact")
+    if isinstance(rule, ContinuousRule):
+        return simulate_continuous(rule, p0, config, scenario)
+    if isinstance(rule, MarginRule) and config.locator == "ivp":
+        return simulate_margin_ivp(rule, p0, config, scenario)
+    return simulate_piecewise(rule, prop, p0, config, scenario)
+
+
+def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
+             scenario: str) -> RunResult:
+    h = config.sample_period
+    K = last_sample(config.t_end, h)
+    if K < 1:
+        raise ParameterError("sample_period", h, f"at most t_end = {config.t_end}")
+    rec = Recorder(rule, config, scenario)
+    status = "t_end"
+    if K + 1 > config.max_samples:
+        K, status = config.max_samples - 1, "max_samples"
+    plant, loop = SampledPlant(prop, p0, h), LoopState()
+    ts, ps = [], []
+    for k in range(K + 1):
+        p = plant.advance(k)
+        ts.append(sample_time(k, h))
+        ps.append(p)
+        loop, dec = step(rule, loop, ts[-1], p)
+        if dec.fire:
+            plant.hold(dec.u)
+            stop = rec.add_event(ts[-1], p, dec.u, loop.frozen)
+            if stop == "equilibrium":
+                status = stop if status == "t_end" else status
+            elif stop is not None:
+                status = stop
+                break
+    rec.path(ts, ps)
+    return rec.result("offline-sampled", status)

@@ -1,0 +1,127 @@
+"""Text for people: summaries and tables of run results, and the check of a DDS run
+against its offline reference. ROS-free.
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from lyapet_ros.core.rate import FLOOR_FACTOR, v_floor
+from lyapet_ros.core.result import RunResult, interval_stats, paper_metrics
+
+__all__ = ["fmt", "format_table", "format_summary", "compare_with_reference",
+           "format_comparison", "certificate_verdict"]
+
+
+def fmt(x: Any, spec: str = ".4g") -> str:
+    """A number for a table: ``-`` for None, ``inf`` for infinities, else ``spec``."""
+    if x is None:
+        return "-"
+    if isinstance(x, float) and not math.isfinite(x):
+        return "inf" if x > 0 else ("-inf" if x < 0 else "nan")
+    return format(x, spec)
+
+
+def format_table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
+    """A plain aligned text table."""
+    rows = [[str(c) for c in r] for r in rows]
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h)
+              for i, h in enumerate(header)]
+    line = "  ".join(h.ljust(w) for h, w in zip(header, widths))
+    sep = "  ".join("-" * w for w in widths)
+    body = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+    return "\n".join([line, sep, *body])
+
+
+def _held(r: RunResult) -> str:
+    return f"{'yes' if r.bound_ok else 'NO'} ({r.max_ratio:.6f})"
+
+
+def certificate_verdict(r: RunResult) -> str:
+    """The decay certificate of eq. (conv-rate1) in words: held or BROKEN (where, and by
+    how much), and on how many states of the run it was checked when some are missing."""
+    if r.bound_ok:
+        out = f"certificate held (worst V/bound {r.max_ratio:.6f})"
+    else:
+        bad = np.flatnonzero(r.ratio > 1.0) if r.ratio.size else []
+        where = f" at t = {r.t[bad[0]]:.6g} s" if len(bad) else ""
+        out = f"CERTIFICATE BROKEN (V/bound {r.max_ratio:.6f}{where})"
+    expected = (r.dds or {}).get("messages", {})
+    missing = (r.dds or {}).get("missing", {}).get("states", 0)
+    if expected and missing:
+        out += f", checked on {r.n_checked} states only ({missing} missing)"
+    return out
+
+
+def format_summary(r: RunResult) -> str:
+    """A few human-readable lines for a result."""
+    ie, pm = interval_stats(r.event_times), paper_metrics(r.event_times, r.t_end)
+    state = ", ".join(f"{n}={v:.6g}" for n, v in zip(r.state_names, r.final_state))
+    ctrl = ", ".join(f"{n}={v:.6g}" for n, v in zip(r.input_names, r.controls[-1]))
+    h = r.sample_period
+    return "\n".join([
+        f"scenario {r.scenario}  strategy {r.strategy}  source {r.source}"
+        + (f" (h = {h:g} s)" if h else "")
+        + f"  sigma {r.sigma:g}  t_end {r.t_end:g} s  status {r.status}",
+        f"control events {r.n_events}  first event after t0 {fmt(pm['first_event'])} s  "
+        f"inter-event min {fmt(ie['min'])} / mean {fmt(ie['mean'])} / max {fmt(ie['max'])} "
+        f"s  rate {fmt(pm['average_frequency_hz'])} Hz after t1",
+        f"decay bound V <= Gamma^-1(Gamma(V0) - sigma t) held: {'yes' if r.bound_ok else 'NO'}"
+        f" (worst V/bound {r.max_ratio:.9f} over {r.n_checked} states)"
+        + ("" if r.floor_since is None else
+           f"; from t = {r.floor_since:g} s the bound is under the numerical floor "
+           f"{v_floor(r.v_zero):g} = {FLOOR_FACTOR:g} v_zero and V is judged against the floor"
+           + (" (control frozen at U(0): the equilibrium)" if r.status == "equilibrium"
+              else "")),
+        f"final state {state}  final control {ctrl}",
+    ])
+
+
+def compare_with_reference(run: RunResult, reference: RunResult) -> dict:
+    """A run's controls against the offline sampled reference: counts, stamps, values."""
+    a_t = np.round(run.event_times * 1e9).astype(np.int64)
+    b_t = np.round(reference.event_times * 1e9).astype(np.int64)
+    same_count = a_t.size == b_t.size
+    same_stamps = same_count and bool(np.all(a_t == b_t))
+    du = (float(np.max(np.abs(run.controls - reference.controls)))
+          if same_count and a_t.size else None)
+    return {"same_count": same_count, "same_stamps": same_stamps, "max_abs_control_diff": du,
+            "identical": bool(same_stamps and du is not None and du <= 1e-12)}
+
+
+def _row(r: RunResult) -> list[str]:
+    ie, pm = interval_stats(r.event_times), paper_metrics(r.event_times, r.t_end)
+    return [str(r.n_events), fmt(pm["first_event"]), fmt(ie["min"]), fmt(ie["mean"]),
+            fmt(ie["max"]), _held(r)]
+
+
+def format_comparison(run: RunResult, reference: RunResult, check: dict | None) -> str:
+    """Table of the DDS-measured traffic next to the offline reference."""
+    header = ["", "control msgs", "first event [s]", "min [s]", "mean [s]", "max [s]",
+              "decay bound held (worst V/bound)"]
+    dds = run.dds or {}
+    rows = [[f"DDS ({dds.get('clock_mode', '')})", *_row(run)],
+            [f"offline, h = {reference.sample_period:g} s", *_row(reference)]]
+    out = [format_table(header, rows)]
+    if check is not None:
+        out.append("DDS controls identical to the offline reference (count, stamps, values "
+                   f"to 1e-12): {'yes' if check['identical'] else 'NO'} {check}")
+    lat = dds.get("latency_wall_s", {})
+    if lat.get("n"):
+        out.append(f"state-to-control latency (wall): p50 {lat['p50'] * 1e6:.0f} us, p99 "
+                   f"{lat['p99'] * 1e6:.0f} us, max {lat['max'] * 1e6:.0f} us over "
+                   f"{lat['n']} controls")
+    msgs = dds.get("messages", {})
+    if msgs.get("state"):
+        out.append(f"control traffic: {msgs['control']} messages in {run.t_end:g} s of "
+                   f"sim time, {100.0 * msgs['control'] / msgs['state']:.1f}% of the "
+                   f"{msgs['state']} a periodic controller at h = {run.sample_period:g} "
+                   f"s would send")
+    out.append(f"messages: {msgs}; tally complete (published = received = events): "
+               f"{dds.get('tally_complete')}")
+    failure = f" ({dds['failure']})" if dds.get("failure") else ""
+    out.append(f"status {run.status}{failure}; {certificate_verdict(run)}")
+    return "\n".join(out)

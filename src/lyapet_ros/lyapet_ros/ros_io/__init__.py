@@ -1,0 +1,1 @@
+"""ROS message types by name and MCAP bags (writing and reading)."""
