@@ -5,6 +5,7 @@ made (in-process or ``--processes``) must end with ``callback_errors`` empty, un
 test is marked ``callback_errors`` (it injects the fault)."""
 import itertools
 import os
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -16,8 +17,14 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from sensor_msgs.msg import JointState
 
+from lyapet_plant_sim.node.parameters import init
+from lyapet_plant_sim.node.plant_sim import PlantSim
 from lyapet_plant_sim.wire import topics
 from lyapet_plant_sim.wire.auth import write_key
+from lyapet_ros.nodes.traffic_meter import TrafficMeter
+from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
+from lyapet_ros.offline.scenario import load_scenario
+from lyapet_ros.report.text import compare_with_reference
 from lyapet_ros.tools import runner
 
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -29,6 +36,30 @@ BIN = Path(sys.executable).parent
 
 # domains 1..100, offset by the process id so that concurrent runs rarely meet
 _DOMAINS = itertools.count((os.getpid() * 7) % 50)
+
+
+def pytest_collection_modifyitems(config, items):
+    """Markers that cannot rot: a test on a ROS domain (the ``domain_id`` fixture) must be
+    marked ``ros``; ``root`` tests are skipped without root."""
+    unmarked = [it.nodeid for it in items
+                if "domain_id" in it.fixturenames and not it.get_closest_marker("ros")]
+    if unmarked:
+        raise pytest.UsageError("tests on a ROS domain not marked ros: " + ", ".join(unmarked))
+    skip = pytest.mark.skip(reason="network namespaces need root")
+    for it in items:
+        if it.get_closest_marker("root") and os.geteuid() != 0:
+            it.add_marker(skip)
+
+
+@pytest.fixture(autouse=True)
+def ros_only_when_marked(request, monkeypatch):
+    """A test not marked ``ros`` cannot start rclpy (the fast lane stays ROS-free)."""
+    if request.node.get_closest_marker("ros"):
+        return
+
+    def refused(self, *a, **k):
+        raise AssertionError(f"{request.node.nodeid} starts rclpy: mark it ros")
+    monkeypatch.setattr(Context, "init", refused)
 
 
 @pytest.fixture(autouse=True)
@@ -77,7 +108,7 @@ def domain_id(monkeypatch) -> int:
     return d
 
 
-def spin_until(executor, predicate, timeout: float = 60.0, what: str = "condition",
+def _spin_until(executor, predicate, timeout: float = 60.0, what: str = "condition",
                step: float = 0.05) -> None:
     """Spin ``executor`` until ``predicate()`` holds; fail after ``timeout`` wall seconds
     (``step``: the longest wait for work of one spin)."""
@@ -97,7 +128,7 @@ class Ros:
         args = ["--ros-args", "--params-file", str(CONFIG / f"{config}.yaml")]
         for p in params:
             args += ["-p", p]
-        rclpy.init(args=args, context=self.ctx, domain_id=domain_id)
+        init(args, context=self.ctx, domain_id=domain_id)
         self.ctx.lyapet_argv = args                # as the runner does: -p checks
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.nodes = []
@@ -127,7 +158,7 @@ class Ros:
         self.nodes.remove(node)
 
     def spin_until(self, pred, timeout: float = 60.0, what: str = "condition") -> None:
-        spin_until(self.ex, pred, timeout, what)
+        _spin_until(self.ex, pred, timeout, what)
 
     def close(self):
         for n in list(self.nodes):
@@ -148,3 +179,100 @@ def ros(domain_id):
     yield make
     for r in made:
         r.close()
+
+
+# -- shared helpers, as fixtures -------------------------------------------------------
+def _lyapet(*args, timeout=120, **kw):
+    return subprocess.run([str(BIN / "lyapet"), *args], capture_output=True, text=True,
+                          timeout=timeout, **kw)
+
+
+def _one_line_exit_2(p, needle):
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and "[WARN]" not in ln]
+    assert p.returncode == 2, p.stderr
+    assert len(lines) == 1 and needle in lines[0], p.stderr
+    assert "Traceback" not in p.stderr
+
+
+def _wait_for_states(ros, n=10, timeout=60.0):
+    """Wait (with a deadline) until ``n`` states went over the domain: the run is on."""
+    r = ros()
+    probe, got = r.node("probe"), []
+    probe.create_subscription(JointState, topics.STATE.name, got.append, topics.QOS_STREAM)
+    r.spin_until(lambda: len(got) >= n, timeout=timeout, what=f"{n} states")
+    r.close()
+
+
+def _scenario_file(tmp_path, replace=(), append=""):
+    text = (CONFIG / "acc_distance.yaml").read_text()
+    for a, b in replace:
+        assert a in text
+        text = text.replace(a, b)
+    f = tmp_path / "s.yaml"
+    f.write_text(text + append)
+    return f
+
+
+SIGNED_T_END = 20.0
+
+
+def _signed_run(ros, key_file, *params, extra=()):
+    """A lockstep acc_distance run with the key, its nodes built but not yet spun."""
+    r = ros(params=[f"auth_key_file:={key_file}", f"t_end:={SIGNED_T_END}", *params])
+    nodes = [r.add(TrafficMeter(context=r.ctx)), r.add(TriggerMonitor(context=r.ctx)),
+             r.add(PlantSim(context=r.ctx))]
+    return r, nodes
+
+
+def _assert_clean(meter, plant, monitor):
+    """The books of the run equal the offline sampled reference."""
+    scen = load_scenario("acc_distance").with_overrides(t_end=SIGNED_T_END)
+    ref, rep = scen.reference(), meter.result()
+    assert compare_with_reference(rep, ref)["identical"]
+    assert rep.status == "complete" and rep.dds["tally_complete"]
+    assert rep.dds["messages"]["control"] == monitor.published == ref.n_events
+    assert plant.gate.applied == ref.n_events
+    assert rep.bound_ok and rep.dds["authenticated"]
+    return rep
+
+
+@pytest.fixture
+def lyapet():
+    """:func:`_lyapet` (a shared helper of the tests)."""
+    return _lyapet
+
+
+@pytest.fixture
+def one_line_exit_2():
+    """:func:`_one_line_exit_2` (a shared helper of the tests)."""
+    return _one_line_exit_2
+
+
+@pytest.fixture
+def wait_for_states():
+    """:func:`_wait_for_states` (a shared helper of the tests)."""
+    return _wait_for_states
+
+
+@pytest.fixture
+def scenario_file():
+    """:func:`_scenario_file` (a shared helper of the tests)."""
+    return _scenario_file
+
+
+@pytest.fixture
+def signed_run():
+    """:func:`_signed_run` (a shared helper of the tests)."""
+    return _signed_run
+
+
+@pytest.fixture
+def assert_clean():
+    """:func:`_assert_clean` (a shared helper of the tests)."""
+    return _assert_clean
+
+
+@pytest.fixture
+def spin_until():
+    """:func:`_spin_until` (a shared helper of the tests)."""
+    return _spin_until

@@ -118,6 +118,7 @@ def test_each_folder_imports_only_what_its_rule_allows():
     assert seen >= 30   # the test sees them
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("module", NODE_MODULES)
 def test_nodes_import_no_offline_simulator_and_no_scipy_integrate(module):
     code = (f"import sys, {module}; print(sorted(m for m in sys.modules if "

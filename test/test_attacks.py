@@ -20,8 +20,9 @@ from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
 from lyapet_ros.offline.scenario import load_scenario
 
-from conftest import spin_until
-from test_auth import T_END, assert_clean, signed_run
+from conftest import SIGNED_T_END as T_END
+
+pytestmark = [pytest.mark.ros]
 
 STATE_NAMES = ("d", "v", "a")
 DEEP = QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
@@ -54,7 +55,8 @@ def counted(node_rejections: dict, topic: str) -> int:
     return sum(node_rejections.get(topic, {}).values())
 
 
-def test_non_ascii_and_malformed_tags_are_bad_signatures_and_cost_nothing_else(ros, key):
+def test_non_ascii_and_malformed_tags_are_bad_signatures_and_cost_nothing_else(
+        ros, key, signed_run, assert_clean):
     r, (meter, mon, plant) = signed_run(ros, key[0])
     rogue, state_pub, control_pub = rogue_publishers(r)
     tags = non_ascii_tags(key[1].kid) + [
@@ -86,7 +88,8 @@ def test_non_ascii_and_malformed_tags_are_bad_signatures_and_cost_nothing_else(r
     assert mon.callback_errors == plant.callback_errors == meter.callback_errors == {}
 
 
-def test_a_recording_of_an_earlier_run_with_the_same_key_file_is_refused(ros, key):
+def test_a_recording_of_an_earlier_run_with_the_same_key_file_is_refused(
+        ros, key, signed_run, assert_clean):
     """Run A is recorded; run B (same key file, the deployment case) gets the recording
     before its own plant starts, so the first session its monitor sees is the replayed
     one: every replayed state and control is refused as ``replayed``."""
@@ -141,7 +144,7 @@ def assert_own_controls(plant, scen):
 
 
 def test_two_live_runs_with_one_key_file_both_end_failed_never_applying_the_others(
-        ros, key):
+        ros, key, signed_run, spin_until):
     """Two runs with the same key file on one domain (different x0, so that their controls
     differ): each plant applies only controls computed from its own states, and both runs
     end at once with status failed and the conflict named -- neither hangs."""
@@ -166,7 +169,7 @@ def test_two_live_runs_with_one_key_file_both_end_failed_never_applying_the_othe
 @pytest.mark.parametrize("attack", ["a million names", "a 10 MB frame id",
                                     "random key ids"])
 def test_floods_from_writers_without_the_key_are_sized_before_use_and_bounded(
-        ros, key, attack):
+        ros, key, attack, signed_run, assert_clean):
     r, (meter, mon, plant) = signed_run(ros, key[0])
     rogue, state_pub, control_pub = rogue_publishers(r)
     diags = []

@@ -23,21 +23,10 @@ from lyapet_plant_sim.wire.signing import MessageAuth, joint_body
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
 from lyapet_ros.offline.scenario import load_scenario
-from lyapet_ros.report.text import compare_with_reference
 
-from conftest import spin_until
-from test_hostile import lyapet, one_line_exit_2
+from conftest import SIGNED_T_END as T_END
 
-T_END = 20.0
 OTHER_RUN = Key(b"the key of another lyapet run..!")
-
-
-def signed_run(ros, key_file, *params, extra=()):
-    """A lockstep acc_distance run with the key, its nodes built but not yet spun."""
-    r = ros(params=[f"auth_key_file:={key_file}", f"t_end:={T_END}", *params])
-    nodes = [r.add(TrafficMeter(context=r.ctx)), r.add(TriggerMonitor(context=r.ctx)),
-             r.add(PlantSim(context=r.ctx))]
-    return r, nodes
 
 
 def forge(kind, names, stamp_ns, values, field, topic, kid):
@@ -56,18 +45,6 @@ def forge(kind, names, stamp_ns, values, field, topic, kid):
     return msg
 
 
-def assert_clean(meter, plant, monitor):
-    """The books of the run equal the offline sampled reference."""
-    scen = load_scenario("acc_distance").with_overrides(t_end=T_END)
-    ref, rep = scen.reference(), meter.result()
-    assert compare_with_reference(rep, ref)["identical"]
-    assert rep.status == "complete" and rep.dds["tally_complete"]
-    assert rep.dds["messages"]["control"] == monitor.published == ref.n_events
-    assert plant.gate.applied == ref.n_events
-    assert rep.bound_ok and rep.dds["authenticated"]
-    return rep
-
-
 def wait_all_rejected(r, node, topic, expected, what):
     def got():
         return node.auth.stats()["rejected"].get(topic, {})
@@ -78,8 +55,10 @@ def wait_all_rejected(r, node, topic, expected, what):
 KINDS = ("unauthenticated", "foreign_key", "made_up_mac")
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize("namespace", ["/", "/evil"])
-def test_forged_controls_stamped_like_real_states_are_never_applied(ros, key, namespace):
+def test_forged_controls_stamped_like_real_states_are_never_applied(
+        ros, key, namespace, signed_run, assert_clean):
     r, (meter, mon, plant) = signed_run(ros, key[0])
     rogue = r.add(rclpy.create_node("trigger_monitor", namespace=namespace, context=r.ctx))
     pub = rogue.create_publisher(JointState, "/control", topics.CONTROL.qos)
@@ -118,7 +97,8 @@ def test_forged_controls_stamped_like_real_states_are_never_applied(ros, key, na
         OTHER_RUN.kid: sent["foreign_key"]}
 
 
-def test_fake_states_neither_reset_nor_steer_the_controller(ros, key):
+@pytest.mark.ros
+def test_fake_states_neither_reset_nor_steer_the_controller(ros, key, signed_run, assert_clean):
     r, (meter, mon, plant) = signed_run(ros, key[0])
     rogue = r.node("fake_plant")
     pub = rogue.create_publisher(JointState, "/state", topics.STATE.qos)
@@ -153,10 +133,11 @@ def test_fake_states_neither_reset_nor_steer_the_controller(ros, key):
     assert sum(sent.values()) == 3 + plant.K + 1 and rep.max_ratio <= 1.0 + 1e-9
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize("durability", [DurabilityPolicy.VOLATILE,
                                         DurabilityPolicy.TRANSIENT_LOCAL])
 def test_a_second_control_writer_neither_stalls_lockstep_nor_refuses_the_controller(
-        ros, key, durability):
+        ros, key, durability, signed_run, assert_clean):
     r, (meter, mon, plant) = signed_run(ros, key[0])
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=durability)
     silent = r.node("silent").create_publisher(JointState, "/control", qos)   # from the start
@@ -188,7 +169,9 @@ def test_a_second_control_writer_neither_stalls_lockstep_nor_refuses_the_control
     assert sent[0] == 700
 
 
-def test_two_runs_on_one_domain_are_cross_talk_to_each_other(ros, key, tmp_path):
+@pytest.mark.ros
+def test_two_runs_on_one_domain_are_cross_talk_to_each_other(
+        ros, key, tmp_path, signed_run, assert_clean, spin_until):
     other_file = tmp_path / "other.key"
     other_key = write_key(other_file)
     a, (meter_a, mon_a, plant_a) = signed_run(ros, key[0], "wait_for_subscribers:=4")
@@ -215,7 +198,8 @@ def test_two_runs_on_one_domain_are_cross_talk_to_each_other(ros, key, tmp_path)
         assert set(mon.rejected) == {"bad_signature"} and mon.resets == 0
 
 
-def test_a_replayed_or_tampered_genuine_control_is_rejected(ros, key):
+@pytest.mark.ros
+def test_a_replayed_or_tampered_genuine_control_is_rejected(ros, key, signed_run, assert_clean):
     r, (meter, mon, plant) = signed_run(ros, key[0])
     rogue = r.node("recorder")
     pub = rogue.create_publisher(JointState, "/control", topics.CONTROL.qos)
@@ -243,7 +227,8 @@ def test_a_replayed_or_tampered_genuine_control_is_rejected(ros, key):
     assert plant.auth.stats()["foreign_keys"] == {}           # the right key, misused
 
 
-def test_a_flood_of_10000_forged_controls_changes_nothing(ros, key):
+@pytest.mark.ros
+def test_a_flood_of_10000_forged_controls_changes_nothing(ros, key, signed_run, assert_clean):
     r, (meter, mon, plant) = signed_run(ros, key[0])
     rogue = r.node("flood")                  # a writer deep enough to deliver every one
     pub = rogue.create_publisher(JointState, "/control", QoSProfile(
@@ -269,7 +254,8 @@ def test_a_flood_of_10000_forged_controls_changes_nothing(ros, key):
     print("flood delivered", plant.auth.stats()["rejected"], meter.auth.stats()["rejected"])
 
 
-def test_a_second_monitor_with_the_key_ends_the_run_failed_with_a_conflict(ros, key):
+@pytest.mark.ros
+def test_a_second_monitor_with_the_key_ends_the_run_failed_with_a_conflict(ros, key, signed_run):
     r, (meter, mon, plant) = signed_run(ros, key[0], "wait_for_subscribers:=3")
     mon2 = r.add(TriggerMonitor(context=r.ctx, cli_args=[
         "--ros-args", "-r", "__node:=trigger_monitor_2"]))
@@ -290,7 +276,8 @@ def test_a_second_monitor_with_the_key_ends_the_run_failed_with_a_conflict(ros, 
     assert all(u == (by_stamp[s],) for _, s, u in plant.applied)
 
 
-def test_a_restarted_monitor_is_accepted_and_its_old_session_is_not(ros, key):
+@pytest.mark.ros
+def test_a_restarted_monitor_is_accepted_and_its_old_session_is_not(ros, key, signed_run):
     r, (meter, mon, plant) = signed_run(ros, key[0])
     rogue = r.node("recorder")
     pub = rogue.create_publisher(JointState, "/control", topics.CONTROL.qos)
@@ -309,7 +296,8 @@ def test_a_restarted_monitor_is_accepted_and_its_old_session_is_not(ros, key):
     assert len(old) >= 5 and plant.auth.stats()["second_sessions"] == []
 
 
-def test_a_key_file_others_can_read_is_refused_by_name(ros, key, tmp_path):
+@pytest.mark.ros
+def test_a_key_file_others_can_read_is_refused_by_name(ros, key, tmp_path, lyapet, one_line_exit_2):
     os.chmod(key[0], 0o644)
     r = ros(params=[f"auth_key_file:={key[0]}"])
     with pytest.raises(Exception, match="auth_key_file.*only its owner.*0644"):
@@ -318,7 +306,8 @@ def test_a_key_file_others_can_read_is_refused_by_name(ros, key, tmp_path):
     one_line_exit_2(p, "auth_key_file")
 
 
-def test_without_a_key_one_warning_and_the_report_says_unauthenticated(tmp_path):
+@pytest.mark.slow
+def test_without_a_key_one_warning_and_the_report_says_unauthenticated(tmp_path, lyapet):
     out = tmp_path / "r.json"
     p = lyapet("run", "acc_distance", "--t-end", "2", "--no-auth", "--json", str(out))
     assert p.returncode == 0, p.stderr
@@ -327,6 +316,7 @@ def test_without_a_key_one_warning_and_the_report_says_unauthenticated(tmp_path)
     assert json.loads(out.read_text())["dds"]["authenticated"] is False
 
 
+@pytest.mark.ros
 def test_state_messages_stay_plain_joint_states(ros, key):
     """The tag is in header.frame_id: the message is an ordinary JointState to any tool."""
     x = np.array([40.0, 20.0, 0.0])
@@ -338,6 +328,7 @@ def test_state_messages_stay_plain_joint_states(ros, key):
     assert list(msg.position) == x.tolist() and struct.calcsize("<d") == 8
 
 
+@pytest.mark.ros
 def test_without_a_key_a_foreign_control_still_ends_in_a_report(ros, tmp_path):
     """Unauthenticated, the meter cannot tell a foreign control from the monitor's: the
     tally does not close, and the run still ends (settle_timeout) with its report."""
@@ -359,7 +350,8 @@ def test_without_a_key_a_foreign_control_still_ends_in_a_report(ros, tmp_path):
     assert rep["dds"]["messages"]["control"] == mon.published + 1
 
 
-def test_a_key_from_keygen_signs_a_three_process_run(tmp_path, domain_id):
+@pytest.mark.ros
+def test_a_key_from_keygen_signs_a_three_process_run(tmp_path, domain_id, lyapet, one_line_exit_2):
     f, out = tmp_path / "k", tmp_path / "r.json"
     p = lyapet("keygen", str(f))
     assert p.returncode == 0 and os.stat(f).st_mode & 0o777 == 0o600
@@ -373,7 +365,8 @@ def test_a_key_from_keygen_signs_a_three_process_run(tmp_path, domain_id):
     assert rep["comparison"]["check"]["identical"]
 
 
-def test_a_restarted_plant_is_a_new_session_the_monitor_follows(ros, key):
+@pytest.mark.ros
+def test_a_restarted_plant_is_a_new_session_the_monitor_follows(ros, key, signed_run):
     r, (meter, mon, plant) = signed_run(ros, key[0], "clock_mode:=realtime",
                                         "real_time_factor:=5.0")
     r.spin_until(lambda: plant.k > 100, what="the first plant under way")
@@ -400,6 +393,7 @@ def test_health_records_are_rate_limited_per_kind():
     assert b.allow("replayed", 0) and b.allow("unauthenticated", 2_000_000_000)
 
 
+@pytest.mark.ros
 def test_one_vehicles_state_is_a_bad_signature_on_another_vehicles_topic(ros, key):
     """A fleet shares one key; the namespace is inside every tag (``/car1/state``), so a
     state of /car1 replayed on /car2/state does not verify, while /car1's own does."""

@@ -17,6 +17,7 @@ def lyapet(*args, timeout=120):
                           timeout=timeout)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args, needle", [
     (["simulate", "/no/such/file.yaml"], "/no/such/file.yaml: no such params file"),
     (["simulate", "no_such_scenario"], "'scenario' = 'no_such_scenario'"),
@@ -30,7 +31,7 @@ def lyapet(*args, timeout=120):
     (["plot", "/no/report.json"], "/no/report.json: cannot read"),
     (["simulate", "acc_distance", "--bogus"], "unrecognized arguments: --bogus"),
 ])
-def test_user_errors_are_one_line_exit_2(args, needle):
+def test_user_errors_are_one_line_exit_2(args, needle, lyapet):
     p = lyapet(*args)
     assert p.returncode == 2, p.stderr
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
@@ -38,14 +39,16 @@ def test_user_errors_are_one_line_exit_2(args, needle):
     assert "Traceback" not in p.stderr
 
 
-def test_malformed_scenario_names_file_and_line(tmp_path):
+@pytest.mark.slow
+def test_malformed_scenario_names_file_and_line(tmp_path, lyapet):
     bad = tmp_path / "bad.yaml"
     bad.write_text("/**:\n  ros__parameters:\n    model: acc\n    x0: [1, 2\n")
     p = lyapet("simulate", str(bad))
     assert p.returncode == 2 and f"{bad}:5: malformed params YAML" in p.stderr
 
 
-def test_simulate_writes_the_report_schema(tmp_path):
+@pytest.mark.slow
+def test_simulate_writes_the_report_schema(tmp_path, lyapet):
     out = tmp_path / "r.json"
     p = lyapet("simulate", "relay", "--json", str(out))
     assert p.returncode == 0, p.stderr

@@ -8,6 +8,8 @@ from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.report.text import compare_with_reference
 from lyapet_ros.tools.runner import RunOptions, run_dds
 
+pytestmark = [pytest.mark.ros]
+
 
 def assert_same_as_reference(rep, ref, scen):
     # same count, same stamps (to the nanosecond), controls equal to 1e-12

@@ -84,6 +84,7 @@ def joint(i):
     return m
 
 
+@pytest.mark.ros
 def test_topic_hz_counts_every_message_and_prints_its_statistics(domain_id, tool):
     t, out = tool
     pub = Publisher(domain_id, "plain_hz", JointState, 10, joint, period=0.02, count=60,
@@ -99,6 +100,7 @@ def test_topic_hz_counts_every_message_and_prints_its_statistics(domain_id, tool
     assert last[1].endswith("window: 31")
 
 
+@pytest.mark.ros
 def test_topic_events_counts_exactly_with_stamps(domain_id, tool):
     t, out = tool
     latched = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
@@ -119,6 +121,7 @@ def test_topic_events_counts_exactly_with_stamps(domain_id, tool):
     assert "summary: 7 messages on /plain_events" in out.getvalue()
 
 
+@pytest.mark.ros
 def test_topic_echo_once_and_list(domain_id, tool):
     t, out = tool
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
@@ -143,6 +146,7 @@ def test_topic_echo_once_and_list(domain_id, tool):
     assert names["/plain_diag"] == ["diagnostic_msgs/msg/DiagnosticArray"]
 
 
+@pytest.mark.ros
 def test_mcap_round_trip_has_every_control(domain_id, tmp_path):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -181,6 +185,7 @@ def test_mcap_round_trip_has_every_control(domain_id, tmp_path):
 INFINITE = {"sec": 9223372036, "nsec": 854775807}
 
 
+@pytest.mark.slow
 def test_colcon_build_of_src_alone_fails_and_says_why(tmp_path):
     ws = tmp_path / "ws"
     ws.mkdir()
@@ -193,6 +198,7 @@ def test_colcon_build_of_src_alone_fails_and_says_why(tmp_path):
     assert not (ws / "install" / "lyapet_ros" / "lib").exists()
 
 
+@pytest.mark.ros
 def test_colcon_build_and_run_from_the_install_space(domain_id, tmp_path):
     colcon = BIN / "colcon"
     ws = tmp_path / "ws"
@@ -245,6 +251,7 @@ def test_colcon_build_and_run_from_the_install_space(domain_id, tmp_path):
     assert str(inst) in which.stdout                     # the installed copy, not src/
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["acc_distance", "acc_speed", "anta_tabuada", "relay",
                                   "rotation_zeno"])
 def test_plot_written_for_each_scenario(name, tmp_path):
@@ -275,6 +282,7 @@ def test_every_command_lists_its_options_with_defaults():
         assert "(default:" in p.format_help(), name
 
 
+@pytest.mark.ros
 def test_progress_is_quiet_when_piped(domain_id):
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
     r = subprocess.run([str(BIN / "lyapet"), "run", "relay"], capture_output=True, text=True,

@@ -20,11 +20,12 @@ from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.report.text import compare_with_reference
 from lyapet_ros.tools.runner import Loop, RunOptions, collect, run_dds, spin
 
-from conftest import BIN, spin_until
+from conftest import BIN
 
 NAMES = ("d", "v", "a")
 
 
+@pytest.mark.ros
 def test_sim_reset_reinitialises_and_reordered_samples_are_rejected(ros):
     r = ros()
     mon = r.add(TriggerMonitor(context=r.ctx))
@@ -41,6 +42,7 @@ def test_sim_reset_reinitialises_and_reordered_samples_are_rejected(ros):
     assert got[1].header.stamp.sec == 0 and got[1].header.stamp.nanosec == 0
 
 
+@pytest.mark.ros
 def test_plant_holds_the_last_valid_control(ros):
     r = ros(params=["plant_sim:u_min:=[-3.0]", "plant_sim:u_max:=[3.0]",
                     "wait_for_subscribers:=1"])
@@ -74,6 +76,7 @@ def test_plant_holds_the_last_valid_control(ros):
     assert last["controls_applied"] == "1" and last["u"] == "1.25"
 
 
+@pytest.mark.ros
 def test_control_held_for_a_lagging_graph_is_retried_and_applied(ros):
     # the graph look-up is injected: first it lags behind DDS matching, then catches up
     r = ros(params=["wait_for_subscribers:=1"])
@@ -90,6 +93,7 @@ def test_control_held_for_a_lagging_graph_is_retried_and_applied(ros):
     assert plant.u.tolist() == [1.25] and plant.gate.rejected == {} and plant.gate.held == 1
 
 
+@pytest.mark.ros
 def test_rogue_publisher_never_reaches_the_integrator(ros):
     r = ros(params=["clock_mode:=realtime", "real_time_factor:=10.0", "t_end:=4.0",
                     "wait_for_subscribers:=2"])
@@ -110,6 +114,7 @@ def test_rogue_publisher_never_reaches_the_integrator(ros):
     assert all(u != (99.0,) for _, _, u in plant.applied)   # not one rogue value integrated
 
 
+@pytest.mark.ros
 def test_monitor_restart_mid_run(ros):
     r = ros(params=["clock_mode:=realtime", "real_time_factor:=5.0", "t_end:=30.0"])
     meter = r.add(TrafficMeter(context=r.ctx))
@@ -137,6 +142,7 @@ def test_monitor_restart_mid_run(ros):
     assert rep["tally_complete"] and meter.complete
 
 
+@pytest.mark.ros
 def test_plant_restart_gets_the_last_control_and_the_loop_continues(ros):
     # acc_speed: the first event after t0 is at 1.55 s, so the last control of the first
     # plant's run (stamped > 0) cannot be mistaken for the restarted monitor's fresh u0
@@ -175,7 +181,8 @@ def test_plant_restart_gets_the_last_control_and_the_loop_continues(ros):
     assert meter.result().dds["tally_complete"]
 
 
-def test_a_meter_that_lags_the_whole_run_still_receives_every_state(ros):
+@pytest.mark.ros
+def test_a_meter_that_lags_the_whole_run_still_receives_every_state(ros, spin_until):
     # the meter on an executor nobody spins until the loop is over: 2001 states queue up
     # for it (its own process on a busy machine, in the small); none may be overwritten
     r = ros(params=["t_end:=20.0"])
@@ -197,6 +204,7 @@ def test_a_meter_that_lags_the_whole_run_still_receives_every_state(ros):
         late.shutdown()
 
 
+@pytest.mark.ros
 def test_a_dropped_control_ends_the_run_incomplete_not_in_a_timeout(ros):
     # the meter reads controls through a filter that loses the third one: the run still
     # ends (settle_timeout after the final sample), with the missing control counted
@@ -228,6 +236,7 @@ def test_a_dropped_control_ends_the_run_incomplete_not_in_a_timeout(ros):
     assert res.dds["messages"]["control"] == 20 and meter.timed_out
 
 
+@pytest.mark.ros
 def test_relay_is_transparent_and_deterministic(domain_id):
     scen = load_scenario("acc_speed").with_overrides(t_end=10.0)
     direct = run_dds(scen, RunOptions(domain_id=domain_id))
@@ -248,6 +257,7 @@ def test_relay_is_transparent_and_deterministic(domain_id):
     assert cv and cv[0][1] > 1.0 and 0.0 < cv[0][0] <= 10.0
 
 
+@pytest.mark.ros
 def test_zeno_over_dds_dwell_violations_are_deferred_and_counted(domain_id):
     scen = load_scenario("rotation_zeno").with_overrides(min_inter_event=0.03)
     rep = run_dds(scen, RunOptions(domain_id=domain_id))
@@ -257,6 +267,7 @@ def test_zeno_over_dds_dwell_violations_are_deferred_and_counted(domain_id):
     np.testing.assert_allclose(rep.event_times, scen.reference().event_times, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_malformed_params_yaml_names_file_and_line(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("/**:\n  ros__parameters:\n    sigma: [0.9\n    model: acc\n")
@@ -267,6 +278,7 @@ def test_malformed_params_yaml_names_file_and_line(tmp_path):
         assert f"{script}: error: {bad}:4: malformed params YAML" in p.stderr
 
 
+@pytest.mark.ros
 def test_a_control_that_reaches_the_meter_after_its_state_was_digested_keeps_its_state(ros):
     # the meter's control reader can match the monitor's writer late (three processes):
     # the latched u0 then arrives after state 0 was digested; its event state must not be NaN
@@ -287,6 +299,7 @@ def test_a_control_that_reaches_the_meter_after_its_state_was_digested_keeps_its
     np.testing.assert_array_equal(meter.result().event_states, [x0])
 
 
+@pytest.mark.ros
 def test_a_plant_that_leaves_before_its_final_records_ends_the_run_incomplete(ros):
     # a saturated link: the plant is done and gone, its last samples and its run record
     # never arrive; the meter must still end (settle_timeout after the writer left)

@@ -8,8 +8,6 @@ import pytest
 from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.tools.fleet import SPREAD, vehicle_x0
 
-from test_hostile import lyapet, one_line_exit_2
-
 
 def test_initial_states_vary_deterministically_within_the_spread():
     x0 = load_scenario("acc_distance").run.x0
@@ -22,7 +20,8 @@ def test_initial_states_vary_deterministically_within_the_spread():
     assert np.all(np.abs(ratio - 1.0) <= SPREAD) and np.all(np.array(cars)[:, 2] == 0.0)
 
 
-def test_a_five_vehicle_fleet_closes_every_tally(tmp_path, domain_id):
+@pytest.mark.ros
+def test_a_five_vehicle_fleet_closes_every_tally(tmp_path, domain_id, lyapet):
     out = tmp_path / "fleet.json"
     p = lyapet("fleet", "acc_distance", "--vehicles", "5", "--t-end", "4", "--processes", "2",
                "--seed", "3", "--json", str(out), timeout=300)
@@ -49,9 +48,10 @@ def test_a_five_vehicle_fleet_closes_every_tally(tmp_path, domain_id):
     assert "car5" in p.stdout and "every tally closed: yes" in p.stdout
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args, needle", [
     (["--vehicles", "0"], "'--vehicles' = 0: allowed 1 <= N <= 500"),
     (["--processes", "0"], "'--processes' = 0: allowed P >= 1"),
 ])
-def test_bad_fleet_options_are_one_line(args, needle):
+def test_bad_fleet_options_are_one_line(args, needle, lyapet, one_line_exit_2):
     one_line_exit_2(lyapet("fleet", "acc_distance", *args), needle)

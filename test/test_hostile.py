@@ -8,11 +8,9 @@ import time
 import numpy as np
 import pytest
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import JointState
 
 from lyapet_plant_sim.core.sampling import to_ns
 from lyapet_plant_sim.node.plant_sim import PlantSim
-from lyapet_plant_sim.wire import topics
 from lyapet_plant_sim.wire.codec import state_msg
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
@@ -24,38 +22,8 @@ from conftest import BIN, CONFIG
 NAMES = ("d", "v", "a")
 
 
-def lyapet(*args, timeout=120, **kw):
-    return subprocess.run([str(BIN / "lyapet"), *args], capture_output=True, text=True,
-                          timeout=timeout, **kw)
-
-
-def wait_for_states(ros, n=10, timeout=60.0):
-    """Wait (with a deadline) until ``n`` states went over the domain: the run is on."""
-    r = ros()
-    probe, got = r.node("probe"), []
-    probe.create_subscription(JointState, topics.STATE.name, got.append, topics.QOS_STREAM)
-    r.spin_until(lambda: len(got) >= n, timeout=timeout, what=f"{n} states")
-    r.close()
-
-
-def one_line_exit_2(p, needle):
-    lines = [ln for ln in p.stderr.splitlines() if ln.strip() and "[WARN]" not in ln]
-    assert p.returncode == 2, p.stderr
-    assert len(lines) == 1 and needle in lines[0], p.stderr
-    assert "Traceback" not in p.stderr
-
-
-def scenario_file(tmp_path, replace=(), append=""):
-    text = (CONFIG / "acc_distance.yaml").read_text()
-    for a, b in replace:
-        assert a in text
-        text = text.replace(a, b)
-    f = tmp_path / "s.yaml"
-    f.write_text(text + append)
-    return f
-
-
 # -- 1, 2: no message crashes a node or reaches the integrator as nonsense -------------------
+@pytest.mark.ros
 def test_huge_and_infinite_states_are_refused_and_no_control_leaves_the_limits(ros):
     r = ros(params=["wait_for_subscribers:=1"])
     mon = r.add(TriggerMonitor(context=r.ctx))
@@ -75,6 +43,7 @@ def test_huge_and_infinite_states_are_refused_and_no_control_leaves_the_limits(r
     assert mon.callback_errors == {} and plant.callback_errors == {}
 
 
+@pytest.mark.ros
 def test_a_state_at_the_start_far_out_of_domain_neither_crashes_nor_stalls(ros):
     # x0 = (40, 20, 1e200): V = inf at every sample; the monitor refuses each (no control),
     # acknowledges it, the plant runs to the end, and the meter still writes its books
@@ -89,6 +58,7 @@ def test_a_state_at_the_start_far_out_of_domain_neither_crashes_nor_stalls(ros):
     assert mon.callback_errors == {} and meter.callback_errors == {}
 
 
+@pytest.mark.ros
 @pytest.mark.callback_errors
 def test_an_unexpected_exception_in_a_callback_is_counted_not_fatal(ros):
     r = ros()
@@ -105,6 +75,7 @@ def test_an_unexpected_exception_in_a_callback_is_counted_not_fatal(ros):
 
 
 # -- 3: honest books ------------------------------------------------------------------------
+@pytest.mark.ros
 def test_a_meter_that_joins_late_reports_the_samples_it_missed(ros):
     r = ros(params=["t_end:=4.0", "settle_timeout:=1.0", "wait_for_subscribers:=1"])
     r.add(TriggerMonitor(context=r.ctx))
@@ -119,7 +90,8 @@ def test_a_meter_that_joins_late_reports_the_samples_it_missed(ros):
     assert res.dds["missing"]["states"] == 401 - res.dds["messages"]["state"]
 
 
-def test_a_paused_meter_process_loses_nothing_in_lockstep(ros, tmp_path):
+@pytest.mark.ros
+def test_a_paused_meter_process_loses_nothing_in_lockstep(ros, tmp_path, wait_for_states):
     report = tmp_path / "meter.json"
     cfg = str(CONFIG / "acc_distance.yaml")
     common = ["--ros-args", "--params-file", cfg, "-p", "t_end:=100.0"]
@@ -147,7 +119,8 @@ def test_a_paused_meter_process_loses_nothing_in_lockstep(ros, tmp_path):
 
 
 # -- 4: tracebacks instead of one line --------------------------------------------------------
-def test_a_params_file_that_is_not_text_is_one_line(tmp_path):
+@pytest.mark.slow
+def test_a_params_file_that_is_not_text_is_one_line(tmp_path, lyapet, one_line_exit_2):
     g = tmp_path / "g.yaml"
     g.write_bytes(bytes(range(256)) * 8)
     one_line_exit_2(lyapet("simulate", str(g)), f"{g}: not a params file")
@@ -156,6 +129,7 @@ def test_a_params_file_that_is_not_text_is_one_line(tmp_path):
     one_line_exit_2(p, f"{g}: not a params file")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("replace, needle", [
     ((("      v0: 20.0          # platoon speed [m/s]\n      tau: 0.3          # "
        "driveline lag tau(v) [s]\n", ""), ("    model_params:\n", "    model_params: 5\n")),
@@ -166,12 +140,14 @@ def test_a_params_file_that_is_not_text_is_one_line(tmp_path):
     ((("x0: [40.0, 20.0, 0.0]", "x0: [40, 20.0, 0.0]"),), "a sequence must have elements of one "
      "type"),
 ])
-def test_bad_scenario_values_are_one_line_for_simulate_and_run(tmp_path, replace, needle):
+def test_bad_scenario_values_are_one_line_for_simulate_and_run(
+        tmp_path, replace, needle, lyapet, one_line_exit_2, scenario_file):
     f = scenario_file(tmp_path, replace)
     one_line_exit_2(lyapet("simulate", str(f)), needle)
     one_line_exit_2(lyapet("run", str(f)), needle)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args, needle", [
     (["simulate", "acc_distance", "--t-end", "1e9"], "'--t-end' = 1000000000.0: allowed "
      "t_end / max_step <= 2000000"),
@@ -182,11 +158,12 @@ def test_bad_scenario_values_are_one_line_for_simulate_and_run(tmp_path, replace
     (["topic", "echo", "bad name!!"], "'bad name!!' is not a topic name"),
     (["run", "acc_distance", "--rt-priority", "100"], "'--rt-priority' = 100"),
 ])
-def test_bad_command_lines_are_one_line(args, needle):
+def test_bad_command_lines_are_one_line(args, needle, lyapet, one_line_exit_2):
     one_line_exit_2(lyapet(*args), needle)
 
 
-def test_plot_of_a_report_that_is_not_one_is_one_line(tmp_path):
+@pytest.mark.slow
+def test_plot_of_a_report_that_is_not_one_is_one_line(tmp_path, lyapet, one_line_exit_2):
     b = tmp_path / "b.json"
     b.write_bytes(b"\xff\xfe\x00binary")
     one_line_exit_2(lyapet("plot", str(b)), "not a JSON report")
@@ -199,8 +176,9 @@ def _sigint_ignored() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)      # as `cmd &` in a script starts it
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize("started", [None, _sigint_ignored], ids=["foreground", "with-&"])
-def test_ctrl_c_on_lyapet_run_is_one_line_and_130(ros, started):
+def test_ctrl_c_on_lyapet_run_is_one_line_and_130(ros, started, wait_for_states):
     p = subprocess.Popen([str(BIN / "lyapet"), "run", "acc_distance", "--t-end", "3000"],
                          stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
                          preexec_fn=started)
@@ -211,7 +189,9 @@ def test_ctrl_c_on_lyapet_run_is_one_line_and_130(ros, started):
 
 
 # -- 5: one parser, one meaning ------------------------------------------------------------------
-def test_the_cli_reads_a_params_file_as_rcl_does(tmp_path, domain_id):
+@pytest.mark.ros
+def test_the_cli_reads_a_params_file_as_rcl_does(
+        tmp_path, domain_id, lyapet, one_line_exit_2, scenario_file):
     f = scenario_file(tmp_path, [("sample_period: 0.01", "sample_period: 1e-2")])
     assert load_scenario(str(f)).run.sample_period == 0.01
     p = subprocess.run([str(BIN / "plant_sim"), "--ros-args", "--params-file", str(f),
@@ -226,14 +206,16 @@ def test_the_cli_reads_a_params_file_as_rcl_does(tmp_path, domain_id):
 
 
 # -- 6: -p of another type, unknown keys -----------------------------------------------------------
-def test_a_p_override_of_another_type_is_refused(domain_id):
+@pytest.mark.ros
+def test_a_p_override_of_another_type_is_refused(domain_id, one_line_exit_2):
     p = subprocess.run([str(BIN / "trigger_monitor"), "--ros-args", "--params-file",
                         str(CONFIG / "acc_distance.yaml"), "-p", "sigma:=abc"],
                        capture_output=True, text=True, timeout=60)
     one_line_exit_2(p, "'sigma' = 'abc': allowed a number")
 
 
-def test_unknown_keys_are_warned_with_the_closest_name(tmp_path, ros):
+@pytest.mark.ros
+def test_unknown_keys_are_warned_with_the_closest_name(tmp_path, ros, lyapet, scenario_file):
     f = scenario_file(tmp_path, [("    sigma: 0.9\n", "    sigmaa: 0.9\n    t_ned: 5.0\n")])
     p = lyapet("simulate", str(f))
     assert p.returncode == 0, p.stderr
@@ -246,6 +228,7 @@ def test_unknown_keys_are_warned_with_the_closest_name(tmp_path, ros):
 
 
 # -- 7: a plant restart is a new session ----------------------------------------------------------
+@pytest.mark.ros
 def test_a_plant_restart_starts_a_new_session_in_the_report(ros):
     r = ros(config="acc_speed", params=["t_end:=4.0", "settle_timeout:=1.0",
                                         "wait_for_subscribers:=2"])
@@ -271,7 +254,8 @@ def test_a_plant_restart_starts_a_new_session_in_the_report(ros):
 
 
 # -- 8: signals ------------------------------------------------------------------------------------
-def test_sigterm_of_lyapet_run_processes_stops_every_node(ros, domain_id):
+@pytest.mark.ros
+def test_sigterm_of_lyapet_run_processes_stops_every_node(ros, domain_id, wait_for_states):
     t_end = f"{3000 + domain_id}.0"                  # marks this run's node processes
     p = subprocess.Popen([str(BIN / "lyapet"), "run", "acc_distance", "--t-end", t_end,
                           "--processes"], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
@@ -284,8 +268,9 @@ def test_sigterm_of_lyapet_run_processes_stops_every_node(ros, domain_id):
     assert not [ln for ln in ps.splitlines() if f"t_end:={t_end}" in ln], ps
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_nodes_exit_0_on_signals_mid_run_however_started(ros, sig):
+def test_nodes_exit_0_on_signals_mid_run_however_started(ros, sig, wait_for_states):
     common = ["--ros-args", "--params-file", str(CONFIG / "acc_distance.yaml"), "-p",
               "t_end:=3000.0"]
     ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))   # as `cmd &` in sh
@@ -306,6 +291,7 @@ def test_nodes_exit_0_on_signals_mid_run_however_started(ros, sig):
 
 
 # -- 9: the real-time factor achieved ----------------------------------------------------------
+@pytest.mark.ros
 def test_a_real_time_factor_out_of_reach_is_warned_and_reported(ros):
     r = ros(params=["clock_mode:=realtime", "real_time_factor:=1000.0", "t_end:=5.0",
                     "sample_period:=0.001", "settle_timeout:=1.0"])
@@ -323,6 +309,7 @@ def test_a_real_time_factor_out_of_reach_is_warned_and_reported(ros):
 
 
 # -- 10: a run-time sigma change is in the report ------------------------------------------------
+@pytest.mark.ros
 def test_a_sigma_change_is_recorded_and_the_certificate_is_piecewise(ros):
     r = ros(params=["t_end:=30.0"])
     meter = r.add(TrafficMeter(context=r.ctx))
@@ -341,6 +328,7 @@ def test_a_sigma_change_is_recorded_and_the_certificate_is_piecewise(ros):
 
 
 # -- 11: bounded memory ----------------------------------------------------------------------------
+@pytest.mark.ros
 def test_the_meter_keeps_a_bounded_trajectory_but_checks_every_state(domain_id):
     scen = load_scenario("acc_distance").with_overrides(t_end=40.0)
     rep = run_dds(scen, RunOptions(domain_id=domain_id,
@@ -353,7 +341,8 @@ def test_the_meter_keeps_a_bounded_trajectory_but_checks_every_state(domain_id):
 
 
 # -- 12: the plot path printed is the path written ---------------------------------------------
-def test_plot_without_a_suffix_prints_the_file_it_wrote(tmp_path):
+@pytest.mark.slow
+def test_plot_without_a_suffix_prints_the_file_it_wrote(tmp_path, lyapet):
     p = lyapet("simulate", "relay", "--plot", str(tmp_path / "x"))
     assert p.returncode == 0, p.stderr
     # the path as given (issue 17: never another one), a PNG

@@ -18,7 +18,6 @@ from lyapet_ros.report.text import certificate_verdict, format_comparison
 from lyapet_ros.tools.runner import RunOptions, run_dds
 
 from conftest import BIN
-from test_hostile import lyapet, one_line_exit_2, wait_for_states
 
 
 def children(pid: int) -> list[tuple[int, str]]:
@@ -37,7 +36,9 @@ def children(pid: int) -> list[tuple[int, str]]:
 
 
 # -- 5: a dead child, a stalled handshake, no u0 ------------------------------------------
-def test_a_killed_monitor_process_ends_the_run_failed_naming_it(tmp_path, ros, domain_id):
+@pytest.mark.ros
+def test_a_killed_monitor_process_ends_the_run_failed_naming_it(
+        tmp_path, ros, domain_id, wait_for_states):
     out = tmp_path / "r.json"
     p = subprocess.Popen([str(BIN / "lyapet"), "run", "acc_distance", "--processes",
                           "--t-end", "300", "--json", str(out)], stdout=subprocess.PIPE,
@@ -59,6 +60,7 @@ def test_a_killed_monitor_process_ends_the_run_failed_naming_it(tmp_path, ros, d
     assert "status failed (trigger_monitor was killed by SIGKILL)" in stdout
 
 
+@pytest.mark.ros
 def test_a_lockstep_handshake_that_stops_being_answered_ends_the_run(ros):
     r = ros(params=["t_end:=20.0", "stall_timeout:=1.0", "resend_after:=0.3"])
     meter, mon, plant = (r.add(TrafficMeter(context=r.ctx)), r.add(TriggerMonitor(
@@ -73,6 +75,7 @@ def test_a_lockstep_handshake_that_stops_being_answered_ends_the_run(ros):
     assert rep.status == "failed" and rep.dds["failure"] == f"plant_sim: {plant.failed}"
 
 
+@pytest.mark.ros
 def test_a_realtime_plant_never_starts_its_clock_without_u0(ros):
     r = ros(params=["clock_mode:=realtime", "wait_for_subscribers:=0", "stall_timeout:=1.5",
                     "resend_after:=0.4"])
@@ -83,6 +86,7 @@ def test_a_realtime_plant_never_starts_its_clock_without_u0(ros):
     assert plant.samples_published == 1
 
 
+@pytest.mark.ros
 def test_the_summary_names_a_broken_certificate_next_to_the_status(domain_id):
     scen = load_scenario("acc_distance").with_overrides(t_end=20.0)
     rep = run_dds(scen, RunOptions(domain_id=domain_id, relay={"delay": 0.05}))
@@ -104,6 +108,7 @@ def laughs(levels=9) -> str:
     return text
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, text, needle", [
     ("laughs.yaml", laughs(), "laughs.yaml:4: aliases (*a0) are not allowed in params files"),
     ("brackets.yaml", "/**:\n  ros__parameters:\n    a: " + "[" * 5000 + "]" * 5000 + "\n",
@@ -124,26 +129,31 @@ def test_hostile_params_files_are_one_line_at_once(tmp_path, name, text, needle)
 
 
 # -- 8: offline budgets and signals --------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("strategy, status", [("self", "max_events"),
                                               ("periodic", "max_events"),
                                               ("continuous", "max_evaluations")])
-def test_offline_runs_that_cannot_cover_their_horizon_end_with_a_status(strategy, status):
+def test_offline_runs_that_cannot_cover_their_horizon_end_with_a_status(strategy, status, lyapet):
     p = lyapet("simulate", "relay", "--strategy", strategy, timeout=120)
     assert p.returncode == 0, p.stderr
     assert f"status {status}" in p.stdout
 
 
-def test_a_petc_period_the_budget_cannot_cover_is_refused_with_the_theorys_period():
+@pytest.mark.slow
+def test_a_petc_period_the_budget_cannot_cover_is_refused_with_the_theorys_period(
+        lyapet, one_line_exit_2):
     one_line_exit_2(lyapet("simulate", "relay", "--strategy", "petc", timeout=120),
                     "invalid parameter '--period'")
 
 
+@pytest.mark.slow
 def test_a_zeno_run_ends_at_its_event_budget():
     scen = load_scenario("rotation_zeno").with_overrides(t_end=5.0)
     res = scen.simulate(scen.sim_config(max_events=1000))
     assert res.status == "max_events" and res.n_events == 1000 and res.t[-1] < 5.0
 
 
+@pytest.mark.slow
 def test_lyapet_compare_and_its_workers_stop_on_sigterm():
     p = subprocess.Popen([str(BIN / "lyapet"), "compare", "relay"], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
@@ -163,6 +173,7 @@ def test_lyapet_compare_and_its_workers_stop_on_sigterm():
 
 
 # -- 9: one line, exit 2 -------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("args, needle", [
     (["run", "acc_distance", "--auth-key-file", ""], "'--auth-key-file' = '': allowed a key"),
     (["compare", "acc_distance", "--t-end", "0.001"],
@@ -179,11 +190,12 @@ def test_lyapet_compare_and_its_workers_stop_on_sigterm():
      "'--plot' = '/dev/full': allowed a writable file (No space left on device)"),
     (["net", "acc_distance", "--loss", "-1"], "'--loss' = -1.0: allowed 0 <= P < 1"),
 ])
-def test_bad_options_are_one_line(args, needle):
+def test_bad_options_are_one_line(args, needle, lyapet, one_line_exit_2):
     one_line_exit_2(lyapet(*args), needle)
 
 
-def test_plot_writes_the_path_given_or_refuses_it(tmp_path):
+@pytest.mark.slow
+def test_plot_writes_the_path_given_or_refuses_it(tmp_path, lyapet, one_line_exit_2):
     report = tmp_path / "r.json"
     assert lyapet("simulate", "relay", "--json", str(report)).returncode == 0
     one_line_exit_2(lyapet("plot", str(report), "--out", "/dev/full"),

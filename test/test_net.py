@@ -17,9 +17,8 @@ from lyapet_ros.net.netbed import FASTDDS_PROFILE, has_netem
 from lyapet_ros.report.wire import heaviest_topics
 
 from conftest import BIN, ROOT
-from test_hostile import lyapet, one_line_exit_2
 
-root = pytest.mark.skipif(os.geteuid() != 0, reason="network namespaces need root")
+root = pytest.mark.root      # network namespaces (the harness skips them without root)
 NODES = ("plant_sim", "trigger_monitor", "traffic_meter")
 
 
@@ -34,9 +33,12 @@ def links() -> set:
 
 
 def node_processes() -> list:
+    """Node processes of this checkout's environment (another checkout's test run on the
+    machine is not this test's business)."""
     out = subprocess.run(["ps", "-eww", "-o", "args"], capture_output=True,   # whole lines
                          text=True).stdout
-    return [a for a in out.splitlines() if any(f"bin/{n} --ros-args" in a for n in NODES)]
+    return [a for a in out.splitlines()
+            if any(f"{BIN}/{n} --ros-args" in a for n in NODES)]
 
 
 @pytest.fixture
@@ -89,9 +91,10 @@ def lyapet_counts(path) -> tuple[Counter, set]:
     return counts, topics
 
 
+@pytest.mark.ros
 @root
 def test_a_lossy_bed_gives_the_offline_reference_and_the_wire_agrees(tmp_path, clean,
-                                                                      domain_id):
+                                                                      domain_id, lyapet):
     out, pcaps = tmp_path / "r.json", tmp_path / "pcap"
     p = lyapet("net", "acc_distance", "--t-end", "20", "--loss", "0.05", "--rate-state",
                "1mbit", "--json", str(out), "--pcap", str(pcaps), timeout=300)
@@ -139,8 +142,9 @@ def test_a_lossy_bed_gives_the_offline_reference_and_the_wire_agrees(tmp_path, c
         assert sum(ours[0].values()) > 100
 
 
+@pytest.mark.ros
 @root
-def test_a_realtime_run_on_the_bed(tmp_path, clean, domain_id):
+def test_a_realtime_run_on_the_bed(tmp_path, clean, domain_id, lyapet):
     out = tmp_path / "r.json"
     p = lyapet("net", "acc_distance", "--t-end", "3", "--clock-mode", "realtime", "--json",
                str(out), timeout=300)
@@ -172,6 +176,7 @@ def start_bed(before, *args) -> subprocess.Popen:
     return proc
 
 
+@pytest.mark.ros
 @root
 def test_sigterm_mid_run_tears_everything_down(clean, domain_id):
     proc = start_bed(namespaces(), "--loss", "0.05")
@@ -185,10 +190,11 @@ def test_sigterm_mid_run_tears_everything_down(clean, domain_id):
     assert proc.returncode == 130 and err.strip().splitlines()[-1] == "lyapet: interrupted"
 
 
+@pytest.mark.ros
 @root
 @pytest.mark.parametrize("then", ["lyapet net --cleanup", "the next lyapet net"])
 def test_after_a_sigkill_nothing_runs_on_and_the_bed_is_removed_later(clean, domain_id,
-                                                                     then):
+                                                                     then, lyapet):
     """SIGKILL of lyapet net: its nodes and captures die with it (parent-death signal);
     the namespaces, which outlive every process, are removed by ``--cleanup`` or by the
     next run, which finds the bed's owner gone."""
@@ -218,8 +224,9 @@ def test_after_a_sigkill_nothing_runs_on_and_the_bed_is_removed_later(clean, dom
     assert lyapet("net", "--cleanup").stdout.strip() == "no stale beds"
 
 
+@pytest.mark.ros
 @root
-def test_a_delay_needs_netem(clean):
+def test_a_delay_needs_netem(clean, lyapet, one_line_exit_2):
     p = lyapet("net", "acc_distance", "--t-end", "1", "--delay", "10ms", timeout=300)
     if has_netem():
         assert p.returncode == 0, p.stderr
@@ -227,14 +234,16 @@ def test_a_delay_needs_netem(clean):
         one_line_exit_2(p, "--delay needs the netem qdisc, which this kernel does not have")
 
 
+@pytest.mark.ros
 @root
-def test_a_pcap_path_that_is_a_file_is_one_line(tmp_path, clean):
+def test_a_pcap_path_that_is_a_file_is_one_line(tmp_path, clean, lyapet, one_line_exit_2):
     f = tmp_path / "file"
     f.write_text("x")
     one_line_exit_2(lyapet("net", "acc_distance", "--pcap", str(f)),
                     f"'--pcap' = '{f}': allowed a directory, not a file")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args, needle", [
     (["--loss", "1.0"], "'--loss' = 1.0: allowed 0 <= P < 1"),
     (["--loss", "-1"], "'--loss' = -1.0: allowed 0 <= P < 1"),
@@ -242,7 +251,7 @@ def test_a_pcap_path_that_is_a_file_is_one_line(tmp_path, clean):
     (["--rate", "fast"], "'--rate' = 'fast': allowed a rate of at least 8kbit"),
     (["--delay-control", "soon"], "'--delay-control' = 'soon': allowed a delay like 10ms"),
 ])
-def test_bad_impairments_are_one_line(args, needle):
+def test_bad_impairments_are_one_line(args, needle, lyapet, one_line_exit_2):
     one_line_exit_2(lyapet("net", "acc_distance", *args), needle)
 
 

@@ -23,6 +23,7 @@ from conftest import BIN, CONFIG
 NAMES = ("d", "v", "a")
 
 
+@pytest.mark.ros
 def test_sigma_out_of_range_is_refused_at_run_time(ros):
     r = ros()
     mon = r.add(TriggerMonitor(context=r.ctx))
@@ -39,6 +40,7 @@ def test_sigma_out_of_range_is_refused_at_run_time(ros):
     assert mon.design.name == "acc_backstepping"
 
 
+@pytest.mark.ros
 def test_run_time_sigma_change_keeps_the_tabulated_constants(ros):
     # the self-triggered rule tabulates its constants over B(x0) when the node is built;
     # a sigma change reuses them (no heavy work in the parameter callback) and the new
@@ -54,6 +56,7 @@ def test_run_time_sigma_change_keeps_the_tabulated_constants(ros):
     assert table.tau(V0, 0.5) > table.tau(V0, 0.9)      # a slower rate allows longer gaps
 
 
+@pytest.mark.ros
 def test_bad_state_samples_never_produce_a_control(ros):
     r = ros()
     mon = r.add(TriggerMonitor(context=r.ctx))
@@ -76,6 +79,7 @@ def test_bad_state_samples_never_produce_a_control(ros):
     assert mon.published == 1
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize("script, args, needle", [
     ("trigger_monitor", ["-p", "sigma:=1.5"], "'sigma' = 1.5: allowed 0 < sigma < 1"),
     ("trigger_monitor", ["-p", "design:=anta_tabuada"], "'design' = 'anta_tabuada'"),
@@ -100,6 +104,7 @@ def test_console_scripts_exit_2_naming_the_parameter(domain_id, script, args, ne
     assert len(lines) == 1 and needle in lines[0], proc.stderr
 
 
+@pytest.mark.ros
 def test_scheduled_strategy_without_x0_is_refused_naming_x0(domain_id, tmp_path):
     # the self-triggered rule sizes B(x0) for its constants: a monitor that is not told
     # x0 (here: x0 only in the plant's own section) cannot configure it
@@ -114,6 +119,7 @@ def test_scheduled_strategy_without_x0_is_refused_naming_x0(domain_id, tmp_path)
     assert "'x0' = []: allowed the initial state: strategy 'self' sizes B(x0)" in proc.stderr
 
 
+@pytest.mark.ros
 def test_every_parameter_has_a_value_for_param_dump(ros):
     """What ``ros2 param dump`` does: ListParameters, then GetParameters of every name.
     One parameter without a value makes rclpy's answer empty, so every one needs one; each

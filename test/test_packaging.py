@@ -13,6 +13,8 @@ import yaml
 
 from conftest import ROOT
 
+pytestmark = [pytest.mark.ros]
+
 #: module -> (pip distribution, rosdep key)
 THIRD_PARTY = {"numpy": ("numpy", "python3-numpy"), "scipy": ("scipy", "python3-scipy"),
                "yaml": ("PyYAML", "python3-yaml"),

@@ -72,6 +72,7 @@ def test_exact_events_sit_on_the_trigger_surface(acc):
     assert np.all(np.abs(resid) <= 1e-6 * scale)
 
 
+@pytest.mark.slow
 def test_exact_locators_agree(acc):
     # matrix-exponential scan + brentq against solve_ivp terminal events
     ivp = run("acc_speed", locator="ivp")
@@ -81,6 +82,7 @@ def test_exact_locators_agree(acc):
     np.testing.assert_allclose(ivp.controls, ref.controls, rtol=1e-5, atol=1e-8)
 
 
+@pytest.mark.slow
 def test_anta_tabuada_two_events():
     # "During the first 200 s, only two events are detected at times t0 = 0 and
     #  t1 ~ 5.26, after which the control is fixed at u(t) ~ -6e-7."
@@ -104,6 +106,7 @@ def test_relay_two_events_at_abs_x0(x0):
     assert abs(r.final_state[0]) < 1e-9
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,h", [("acc_distance", 0.0), ("acc_speed", 0.0),
                                     ("acc_distance", 0.01), ("acc_speed", 0.01),
                                     ("anta_tabuada", 0.0), ("anta_tabuada", 0.01),

@@ -14,11 +14,11 @@ import pytest
 from lyapet_plant_sim.wire.auth import write_key
 
 from conftest import CONFIG, ROOT
-from test_hostile import wait_for_states
 
 TOOLS = ROOT / ".venv-ros2"
-pytestmark = pytest.mark.skipif(not (TOOLS / "bin" / "ros2").exists(),
-                                reason="scripts/setup makes .venv-ros2")
+pytestmark = [pytest.mark.ros,
+              pytest.mark.skipif(not (TOOLS / "bin" / "ros2").exists(),
+                                 reason="scripts/setup makes .venv-ros2")]
 NODES = ("traffic_meter", "trigger_monitor", "plant_sim")
 
 
@@ -80,7 +80,8 @@ def test_ros2_launch_runs_a_scenario_to_a_complete_report(workspace, tmp_path, d
         assert cleanly(out, node), out[-3000:]
 
 
-def test_ctrl_c_of_ros2_launch_mid_run_every_node_exits_0(workspace, tmp_path, ros):
+def test_ctrl_c_of_ros2_launch_mid_run_every_node_exits_0(
+        workspace, tmp_path, ros, wait_for_states):
     cfg = tmp_path / "long.yaml"
     cfg.write_text((CONFIG / "acc_distance.yaml").read_text().replace(
         "t_end: 40.0", "t_end: 600.0").replace("clock_mode: lockstep", "clock_mode: realtime"))

@@ -10,10 +10,9 @@ from lyapet_ros.core.result import decay_ratio
 from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.tools.runner import RunOptions, run_dds
 
-from test_hostile import lyapet, one_line_exit_2, scenario_file
 
-
-def test_sigma_tilde_is_checked_only_for_the_strategy_that_uses_it():
+@pytest.mark.slow
+def test_sigma_tilde_is_checked_only_for_the_strategy_that_uses_it(lyapet, one_line_exit_2):
     p = lyapet("simulate", "acc_distance", "--sigma", "0.99", "--t-end", "2")
     assert p.returncode == 0, p.stderr
     one_line_exit_2(lyapet("simulate", "acc_distance", "--sigma", "0.99", "--t-end", "2",
@@ -31,8 +30,9 @@ def test_the_certificate_is_judged_against_the_numerical_floor():
     assert decay_ratio(np.array([1e-30]), np.array([0.0]), 0.0).tolist() == [np.inf]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("t_end", ["55", "60"])
-def test_after_the_equilibrium_freeze_no_false_violation(tmp_path, t_end):
+def test_after_the_equilibrium_freeze_no_false_violation(tmp_path, t_end, lyapet, scenario_file):
     # k 1.5, tau 0.5: V(x(t_n)) <= v_zero at t = 52.8 s, the control freezes at U(0), V
     # drifts at ~1e-20 while the bound falls under 1e-21 (the report said max_ratio 45)
     f = scenario_file(tmp_path, replace=[("k: 1.01", "k: 1.5"), ("tau: 0.3 ", "tau: 0.5 ")])
@@ -50,6 +50,7 @@ def test_after_the_equilibrium_freeze_no_false_violation(tmp_path, t_end):
     assert "judged against the floor (control frozen at U(0)" in p.stdout
 
 
+@pytest.mark.ros
 def test_a_realtime_run_starts_its_clock_once_u0_is_in_force(domain_id):
     # u0 used to reach the plant after the first sample: "certificate violated at t = 0.01 s:
     # V / bound = 1.000180" on every realtime run
@@ -65,7 +66,8 @@ def test_a_realtime_run_starts_its_clock_once_u0_is_in_force(domain_id):
     np.testing.assert_allclose(rep.p[:2], ref.p[:2], rtol=0, atol=1e-12)
 
 
-def test_help_gives_each_default_once():
+@pytest.mark.slow
+def test_help_gives_each_default_once(lyapet):
     p = lyapet("run", "--help")
     assert p.returncode == 0 and "(default: None)" not in p.stdout
     options = re.split(r"\n  (?=-)", p.stdout.split("options:", 1)[1])

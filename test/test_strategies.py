@@ -51,6 +51,7 @@ def test_acc_constants_exact_match_numerical_estimates():
         min(0.1**2 / (mu**2 * exact.M**2), 1 / (1 + 2 * exact.kappa)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, R", [("acc_distance", 25.0), ("anta_tabuada", 0.5)])
 def test_tau_is_uniformly_positive_on_a_compact_set(name, R):
     s, d = scen_design(name)
@@ -73,6 +74,7 @@ def test_P_holds_at_the_feedback_of_the_point_itself():
         assert st.P(x, d.U(x))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["acc_distance", "anta_tabuada"])
 @pytest.mark.parametrize("strategy", ["self", "periodic", "petc"])
 def test_guaranteed_variants_keep_the_decay_bound(name, strategy):
@@ -94,6 +96,7 @@ def test_practical_period_beyond_the_bound_is_flagged():
     assert not st.guaranteed and "exceeds" in st.note and "no formal guarantee" in st.note
 
 
+@pytest.mark.slow
 def test_predictive_reproduces_event_times():
     s, d = scen_design("acc_speed")
     ev = s.simulate()
@@ -153,6 +156,7 @@ def test_appendix_b_first_inter_event_bound(r_star):
     assert r.bound_ok
 
 
+@pytest.mark.slow
 def test_appendix_b_inter_event_times_shrink_with_r():
     s, d = scen_design("rotation_zeno")
     firsts = [simulate(d, [r, 0.0], SimConfig(t_end=1.0, max_events=3, max_step=1e-4))
@@ -163,6 +167,7 @@ def test_appendix_b_inter_event_times_shrink_with_r():
     assert r.status == "zeno_gap" and r.inter_event[-1] < 1e-3
 
 
+@pytest.mark.slow
 def test_compare_has_one_row_per_strategy_with_the_individual_numbers():
     s = load_scenario("acc_distance").with_overrides(t_end=10.0)
     res = compare(s, max_events=100)

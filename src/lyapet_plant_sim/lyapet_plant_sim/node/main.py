@@ -20,7 +20,6 @@ from contextlib import contextmanager
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 
 from lyapet_plant_sim.core.numerics import one_thread, quiet_overflow
@@ -32,19 +31,11 @@ from lyapet_plant_sim.core.params_file import (
     read_params_file,
 )
 from lyapet_plant_sim.core.process import return_large_buffers
-from lyapet_plant_sim.node.parameters import ARGV_ATTR, cli_overrides
+from lyapet_plant_sim.node.parameters import cli_overrides, init, params_files
 
 __all__ = ["run_node", "params_file_error", "STATS_ENV"]
 
-RCLError = _rclpy.RCLError
-
 STATS_ENV = "LYAPET_STATS_OUT"
-
-
-def params_files(argv: Sequence[str]) -> list[str]:
-    """The files named by ``--params-file`` in ``argv``."""
-    argv = list(argv)
-    return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--params-file"]
 
 
 def params_file_error(argv: Sequence[str]) -> str | None:
@@ -132,12 +123,11 @@ def run_node(prog: str, make_node: Callable[[], Node], args: list | None = None,
         return 2
     try:
         with _stderr_held() as held:
-            rclpy.init(args=args)
+            init(argv)
     except Exception as e:                       # rcl refuses the arguments: one line
         print(f"{prog}: error: {params_file_error(argv) or e}", file=sys.stderr)
         return 2
     sys.stderr.write(held[0])
-    setattr(rclpy.get_default_context(), ARGV_ATTR, argv)   # -p checks when declaring
     node = None
     try:
         node = make_node()
@@ -153,7 +143,7 @@ def run_node(prog: str, make_node: Callable[[], Node], args: list | None = None,
         return 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except RCLError:
+    except RuntimeError:                       # rcl's errors (RCLError) derive from it
         if rclpy.ok():
             raise                              # not the shutdown racing a wait: a bug
     finally:
@@ -174,5 +164,6 @@ def _close(node: Node | None, on_exit: Callable[[Node], None]) -> None:
     for step in (on_exit, _write_stats, lambda n: n.destroy_node()):
         try:
             step(node)
-        except RCLError:
-            pass
+        except RuntimeError:                   # rcl's errors once the context is down
+            if node.context.ok():
+                raise

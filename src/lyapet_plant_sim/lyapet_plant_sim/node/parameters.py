@@ -6,21 +6,31 @@ for the ``/**`` settings every node shares); the dataclass metadata
 allowed range and read-only flag. Start-up errors surface as
 :class:`~lyapet_plant_sim.core.params.ParameterError` (the console scripts turn them into one
 line and exit code 2); run-time changes go through :func:`validated_update`.
+
+rclpy has no public accessor for the arguments a Context was initialised with nor for a
+node's parameter overrides, so lyapet keeps its own books, weakly keyed by the rclpy
+objects (nothing is attached to them, no private attribute read): :func:`init` records a
+Context's arguments, :func:`record_node_arguments` a node's ``cli_args`` and
+``parameter_overrides``, and :func:`given_parameters` reads the overrides back from them
+(params files, ``-p``, ``parameter_overrides``) as rcl applies them to the node.
 """
 from __future__ import annotations
 
 import dataclasses
 import math
 import sys
-from collections.abc import Iterable
+import weakref
+from collections.abc import Iterable, Sequence
 from typing import Any
 
+import rclpy
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
     ParameterDescriptor,
     SetParametersResult,
 )
+from rclpy.context import Context
 from rclpy.exceptions import (
     InvalidParameterTypeException,
     InvalidParameterValueException,
@@ -31,11 +41,75 @@ from rclpy.parameter import Parameter
 
 from lyapet_plant_sim.core.models import PlantModel, get_model
 from lyapet_plant_sim.core.params import ParameterError, ParamInfo, param_infos
-from lyapet_plant_sim.core.params_file import parse_value
+from lyapet_plant_sim.core.params_file import ConfigError, flatten, parse_value, read_params_file
 from lyapet_plant_sim.core.run_config import RunConfig
 
 __all__ = ["declare_dataclass", "declare_run", "validated_update", "refuse", "cli_overrides",
-           "declared", "ARGV_ATTR"]
+           "declared", "init", "record_node_arguments", "given_parameters", "params_files"]
+
+_CONTEXT_ARGS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_NODE_ARGS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+_DECLARED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
+def init(args: Sequence[str] | None = None, context: Context | None = None, **kw) -> None:
+    """``rclpy.init`` that also records the arguments for the ``-p`` checks and
+    :func:`given_parameters` (the default context when ``context`` is None)."""
+    rclpy.init(args=args, context=context, **kw)
+    _CONTEXT_ARGS[context or rclpy.get_default_context()] = list(args or [])
+
+
+def record_node_arguments(node: Node, cli_args: Sequence[str] | None = None,
+                          parameter_overrides: Sequence[Parameter] | None = None) -> None:
+    """Record what a node was constructed with (its ``cli_args`` and
+    ``parameter_overrides``); every lyapet node calls it first thing."""
+    _NODE_ARGS[node] = (list(cli_args or []), list(parameter_overrides or []))
+
+
+def _applies(section: str, node: Node) -> bool:
+    """Whether a params-file section (``/**``, a node name, a fully qualified name, with
+    ``*`` for one name and ``**`` for any number) applies to ``node``, as in rcl."""
+    want = [t for t in node.get_fully_qualified_name().split("/") if t]
+    key = [t for t in section.split("/") if t]
+    if len(key) == 1 and key[0] not in ("*", "**") and not section.startswith("/"):
+        return key[0] == node.get_name()       # a bare node name, any namespace
+
+    def match(k: list, w: list) -> bool:
+        if not k:
+            return not w
+        if k[0] == "**":
+            return any(match(k[1:], w[i:]) for i in range(len(w) + 1))
+        return bool(w) and k[0] in ("*", w[0]) and match(k[1:], w[1:])
+    return match(key, want)
+
+
+def given_parameters(node: Node) -> dict[str, Any]:
+    """The parameter values given to ``node`` from outside: params files and ``-p`` in
+    its context's and its own arguments, and ``parameter_overrides`` (later ones win)."""
+    cli_args, overrides = _NODE_ARGS.get(node, ([], []))
+    out: dict[str, Any] = {}
+    for argv in (_CONTEXT_ARGS.get(node.context, []), cli_args):
+        for f in params_files(argv):
+            try:
+                data = read_params_file(f)
+            except ConfigError:
+                continue                       # rcl refused it already
+            for section, body in data.items():
+                if _applies(str(section), node) and isinstance(body, dict):
+                    out.update(flatten(body.get("ros__parameters") or {}))
+        for target, name, text in cli_overrides(argv):
+            if target in (None, node.get_name(), node.get_fully_qualified_name()):
+                try:
+                    out[name] = parse_value(text)
+                except ValueError:
+                    out[name] = text
+    out.update({p.name: p.value for p in overrides})
+    return out
+
+
+def params_files(argv: Sequence[str]) -> list[str]:
+    argv = list(argv)
+    return [argv[i + 1] for i, a in enumerate(argv[:-1]) if a == "--params-file"]
 
 _BIG = sys.float_info.max
 
@@ -58,9 +132,7 @@ def _descriptor(info: ParamInfo, read_only: bool) -> ParameterDescriptor:
 
 
 def _override(node: Node, name: str) -> Any:
-    # rclpy keeps the --ros-args / params-file values here (no public accessor in Jazzy)
-    p = getattr(node, "_parameter_overrides", {}).get(name)
-    return p.value if p is not None else None
+    return given_parameters(node).get(name)
 
 
 def declare_dataclass(node: Node, cls: type, prefix: str = "", read_only: bool = True,
@@ -166,7 +238,7 @@ def refuse(error: ParameterError) -> SetParametersResult:
 
 def declared(node: Node) -> dict[str, ParamInfo]:
     """The parameters :func:`declare_dataclass` declared on ``node``, by full name."""
-    return node.__dict__.setdefault("_lyapet_params", {})
+    return _DECLARED.setdefault(node, {})
 
 
 def cli_overrides(argv: Iterable[str]) -> list[tuple[str | None, str, str]]:
@@ -186,13 +258,10 @@ def cli_overrides(argv: Iterable[str]) -> list[tuple[str | None, str, str]]:
     return out
 
 
-ARGV_ATTR = "lyapet_argv"     # the arguments a Context was initialised with (set by lyapet)
-
-
 def _cli_values(node: Node) -> dict[str, str]:
     """The ``-p`` value texts for ``node`` in the arguments its context was initialised
-    with (the runner and the console scripts record them on the context)."""
-    argv = getattr(node.context, ARGV_ATTR, None) or []
+    with (recorded by :func:`init`)."""
+    argv = _CONTEXT_ARGS.get(node.context, [])
     return {name: text for target, name, text in cli_overrides(argv)
             if target in (None, node.get_name(), node.get_fully_qualified_name())}
 

@@ -38,7 +38,7 @@ from lyapet_plant_sim.core.plant_loop import (
 from lyapet_plant_sim.core.run_config import PlantConfig, RunConfig
 from lyapet_plant_sim.core.sampling import last_sample, sample_time, to_ns
 from lyapet_plant_sim.node.main import run_node
-from lyapet_plant_sim.node.parameters import declare_dataclass, declare_run
+from lyapet_plant_sim.node.parameters import declare_dataclass, declare_run, record_node_arguments
 from lyapet_plant_sim.wire import topics
 from lyapet_plant_sim.wire.callbacks import timer
 from lyapet_plant_sim.wire.codec import (
@@ -82,6 +82,7 @@ class PlantSim(Node):
     def __init__(self, node_name: str = "plant_sim",
                  writers: Callable[[], Writers] | None = None, **kwargs):
         super().__init__(node_name, **kwargs)
+        record_node_arguments(self, kwargs.get("cli_args"), kwargs.get("parameter_overrides"))
         self.run, self.model, model_params = declare_run(self)
         self.config = PlantConfig(**declare_dataclass(self, PlantConfig))
         if not self.run.x0:

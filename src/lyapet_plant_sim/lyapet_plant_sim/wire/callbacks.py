@@ -21,7 +21,7 @@ def guarded(node: Node, name: str, callback: Callable) -> Callable:
         except Exception as e:          # a bug, or input nothing upstream refused
             if not node.context.ok():
                 return None             # the context is going down: nothing to report
-            errors = node.__dict__.setdefault("callback_errors", {})
+            errors = node.callback_errors   # every lyapet node keeps this dict
             errors[name] = errors.get(name, 0) + 1
             if errors[name] == 1:
                 where = traceback.extract_tb(e.__traceback__)[-1]

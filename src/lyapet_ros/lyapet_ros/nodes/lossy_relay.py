@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState, TimeReference
 from lyapet_plant_sim.core.params import node_usage
 from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_plant_sim.node.main import run_node
-from lyapet_plant_sim.node.parameters import declare_dataclass
+from lyapet_plant_sim.node.parameters import declare_dataclass, record_node_arguments
 from lyapet_plant_sim.wire import topics
 from lyapet_plant_sim.wire.codec import BadMessage, decode_raw, sync_msg, time_to_ns
 from lyapet_plant_sim.wire.signing import AuthError, MessageAuth
@@ -38,6 +38,7 @@ class LossyRelay(Node):
 
     def __init__(self, node_name: str = "lossy_relay", **kwargs):
         super().__init__(node_name, **kwargs)
+        record_node_arguments(self, kwargs.get("cli_args"), kwargs.get("parameter_overrides"))
         self.callback_errors: dict[str, int] = {}
         self.config = RelayConfig(**declare_dataclass(self, RelayConfig))
         self._rng = np.random.default_rng(self.config.seed)

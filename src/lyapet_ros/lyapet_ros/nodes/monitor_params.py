@@ -7,7 +7,7 @@ from rclpy.node import Node
 from lyapet_plant_sim.core.models import MODELS
 from lyapet_plant_sim.core.params_file import closest
 from lyapet_plant_sim.core.run_config import RunConfig
-from lyapet_plant_sim.node.parameters import declare_dataclass, declare_run
+from lyapet_plant_sim.node.parameters import declare_dataclass, declare_run, given_parameters
 from lyapet_ros.core.designs import DESIGNS, CLFDesign, make_design
 from lyapet_ros.core.node_config import MonitorConfig, known_parameters
 
@@ -37,7 +37,7 @@ def warn_unknown(node: Node) -> list[str]:
     """One WARN per parameter given to ``node`` (params file or ``-p``) that no lyapet node
     declares, naming the closest known one; returns the names."""
     known = known_parameters()
-    unknown = sorted(k for k in getattr(node, "_parameter_overrides", {})
+    unknown = sorted(k for k in given_parameters(node)
                      if k not in known and not k.startswith("qos_overrides."))
     for k in unknown:
         node.get_logger().warning(f"unknown parameter '{k}'{closest(k, known)}: no lyapet "

@@ -32,7 +32,7 @@ from sensor_msgs.msg import JointState
 from lyapet_plant_sim.core.params import node_usage
 from lyapet_plant_sim.core.sampling import last_sample, sample_time, to_ns
 from lyapet_plant_sim.node.main import run_node
-from lyapet_plant_sim.node.parameters import declare_dataclass
+from lyapet_plant_sim.node.parameters import declare_dataclass, record_node_arguments
 from lyapet_plant_sim.wire import topics
 from lyapet_plant_sim.wire.callbacks import timer
 from lyapet_plant_sim.wire.codec import (
@@ -64,6 +64,7 @@ class TrafficMeter(Node):
 
     def __init__(self, node_name: str = "traffic_meter", **kwargs):
         super().__init__(node_name, **kwargs)
+        record_node_arguments(self, kwargs.get("cli_args"), kwargs.get("parameter_overrides"))
         self.run, self.monitor_config, self.design = declare_monitor(self)
         self.config = MeterConfig(**declare_dataclass(self, MeterConfig))
         h = self.run.sample_period

@@ -21,7 +21,7 @@ from sensor_msgs.msg import JointState
 from lyapet_plant_sim.core.params import ParameterError, node_usage
 from lyapet_plant_sim.core.sampling import last_sample, sample_time, to_ns
 from lyapet_plant_sim.node.main import run_node
-from lyapet_plant_sim.node.parameters import refuse, validated_update
+from lyapet_plant_sim.node.parameters import record_node_arguments, refuse, validated_update
 from lyapet_plant_sim.wire import topics
 from lyapet_plant_sim.wire.codec import (
     NO_CONTROL,
@@ -68,6 +68,7 @@ class TriggerMonitor(Node):
 
     def __init__(self, node_name: str = "trigger_monitor", **kwargs):
         super().__init__(node_name, **kwargs)
+        record_node_arguments(self, kwargs.get("cli_args"), kwargs.get("parameter_overrides"))
         self.callback_errors: dict[str, int] = {}
         self.run, self.config, self.design = declare_monitor(self, mutable=("sigma",))
         self.rule = self._make_rule(self.config)
@@ -108,24 +109,32 @@ class TriggerMonitor(Node):
             TAG_LENGTH if self.auth.on else 0))
         topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM_LIVE,
                             raw=True)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
 
     def _make_rule(self, config, table=None):
         x0 = self.design.to_design(self.run.x0) if self.run.x0 else None
         return make_strategy(config.strategy, self.design, config, x0, self.run.t_end,
                              table=table)
 
-    def _on_set_parameters(self, params):
+    def _validate_parameters(self, params):
+        """Accept or refuse a change (nothing changes here: rclpy may still refuse it)."""
         new, result = validated_update(self.config, params)
         if result.successful and new != self.config:
             try:      # cheap: the constants tabulated at start-up are reused
-                rule = self._make_rule(new, getattr(self.rule, "table", None))
+                self._make_rule(new, getattr(self.rule, "table", None))
             except ParameterError as e:
                 return refuse(e)
+        return result
+
+    def _apply_parameters(self, params):
+        """Apply a change rclpy has made (validated by :meth:`_validate_parameters`)."""
+        new, _ = validated_update(self.config, params)
+        if new != self.config:
+            rule = self._make_rule(new, getattr(self.rule, "table", None))
             if rule.sigma != self.rule.sigma:
                 self._sigma_changed(self.rule.sigma, rule.sigma)
             self.rule, self.config = rule, new
-        return result
 
     def _sigma_changed(self, before: float, after: float) -> None:
         """The certificate goes on piecewise from the last sample with the new sigma; a

@@ -27,14 +27,13 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 from rclpy.task import Future
 
 from lyapet_plant_sim.core.numerics import one_thread
 from lyapet_plant_sim.core.process import child_setup
-from lyapet_plant_sim.node.parameters import ARGV_ATTR
+from lyapet_plant_sim.node.parameters import init
 from lyapet_plant_sim.node.plant_sim import PlantSim
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
@@ -181,8 +180,7 @@ def worker_main(spec_path: str) -> int:
     spec = json.loads(Path(spec_path).read_text())
     interrupt.install()
     ctx = Context()
-    rclpy.init(args=spec["args"], context=ctx)
-    setattr(ctx, ARGV_ATTR, spec["args"])
+    init(spec["args"], context=ctx)
     remap = ["--ros-args", "-r", "/diagnostics:=diagnostics"]
     trios, nodes = [], []
     with one_thread():

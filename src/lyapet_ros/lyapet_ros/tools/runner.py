@@ -29,7 +29,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-import rclpy
 from rclpy.context import Context
 from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.experimental import EventsExecutor
@@ -43,7 +42,7 @@ from lyapet_plant_sim.core.process import child_setup, round_robin
 from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_plant_sim.core.sampling import last_sample
 from lyapet_plant_sim.node.main import STATS_ENV, params_file_error
-from lyapet_plant_sim.node.parameters import ARGV_ATTR
+from lyapet_plant_sim.node.parameters import init
 from lyapet_plant_sim.node.plant_sim import PlantSim
 from lyapet_plant_sim.wire.auth import write_key
 from lyapet_ros.core.result import RunResult
@@ -279,10 +278,9 @@ def _run_in_process(scenario: Scenario, options: RunOptions) -> RunResult:
     kw = {} if options.domain_id is None else {"domain_id": options.domain_id}
     args = run_arguments(scenario, options)
     try:
-        rclpy.init(args=args, context=ctx, **kw)
+        init(args, context=ctx, **kw)
     except Exception as e:                       # rcl refused the arguments
         raise ConfigError(params_file_error(args) or str(e)) from None
-    setattr(ctx, ARGV_ATTR, args)              # -p checked when the nodes declare
     loop = None
     try:
         loop = build(options, ctx)
