@@ -83,7 +83,7 @@ def test_non_ascii_and_malformed_tags_are_bad_signatures_and_cost_nothing_else(
     r.spin_until(lambda: counted(meter.auth.stats()["rejected"], "state") >= n,
                  what="the meter's count")
     assert rep.dds["foreign"]["state"] == {"bad_signature": n}
-    assert rep.dds["messages"]["state"] == plant.K + 1 and n >= plant.K + 1
+    assert rep.dds["messages"]["state"] == plant.k_final + 1 and n >= plant.k_final + 1
     assert rep.dds["cross_talk"] == {}            # the right key id, a malformed MAC
     assert mon.callback_errors == plant.callback_errors == meter.callback_errors == {}
 
@@ -161,7 +161,7 @@ def test_two_live_runs_with_one_key_file_both_end_failed_never_applying_the_othe
     for plant, meter, s in ((plant_a, meter_a, scen), (plant_b, meter_b,
                                                        scen.with_overrides(x0=x0_b))):
         assert_own_controls(plant, s)
-        assert plant.failed.startswith("conflict on ") and plant.k < plant.K
+        assert plant.failed.startswith("conflict on ") and plant.k < plant.k_final
         rep = meter.result()
         assert rep.status == "failed" and rep.dds["failure"]
 
@@ -223,7 +223,8 @@ def test_floods_from_writers_without_the_key_are_sized_before_use_and_bounded(
     records = [st for d in diags for st in d.status if st.name == "trigger_monitor: health"]
     assert len(records) <= 10 * (1 + len(flood) // 250) + 9      # rate-limited per kind
     if attack != "random key ids":
-        r.spin_until(lambda: counted(meter.rejected, "state") >= n, what="the meter's count")
+        r.spin_until(lambda: counted(meter.books.rejected, "state") >= n,
+                     what="the meter's count")
         assert rep.dds["rejected"]["state"] == {"oversized": n}
         r.spin_until(lambda: plant.gate.rejected.get("oversized", 0) >= sent["control"],
                      what="the plant's count")

@@ -93,7 +93,7 @@ def test_forged_controls_stamped_like_real_states_are_never_applied(
     assert plant.auth.stats()["foreign_keys"] == {OTHER_RUN.kid: sent["foreign_key"]}
     assert f"{namespace.rstrip('/')}/trigger_monitor" in plant.gate.rogues or \
         plant.gate.rogues == set()       # same name as the controller: only the tag tells
-    assert sum(sent.values()) == plant.K + 1 and rep.dds["cross_talk"] == {
+    assert sum(sent.values()) == plant.k_final + 1 and rep.dds["cross_talk"] == {
         OTHER_RUN.kid: sent["foreign_key"]}
 
 
@@ -128,9 +128,9 @@ def test_fake_states_neither_reset_nor_steer_the_controller(ros, key, signed_run
                  what="every fake state at the monitor")
     assert mon.rejected == expected and mon.resets == 0
     rep = assert_clean(meter, plant, mon)
-    assert rep.dds["messages"]["state"] == plant.K + 1          # no fake one booked
+    assert rep.dds["messages"]["state"] == plant.k_final + 1          # no fake one booked
     assert rep.dds["foreign"]["state"] == expected
-    assert sum(sent.values()) == 3 + plant.K + 1 and rep.max_ratio <= 1.0 + 1e-9
+    assert sum(sent.values()) == 3 + plant.k_final + 1 and rep.max_ratio <= 1.0 + 1e-9
 
 
 @pytest.mark.ros
@@ -190,7 +190,7 @@ def test_two_runs_on_one_domain_are_cross_talk_to_each_other(
         # matched) and none was booked (assert_clean: K + 1 states)
         foreign = rep.dds["foreign"]["state"]
         assert set(foreign) == {"bad_signature"}
-        assert other_plant.K // 2 < foreign["bad_signature"] <= other_plant.K + 1 + \
+        assert other_plant.k_final // 2 < foreign["bad_signature"] <= other_plant.k_final + 1 + \
             other_plant.resends
         p = plant.auth.stats()
         assert set(p["foreign_keys"]) == {other.kid}
@@ -222,7 +222,7 @@ def test_a_replayed_or_tampered_genuine_control_is_rejected(ros, key, signed_run
     rogue.create_subscription(JointState, "/state", on_state, topics.STATE.qos)
     r.spin_until(lambda: plant.done and meter.finished, what="the run")
     wait_all_rejected(r, plant, "control", sent, "the replays at the plant")
-    assert sent["replayed"] == plant.K // 50
+    assert sent["replayed"] == plant.k_final // 50
     assert_clean(meter, plant, mon)
     assert plant.auth.stats()["foreign_keys"] == {}           # the right key, misused
 
@@ -265,7 +265,7 @@ def test_a_second_monitor_with_the_key_ends_the_run_failed_with_a_conflict(ros, 
     assert len(stats["second_sessions"]) == 1 and set(stats["second_sessions"]) < sessions
     assert plant.failed.startswith("conflict on 'control'") or plant.failed.startswith(
         "conflict on 'sim_sync'")
-    assert plant.k < plant.K                            # stopped at once, not at t_end
+    assert plant.k < plant.k_final                            # stopped at once, not at t_end
     rep = meter.result()
     assert rep.status == "failed" and rep.dds["failure"] == f"plant_sim: {plant.failed}"
     # until then both monitors computed the same controls: every control applied is the
@@ -341,11 +341,11 @@ def test_without_a_key_a_foreign_control_still_ends_in_a_report(ros, tmp_path):
     pub = rogue.create_publisher(JointState, "/control", topics.CONTROL.qos)
     pub.publish(forge("unauthenticated", ("u",), 1_000_000_000, [0.0], "effort", "control",
                       ""))
-    r.spin_until(lambda: len(meter.ctl_stamps) > mon.published, what="the meter fooled")
+    r.spin_until(lambda: len(meter.books.ctl_stamps) > mon.published, what="the meter fooled")
     rogue.destroy_publisher(pub)          # unauthenticated, the plant holds while it exists
     r.spin_until(lambda: plant.done and meter.report_written, what="the report")
     rep = json.loads(out.read_text())
-    assert rep["dds"]["authenticated"] is False and meter.timed_out
+    assert rep["dds"]["authenticated"] is False and meter.books.timed_out
     assert rep["status"] == "incomplete" and rep["dds"]["tally_complete"] is False
     assert rep["dds"]["messages"]["control"] == mon.published + 1
 

@@ -64,11 +64,14 @@ def test_acc_distance_three_processes_equals_offline_sampled(domain_id):
 
 
 def test_anta_tabuada_over_dds_two_control_messages(domain_id):
-    scen = load_scenario("anta_tabuada")
+    # 20 s cover both events (0 and 5.27 s) and 15 s of silence after the second; the
+    # paper's 200 s add 18,000 lockstep samples and no event (the offline tests run them)
+    scen = load_scenario("anta_tabuada").with_overrides(t_end=20.0)
     rep = run_dds(scen, RunOptions(domain_id=domain_id, timeout=600))
-    assert rep.dds["messages"]["control"] == 2
+    assert rep.dds["messages"]["control"] == 2 and rep.status == "complete"
     assert rep.event_times.tolist() == pytest.approx([0.0, 5.27])
-    assert rep.bound_ok
+    assert compare_with_reference(rep, scen.reference())["identical"]
+    assert rep.bound_ok and rep.n_checked == 2001
 
 
 @pytest.mark.parametrize("name", ["anta_tabuada", "acc_distance"])

@@ -193,7 +193,7 @@ def test_a_meter_that_lags_the_whole_run_still_receives_every_state(ros, spin_un
         r.add(TriggerMonitor(context=r.ctx))
         plant = r.add(PlantSim(context=r.ctx))
         r.spin_until(lambda: plant.done, what="the loop")
-        assert meter.states_received == 0
+        assert meter.books.states_received == 0
         spin_until(late, lambda: meter.complete, what="the meter catching up")
         res = meter.result()
         assert res.dds["messages"]["state"] == plant.samples_published == 2001
@@ -233,7 +233,7 @@ def test_a_dropped_control_ends_the_run_incomplete_not_in_a_timeout(ros):
     assert res.status == "incomplete" and res.dds["tally_complete"] is False
     assert res.dds["missing"] == {"controls": 1, "events": 0, "states": 0, "state_ranges": []}
     assert res.dds["monitor_published"] == mon.published == seen[0] == 21
-    assert res.dds["messages"]["control"] == 20 and meter.timed_out
+    assert res.dds["messages"]["control"] == 20 and meter.books.timed_out
 
 
 @pytest.mark.ros
@@ -292,10 +292,10 @@ def test_a_control_that_reaches_the_meter_after_its_state_was_digested_keeps_its
     x0 = np.array([40.0, 20.0, 0.0])
     spub.publish(state_msg(("d", "v", "a"), 0, x0))
     spub.publish(state_msg(("d", "v", "a"), 10_000_000, x0 + 0.1))
-    r.spin_until(lambda: len(meter.pending) == 2, what="two states")
-    meter.digest()                                      # state 0 is in the books ...
+    r.spin_until(lambda: len(meter.books.pending) == 2, what="two states")
+    meter.books.digest()                                 # state 0 is in the books ...
     cpub.publish(control_msg(("u",), 0, np.array([0.5])))   # ... before its control
-    r.spin_until(lambda: len(meter.ctl_stamps) == 1, what="the control")
+    r.spin_until(lambda: len(meter.books.ctl_stamps) == 1, what="the control")
     np.testing.assert_array_equal(meter.result().event_states, [x0])
 
 
@@ -310,9 +310,9 @@ def test_a_plant_that_leaves_before_its_final_records_ends_the_run_incomplete(ro
     r.spin_until(lambda: pub.get_subscription_count() >= 1, what="the meter's reader")
     for k in range(3):
         pub.publish(state_msg(("d", "v", "a"), k * 10_000_000, np.array([40.0, 20.0, 0.0])))
-    r.spin_until(lambda: meter.states_received == 3, what="three states")
+    r.spin_until(lambda: meter.books.states_received == 3, what="three states")
     probe.destroy_publisher(pub)
     r.spin_until(lambda: meter.finished, what="the meter giving up")
     res = meter.result()
-    assert meter.timed_out and res.status == "incomplete"
+    assert meter.books.timed_out and res.status == "incomplete"
     assert res.dds["missing"]["states"] == 98                  # samples 3..100 of t_end 1 s

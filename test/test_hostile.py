@@ -240,7 +240,7 @@ def test_a_plant_restart_starts_a_new_session_in_the_report(ros):
     # a restarted plant process is seconds away from its predecessor; in one process it is
     # not, and the old writer's last samples could still be in flight: let them land first
     n = plant.samples_published
-    r.spin_until(lambda: meter.states_received >= n, what="the first plant's samples")
+    r.spin_until(lambda: meter.books.states_received >= n, what="the first plant's samples")
     plant2 = r.add(PlantSim(context=r.ctx))
     r.spin_until(lambda: plant2.done and meter.finished, timeout=60, what="the second run")
     res = meter.result()
@@ -303,7 +303,7 @@ def test_a_real_time_factor_out_of_reach_is_warned_and_reported(ros):
     # falls behind; what is asserted is that it says so, and that plant and meter agree
     pacing = plant.stats()["pacing"]
     achieved = pacing["achieved_real_time_factor"]
-    assert plant._pace_warned == (achieved < 950) and plant._pace_warned
+    assert plant.pace.warned == (achieved < 950) and plant.pace.warned
     assert pacing["late_samples"] > 0
     assert meter.result().dds["achieved_real_time_factor"] < 950
 
@@ -319,6 +319,7 @@ def test_a_sigma_change_is_recorded_and_the_certificate_is_piecewise(ros):
     assert mon.set_parameters([Parameter("sigma", value=0.5)])[0].successful
     t_c = mon.sigma_changes[-1][0]
     assert mon.loop.t_start == t_c                    # the certificate rebased at t_c
+    assert mon.loop.bound.starts[-1] == t_c and mon.loop.bound.sigmas[-1] == 0.5
     r.spin_until(lambda: plant.done and meter.finished, timeout=60, what="the end")
     res = meter.result()
     assert res.dds["sigma_changes"] == [[t_c, 0.5]]

@@ -70,7 +70,7 @@ def test_a_lockstep_handshake_that_stops_being_answered_ends_the_run(ros):
     r.spin_until(lambda: plant.done and meter.finished, what="the run ended")
     assert plant.failed.startswith("the controller stopped answering: no acknowledgement "
                                    f"of sample {plant.k} for ")
-    assert plant.k < plant.K and plant.resends >= 1
+    assert plant.k < plant.k_final and plant.resends >= 1
     rep = meter.result()
     assert rep.status == "failed" and rep.dds["failure"] == f"plant_sim: {plant.failed}"
 

@@ -16,7 +16,7 @@ from lyapet_ros.offline.simulate import SimConfig, simulate
 
 def run(name, h=0.0, **kw):
     s = load_scenario(name)
-    return s.simulate(s.sim_config(sample_period=h, **kw))
+    return s.simulate(s.sim_config(check_period=h, **kw))
 
 
 @pytest.fixture(scope="module")

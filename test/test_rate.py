@@ -4,7 +4,8 @@ import math
 import numpy as np
 import pytest
 
-from lyapet_ros.core.rate import LinearRate, NumericRate, PowerRate, decay_bound
+from lyapet_ros.core.certificate import decay_bound
+from lyapet_ros.core.rate import LinearRate, NumericRate, PowerRate
 
 CASES = [LinearRate(0.02), LinearRate(2.0), PowerRate(1.0, 2.0), PowerRate(0.5, 3.0),
          PowerRate(2.0, 0.5), PowerRate(1.5, 0.25)]
@@ -67,3 +68,29 @@ def test_numeric_rate_for_a_gamma_without_closed_form():
 def test_gamma_inv_refuses_beyond_upper_limit():
     with pytest.raises(ValueError, match="Gamma_high"):
         PowerRate(1.0, 2.0).Gamma_inv(1.0)
+
+
+def test_a_piecewise_sigma_bound_is_the_closed_form_on_each_piece():
+    """gamma = kappa v: the bound is V0 exp(-kappa int sigma), continuous at each change;
+    built change by change or from the schedule, the same bound; the per-sample ratio of
+    the monitor equals the vector ratio of the meter and the recorder."""
+    from lyapet_ros.core.certificate import DecayBound, decay_ratio
+    rate, V0, t0 = LinearRate(0.5), 4.0, 1.0
+    b = DecayBound.start(rate, t0, V0, 0.9).with_sigma(3.0, 0.5).with_sigma(6.0, 0.7)
+    t = np.array([1.0, 2.0, 3.0, 4.5, 6.0, 10.0])
+    integral = np.array([0.0, 0.9, 1.8, 1.8 + 0.75, 1.8 + 1.5, 1.8 + 1.5 + 2.8])
+    np.testing.assert_allclose(b.bound(t), V0 * np.exp(-0.5 * integral), rtol=1e-12)
+    assert b.sigma == 0.7 and b.V0 == pytest.approx(V0, rel=1e-15)
+    again = DecayBound.piecewise(rate, t0, float(rate.Gamma(V0)),
+                                 [(-math.inf, 0.9), (3.0, 0.5), (6.0, 0.7)])
+    np.testing.assert_allclose(again.bound(t), b.bound(t), rtol=1e-15)
+    eps = 1e-9                                     # continuous at the changes
+    for tc in (3.0, 6.0):
+        assert b.bound(tc - eps) == pytest.approx(b.bound(tc + eps), rel=1e-8)
+    V = b.bound(t) * np.array([0.5, 1.0, 1.0 + 1e-12, 2.0, 0.0, 1.0])
+    np.testing.assert_allclose([b.ratio_at(ti, Vi, 1e-12) for ti, Vi in zip(t, V)],
+                               decay_ratio(V, b.bound(t), 1e-12), rtol=1e-12)
+    with pytest.raises(ValueError, match="before the last one"):
+        b.with_sigma(5.0, 0.5)
+    zero = DecayBound.start(rate, 0.0, 0.0, 0.9)     # V(x(t_0)) = 0: bound 0 throughout
+    assert zero.bound(np.array([0.0, 5.0])).tolist() == [0.0, 0.0] and zero.V0 == 0.0

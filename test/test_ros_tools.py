@@ -5,8 +5,8 @@ import re
 import numpy as np
 import pytest
 
+from lyapet_ros.core.certificate import decay_ratio
 from lyapet_ros.core.rate import FLOOR_FACTOR
-from lyapet_ros.core.result import decay_ratio
 from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.tools.runner import RunOptions, run_dds
 

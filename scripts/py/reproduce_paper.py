@@ -20,7 +20,7 @@ from lyapet_ros.offline.scenario import load_scenario  # noqa: E402
 
 def run(name: str, h: float = 0.0):
     s = load_scenario(name)
-    return s, s.simulate(s.sim_config(sample_period=h))
+    return s, s.simulate(s.sim_config(check_period=h))
 
 
 def panel_row(axes, s, r, label: str) -> None:

@@ -294,6 +294,8 @@ class Pace:
     ticks_missed: int = 0            # timer ticks that did not come (caught up later)
     max_lateness_ns: int = 0
     last_ns: int | None = None       # when the last sample went out
+    warned: bool = False             # the run fell behind (said once)
+    checked_k: int = 0               # the sample the pace was last checked at
 
     @property
     def period_ns(self) -> int:
@@ -319,6 +321,20 @@ class Pace:
         self.max_lateness_ns = max(self.max_lateness_ns, lateness)
         self.late += lateness > self.period_ns
         self.last_ns = now_ns
+
+    def fell_behind(self, k: int, sim_t: float, factor: float, final: bool = False
+                    ) -> float | None:
+        """The achieved real-time factor when the run at sample ``k`` (sim time ``sim_t``)
+        first falls more than 5 % behind ``factor`` (checked every 100 samples and at the
+        end), else None."""
+        if self.warned or (k - self.checked_k < 100 and not final):
+            return None
+        self.checked_k = k
+        achieved = self.stats(sim_t)["achieved_real_time_factor"]
+        if achieved is not None and achieved < 0.95 * factor:
+            self.warned = True
+            return achieved
+        return None
 
     def stats(self, sim_t: float) -> dict:
         """Late and missed counts, and the real-time factor achieved up to sim time ``sim_t``

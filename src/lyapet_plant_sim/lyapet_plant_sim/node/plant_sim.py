@@ -11,23 +11,19 @@ simulator. In ``realtime`` mode samples follow the steady clock scaled by
 from __future__ import annotations
 
 import sys
-from collections import deque
 from collections.abc import Callable
 from time import monotonic_ns as steady_ns
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.clock import Clock, ClockType
-from rclpy.duration import Duration
 from rclpy.node import Node
-from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import JointState, TimeReference
 
 from lyapet_plant_sim.core.flow import IntegrationError, ZohPropagator
 from lyapet_plant_sim.core.models import MODELS
 from lyapet_plant_sim.core.params import ParameterError, node_usage
 from lyapet_plant_sim.core.plant_loop import (
-    UNKNOWN_NODE,
     ControlGate,
     LockstepHandshake,
     Pace,
@@ -35,33 +31,38 @@ from lyapet_plant_sim.core.plant_loop import (
     Verdict,
     Writers,
 )
+from lyapet_plant_sim.core.plant_watch import CachedWriters, HeldControl, PlantCounts, PlantWatch
 from lyapet_plant_sim.core.run_config import PlantConfig, RunConfig
 from lyapet_plant_sim.core.sampling import last_sample, sample_time, to_ns
 from lyapet_plant_sim.node.main import run_node
 from lyapet_plant_sim.node.parameters import declare_dataclass, declare_run, record_node_arguments
-from lyapet_plant_sim.wire import topics
+from lyapet_plant_sim.node.plant_wire import PlantWire
+from lyapet_plant_sim.wire import records, topics
 from lyapet_plant_sim.wire.callbacks import timer
 from lyapet_plant_sim.wire.codec import (
     BadMessage,
-    JointStateLayout,
     decode_joint_state,
     decode_raw,
     ns_to_time,
     time_to_ns,
 )
 from lyapet_plant_sim.wire.diagnostics import Burst, LogLimit, diagnostic, health
-from lyapet_plant_sim.wire.signing import TAG_LENGTH, AuthError, MessageAuth, joint_body
+from lyapet_plant_sim.wire.signing import AuthError, MessageAuth
 
 __all__ = ["PlantSim", "main"]
 
-HELD_WARN_NS = 2_000_000_000       # warn when a control is held this long for the graph
 ACK_EVERY = 5000                   # lockstep: wait for every state reader every so often
 ACK_WAIT_S = 30.0                  # ... for at most this long (a dead reader is let go)
-GRAPH_MAX_AGE_NS = 1_000_000_000   # ask the graph again after this long at the latest
 
 
 class PlantSim(Node):
-    """The plant-simulator node (see the module docstring).
+    """The plant-simulator node (see the module docstring): the loop is
+    :class:`~lyapet_plant_sim.core.plant_loop.SampledPlant` (``plant``), the controls are
+    judged by a :class:`~lyapet_plant_sim.core.plant_loop.ControlGate` (``gate``), the
+    start-up and watchdog decisions are :class:`~lyapet_plant_sim.core.plant_watch.PlantWatch`
+    (``watch``), the realtime schedule is a :class:`~lyapet_plant_sim.core.plant_loop.Pace`
+    (``pace``); the node moves messages between them and the wire
+    (:class:`~lyapet_plant_sim.node.plant_wire.PlantWire`).
 
     Parameters
     ----------
@@ -89,8 +90,7 @@ class PlantSim(Node):
             raise ParameterError("x0", [], f"{self.model.n_states} finite numbers "
                                  f"({', '.join(self.model.state_names)})")
         h = self.run.sample_period
-        self.K = last_sample(self.run.t_end, h)
-        if self.K < 1:
+        if self.k_final < 1:
             raise ParameterError("sample_period", h, f"at most t_end = {self.run.t_end}")
         self.plant = SampledPlant(ZohPropagator(self.model, model_params), self.run.x0, h)
         self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
@@ -99,56 +99,30 @@ class PlantSim(Node):
         m, bound = self.model.n_inputs, self.model.u_bound
         self.gate = ControlGate(self.model.input_names, self.config.u_min or (-bound,) * m,
                                 self.config.u_max or (bound,) * m, self.config.controller,
-                                writers or self._writers, signed=self.auth.on,
-                                namespace=self.get_namespace())
+                                writers or CachedWriters(self._graph_writers,
+                                                         self._control_sub.get_publisher_count,
+                                                         steady_ns),
+                                signed=self.auth.on, namespace=self.get_namespace())
         self.lockstep = LockstepHandshake() if self.run.clock_mode == "lockstep" else None
         self.done = False
         self.failed: str | None = None          # why the plant stopped early, if it did
-        self.session = self.auth.session         # this run of the plant
-        self._burst = Burst()                    # health records of rejected controls
-        self._log = LogLimit(self.get_logger())  # and log lines of refused messages
         self.callback_errors: dict[str, int] = {}
-        self.sync_rejected: dict[str, int] = {}   # acknowledgements refused, by kind
-        self.samples_published = 0
-        self.resends = 0
-        self.control_lags: list[float] = []   # realtime: sim time a control came late
-        #: the last controls applied, as (sample k, stamp ns, u) -- for inspection
-        self.applied: deque = deque(maxlen=1000)
+        self.counts = PlantCounts()
         # wall-clock pacing, watchdogs and timers run on the steady clock (time.monotonic_ns
         # is the same CLOCK_MONOTONIC as rclpy's STEADY_TIME); sim time is t_k = k h
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._last_progress = 0                  # steady ns of the last sample, ack, resend
-        self._answered_at = 0                    # steady ns of the last sample or ack
+        self.watch = PlantWatch(self.config.resend_after, self.config.stall_timeout)
         self.pace = Pace(self.run.sample_period / self.run.real_time_factor)
-        self._pace_warned = False
-        self._pace_checked_k = 0
-        self._held: JointState | None = None     # a control held for the graph
-        self._graph: Writers | None = None       # the last answer of the graph
-        self._graph_at = 0
-        self._held_since = 0
-        self._make_endpoints()
-
-    def _make_endpoints(self) -> None:
-        self._state_pub = topics.publisher(self, topics.STATE)
-        self._diag_pub = topics.publisher(self, topics.DIAGNOSTICS)
-        # states go out as CDR frames built from their layout (no message object to fill
-        # and convert); the last one is kept for a lockstep resend
-        self._state_names = list(self.model.state_names)
-        self._state_layout = JointStateLayout(self._state_names, frame_id_length=(
-            TAG_LENGTH if self.auth.on else 0))
-        self._last_state: tuple[int, bytes] | None = None
-        self._clock_msg = ClockMsg()
-        self._clock_pub = (topics.publisher(self, topics.CLOCK) if self.config.publish_clock
-                           else None)
+        self.held = HeldControl()
+        self._limits = (Burst(), LogLimit(self.get_logger()))   # health records, log lines
+        self.wire = PlantWire(self, self.auth, list(self.model.state_names),
+                              self.config.publish_clock)
         self._sync_sub = None
         if self.lockstep is not None:
             self._sync_sub = topics.subscription(self, topics.SYNC, self._on_sync,
                                                  topics.QOS_LATCHED_ALL, raw=True)
-        self._ready_ticks = 0
         self._tick = None
-        self._u0_deadline: int | None = None      # realtime: waiting for u0 until then
-        self._start_timer = timer(self, 0.01, self._try_start, "start timer", self._steady)
-        timer(self, 0.25, self._check_stall, "stall timer", self._steady)
+        self._start_timer = timer(self, 0.01, self._try_start, "start timer", _steady())
+        timer(self, 0.25, self._check_stall, "stall timer", _steady())
 
     # -- time ------------------------------------------------------------------------
     @property
@@ -157,9 +131,34 @@ class PlantSim(Node):
         return self.plant.k
 
     @property
+    def k_final(self) -> int:
+        """Index of the final sample."""
+        return last_sample(self.run.t_end, self.run.sample_period)
+
+    @property
     def u(self) -> np.ndarray:
         """The control in force."""
         return self.plant.u
+
+    @property
+    def session(self) -> str:
+        """This run of the plant (its authentication session)."""
+        return self.auth.session
+
+    @property
+    def samples_published(self) -> int:
+        """Samples published so far."""
+        return self.counts.samples_published
+
+    @property
+    def resends(self) -> int:
+        """Samples published again (no acknowledgement, or waiting for u0)."""
+        return self.watch.resends
+
+    @property
+    def applied(self):
+        """The last controls applied, as (sample k, stamp ns, u)."""
+        return self.counts.applied
 
     def t_of(self, k: int) -> float:
         """Sim time of sample ``k`` (the same float the offline simulator uses)."""
@@ -169,44 +168,33 @@ class PlantSim(Node):
         """Realtime mode: sim time now, from the wall time since the start."""
         return self.pace.since_start(steady_ns()) * self.run.real_time_factor
 
-    def _writers(self) -> Writers:
-        """The control topic's writers: the graph is asked again when the matched count
-        changes, when it named every writer more than a second ago, and whenever some
-        writer was not named yet (a graph query costs about 0.2 ms; controls can come
-        every sample)."""
-        matched = self._control_sub.get_publisher_count()
-        now, w = steady_ns(), self._graph
-        if (w is None or w.matched != matched or now - self._graph_at > GRAPH_MAX_AGE_NS
-                or len(w.nodes) < matched or any(n == UNKNOWN_NODE for _, n in w.nodes)):
-            infos = self.get_publishers_info_by_topic(self._control_sub.topic_name)
-            w = self._graph = Writers(tuple((i.node_namespace, i.node_name) for i in infos),
-                                      matched)
-            self._graph_at = now
-        return w
+    def _graph_writers(self) -> tuple:
+        return tuple((i.node_namespace, i.node_name) for i in
+                     self.get_publishers_info_by_topic(self._control_sub.topic_name))
 
     def stats(self) -> dict:
         """Counters of the run so far (read by the runner and written at exit)."""
-        return {"samples_published": self.samples_published,
+        c = self.counts
+        return {"samples_published": c.samples_published,
                 "controls_applied": self.gate.applied,
                 "controls_rejected": dict(self.gate.rejected),
-                "controls_held": self.gate.held, "resends": self.resends,
-                "sync_rejected": dict(self.sync_rejected),
+                "controls_held": self.gate.held, "resends": self.watch.resends,
+                "sync_rejected": dict(c.sync_rejected),
                 "foreign_publishers": sorted(self.gate.rogues), "session": self.session,
                 "auth": self.auth.stats(),
                 "failed": self.failed, "callback_errors": dict(self.callback_errors),
-                "sim_lag_s": list(self.control_lags),
+                "sim_lag_s": list(c.control_lags),
                 "pacing": (self.pace.stats(self.t_of(max(self.k, 0)))
                            if self.run.clock_mode == "realtime" else None)}
 
     # -- start and samples --------------------------------------------------------------
     def _try_start(self) -> None:
-        ready = self._state_pub.get_subscription_count() >= self.config.wait_for_subscribers
+        ready = self.wire.readers() >= self.config.wait_for_subscribers
         if self._sync_sub is not None:
             ready = ready and self.count_publishers(self._sync_sub.topic_name) >= 1
             # a controller is matched, so its latched last control (if any) is on its way
             ready = ready and self._control_sub.get_publisher_count() >= 1
-        self._ready_ticks = self._ready_ticks + 1 if ready else 0
-        if self._ready_ticks < 3:          # ready for ~20 ms: a latched control has landed
+        if not self.watch.ready(ready):    # ready for ~20 ms: a latched control has landed
             return
         self.destroy_timer(self._start_timer)     # out of every wait set from now on
         self.pace.start(steady_ns())
@@ -214,15 +202,15 @@ class PlantSim(Node):
             # sim time starts once u0 = U(x(0)) is in force (no start-up transient under the
             # initial control): sample 0 goes out again every resend_after until it is, and
             # the run ends failed when stall_timeout passes without it
-            self._u0_deadline = steady_ns() + int(self.config.stall_timeout * 1e9)
+            self.watch.wait_for_u0(steady_ns())
         self._publish(0)
 
     def _start_clock(self) -> None:
         """Realtime: t = 0 is now; the samples follow the steady clock from here."""
-        self._u0_deadline = None
+        self.watch.u0_in_force()
         self.pace.start(steady_ns())
         self._tick = timer(self, self.pace.period_ns * 1e-9, self._on_tick, "tick",
-                           self._steady)
+                           _steady())
 
     def _publish(self, k: int) -> None:
         try:
@@ -234,28 +222,19 @@ class PlantSim(Node):
             self._fail(f"the state at sample {k} is not finite: {p.tolist()}")
             return
         t_ns = to_ns(self.t_of(k))
-        if self._clock_pub is not None and self._clock_pub.get_subscription_count():
-            self._clock_msg.clock = ns_to_time(t_ns)   # (no reader, no serialisation)
-            self._clock_pub.publish(self._clock_msg)
-        self._send_state(t_ns, np.ascontiguousarray(p, dtype="<f8").tobytes())
-        self._last_progress = self._answered_at = steady_ns()
-        self.samples_published += 1
-        if self.lockstep is not None and self.samples_published % ACK_EVERY == 0:
+        self.wire.clock(t_ns)
+        self.wire.send_state(t_ns, np.ascontiguousarray(p, dtype="<f8").tobytes())
+        self.watch.progress(steady_ns())
+        self.counts.samples_published += 1
+        if self.lockstep is not None and self.counts.samples_published % ACK_EVERY == 0:
             # a reader that has not acknowledged half the writer's history yet (a paused
             # traffic meter) would lose samples: wait for it, as long as it is alive
-            self._state_pub.wait_for_all_acked(Duration(seconds=ACK_WAIT_S))
-
-    def _send_state(self, t_ns: int, values: bytes) -> None:
-        """Publish the state of sample time ``t_ns`` (``values``: little-endian float64),
-        signed with the next tag, as the serialised JointState DDS carries."""
-        tag = self.auth.tag(topics.STATE, joint_body(t_ns, self._state_names, values))
-        self._state_pub.publish(self._state_layout.frame(t_ns, tag, values))
-        self._last_state = (t_ns, values)
+            self.wire.wait_for_state_readers(ACK_WAIT_S)
 
     def _finish_or_next(self) -> None:
         if self.done:
             return
-        if self.k >= self.K:
+        if self.k >= self.k_final:
             self._end()
         else:
             self._publish(self.k + 1)
@@ -268,12 +247,12 @@ class PlantSim(Node):
             self._tick.cancel()
             self._check_pace(final=True)
         level = DiagnosticStatus.OK if self.failed is None else DiagnosticStatus.ERROR
-        self._diagnostics(diagnostic(
-            ns_to_time(to_ns(self.t_of(max(self.k, 0)))), f"{self.get_name()}: run",
-            self.failed or "run complete", {"session": self.session,
-                                            "samples_published": self.samples_published,
-                                            "last_sample": self.k}, level))
-        self._diag_pub.wait_for_all_acked(Duration(seconds=1.0))
+        self.wire.record(diagnostic(
+            ns_to_time(to_ns(self.t_of(max(self.k, 0)))),
+            records.record_name(self.get_name(), records.RUN), self.failed or "run complete",
+            records.RunRecord(self.session, self.counts.samples_published, self.k).values(),
+            level))
+        self.wire.flush_records()
 
     def _fail(self, reason: str) -> None:
         """The plant cannot go on (never a crash): an ERROR, and the run ends here."""
@@ -289,20 +268,16 @@ class PlantSim(Node):
         for _ in range(due):
             if self.done:
                 return
-            if self.k < self.K:           # each sample stamped when it goes out: a catch-up
+            if self.k < self.k_final:     # each sample stamped when it goes out: a catch-up
                 self.pace.published(self.k + 1, steady_ns())   # burst is not free
             self._finish_or_next()
         self._check_pace()
 
     def _check_pace(self, final: bool = False) -> None:
-        """Warn once when the run falls more than 5 % behind the requested factor (checked
-        every 100 samples and at the end)."""
-        if self._pace_warned or (self.k - self._pace_checked_k < 100 and not final):
-            return
-        self._pace_checked_k = self.k
-        achieved = self.pace.stats(self.t_of(self.k))["achieved_real_time_factor"]
-        if achieved is not None and achieved < 0.95 * self.run.real_time_factor:
-            self._pace_warned = True
+        """Warn once when the run falls more than 5 % behind the requested factor."""
+        achieved = self.pace.fell_behind(self.k, self.t_of(self.k), self.run.real_time_factor,
+                                         final)
+        if achieved is not None:
             self.get_logger().warning(
                 f"real-time factor {achieved:.2f} achieved, {self.run.real_time_factor:g} "
                 f"asked for: {self.pace.late} samples late so far (try lyapet run "
@@ -310,45 +285,25 @@ class PlantSim(Node):
 
     # -- lockstep handshake ---------------------------------------------------------------
     def _check_stall(self) -> None:
-        """Retry a control held until the graph names its writer; in lockstep, when no
-        acknowledgement came for ``resend_after`` s (a monitor restarting, a lost message),
-        publish the current sample again. Monitors reject the duplicate stamp as stale but
-        acknowledge it; a fresh monitor takes it as its first sample."""
-        if self._held is not None:
-            msg, self._held = self._held, None
+        """Retry a control held until the graph names its writer; then what the watch says
+        (:meth:`PlantWatch.check`): publish the current sample again (monitors reject the
+        duplicate stamp as stale but acknowledge it; a fresh monitor takes it as its first
+        sample), or end the run failed."""
+        if (msg := self.held.take()) is not None:
             self._on_control(msg, retry=True)
         if self.done or self.k < 0:
             return
-        if self._u0_deadline is not None:
-            self._await_u0()
-        if self.lockstep is None:
+        alarm = self.watch.check(steady_ns(), self.k, self.lockstep is not None)
+        if alarm is None:
             return
-        silent = (steady_ns() - self._answered_at) * 1e-9
-        if silent >= self.config.stall_timeout:
-            self._fail(f"the controller stopped answering: no acknowledgement of sample "
-                       f"{self.k} for {silent:.0f} s (lockstep, stall_timeout = "
-                       f"{self.config.stall_timeout:g} s)")
+        if alarm.action == "fail":
+            self._fail(alarm.text)
             return
-        idle = (steady_ns() - self._last_progress) * 1e-9
-        if idle >= self.config.resend_after:
-            self.resends += 1
-            self.get_logger().warning(f"no acknowledgement of sample {self.k} for {idle:.1f} "
-                                      f"s: publishing it again", throttle_duration_sec=5.0)
-            self._last_progress = steady_ns()
-            self._send_state(*self._last_state)                             # a new tag
-
-    def _await_u0(self) -> None:
-        """Realtime start: sample 0 again every resend_after (the monitor may have matched
-        after it went out) until u0 is in force; after stall_timeout the run ends failed."""
-        now = steady_ns()
-        if now > self._u0_deadline:
-            self._fail(f"no control for sample 0 within stall_timeout = "
-                       f"{self.config.stall_timeout:g} s: the controller never answered, and "
-                       "the clock never started without u0 in force")
-        elif (now - self._last_progress) * 1e-9 >= self.config.resend_after:
-            self.resends += 1
-            self._last_progress = now
-            self._send_state(*self._last_state)
+        if not self.watch.waiting_for_u0:
+            self.get_logger().warning(f"no acknowledgement of sample {self.k} for "
+                                      f"{alarm.text} s: publishing it again",
+                                      throttle_duration_sec=5.0)
+        self.wire.resend_state()                                          # a new tag
 
     def _auth_failed(self, topic: str, e: AuthError, stamp) -> None:
         """A message that failed authentication: never used; news (cross-talk, a second
@@ -359,30 +314,32 @@ class PlantSim(Node):
         if e.conflict and not self.done:
             self._fail(f"conflict on '{topic}': {e}")
         if text is not None:
-            self._diagnostics(diagnostic(stamp, f"{self.get_name()}: authentication", text,
-                                         {"topic": topic, "kind": e.kind},
-                                         DiagnosticStatus.ERROR))
+            name = records.record_name(self.get_name(), records.AUTHENTICATION)
+            self.wire.record(diagnostic(stamp, name, text, {"topic": topic, "kind": e.kind},
+                                        DiagnosticStatus.ERROR))
         elif topic != topics.CONTROL.name:           # controls are reported by _report
-            self._log.warning(topic, steady_ns(), lambda: f"{topic} message rejected ({e})")
-
-    def _diagnostics(self, msg) -> None:
-        self.auth.publish(self._diag_pub, topics.DIAGNOSTICS, msg)
+            self._limits[1].warning(topic, steady_ns(),
+                                    lambda: f"{topic} message rejected ({e})")
 
     def _on_sync(self, data: bytes) -> None:
         try:
             msg = decode_raw(data, TimeReference, topics.SYNC.max_bytes)
         except BadMessage as e:
-            self.sync_rejected[e.kind] = self.sync_rejected.get(e.kind, 0) + 1
+            rejected = self.counts.sync_rejected
+            rejected[e.kind] = rejected.get(e.kind, 0) + 1
             why = str(e)
-            self._log.warning("sync", steady_ns(), lambda: f"acknowledgement rejected ({why})")
+            self._limits[1].warning("sync", steady_ns(),
+                                    lambda: f"acknowledgement rejected ({why})")
             return
         try:
             self.auth.verify(topics.SYNC, msg, peer=self.session if self.auth.on else None)
         except AuthError as e:
+            if e.kind == "other_session":              # served instead of this plant?
+                self.watch.answered_another(e.detail)
             self._auth_failed(topics.SYNC.name, e, msg.header.stamp)
             return
         self.lockstep.acknowledge(time_to_ns(msg.header.stamp), time_to_ns(msg.time_ref))
-        self._last_progress = self._answered_at = steady_ns()
+        self.watch.progress(steady_ns())
         self._maybe_advance()
 
     def _maybe_advance(self) -> None:
@@ -422,12 +379,16 @@ class PlantSim(Node):
                 self._report(verdict, msg)
             self._apply(u, s_ns)
         elif verdict.action == "hold":
-            self._hold(msg, retry)
+            if self.held.hold(msg, steady_ns(), retry):
+                self.get_logger().warning(
+                    "control held for more than 2 s: a writer on the control topic is still "
+                    "not named in the ROS graph (a non-ROS DDS writer?)",
+                    throttle_duration_sec=5.0)
         else:
             self._report(verdict, msg)
 
     def _apply(self, u: np.ndarray, s_ns: int) -> None:
-        self.applied.append((self.k, s_ns, tuple(u.tolist())))
+        self.counts.applied.append((self.k, s_ns, tuple(u.tolist())))
         if self.lockstep is not None:
             self.plant.hold(u)             # acts from the current sample
             if self.k >= 0:
@@ -435,28 +396,16 @@ class PlantSim(Node):
             self._maybe_advance()
             return
         t0 = 0.0
-        if self._u0_deadline is not None:
+        if self.watch.waiting_for_u0:
             if s_ns == to_ns(self.t_of(0)):       # u0: in force from t = 0 exactly
                 self.plant.hold_from(u, self.plant.t0)
-                self.control_lags.append(0.0)
+                self.counts.control_lags.append(0.0)
                 self._start_clock()
                 return
         elif self.k >= 0:
             t0 = min(max(self._now_sim(), self.plant.t0), self.t_of(self.k + 1))
-        self.control_lags.append(t0 - s_ns * 1e-9)
+        self.counts.control_lags.append(t0 - s_ns * 1e-9)
         self.plant.hold_from(u, t0)
-
-    def _hold(self, msg: JointState, retry: bool) -> None:
-        """Keep a control whose writer the graph has not named; retried by the stall timer
-        (a newer control replaces it)."""
-        self._held = msg
-        now = steady_ns()
-        if not retry:
-            self._held_since = now
-        elif now - self._held_since > HELD_WARN_NS:
-            self.get_logger().warning(
-                "control held for more than 2 s: a writer on the control topic is still not "
-                "named in the ROS graph (a non-ROS DDS writer?)", throttle_duration_sec=5.0)
 
     def _report(self, v: Verdict, msg: JointState | None) -> None:
         """Log and publish a refused control (WARN, rate-limited, one WARN status on
@@ -467,23 +416,29 @@ class PlantSim(Node):
                     + ("their messages are checked like every control (signed)"
                        if self.auth.on else "ignoring control messages while they are there"))
             (self.get_logger().warning if self.auth.on else self.get_logger().error)(text)
-            self._diagnostics(diagnostic(
-                msg.header.stamp, f"{self.get_name()}: control writer", text,
+            self.wire.record(diagnostic(
+                msg.header.stamp, records.record_name(self.get_name(), records.CONTROL_WRITER),
+                text,
                 {"allowed": self.config.controller, "foreign": ",".join(sorted(v.new_rogues))},
                 DiagnosticStatus.WARN if self.auth.on else DiagnosticStatus.ERROR))
         if v.action == "apply":
             return
         now = steady_ns()
-        self._log.warning(f"control {v.kind}", now, lambda: (
+        burst, log = self._limits
+        log.warning(f"control {v.kind}", now, lambda: (
             f"control rejected ({v.kind}), holding the last valid one: {v.detail[:200]}"))
-        if not self._burst.allow(v.kind, now):
+        if not burst.allow(v.kind, now):
             return                             # a flood: the counters say how many
         s = self.stats()
-        self._diagnostics(health(
+        self.wire.record(health(
             ns_to_time(to_ns(self.t_of(max(self.k, 0)))), self.get_name(),
             f"control rejected: {v.kind}", self.gate.rejected,
             {k: s[k] for k in ("samples_published", "controls_applied", "controls_held",
                                "resends")} | {"u": ", ".join(f"{x!r}" for x in self.u.tolist())}))
+
+
+def _steady() -> Clock:
+    return Clock(clock_type=ClockType.STEADY_TIME)
 
 
 def usage() -> str:

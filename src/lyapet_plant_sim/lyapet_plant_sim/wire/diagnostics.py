@@ -11,6 +11,8 @@ import math
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
+from lyapet_plant_sim.wire.records import HEALTH, record_name
+
 __all__ = ["diagnostic", "health", "diagnostic_values", "Record", "Burst", "LogLimit"]
 
 
@@ -32,7 +34,8 @@ def health(stamp: Time, node: str, message: str, rejected: dict, counters: dict
     counters, published on each incident."""
     values = {f"rejected.{k}": v for k, v in sorted(rejected.items())}
     values.update(counters)
-    return diagnostic(stamp, f"{node}: health", message, values, DiagnosticStatus.WARN)
+    return diagnostic(stamp, record_name(node, HEALTH), message, values,
+                      DiagnosticStatus.WARN)
 
 
 def _fmt(v) -> str:

@@ -65,13 +65,11 @@ def _scenario_args(p: argparse.ArgumentParser, optional: bool = False) -> None:
 def _simulate_parser(sub) -> None:
     sim = sub.add_parser("simulate", help="offline run of a triggering strategy",
                          description="Offline run: exact event localisation, or the trigger "
-                                     "checked every H seconds (--sample-period H, the DDS "
-                                     "reference).")
+                                     "checked every H seconds (--check-period H; the DDS "
+                                     "run's sample period gives its reference).")
     _scenario_args(sim)
-    sim.add_argument("--sample-period", type=float, metavar="H",
-                     help="check the trigger only at t = k H (the DDS reference); "
-                          "(default: exact, continuous monitoring)")
-    for flag, name, meta in (("--max-step", "max_step", "D"), ("--locator", "locator", None),
+    for flag, name, meta in (("--check-period", "check_period", "H"),
+                             ("--max-step", "max_step", "D"), ("--locator", "locator", None),
                              ("--max-events", "max_events", "N"),
                              ("--zeno-gap", "zeno_gap", "T")):
         _param_option(sim, flag, SimConfig, name, metavar=meta)
@@ -241,7 +239,7 @@ def _outputs(args: argparse.Namespace, result: RunResult) -> None:
 def _check_budget(scen: Scenario, cfg: SimConfig, rule=None) -> None:
     """Refuse a horizon that would not fit in memory, and a checked rule (petc) whose
     period would spend the sample budget on a sliver of the horizon, before the run."""
-    step, what = ((cfg.sample_period, "t_end / sample_period") if cfg.mode == "sampled"
+    step, what = ((cfg.check_period, "t_end / check_period") if cfg.mode == "sampled"
                   else (cfg.max_step, "t_end / max_step"))
     if scen.run.t_end / step > cfg.max_samples:
         raise ParameterError("--t-end", scen.run.t_end, f"{what} <= {cfg.max_samples} "
@@ -255,10 +253,8 @@ def _check_budget(scen: Scenario, cfg: SimConfig, rule=None) -> None:
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
-    if args.sample_period is not None and not args.sample_period > 0:
-        raise ParameterError("--sample-period", args.sample_period, "H > 0")
     scen = _load(args)
-    cfg = scen.sim_config(sample_period=args.sample_period or 0.0, max_step=args.max_step,
+    cfg = scen.sim_config(check_period=args.check_period, max_step=args.max_step,
                           locator=args.locator, max_events=args.max_events,
                           zeno_gap=args.zeno_gap)
     _check_budget(scen, cfg)
@@ -362,7 +358,7 @@ def _run_and_report(args: argparse.Namespace, options, mode: str,
     scen = _load(args, clock_mode=args.clock_mode, real_time_factor=args.real_time_factor,
                  sample_period=args.sample_period)
     check_horizon(scen.run.t_end, scen.run.sample_period)
-    _check_budget(scen, scen.sim_config(sample_period=scen.run.sample_period))
+    _check_budget(scen, scen.sim_config(check_period=scen.run.sample_period))
     ref = scen.reference()
     try:
         result = run_dds(scen, options)

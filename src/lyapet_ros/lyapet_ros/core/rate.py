@@ -3,7 +3,7 @@
 A :class:`Rate` bundles the rate function ``gamma`` of a gamma-stabilizing CLF with
 ``Gamma`` of eq. (Gamma) and its inverse, extended by ``Gamma^-1(r) = 0`` for
 ``r <= Gamma_low`` when the lower limit is finite (finite-time convergence). The
-decay certificate of eq. (conv-rate1) is :func:`decay_bound`.
+decay certificate of eq. (conv-rate1) built on them is :mod:`lyapet_ros.core.certificate`.
 
 Closed forms cover Examples 1-3 (``gamma = kappa v`` and ``gamma = kappa v^a``);
 :class:`NumericRate` handles any other positive ``gamma`` by quadrature and root
@@ -19,8 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-__all__ = ["FLOOR_FACTOR", "v_floor", "Rate", "LinearRate", "PowerRate", "NumericRate",
-           "decay_bound"]
+__all__ = ["FLOOR_FACTOR", "v_floor", "Rate", "LinearRate", "PowerRate", "NumericRate"]
 
 #: the certificate's floor, in units of v_zero: once V(x(t_n)) <= v_zero the control is
 #: frozen at U(0) (the equilibrium, status ``equilibrium``) and the loop runs open; V then
@@ -200,23 +199,3 @@ class NumericRate(Rate):
             return brentq(lambda s: self._integral(1.0, s) - rv, lo, hi, xtol=1e-15,
                           rtol=1e-13)
         return np.vectorize(one, otypes=[float])(r)
-
-
-def decay_bound(rate: Rate, V0: float, sigma: float, t):
-    """Certificate V(x(t)) <= Gamma^-1(Gamma(V(x(0))) - sigma t), eq. (conv-rate1).
-
-    Parameters
-    ----------
-    rate : Rate
-        The CLF's rate function.
-    V0 : float
-        V(x(t_0)) at the start of the certificate.
-    sigma : float
-        Fraction of the continuous-time rate kept, 0 < sigma < 1.
-    t : float or ndarray
-        Time(s) since the start, t >= 0.
-    """
-    t = np.asarray(t, dtype=float)
-    if V0 <= 0.0:
-        return np.zeros_like(t) if t.ndim else 0.0
-    return rate.Gamma_inv(float(rate.Gamma(V0)) - sigma * t)

@@ -18,10 +18,10 @@ from typing import Any
 
 import numpy as np
 
-from lyapet_ros.core.designs import CLFDesign
-from lyapet_ros.core.rate import decay_bound, v_floor
+from lyapet_ros.core.certificate import decay_ratio
+from lyapet_ros.core.rate import v_floor
 
-__all__ = ["RunResult", "certificate", "decay_ratio", "interval_stats", "paper_metrics",
+__all__ = ["RunResult", "interval_stats", "paper_metrics",
            "write_json", "RATIO_TOL", "SOURCES"]
 
 #: V may exceed its bound by this fraction (float noise) and still count as held
@@ -29,32 +29,6 @@ RATIO_TOL = 1e-6
 
 #: where a result comes from
 SOURCES = ("offline-exact", "offline-sampled", "offline-continuous", "dds")
-
-
-def certificate(design: CLFDesign, sigma: float, t: np.ndarray,
-                p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """V(x(t)) and its bound Gamma^-1(Gamma(V(x(t_0))) - sigma (t - t_0)), eq. (conv-rate1).
-
-    ``t`` ascending with ``t[0]`` = t_0; ``p`` the physical states, shape ``(N, n)``.
-    Both results have shape ``(N,)`` (empty for an empty trajectory).
-    """
-    t = np.asarray(t, dtype=float)
-    p = np.asarray(p, dtype=float).reshape(len(t), design.model.n_states)
-    if not len(t):
-        return np.zeros(0), np.zeros(0)
-    V = np.asarray(design.V(design.to_design(p)), dtype=float)
-    return V, np.asarray(decay_bound(design.rate, float(V[0]), sigma, t - t[0]), dtype=float)
-
-
-def decay_ratio(V: np.ndarray, bound: np.ndarray, v_zero: float) -> np.ndarray:
-    """V / max(bound, v_floor(v_zero)), eq. (conv-rate1) down to the numerical floor;
-    where that is 0 (``v_zero`` = 0 and the bound reached 0): 0 for V = 0, else inf."""
-    V = np.asarray(V, dtype=float)
-    den = np.maximum(np.asarray(bound, dtype=float), v_floor(v_zero))
-    out = np.where(V <= v_zero, 0.0, np.inf)
-    pos = den > 0
-    out[pos] = V[pos] / den[pos]
-    return out
 
 
 def interval_stats(times: Sequence[float]) -> dict:

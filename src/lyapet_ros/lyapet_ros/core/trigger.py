@@ -30,12 +30,12 @@ from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 
+from lyapet_ros.core.certificate import DecayBound
 from lyapet_ros.core.designs import CLFDesign
-from lyapet_ros.core.rate import v_floor
 
 __all__ = ["event_margin", "Rule", "MarginRule", "ScheduledRule", "CheckedRule",
            "ContinuousRule", "Sample", "LoopState", "Decision", "OutOfDomain", "observe",
-           "step", "new_control", "certificate_ratio", "rebase", "check_state", "TIME_EPS"]
+           "step", "new_control", "rebase", "check_state", "TIME_EPS"]
 
 #: a scheduled update is due at the first sample t >= t_next - TIME_EPS (float grids)
 TIME_EPS = 1e-9
@@ -130,8 +130,11 @@ class LoopState:
         Scheduled rules: time of the next update.
     t_check : float
         Checked rules: time of the next check of the predicate.
-    t_start, V_start, Gamma_start : float
-        Time, V(x) and Gamma(V(x)) of the first sample (the start of the certificate).
+    t_start : float
+        Time of the first sample (and of the last sigma change: the grid of checked
+        rules starts there).
+    bound : DecayBound or None
+        The certificate of eq. (conv-rate1) since the first sample.
     frozen : bool
         V(x(t_n)) = 0 was reached: u is frozen at U(0), no further event.
     pending : bool
@@ -145,8 +148,7 @@ class LoopState:
     t_next: float = math.inf
     t_check: float = math.inf
     t_start: float = float("nan")
-    V_start: float = float("nan")
-    Gamma_start: float = float("nan")
+    bound: DecayBound | None = field(default=None, compare=False)
     frozen: bool = False
     pending: bool = False
 
@@ -302,11 +304,11 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray
     if loop.n < 0:
         fire, W = True, float("nan")
         rate = rule.design.rate
-        Gamma = float(rate.Gamma(s.V)) if s.V > 0 else -math.inf
-        if not Gamma < rate.Gamma_high:
-            raise OutOfDomain("out_of_domain", f"Gamma(V) = {Gamma:g} with V = {s.V:g}: "
-                              f"the bound needs Gamma(V) < {rate.Gamma_high:g}")
-        loop = rule.first(replace(loop, t_start=s.t, V_start=s.V, Gamma_start=Gamma), s.t)
+        bound = DecayBound.start(rate, s.t, s.V, rule.sigma)
+        if not bound.Gamma0 < rate.Gamma_high:
+            raise OutOfDomain("out_of_domain", f"Gamma(V) = {bound.Gamma0:g} with V = "
+                              f"{s.V:g}: the bound needs Gamma(V) < {rate.Gamma_high:g}")
+        loop = rule.first(replace(loop, t_start=s.t, bound=bound), s.t)
     else:
         W = float(rule.design.W(s.x, loop.u_n))
         if not math.isfinite(W):
@@ -316,7 +318,7 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray
         if fire and s.t - loop.t_n < rule.min_inter_event - TIME_EPS:
             deferred, fire = not loop.pending, False
             loop = replace(loop, pending=True)
-    ratio = certificate_ratio(rule, loop, s.t, s.V)
+    ratio = loop.bound.ratio_at(s.t, s.V, rule.v_zero)     # eq. (conv-rate1)
     if not fire:
         return loop, Decision(False, s.V, W, threshold, deferred=deferred, ratio=ratio)
     u, frozen = new_control(rule, s.x, s.V)
@@ -328,31 +330,9 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray
     return loop, Decision(True, s.V, W, threshold, u, ratio=ratio)
 
 
-def certificate_ratio(rule: Rule, loop: LoopState, t: float, V: float) -> float:
-    """V(x(t)) / max(Gamma^-1(Gamma(V(x(t_0))) - sigma (t - t_0)), v_floor), eq.
-    (conv-rate1) down to the numerical floor (:func:`~lyapet_ros.core.rate.v_floor`).
-
-    0 when V <= v_zero; inf when V > 0 after the bound has reached 0 and there is no floor.
-    """
-    if V <= rule.v_zero:
-        return 0.0
-    floor = v_floor(rule.v_zero)
-    if loop.V_start <= 0.0:
-        return V / floor if floor > 0 else math.inf
-    b = max(float(rule.design.rate.Gamma_inv(loop.Gamma_start - rule.sigma * (
-        t - loop.t_start))), floor)
-    return V / b if b > 0 else math.inf
-
-
-def rebase(loop: LoopState, sigma_before: float, t: float, rate) -> LoopState:
-    """The loop state for a new sigma from the sample at ``t`` on: the certificate goes on
-    piecewise, from the bound it had reached at ``t`` with the previous sigma.
-
-    Gamma of the bound at ``t`` is Gamma(V(x(t_0))) - sigma_before (t - t_0); the new
-    sigma's decay starts from there (eq. (conv-rate1) on each piece).
-    """
-    if loop.n < 0:
+def rebase(loop: LoopState, t: float, sigma: float) -> LoopState:
+    """The loop state with ``sigma`` from the sample at ``t`` on: the certificate goes on
+    piecewise, from the bound it had reached at ``t`` (:meth:`DecayBound.with_sigma`)."""
+    if loop.n < 0 or loop.bound is None:
         return loop
-    Gamma = loop.Gamma_start - sigma_before * (t - loop.t_start)
-    return replace(loop, t_start=t, Gamma_start=Gamma,
-                   V_start=float(rate.Gamma_inv(Gamma)) if Gamma > -math.inf else 0.0)
+    return replace(loop, t_start=t, bound=loop.bound.with_sigma(t, sigma))

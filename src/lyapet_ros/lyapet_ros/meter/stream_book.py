@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from lyapet_ros.core.certificate import DecayBound, decay_ratio
 from lyapet_ros.core.designs import CLFDesign
-from lyapet_ros.core.result import decay_ratio
 
 __all__ = ["Session", "StreamBook"]
 
@@ -77,6 +77,7 @@ class StreamBook:
         self.design, self.h, self.v_zero, self.budget = design, h, v_zero, budget
         self._reset_ns = int(round(reset_jump * 1e9))
         self.sigmas: list[tuple[float, float]] = [(-math.inf, sigma)]   # (from t, sigma)
+        self._bounds: dict[int, DecayBound] = {}         # by session, for these sigmas
         self.sessions: list[Session] = []
         #: the last RECENT digested states by stamp (a control whose reader matched late
         #: arrives after its state was digested, and still finds it)
@@ -86,15 +87,14 @@ class StreamBook:
         """sigma changes to ``sigma`` for the states after ``t``."""
         self.sigmas.append((t, sigma))
         self.sigmas.sort()
+        self._bounds.clear()
 
-    def _integral(self, t0: float, t: np.ndarray) -> np.ndarray:
-        """int_{t0}^{t} sigma(tau) dtau, sigma piecewise constant (changes after t_c)."""
-        out = np.zeros_like(t)
-        for i, (tc, s) in enumerate(self.sigmas):
-            end = self.sigmas[i + 1][0] if i + 1 < len(self.sigmas) else math.inf
-            a, b = max(tc, t0), end
-            out += s * np.clip(np.minimum(t, b) - a, 0.0, None)
-        return out
+    def _bound(self, s: Session) -> DecayBound:
+        """The certificate of session ``s`` under the sigma changes known so far."""
+        if s.index not in self._bounds:
+            self._bounds[s.index] = DecayBound.piecewise(self.design.rate, s.t0, s.Gamma0,
+                                                         self.sigmas)
+        return self._bounds[s.index]
 
     def add(self, stamps: np.ndarray, P: np.ndarray, arrivals: np.ndarray) -> None:
         """A batch of valid states (stamp ns, state, arrival ns), in arrival order."""
@@ -132,9 +132,7 @@ class StreamBook:
                         else -math.inf if V[0] == 0 else math.nan)
         ok = np.isfinite(V)
         if not math.isnan(s.Gamma0) and s.Gamma0 < rate.Gamma_high:
-            r = s.Gamma0 - self._integral(s.t0, t)
-            bound = (np.asarray(rate.Gamma_inv(r), dtype=float) if s.Gamma0 > -math.inf
-                     else np.zeros_like(t))
+            bound = self._bound(s).bound(t)
         else:                                   # V(x(t_0)) out of the rate's range
             bound, ok = np.zeros_like(t), np.zeros_like(ok)
         s.out_of_domain += int((~ok).sum())

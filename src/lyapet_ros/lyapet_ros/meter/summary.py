@@ -1,16 +1,19 @@
 """The ``dds`` section of the traffic meter's result: what arrived, what is missing, and
-the traffic statistics, from the meter's books (no ROS calls here)."""
+the traffic statistics, from the meter's books (:class:`~lyapet_ros.meter.books.MeterBooks`;
+ROS-free)."""
 from __future__ import annotations
 
 import numpy as np
 
+from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_ros.core.result import interval_stats
-from lyapet_ros.meter.traffic_stats import monitor_sessions, percentiles
+from lyapet_ros.meter.books import MeterBooks
+from lyapet_ros.meter.traffic_stats import percentiles
 
-__all__ = ["session_controls", "monitor_sessions_of", "traffic", "session_books"]
+__all__ = ["session_controls", "traffic", "session_books"]
 
 
-def session_controls(meter, session) -> list[tuple[int, tuple, int]]:
+def session_controls(meter: MeterBooks, session) -> list[tuple[int, tuple, int]]:
     """(stamp, u, arrival) of the controls of ``session``, by stamp: those that arrived
     after the previous session's last state (a session's u0 may arrive before its first
     state does)."""
@@ -23,28 +26,21 @@ def session_controls(meter, session) -> list[tuple[int, tuple, int]]:
     return sorted(out)
 
 
-def monitor_sessions_of(meter) -> list[dict]:
-    """The monitor's sessions, from its event records."""
-    return monitor_sessions([{"event_index": i, "t_n": t, "controls_published": c}
-                             for i, t, c in zip(meter.ev_index, meter.ev_t,
-                                                meter.ev_published, strict=True)])
-
-
-def _ranges(meter, s) -> list[list[float]]:
+def _ranges(meter: MeterBooks, s) -> list[list[float]]:
     """The sim-time ranges of the samples missing from a session, at most 100."""
-    h = meter.run.sample_period
+    h = meter.h
     gaps = ([[0, s.first_k - 1]] if s.first_k > 0 else []) + s.gaps
-    if s.last_k < meter.K:
-        gaps.append([s.last_k + 1, meter.K])
+    if s.last_k < meter.k_final:
+        gaps.append([s.last_k + 1, meter.k_final])
     return [[a * h, b * h] for a, b in gaps[:100]]
 
 
-def session_books(meter) -> list[dict]:
+def session_books(meter: MeterBooks) -> list[dict]:
     """One entry per plant session the state stream showed."""
     out = []
     for s in meter.book.sessions:
         head = s.first_k if s.first_k > 0 else 0
-        tail = max(meter.K - s.last_k, 0)
+        tail = max(meter.k_final - s.last_k, 0)
         out.append({"index": s.index, "first_t": s.first_ns * 1e-9, "last_t": s.last_ns * 1e-9,
                     "states": s.states, "duplicates": s.duplicates,
                     "out_of_domain": s.out_of_domain,
@@ -54,19 +50,21 @@ def session_books(meter) -> list[dict]:
     return out
 
 
-def traffic(meter, session, ctl: list) -> dict:
-    """The ``dds`` section (the runner adds ``nodes``, ``processes`` and the wall time)."""
-    sessions = monitor_sessions_of(meter)
+def traffic(meter: MeterBooks, session, ctl: list, run: RunConfig, auth: dict,
+            recorded: dict | None) -> dict:
+    """The ``dds`` section (the runner adds ``nodes``, ``processes`` and the wall time):
+    the books, the run's clock, the authentication stats and the recording (None: none)."""
+    sessions = meter.monitor_sessions()
     published = sum(x["published"] for x in sessions)
     n_ctl, n_ev = len(meter.ctl_stamps), len(meter.ev_index)
     books = session_books(meter)
-    last = books[-1] if books else {"states": 0, "missing_states": meter.K + 1,
+    last = books[-1] if books else {"states": 0, "missing_states": meter.k_final + 1,
                                     "missing_ranges": []}
     span = ((session.last_arrival_ns - session.first_arrival_ns) * 1e-9
             if session is not None and session.states > 1 else 0.0)
     sim_span = (session.last_ns - session.first_ns) * 1e-9 if session is not None else 0.0
     return {
-        "clock_mode": meter.run.clock_mode, "real_time_factor": meter.run.real_time_factor,
+        "clock_mode": run.clock_mode, "real_time_factor": run.real_time_factor,
         "messages": {"control": n_ctl, "events": n_ev, "state": last["states"],
                      "state_received": meter.states_received,
                      "rejected": sum(n for kinds in meter.rejected.values()
@@ -79,7 +77,7 @@ def traffic(meter, session, ctl: list) -> dict:
                     "events": max(published - n_ev, 0),
                     "states": last["missing_states"], "state_ranges": last["missing_ranges"]},
         "sessions": books, "plant_runs": list(meter.plant_runs),
-        **_auth_section(meter),
+        **_auth_section(auth),
         "inter_arrival": {"by_stamp_sim_s": interval_stats([c[0] * 1e-9 for c in ctl]),
                           "by_arrival_wall_s": interval_stats([c[2] * 1e-9 for c in ctl])},
         "latency_wall_s": percentiles(np.frombuffer(meter.latency, dtype=float)
@@ -90,15 +88,13 @@ def traffic(meter, session, ctl: list) -> dict:
         "sigma_changes": [list(x) for x in meter.book.sigmas[1:]],
         "event_records": list(meter.event_records),
         "event_records_truncated": n_ev > len(meter.event_records),
-        "recorded": (None if meter.recorder is None else
-                     {"path": str(meter.recorder.path), "messages": meter.recorder.counts}),
+        "recorded": recorded,
         "nodes": {}, "processes": None, "wall_time_s": None,
     }
 
 
-def _auth_section(meter) -> dict:
+def _auth_section(a: dict) -> dict:
     """Authentication: whether it was on, and what failed it, by topic and kind (never
     booked), other runs' key ids seen (cross-talk) and second writers."""
-    a = meter.auth.stats()
     return {"authenticated": a["authenticated"], "foreign": a["rejected"],
             "cross_talk": a["foreign_keys"], "second_sessions": a["second_sessions"]}

@@ -22,7 +22,7 @@ from lyapet_plant_sim.core.params import ParameterError, node_usage
 from lyapet_plant_sim.core.sampling import last_sample, sample_time, to_ns
 from lyapet_plant_sim.node.main import run_node
 from lyapet_plant_sim.node.parameters import record_node_arguments, refuse, validated_update
-from lyapet_plant_sim.wire import topics
+from lyapet_plant_sim.wire import records, topics
 from lyapet_plant_sim.wire.codec import (
     NO_CONTROL,
     BadMessage,
@@ -43,11 +43,7 @@ from lyapet_ros.core.strategies import make_strategy
 from lyapet_ros.core.trigger import Decision, LoopState, OutOfDomain, check_state, rebase, step
 from lyapet_ros.nodes.monitor_params import declare_monitor, monitor_usage_groups
 
-__all__ = ["TriggerMonitor", "main", "EVENT_KEYS"]
-
-#: the keys of an event record (then ``u.<input>`` for each input)
-EVENT_KEYS = ("event_index", "t_n", "V", "W", "threshold", "sigma", "dt_since_previous",
-              "frozen", "controls_published")
+__all__ = ["TriggerMonitor", "main"]
 
 
 class TriggerMonitor(Node):
@@ -99,10 +95,11 @@ class TriggerMonitor(Node):
         self._sync_msg = sync_msg(0, None, self.get_name())     # reused per sample
         names = self.design.model.input_names
         self._control_msg = control_msg(names, 0, np.zeros(len(names)))   # reused per event
-        self._event_record = Record(f"{self.get_name()}: event", [*EVENT_KEYS,
-                                                                  *(f"u.{k}" for k in names)])
-        self._parameter_record = Record(f"{self.get_name()}: parameter", ["t", "sigma",
-                                                                          "previous"])
+        self._event_record = Record(records.record_name(self.get_name(), records.EVENT),
+                                    records.event_keys(names))
+        self._parameter_record = Record(records.record_name(self.get_name(),
+                                                            records.PARAMETER),
+                                        list(records.PARAMETER_KEYS))
         # states arrive as CDR bytes: the plant's frames are read from their layout, any
         # other frame is decoded whole (and checked field by field)
         self._layout = JointStateLayout(self._state_names, frame_id_length=(
@@ -140,12 +137,13 @@ class TriggerMonitor(Node):
         """The certificate goes on piecewise from the last sample with the new sigma; a
         record on ``events`` says from when (the traffic meter checks the same pieces)."""
         t = self._last_ns * 1e-9 if self._last_ns is not None else 0.0
-        self.loop = rebase(self.loop, before, t, self.design.rate)
+        self.loop = rebase(self.loop, t, after)
         self.sigma_changes.append((t, after))
         self.get_logger().info(f"sigma {before:g} -> {after:g} from t = {t:.6f} s")
         stamp = ns_to_time(self._last_ns or 0)
         self.auth.publish(self._events_pub, topics.EVENTS, self._parameter_record.fill(
-            stamp, f"sigma {before:g} -> {after:g}", [t, after, before]), peer=self._peer)
+            stamp, f"sigma {before:g} -> {after:g}",
+            records.ParameterRecord(t, after, before).values()), peer=self._peer)
 
     def stats(self) -> dict:
         """Counters of the run so far (read by the runner and written at exit)."""

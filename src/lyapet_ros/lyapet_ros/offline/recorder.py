@@ -13,7 +13,8 @@ import numpy as np
 from lyapet_plant_sim.core.flow import FlowOptions
 from lyapet_plant_sim.core.params import param, param_from, validate
 from lyapet_plant_sim.core.run_config import RunConfig
-from lyapet_ros.core.result import RunResult, certificate
+from lyapet_ros.core.certificate import certificate
+from lyapet_ros.core.result import RunResult
 from lyapet_ros.core.trigger import Rule, new_control
 
 __all__ = ["SimConfig", "Recorder"]
@@ -24,8 +25,9 @@ class SimConfig:
     """Horizon, mode and numerics of one offline run (the strategy has its own options)."""
 
     t_end: float = param_from(RunConfig, "t_end", description="simulated horizon [s]")
-    sample_period: float = param(0.0, "trigger check period h [s]; 0 = exact (continuous "
-                                 "monitoring)", low=0.0)
+    check_period: float = param(0.0, "the offline monitor checks the trigger at t = k H, "
+                                "H this period [s] (the DDS run's sample period gives its "
+                                "reference); 0 = exact (continuous monitoring)", low=0.0)
     max_step: float = param(0.01, "largest integration / event-scan step [s]",
                             low=0.0, low_open=True)
     rtol: float = param(1e-10, "relative tolerance of solve_ivp", low=0.0, low_open=True)
@@ -51,7 +53,7 @@ class SimConfig:
     @property
     def mode(self) -> str:
         """``"exact"`` or ``"sampled"``."""
-        return "sampled" if self.sample_period > 0 else "exact"
+        return "sampled" if self.check_period > 0 else "exact"
 
     @property
     def flow(self) -> FlowOptions:
@@ -106,7 +108,7 @@ class Recorder:
         return RunResult(
             source=source, scenario=self.scenario, strategy=self.rule.name,
             model=d.model.name, design=d.name, sigma=self.rule.sigma, v_zero=self.rule.v_zero,
-            t_end=cfg.t_end, sample_period=cfg.sample_period if cfg.mode == "sampled" else None,
+            t_end=cfg.t_end, sample_period=cfg.check_period if cfg.mode == "sampled" else None,
             status=status, state_names=d.model.state_names, input_names=d.model.input_names,
             event_times=np.array(self.events), controls=np.array(self.controls).reshape(-1, m),
             event_states=np.array(self.states).reshape(-1, self.n_states), t=t, p=p, V=V,

@@ -96,7 +96,7 @@ class Scenario:
         return new
 
     def sim_config(self, **options: Any) -> SimConfig:
-        """Offline settings for this scenario's horizon (``options``: sample_period, ...)."""
+        """Offline settings for this scenario's horizon (``options``: check_period, ...)."""
         return SimConfig(t_end=self.run.t_end, **options)
 
     def simulate(self, config: SimConfig | None = None, rule: Rule | None = None) -> RunResult:
@@ -107,7 +107,7 @@ class Scenario:
     def reference(self, rule: Rule | None = None, **options: Any) -> RunResult:
         """The offline sampled run at the scenario's sample period: what a lockstep DDS run
         must deliver, message for message."""
-        return self.simulate(self.sim_config(sample_period=self.run.sample_period, **options),
+        return self.simulate(self.sim_config(check_period=self.run.sample_period, **options),
                              rule)
 
     def ros_overrides(self) -> dict:

@@ -1,6 +1,6 @@
 """The offline simulator: any strategy from an initial state, exact or sampled.
 
-``exact`` (``sample_period`` = 0)
+``exact`` (``check_period`` = 0)
     Continuous monitoring (:mod:`.exact`): margin rules fire at the first upward zero
     crossing of their margin, scheduled rules update at their scheduled times, a checked
     rule (petc) runs on its own grid, the continuous rule is the closed loop.
@@ -64,7 +64,7 @@ def simulate(design: CLFDesign, p0: Any, config: SimConfig, rule: Rule | None = 
     if config.mode == "sampled":
         return _sampled(rule, prop, p0, config, scenario)
     if isinstance(rule, CheckedRule):
-        res = _sampled(rule, prop, p0, replace(config, sample_period=rule.period), scenario)
+        res = _sampled(rule, prop, p0, replace(config, check_period=rule.period), scenario)
         return res.with_(source="offline-exact")
     if isinstance(rule, ContinuousRule):
         return simulate_continuous(rule, p0, config, scenario)
@@ -75,10 +75,10 @@ def simulate(design: CLFDesign, p0: Any, config: SimConfig, rule: Rule | None = 
 
 def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
              scenario: str) -> RunResult:
-    h = config.sample_period
+    h = config.check_period
     K = last_sample(config.t_end, h)
     if K < 1:
-        raise ParameterError("sample_period", h, f"at most t_end = {config.t_end}")
+        raise ParameterError("check_period", h, f"at most t_end = {config.t_end}")
     rec = Recorder(rule, config, scenario)
     status = "t_end"
     if K + 1 > config.max_samples:

@@ -220,8 +220,8 @@ def spin(loop: Loop, timeout: float, progress: bool = False) -> None:
             now = time.monotonic()
             if now - wall0 > timeout:
                 raise RunError(f"DDS run not finished after {timeout:g} s (plant at sample "
-                               f"{plant.k} of {plant.K}, meter has "
-                               f"{len(loop.meter.ctl_stamps)} controls)")
+                               f"{plant.k} of {plant.k_final}, meter has "
+                               f"{len(loop.meter.books.ctl_stamps)} controls)")
             if progress and now - wall0 > 2.0:
                 t_sim = plant.t_of(max(plant.k, 0))
                 sys.stderr.write(f"\rsim t = {t_sim:8.2f} / {plant.run.t_end:g} s  events "

@@ -1,0 +1,188 @@
+"""The plant's start-up and watchdog logic (ROS-free), on the steady clock it is given.
+
+:class:`PlantWatch` decides, from the times the node passes in (steady ns):
+
+* **start**: the plant starts once it has been ready (its readers and, in lockstep, a
+  controller matched) for ``READY_TICKS`` checks in a row -- a latched control has landed;
+* **u0** (realtime): sim time starts only once u0 = U(x(0)) is in force; until then sample
+  0 goes out again every ``resend_after``, and without u0 within ``stall_timeout`` the run
+  ends failed (it never runs under the initial control);
+* **stall** (lockstep): a sample without acknowledgement for ``resend_after`` is
+  published again (a monitor restarting, a lost message); none for ``stall_timeout``
+  ends the run failed, naming the controller. When, meanwhile, authentic acknowledgements
+  came that answer another plant session (``other_session``), a second live run with this
+  key is being served instead of this one: the run ends at once, a conflict.
+
+:class:`PlantCounts` holds the plant's counters and the last controls applied,
+:class:`CachedWriters` what the ROS graph says about the control topic's writers (asked
+again only when it may have changed), :class:`HeldControl` a control held until the graph
+names its writer.
+"""
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple
+
+from lyapet_plant_sim.core.plant_loop import UNKNOWN_NODE, Writers
+
+__all__ = ["PlantWatch", "Alarm", "PlantCounts", "CachedWriters", "HeldControl",
+           "READY_TICKS"]
+
+READY_TICKS = 3          # checks in a row (every 10 ms) the plant must be ready to start
+
+
+class Alarm(NamedTuple):
+    """What the watch asks of the plant: ``resend`` the current sample, or ``fail`` the
+    run with ``text``."""
+
+    action: str
+    text: str = ""
+
+
+@dataclass
+class PlantWatch:
+    """Start-up readiness, the realtime wait for u0 and the lockstep stall watchdog.
+
+    Parameters
+    ----------
+    resend_after, stall_timeout : float
+        Seconds (``PlantConfig``).
+    """
+
+    resend_after: float
+    stall_timeout: float
+    resends: int = 0
+    ready_ticks: int = 0
+    last_progress: int = 0              # steady ns of the last sample, ack or resend
+    answered_at: int = 0                # steady ns of the last sample or ack
+    u0_deadline: int | None = None      # realtime: waiting for u0 until then
+    others_answered: str = ""           # how another plant session was acknowledged
+
+    def ready(self, now_ready: bool) -> bool:
+        """One readiness check (every 10 ms): whether the plant may start now."""
+        self.ready_ticks = self.ready_ticks + 1 if now_ready else 0
+        return self.ready_ticks >= READY_TICKS
+
+    def wait_for_u0(self, now: int) -> None:
+        """Realtime start: sample 0 is out; u0 must be in force within stall_timeout."""
+        self.u0_deadline = now + int(self.stall_timeout * 1e9)
+
+    @property
+    def waiting_for_u0(self) -> bool:
+        """Realtime: sample 0 is out and u0 is not in force yet."""
+        return self.u0_deadline is not None
+
+    def u0_in_force(self) -> None:
+        """u0 arrived: the clock starts."""
+        self.u0_deadline = None
+
+    def progress(self, now: int) -> None:
+        """A sample went out or an acknowledgement came in."""
+        self.last_progress = self.answered_at = now
+        self.others_answered = ""
+
+    def answered_another(self, detail: str) -> None:
+        """An authentic acknowledgement answered another plant session than this one
+        (``detail``: which, e.g. ``answers session A, not B``)."""
+        self.others_answered = detail
+
+    def check(self, now: int, k: int, lockstep: bool) -> Alarm | None:
+        """The watchdog's verdict at ``now`` for the current sample ``k`` (every 0.25 s)."""
+        if self.u0_deadline is not None:
+            if now > self.u0_deadline:
+                return Alarm("fail", f"no control for sample 0 within stall_timeout = "
+                                     f"{self.stall_timeout:g} s: the controller never "
+                                     "answered, and the clock never started without u0 in "
+                                     "force")
+            return self._resend_if_idle(now)
+        if not lockstep:
+            return None
+        silent = (now - self.answered_at) * 1e-9
+        if silent >= self.stall_timeout:
+            return Alarm("fail", f"the controller stopped answering: no acknowledgement of "
+                                 f"sample {k} for {silent:.0f} s (lockstep, stall_timeout = "
+                                 f"{self.stall_timeout:g} s)")
+        alarm = self._resend_if_idle(now)
+        if alarm is not None and self.others_answered:
+            return Alarm("fail", f"conflict on 'sim_sync': no acknowledgement of sample {k} "
+                                 f"for {alarm.text} s, while the acknowledgements "
+                                 f"{self.others_answered.split(':')[0]}: two live runs with "
+                                 "one key file on this domain?")
+        return alarm
+
+    def _resend_if_idle(self, now: int) -> Alarm | None:
+        idle = (now - self.last_progress) * 1e-9
+        if idle < self.resend_after:
+            return None
+        self.resends += 1
+        self.last_progress = now
+        return Alarm("resend", f"{idle:.1f}")
+
+
+@dataclass
+class PlantCounts:
+    """The plant's counters of a run."""
+
+    samples_published: int = 0
+    sync_rejected: dict = field(default_factory=dict)   # acknowledgements refused, by kind
+    control_lags: list = field(default_factory=list)    # realtime: sim time a control came late
+    #: the last controls applied, as (sample k, stamp ns, u) -- for inspection
+    applied: deque = field(default_factory=lambda: deque(maxlen=1000))
+
+
+@dataclass
+class CachedWriters:
+    """``Writers`` of the control topic, for :class:`~.plant_loop.ControlGate`: the graph
+    is asked again when the matched count changes, when it named every writer more than
+    ``max_age_ns`` ago, and whenever some writer was not named yet (a graph query costs
+    about 0.2 ms; controls can come every sample).
+
+    Parameters
+    ----------
+    names : callable
+        ``names() -> ((namespace, node), ...)``: the graph's writers of the topic.
+    matched : callable
+        ``matched() -> int``: the writers DDS matched.
+    now : callable
+        The steady clock in ns.
+    """
+
+    names: Callable[[], tuple]
+    matched: Callable[[], int]
+    now: Callable[[], int]
+    max_age_ns: int = 1_000_000_000
+    _last: Writers | None = None
+    _at: int = 0
+
+    def __call__(self) -> Writers:
+        matched, now, w = self.matched(), self.now(), self._last
+        if (w is None or w.matched != matched or now - self._at > self.max_age_ns
+                or len(w.nodes) < matched or any(n == UNKNOWN_NODE for _, n in w.nodes)):
+            w = self._last = Writers(tuple(self.names()), matched)
+            self._at = now
+        return w
+
+
+@dataclass
+class HeldControl:
+    """A control held until the graph names its writer (a newer one replaces it)."""
+
+    warn_after_ns: int = 2_000_000_000
+    msg: Any = None
+    since: int = 0
+
+    def hold(self, msg: Any, now: int, retry: bool) -> bool:
+        """Hold ``msg`` (again, when ``retry``); returns whether it has now been held for
+        longer than ``warn_after_ns`` (worth a warning)."""
+        self.msg = msg
+        if not retry:
+            self.since = now
+            return False
+        return now - self.since > self.warn_after_ns
+
+    def take(self) -> Any:
+        """The held control (None: none), no longer held."""
+        msg, self.msg = self.msg, None
+        return msg

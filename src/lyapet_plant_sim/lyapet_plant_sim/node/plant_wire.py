@@ -1,0 +1,76 @@
+"""What the plant puts on the wire: its state frames (signed), ``/clock`` and its records on
+``/diagnostics``, with the publishers they go out on."""
+from __future__ import annotations
+
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+
+from lyapet_plant_sim.wire import topics
+from lyapet_plant_sim.wire.codec import JointStateLayout, ns_to_time
+from lyapet_plant_sim.wire.signing import TAG_LENGTH, MessageAuth, joint_body
+
+__all__ = ["PlantWire"]
+
+
+class PlantWire:
+    """The plant's publishers.
+
+    States go out as CDR frames built from their layout (no message object to fill and
+    convert); the last one is kept for a resend, which gets a new tag.
+
+    Parameters
+    ----------
+    node : Node
+        The plant node.
+    auth : MessageAuth
+        Signs states and records.
+    state_names : list of str
+        The model's states.
+    publish_clock : bool
+        Publish ``/clock`` (sim time) before each state.
+    """
+
+    def __init__(self, node: Node, auth: MessageAuth, state_names: list[str],
+                 publish_clock: bool):
+        self.auth, self.names = auth, list(state_names)
+        self.state = topics.publisher(node, topics.STATE)
+        self.diagnostics = topics.publisher(node, topics.DIAGNOSTICS)
+        self.layout = JointStateLayout(self.names, frame_id_length=(
+            TAG_LENGTH if auth.on else 0))
+        self.last_state: tuple[int, bytes] | None = None
+        self._clock_msg = ClockMsg()
+        self._clock = topics.publisher(node, topics.CLOCK) if publish_clock else None
+
+    def clock(self, t_ns: int) -> None:
+        """``/clock`` at sim time ``t_ns`` (no reader: nothing serialised)."""
+        if self._clock is not None and self._clock.get_subscription_count():
+            self._clock_msg.clock = ns_to_time(t_ns)
+            self._clock.publish(self._clock_msg)
+
+    def send_state(self, t_ns: int, values: bytes) -> None:
+        """Publish the state of sample time ``t_ns`` (``values``: little-endian float64),
+        signed with the next tag, as the serialised JointState DDS carries."""
+        tag = self.auth.tag(topics.STATE, joint_body(t_ns, self.names, values))
+        self.state.publish(self.layout.frame(t_ns, tag, values))
+        self.last_state = (t_ns, values)
+
+    def resend_state(self) -> None:
+        """The last state again, with a new tag."""
+        self.send_state(*self.last_state)
+
+    def record(self, msg) -> None:
+        """A record on ``/diagnostics`` (signed)."""
+        self.auth.publish(self.diagnostics, topics.DIAGNOSTICS, msg)
+
+    def readers(self) -> int:
+        """The state readers matched."""
+        return self.state.get_subscription_count()
+
+    def wait_for_state_readers(self, seconds: float) -> None:
+        """Wait until every state reader acknowledged what went out (at most ``seconds``)."""
+        self.state.wait_for_all_acked(Duration(seconds=seconds))
+
+    def flush_records(self, seconds: float = 1.0) -> None:
+        """Wait until the records reached their readers (at most ``seconds``)."""
+        self.diagnostics.wait_for_all_acked(Duration(seconds=seconds))
