@@ -79,7 +79,7 @@ def no_callback_errors(request, monkeypatch):
 
         def recorded(*a, _real=real, **k):
             res = _real(*a, **k)
-            reports.append(res.dds.get("nodes", {}))
+            reports.append(res.dds.nodes)
             return res
         monkeypatch.setattr(runner, name, recorded)
     yield
@@ -88,8 +88,8 @@ def no_callback_errors(request, monkeypatch):
     errors = {n.get_fully_qualified_name(): n.callback_errors for n in nodes
               if getattr(n, "callback_errors", None)}
     for stats in reports:
-        errors.update({name: s["callback_errors"] for name, s in stats.items()
-                       if s.get("callback_errors")})
+        errors.update({name: s.callback_errors for name, s in stats.items()
+                       if getattr(s, "callback_errors", None)})
     assert errors == {}, f"callback errors: {errors}"
 
 
@@ -229,10 +229,10 @@ def _assert_clean(meter, plant, monitor):
     scen = load_scenario("acc_distance").with_overrides(t_end=SIGNED_T_END)
     ref, rep = scen.reference(), meter.result()
     assert compare_with_reference(rep, ref)["identical"]
-    assert rep.status == "complete" and rep.dds["tally_complete"]
-    assert rep.dds["messages"]["control"] == monitor.published == ref.n_events
+    assert rep.status == "complete" and rep.dds.tally_complete
+    assert rep.dds.messages.control == monitor.published == ref.n_events
     assert plant.gate.applied == ref.n_events
-    assert rep.bound_ok and rep.dds["authenticated"]
+    assert rep.bound_ok and rep.dds.authenticated
     return rep
 
 

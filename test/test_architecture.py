@@ -199,3 +199,24 @@ def test_the_event_rule_comparison_has_one_home():
 @pytest.mark.parametrize("name", sorted(MODULES))
 def test_every_module_has_a_docstring(name):
     assert ast.get_docstring(ast.parse(MODULES[name].read_text())), name
+
+
+NODE_CLASSES = {f"{PS}.node.plant_sim": "PlantSim", f"{LR}.nodes.trigger_monitor":
+                "TriggerMonitor", f"{LR}.nodes.traffic_meter": "TrafficMeter",
+                f"{LR}.nodes.lossy_relay": "LossyRelay"}
+
+
+@pytest.mark.parametrize("module", sorted(NODE_CLASSES))
+def test_a_node_class_keeps_at_most_20_attributes(module):
+    """Nodes are adapters: their logic lives in ROS-free classes (the books, the watch,
+    the monitor loop), so a node keeps its settings, those objects and its endpoints."""
+    tree = ast.parse(MODULES[module].read_text())
+    cls = next(n for n in tree.body if isinstance(n, ast.ClassDef)
+               and n.name == NODE_CLASSES[module])
+    attrs = set()
+    for node in ast.walk(cls):
+        targets = (node.targets if isinstance(node, ast.Assign) else [node.target]
+                   if isinstance(node, (ast.AnnAssign, ast.AugAssign)) else [])
+        attrs |= {e.attr for t in targets for e in ast.walk(t) if isinstance(e, ast.Attribute)
+                  and isinstance(e.value, ast.Name) and e.value.id == "self"}
+    assert 5 <= len(attrs) <= 20, sorted(attrs)

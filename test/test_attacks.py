@@ -82,9 +82,9 @@ def test_non_ascii_and_malformed_tags_are_bad_signatures_and_cost_nothing_else(
     rep = assert_clean(meter, plant, mon)
     r.spin_until(lambda: counted(meter.auth.stats()["rejected"], "state") >= n,
                  what="the meter's count")
-    assert rep.dds["foreign"]["state"] == {"bad_signature": n}
-    assert rep.dds["messages"]["state"] == plant.k_final + 1 and n >= plant.k_final + 1
-    assert rep.dds["cross_talk"] == {}            # the right key id, a malformed MAC
+    assert rep.dds.foreign["state"] == {"bad_signature": n}
+    assert rep.dds.messages.state == plant.k_final + 1 and n >= plant.k_final + 1
+    assert rep.dds.cross_talk == {}            # the right key id, a malformed MAC
     assert mon.callback_errors == plant.callback_errors == meter.callback_errors == {}
 
 
@@ -122,7 +122,7 @@ def test_a_recording_of_an_earlier_run_with_the_same_key_file_is_refused(
     assert plant.auth.stats()["rejected"]["control"] == {"replayed": len(controls)}
     assert mon.rejected == {"replayed": 500}
     rep = assert_clean(meter, plant, mon)
-    assert rep.dds["foreign"]["state"] == {"replayed": 500}
+    assert rep.dds.foreign["state"] == {"replayed": 500}
 
 
 def assert_own_controls(plant, scen):
@@ -163,7 +163,7 @@ def test_two_live_runs_with_one_key_file_both_end_failed_never_applying_the_othe
         assert_own_controls(plant, s)
         assert plant.failed.startswith("conflict on ") and plant.k < plant.k_final
         rep = meter.result()
-        assert rep.status == "failed" and rep.dds["failure"]
+        assert rep.status == "failed" and rep.dds.failure
 
 
 @pytest.mark.parametrize("attack", ["a million names", "a 10 MB frame id",
@@ -216,7 +216,7 @@ def test_floods_from_writers_without_the_key_are_sized_before_use_and_bounded(
     if attack == "random key ids":
         # every key id counted, 16 by name and the rest together; at most 9 ERROR lines
         # per node (8 key ids, then one saying more are counted only)
-        assert sum(rep.dds["cross_talk"].values()) == n and len(rep.dds["cross_talk"]) <= 17
+        assert sum(rep.dds.cross_talk.values()) == n and len(rep.dds.cross_talk) <= 17
         news = [st.message for d in diags for st in d.status
                 if st.name == "trigger_monitor: health" and st.message.startswith("cross")]
         assert len(news) == 9 and "further ones are counted, not logged" in news[-1]
@@ -225,7 +225,7 @@ def test_floods_from_writers_without_the_key_are_sized_before_use_and_bounded(
     if attack != "random key ids":
         r.spin_until(lambda: counted(meter.books.rejected, "state") >= n,
                      what="the meter's count")
-        assert rep.dds["rejected"]["state"] == {"oversized": n}
+        assert rep.dds.rejected["state"] == {"oversized": n}
         r.spin_until(lambda: plant.gate.rejected.get("oversized", 0) >= sent["control"],
                      what="the plant's count")
         assert plant.gate.rejected == {"oversized": sent["control"]}

@@ -93,7 +93,7 @@ def test_forged_controls_stamped_like_real_states_are_never_applied(
     assert plant.auth.stats()["foreign_keys"] == {OTHER_RUN.kid: sent["foreign_key"]}
     assert f"{namespace.rstrip('/')}/trigger_monitor" in plant.gate.rogues or \
         plant.gate.rogues == set()       # same name as the controller: only the tag tells
-    assert sum(sent.values()) == plant.k_final + 1 and rep.dds["cross_talk"] == {
+    assert sum(sent.values()) == plant.k_final + 1 and rep.dds.cross_talk == {
         OTHER_RUN.kid: sent["foreign_key"]}
 
 
@@ -128,8 +128,8 @@ def test_fake_states_neither_reset_nor_steer_the_controller(ros, key, signed_run
                  what="every fake state at the monitor")
     assert mon.rejected == expected and mon.resets == 0
     rep = assert_clean(meter, plant, mon)
-    assert rep.dds["messages"]["state"] == plant.k_final + 1          # no fake one booked
-    assert rep.dds["foreign"]["state"] == expected
+    assert rep.dds.messages.state == plant.k_final + 1          # no fake one booked
+    assert rep.dds.foreign["state"] == expected
     assert sum(sent.values()) == 3 + plant.k_final + 1 and rep.max_ratio <= 1.0 + 1e-9
 
 
@@ -185,10 +185,10 @@ def test_two_runs_on_one_domain_are_cross_talk_to_each_other(
                                                             plant_a))
     for meter, plant, mon, other, other_plant in runs:
         rep = assert_clean(meter, plant, mon)
-        assert set(rep.dds["cross_talk"]) == {other.kid}
+        assert set(rep.dds.cross_talk) == {other.kid}
         # the other run's states reached this meter (all but those sent before its reader
         # matched) and none was booked (assert_clean: K + 1 states)
-        foreign = rep.dds["foreign"]["state"]
+        foreign = rep.dds.foreign["state"]
         assert set(foreign) == {"bad_signature"}
         assert other_plant.k_final // 2 < foreign["bad_signature"] <= other_plant.k_final + 1 + \
             other_plant.resends
@@ -267,7 +267,7 @@ def test_a_second_monitor_with_the_key_ends_the_run_failed_with_a_conflict(ros, 
         "conflict on 'sim_sync'")
     assert plant.k < plant.k_final                            # stopped at once, not at t_end
     rep = meter.result()
-    assert rep.status == "failed" and rep.dds["failure"] == f"plant_sim: {plant.failed}"
+    assert rep.status == "failed" and rep.dds.failure == f"plant_sim: {plant.failed}"
     # until then both monitors computed the same controls: every control applied is the
     # reference's control of its stamp
     ref = load_scenario("acc_distance").with_overrides(t_end=T_END).reference()

@@ -20,26 +20,26 @@ def assert_same_as_reference(rep, ref, scen):
     assert compare_with_reference(rep, ref)["identical"]
     # every state the meter received is the offline sample, and the bound held on each
     K = last_sample(scen.run.t_end, scen.run.sample_period)
-    assert rep.dds["messages"]["state"] == K + 1
+    assert rep.dds.messages.state == K + 1
     np.testing.assert_allclose(rep.p, ref.p, rtol=0, atol=1e-12)
     np.testing.assert_allclose(rep.event_states, ref.event_states, rtol=0, atol=1e-12)
     assert rep.bound_ok and rep.V.size == K + 1
     # the tally: published by the monitor = received by the meter = event records
-    assert rep.status == "complete" and rep.dds["tally_complete"]
-    assert rep.dds["messages"]["control"] == rep.dds["monitor_published"] == \
-        rep.dds["messages"]["events"]
-    assert [int(e["event_index"]) for e in rep.dds["event_records"]] == list(range(rep.n_events))
-    nodes = rep.dds["nodes"]
-    assert nodes["trigger_monitor"]["published"] == rep.n_events
-    assert nodes["plant_sim"]["controls_applied"] == rep.n_events
-    assert nodes["plant_sim"]["samples_published"] == K + 1
+    assert rep.status == "complete" and rep.dds.tally_complete
+    assert rep.dds.messages.control == rep.dds.monitor_published == \
+        rep.dds.messages.events
+    assert [int(e["event_index"]) for e in rep.dds.event_records] == list(range(rep.n_events))
+    nodes = rep.dds.nodes
+    assert nodes["trigger_monitor"].published == rep.n_events
+    assert nodes["plant_sim"].controls_applied == rep.n_events
+    assert nodes["plant_sim"].samples_published == K + 1
     # the meter read every state from its CDR bytes as DDS delivered them (the frame
     # without serialize_message's trailing padding), never through the slow full decode
-    assert nodes["traffic_meter"]["states_deserialised"] == 0
+    assert nodes["traffic_meter"].states_deserialised == 0
     # lyapet run signs every run with a key of its own; nothing failed authentication
-    assert rep.dds["authenticated"] and rep.dds["foreign"] == {} == rep.dds["cross_talk"]
-    assert all(n["auth"]["authenticated"] and n["auth"]["rejected"] == {}
-               for n in nodes.values() if "auth" in n)
+    assert rep.dds.authenticated and rep.dds.foreign == {} == rep.dds.cross_talk
+    assert all(n.auth["authenticated"] and n.auth["rejected"] == {}
+               for n in nodes.values() if hasattr(n, "auth"))
 
 
 def test_acc_distance_in_process_lockstep_equals_offline_sampled(domain_id):
@@ -48,16 +48,16 @@ def test_acc_distance_in_process_lockstep_equals_offline_sampled(domain_id):
     ref = scen.reference()
     assert ref.n_events == 50          # offline h = 0.01 s, 30 s
     assert_same_as_reference(rep, ref, scen)
-    assert rep.dds["processes"]["mode"] == "in-process"
+    assert rep.dds.processes["mode"] == "in-process"
 
 
 def test_acc_distance_three_processes_equals_offline_sampled(domain_id):
     scen = load_scenario("acc_distance").with_overrides(t_end=30.0)
     rep = run_dds(scen, RunOptions(processes=True, timeout=300))
     assert_same_as_reference(rep, scen.reference(), scen)
-    assert set(rep.dds["nodes"]) == {"plant_sim", "trigger_monitor", "traffic_meter"}
-    assert rep.dds["processes"]["mode"] == "processes"
-    assert all(v > 0 for v in rep.dds["processes"]["peak_rss_kb"].values())
+    assert set(rep.dds.nodes) == {"plant_sim", "trigger_monitor", "traffic_meter"}
+    assert rep.dds.processes["mode"] == "processes"
+    assert all(v > 0 for v in rep.dds.processes["peak_rss_kb"].values())
     # one schema in both modes: the report survives JSON and reads back equal
     back = RunResult.from_json(rep.to_json())
     assert back.to_json() == rep.to_json()
@@ -68,7 +68,7 @@ def test_anta_tabuada_over_dds_two_control_messages(domain_id):
     # paper's 200 s add 18,000 lockstep samples and no event (the offline tests run them)
     scen = load_scenario("anta_tabuada").with_overrides(t_end=20.0)
     rep = run_dds(scen, RunOptions(domain_id=domain_id, timeout=600))
-    assert rep.dds["messages"]["control"] == 2 and rep.status == "complete"
+    assert rep.dds.messages.control == 2 and rep.status == "complete"
     assert rep.event_times.tolist() == pytest.approx([0.0, 5.27])
     assert compare_with_reference(rep, scen.reference())["identical"]
     assert rep.bound_ok and rep.n_checked == 2001
@@ -82,13 +82,13 @@ def test_realtime_run_accounts_for_every_event(domain_id, name):
     scen = load_scenario(name).with_overrides(t_end=20.0, clock_mode="realtime",
                                               real_time_factor=10.0)
     rep = run_dds(scen, RunOptions(domain_id=domain_id, timeout=120))
-    nodes = rep.dds["nodes"]
-    assert rep.status == "complete" and rep.dds["tally_complete"]
-    assert nodes["plant_sim"]["controls_applied"] == rep.n_events
-    assert nodes["trigger_monitor"]["published"] == rep.n_events
-    assert nodes["plant_sim"]["samples_published"] == 2001
-    assert len(nodes["plant_sim"]["sim_lag_s"]) == rep.n_events
-    assert rep.dds["latency_wall_s"]["n"] == rep.n_events
+    nodes = rep.dds.nodes
+    assert rep.status == "complete" and rep.dds.tally_complete
+    assert nodes["plant_sim"].controls_applied == rep.n_events
+    assert nodes["trigger_monitor"].published == rep.n_events
+    assert nodes["plant_sim"].samples_published == 2001
+    assert len(nodes["plant_sim"].sim_lag_s) == rep.n_events
+    assert rep.dds.latency_wall_s["n"] == rep.n_events
     samples = set(np.round(rep.t * 1e9).astype(np.int64))
     assert set(np.round(rep.event_times * 1e9).astype(np.int64)) <= samples
     np.testing.assert_array_equal(rep.event_times[0], 0.0)

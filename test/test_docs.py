@@ -61,3 +61,13 @@ def test_where_is_names_existing_code(paper, files, funcs):
     known = set().union(*(defined_names(p) for p in paths))
     for f in funcs.split(","):
         assert f.strip() in known, (paper, f, files)
+
+
+def test_the_result_schema_doc_is_generated_from_the_dataclasses():
+    from lyapet_ros.report.schema_doc import markdown as schema
+    doc = (ROOT / "docs" / "result_schema.md").read_text()
+    assert doc == schema(), "run: python -m lyapet_ros.report.schema_doc --write " \
+                            "docs/result_schema.md"
+    for row in ("| `dds.messages.control` | int |", "| `dds.tally_complete` | bool |",
+                "| `samples_published` | int |", "| `certificate_violations` | list |"):
+        assert row in doc

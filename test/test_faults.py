@@ -14,6 +14,7 @@ from lyapet_plant_sim.node.plant_sim import PlantSim
 from lyapet_plant_sim.wire import topics
 from lyapet_plant_sim.wire.codec import control_msg, state_msg, time_to_ns
 from lyapet_plant_sim.wire.diagnostics import diagnostic_values
+from lyapet_ros.core.dds_report import Missing
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
 from lyapet_ros.offline.scenario import load_scenario
@@ -64,7 +65,7 @@ def test_plant_holds_the_last_valid_control(ros):
         pub.publish(m)
         r.spin_until(lambda i=i: sum(plant.gate.rejected.values()) == i, what="a rejection")
     assert plant.gate.rejected == {"non_finite": 2, "out_of_limits": 2, "wrong_size": 1}
-    assert plant.u.tolist() == [1.25] and plant.stats()["controls_applied"] == 1
+    assert plant.u.tolist() == [1.25] and plant.stats().controls_applied == 1
     # each rejection is one WARN status on /diagnostics carrying every counter
     r.spin_until(lambda: len(health) == 5, what="the health records")
     assert {st.level for st in health} == {DiagnosticStatus.WARN}
@@ -133,13 +134,13 @@ def test_monitor_restart_mid_run(ros):
     r.spin_until(lambda: plant.done and meter.finished, timeout=120, what="the end")
     rep = meter.result().dds
     assert mon2.loop.t_start > outage_start          # a fresh t0 on its first sample
-    sessions = rep["monitor_sessions"]
+    sessions = rep.monitor_sessions
     assert len(sessions) == 2
     assert sessions[0]["published"] == before
     assert sessions[1]["first_event_s"] == pytest.approx(mon2.loop.t_start)
     assert sessions[0]["outage_after_s"] > 100 * 0.01
-    assert rep["messages"]["control"] == before + mon2.published == rep["monitor_published"]
-    assert rep["tally_complete"] and meter.complete
+    assert rep.messages.control == before + mon2.published == rep.monitor_published
+    assert rep.tally_complete and meter.complete
 
 
 @pytest.mark.ros
@@ -178,7 +179,7 @@ def test_plant_restart_gets_the_last_control_and_the_loop_continues(ros):
     # (the new run fires its own event at the same stamp later: that one is applied)
     assert all(s <= to_ns((k + 1) * 0.01) for k, s, _ in plant2.applied if k >= 0)
     assert mon.resets == 1 and plant2.samples_published == 601
-    assert meter.result().dds["tally_complete"]
+    assert meter.result().dds.tally_complete
 
 
 @pytest.mark.ros
@@ -196,8 +197,8 @@ def test_a_meter_that_lags_the_whole_run_still_receives_every_state(ros, spin_un
         assert meter.books.states_received == 0
         spin_until(late, lambda: meter.complete, what="the meter catching up")
         res = meter.result()
-        assert res.dds["messages"]["state"] == plant.samples_published == 2001
-        assert res.dds["tally_complete"] and res.V.size == 2001
+        assert res.dds.messages.state == plant.samples_published == 2001
+        assert res.dds.tally_complete and res.V.size == 2001
     finally:
         late.remove_node(meter)
         meter.destroy_node()
@@ -230,10 +231,10 @@ def test_a_dropped_control_ends_the_run_incomplete_not_in_a_timeout(ros):
     for n in (plant, mon, meter):
         r.ex.remove_node(n)
         n.destroy_node()
-    assert res.status == "incomplete" and res.dds["tally_complete"] is False
-    assert res.dds["missing"] == {"controls": 1, "events": 0, "states": 0, "state_ranges": []}
-    assert res.dds["monitor_published"] == mon.published == seen[0] == 21
-    assert res.dds["messages"]["control"] == 20 and meter.books.timed_out
+    assert res.status == "incomplete" and res.dds.tally_complete is False
+    assert res.dds.missing == Missing(controls=1, events=0, states=0, state_ranges=[])
+    assert res.dds.monitor_published == mon.published == seen[0] == 21
+    assert res.dds.messages.control == 20 and meter.books.timed_out
 
 
 @pytest.mark.ros
@@ -247,13 +248,13 @@ def test_relay_is_transparent_and_deterministic(domain_id):
                                       relay={"loss": 0.1, "delay": 0.05, "seed": 3}))
              for _ in range(2)]
     assert compare_with_reference(lossy[0], lossy[1])["identical"]
-    relay = [rep.dds["nodes"]["lossy_relay"] for rep in lossy]
-    assert relay[0]["dropped"] == relay[1]["dropped"] > 0
-    assert relay[0]["forwarded"] + relay[0]["dropped"] == 1001
+    relay = [rep.dds.nodes["lossy_relay"] for rep in lossy]
+    assert relay[0].dropped == relay[1].dropped > 0
+    assert relay[0].forwarded + relay[0].dropped == 1001
     for rep in (clean, *lossy):
-        assert rep.dds["tally_complete"] and rep.status == "complete"
+        assert rep.dds.tally_complete and rep.status == "complete"
     # a 50 ms control delay breaks the certificate, and the monitor says when and by how much
-    cv = lossy[0].dds["nodes"]["trigger_monitor"]["certificate_violations"]
+    cv = lossy[0].dds.nodes["trigger_monitor"].certificate_violations
     assert cv and cv[0][1] > 1.0 and 0.0 < cv[0][0] <= 10.0
 
 
@@ -261,8 +262,8 @@ def test_relay_is_transparent_and_deterministic(domain_id):
 def test_zeno_over_dds_dwell_violations_are_deferred_and_counted(domain_id):
     scen = load_scenario("rotation_zeno").with_overrides(min_inter_event=0.03)
     rep = run_dds(scen, RunOptions(domain_id=domain_id))
-    assert rep.dds["nodes"]["trigger_monitor"]["dwell_violations"] > 10
-    assert rep.dds["tally_complete"]
+    assert rep.dds.nodes["trigger_monitor"].dwell_violations > 10
+    assert rep.dds.tally_complete
     assert min(np.diff(rep.event_times)) >= 0.03 - 1e-9
     np.testing.assert_allclose(rep.event_times, scen.reference().event_times, atol=1e-9)
 
@@ -315,4 +316,4 @@ def test_a_plant_that_leaves_before_its_final_records_ends_the_run_incomplete(ro
     r.spin_until(lambda: meter.finished, what="the meter giving up")
     res = meter.result()
     assert meter.books.timed_out and res.status == "incomplete"
-    assert res.dds["missing"]["states"] == 98                  # samples 3..100 of t_end 1 s
+    assert res.dds.missing.states == 98                  # samples 3..100 of t_end 1 s

@@ -54,7 +54,7 @@ def test_a_state_at_the_start_far_out_of_domain_neither_crashes_nor_stalls(ros):
     r.spin_until(lambda: plant.done and meter.finished, timeout=60, what="the end")
     assert mon.rejected["out_of_domain"] == 101 and mon.published == 0
     res = meter.result()
-    assert res.dds["sessions"][0]["out_of_domain"] == 101 and not res.bound_ok
+    assert res.dds.sessions[0]["out_of_domain"] == 101 and not res.bound_ok
     assert mon.callback_errors == {} and meter.callback_errors == {}
 
 
@@ -85,9 +85,9 @@ def test_a_meter_that_joins_late_reports_the_samples_it_missed(ros):
     r.spin_until(lambda: plant.done and meter.finished, timeout=60, what="the end")
     res = meter.result()
     assert res.status == "incomplete"
-    (a, b), *_ = res.dds["missing"]["state_ranges"]
+    (a, b), *_ = res.dds.missing.state_ranges
     assert a == 0.0 and 1.0 <= b < 4.0                  # the samples before it joined
-    assert res.dds["missing"]["states"] == 401 - res.dds["messages"]["state"]
+    assert res.dds.missing.states == 401 - res.dds.messages.state
 
 
 @pytest.mark.ros
@@ -244,13 +244,13 @@ def test_a_plant_restart_starts_a_new_session_in_the_report(ros):
     plant2 = r.add(PlantSim(context=r.ctx))
     r.spin_until(lambda: plant2.done and meter.finished, timeout=60, what="the second run")
     res = meter.result()
-    first, second = res.dds["sessions"]
+    first, second = res.dds.sessions
     assert first["states"] >= 251 and second["states"] == 401 and second["missing_states"] == 0
     assert first["missing_ranges"][-1][1] == pytest.approx(4.0)    # the first ended early
     assert np.all(np.diff(res.event_times) > 0) and res.event_times[0] == 0.0
-    assert res.dds["monitor_sessions"][0]["sim_reset_after"] is True
+    assert res.dds.monitor_sessions[0]["sim_reset_after"] is True
     assert all(s.get("outage_after_s") is None or s["outage_after_s"] >= 0
-               for s in res.dds["monitor_sessions"])
+               for s in res.dds.monitor_sessions)
 
 
 # -- 8: signals ------------------------------------------------------------------------------------
@@ -301,11 +301,11 @@ def test_a_real_time_factor_out_of_reach_is_warned_and_reported(ros):
     r.spin_until(lambda: plant.done and meter.finished, timeout=120, what="the run")
     # 1 us of wall time per sample (publish, sign, integrate) is out of reach, so the plant
     # falls behind; what is asserted is that it says so, and that plant and meter agree
-    pacing = plant.stats()["pacing"]
+    pacing = plant.stats().pacing
     achieved = pacing["achieved_real_time_factor"]
     assert plant.pace.warned == (achieved < 950) and plant.pace.warned
     assert pacing["late_samples"] > 0
-    assert meter.result().dds["achieved_real_time_factor"] < 950
+    assert meter.result().dds.achieved_real_time_factor < 950
 
 
 # -- 10: a run-time sigma change is in the report ------------------------------------------------
@@ -322,8 +322,8 @@ def test_a_sigma_change_is_recorded_and_the_certificate_is_piecewise(ros):
     assert mon.loop.bound.starts[-1] == t_c and mon.loop.bound.sigmas[-1] == 0.5
     r.spin_until(lambda: plant.done and meter.finished, timeout=60, what="the end")
     res = meter.result()
-    assert res.dds["sigma_changes"] == [[t_c, 0.5]]
-    later = [e for e in res.dds["event_records"] if float(e["t_n"]) > t_c]
+    assert res.dds.sigma_changes == [[t_c, 0.5]]
+    later = [e for e in res.dds.event_records if float(e["t_n"]) > t_c]
     assert later and {e["sigma"] for e in later} == {"0.5"}
     assert res.bound_ok and mon.certificate_violations == []
 

@@ -72,7 +72,7 @@ def test_a_lockstep_handshake_that_stops_being_answered_ends_the_run(ros):
                                    f"of sample {plant.k} for ")
     assert plant.k < plant.k_final and plant.resends >= 1
     rep = meter.result()
-    assert rep.status == "failed" and rep.dds["failure"] == f"plant_sim: {plant.failed}"
+    assert rep.status == "failed" and rep.dds.failure == f"plant_sim: {plant.failed}"
 
 
 @pytest.mark.ros

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from lyapet_plant_sim.core.run_config import RunConfig
+from lyapet_ros.core.dds_report import DdsReport, Messages
 from lyapet_ros.core.designs import make_design
 from lyapet_ros.core.node_config import MeterConfig, MonitorConfig
 from lyapet_ros.meter.books import MeterBooks
@@ -52,11 +53,12 @@ def test_a_whole_run_is_complete_and_its_dds_section_adds_up():
     assert [c[0] for c in ctl] == [0, 50 * NS] and ctl[0][1] == (-1.0,)
     dds = traffic(b, session, ctl, RUN, {"authenticated": False, "rejected": {},
                                          "foreign_keys": {}, "second_sessions": {}}, None)
-    assert dds["messages"] == {"control": 2, "events": 2, "state": 101,
-                               "state_received": 101, "rejected": 0}
-    assert dds["tally_complete"] and dds["missing"]["states"] == 0
-    assert dds["latency_wall_s"]["n"] == 2 and dds["latency_wall_s"]["max"] == pytest.approx(500e-9)
-    assert dds["loop_samples_per_wall_s"] == 100 / 0.1          # 100 intervals of 1 ms
+    assert dds.messages == Messages(control=2, events=2, state=101, state_received=101,
+                                    rejected=0)
+    assert dds.tally_complete and dds.missing.states == 0
+    assert dds.latency_wall_s["n"] == 2 and dds.latency_wall_s["max"] == pytest.approx(500e-9)
+    assert dds.loop_samples_per_wall_s == 100 / 0.1          # 100 intervals of 1 ms
+    assert DdsReport.from_json(dds.to_json()) == dds          # one schema, through JSON
 
 
 def test_a_missing_sample_is_incomplete_until_settle_timeout_then_given_up():
@@ -70,7 +72,7 @@ def test_a_missing_sample_is_incomplete_until_settle_timeout_then_given_up():
     session = b.book.sessions[-1]
     ranges = traffic(b, session, session_controls(b, session), RUN, {
         "authenticated": False, "rejected": {}, "foreign_keys": {},
-        "second_sessions": {}}, None)["missing"]["state_ranges"]
+        "second_sessions": {}}, None).missing.state_ranges
     assert np.allclose(ranges, [[0.37, 0.37]])
 
 

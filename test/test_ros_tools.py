@@ -57,10 +57,10 @@ def test_a_realtime_run_starts_its_clock_once_u0_is_in_force(domain_id):
     scen = load_scenario("acc_distance").with_overrides(
         t_end=2.0, clock_mode="realtime", real_time_factor=4.0)
     rep = run_dds(scen, RunOptions(domain_id=domain_id, timeout=120))
-    nodes = rep.dds["nodes"]
-    assert nodes["trigger_monitor"]["certificate_violations"] == []
+    nodes = rep.dds.nodes
+    assert nodes["trigger_monitor"].certificate_violations == []
     assert rep.bound_ok and rep.max_ratio <= 1.0 + 1e-9
-    assert nodes["plant_sim"]["sim_lag_s"][0] == 0.0        # u0 acted from t = 0 exactly
+    assert nodes["plant_sim"].sim_lag_s[0] == 0.0        # u0 acted from t = 0 exactly
     # then the run is the offline sampled reference up to the realtime lag of later events
     ref = scen.reference()
     np.testing.assert_allclose(rep.p[:2], ref.p[:2], rtol=0, atol=1e-12)

@@ -108,16 +108,16 @@ def one_run(attack: str | None, key_file: Path, kid: str, domain_id: int) -> dic
         if proc is not None:
             proc.kill()
             proc.wait()
-    nodes = rep.dds["nodes"]
-    return {"wall_s": rep.dds["wall_time_s"], "peak_rss_kb": rep.dds["processes"]["peak_rss_kb"],
+    nodes = rep.dds.nodes
+    return {"wall_s": rep.dds.wall_time_s, "peak_rss_kb": rep.dds.processes["peak_rss_kb"],
             "status": rep.status,
             "identical": compare_with_reference(rep, scen.reference())["identical"],
-            "monitor_rejected": nodes.get("trigger_monitor", {}).get("rejected"),
-            "plant_rejected": nodes.get("plant_sim", {}).get("controls_rejected"),
-            "meter_rejected": rep.dds.get("rejected"), "meter_foreign": rep.dds["foreign"],
-            "cross_talk_entries": len(rep.dds["cross_talk"]),
-            "callback_errors": {n: s.get("callback_errors") for n, s in nodes.items()
-                                if s.get("callback_errors")}}
+            "monitor_rejected": getattr(nodes.get("trigger_monitor"), "rejected", None),
+            "plant_rejected": getattr(nodes.get("plant_sim"), "controls_rejected", None),
+            "meter_rejected": rep.dds.rejected, "meter_foreign": rep.dds.foreign,
+            "cross_talk_entries": len(rep.dds.cross_talk),
+            "callback_errors": {n: s.callback_errors for n, s in nodes.items()
+                                if getattr(s, "callback_errors", None)}}
 
 
 def bench_attacks(repeat: int = 2, domain_id: int | None = None) -> dict:

@@ -54,7 +54,7 @@ def lockstep_on_off(repeat: int, domain_id: int) -> dict:
     for _ in range(repeat):
         for name, key in (("on", None), ("off", "")):
             rep = run_dds(scen, RunOptions(domain_id=domain_id, auth_key_file=key))
-            runs[name].append(rep.dds["loop_samples_per_wall_s"])
+            runs[name].append(rep.dds.loop_samples_per_wall_s)
     ratios = [a / b for a, b in zip(runs["on"], runs["off"])]
     return {"samples": int(scen.run.t_end / scen.run.sample_period) + 1,
             "samples_per_wall_s": runs, "ratio_on_to_off": [min(ratios), max(ratios)]}

@@ -93,21 +93,21 @@ def bench_executor(executor: str, repeat: int, domain_id: int) -> dict:
     best = None
     for _ in range(repeat):
         rep = run_dds(scen, RunOptions(domain_id=domain_id, executor=executor))
-        if best is None or rep.dds["loop_samples_per_wall_s"] > best.dds[
-                "loop_samples_per_wall_s"]:
+        if best is None or (rep.dds.loop_samples_per_wall_s
+                            > best.dds.loop_samples_per_wall_s):
             best = rep
-    rate = best.dds["loop_samples_per_wall_s"]   # first to last state, as ping-pong is timed
-    published = best.dds["nodes"]["plant_sim"]["samples_published"]
-    lockstep = {"samples": published, "wall_s": best.dds["wall_time_s"],
+    rate = best.dds.loop_samples_per_wall_s   # first to last state, as ping-pong is timed
+    published = best.dds.nodes["plant_sim"].samples_published
+    lockstep = {"samples": published, "wall_s": best.dds.wall_time_s,
                 "samples_per_wall_s": rate,
-                "samples_per_wall_s_with_startup": published / best.dds["wall_time_s"],
+                "samples_per_wall_s_with_startup": published / best.dds.wall_time_s,
                 "ratio_to_ping_pong": rate / raw["per_wall_s"], "target_ratio": 0.8}
     # the continuous strategy answers every sample: 1001 latency samples in 10 s
     rt = run_dds(scen.with_overrides(clock_mode="realtime", t_end=10.0, real_time_factor=1.0,
                                      strategy="continuous"),
                  RunOptions(domain_id=domain_id, executor=executor))
-    lat = rt.dds["latency_wall_s"]
-    lags = rt.dds["nodes"]["plant_sim"]["sim_lag_s"]
+    lat = rt.dds.latency_wall_s
+    lags = rt.dds.nodes["plant_sim"].sim_lag_s
     realtime = {"real_time_factor": 1.0, "strategy": "continuous (a control per sample)",
                 "controls": lat["n"], "latency_p50_s": lat["p50"],
                 "latency_p99_s": lat["p99"], "latency_max_s": lat["max"],
@@ -151,7 +151,7 @@ def callback_costs(executor: str, domain_id: int, t_end: float = 20.0) -> dict:
     finally:
         loop.close()
         ctx.try_shutdown()
-    n = res.dds["messages"]["state"]
+    n = res.dds.messages.state
     per = {k: {"us_per_sample": v[0] / n * 1e-3, "calls": v[1]} for k, v in spent.items()}
     inside = sum(v[0] for v in spent.values()) / n * 1e-3
     return {"samples": n, "callbacks": per, "in_callbacks_us_per_sample": inside,
@@ -167,8 +167,8 @@ def pacing(domain_id: int, rt_priority: int = 0) -> dict:
         s = load_scenario("acc_distance").with_overrides(t_end=t_end, clock_mode="realtime",
                                                          real_time_factor=rtf)
         rep = run_dds(s, RunOptions(domain_id=domain_id, rt_priority=rt_priority))
-        out[f"rtf_{rtf:g}"] = {"samples": rep.dds["nodes"]["plant_sim"]["samples_published"],
-                              **(rep.dds["nodes"]["plant_sim"].get("pacing") or {})}
+        out[f"rtf_{rtf:g}"] = {"samples": rep.dds.nodes["plant_sim"].samples_published,
+                              **(rep.dds.nodes["plant_sim"].pacing or {})}
     return out
 
 
@@ -176,8 +176,8 @@ def lockstep_rate(domain_id: int, executor: str, repeat: int, rt_priority: int =
     """Lockstep samples per wall second (first to last state), best of ``repeat``."""
     scen = load_scenario("acc_distance").with_overrides(clock_mode="lockstep")
     rates = [run_dds(scen, RunOptions(domain_id=domain_id, executor=executor,
-                                      rt_priority=rt_priority)).dds[
-        "loop_samples_per_wall_s"] for _ in range(repeat)]
+                                      rt_priority=rt_priority)).dds.loop_samples_per_wall_s
+             for _ in range(repeat)]
     return {"samples_per_wall_s": max(rates), "runs": rates}
 
 
@@ -241,9 +241,9 @@ def bench_dds(repeat: int = 1, domain_id: int | None = None) -> dict:
     out = {kind: bench_executor(kind, repeat, domain_id) for kind in ("single", "events")}
     scen = load_scenario("acc_distance").with_overrides(t_end=20.0, clock_mode="lockstep")
     procs = run_dds(scen, RunOptions(processes=True))
-    out["processes"] = {"wall_s": procs.dds["wall_time_s"],
-                        "samples": procs.dds["messages"]["state"],
-                        "peak_rss_kb": procs.dds["processes"]["peak_rss_kb"]}
+    out["processes"] = {"wall_s": procs.dds.wall_time_s,
+                        "samples": procs.dds.messages.state,
+                        "peak_rss_kb": procs.dds.processes["peak_rss_kb"]}
     out["lockstep_rt_priority_10"] = {k: lockstep_rate(domain_id, k, repeat, 10)
                                       for k in ("single", "events")}
     out["realtime_paced_ping_pong"] = {k: ping_pong(1000, domain_id, k, period=0.01)
@@ -262,10 +262,10 @@ def meter_memory(t_ends=(60.0, 600.0, 3600.0)) -> dict:
     for t_end in t_ends:
         scen = load_scenario("acc_distance").with_overrides(t_end=t_end, clock_mode="lockstep")
         res = run_dds(scen, RunOptions(processes=True, timeout=4 * 3600))
-        out[f"t_end_{t_end:g}"] = {"states": res.dds["messages"]["state"],
+        out[f"t_end_{t_end:g}"] = {"states": res.dds.messages.state,
                                    "status": res.status,
-                                   "wall_s": res.dds["wall_time_s"],
-                                   "peak_rss_kb": res.dds["processes"]["peak_rss_kb"]}
+                                   "wall_s": res.dds.wall_time_s,
+                                   "peak_rss_kb": res.dds.processes["peak_rss_kb"]}
     return out
 
 

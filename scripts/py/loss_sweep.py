@@ -38,11 +38,11 @@ def main() -> None:
                 run = scen.with_overrides(t_end=args.t_end, strategy=strategy,
                                           period=0.01 if strategy == "petc" else 0.0)
                 rep = run_dds(run, RunOptions(relay={"loss": loss, "delay": delay, "seed": 1}))
-                rel = rep.dds["nodes"]["lossy_relay"]
+                rel = rep.dds.nodes["lossy_relay"]
                 lines.append(f"| {strategy} | {loss:.0%} | {delay * 1e3:g} | {rep.n_events} "
-                             f"| {rel['dropped']} | {rep.max_ratio:.6f} | "
+                             f"| {rel.dropped} | {rep.max_ratio:.6f} | "
                              f"{'yes' if rep.bound_ok else 'NO'} | "
-                             f"{'yes' if rep.dds['tally_complete'] else 'NO'} |")
+                             f"{'yes' if rep.dds.tally_complete else 'NO'} |")
                 print(lines[-1], flush=True)
     lines.append("")
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)

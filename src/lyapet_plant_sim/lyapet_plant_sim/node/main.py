@@ -9,6 +9,7 @@ node's ``stats()`` are written there as JSON at exit: that is how ``lyapet run
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -76,8 +77,9 @@ def _write_stats(node: Node) -> None:
     path = os.environ.get(STATS_ENV)
     stats = getattr(node, "stats", None)
     if path and stats is not None:
+        s = stats()
         with open(path, "w") as f:
-            json.dump(stats(), f)
+            json.dump(dataclasses.asdict(s) if dataclasses.is_dataclass(s) else s, f)
 
 
 def _process_settings() -> None:

@@ -31,7 +31,13 @@ from lyapet_plant_sim.core.plant_loop import (
     Verdict,
     Writers,
 )
-from lyapet_plant_sim.core.plant_watch import CachedWriters, HeldControl, PlantCounts, PlantWatch
+from lyapet_plant_sim.core.plant_watch import (
+    CachedWriters,
+    HeldControl,
+    PlantCounts,
+    PlantStats,
+    PlantWatch,
+)
 from lyapet_plant_sim.core.run_config import PlantConfig, RunConfig
 from lyapet_plant_sim.core.sampling import last_sample, sample_time, to_ns
 from lyapet_plant_sim.node.main import run_node
@@ -172,20 +178,18 @@ class PlantSim(Node):
         return tuple((i.node_namespace, i.node_name) for i in
                      self.get_publishers_info_by_topic(self._control_sub.topic_name))
 
-    def stats(self) -> dict:
+    def stats(self) -> PlantStats:
         """Counters of the run so far (read by the runner and written at exit)."""
         c = self.counts
-        return {"samples_published": c.samples_published,
-                "controls_applied": self.gate.applied,
-                "controls_rejected": dict(self.gate.rejected),
-                "controls_held": self.gate.held, "resends": self.watch.resends,
-                "sync_rejected": dict(c.sync_rejected),
-                "foreign_publishers": sorted(self.gate.rogues), "session": self.session,
-                "auth": self.auth.stats(),
-                "failed": self.failed, "callback_errors": dict(self.callback_errors),
-                "sim_lag_s": list(c.control_lags),
-                "pacing": (self.pace.stats(self.t_of(max(self.k, 0)))
-                           if self.run.clock_mode == "realtime" else None)}
+        return PlantStats(
+            samples_published=c.samples_published, controls_applied=self.gate.applied,
+            controls_rejected=dict(self.gate.rejected), controls_held=self.gate.held,
+            resends=self.watch.resends, sync_rejected=dict(c.sync_rejected),
+            foreign_publishers=sorted(self.gate.rogues), session=self.session,
+            auth=self.auth.stats(), failed=self.failed,
+            callback_errors=dict(self.callback_errors), sim_lag_s=list(c.control_lags),
+            pacing=(self.pace.stats(self.t_of(max(self.k, 0)))
+                    if self.run.clock_mode == "realtime" else None))
 
     # -- start and samples --------------------------------------------------------------
     def _try_start(self) -> None:
@@ -433,8 +437,9 @@ class PlantSim(Node):
         self.wire.record(health(
             ns_to_time(to_ns(self.t_of(max(self.k, 0)))), self.get_name(),
             f"control rejected: {v.kind}", self.gate.rejected,
-            {k: s[k] for k in ("samples_published", "controls_applied", "controls_held",
-                               "resends")} | {"u": ", ".join(f"{x!r}" for x in self.u.tolist())}))
+            {k: getattr(s, k) for k in ("samples_published", "controls_applied",
+                                        "controls_held", "resends")}
+            | {"u": ", ".join(f"{x!r}" for x in self.u.tolist())}))
 
 
 def _steady() -> Clock:

@@ -15,6 +15,7 @@ import os
 import shutil
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -367,14 +368,14 @@ def _run_and_report(args: argparse.Namespace, options, mode: str,
         return 1
     check = compare_with_reference(result, ref) if scen.run.clock_mode == "lockstep" else None
     ref_json = ref.to_json()
-    result = result.with_(dds={**result.dds, **more()}, comparison={
+    result = result.with_(dds=replace(result.dds, **more()), comparison={
         "reference": {k: ref_json[k] for k in ("source", "sample_period", "n_events",
                                                "event_times", "inter_event", "decay")},
         "check": check})
     print(f"scenario {scen.name}: {scen.run.t_end:g} s of sim time over DDS ({mode}, "
-          f"{scen.run.clock_mode}) in {result.dds['wall_time_s']:.2f} s wall")
+          f"{scen.run.clock_mode}) in {result.dds.wall_time_s:.2f} s wall")
     print(format_comparison(result, ref, check))
-    if "wire" in result.dds:
+    if result.dds.wire is not None:
         print(format_wire(result))
     _outputs(args, result)
     return 1 if result.status == "failed" else 0

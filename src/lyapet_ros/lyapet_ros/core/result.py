@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from lyapet_ros.core.certificate import decay_ratio
+from lyapet_ros.core.dds_report import DdsReport
 from lyapet_ros.core.rate import v_floor
 
 __all__ = ["RunResult", "interval_stats", "paper_metrics",
@@ -101,8 +102,9 @@ class RunResult:
         Whether the theory guarantees the bound for the strategy's configuration.
     note : str
         The strategy's note (its source and any warning).
-    dds : dict or None
-        DDS runs: messages, tally, latency, monitor sessions, node stats.
+    dds : DdsReport or None
+        DDS runs: messages, tally, latency, monitor sessions, node stats
+        (:mod:`lyapet_ros.core.dds_report`).
     checked : tuple of (int, float) or None
         When ``t, p, V, bound`` are a decimated trajectory (a long DDS run): how many
         states the certificate was checked on, and the worst V / bound over all of them.
@@ -131,7 +133,7 @@ class RunResult:
     bound: np.ndarray
     guaranteed: bool = True
     note: str = ""
-    dds: dict | None = None
+    dds: DdsReport | None = None
     comparison: dict | None = None
     checked: tuple | None = None
     ratio: np.ndarray = field(init=False, repr=False, compare=False)
@@ -204,7 +206,8 @@ class RunResult:
             "final_control": ctrl[-1].tolist() if len(ctrl) else None,
             "trajectory": {"t": self.t.tolist(), "V": self.V.tolist(),
                            "bound": self.bound.tolist(), "p": self.p.tolist()},
-            "dds": self.dds, "comparison": self.comparison,
+            "dds": None if self.dds is None else self.dds.to_json(),
+            "comparison": self.comparison,
         }
 
     @classmethod
@@ -228,7 +231,8 @@ class RunResult:
             controls=_arr(data["controls"], m), event_states=_arr(data["event_states"], n),
             t=np.asarray(tr["t"], dtype=float), p=_arr(tr["p"], n),
             V=np.asarray(tr["V"], dtype=float), bound=np.asarray(tr["bound"], dtype=float),
-            guaranteed=bool(data["guaranteed"]), note=data["note"], dds=data["dds"],
+            guaranteed=bool(data["guaranteed"]), note=data["note"],
+            dds=None if data["dds"] is None else DdsReport.from_json(data["dds"]),
             comparison=data["comparison"],
             checked=((data["decay"]["n_checked"], data["decay"]["max_ratio"] or math.inf)
                      if data["decay"].get("trajectory_decimated") else None))

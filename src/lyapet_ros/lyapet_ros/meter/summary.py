@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from lyapet_plant_sim.core.run_config import RunConfig
+from lyapet_ros.core.dds_report import DdsReport, Messages, Missing
 from lyapet_ros.core.result import interval_stats
 from lyapet_ros.meter.books import MeterBooks
 from lyapet_ros.meter.traffic_stats import percentiles
@@ -51,7 +52,7 @@ def session_books(meter: MeterBooks) -> list[dict]:
 
 
 def traffic(meter: MeterBooks, session, ctl: list, run: RunConfig, auth: dict,
-            recorded: dict | None) -> dict:
+            recorded: dict | None) -> DdsReport:
     """The ``dds`` section (the runner adds ``nodes``, ``processes`` and the wall time):
     the books, the run's clock, the authentication stats and the recording (None: none)."""
     sessions = meter.monitor_sessions()
@@ -63,38 +64,31 @@ def traffic(meter: MeterBooks, session, ctl: list, run: RunConfig, auth: dict,
     span = ((session.last_arrival_ns - session.first_arrival_ns) * 1e-9
             if session is not None and session.states > 1 else 0.0)
     sim_span = (session.last_ns - session.first_ns) * 1e-9 if session is not None else 0.0
-    return {
-        "clock_mode": run.clock_mode, "real_time_factor": run.real_time_factor,
-        "messages": {"control": n_ctl, "events": n_ev, "state": last["states"],
-                     "state_received": meter.states_received,
-                     "rejected": sum(n for kinds in meter.rejected.values()
-                                     for n in kinds.values())},
-        "rejected": {topic: dict(kinds) for topic, kinds in meter.rejected.items()},
-        "failure": meter.failure, "conflicts": list(meter.conflicts),
-        "monitor_published": published, "monitor_sessions": sessions,
-        "tally_complete": n_ctl == published == n_ev,
-        "missing": {"controls": max(published - n_ctl, 0),
-                    "events": max(published - n_ev, 0),
-                    "states": last["missing_states"], "state_ranges": last["missing_ranges"]},
-        "sessions": books, "plant_runs": list(meter.plant_runs),
-        **_auth_section(auth),
-        "inter_arrival": {"by_stamp_sim_s": interval_stats([c[0] * 1e-9 for c in ctl]),
-                          "by_arrival_wall_s": interval_stats([c[2] * 1e-9 for c in ctl])},
-        "latency_wall_s": percentiles(np.frombuffer(meter.latency, dtype=float)
-                                      if len(meter.latency) else []),
+    return DdsReport(
+        clock_mode=run.clock_mode, real_time_factor=run.real_time_factor,
+        messages=Messages(control=n_ctl, events=n_ev, state=last["states"],
+                          state_received=meter.states_received,
+                          rejected=sum(n for kinds in meter.rejected.values()
+                                       for n in kinds.values())),
+        rejected={topic: dict(kinds) for topic, kinds in meter.rejected.items()},
+        failure=meter.failure, conflicts=list(meter.conflicts),
+        monitor_published=published, monitor_sessions=sessions,
+        tally_complete=n_ctl == published == n_ev,
+        missing=Missing(controls=max(published - n_ctl, 0), events=max(published - n_ev, 0),
+                        states=last["missing_states"], state_ranges=last["missing_ranges"]),
+        sessions=books, plant_runs=list(meter.plant_runs),
+        # authentication: whether it was on, what failed it, by topic and kind (never
+        # booked), other runs' key ids seen (cross-talk) and second writers
+        authenticated=auth["authenticated"], foreign=auth["rejected"],
+        cross_talk=auth["foreign_keys"], second_sessions=auth["second_sessions"],
+        inter_arrival={"by_stamp_sim_s": interval_stats([c[0] * 1e-9 for c in ctl]),
+                       "by_arrival_wall_s": interval_stats([c[2] * 1e-9 for c in ctl])},
+        latency_wall_s=percentiles(np.frombuffer(meter.latency, dtype=float)
+                                   if len(meter.latency) else []),
         # the loop's own pace: first to last state arrival (no discovery, no start-up)
-        "loop_samples_per_wall_s": (session.states - 1) / span if span > 0 else None,
-        "achieved_real_time_factor": sim_span / span if span > 0 else None,
-        "sigma_changes": [list(x) for x in meter.book.sigmas[1:]],
-        "event_records": list(meter.event_records),
-        "event_records_truncated": n_ev > len(meter.event_records),
-        "recorded": recorded,
-        "nodes": {}, "processes": None, "wall_time_s": None,
-    }
-
-
-def _auth_section(a: dict) -> dict:
-    """Authentication: whether it was on, and what failed it, by topic and kind (never
-    booked), other runs' key ids seen (cross-talk) and second writers."""
-    return {"authenticated": a["authenticated"], "foreign": a["rejected"],
-            "cross_talk": a["foreign_keys"], "second_sessions": a["second_sessions"]}
+        loop_samples_per_wall_s=(session.states - 1) / span if span > 0 else None,
+        achieved_real_time_factor=sim_span / span if span > 0 else None,
+        sigma_changes=[list(x) for x in meter.book.sigmas[1:]],
+        event_records=list(meter.event_records),
+        event_records_truncated=n_ev > len(meter.event_records),
+        recorded=recorded)

@@ -28,6 +28,7 @@ from lyapet_plant_sim.node.parameters import declare_dataclass, record_node_argu
 from lyapet_plant_sim.wire import topics
 from lyapet_plant_sim.wire.codec import BadMessage, decode_raw, sync_msg, time_to_ns
 from lyapet_plant_sim.wire.signing import AuthError, MessageAuth
+from lyapet_ros.core.dds_report import RelayStats
 from lyapet_ros.core.node_config import RELAY_RUN_FIELDS, RelayConfig
 
 __all__ = ["LossyRelay", "main"]
@@ -132,11 +133,12 @@ class LossyRelay(Node):
         self._ack(t)
 
 
-    def stats(self) -> dict:
+    def stats(self) -> RelayStats:
         """What the relay did (read by the runner and written at exit)."""
-        return {"loss": self.config.loss, "delay": self.config.delay, "seed": self.config.seed,
-                "dropped": self.dropped, "forwarded": self.forwarded, "refused": self.refused,
-                "delivered": self.delivered}
+        return RelayStats(loss=self.config.loss, delay=self.config.delay,
+                          seed=self.config.seed, dropped=self.dropped,
+                          forwarded=self.forwarded, refused=self.refused,
+                          delivered=self.delivered)
 
 
 def main(args=None) -> int:

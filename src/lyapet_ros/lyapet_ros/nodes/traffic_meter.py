@@ -43,6 +43,7 @@ from lyapet_plant_sim.wire.codec import (
 )
 from lyapet_plant_sim.wire.diagnostics import diagnostic_values
 from lyapet_plant_sim.wire.signing import TAG_LENGTH, AuthError, MessageAuth, joint_body
+from lyapet_ros.core.dds_report import MeterStats
 from lyapet_ros.core.node_config import MeterConfig
 from lyapet_ros.core.result import RunResult, write_json
 from lyapet_ros.meter.books import MeterBooks
@@ -284,14 +285,14 @@ class TrafficMeter(Node):
         write_json(self.result().to_json(), self.config.report)
         self.report_written = True
 
-    def stats(self) -> dict:
+    def stats(self) -> MeterStats:
         """Counters of what the meter received (read by the runner and written at exit)."""
         b = self.books
-        return {"controls": len(b.ctl_stamps), "events": len(b.ev_index),
-                "states": b.states_received, "rejected": b.rejected,
-                "complete": b.complete(), "callback_errors": dict(self.callback_errors),
-                "states_deserialised": self.states_deserialised,
-                "auth": self.auth.stats()}
+        return MeterStats(controls=len(b.ctl_stamps), events=len(b.ev_index),
+                          states=b.states_received, rejected=b.rejected,
+                          complete=b.complete(), callback_errors=dict(self.callback_errors),
+                          states_deserialised=self.states_deserialised,
+                          auth=self.auth.stats())
 
     def result(self) -> RunResult:
         """The run as DDS delivered it so far: its last session, with every session's books

@@ -123,10 +123,10 @@ def compare(scen: Scenario, max_events: int = 5000, dds: DdsRun | None = None,
 def _dds_row(scen: Scenario, dds: DdsRun) -> dict:
     rep = dds(scen.with_overrides(clock_mode="lockstep"))
     ref = scen.reference()
-    return {"control_messages": rep.dds["messages"]["control"],
+    return {"control_messages": rep.dds.messages.control,
             "offline_sampled_messages": ref.n_events,
             "bound_ok": rep.bound_ok, "max_ratio": rep.max_ratio,
-            "tally_complete": rep.dds["tally_complete"]}
+            "tally_complete": rep.dds.tally_complete}
 
 
 HEADER = ["strategy", "control msgs", "msgs/s", "inter-event min / mean / max [s]",

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from lyapet_ros.core.dds_report import DdsReport, to_json
 from lyapet_ros.core.rate import FLOOR_FACTOR, v_floor
 from lyapet_ros.core.result import RunResult, interval_stats, paper_metrics
 
@@ -49,9 +50,8 @@ def certificate_verdict(r: RunResult) -> str:
         bad = np.flatnonzero(r.ratio > 1.0) if r.ratio.size else []
         where = f" at t = {r.t[bad[0]]:.6g} s" if len(bad) else ""
         out = f"CERTIFICATE BROKEN (V/bound {r.max_ratio:.6f}{where})"
-    expected = (r.dds or {}).get("messages", {})
-    missing = (r.dds or {}).get("missing", {}).get("states", 0)
-    if expected and missing:
+    missing = r.dds.missing.states if r.dds is not None else 0
+    if missing:
         out += f", checked on {r.n_checked} states only ({missing} missing)"
     return out
 
@@ -102,26 +102,26 @@ def format_comparison(run: RunResult, reference: RunResult, check: dict | None) 
     """Table of the DDS-measured traffic next to the offline reference."""
     header = ["", "control msgs", "first event [s]", "min [s]", "mean [s]", "max [s]",
               "decay bound held (worst V/bound)"]
-    dds = run.dds or {}
-    rows = [[f"DDS ({dds.get('clock_mode', '')})", *_row(run)],
+    dds = run.dds if run.dds is not None else DdsReport(clock_mode="")
+    rows = [[f"DDS ({dds.clock_mode})", *_row(run)],
             [f"offline, h = {reference.sample_period:g} s", *_row(reference)]]
     out = [format_table(header, rows)]
     if check is not None:
         out.append("DDS controls identical to the offline reference (count, stamps, values "
                    f"to 1e-12): {'yes' if check['identical'] else 'NO'} {check}")
-    lat = dds.get("latency_wall_s", {})
+    lat = dds.latency_wall_s
     if lat.get("n"):
         out.append(f"state-to-control latency (wall): p50 {lat['p50'] * 1e6:.0f} us, p99 "
                    f"{lat['p99'] * 1e6:.0f} us, max {lat['max'] * 1e6:.0f} us over "
                    f"{lat['n']} controls")
-    msgs = dds.get("messages", {})
-    if msgs.get("state"):
-        out.append(f"control traffic: {msgs['control']} messages in {run.t_end:g} s of "
-                   f"sim time, {100.0 * msgs['control'] / msgs['state']:.1f}% of the "
-                   f"{msgs['state']} a periodic controller at h = {run.sample_period:g} "
+    msgs = dds.messages
+    if msgs.state:
+        out.append(f"control traffic: {msgs.control} messages in {run.t_end:g} s of "
+                   f"sim time, {100.0 * msgs.control / msgs.state:.1f}% of the "
+                   f"{msgs.state} a periodic controller at h = {run.sample_period:g} "
                    f"s would send")
-    out.append(f"messages: {msgs}; tally complete (published = received = events): "
-               f"{dds.get('tally_complete')}")
-    failure = f" ({dds['failure']})" if dds.get("failure") else ""
+    out.append(f"messages: {to_json(msgs)}; tally complete (published = received = "
+               f"events): {dds.tally_complete}")
+    failure = f" ({dds.failure})" if dds.failure else ""
     out.append(f"status {run.status}{failure}; {certificate_verdict(run)}")
     return "\n".join(out)

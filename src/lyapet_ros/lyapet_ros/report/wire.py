@@ -61,10 +61,10 @@ def heaviest_topics(host: dict, n: int) -> str:
 
 def format_wire(r: RunResult) -> str:
     """The wire table and the control cross-check of a ``lyapet net`` report."""
-    wire = r.dds.get("wire")
+    wire = r.dds.wire
     if not wire:
         return ""
-    n_events = r.dds.get("monitor_published") or r.n_events
+    n_events = r.dds.monitor_published or r.n_events
     rows = []
     for name, b in wire_rows(wire).items():
         per_event = b["bytes"] / n_events if n_events else math.nan
@@ -75,9 +75,9 @@ def format_wire(r: RunResult) -> str:
                          "acknacks", "frames", "bytes", "bytes/event"], rows)]
     c = wire.get("/control", {})
     out.append(f"control samples: {c.get('data_samples', 0)} on the wire (first "
-               f"transmissions), {r.dds['messages']['control']} received by the meter, "
+               f"transmissions), {r.dds.messages.control} received by the meter, "
                f"{n_events} published by the monitor")
-    n = r.dds["messages"].get("state", 0)
+    n = r.dds.messages.state
     est = periodic_estimate(wire, n)
     if est is not None:
         out.append(f"a periodic controller at h = {r.sample_period:g} s: {n} control samples "
@@ -85,7 +85,7 @@ def format_wire(r: RunResult) -> str:
                    f"{est['bytes']:.0f} B of /control (without its heartbeats and "
                    f"acknowledgements), against {c.get('bytes', 0)} B here")
     hosts = wire.get("capture", {}).get("hosts", {})
-    wall = r.dds.get("wall_time_s")
+    wall = r.dds.wall_time_s
     for link, host in (("state", "plant_sim"), ("control", "trigger_monitor")):
         st = hosts.get(host, {})
         if st.get("bytes") and wall:

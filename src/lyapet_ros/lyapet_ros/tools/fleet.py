@@ -35,6 +35,7 @@ from lyapet_plant_sim.core.numerics import one_thread
 from lyapet_plant_sim.core.process import child_setup
 from lyapet_plant_sim.node.parameters import init
 from lyapet_plant_sim.node.plant_sim import PlantSim
+from lyapet_ros.core.dds_report import to_json
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
 from lyapet_ros.offline.scenario import Scenario
@@ -162,16 +163,16 @@ def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
 # -- the worker process ------------------------------------------------------------------
 def _vehicle_summary(k: int, x0: list[float], plant, monitor, meter) -> dict:
     res = meter.result()
-    pacing = plant.stats()["pacing"] or {}
+    pacing = plant.stats().pacing or {}
     return {"name": f"car{k}", "index": k, "namespace": f"/car{k}", "x0": x0,
             "status": res.status, "n_events": res.n_events,
-            "event_times": list(res.event_times), "tally_complete": res.dds["tally_complete"],
-            "messages": res.dds["messages"], "monitor_published": monitor.published,
+            "event_times": list(res.event_times), "tally_complete": res.dds.tally_complete,
+            "messages": to_json(res.dds.messages), "monitor_published": monitor.published,
             "samples_published": plant.samples_published,
             "late_samples": pacing.get("late_samples", 0),
             "achieved_real_time_factor": pacing.get("achieved_real_time_factor"),
             "certificate_held": bool(res.bound_ok), "worst_v_over_bound": res.max_ratio,
-            "second_sessions": res.dds["second_sessions"], "foreign": res.dds["foreign"]}
+            "second_sessions": res.dds.second_sessions, "foreign": res.dds.foreign}
 
 
 def worker_main(spec_path: str) -> int:

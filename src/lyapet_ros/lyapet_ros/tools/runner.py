@@ -45,6 +45,7 @@ from lyapet_plant_sim.node.main import STATS_ENV, params_file_error
 from lyapet_plant_sim.node.parameters import init
 from lyapet_plant_sim.node.plant_sim import PlantSim
 from lyapet_plant_sim.wire.auth import write_key
+from lyapet_ros.core.dds_report import node_stats
 from lyapet_ros.core.result import RunResult
 from lyapet_ros.nodes.lossy_relay import LossyRelay
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
@@ -248,9 +249,8 @@ def collect(loop: Loop) -> RunResult:
     loop.meter.close_recorder()
     res = loop.meter.result()
     stats = {n.get_name(): n.stats() for n in loop.nodes}
-    return res.with_(dds={**res.dds, "nodes": stats, "wall_time_s": loop.wall_s,
-                          "processes": {"mode": "in-process",
-                                        "peak_rss_kb": {"lyapet": _peak_rss_kb(os.getpid())}}})
+    return res.with_(dds=replace(res.dds, nodes=stats, wall_time_s=loop.wall_s, processes={
+        "mode": "in-process", "peak_rss_kb": {"lyapet": _peak_rss_kb(os.getpid())}}))
 
 
 def run_dds(scenario: Scenario, options: RunOptions = RunOptions()) -> RunResult:
@@ -350,13 +350,12 @@ def _run_processes(scenario: Scenario, options: RunOptions) -> RunResult:
             raise RunError(f"{failure}: the traffic meter wrote no report" if failure else
                            "the traffic meter wrote no report")
         res = RunResult.from_json(json.loads((tmp / "report.json").read_text()))
-        stats = {n: json.loads((tmp / f"{n}.stats.json").read_text()) for n in _NODES
-                 if (tmp / f"{n}.stats.json").exists()}
-    dds = {**res.dds, "nodes": stats, "wall_time_s": wall,
-           "processes": {"mode": "processes", "peak_rss_kb": rss}}
+        stats = {n: node_stats(n, json.loads((tmp / f"{n}.stats.json").read_text()))
+                 for n in _NODES if (tmp / f"{n}.stats.json").exists()}
+    dds = replace(res.dds, nodes=stats, wall_time_s=wall,
+                  processes={"mode": "processes", "peak_rss_kb": rss})
     if failure is not None:
-        dds["failure"] = failure
-        return res.with_(status="failed", dds=dds)
+        return res.with_(status="failed", dds=replace(dds, failure=failure))
     return res.with_(dds=dds)
 
 

@@ -1,0 +1,220 @@
+"""The DDS part of a run's result, typed: :class:`DdsReport` (``RunResult.dds``) and the
+``stats()`` of each node (:class:`PlantStats`, :class:`MonitorStats`, :class:`MeterStats`,
+:class:`RelayStats`).
+
+One JSON schema for every mode (one process, ``--processes``, ``lyapet net``, the fleet):
+``to_json`` gives plain JSON types, ``from_json`` reads them back into the same classes
+(unknown keys are an error: the schema is the classes). ``PlantStats`` lives in the base
+package (:mod:`lyapet_plant_sim.core.plant_watch`), whose node fills it. The fields, their
+types and what they mean are listed in ``docs/result_schema.md`` (generated from this module by
+``scripts/docs``). The module is ROS-free.
+"""
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+from lyapet_plant_sim.core.plant_watch import PlantStats
+
+__all__ = ["Messages", "Missing", "DdsReport", "PlantStats", "MonitorStats", "MeterStats",
+           "RelayStats", "NODE_STATS", "node_stats", "schema_rows", "to_json", "from_json"]
+
+
+def _doc(text: str, default: Any = dataclasses.MISSING, factory: Any = dataclasses.MISSING):
+    if factory is not dataclasses.MISSING:
+        return field(default_factory=factory, metadata={"doc": text})
+    return field(default=default, metadata={"doc": text})
+
+
+def to_json(obj) -> dict:
+    """A report dataclass (nested ones included) as plain JSON types."""
+    return {f.name: _plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+
+
+def from_json(cls: type, data: dict):
+    """``cls`` (a report dataclass) from its JSON; unknown keys are an error."""
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown keys {sorted(unknown)}")
+    hints = typing.get_type_hints(cls)
+    return cls(**{k: _typed(hints[k], v) for k, v in data.items()})
+
+
+class _Json:
+    """``to_json`` / ``from_json`` as methods."""
+
+    def to_json(self) -> dict:
+        return to_json(self)
+
+    @classmethod
+    def from_json(cls, data: dict):
+        return from_json(cls, data)
+
+
+def _plain(v):
+    if dataclasses.is_dataclass(v) and not isinstance(v, type):
+        return to_json(v)
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_plain(x) for x in v]
+    return v
+
+
+def _typed(hint, v):
+    for h in (typing.get_args(hint) if isinstance(hint, types.UnionType) else (hint,)):
+        if dataclasses.is_dataclass(h) and isinstance(v, dict):
+            return from_json(h, v)
+    return v
+
+
+@dataclass
+class MonitorStats(_Json):
+    """``trigger_monitor``'s counters of a run."""
+
+    published: int = _doc("controls published (events)", 0)
+    samples: int = _doc("samples taken", 0)
+    rejected: dict = _doc("samples refused, by kind", factory=dict)
+    resets: int = _doc("sim resets seen", 0)
+    dwell_violations: int = _doc("events deferred by min_inter_event", 0)
+    certificate_violations: list = _doc("[t, V / bound] where a violation started",
+                                        factory=list)
+    sigma_changes: list = _doc("[from t, sigma] of each change at run time", factory=list)
+    callback_errors: dict = _doc("exceptions in callbacks, by callback", factory=dict)
+    auth: dict = _doc("authentication counters", factory=dict)
+
+
+@dataclass
+class MeterStats(_Json):
+    """``traffic_meter``'s counters of a run."""
+
+    controls: int = _doc("controls received", 0)
+    events: int = _doc("event records received", 0)
+    states: int = _doc("authentic states received", 0)
+    rejected: dict = _doc("messages refused for content or size, by topic and kind",
+                          factory=dict)
+    complete: bool = _doc("every sample, control and event record arrived", False)
+    callback_errors: dict = _doc("exceptions in callbacks, by callback", factory=dict)
+    states_deserialised: int = _doc("states not laid out as the plant's frames", 0)
+    auth: dict = _doc("authentication counters", factory=dict)
+
+
+@dataclass
+class RelayStats(_Json):
+    """``lossy_relay``'s counters of a run."""
+
+    loss: float = _doc("state drop probability", 0.0)
+    delay: float = _doc("sim-time delay of every control [s]", 0.0)
+    seed: int = _doc("seed of the drop sequence", 0)
+    dropped: int = _doc("states dropped", 0)
+    forwarded: int = _doc("states forwarded", 0)
+    refused: dict = _doc("messages refused, by kind", factory=dict)
+    delivered: int = _doc("controls delivered", 0)
+
+
+#: the stats class of each node, by node name
+NODE_STATS = {"plant_sim": PlantStats, "trigger_monitor": MonitorStats,
+              "traffic_meter": MeterStats, "lossy_relay": RelayStats}
+
+
+def node_stats(name: str, data):
+    """A node's ``stats()`` as its class (by the node's name): from its JSON, or from
+    the dict of a node whose package cannot know the class (``plant_sim``)."""
+    if dataclasses.is_dataclass(data):
+        return data
+    return from_json(NODE_STATS[name], data)
+
+
+@dataclass
+class Messages(_Json):
+    """What the meter booked of the run's last session."""
+
+    control: int = _doc("controls received", 0)
+    events: int = _doc("event records received", 0)
+    state: int = _doc("states of the last session booked", 0)
+    state_received: int = _doc("authentic states received (every session)", 0)
+    rejected: int = _doc("messages refused for content or size", 0)
+
+
+@dataclass
+class Missing(_Json):
+    """What did not arrive."""
+
+    controls: int = _doc("controls the monitor published that never came", 0)
+    events: int = _doc("event records published that never came", 0)
+    states: int = _doc("samples of the horizon that never came", 0)
+    state_ranges: list = _doc("[from t, to t] of the missing samples (at most 100)",
+                              factory=list)
+
+
+@dataclass
+class DdsReport(_Json):
+    """The traffic a run put on DDS, as the traffic meter booked it, and what the runner
+    adds (every node's stats, the processes, the wall time; ``lyapet net``: the bed and
+    the wire)."""
+
+    clock_mode: str = _doc("lockstep or realtime", "lockstep")
+    real_time_factor: float = _doc("realtime: sim seconds per wall second", 1.0)
+    messages: Messages = _doc("what was booked", factory=Messages)
+    rejected: dict = _doc("messages refused for content or size, by topic and kind",
+                          factory=dict)
+    failure: str | None = _doc("why the run failed (None: it did not)", None)
+    conflicts: list = _doc("evidence of a second live run with this key", factory=list)
+    monitor_published: int = _doc("controls the monitor says it published", 0)
+    monitor_sessions: list = _doc("the monitor's sessions, from its event records",
+                                  factory=list)
+    tally_complete: bool = _doc("controls received = published = event records", False)
+    missing: Missing = _doc("what did not arrive", factory=Missing)
+    sessions: list = _doc("the books of every plant session the state stream showed",
+                          factory=list)
+    plant_runs: list = _doc("the plant's run records", factory=list)
+    authenticated: bool = _doc("states and controls were signed and checked", False)
+    foreign: dict = _doc("messages that failed authentication, by topic and kind",
+                         factory=dict)
+    cross_talk: dict = _doc("other runs' key ids seen, with counts", factory=dict)
+    second_sessions: dict = _doc("second writers with this run's key, by topic",
+                                 factory=dict)
+    inter_arrival: dict = _doc("inter-event statistics by stamp (sim s) and arrival (wall s)",
+                               factory=dict)
+    latency_wall_s: dict = _doc("state-to-control latency percentiles [wall s]",
+                                factory=dict)
+    loop_samples_per_wall_s: float | None = _doc("the loop's pace, first to last state",
+                                                 None)
+    achieved_real_time_factor: float | None = _doc("sim span / wall span of the states",
+                                                   None)
+    sigma_changes: list = _doc("[from t, sigma] of each change at run time", factory=list)
+    event_records: list = _doc("the first 10,000 event records, whole", factory=list)
+    event_records_truncated: bool = _doc("more event records came than were kept", False)
+    recorded: dict | None = _doc("the MCAP file written, with message counts", None)
+    nodes: dict = _doc("each node's stats (PlantStats, MonitorStats, ...), by name",
+                       factory=dict)
+    processes: dict | None = _doc("mode (in-process, processes) and peak RSS per process",
+                                  None)
+    wall_time_s: float | None = _doc("wall time of the run [s]", None)
+    net: dict | None = _doc("lyapet net: the bed (namespaces, links, impairments)", None)
+    wire: dict | None = _doc("lyapet net: what the captures saw on the wire", None)
+
+    @classmethod
+    def from_json(cls, data: dict) -> DdsReport:
+        report = super().from_json(data)
+        report.nodes = {n: node_stats(n, s) if isinstance(s, dict) else s
+                        for n, s in report.nodes.items()}
+        return report
+
+
+def schema_rows(cls: type = DdsReport, prefix: str = "dds.") -> list[tuple[str, str, str]]:
+    """``(field, type, meaning)`` of every field of ``cls`` and its nested classes, for
+    the documented schema."""
+    rows, hints = [], typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        hint = hints[f.name]
+        name = (getattr(hint, "__name__", None) or str(hint).replace("typing.", "")
+                ).replace(" | ", " or ")
+        rows.append((prefix + f.name, name, f.metadata.get("doc", "")))
+        if dataclasses.is_dataclass(hint):
+            rows += schema_rows(hint, f"{prefix}{f.name}.")
+    return rows

@@ -1,0 +1,134 @@
+"""The trigger monitor's decisions for one stream of samples (ROS-free).
+
+:class:`MonitorLoop` takes authentic samples ``(t, x)`` in arrival order and keeps what
+the monitor remembers between them: the loop state of :func:`~lyapet_ros.core.trigger.step`
+(the held control, the certificate), the last stamp, and the counters the monitor
+reports. A sample stamped at or before the last one is ``stale`` (reordered, duplicate),
+unless it is ``reset_jump`` or more before it: then the sim was reset and the loop starts
+afresh from that sample. A change of sigma at run time re-bases the certificate
+(:func:`~lyapet_ros.core.trigger.rebase`). The node publishes what the outcome says.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from lyapet_ros.core.designs import CLFDesign
+from lyapet_ros.core.node_config import MonitorConfig
+from lyapet_ros.core.trigger import Decision, LoopState, Rule, check_state, rebase, step
+
+__all__ = ["MonitorLoop", "Outcome", "Stale"]
+
+
+class Stale(ValueError):
+    """A sample not after the last one (and not a reset): never used."""
+
+    kind = "stale"
+
+
+class Outcome(NamedTuple):
+    """What one sample did: the decision of the rule, the time of the previous event, and
+    a certificate violation that starts here (its ratio, else None)."""
+
+    decision: Decision
+    prev_t: float
+    violation: float | None = None
+
+
+class MonitorLoop:
+    """The monitor's state between samples and its counters.
+
+    Parameters
+    ----------
+    design : CLFDesign
+        The CLF design (to check a state before a reset).
+    config : MonitorConfig
+        ``reset_jump`` and ``certificate_tol``.
+    rule : Rule
+        The triggering rule.
+    """
+
+    def __init__(self, design: CLFDesign, config: MonitorConfig, rule: Rule):
+        self.design, self.config, self.rule = design, config, rule
+        self.loop = LoopState()
+        self.last_ns: int | None = None
+        self.last_control_ns: int | None = None
+        self.published = self.samples = self.resets = self.dwell_violations = 0
+        self.rejected: dict[str, int] = {}
+        self.certificate_violations: list[tuple[float, float]] = []   # (t, V / bound)
+        self.sigma_changes: list[tuple[float, float]] = []            # (from t, sigma)
+        self._in_violation = False
+
+    def refuse(self, kind: str) -> None:
+        """Count a sample refused (content, authentication, stale, out of domain)."""
+        self.rejected[kind] = self.rejected.get(kind, 0) + 1
+
+    def admit(self, t_ns: int, p) -> float | None:
+        """Whether a sample of sim time ``t_ns`` (ns) and state ``p`` may be taken: returns
+        the last stamp's time [s] when it resets the loop (a sim reset), else None.
+
+        Raises
+        ------
+        Stale
+            Not after the last stamp and not a reset.
+        OutOfDomain
+            A reset from a state out of the design's domain.
+        """
+        if self.last_ns is None or t_ns > self.last_ns:
+            return None
+        if self.last_ns - t_ns < self.config.reset_jump * 1e9:
+            raise Stale(f"stamp {t_ns} ns is not after {self.last_ns} ns (reordered or "
+                        "duplicate)")
+        check_state(self.design, p)               # no reset from a state out of domain
+        last = self.last_ns * 1e-9
+        self._reset()
+        return last
+
+    def take(self, t_ns: int, p) -> Outcome:
+        """One admitted sample through the rule, eq. (alg1) and its kin.
+
+        Raises
+        ------
+        OutOfDomain
+            V, gamma(V), W or the control are not finite: everything stays as it was (no
+            control, the stamp not taken as the last).
+        """
+        prev_t = self.loop.t_n
+        self.loop, dec = step(self.rule, self.loop, t_ns * 1e-9, p)
+        self.last_ns = t_ns
+        self.samples += 1
+        self.dwell_violations += dec.deferred
+        bad = dec.ratio > 1.0 + self.config.certificate_tol
+        violation = dec.ratio if bad and not self._in_violation else None
+        if violation is not None:
+            self.certificate_violations.append((t_ns * 1e-9, dec.ratio))
+        self._in_violation = bad
+        if dec.fire:
+            self.last_control_ns = t_ns
+            self.published += 1
+        return Outcome(dec, prev_t, violation)
+
+    def _reset(self) -> None:
+        """Sim reset (time jumped back): forget the loop; the next sample is a fresh t_0."""
+        self.resets += 1
+        self.loop = LoopState()
+        self.last_ns = self.last_control_ns = None
+        self._in_violation = False
+
+    def change_rule(self, rule: Rule, config: MonitorConfig) -> float | None:
+        """A new rule (parameters changed at run time); returns the time sigma changes
+        from when it did (the last sample's, 0 before any), else None."""
+        before, self.rule, self.config = self.rule.sigma, rule, config
+        if rule.sigma == before:
+            return None
+        t = self.last_ns * 1e-9 if self.last_ns is not None else 0.0
+        self.loop = rebase(self.loop, t, rule.sigma)
+        self.sigma_changes.append((t, rule.sigma))
+        return t
+
+    def counters(self) -> dict:
+        """The counters the monitor reports."""
+        return {"published": self.published, "samples": self.samples,
+                "rejected": dict(self.rejected), "resets": self.resets,
+                "dwell_violations": self.dwell_violations,
+                "certificate_violations": [list(v) for v in self.certificate_violations],
+                "sigma_changes": [list(v) for v in self.sigma_changes]}
