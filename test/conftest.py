@@ -38,17 +38,26 @@ BIN = Path(sys.executable).parent
 _DOMAINS = itertools.count((os.getpid() * 7) % 50)
 
 
+def pytest_addoption(parser):
+    parser.addoption("--runslow", action="store_true",
+                     help="also run the tests marked slow (scripts/test does)")
+
+
 def pytest_collection_modifyitems(config, items):
     """Markers that cannot rot: a test on a ROS domain (the ``domain_id`` fixture) must be
-    marked ``ros``; ``root`` tests are skipped without root."""
+    marked ``ros``; ``root`` tests are skipped without root, ``slow`` ones without
+    ``--runslow`` (pytest's own idiom: ``pytest -m "not ros"`` is the fast lane)."""
     unmarked = [it.nodeid for it in items
                 if "domain_id" in it.fixturenames and not it.get_closest_marker("ros")]
     if unmarked:
         raise pytest.UsageError("tests on a ROS domain not marked ros: " + ", ".join(unmarked))
-    skip = pytest.mark.skip(reason="network namespaces need root")
+    no_root = pytest.mark.skip(reason="network namespaces need root")
+    no_slow = pytest.mark.skip(reason="slow: give --runslow (scripts/test does)")
     for it in items:
         if it.get_closest_marker("root") and os.geteuid() != 0:
-            it.add_marker(skip)
+            it.add_marker(no_root)
+        if it.get_closest_marker("slow") and not config.getoption("--runslow"):
+            it.add_marker(no_slow)
 
 
 @pytest.fixture(autouse=True)
