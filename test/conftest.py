@@ -98,7 +98,7 @@ def no_callback_errors(request, monkeypatch):
               if getattr(n, "callback_errors", None)}
     for stats in reports:
         errors.update({name: s.callback_errors for name, s in stats.items()
-                       if getattr(s, "callback_errors", None)})
+                       if s.callback_errors})
     assert errors == {}, f"callback errors: {errors}"
 
 

@@ -36,8 +36,10 @@ LAYERS = {
                           f"{LR}.meter", f"{LR}.report", f"{LR}.net", f"{LR}.tools"}),
 }
 LAZY_OK = {f"{LR}.cli.main", f"{LR}.cli.fleet"}
-NODE_MODULES = (f"{PS}.node.plant_sim", f"{LR}.nodes.trigger_monitor",
-                f"{LR}.nodes.traffic_meter", f"{LR}.nodes.lossy_relay")
+#: every node module and its node class
+NODE_CLASSES = {f"{PS}.node.plant_sim": "PlantSim", f"{LR}.nodes.trigger_monitor":
+                "TriggerMonitor", f"{LR}.nodes.traffic_meter": "TrafficMeter",
+                f"{LR}.nodes.lossy_relay": "LossyRelay"}
 MAX_LINES = 60
 
 
@@ -119,7 +121,7 @@ def test_each_folder_imports_only_what_its_rule_allows():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("module", NODE_MODULES)
+@pytest.mark.parametrize("module", sorted(NODE_CLASSES))
 def test_nodes_import_no_offline_simulator_and_no_scipy_integrate(module):
     code = (f"import sys, {module}; print(sorted(m for m in sys.modules if "
             "m.startswith(('lyapet_ros.offline', 'lyapet_ros.report', 'scipy.integrate'))))")
@@ -200,10 +202,6 @@ def test_the_event_rule_comparison_has_one_home():
 def test_every_module_has_a_docstring(name):
     assert ast.get_docstring(ast.parse(MODULES[name].read_text())), name
 
-
-NODE_CLASSES = {f"{PS}.node.plant_sim": "PlantSim", f"{LR}.nodes.trigger_monitor":
-                "TriggerMonitor", f"{LR}.nodes.traffic_meter": "TrafficMeter",
-                f"{LR}.nodes.lossy_relay": "LossyRelay"}
 
 
 @pytest.mark.parametrize("module", sorted(NODE_CLASSES))

@@ -117,7 +117,7 @@ def one_run(attack: str | None, key_file: Path, kid: str, domain_id: int) -> dic
             "meter_rejected": rep.dds.rejected, "meter_foreign": rep.dds.foreign,
             "cross_talk_entries": len(rep.dds.cross_talk),
             "callback_errors": {n: s.callback_errors for n, s in nodes.items()
-                                if getattr(s, "callback_errors", None)}}
+                                if s.callback_errors}}
 
 
 def bench_attacks(repeat: int = 2, domain_id: int | None = None) -> dict:

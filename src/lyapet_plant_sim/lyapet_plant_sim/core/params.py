@@ -25,6 +25,7 @@ __all__ = [
     "ParameterError",
     "ParamInfo",
     "param",
+    "documented",
     "validate",
     "param_infos",
     "param_info",
@@ -151,6 +152,15 @@ class ParamInfo:
 def param(default: Any, description: str, **limits: Any) -> Any:
     """Declare a dataclass field with its range (see :class:`ParamInfo` for the keywords)."""
     return field(default=default, metadata={"lyapet": dict(description=description, **limits)})
+
+
+def documented(description: str, default: Any = dataclasses.MISSING,
+               factory: Any = dataclasses.MISSING) -> Any:
+    """A field of a record dataclass (a report, a node's stats -- not a parameter) with
+    its meaning, for the generated schema (metadata ``doc``)."""
+    if factory is not dataclasses.MISSING:
+        return field(default_factory=factory, metadata={"doc": description})
+    return field(default=default, metadata={"doc": description})
 
 
 def param_infos(cls_or_obj: Any) -> Iterator[ParamInfo]:

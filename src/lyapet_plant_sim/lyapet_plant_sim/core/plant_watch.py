@@ -20,22 +20,16 @@ names its writer.
 """
 from __future__ import annotations
 
-import dataclasses
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
+from lyapet_plant_sim.core.params import documented
 from lyapet_plant_sim.core.plant_loop import UNKNOWN_NODE, Writers
 
 __all__ = ["PlantWatch", "Alarm", "PlantCounts", "PlantStats", "CachedWriters",
            "HeldControl", "READY_TICKS"]
-
-
-def _doc(text: str, default: Any = dataclasses.MISSING, factory: Any = dataclasses.MISSING):
-    if factory is not dataclasses.MISSING:
-        return field(default_factory=factory, metadata={"doc": text})
-    return field(default=default, metadata={"doc": text})
 
 READY_TICKS = 3          # checks in a row (every 10 ms) the plant must be ready to start
 
@@ -199,18 +193,18 @@ class HeldControl:
 class PlantStats:
     """``plant_sim``'s counters of a run."""
 
-    samples_published: int = _doc("samples published", 0)
-    controls_applied: int = _doc("controls applied", 0)
-    controls_rejected: dict = _doc("controls refused, by kind", factory=dict)
-    controls_held: int = _doc("controls held until the graph named their writer", 0)
-    resends: int = _doc("samples published again (no acknowledgement, or no u0 yet)", 0)
-    sync_rejected: dict = _doc("acknowledgements refused, by kind", factory=dict)
-    foreign_publishers: list = _doc("other writers seen on the control topic", factory=list)
-    session: str = _doc("the plant's authentication session", "")
-    auth: dict = _doc("authentication counters (accepted, rejected by kind, foreign keys)",
+    samples_published: int = documented("samples published", 0)
+    controls_applied: int = documented("controls applied", 0)
+    controls_rejected: dict = documented("controls refused, by kind", factory=dict)
+    controls_held: int = documented("controls held until the graph named their writer", 0)
+    resends: int = documented("samples published again (no acknowledgement, or no u0 yet)", 0)
+    sync_rejected: dict = documented("acknowledgements refused, by kind", factory=dict)
+    foreign_publishers: list = documented("other writers seen on the control topic", factory=list)
+    session: str = documented("the plant's authentication session", "")
+    auth: dict = documented("authentication counters (accepted, rejected by kind, foreign keys)",
                       factory=dict)
-    failed: str | None = _doc("why the plant stopped early (None: it did not)", None)
-    callback_errors: dict = _doc("exceptions in callbacks, by callback", factory=dict)
-    sim_lag_s: list = _doc("realtime: sim time each control came late [s]", factory=list)
-    pacing: dict | None = _doc("realtime: late samples, missed ticks, the factor achieved",
+    failed: str | None = documented("why the plant stopped early (None: it did not)", None)
+    callback_errors: dict = documented("exceptions in callbacks, by callback", factory=dict)
+    sim_lag_s: list = documented("realtime: sim time each control came late [s]", factory=list)
+    pacing: dict | None = documented("realtime: late samples, missed ticks, the factor achieved",
                                None)

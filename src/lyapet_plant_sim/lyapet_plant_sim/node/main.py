@@ -77,9 +77,8 @@ def _write_stats(node: Node) -> None:
     path = os.environ.get(STATS_ENV)
     stats = getattr(node, "stats", None)
     if path and stats is not None:
-        s = stats()
         with open(path, "w") as f:
-            json.dump(dataclasses.asdict(s) if dataclasses.is_dataclass(s) else s, f)
+            json.dump(dataclasses.asdict(stats()), f)
 
 
 def _process_settings() -> None:

@@ -52,7 +52,7 @@ from lyapet_plant_sim.wire.codec import (
     ns_to_time,
     time_to_ns,
 )
-from lyapet_plant_sim.wire.diagnostics import Burst, LogLimit, diagnostic, health
+from lyapet_plant_sim.wire.diagnostics import Limits, diagnostic, health
 from lyapet_plant_sim.wire.signing import AuthError, MessageAuth
 
 __all__ = ["PlantSim", "main"]
@@ -119,7 +119,7 @@ class PlantSim(Node):
         self.watch = PlantWatch(self.config.resend_after, self.config.stall_timeout)
         self.pace = Pace(self.run.sample_period / self.run.real_time_factor)
         self.held = HeldControl()
-        self._limits = (Burst(), LogLimit(self.get_logger()))   # health records, log lines
+        self._limits = Limits.of(self.get_logger())   # of health records and log lines
         self.wire = PlantWire(self, self.auth, list(self.model.state_names),
                               self.config.publish_clock)
         self._sync_sub = None
@@ -322,7 +322,7 @@ class PlantSim(Node):
             self.wire.record(diagnostic(stamp, name, text, {"topic": topic, "kind": e.kind},
                                         DiagnosticStatus.ERROR))
         elif topic != topics.CONTROL.name:           # controls are reported by _report
-            self._limits[1].warning(topic, steady_ns(),
+            self._limits.log.warning(topic, steady_ns(),
                                     lambda: f"{topic} message rejected ({e})")
 
     def _on_sync(self, data: bytes) -> None:
@@ -332,7 +332,7 @@ class PlantSim(Node):
             rejected = self.counts.sync_rejected
             rejected[e.kind] = rejected.get(e.kind, 0) + 1
             why = str(e)
-            self._limits[1].warning("sync", steady_ns(),
+            self._limits.log.warning("sync", steady_ns(),
                                     lambda: f"acknowledgement rejected ({why})")
             return
         try:
@@ -428,10 +428,9 @@ class PlantSim(Node):
         if v.action == "apply":
             return
         now = steady_ns()
-        burst, log = self._limits
-        log.warning(f"control {v.kind}", now, lambda: (
+        self._limits.log.warning(f"control {v.kind}", now, lambda: (
             f"control rejected ({v.kind}), holding the last valid one: {v.detail[:200]}"))
-        if not burst.allow(v.kind, now):
+        if not self._limits.records.allow(v.kind, now):
             return                             # a flood: the counters say how many
         s = self.stats()
         self.wire.record(health(

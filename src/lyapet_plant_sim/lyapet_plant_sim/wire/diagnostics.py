@@ -7,13 +7,15 @@ topic ``rqt_robot_monitor`` and the diagnostic aggregator read.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 from lyapet_plant_sim.wire.records import HEALTH, record_name
 
-__all__ = ["diagnostic", "health", "diagnostic_values", "Record", "Burst", "LogLimit"]
+__all__ = ["diagnostic", "health", "diagnostic_values", "Record", "Burst", "LogLimit",
+           "Limits"]
 
 
 def diagnostic(stamp: Time, name: str, message: str, values: dict,
@@ -104,3 +106,16 @@ class LogLimit:
         line of ``key`` went out less than a period ago."""
         if self._burst.allow(key, now_ns):
             self._log.warning(text())
+
+
+class Limits(NamedTuple):
+    """A node's rate limits for a flood of bad messages: its health ``records`` (at most
+    10 a second per kind) and its ``log`` lines (one a second per key)."""
+
+    records: Burst
+    log: LogLimit
+
+    @classmethod
+    def of(cls, logger) -> Limits:
+        """Fresh limits for a node's ``logger``."""
+        return cls(Burst(), LogLimit(logger))

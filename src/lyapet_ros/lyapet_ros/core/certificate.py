@@ -6,9 +6,10 @@ with sigma piecewise constant: the paper's bound for one sigma, and, when sigma 
 while a run goes on (a ROS parameter of the monitor), the same bound on each piece,
 starting from the value the previous piece had reached (lyapet's own extension: on each
 piece the event rule keeps W <= -sigma_i gamma(V), so dV/dt <= -sigma_i gamma(V) and
-d Gamma(V)/dt <= -sigma_i there). :class:`DecayBound` is used by the offline recorder,
-the trigger monitor (per sample), the traffic meter's books and the report; the ratio
-V / bound is :func:`decay_ratio` (down to the numerical floor v_floor(v_zero)).
+d Gamma(V)/dt <= -sigma_i there; the argument in full: docs/piecewise_sigma.md).
+:class:`DecayBound` is used by the offline recorder, the trigger monitor (per sample), the
+traffic meter's books and the report; the ratio V / bound is :func:`decay_ratio` (down to
+the numerical floor v_floor(v_zero)).
 
 The module is ROS-free.
 """

@@ -14,19 +14,13 @@ from __future__ import annotations
 import dataclasses
 import types
 import typing
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
+from lyapet_plant_sim.core.params import documented
 from lyapet_plant_sim.core.plant_watch import PlantStats
 
 __all__ = ["Messages", "Missing", "DdsReport", "PlantStats", "MonitorStats", "MeterStats",
            "RelayStats", "NODE_STATS", "node_stats", "schema_rows", "to_json", "from_json"]
-
-
-def _doc(text: str, default: Any = dataclasses.MISSING, factory: Any = dataclasses.MISSING):
-    if factory is not dataclasses.MISSING:
-        return field(default_factory=factory, metadata={"doc": text})
-    return field(default=default, metadata={"doc": text})
 
 
 def to_json(obj) -> dict:
@@ -42,17 +36,6 @@ def from_json(cls: type, data: dict):
         raise ValueError(f"{cls.__name__}: unknown keys {sorted(unknown)}")
     hints = typing.get_type_hints(cls)
     return cls(**{k: _typed(hints[k], v) for k, v in data.items()})
-
-
-class _Json:
-    """``to_json`` / ``from_json`` as methods."""
-
-    def to_json(self) -> dict:
-        return to_json(self)
-
-    @classmethod
-    def from_json(cls, data: dict):
-        return from_json(cls, data)
 
 
 def _plain(v):
@@ -73,47 +56,48 @@ def _typed(hint, v):
 
 
 @dataclass
-class MonitorStats(_Json):
+class MonitorStats:
     """``trigger_monitor``'s counters of a run."""
 
-    published: int = _doc("controls published (events)", 0)
-    samples: int = _doc("samples taken", 0)
-    rejected: dict = _doc("samples refused, by kind", factory=dict)
-    resets: int = _doc("sim resets seen", 0)
-    dwell_violations: int = _doc("events deferred by min_inter_event", 0)
-    certificate_violations: list = _doc("[t, V / bound] where a violation started",
+    published: int = documented("controls published (events)", 0)
+    samples: int = documented("samples taken", 0)
+    rejected: dict = documented("samples refused, by kind", factory=dict)
+    resets: int = documented("sim resets seen", 0)
+    dwell_violations: int = documented("events deferred by min_inter_event", 0)
+    certificate_violations: list = documented("[t, V / bound] where a violation started",
                                         factory=list)
-    sigma_changes: list = _doc("[from t, sigma] of each change at run time", factory=list)
-    callback_errors: dict = _doc("exceptions in callbacks, by callback", factory=dict)
-    auth: dict = _doc("authentication counters", factory=dict)
+    sigma_changes: list = documented("[from t, sigma] of each change at run time", factory=list)
+    callback_errors: dict = documented("exceptions in callbacks, by callback", factory=dict)
+    auth: dict = documented("authentication counters", factory=dict)
 
 
 @dataclass
-class MeterStats(_Json):
+class MeterStats:
     """``traffic_meter``'s counters of a run."""
 
-    controls: int = _doc("controls received", 0)
-    events: int = _doc("event records received", 0)
-    states: int = _doc("authentic states received", 0)
-    rejected: dict = _doc("messages refused for content or size, by topic and kind",
+    controls: int = documented("controls received", 0)
+    events: int = documented("event records received", 0)
+    states: int = documented("authentic states received", 0)
+    rejected: dict = documented("messages refused for content or size, by topic and kind",
                           factory=dict)
-    complete: bool = _doc("every sample, control and event record arrived", False)
-    callback_errors: dict = _doc("exceptions in callbacks, by callback", factory=dict)
-    states_deserialised: int = _doc("states not laid out as the plant's frames", 0)
-    auth: dict = _doc("authentication counters", factory=dict)
+    complete: bool = documented("every sample, control and event record arrived", False)
+    callback_errors: dict = documented("exceptions in callbacks, by callback", factory=dict)
+    states_deserialised: int = documented("states not laid out as the plant's frames", 0)
+    auth: dict = documented("authentication counters", factory=dict)
 
 
 @dataclass
-class RelayStats(_Json):
+class RelayStats:
     """``lossy_relay``'s counters of a run."""
 
-    loss: float = _doc("state drop probability", 0.0)
-    delay: float = _doc("sim-time delay of every control [s]", 0.0)
-    seed: int = _doc("seed of the drop sequence", 0)
-    dropped: int = _doc("states dropped", 0)
-    forwarded: int = _doc("states forwarded", 0)
-    refused: dict = _doc("messages refused, by kind", factory=dict)
-    delivered: int = _doc("controls delivered", 0)
+    loss: float = documented("state drop probability", 0.0)
+    delay: float = documented("sim-time delay of every control [s]", 0.0)
+    seed: int = documented("seed of the drop sequence", 0)
+    dropped: int = documented("states dropped", 0)
+    forwarded: int = documented("states forwarded", 0)
+    refused: dict = documented("messages refused, by kind", factory=dict)
+    delivered: int = documented("controls delivered", 0)
+    callback_errors: dict = documented("exceptions in callbacks, by callback", factory=dict)
 
 
 #: the stats class of each node, by node name
@@ -121,88 +105,89 @@ NODE_STATS = {"plant_sim": PlantStats, "trigger_monitor": MonitorStats,
               "traffic_meter": MeterStats, "lossy_relay": RelayStats}
 
 
-def node_stats(name: str, data):
-    """A node's ``stats()`` as its class (by the node's name): from its JSON, or from
-    the dict of a node whose package cannot know the class (``plant_sim``)."""
-    if dataclasses.is_dataclass(data):
-        return data
+def node_stats(name: str, data: dict):
+    """A node's ``stats()`` as its class (by the node's name), from their JSON."""
     return from_json(NODE_STATS[name], data)
 
 
 @dataclass
-class Messages(_Json):
+class Messages:
     """What the meter booked of the run's last session."""
 
-    control: int = _doc("controls received", 0)
-    events: int = _doc("event records received", 0)
-    state: int = _doc("states of the last session booked", 0)
-    state_received: int = _doc("authentic states received (every session)", 0)
-    rejected: int = _doc("messages refused for content or size", 0)
+    control: int = documented("controls received", 0)
+    events: int = documented("event records received", 0)
+    state: int = documented("states of the last session booked", 0)
+    state_received: int = documented("authentic states received (every session)", 0)
+    rejected: int = documented("messages refused for content or size", 0)
 
 
 @dataclass
-class Missing(_Json):
+class Missing:
     """What did not arrive."""
 
-    controls: int = _doc("controls the monitor published that never came", 0)
-    events: int = _doc("event records published that never came", 0)
-    states: int = _doc("samples of the horizon that never came", 0)
-    state_ranges: list = _doc("[from t, to t] of the missing samples (at most 100)",
+    controls: int = documented("controls the monitor published that never came", 0)
+    events: int = documented("event records published that never came", 0)
+    states: int = documented("samples of the horizon that never came", 0)
+    state_ranges: list = documented("[from t, to t] of the missing samples (at most 100)",
                               factory=list)
 
 
 @dataclass
-class DdsReport(_Json):
+class DdsReport:
     """The traffic a run put on DDS, as the traffic meter booked it, and what the runner
     adds (every node's stats, the processes, the wall time; ``lyapet net``: the bed and
     the wire)."""
 
-    clock_mode: str = _doc("lockstep or realtime", "lockstep")
-    real_time_factor: float = _doc("realtime: sim seconds per wall second", 1.0)
-    messages: Messages = _doc("what was booked", factory=Messages)
-    rejected: dict = _doc("messages refused for content or size, by topic and kind",
+    clock_mode: str = documented("lockstep or realtime", "lockstep")
+    real_time_factor: float = documented("realtime: sim seconds per wall second", 1.0)
+    messages: Messages = documented("what was booked", factory=Messages)
+    rejected: dict = documented("messages refused for content or size, by topic and kind",
                           factory=dict)
-    failure: str | None = _doc("why the run failed (None: it did not)", None)
-    conflicts: list = _doc("evidence of a second live run with this key", factory=list)
-    monitor_published: int = _doc("controls the monitor says it published", 0)
-    monitor_sessions: list = _doc("the monitor's sessions, from its event records",
+    failure: str | None = documented("why the run failed (None: it did not)", None)
+    conflicts: list = documented("evidence of a second live run with this key", factory=list)
+    monitor_published: int = documented("controls the monitor says it published", 0)
+    monitor_sessions: list = documented("the monitor's sessions, from its event records",
                                   factory=list)
-    tally_complete: bool = _doc("controls received = published = event records", False)
-    missing: Missing = _doc("what did not arrive", factory=Missing)
-    sessions: list = _doc("the books of every plant session the state stream showed",
+    tally_complete: bool = documented("controls received = published = event records", False)
+    missing: Missing = documented("what did not arrive", factory=Missing)
+    sessions: list = documented("the books of every plant session the state stream showed",
                           factory=list)
-    plant_runs: list = _doc("the plant's run records", factory=list)
-    authenticated: bool = _doc("states and controls were signed and checked", False)
-    foreign: dict = _doc("messages that failed authentication, by topic and kind",
+    plant_runs: list = documented("the plant's run records", factory=list)
+    authenticated: bool = documented("states and controls were signed and checked", False)
+    foreign: dict = documented("messages that failed authentication, by topic and kind",
                          factory=dict)
-    cross_talk: dict = _doc("other runs' key ids seen, with counts", factory=dict)
-    second_sessions: dict = _doc("second writers with this run's key, by topic",
+    cross_talk: dict = documented("other runs' key ids seen, with counts", factory=dict)
+    second_sessions: dict = documented("second writers with this run's key, by topic",
                                  factory=dict)
-    inter_arrival: dict = _doc("inter-event statistics by stamp (sim s) and arrival (wall s)",
+    inter_arrival: dict = documented("inter-event statistics by stamp (sim s) and arrival (wall s)",
                                factory=dict)
-    latency_wall_s: dict = _doc("state-to-control latency percentiles [wall s]",
+    latency_wall_s: dict = documented("state-to-control latency percentiles [wall s]",
                                 factory=dict)
-    loop_samples_per_wall_s: float | None = _doc("the loop's pace, first to last state",
+    loop_samples_per_wall_s: float | None = documented("the loop's pace, first to last state",
                                                  None)
-    achieved_real_time_factor: float | None = _doc("sim span / wall span of the states",
+    achieved_real_time_factor: float | None = documented("sim span / wall span of the states",
                                                    None)
-    sigma_changes: list = _doc("[from t, sigma] of each change at run time", factory=list)
-    event_records: list = _doc("the first 10,000 event records, whole", factory=list)
-    event_records_truncated: bool = _doc("more event records came than were kept", False)
-    recorded: dict | None = _doc("the MCAP file written, with message counts", None)
-    nodes: dict = _doc("each node's stats (PlantStats, MonitorStats, ...), by name",
+    sigma_changes: list = documented("[from t, sigma] of each change at run time", factory=list)
+    event_records: list = documented("the first 10,000 event records, whole", factory=list)
+    event_records_truncated: bool = documented("more event records came than were kept", False)
+    recorded: dict | None = documented("the MCAP file written, with message counts", None)
+    nodes: dict = documented("each node's stats (PlantStats, MonitorStats, ...), by name",
                        factory=dict)
-    processes: dict | None = _doc("mode (in-process, processes) and peak RSS per process",
+    processes: dict | None = documented("mode (in-process, processes) and peak RSS per process",
                                   None)
-    wall_time_s: float | None = _doc("wall time of the run [s]", None)
-    net: dict | None = _doc("lyapet net: the bed (namespaces, links, impairments)", None)
-    wire: dict | None = _doc("lyapet net: what the captures saw on the wire", None)
+    wall_time_s: float | None = documented("wall time of the run [s]", None)
+    net: dict | None = documented("lyapet net: the bed (namespaces, links, impairments)", None)
+    wire: dict | None = documented("lyapet net: what the captures saw on the wire", None)
+
+    def to_json(self) -> dict:
+        """The report as plain JSON types."""
+        return to_json(self)
 
     @classmethod
     def from_json(cls, data: dict) -> DdsReport:
-        report = super().from_json(data)
-        report.nodes = {n: node_stats(n, s) if isinstance(s, dict) else s
-                        for n, s in report.nodes.items()}
+        """The report from its JSON (each node's stats as its class)."""
+        report = from_json(cls, data)
+        report.nodes = {n: node_stats(n, s) for n, s in report.nodes.items()}
         return report
 
 

@@ -138,7 +138,8 @@ class LossyRelay(Node):
         return RelayStats(loss=self.config.loss, delay=self.config.delay,
                           seed=self.config.seed, dropped=self.dropped,
                           forwarded=self.forwarded, refused=self.refused,
-                          delivered=self.delivered)
+                          delivered=self.delivered,
+                          callback_errors=dict(self.callback_errors))
 
 
 def main(args=None) -> int:

@@ -32,7 +32,7 @@ from lyapet_plant_sim.wire.codec import (
     ns_to_time,
     time_to_ns,
 )
-from lyapet_plant_sim.wire.diagnostics import Burst, LogLimit
+from lyapet_plant_sim.wire.diagnostics import Limits
 from lyapet_plant_sim.wire.signing import TAG_LENGTH, AuthError, MessageAuth, joint_body
 from lyapet_ros.core.dds_report import MonitorStats
 from lyapet_ros.core.monitor_loop import MonitorLoop, Stale
@@ -69,7 +69,7 @@ class TriggerMonitor(Node):
         self.monitor = MonitorLoop(self.design, config, self._make_rule(config))
         self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
         # health records of refused samples, and log lines (rate-limited)
-        self._limits = (Burst(), LogLimit(self.get_logger()))
+        self._limits = Limits.of(self.get_logger())
         self._state_names = list(self.design.model.state_names)
         rule = self.monitor.rule
         log = self.get_logger().info if rule.guaranteed else self.get_logger().warning
@@ -183,10 +183,10 @@ class TriggerMonitor(Node):
         """A sample refused for its content: counted, logged (throttled) and reported on
         /diagnostics (at most 10 records a second per kind; the counters count all)."""
         self.monitor.refuse(kind)
-        now, (burst, log) = steady_ns(), self._limits
-        log.warning(kind, now, lambda: f"state sample rejected ({kind}): "
-                    f"{detail[:200]}; no control computed from it")
-        if burst.allow(kind, now):
+        now = steady_ns()
+        self._limits.log.warning(kind, now, lambda: f"state sample rejected ({kind}): "
+                                 f"{detail[:200]}; no control computed from it")
+        if self._limits.records.allow(kind, now):
             self._health(f"sample rejected: {kind}", stamp)
 
     def _unauthentic(self, e: AuthError, stamp) -> None:
@@ -194,9 +194,9 @@ class TriggerMonitor(Node):
         acknowledged; news (another run's key, a second plant) is an ERROR."""
         self.monitor.refuse(e.kind)
         text = self.auth.alarm(topics.STATE.name, e)
-        now, (burst, log) = steady_ns(), self._limits
-        log.warning(e.kind, now, lambda: f"state sample rejected ({e}); not used")
-        if text is not None or burst.allow(e.kind, now):
+        now = steady_ns()
+        self._limits.log.warning(e.kind, now, lambda: f"state sample rejected ({e}); not used")
+        if text is not None or self._limits.records.allow(e.kind, now):
             self._health(text or f"sample rejected: {e.kind}", stamp)
 
     def _on_state(self, data: bytes) -> None:
@@ -262,7 +262,7 @@ class TriggerMonitor(Node):
         out = self.monitor.take(t_ns, p)
         dec = out.decision
         if dec.deferred:
-            self._limits[1].warning("dwell", steady_ns(), lambda: (
+            self._limits.log.warning("dwell", steady_ns(), lambda: (
                 f"dwell-time violation at t = {t_ns * 1e-9:.6f} s: event deferred to "
                 f"t_n + min_inter_event = {self.loop.t_n + self.rule.min_inter_event:.6f} s"))
             self._health("dwell-time violation: event deferred", stamp)
