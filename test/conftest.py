@@ -15,6 +15,7 @@ import rclpy
 import rclpy.node
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
 from lyapet_plant_sim.node.parameters import init
@@ -203,11 +204,14 @@ def _one_line_exit_2(p, needle):
     assert "Traceback" not in p.stderr
 
 
-def _wait_for_states(ros, n=10, timeout=60.0):
-    """Wait (with a deadline) until ``n`` states went over the domain: the run is on."""
+def _wait_for_samples(ros, n=10, timeout=60.0):
+    """Wait (with a deadline) until the plant went ``n`` samples on: the run is on. The
+    probe reads ``/clock`` (published before each state), not the state topic: a probe on
+    the state topic would take one of the plant's ``wait_for_subscribers`` seats, and the
+    plant could start before the meter matched (which then books no state)."""
     r = ros()
     probe, got = r.node("probe"), []
-    probe.create_subscription(JointState, topics.STATE.name, got.append, topics.QOS_STREAM)
+    probe.create_subscription(Clock, topics.CLOCK.name, got.append, topics.QOS_CLOCK)
     r.spin_until(lambda: len(got) >= n, timeout=timeout, what=f"{n} states")
     r.close()
 
@@ -258,9 +262,9 @@ def one_line_exit_2():
 
 
 @pytest.fixture
-def wait_for_states():
-    """:func:`_wait_for_states` (a shared helper of the tests)."""
-    return _wait_for_states
+def wait_for_samples():
+    """:func:`_wait_for_samples` (a shared helper of the tests)."""
+    return _wait_for_samples
 
 
 @pytest.fixture

@@ -91,18 +91,18 @@ def test_a_meter_that_joins_late_reports_the_samples_it_missed(ros):
 
 
 @pytest.mark.ros
-def test_a_paused_meter_process_loses_nothing_in_lockstep(ros, tmp_path, wait_for_states):
+def test_a_paused_meter_process_loses_nothing_in_lockstep(ros, tmp_path, wait_for_samples):
     report = tmp_path / "meter.json"
     cfg = str(CONFIG / "acc_distance.yaml")
     common = ["--ros-args", "--params-file", cfg, "-p", "t_end:=100.0"]
     meter = subprocess.Popen([str(BIN / "traffic_meter"), *common, "-p", f"report:={report}",
                               "-p", "exit_when_complete:=true"], stderr=subprocess.DEVNULL)
     mon = subprocess.Popen([str(BIN / "trigger_monitor"), *common], stderr=subprocess.DEVNULL)
-    # three readers of the state: the monitor, the meter and this test's probe
-    plant = subprocess.Popen([str(BIN / "plant_sim"), *common, "-p", "wait_for_subscribers:=3"],
+    # two readers of the state: the monitor and the meter (the probe reads /clock)
+    plant = subprocess.Popen([str(BIN / "plant_sim"), *common, "-p", "wait_for_subscribers:=2"],
                              stderr=subprocess.DEVNULL)
     try:
-        wait_for_states(ros)
+        wait_for_samples(ros)
         meter.send_signal(signal.SIGSTOP)            # kill -STOP of the meter ...
         time.sleep(5.0)                              # ... for 5 s (the fault, not a sync)
         meter.send_signal(signal.SIGCONT)
@@ -178,11 +178,11 @@ def _sigint_ignored() -> None:
 
 @pytest.mark.ros
 @pytest.mark.parametrize("started", [None, _sigint_ignored], ids=["foreground", "with-&"])
-def test_ctrl_c_on_lyapet_run_is_one_line_and_130(ros, started, wait_for_states):
+def test_ctrl_c_on_lyapet_run_is_one_line_and_130(ros, started, wait_for_samples):
     p = subprocess.Popen([str(BIN / "lyapet"), "run", "acc_distance", "--t-end", "3000"],
                          stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
                          preexec_fn=started)
-    wait_for_states(ros)
+    wait_for_samples(ros)
     p.send_signal(signal.SIGINT)
     err = p.communicate(timeout=60)[1]
     assert p.returncode == 130 and "lyapet: interrupted" in err and "Traceback" not in err, err
@@ -255,12 +255,12 @@ def test_a_plant_restart_starts_a_new_session_in_the_report(ros):
 
 # -- 8: signals ------------------------------------------------------------------------------------
 @pytest.mark.ros
-def test_sigterm_of_lyapet_run_processes_stops_every_node(ros, domain_id, wait_for_states):
+def test_sigterm_of_lyapet_run_processes_stops_every_node(ros, domain_id, wait_for_samples):
     t_end = f"{3000 + domain_id}.0"                  # marks this run's node processes
     p = subprocess.Popen([str(BIN / "lyapet"), "run", "acc_distance", "--t-end", t_end,
                           "--processes"], stderr=subprocess.PIPE, stdout=subprocess.DEVNULL,
                          text=True)
-    wait_for_states(ros)
+    wait_for_samples(ros)
     p.send_signal(signal.SIGTERM)
     err = p.communicate(timeout=60)[1]
     assert p.returncode == 130 and "interrupted" in err
@@ -270,7 +270,7 @@ def test_sigterm_of_lyapet_run_processes_stops_every_node(ros, domain_id, wait_f
 
 @pytest.mark.ros
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_nodes_exit_0_on_signals_mid_run_however_started(ros, sig, wait_for_states):
+def test_nodes_exit_0_on_signals_mid_run_however_started(ros, sig, wait_for_samples):
     common = ["--ros-args", "--params-file", str(CONFIG / "acc_distance.yaml"), "-p",
               "t_end:=3000.0"]
     ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))   # as `cmd &` in sh
@@ -278,7 +278,7 @@ def test_nodes_exit_0_on_signals_mid_run_however_started(ros, sig, wait_for_stat
                               preexec_fn=ignore)
              for name in ("traffic_meter", "trigger_monitor", "plant_sim")]
     try:
-        wait_for_states(ros, n=200)                  # mid-run
+        wait_for_samples(ros, n=200)                  # mid-run
         for p in procs:
             p.send_signal(sig)
         outs = [p.communicate(timeout=60) for p in procs]

@@ -38,13 +38,13 @@ def children(pid: int) -> list[tuple[int, str]]:
 # -- 5: a dead child, a stalled handshake, no u0 ------------------------------------------
 @pytest.mark.ros
 def test_a_killed_monitor_process_ends_the_run_failed_naming_it(
-        tmp_path, ros, domain_id, wait_for_states):
+        tmp_path, ros, domain_id, wait_for_samples):
     out = tmp_path / "r.json"
     p = subprocess.Popen([str(BIN / "lyapet"), "run", "acc_distance", "--processes",
                           "--t-end", "300", "--json", str(out)], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     try:
-        wait_for_states(ros, n=50, timeout=120)                  # the loop is running
+        wait_for_samples(ros, n=50, timeout=120)                  # the loop is running
         monitor, = [c for c, args in children(p.pid) if "bin/trigger_monitor " in args]
         subprocess.run(["kill", "-KILL", str(monitor)], check=True)
         stdout, stderr = p.communicate(timeout=120)              # not the 900 s of before

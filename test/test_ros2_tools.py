@@ -81,7 +81,7 @@ def test_ros2_launch_runs_a_scenario_to_a_complete_report(workspace, tmp_path, d
 
 
 def test_ctrl_c_of_ros2_launch_mid_run_every_node_exits_0(
-        workspace, tmp_path, ros, wait_for_states):
+        workspace, tmp_path, ros, wait_for_samples):
     cfg = tmp_path / "long.yaml"
     cfg.write_text((CONFIG / "acc_distance.yaml").read_text().replace(
         "t_end: 40.0", "t_end: 600.0").replace("clock_mode: lockstep", "clock_mode: realtime"))
@@ -89,7 +89,7 @@ def test_ctrl_c_of_ros2_launch_mid_run_every_node_exits_0(
     p = ros2(workspace, "launch", "lyapet_ros", "lyapet.launch.py", f"config:={cfg}",
              f"report:={tmp_path / 'r.json'}", start_new_session=True)
     try:
-        wait_for_states(ros, n=20, timeout=120)                  # the run is on
+        wait_for_samples(ros, n=20, timeout=120)                  # the run is on
         os.killpg(p.pid, signal.SIGINT)                          # Ctrl-C in the terminal
         out, _ = p.communicate(timeout=120)
     finally:
