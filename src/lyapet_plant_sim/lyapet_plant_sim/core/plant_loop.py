@@ -21,6 +21,7 @@ import numpy as np
 
 from lyapet_plant_sim.core.flow import ZohPropagator
 from lyapet_plant_sim.core.params import ParameterError
+from lyapet_plant_sim.core.playout import Applied, Playout
 from lyapet_plant_sim.core.sampling import sample_time
 
 __all__ = ["SampledPlant", "Writers", "Verdict", "ControlGate", "LockstepHandshake", "Pace",
@@ -48,13 +49,19 @@ class SampledPlant:
         The state at ``t_0 = 0`` (physical coordinates).
     h : float
         The sample period.
+    delay : float
+        Timestamped actuation (lyapet's extension): a control acts from its stamp + this
+        (:func:`~lyapet_plant_sim.core.playout.playout_delay`; 0 = when it arrives). The
+        controls wait in ``playout``.
     """
 
     #: a realtime control acts from a multiple of h / SUBSTEPS after the last sample
     SUBSTEPS = 1024
 
-    def __init__(self, prop: ZohPropagator, x0: Sequence[float], h: float):
+    def __init__(self, prop: ZohPropagator, x0: Sequence[float], h: float,
+                 delay: float = 0.0):
         self.prop, self.h = prop, h
+        self.playout = Playout(delay)
         self.n = prop.model.n_states
         self.k = -1                                   # last sample advanced to
         self.p = np.array(x0, dtype=float)            # state at sample k (x0 before)
@@ -113,6 +120,25 @@ class SampledPlant:
             return
         self.flow = self.prop.flow(self.flow.state_at(t0), self.u, t0)
         self._k_flow = None
+
+    def play_at_sample(self) -> list[Applied]:
+        """Apply the controls due by the current sample t_k (eq. (d-apply)), each from
+        t_k (lockstep and offline: a control acts on whole sampling intervals)."""
+        t = sample_time(max(self.k, 0), self.h)
+        out = []
+        for w in self.playout.due(t):
+            self.hold(w.u)
+            out.append(self.playout.book(w, t))
+        return out
+
+    def play_until(self, t: float) -> list[Applied]:
+        """Realtime: apply the controls due by sim time ``t`` (before the next sample),
+        each from its own time (not before the last change)."""
+        out = []
+        for w in self.playout.due(t):
+            self.hold_from(w.u, w.due)
+            out.append(self.playout.book(w, self.t0))
+        return out
 
     @property
     def t0(self) -> float:

@@ -208,3 +208,7 @@ class PlantStats:
     sim_lag_s: list = documented("realtime: sim time each control came late [s]", factory=list)
     pacing: dict | None = documented("realtime: late samples, missed ticks, the factor achieved",
                                None)
+    actuation: list = documented("when each control took effect: [stamp, t_a, late] per "
+                                 "control, sim seconds (docs/delay.md)", factory=list)
+    stale_controls: int = documented("controls overtaken in the network by a newer one "
+                                     "before their time: never applied", 0)

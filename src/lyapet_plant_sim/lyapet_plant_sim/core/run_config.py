@@ -36,6 +36,11 @@ class RunConfig:
                             choices=CLOCK_MODES)
     real_time_factor: float = param(1.0, "sim seconds per wall second (realtime mode)",
                                     low=0.0, low_open=True, high=1000.0)
+    delay_bound: float = param(0.0, "lyapet's delay-aware rule (docs/delay.md): the known "
+                               "bound on the sensor-to-actuator delay [s]; each control "
+                               "acts from its stamp + this (rounded up to the sample "
+                               "grid) and the monitor fires early and compensates for it; "
+                               "0 = the paper's rule", low=0.0, high=3600.0)
     auth_key_file: str = param("", "file with the run's secret key (owner-only permissions): "
                                "state, control and the loop's plumbing are signed and "
                                "checked with it; empty: unauthenticated (lyapet run makes "

@@ -38,6 +38,7 @@ from lyapet_plant_sim.core.plant_watch import (
     PlantStats,
     PlantWatch,
 )
+from lyapet_plant_sim.core.playout import TIME_EPS, playout_delay
 from lyapet_plant_sim.core.run_config import PlantConfig, RunConfig
 from lyapet_plant_sim.core.sampling import last_sample, sample_time, to_ns
 from lyapet_plant_sim.node.main import run_node
@@ -98,7 +99,8 @@ class PlantSim(Node):
         h = self.run.sample_period
         if self.k_final < 1:
             raise ParameterError("sample_period", h, f"at most t_end = {self.run.t_end}")
-        self.plant = SampledPlant(ZohPropagator(self.model, model_params), self.run.x0, h)
+        self.plant = SampledPlant(ZohPropagator(self.model, model_params), self.run.x0, h,
+                                  playout_delay(self.run.delay_bound, h))
         self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
         self._control_sub = topics.subscription(self, topics.CONTROL, self._on_control_data,
                                                 topics.QOS_LATCHED_ALL, raw=True)
@@ -189,7 +191,9 @@ class PlantSim(Node):
             auth=self.auth.stats(), failed=self.failed,
             callback_errors=dict(self.callback_errors), sim_lag_s=list(c.control_lags),
             pacing=(self.pace.stats(self.t_of(max(self.k, 0)))
-                    if self.run.clock_mode == "realtime" else None))
+                    if self.run.clock_mode == "realtime" else None),
+            actuation=[[a.stamp, a.at, a.late] for a in self.plant.playout.applied],
+            stale_controls=self.plant.playout.stale)
 
     # -- start and samples --------------------------------------------------------------
     def _try_start(self) -> None:
@@ -217,8 +221,16 @@ class PlantSim(Node):
                            _steady())
 
     def _publish(self, k: int) -> None:
+        """Sample ``k``: the controls due before it act from their time (realtime), the
+        plant moves to it, the controls due at it act from it; then it goes out."""
         try:
+            if self.lockstep is None:
+                self.plant.play_until(self.t_of(k) - 2 * TIME_EPS)
             p = self.plant.advance(k)
+            if self.lockstep is None:
+                self.plant.play_until(self.t_of(k))
+            else:
+                self.plant.play_at_sample()
         except IntegrationError as e:
             self._fail(f"the integrator failed before sample {k}: {e}")
             return
@@ -392,24 +404,31 @@ class PlantSim(Node):
             self._report(verdict, msg)
 
     def _apply(self, u: np.ndarray, s_ns: int) -> None:
+        """A control that passed the gate goes into the playout buffer (eq. (d-apply) of
+        docs/delay.md: it acts from its stamp + the delay bound, or when it came if later;
+        u0 from t = 0); what is due now acts now."""
         self.counts.applied.append((self.k, s_ns, tuple(u.tolist())))
+        first, playout = s_ns == to_ns(self.t_of(0)), self.plant.playout
         if self.lockstep is not None:
-            self.plant.hold(u)             # acts from the current sample
+            playout.add(s_ns * 1e-9, u, self.t_of(max(self.k, 0)), first)
+            self.plant.play_at_sample()            # acts from the current sample, if due
             if self.k >= 0:
                 self.lockstep.applied(s_ns, to_ns(self.t_of(self.k)))
             self._maybe_advance()
             return
         t0 = 0.0
         if self.watch.waiting_for_u0:
-            if s_ns == to_ns(self.t_of(0)):       # u0: in force from t = 0 exactly
-                self.plant.hold_from(u, self.plant.t0)
+            if first:                              # u0: in force from t = 0 exactly
+                playout.add(0.0, u, 0.0, first=True)
+                self.plant.play_until(self.plant.t0)
                 self.counts.control_lags.append(0.0)
                 self._start_clock()
                 return
         elif self.k >= 0:
             t0 = min(max(self._now_sim(), self.plant.t0), self.t_of(self.k + 1))
         self.counts.control_lags.append(t0 - s_ns * 1e-9)
-        self.plant.hold_from(u, t0)
+        playout.add(s_ns * 1e-9, u, t0, first)
+        self.plant.play_until(t0)
 
     def _report(self, v: Verdict, msg: JointState | None) -> None:
         """Log and publish a refused control (WARN, rate-limited, one WARN status on

@@ -59,6 +59,7 @@ def _scenario_args(p: argparse.ArgumentParser, optional: bool = False) -> None:
     _param_option(p, "--strategy", MonitorConfig, "strategy", True)
     _param_option(p, "--period", MonitorConfig, "period", True, metavar="P")
     _param_option(p, "--tau-scale", MonitorConfig, "tau_scale", True, metavar="C")
+    _param_option(p, "--delay-bound", RunConfig, "delay_bound", True, metavar="B")
     p.add_argument("--json", metavar="OUT", help="write the JSON report here (default: none)")
     p.add_argument("--plot", metavar="OUT.png", help="write a PNG plot here (default: none)")
 
@@ -72,7 +73,8 @@ def _simulate_parser(sub) -> None:
     for flag, name, meta in (("--check-period", "check_period", "H"),
                              ("--max-step", "max_step", "D"), ("--locator", "locator", None),
                              ("--max-events", "max_events", "N"),
-                             ("--zeno-gap", "zeno_gap", "T")):
+                             ("--zeno-gap", "zeno_gap", "T"), ("--delay", "delay", "D"),
+                             ("--jitter", "jitter", "J"), ("--delay-seed", "delay_seed", "S")):
         _param_option(sim, flag, SimConfig, name, metavar=meta)
 
 
@@ -225,7 +227,8 @@ def _load(args: argparse.Namespace, **more: Any) -> Scenario:
     for w in scen.warnings:
         print(f"lyapet: warning: {w}", file=sys.stderr)
     return scen.with_overrides(t_end=args.t_end, sigma=args.sigma, strategy=args.strategy,
-                               period=args.period, tau_scale=args.tau_scale, **more)
+                               period=args.period, tau_scale=args.tau_scale,
+                               delay_bound=args.delay_bound, **more)
 
 
 def _outputs(args: argparse.Namespace, result: RunResult) -> None:
@@ -257,7 +260,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     scen = _load(args)
     cfg = scen.sim_config(check_period=args.check_period, max_step=args.max_step,
                           locator=args.locator, max_events=args.max_events,
-                          zeno_gap=args.zeno_gap)
+                          zeno_gap=args.zeno_gap, delay=args.delay, jitter=args.jitter,
+                          delay_seed=args.delay_seed)
     _check_budget(scen, cfg)
     rule = scen.strategy()
     _check_budget(scen, cfg, rule)

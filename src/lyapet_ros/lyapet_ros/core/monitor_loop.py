@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+from lyapet_ros.core.delay import DelayPlan
 from lyapet_ros.core.designs import CLFDesign
 from lyapet_ros.core.node_config import MonitorConfig
 from lyapet_ros.core.trigger import Decision, LoopState, Rule, check_state, rebase, step
@@ -45,10 +46,13 @@ class MonitorLoop:
         ``reset_jump`` and ``certificate_tol``.
     rule : Rule
         The triggering rule.
+    plan : DelayPlan, optional
+        lyapet's delay-aware rule (``docs/delay.md``); None: the paper's.
     """
 
-    def __init__(self, design: CLFDesign, config: MonitorConfig, rule: Rule):
-        self.design, self.config, self.rule = design, config, rule
+    def __init__(self, design: CLFDesign, config: MonitorConfig, rule: Rule,
+                 plan: DelayPlan | None = None):
+        self.design, self.config, self.rule, self.plan = design, config, rule, plan
         self.loop = LoopState()
         self.last_ns: int | None = None
         self.last_control_ns: int | None = None
@@ -93,7 +97,7 @@ class MonitorLoop:
             control, the stamp not taken as the last).
         """
         prev_t = self.loop.t_n
-        self.loop, dec = step(self.rule, self.loop, t_ns * 1e-9, p)
+        self.loop, dec = step(self.rule, self.loop, t_ns * 1e-9, p, self.plan)
         self.last_ns = t_ns
         self.samples += 1
         self.dwell_violations += dec.deferred

@@ -20,6 +20,7 @@ import numpy as np
 
 from lyapet_ros.core.certificate import decay_ratio
 from lyapet_ros.core.dds_report import DdsReport
+from lyapet_ros.core.delay import Actuation
 from lyapet_ros.core.rate import v_floor
 
 __all__ = ["RunResult", "interval_stats", "paper_metrics",
@@ -110,6 +111,9 @@ class RunResult:
         states the certificate was checked on, and the worst V / bound over all of them.
     comparison : dict or None
         ``lyapet run``: the offline reference and the check against it.
+    actuation : Actuation or None
+        When each control took effect, under a delay (lyapet's extension,
+        :mod:`lyapet_ros.core.delay`); None when every control acted at its event.
     """
 
     source: str
@@ -136,6 +140,7 @@ class RunResult:
     dds: DdsReport | None = None
     comparison: dict | None = None
     checked: tuple | None = None
+    actuation: Actuation | None = None
     ratio: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -208,6 +213,8 @@ class RunResult:
                            "bound": self.bound.tolist(), "p": self.p.tolist()},
             "dds": None if self.dds is None else self.dds.to_json(),
             "comparison": self.comparison,
+            "actuation": (None if self.actuation is None else
+                          self.actuation.to_json(self.event_times)),
         }
 
     @classmethod
@@ -234,6 +241,8 @@ class RunResult:
             guaranteed=bool(data["guaranteed"]), note=data["note"],
             dds=None if data["dds"] is None else DdsReport.from_json(data["dds"]),
             comparison=data["comparison"],
+            actuation=(Actuation.from_json(data["actuation"]) if data.get("actuation")
+                       else None),
             checked=((data["decay"]["n_checked"], data["decay"]["max_ratio"] or math.inf)
                      if data["decay"].get("trajectory_decimated") else None))
 

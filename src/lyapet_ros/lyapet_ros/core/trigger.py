@@ -31,6 +31,7 @@ from typing import Any, ClassVar, NamedTuple
 import numpy as np
 
 from lyapet_ros.core.certificate import DecayBound
+from lyapet_ros.core.delay import DelayPlan
 from lyapet_ros.core.designs import CLFDesign
 
 __all__ = ["event_margin", "Rule", "MarginRule", "ScheduledRule", "CheckedRule",
@@ -139,6 +140,9 @@ class LoopState:
         V(x(t_n)) = 0 was reached: u is frozen at U(0), no further event.
     pending : bool
         An event deferred by ``min_inter_event`` is waiting.
+    schedule : tuple of (float, ndarray)
+        The delay-aware rule (:class:`~lyapet_ros.core.delay.DelayPlan`): the controls
+        sent, as ``(t_a, u)`` with t_a the time each acts from, the one in force first.
     """
 
     n: int = -1
@@ -151,6 +155,7 @@ class LoopState:
     bound: DecayBound | None = field(default=None, compare=False)
     frozen: bool = False
     pending: bool = False
+    schedule: tuple = field(default=(), compare=False)
 
 
 class Decision(NamedTuple):
@@ -288,18 +293,25 @@ def new_control(rule: Rule, x: np.ndarray, V: float | None = None
     return np.asarray(d.U(np.zeros_like(x) if frozen else x), dtype=float), frozen
 
 
-def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray
-         ) -> tuple[LoopState, Decision]:
+def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray,
+         plan: DelayPlan | None = None) -> tuple[LoopState, Decision]:
     """Process one sample of the physical state ``p = p(t)``.
 
-    The first sample always fires (u_0 = U(x(t_0))); later ones fire as the rule says.
-    A trigger closer than ``min_inter_event`` to t_n is deferred to the first sample at
-    or after t_n + min_inter_event (a dwell-time violation).
+    The first sample always fires (u_0 = U(x(t_0)), in force from t_0); later ones fire
+    as the rule says. A trigger closer than ``min_inter_event`` to t_n is deferred to the
+    first sample at or after t_n + min_inter_event (a dwell-time violation).
+
+    With a ``plan`` (the delay-aware rule, lyapet's extension, ``docs/delay.md``) the rule
+    runs on the sample predicted at t + D h, the time a control fired now would act from
+    (eq. (d-predict)); a margin rule also fires when its margin would reach 0 within
+    [t + D h, t + (D + 1) h], before a control fired at the next sample could act
+    (eq. (d-fire)); and u_n = U(x_hat(t + D h)) (eq. (d-comp)). The certificate ratio is
+    always the measured sample's.
     """
     s = observe(rule.design, t, p)
     if not (math.isfinite(s.V) and math.isfinite(s.gamma_V)):
         raise OutOfDomain("out_of_domain", f"V = {s.V:g}, gamma(V) = {s.gamma_V:g}")
-    threshold = -rule.sigma * s.gamma_V
+    e, window = s, None                      # the sample the rule runs on
     deferred = False
     if loop.n < 0:
         fire, W = True, float("nan")
@@ -310,24 +322,53 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray
                               f"{s.V:g}: the bound needs Gamma(V) < {rate.Gamma_high:g}")
         loop = rule.first(replace(loop, t_start=s.t, bound=bound), s.t)
     else:
-        W = float(rule.design.W(s.x, loop.u_n))
+        if plan is not None:
+            loop = replace(loop, schedule=_in_force(loop.schedule, s.t))
+            e, window = _ahead(rule, plan, loop.schedule, s)
+        W = float(rule.design.W(e.x, loop.u_n))
         if not math.isfinite(W):
             raise OutOfDomain("out_of_domain", f"W(x, u_n) = {W:g}")
-        fire, loop = (False, loop) if loop.frozen else rule.fires(s, W, loop)
+        fire, loop = (False, loop) if loop.frozen else rule.fires(e, W, loop)
+        if window is not None and not (fire or loop.frozen) and isinstance(rule, MarginRule):
+            fire = bool(np.any(rule.margin(window, loop.u_n, loop.x_n)[1]))   # (d-fire)
         fire = fire or loop.pending
-        if fire and s.t - loop.t_n < rule.min_inter_event - TIME_EPS:
+        if fire and e.t - loop.t_n < rule.min_inter_event - TIME_EPS:
             deferred, fire = not loop.pending, False
             loop = replace(loop, pending=True)
+    threshold = -rule.sigma * e.gamma_V
     ratio = loop.bound.ratio_at(s.t, s.V, rule.v_zero)     # eq. (conv-rate1)
     if not fire:
-        return loop, Decision(False, s.V, W, threshold, deferred=deferred, ratio=ratio)
-    u, frozen = new_control(rule, s.x, s.V)
+        return loop, Decision(False, e.V, W, threshold, deferred=deferred, ratio=ratio)
+    u, frozen = new_control(rule, e.x, e.V)
     if not np.isfinite(u).all():
         raise OutOfDomain("non_finite_control", f"U(x) = {u.tolist()}")
-    t_next = math.inf if frozen else rule.next_update(s.t, s.x, np.asarray(p, dtype=float), u)
-    loop = replace(loop, n=loop.n + 1, t_n=s.t, u_n=u, x_n=np.array(s.x, dtype=float),
-                   t_next=t_next, frozen=frozen, pending=False)
-    return loop, Decision(True, s.V, W, threshold, u, ratio=ratio)
+    t_next = math.inf if frozen else rule.next_update(e.t, e.x, np.asarray(e.p, dtype=float),
+                                                      u)
+    loop = replace(loop, n=loop.n + 1, t_n=e.t, u_n=u, x_n=np.array(e.x, dtype=float),
+                   t_next=t_next, frozen=frozen, pending=False,
+                   schedule=() if plan is None else (*loop.schedule, (e.t, u)))
+    return loop, Decision(True, e.V, W, threshold, u, ratio=ratio)
+
+
+def _in_force(schedule: tuple, t: float) -> tuple:
+    """``schedule`` from the control in force at ``t`` on (those it replaced dropped)."""
+    i = 0
+    while i + 1 < len(schedule) and schedule[i + 1][0] <= t + TIME_EPS:
+        i += 1
+    return schedule[i:]
+
+
+def _ahead(rule: Rule, plan: DelayPlan, schedule: tuple, s: Sample
+           ) -> tuple[Sample, np.ndarray]:
+    """The sample predicted at t + D h, eq. (d-predict), and the design states of the
+    window after it, eq. (d-fire)."""
+    P = plan.predict(s.t, s.p, schedule)
+    if not np.isfinite(P).all():
+        raise OutOfDomain("out_of_domain", f"predicted state {P[0].tolist()}")
+    e = observe(rule.design, s.t + plan.d, P[0])
+    if not (math.isfinite(e.V) and math.isfinite(e.gamma_V)):
+        raise OutOfDomain("out_of_domain", f"predicted V = {e.V:g}")
+    return e, rule.design.to_design(P)
 
 
 def rebase(loop: LoopState, t: float, sigma: float) -> LoopState:

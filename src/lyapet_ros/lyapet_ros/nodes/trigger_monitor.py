@@ -35,6 +35,7 @@ from lyapet_plant_sim.wire.codec import (
 from lyapet_plant_sim.wire.diagnostics import Limits
 from lyapet_plant_sim.wire.signing import TAG_LENGTH, AuthError, MessageAuth, joint_body
 from lyapet_ros.core.dds_report import MonitorStats
+from lyapet_ros.core.delay import delay_plan
 from lyapet_ros.core.monitor_loop import MonitorLoop, Stale
 from lyapet_ros.core.node_config import MonitorConfig
 from lyapet_ros.core.strategies import make_strategy
@@ -66,7 +67,8 @@ class TriggerMonitor(Node):
         record_node_arguments(self, kwargs.get("cli_args"), kwargs.get("parameter_overrides"))
         self.callback_errors: dict[str, int] = {}
         self.run, config, self.design = declare_monitor(self, mutable=("sigma",))
-        self.monitor = MonitorLoop(self.design, config, self._make_rule(config))
+        self.monitor = MonitorLoop(self.design, config, self._make_rule(config),
+                                   delay_plan(self.run, self.design))
         self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
         # health records of refused samples, and log lines (rate-limited)
         self._limits = Limits.of(self.get_logger())

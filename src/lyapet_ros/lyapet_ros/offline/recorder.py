@@ -14,6 +14,7 @@ from lyapet_plant_sim.core.flow import FlowOptions
 from lyapet_plant_sim.core.params import param, param_from, validate
 from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_ros.core.certificate import certificate
+from lyapet_ros.core.delay import Actuation, NetworkDelay
 from lyapet_ros.core.result import RunResult
 from lyapet_ros.core.trigger import Rule, new_control
 
@@ -44,6 +45,10 @@ class SimConfig:
     max_evaluations: int = param(100_000, "closed-loop (continuous) and ivp-locator runs: "
                                  "stop after this many right-hand-side evaluations of the "
                                  "integrator (status max_evaluations)", low=1)
+    delay: float = param_from(NetworkDelay, "delay")
+    jitter: float = param_from(NetworkDelay, "jitter")
+    delay_seed: int = param_from(NetworkDelay, "delay_seed")
+    delay_bound: float = param_from(RunConfig, "delay_bound")
     zeno_gap: float = param(0.0, "Zeno guard: end the run (status zeno_gap) when two "
                             "events are closer than this [s]; 0 = off", low=0.0)
 
@@ -54,6 +59,11 @@ class SimConfig:
     def mode(self) -> str:
         """``"exact"`` or ``"sampled"``."""
         return "sampled" if self.check_period > 0 else "exact"
+
+    @property
+    def network(self) -> NetworkDelay:
+        """The offline sensor-to-actuator delay, eq. (d-net)."""
+        return NetworkDelay(self.delay, self.jitter, self.delay_seed)
 
     @property
     def flow(self) -> FlowOptions:
@@ -72,6 +82,7 @@ class Recorder:
         self.states: list[np.ndarray] = []
         self.t: list[np.ndarray] = []
         self.p: list[np.ndarray] = []
+        self.applied_at: dict[float, tuple[float, bool]] = {}   # stamp -> (t_a, late)
 
     def add_event(self, t: float, p: np.ndarray, u: np.ndarray, frozen: bool) -> str | None:
         """Record an event; return why the run must end now, or None to go on."""
@@ -86,6 +97,21 @@ class Recorder:
         if len(ev) > 1 and gap > 0 and ev[-1] - ev[-2] < gap:
             return "zeno_gap"
         return None
+
+    def applied(self, a) -> None:
+        """Control stamped ``a.stamp`` took effect at ``a.at``
+        (:class:`~lyapet_plant_sim.core.playout.Applied`)."""
+        self.applied_at[a.stamp] = (a.at, a.late)
+
+    def actuation(self) -> Actuation | None:
+        """When each control took effect (None: no delay in this run, every control acted
+        at its event)."""
+        cfg = self.config
+        if not (cfg.network.on or cfg.delay_bound > 0):
+            return None
+        got = [self.applied_at.get(t, (np.nan, False)) for t in self.events]
+        return Actuation(cfg.delay_bound, np.array([g[0] for g in got], dtype=float),
+                         np.array([g[1] for g in got], dtype=bool))
 
     def event(self, t: float, p: np.ndarray) -> tuple[np.ndarray, bool, str | None]:
         """Compute u_n at an exact event (t, p) and record it: (u_n, frozen, stop)."""
@@ -112,4 +138,5 @@ class Recorder:
             status=status, state_names=d.model.state_names, input_names=d.model.input_names,
             event_times=np.array(self.events), controls=np.array(self.controls).reshape(-1, m),
             event_states=np.array(self.states).reshape(-1, self.n_states), t=t, p=p, V=V,
-            bound=bound, guaranteed=self.rule.guaranteed, note=self.rule.note)
+            bound=bound, guaranteed=self.rule.guaranteed, note=self.rule.note,
+            actuation=self.actuation())

@@ -97,7 +97,8 @@ class Scenario:
 
     def sim_config(self, **options: Any) -> SimConfig:
         """Offline settings for this scenario's horizon (``options``: check_period, ...)."""
-        return SimConfig(t_end=self.run.t_end, **options)
+        return SimConfig(**{"t_end": self.run.t_end, "delay_bound": self.run.delay_bound,
+                            **options})
 
     def simulate(self, config: SimConfig | None = None, rule: Rule | None = None) -> RunResult:
         """An offline run (exact unless ``config`` has a sample period)."""

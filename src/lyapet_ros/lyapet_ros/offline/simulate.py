@@ -22,7 +22,9 @@ from typing import Any
 from lyapet_plant_sim.core.flow import ZohPropagator
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_plant_sim.core.plant_loop import SampledPlant
+from lyapet_plant_sim.core.playout import playout_delay
 from lyapet_plant_sim.core.sampling import last_sample, sample_time
+from lyapet_ros.core.delay import DelayPlan
 from lyapet_ros.core.designs import CLFDesign
 from lyapet_ros.core.result import RunResult
 from lyapet_ros.core.strategies import StrategyOptions, make_strategy
@@ -63,6 +65,9 @@ def simulate(design: CLFDesign, p0: Any, config: SimConfig, rule: Rule | None = 
         rule = make_strategy("event", design, StrategyOptions())
     if config.mode == "sampled":
         return _sampled(rule, prop, p0, config, scenario)
+    if config.network.on or config.delay_bound > 0:
+        raise ParameterError("check_period", 0.0, "a sample period > 0 with delay or "
+                             "delay_bound: delays are simulated on the sampled grid")
     if isinstance(rule, CheckedRule):
         res = _sampled(rule, prop, p0, replace(config, check_period=rule.period), scenario)
         return res.with_(source="offline-exact")
@@ -83,16 +88,26 @@ def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
     status = "t_end"
     if K + 1 > config.max_samples:
         K, status = config.max_samples - 1, "max_samples"
-    plant, loop = SampledPlant(prop, p0, h), LoopState()
+    plant = SampledPlant(prop, p0, h, playout_delay(config.delay_bound, h))
+    loop = LoopState()
+    plan = DelayPlan(config.delay_bound, h, prop) if config.delay_bound > 0 else None
+    net, rng = config.network, config.network.draws()
     ts, ps = [], []
     for k in range(K + 1):
         p = plant.advance(k)
-        ts.append(sample_time(k, h))
+        t = sample_time(k, h)
+        ts.append(t)
         ps.append(p)
-        loop, dec = step(rule, loop, ts[-1], p)
+        for a in plant.play_at_sample():        # eq. (d-apply): controls whose time came
+            rec.applied(a)
+        loop, dec = step(rule, loop, t, p, plan)
         if dec.fire:
-            plant.hold(dec.u)
-            stop = rec.add_event(ts[-1], p, dec.u, loop.frozen)
+            # u_0 acts from t_0 under the delay-aware rule (the plant starts once it has
+            # it); under the paper's rule it is delayed like every control
+            plant.playout.add(t, dec.u, t + net.of(rng), first=loop.n == 0 and plan is not None)
+            for a in plant.play_at_sample():                 # no delay: in force now
+                rec.applied(a)
+            stop = rec.add_event(t, p, dec.u, loop.frozen)
             if stop == "equilibrium":
                 status = stop if status == "t_end" else status
             elif stop is not None:

@@ -77,7 +77,21 @@ def format_summary(r: RunResult) -> str:
            + (" (control frozen at U(0): the equilibrium)" if r.status == "equilibrium"
               else "")),
         f"final state {state}  final control {ctrl}",
-    ])
+    ] + _actuation_lines(r))
+
+
+def _actuation_lines(r: RunResult) -> list[str]:
+    """The actuation delay (t_n^a - t_n) of a delayed run, and its late controls."""
+    a = r.actuation
+    if a is None:
+        return []
+    q = a.to_json(r.event_times)["delay_s"]
+    rule = (f"delay-aware rule (lyapet's extension), delay_bound {a.delay_bound:g} s"
+            if a.delay_bound > 0 else "the paper's rule (no delay bound)")
+    late = (f"{a.late_controls} late controls (after t_n + delay bound: the guarantee does not "
+            f"cover the intervals they govern)" if a.late_controls else "no late control")
+    return [f"actuation delay p50 {fmt(q['p50'])} / p99 {fmt(q['p99'])} / max {fmt(q['max'])}"
+            f" s over {q['n']} controls; {rule}; {late}"]
 
 
 def compare_with_reference(run: RunResult, reference: RunResult) -> dict:

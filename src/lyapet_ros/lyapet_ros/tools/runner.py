@@ -46,6 +46,7 @@ from lyapet_plant_sim.node.parameters import init
 from lyapet_plant_sim.node.plant_sim import PlantSim
 from lyapet_plant_sim.wire.auth import write_key
 from lyapet_ros.core.dds_report import node_stats
+from lyapet_ros.core.delay import actuation_of
 from lyapet_ros.core.result import RunResult
 from lyapet_ros.nodes.lossy_relay import LossyRelay
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
@@ -249,8 +250,19 @@ def collect(loop: Loop) -> RunResult:
     loop.meter.close_recorder()
     res = loop.meter.result()
     stats = {n.get_name(): n.stats() for n in loop.nodes}
-    return res.with_(dds=replace(res.dds, nodes=stats, wall_time_s=loop.wall_s, processes={
-        "mode": "in-process", "peak_rss_kb": {"lyapet": _peak_rss_kb(os.getpid())}}))
+    return with_actuation(res.with_(dds=replace(
+        res.dds, nodes=stats, wall_time_s=loop.wall_s, processes={
+            "mode": "in-process", "peak_rss_kb": {"lyapet": _peak_rss_kb(os.getpid())}})),
+        loop.plant.run.delay_bound)
+
+
+def with_actuation(res: RunResult, delay_bound: float) -> RunResult:
+    """``res`` with when each control took effect, from the plant's stats (unchanged
+    when the plant's stats are not in: a plant that died)."""
+    plant = res.dds.nodes.get("plant_sim") if res.dds is not None else None
+    if plant is None:
+        return res
+    return res.with_(actuation=actuation_of(res.event_times, plant.actuation, delay_bound))
 
 
 def run_dds(scenario: Scenario, options: RunOptions = RunOptions()) -> RunResult:
@@ -354,9 +366,10 @@ def _run_processes(scenario: Scenario, options: RunOptions) -> RunResult:
                  for n in _NODES if (tmp / f"{n}.stats.json").exists()}
     dds = replace(res.dds, nodes=stats, wall_time_s=wall,
                   processes={"mode": "processes", "peak_rss_kb": rss})
+    res = with_actuation(res.with_(dds=dds), scenario.run.delay_bound)
     if failure is not None:
         return res.with_(status="failed", dds=replace(dds, failure=failure))
-    return res.with_(dds=dds)
+    return res
 
 
 def _exit_text(name: str, code: int) -> str:

@@ -1,0 +1,195 @@
+"""Delay (issue 19): the offline model of a sensor-to-actuator delay, the playout buffer of
+timestamped actuation and lyapet's delay-aware rule (docs/delay.md), checked on numbers:
+the relay sweep's V/bound, exact actuation delays, the continuous-time margin condition
+along the trajectory and the undelayed trajectory reproduced."""
+import math
+
+import numpy as np
+import pytest
+
+from lyapet_plant_sim.core.params import ParameterError
+from lyapet_plant_sim.core.playout import Playout, playout_delay
+from lyapet_plant_sim.core.run_config import RunConfig
+from lyapet_ros.core.delay import NetworkDelay, percentiles
+from lyapet_ros.offline.scenario import load_scenario
+from lyapet_ros.report.text import compare_with_reference
+from lyapet_ros.tools.runner import RunOptions, run_dds
+
+H = 0.01
+
+
+def run(name="acc_distance", strategy="event", **kw):
+    s = load_scenario(name)
+    return s, s.simulate(s.sim_config(check_period=H, **kw), s.strategy(strategy=strategy))
+
+
+def left_margins(scen, r):
+    """W(x(t_k), u) + sigma gamma(V(x(t_k))) at every sample k >= 1, with u the control in
+    force over [t_{k-1}, t_k] (the one the plant held up to the sample)."""
+    d = scen.design
+    at = r.actuation.applied_at if r.actuation is not None else r.event_times
+    out = np.full(r.t.size, np.nan)
+    for k in range(1, r.t.size):
+        i = np.flatnonzero(at <= r.t[k - 1] + 1e-9)
+        x = d.to_design(r.p[k])
+        out[k] = d.W(x, r.controls[i[-1]]) + r.sigma * d.gamma(d.V(x))
+    return out
+
+
+# -- the playout buffer, eq. (d-apply) ---------------------------------------------------
+def test_playout_delay_rounds_the_bound_up_to_the_sample_grid():
+    assert playout_delay(0.0, H) == 0.0
+    assert playout_delay(0.06, H) == pytest.approx(0.06, abs=1e-15)
+    assert playout_delay(0.061, H) == pytest.approx(0.07, abs=1e-15)
+    assert playout_delay(0.005, H) == pytest.approx(0.01, abs=1e-15)
+
+
+def test_playout_holds_until_the_time_counts_late_and_drops_overtaken_controls():
+    b = Playout(delay=0.05)
+    b.add(0.0, [1.0], arrival=0.03, first=True)      # u0: from t0, whenever it came
+    assert [w.stamp for w in b.due(0.0)] == [0.0]
+    b.add(1.0, [2.0], arrival=1.02)                  # in time: due at 1.05
+    b.add(1.1, [3.0], arrival=1.2)                   # late: due on arrival, 1.2
+    assert b.due(1.04) == [] and b.next_due() == pytest.approx(1.05)
+    w, = b.due(1.05)
+    assert (w.stamp, w.late) == (1.0, False)
+    b.book(w, 1.05)
+    w, = b.due(1.2)
+    assert (w.stamp, w.late, w.u.tolist()) == (1.1, True, [3.0])
+    b.book(w, 1.2)
+    b.add(1.05, [9.0], arrival=1.3)                  # overtaken by 1.1: never applied
+    assert b.due(2.0) == [] and b.stale == 1
+    assert b.late == 1 and [a.delay for a in b.applied] == pytest.approx([0.05, 0.1])
+
+
+def test_offline_jitter_is_uniform_seeded_and_never_negative():
+    net = NetworkDelay(delay=0.01, jitter=0.02, delay_seed=7)
+    rng = net.draws()
+    d = np.array([net.of(rng) for _ in range(20000)])
+    assert d.min() == 0.0 and d.max() <= 0.03
+    assert np.mean(d[d > 0] > 0.02) == pytest.approx(1 / 3, abs=0.02)     # (0.02, 0.03]
+    rng2 = net.draws()
+    assert [net.of(rng2) for _ in range(5)] == d[:5].tolist()
+
+
+@pytest.mark.parametrize("cls, name, value, allowed", [
+    (RunConfig, "delay_bound", -0.1, "0 <= delay_bound <= 3600"),
+    (NetworkDelay, "delay", -1.0, "0 <= delay"),
+    (NetworkDelay, "jitter", -0.01, "0 <= jitter"),
+])
+def test_delay_parameters_are_refused_out_of_range_by_name(cls, name, value, allowed):
+    with pytest.raises(ParameterError) as e:
+        cls(**{name: value})
+    assert e.value.name == name and e.value.allowed == allowed
+
+
+# -- the paper's rule under delay ----------------------------------------------------------
+@pytest.mark.parametrize("delay, ratio", [(0.01, 1.00018), (0.05, 1.0009)])
+def test_a_delay_breaks_the_papers_certificate_on_acc_distance(delay, ratio):
+    # the relay sweep measured the same worst V/bound over DDS (docs/loss_delay.md)
+    _, r = run(delay=delay)
+    assert not r.bound_ok and round(r.max_ratio, 5 if delay < 0.05 else 4) == ratio
+    a = r.actuation
+    assert a.delay_bound == 0.0 and a.late_controls == r.n_events
+    assert a.delays(r.event_times) == pytest.approx(np.full(r.n_events, delay), abs=1e-9)
+
+
+def test_no_delay_is_todays_run():
+    _, r0 = run()
+    _, r1 = run(delay=0.0, jitter=0.0, delay_bound=0.0)
+    assert r1.actuation is None and r1.to_json() == r0.to_json()
+
+
+# -- the delay-aware rule ------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["acc_distance", "acc_speed"])
+@pytest.mark.parametrize("delay, jitter, bound", [(0.05, 0.0, 0.06), (0.05, 0.01, 0.07)])
+def test_the_delay_aware_event_rule_keeps_the_certificate_and_the_margin(name, delay,
+                                                                         jitter, bound):
+    s, r = run(name, delay=delay, jitter=jitter, delay_bound=bound)
+    assert r.bound_ok and r.max_ratio <= 1.0 + 1e-12
+    a = r.actuation
+    assert a.late_controls == 0
+    d = a.delays(r.event_times)
+    assert d[0] == 0.0                                            # u0 from t0
+    after = r.event_times + bound > r.t_end + 1e-9                # would act after t_end
+    assert np.isnan(d[after]).all()
+    assert d[1:][~after[1:]] == pytest.approx(np.full(np.count_nonzero(~after[1:]), bound),
+                                               abs=1e-9)
+    # eq. (d-fire): W(x, u) <= -sigma gamma(V) at every sample the prediction covers
+    # (after the start-up window [t0, t0 + D h + h]) -- which the paper's own sampled
+    # rule, undelayed, does not keep
+    D = round(bound / H)
+    m = left_margins(s, r)
+    assert np.nanmax(m[D + 2:]) <= 1e-9
+    _, r0 = run(name)
+    assert np.nanmax(left_margins(s, r0)) > 1e-3
+
+
+def test_the_delay_aware_petc_reproduces_the_undelayed_trajectory():
+    # PETC checks P at the predicted state x_hat(t + D h): with an exact model every
+    # control acts at the sample and with the value the undelayed run has
+    _, r0 = run(strategy="petc")
+    _, r = run(strategy="petc", delay=0.04, jitter=0.01, delay_bound=0.05)
+    assert r.n_events == r0.n_events == 139
+    a = r.actuation
+    assert a.late_controls == 0
+    assert np.abs(a.applied_at - r0.event_times).max() < 1e-9
+    assert np.abs(r.controls - r0.controls).max() < 1e-9
+    assert np.abs(r.p - r0.p).max() < 1e-9
+    assert r.bound_ok
+
+
+def test_beyond_its_bound_the_rule_counts_late_controls():
+    _, r = run(delay=0.05, jitter=0.02, delay_seed=3, delay_bound=0.06)
+    a = r.actuation
+    late = a.late
+    assert 0 < a.late_controls < r.n_events
+    d = a.delays(r.event_times)
+    assert np.all(d[late] > 0.06 + 1e-9) and np.all(d[late] <= 0.07 + 1e-9)
+    assert d[~late][1:] == pytest.approx(np.full(np.count_nonzero(~late) - 1, 0.06), abs=1e-9)
+    q = a.to_json(r.event_times)
+    assert q["late_controls"] == a.late_controls
+    assert q["delay_s"] == percentiles(d)
+    assert math.isclose(q["delay_s"]["max"], d.max())
+
+
+def test_a_delay_needs_the_sampled_simulator(lyapet, one_line_exit_2):
+    one_line_exit_2(lyapet("simulate", "acc_distance", "--delay", "0.05"),
+                    "invalid parameter 'check_period' = 0.0: allowed a sample period > 0 "
+                    "with delay or delay_bound")
+
+
+def test_lyapet_simulate_reports_the_actuation_delay(lyapet):
+    p = lyapet("simulate", "acc_distance", "--check-period", "0.01", "--delay", "0.05",
+               "--delay-bound", "0.06")
+    assert p.returncode == 0, p.stderr
+    assert "held: yes" in p.stdout
+    assert ("actuation delay p50 0.06 / p99 0.06 / max 0.06 s over 94 controls; delay-aware "
+            "rule (lyapet's extension), delay_bound 0.06 s; no late control") in p.stdout
+    p = lyapet("simulate", "acc_distance", "--check-period", "0.01", "--delay", "0.05")
+    assert "held: NO (worst V/bound 1.000900" in p.stdout
+
+
+# -- over DDS ------------------------------------------------------------------------------
+@pytest.mark.ros
+@pytest.mark.parametrize("bound", [0.0, 0.06])
+def test_over_dds_in_lockstep_a_run_is_its_offline_reference_with_its_actuation(domain_id,
+                                                                                 bound):
+    # the plant's playout buffer and the monitor's prediction are the offline simulator's:
+    # the same controls act at the same samples, to the nanosecond and 1e-12
+    scen = load_scenario("acc_distance").with_overrides(t_end=20.0, delay_bound=bound)
+    rep = run_dds(scen, RunOptions(domain_id=domain_id, timeout=300))
+    ref = scen.reference()
+    assert compare_with_reference(rep, ref)["identical"] and rep.status == "complete"
+    np.testing.assert_allclose(rep.p, ref.p, rtol=0, atol=1e-12)
+    assert rep.bound_ok
+    a = rep.actuation
+    assert a.delay_bound == bound and a.late_controls == 0
+    want = np.where(np.arange(rep.n_events) == 0, 0.0, playout_delay(bound, H))
+    after = rep.event_times + bound > scen.run.t_end + 1e-9      # due after the run ended
+    np.testing.assert_allclose(a.delays(rep.event_times)[~after], want[~after], atol=1e-9)
+    assert np.isnan(a.applied_at[after]).all()
+    if bound:
+        np.testing.assert_allclose(a.applied_at, ref.actuation.applied_at, atol=1e-9)
+        assert rep.n_events > load_scenario("acc_distance").with_overrides(
+            t_end=20.0).reference().n_events                  # what it costs in events
