@@ -2,6 +2,7 @@
 timestamped actuation and lyapet's delay-aware rule (docs/delay.md), checked on numbers:
 the relay sweep's V/bound, exact actuation delays, the continuous-time margin condition
 along the trajectory and the undelayed trajectory reproduced."""
+import json
 import math
 
 import numpy as np
@@ -193,3 +194,24 @@ def test_over_dds_in_lockstep_a_run_is_its_offline_reference_with_its_actuation(
         np.testing.assert_allclose(a.applied_at, ref.actuation.applied_at, atol=1e-9)
         assert rep.n_events > load_scenario("acc_distance").with_overrides(
             t_end=20.0).reference().n_events                  # what it costs in events
+
+
+# -- lyapet margin -------------------------------------------------------------------------
+@pytest.mark.slow
+def test_lyapet_margin_finds_the_largest_delay_each_rule_held(lyapet, tmp_path):
+    out = tmp_path / "m.json"
+    p = lyapet("margin", "acc_distance", "--strategies", "event,petc", "--json", str(out))
+    assert p.returncode == 0, p.stderr
+    rows = {t["strategy"]: t for t in json.loads(out.read_text())["strategies"]}
+    ev, pe = rows["event"], rows["petc"]
+    # u0 delayed: broken within the first sample; u0 in force from t0: 0.77 s (0.89 s)
+    assert ev["largest_delay"] == 0.0 and pe["largest_delay"] == 0.0
+    assert ev["largest_delay_u0_waits"] == pytest.approx(0.77)
+    assert pe["largest_delay_u0_waits"] == pytest.approx(0.89)
+    assert (ev["events_paper"], ev["events_aware"], ev["aware_held"]) == (76, 94, True)
+    assert (pe["events_paper"], pe["events_aware"], pe["aware_held"]) == (139, 139, True)
+    assert "< 0.01 s" in p.stdout and "94 (+18)" in p.stdout
+    # the bisection's edge, checked directly: held at 0.77 s, broken at 0.78 s
+    _, held = run(delay=0.77, u0_waits=True)
+    _, broke = run(delay=0.78, u0_waits=True)
+    assert held.bound_ok and not broke.bound_ok

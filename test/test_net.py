@@ -13,7 +13,7 @@ import pytest
 
 from lyapet_ros.cli.main import main
 from lyapet_ros.net import rtps
-from lyapet_ros.net.netbed import FASTDDS_PROFILE, has_netem
+from lyapet_ros.net.netbed import FASTDDS_PROFILE
 from lyapet_ros.report.wire import heaviest_topics
 
 from conftest import BIN, ROOT
@@ -33,12 +33,13 @@ def links() -> set:
 
 
 def node_processes() -> list:
-    """Node processes of this checkout's environment (another checkout's test run on the
-    machine is not this test's business)."""
+    """Node and delay-element processes of this checkout's environment (another checkout's
+    test run on the machine is not this test's business)."""
     out = subprocess.run(["ps", "-eww", "-o", "args"], capture_output=True,   # whole lines
                          text=True).stdout
     return [a for a in out.splitlines()
-            if any(f"{BIN}/{n} --ros-args" in a for n in NODES)]
+            if any(f"{BIN}/{n} --ros-args" in a for n in NODES)
+            or f"{BIN}/python -m lyapet_ros.net.delay_element" in a]
 
 
 @pytest.fixture
@@ -167,7 +168,8 @@ def start_bed(before, *args) -> subprocess.Popen:
 
     def hosts_running() -> bool:
         new = [n for n in namespaces() - before if not n.endswith("-br")]
-        return len(new) == 3 and all(len(ns_pids(n)) >= 2 for n in new)
+        # each host: its two captures (egress, ingress) and its node
+        return len(new) == 3 and all(len(ns_pids(n)) >= 3 for n in new)
     while not hosts_running():
         if time.monotonic() > deadline or proc.poll() is not None:
             proc.kill()
@@ -178,10 +180,11 @@ def start_bed(before, *args) -> subprocess.Popen:
 
 @pytest.mark.ros
 @root
-def test_sigterm_mid_run_tears_everything_down(clean, domain_id):
-    proc = start_bed(namespaces(), "--loss", "0.05")
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_sigterm_mid_run_tears_everything_down(clean, domain_id, sig):
+    proc = start_bed(namespaces(), "--loss", "0.05", "--delay", "10ms", "--jitter", "2ms")
     try:
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
@@ -200,14 +203,19 @@ def test_after_a_sigkill_nothing_runs_on_and_the_bed_is_removed_later(clean, dom
     next run, which finds the bed's owner gone."""
     from lyapet_ros.net.netbed import RECORDS
     before = namespaces()
-    proc = start_bed(before)
-    bed = sorted(namespaces() - before)
-    tag = bed[0].split("-")[0]
-    pids = [p for n in bed for p in ns_pids(n)]
-    record = json.loads((RECORDS / f"{tag}.json").read_text())
-    assert len(pids) >= 6 and record["pid"] == proc.pid      # 3 nodes, 3 dumpcaps
-    proc.kill()
-    proc.communicate()
+    proc = start_bed(before, "--delay-control", "20ms")
+    try:
+        bed = sorted(namespaces() - before)
+        tag = bed[0].split("-")[0]
+        pids = [p for n in bed for p in ns_pids(n)]
+        record = json.loads((RECORDS / f"{tag}.json").read_text())
+        element = ns_pids(f"{tag}-br")
+    finally:
+        proc.kill()                               # SIGKILL (and on a failure above)
+        proc.communicate()
+    # 3 nodes, 6 dumpcaps (each host's egress and ingress), the control link's delay element
+    assert len(pids) >= 10 and record["pid"] == proc.pid
+    assert len(element) == 1                      # the delay element, in the bridge
     deadline = time.monotonic() + 60
     while any(os.path.exists(f"/proc/{p}") for p in pids) or node_processes():
         assert time.monotonic() < deadline, "a child of the killed run lives on"
@@ -226,12 +234,52 @@ def test_after_a_sigkill_nothing_runs_on_and_the_bed_is_removed_later(clean, dom
 
 @pytest.mark.ros
 @root
-def test_a_delay_needs_netem(clean, lyapet, one_line_exit_2):
-    p = lyapet("net", "acc_distance", "--t-end", "1", "--delay", "10ms", timeout=300)
-    if has_netem():
-        assert p.returncode == 0, p.stderr
-    else:
-        one_line_exit_2(p, "--delay needs the netem qdisc, which this kernel does not have")
+@pytest.mark.slow
+def test_a_delayed_control_link_keeps_the_certificate_under_the_delay_aware_rule(
+        tmp_path, clean, domain_id, lyapet):
+    # issue 19: 50 ms +- 10 ms on the control link (netem, or here the NFQUEUE element),
+    # realtime at factor 1; the delay-aware rule designed for 70 ms keeps the guarantee
+    out = tmp_path / "r.json"
+    p = lyapet("net", "acc_distance", "--t-end", "20", "--clock-mode", "realtime",
+               "--delay-control", "50ms", "--jitter-control", "10ms", "--delay-bound", "0.07",
+               "--json", str(out), timeout=300)
+    assert p.returncode == 0, p.stderr
+    rep = json.loads(out.read_text())
+    assert rep["status"] == "complete" and rep["decay"]["bound_ok"]
+    a = rep["actuation"]
+    assert a["delay_bound"] == 0.07 and a["late_controls"] == 0
+    assert a["applied_at"][0] == 0.0                             # u0 from t0
+    d = [t_a - t for t_a, t in zip(a["applied_at"], rep["event_times"]) if t_a is not None]
+    assert len(d) >= rep["n_events"] - 1 and max(abs(x - 0.07) for x in d[1:]) < 1e-9
+    # what the wires saw: the control link's one-way delay, monitor to plant
+    link = rep["dds"]["wire"]["link_delay_s"]["control"]["plant_sim"]
+    assert link["n"] > 100 and 0.045 <= link["p50"] <= 0.056 and link["max"] <= 0.065
+    assert rep["dds"]["wire"]["link_delay_s"]["state"]["trigger_monitor"]["p50"] < 0.005
+    # when the controls reached the plant (sim time after their stamp): the link and the
+    # monitor's own time
+    lag = sorted(rep["dds"]["nodes"]["plant_sim"]["sim_lag_s"][1:])
+    assert 0.045 <= lag[len(lag) // 2] <= 0.065
+    el = rep["dds"]["net"]["links"]["control"]
+    assert el["delay"] == "50ms" and el["jitter"] == "10ms"
+    if rep["dds"]["net"]["delayer"] == "nfqueue":
+        c = el["delay_element"]
+        assert c["held"] == c["released"] > 100 and c["enobufs"] == 0
+        assert c["kernel"]["queue_dropped"] == c["kernel"]["user_dropped"] == 0
+    assert "actuation delay p50 0.07 / p99 0.07 / max 0.07 s" in p.stdout
+
+
+@pytest.mark.ros
+@root
+@pytest.mark.slow
+def test_the_papers_rule_on_a_delayed_link_comes_late(tmp_path, clean, domain_id, lyapet):
+    out = tmp_path / "r.json"
+    p = lyapet("net", "acc_distance", "--t-end", "16", "--clock-mode", "realtime",
+               "--delay-control", "50ms", "--no-capture", "--json", str(out), timeout=300)
+    assert p.returncode == 0, p.stderr
+    rep = json.loads(out.read_text())
+    a = rep["actuation"]
+    assert a["delay_bound"] == 0.0 and a["late_controls"] == rep["n_events"] - 1 >= 1
+    assert a["delay_s"]["p50"] >= 0.045
 
 
 @pytest.mark.ros
@@ -250,6 +298,10 @@ def test_a_pcap_path_that_is_a_file_is_one_line(tmp_path, clean, lyapet, one_lin
     (["--loss-control", "-0.1"], "'--loss-control' = -0.1: allowed 0 <= P < 1"),
     (["--rate", "fast"], "'--rate' = 'fast': allowed a rate of at least 8kbit"),
     (["--delay-control", "soon"], "'--delay-control' = 'soon': allowed a delay like 10ms"),
+    (["--jitter", "2ms"], "'--jitter' = '2ms': allowed a jitter with a --delay"),
+    (["--delay", "5ms", "--jitter-state", "x"], "'--jitter-state' = 'x': allowed a jitter "
+     "like 2ms"),
+    (["--delay", "11s"], "'--delay' = '11s': allowed a delay of at most 10s"),
 ])
 def test_bad_impairments_are_one_line(args, needle, lyapet, one_line_exit_2):
     one_line_exit_2(lyapet("net", "acc_distance", *args), needle)

@@ -1,4 +1,5 @@
-"""Keep numpy / scipy on one thread in the control loop.
+"""Keep numpy / scipy on one thread in the control loop; the summary statistics every
+report shares (:func:`percentiles`).
 
 NumPy and SciPy wheels bundle OpenBLAS, which starts a thread per core for a matrix
 function as small as a 4x4 ``expm``. Inside a loop that handles one small sample at a time,
@@ -14,7 +15,18 @@ from __future__ import annotations
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-__all__ = ["one_thread", "quiet_overflow"]
+__all__ = ["one_thread", "quiet_overflow", "percentiles"]
+
+
+def percentiles(values) -> dict:
+    """``{n, p50, p99, max}`` of the finite values of a sample (``None`` entries when
+    there are none)."""
+    v = np.asarray(values, dtype=float).reshape(-1)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {"n": 0, "p50": None, "p99": None, "max": None}
+    return {"n": int(v.size), "p50": float(np.percentile(v, 50)),
+            "p99": float(np.percentile(v, 99)), "max": float(v.max())}
 
 
 def one_thread() -> threadpool_limits:

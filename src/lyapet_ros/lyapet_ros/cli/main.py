@@ -28,6 +28,7 @@ from lyapet_plant_sim.wire.auth import write_key
 from lyapet_ros.cli.args import check_horizon, check_timeout, timeout_option
 from lyapet_ros.cli.args import param_option as _param_option
 from lyapet_ros.cli.fleet import cmd_fleet, fleet_parser
+from lyapet_ros.cli.margin import cmd_margin, margin_parser
 from lyapet_ros.cli.outputs import PLOT_SUFFIXES, output_dir, output_path, write_output
 from lyapet_ros.core.node_config import MonitorConfig
 from lyapet_ros.core.result import RunResult, write_json
@@ -36,7 +37,12 @@ from lyapet_ros.offline.recorder import SimConfig
 from lyapet_ros.offline.scenario import Scenario, load_scenario
 from lyapet_ros.report.compare import compare, format_markdown, format_text
 from lyapet_ros.report.plot import plot_compare, plot_report
-from lyapet_ros.report.text import compare_with_reference, format_comparison, format_summary
+from lyapet_ros.report.text import (
+    actuation_lines,
+    compare_with_reference,
+    format_comparison,
+    format_summary,
+)
 from lyapet_ros.report.wire import format_wire
 from lyapet_ros.tools import interrupt
 
@@ -128,12 +134,19 @@ def _net_parser(sub) -> None:
             ("loss", {"type": float, "metavar": "P"}, "drop probability of UDP packets, "
              "0 <= P < 1"),
             ("rate", {"metavar": "R"}, "link rate limit (tc tbf), like 1mbit or 20kbit"),
-            ("delay", {"metavar": "D"}, "fixed link delay (tc netem, where the kernel has it), "
-             "like 10ms")):
+            ("delay", {"metavar": "D"}, "link delay, like 50ms (tc netem where the kernel has "
+             "it, else lyapet's NFQUEUE delay element in the bridge)"),
+            ("jitter", {"metavar": "J"}, "uniform jitter of the delay, like 10ms (each packet "
+             "held D +- J; reorders, as netem does)")):
         net.add_argument(f"--{what}", help=f"{help_}, both links (default: none)", **kw)
         for d in ("state", "control"):
             net.add_argument(f"--{what}-{d}", help=f"{what} of the {d} link only (default: "
                              f"--{what})", **kw)
+    net.add_argument("--keep-order", action="store_true",
+                     help="a jittered link releases no packet before one that came earlier "
+                          "(default: reorder, as netem does)")
+    net.add_argument("--delay-seed", type=int, default=0, metavar="S",
+                     help="seed of the delay element's jitter (default: 0)")
     net.add_argument("--heartbeat", type=float, default=20.0, metavar="MS",
                      help="Fast DDS reliable writers' heartbeat period, 1 <= MS <= 10000 "
                           "(default: 20; Fast DDS's own is 3000)")
@@ -201,6 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     _simulate_parser(sub)
     _run_parser(sub)
+    margin_parser(sub, _scenario_args)
     plot = sub.add_parser("plot", help="plot a JSON report as one PNG",
                           description="States, V against its bound (log scale), control, an "
                                       "event raster and an inter-event histogram.")
@@ -317,11 +331,13 @@ def _cmd_net(args: argparse.Namespace) -> int:
 
     def link(d: str) -> Link:
         return Link(loss=_either(args, "loss", d, 0.0), rate=_either(args, "rate", d, ""),
-                    delay=_either(args, "delay", d, ""))
-    check_link(Link(loss=args.loss or 0.0, rate=args.rate or "", delay=args.delay or ""),
+                    delay=_either(args, "delay", d, ""), jitter=_either(args, "jitter", d, ""))
+    check_link(Link(loss=args.loss or 0.0, rate=args.rate or "", delay=args.delay or "",
+                    jitter=args.jitter or ""),
                "")                                     # --loss, --rate, --delay by name
     net = NetConfig(state=link("state"), control=link("control"),
-                    heartbeat_ms=args.heartbeat)
+                    heartbeat_ms=args.heartbeat, keep_order=args.keep_order,
+                    delay_seed=args.delay_seed)
     check_net(net)
     if not args.no_capture:
         check_capture()
@@ -379,6 +395,8 @@ def _run_and_report(args: argparse.Namespace, options, mode: str,
     print(f"scenario {scen.name}: {scen.run.t_end:g} s of sim time over DDS ({mode}, "
           f"{scen.run.clock_mode}) in {result.dds.wall_time_s:.2f} s wall")
     print(format_comparison(result, ref, check))
+    for line in actuation_lines(result):
+        print(line)
     if result.dds.wire is not None:
         print(format_wire(result))
     _outputs(args, result)
@@ -445,7 +463,8 @@ def _cmd_topic(args: argparse.Namespace) -> int:
     return main_topic(args)
 
 
-COMMANDS = {"simulate": _cmd_simulate, "run": _cmd_run, "net": _cmd_net, "fleet": cmd_fleet,
+COMMANDS = {"simulate": _cmd_simulate, "margin": lambda a: cmd_margin(a, _load),
+            "run": _cmd_run, "net": _cmd_net, "fleet": cmd_fleet,
             "compare": _cmd_compare,
             "plot": _cmd_plot, "topic": _cmd_topic, "keygen": _cmd_keygen}
 

@@ -24,12 +24,13 @@ from typing import Any
 import numpy as np
 
 from lyapet_plant_sim.core.flow import ZohPropagator
+from lyapet_plant_sim.core.numerics import percentiles
 from lyapet_plant_sim.core.params import param, validate
 from lyapet_plant_sim.core.playout import playout_delay
 from lyapet_plant_sim.core.sampling import sample_time
 
 __all__ = ["NetworkDelay", "DelayPlan", "delay_plan", "Actuation", "actuation_of",
-           "WINDOW_POINTS", "percentiles"]
+           "WINDOW_POINTS"]
 
 #: eq. (d-fire): the margin is checked at this many points of each window
 #: [t + D h, t + (D + 1) h]
@@ -121,16 +122,6 @@ def delay_plan(run: Any, design: Any) -> DelayPlan | None:
         return None
     return DelayPlan(run.delay_bound, run.sample_period,
                      ZohPropagator(design.model, design.model_params))
-
-
-def percentiles(values: Any) -> dict:
-    """``{n, p50, p99, max}`` of ``values`` (None when there are none)."""
-    v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v)]
-    if v.size == 0:
-        return {"n": 0, "p50": None, "p99": None, "max": None}
-    return {"n": int(v.size), "p50": float(np.percentile(v, 50)),
-            "p99": float(np.percentile(v, 99)), "max": float(v.max())}
 
 
 @dataclass(frozen=True)

@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from lyapet_plant_sim.core.numerics import percentiles
 from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_ros.core.dds_report import DdsReport, Messages, Missing
 from lyapet_ros.core.result import interval_stats
 from lyapet_ros.meter.books import MeterBooks
-from lyapet_ros.meter.traffic_stats import percentiles
 
 __all__ = ["session_controls", "traffic", "session_books"]
 

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["RateStats", "rate_stats", "format_rate", "text_histogram", "percentiles",
+__all__ = ["RateStats", "rate_stats", "format_rate", "text_histogram",
            "monitor_sessions"]
 
 
@@ -59,15 +59,6 @@ def text_histogram(values: Sequence[float], bins: int = 10, width: int = 40) -> 
         bar = "#" * int(round(width * c / top))
         lines.append(f"{a:10.4g} - {b:<10.4g} s | {bar} {c}")
     return "\n".join(lines)
-
-
-def percentiles(values) -> dict:
-    """``{n, p50, p99, max}`` of a sample (``None`` entries when empty)."""
-    v = np.asarray(values, dtype=float)
-    if v.size == 0:
-        return {"n": 0, "p50": None, "p99": None, "max": None}
-    return {"n": int(v.size), "p50": float(np.percentile(v, 50)),
-            "p99": float(np.percentile(v, 99)), "max": float(v.max())}
 
 
 def monitor_sessions(events: list[dict]) -> list[dict]:

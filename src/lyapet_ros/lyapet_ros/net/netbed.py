@@ -9,7 +9,10 @@ multicast route DDS discovery needs, on each host's link). Fast DDS runs over UD
 egress (states), the control link the monitor's (controls, events, acknowledgements): random
 loss with nftables (``numgen random``, in the bridge, so that what a host sent is on its
 wire even when the link then loses it), a rate limit with ``tc tbf`` (a queue of up to one
-second where the link saturates), a fixed delay with ``tc netem`` where the kernel has it.
+second where the link saturates), and a delay with jitter: ``tc netem`` where the kernel
+has it, else the NFQUEUE delay element of :mod:`.delay_element` in the bridge (the xt
+``NFQUEUE`` target through ``iptables``, the link's packets selected by bridge port with
+``physdev``).
 :meth:`NetBed.down` removes every namespace (and with them the veths, the bridge and the
 rules) and kills what still runs in them; the ``with`` form calls it on any exit.
 
@@ -27,15 +30,18 @@ import re
 import shutil
 import signal
 import subprocess
+import sys
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_plant_sim.core.params_file import ConfigError
+from lyapet_plant_sim.core.process import child_setup
 
 __all__ = ["Link", "NetConfig", "NetBed", "HOSTS", "NET_ENV", "FASTDDS_PROFILE",
-           "fastdds_profile", "check_net", "check_link", "has_netem", "rate_bps",
+           "fastdds_profile", "check_net", "check_link", "has_netem", "rate_bps", "seconds",
            "remove_stale_beds", "RECORDS"]
 
 #: where beds record their owners (a tmpfs: gone at reboot, as the namespaces are)
@@ -46,7 +52,8 @@ HOSTS = ("plant_sim", "trigger_monitor", "traffic_meter")
 _SHORT = {"plant_sim": "plant", "trigger_monitor": "mon", "traffic_meter": "meter"}
 _SUBNET = "10.213.0"
 _RATE = re.compile(r"^(\d+(?:\.\d+)?)(bit|kbit|mbit|gbit)$")
-_DELAY = re.compile(r"^\d+(?:\.\d+)?(us|ms|s)$")
+_DELAY = re.compile(r"^(\d+(?:\.\d+)?)(us|ms|s)$")
+_SECONDS = {"us": 1e-6, "ms": 1e-3, "s": 1.0}
 _UNITS = {"bit": 1, "kbit": 1e3, "mbit": 1e6, "gbit": 1e9}
 #: the nodes' environment in the bed: UDP only (every sample on the wire), discovery by
 #: multicast across the bridge, and the Fast DDS profile below
@@ -98,11 +105,13 @@ FASTDDS_PROFILE = fastdds_profile()
 
 @dataclass(frozen=True)
 class Link:
-    """One direction's impairment: drop probability, rate (``tc`` syntax) and delay."""
+    """One direction's impairment: drop probability, rate, delay and its jitter (``tc``
+    syntax: ``1mbit``, ``50ms``)."""
 
     loss: float = 0.0
     rate: str = ""
     delay: str = ""
+    jitter: str = ""
 
 
 @dataclass(frozen=True)
@@ -113,6 +122,8 @@ class NetConfig:
     state: Link = field(default_factory=Link)
     control: Link = field(default_factory=Link)
     heartbeat_ms: float = 20.0      # the reliable writers' heartbeat period (Fast DDS)
+    keep_order: bool = False        # a jittered link releases no packet before an earlier one
+    delay_seed: int = 0             # seed of the delay element's jitter
 
 
 def rate_bps(rate: str) -> float:
@@ -121,6 +132,16 @@ def rate_bps(rate: str) -> float:
     if m is None:
         raise ValueError(rate)
     return float(m.group(1)) * _UNITS[m.group(2)]
+
+
+def seconds(delay: str) -> float:
+    """Seconds of a ``tc`` time such as ``50ms`` (0 for "")."""
+    if not delay:
+        return 0.0
+    m = _DELAY.match(delay)
+    if m is None:
+        raise ValueError(delay)
+    return float(m.group(1)) * _SECONDS[m.group(2)]
 
 
 def check_link(link: Link, direction: str) -> None:
@@ -139,6 +160,13 @@ def check_link(link: Link, direction: str) -> None:
                              "a rate of at least 8kbit, like 1mbit, 100kbit or 20kbit")
     if link.delay and not _DELAY.match(link.delay):
         raise ParameterError(f"--delay{suffix}", link.delay, "a delay like 10ms")
+    if link.jitter and not _DELAY.match(link.jitter):
+        raise ParameterError(f"--jitter{suffix}", link.jitter, "a jitter like 2ms")
+    if link.jitter and not link.delay:
+        raise ParameterError(f"--jitter{suffix}", link.jitter, "a jitter with a --delay"
+                             f"{suffix}")
+    if seconds(link.delay) > 10.0:
+        raise ParameterError(f"--delay{suffix}", link.delay, "a delay of at most 10s")
 
 
 def _run(*cmd: str, ns: str | None = None, stdin: str | None = None) -> None:
@@ -176,15 +204,14 @@ def check_net(net: NetConfig) -> None:
         raise ConfigError("lyapet net needs root (network namespaces, veth links, nftables): "
                           "run it as root")
     links = (net.state, net.control)
+    delayed = any(k.delay for k in links)
     tools = ["ip"] + (["nft"] if any(k.loss for k in links) else []) + (
-        ["tc"] if any(k.rate or k.delay for k in links) else [])
+        ["tc"] if any(k.rate or k.delay for k in links) else []) + (
+        ["iptables"] if delayed and not has_netem() else [])
     missing = [t for t in tools if shutil.which(t) is None]
     if missing:
         raise ConfigError(f"lyapet net: {', '.join(missing)} not found (scripts/setup installs "
-                          "iproute2 and nftables as root)")
-    if any(k.delay for k in links) and not has_netem():
-        raise ConfigError("lyapet net: --delay needs the netem qdisc, which this kernel does "
-                          "not have; use the ROS-level relay for delays (lossy_relay)")
+                          "iproute2, nftables and iptables as root)")
 
 
 def _start_time(pid: int) -> str | None:
@@ -253,6 +280,10 @@ class NetBed:
             f.write(fastdds_profile(net.heartbeat_ms))
         #: the nodes' environment (:data:`NET_ENV` and the profile)
         self.env = {**NET_ENV, "FASTRTPS_DEFAULT_PROFILES_FILE": self.profile}
+        #: how links are delayed: "netem", "nfqueue" (the delay element) or None
+        self.delayer: str | None = None
+        self._elements: dict[str, subprocess.Popen] = {}
+        self.element_stats: dict[str, dict] = {}
 
     def __enter__(self) -> NetBed:
         remove_stale_beds()                         # what a killed run left behind
@@ -303,8 +334,12 @@ class NetBed:
                 _run("ip", "link", "set", dev, "up", ns=ns)
             _run("ip", "route", "add", "224.0.0.0/4", "dev", "eth0", ns=ns)
         self._lose()
-        self._shape(self.ns["plant_sim"], self.net.state)
-        self._shape(self.ns["trigger_monitor"], self.net.control)
+        if any(link.delay for _, _, link in self._links()):
+            self.delayer = "netem" if has_netem() else "nfqueue"
+        self._shape(self.ns["plant_sim"], self.net.state, self.delayer == "netem")
+        self._shape(self.ns["trigger_monitor"], self.net.control, self.delayer == "netem")
+        if self.delayer == "nfqueue":
+            self._delay_elements()
 
     def _port(self, host: str) -> str:
         """The bridge port of ``host``'s link."""
@@ -327,19 +362,81 @@ class NetBed:
                 "0; policy accept;\n" + "".join(rules) + " }\n}\n"))
 
     @staticmethod
-    def _shape(ns: str, link: Link) -> None:
-        """Rate and delay on ``ns``'s egress: what leaves the qdisc is on the wire."""
-        if link.delay:
+    def _shape(ns: str, link: Link, netem: bool) -> None:
+        """Rate (and with netem the delay) on ``ns``'s egress: what leaves the qdisc is on
+        the wire."""
+        if link.delay and netem:
             _run("tc", "qdisc", "add", "dev", "eth0", "root", "netem", "delay", link.delay,
+                 *((link.jitter,) if link.jitter else ()),
                  *(("rate", link.rate) if link.rate else ()), ns=ns)
         elif link.rate:
             burst = max(3200, int(rate_bps(link.rate) / 8 * 0.004))
             _run("tc", "qdisc", "add", "dev", "eth0", "root", "tbf", "rate", link.rate,
                  "burst", str(burst), "latency", "1s", ns=ns)
 
+    def _delay_elements(self, timeout: float = 15.0) -> None:
+        """One delay element per delayed link in the bridge namespace, bound to its queue
+        before the link's packets are sent to it (no bypass: a packet is never passed
+        undelayed)."""
+        for q, (name, host, link) in enumerate(self._links(), start=1):
+            if not link.delay:
+                continue
+            ready = os.path.join(self.dir, f"delay_{name}.ready")
+            log = open(os.path.join(self.dir, f"delay_{name}.log"), "w")
+            self._elements[name] = subprocess.Popen(
+                ["ip", "netns", "exec", self.bridge_ns, sys.executable, "-m",
+                 "lyapet_ros.net.delay_element", "--queue", str(q),
+                 "--delay", repr(seconds(link.delay)),
+                 "--jitter", repr(seconds(link.jitter)), "--seed", str(self.net.delay_seed + q),
+                 *(("--keep-order",) if self.net.keep_order else ()), "--ready", ready,
+                 "--stats", os.path.join(self.dir, f"delay_{name}.json")],
+                stdout=subprocess.DEVNULL, stderr=log, stdin=subprocess.DEVNULL,
+                preexec_fn=child_setup())
+            log.close()
+            deadline = time.monotonic() + timeout
+            while not os.path.exists(ready):
+                if self._elements[name].poll() is not None or time.monotonic() > deadline:
+                    raise ConfigError(f"lyapet net: the delay element of the {name} link did "
+                                      f"not start: {self._element_log(name)}")
+                time.sleep(0.01)
+            _run("iptables", "-A", "FORWARD", "-m", "physdev", "--physdev-in",
+                 self._port(host), "-p", "udp", "-j", "NFQUEUE", "--queue-num", str(q),
+                 ns=self.bridge_ns)
+
+    def _element_log(self, name: str) -> str:
+        try:
+            with open(os.path.join(self.dir, f"delay_{name}.log")) as f:
+                return f.read().strip()[-300:]
+        except OSError:
+            return "(no log)"
+
+    def stop_delay(self) -> dict[str, dict]:
+        """Stop the delay elements (they release what they hold) and read their counts:
+        held, released, the most waiting at once, and the kernel's drops (once; later calls
+        return the same)."""
+        for proc in self._elements.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+        for name, proc in self._elements.items():
+            try:
+                proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            try:
+                with open(os.path.join(self.dir, f"delay_{name}.json")) as f:
+                    self.element_stats[name] = json.load(f)
+            except (OSError, ValueError):
+                self.element_stats.setdefault(name, {"error": self._element_log(name)})
+        self._elements = {}
+        return self.element_stats
+
     def down(self) -> None:
         """Kill what runs in the bed's namespaces, delete them, its directory and its
         record (never raises)."""
+        for proc in self._elements.values():
+            if proc.poll() is None:
+                proc.kill()
         _kill_and_delete(self.namespaces)
         shutil.rmtree(self.dir, ignore_errors=True)
         self.record.unlink(missing_ok=True)
@@ -354,9 +451,12 @@ class NetBed:
 
     def describe(self) -> dict:
         """The bed for the report: namespaces, addresses, impairments, packets dropped."""
-        dropped = self.dropped()
+        dropped, delayed = self.dropped(), self.stop_delay()
         return {"namespaces": self.ns | {"bridge": self.bridge_ns}, "addresses": self.addr,
-                "transport": "UDPv4 only", "heartbeat_ms": self.net.heartbeat_ms, "links": {
+                "transport": "UDPv4 only", "heartbeat_ms": self.net.heartbeat_ms,
+                "delayer": self.delayer, "keep_order": self.net.keep_order, "links": {
                     name: {"egress_of": host, "loss": v.loss, "rate": v.rate or None,
-                           "delay": v.delay or None, "dropped": dropped.get(name)}
+                           "delay": v.delay or None, "jitter": v.jitter or None,
+                           "dropped": dropped.get(name),
+                           "delay_element": delayed.get(name)}
                     for name, host, v in self._links()}}

@@ -49,6 +49,9 @@ class SimConfig:
     jitter: float = param_from(NetworkDelay, "jitter")
     delay_seed: int = param_from(NetworkDelay, "delay_seed")
     delay_bound: float = param_from(RunConfig, "delay_bound")
+    u0_waits: bool = param(False, "under delay, u0 acts from t0 (a plant that starts once it "
+                           "has it, as plant_sim does in realtime); the delay-aware rule "
+                           "always does")
     zeno_gap: float = param(0.0, "Zeno guard: end the run (status zeno_gap) when two "
                             "events are closer than this [s]; 0 = off", low=0.0)
 

@@ -9,11 +9,12 @@ from typing import Any
 
 import numpy as np
 
+from lyapet_plant_sim.core.numerics import percentiles
 from lyapet_ros.core.dds_report import DdsReport, to_json
 from lyapet_ros.core.rate import FLOOR_FACTOR, v_floor
 from lyapet_ros.core.result import RunResult, interval_stats, paper_metrics
 
-__all__ = ["fmt", "format_table", "format_summary", "compare_with_reference",
+__all__ = ["fmt", "format_table", "format_summary", "actuation_lines", "compare_with_reference",
            "format_comparison", "certificate_verdict"]
 
 
@@ -77,21 +78,31 @@ def format_summary(r: RunResult) -> str:
            + (" (control frozen at U(0): the equilibrium)" if r.status == "equilibrium"
               else "")),
         f"final state {state}  final control {ctrl}",
-    ] + _actuation_lines(r))
+    ] + actuation_lines(r))
 
 
-def _actuation_lines(r: RunResult) -> list[str]:
-    """The actuation delay (t_n^a - t_n) of a delayed run, and its late controls."""
+def actuation_lines(r: RunResult) -> list[str]:
+    """The actuation delay (t_n^a - t_n) of a delayed run, its late controls and, over
+    DDS, when the controls reached the plant (none when every control acted at its
+    event)."""
     a = r.actuation
     if a is None:
         return []
     q = a.to_json(r.event_times)["delay_s"]
+    if a.delay_bound <= 0 and not (q["max"] or 0) > 0:
+        return []                                     # every control acted at its event
     rule = (f"delay-aware rule (lyapet's extension), delay_bound {a.delay_bound:g} s"
             if a.delay_bound > 0 else "the paper's rule (no delay bound)")
     late = (f"{a.late_controls} late controls (after t_n + delay bound: the guarantee does not "
             f"cover the intervals they govern)" if a.late_controls else "no late control")
-    return [f"actuation delay p50 {fmt(q['p50'])} / p99 {fmt(q['p99'])} / max {fmt(q['max'])}"
-            f" s over {q['n']} controls; {rule}; {late}"]
+    lines = [f"actuation delay p50 {fmt(q['p50'])} / p99 {fmt(q['p99'])} / max "
+             f"{fmt(q['max'])} s over {q['n']} controls; {rule}; {late}"]
+    plant = r.dds.nodes.get("plant_sim") if r.dds is not None else None
+    if plant is not None and plant.sim_lag_s:
+        q = percentiles(plant.sim_lag_s[1:])                 # u0 is awaited, not late
+        lines.append(f"arrival at the plant (sim time after the stamp): p50 {fmt(q['p50'])} "
+                     f"/ p99 {fmt(q['p99'])} / max {fmt(q['max'])} s")
+    return lines
 
 
 def compare_with_reference(run: RunResult, reference: RunResult) -> dict:
