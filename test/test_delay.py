@@ -47,8 +47,9 @@ def test_playout_delay_rounds_the_bound_up_to_the_sample_grid():
 
 def test_playout_holds_until_the_time_counts_late_and_drops_overtaken_controls():
     b = Playout(delay=0.05)
-    b.add(0.0, [1.0], arrival=0.03, first=True)      # u0: from t0, whenever it came
-    assert [w.stamp for w in b.due(0.0)] == [0.0]
+    b.add(0.0, [1.0], arrival=0.0, first=True)       # u0: due at t0 (the plant waits)
+    w, = b.due(0.0)
+    assert (w.stamp, w.late) == (0.0, False)
     b.add(1.0, [2.0], arrival=1.02)                  # in time: due at 1.05
     b.add(1.1, [3.0], arrival=1.2)                   # late: due on arrival, 1.2
     assert b.due(1.04) == [] and b.next_due() == pytest.approx(1.05)
@@ -66,11 +67,11 @@ def test_playout_holds_until_the_time_counts_late_and_drops_overtaken_controls()
 def test_offline_jitter_is_uniform_seeded_and_never_negative():
     net = NetworkDelay(delay=0.01, jitter=0.02, delay_seed=7)
     rng = net.draws()
-    d = np.array([net.of(rng) for _ in range(20000)])
+    d = np.array([net.of(n, rng) for n in range(20000)])
     assert d.min() == 0.0 and d.max() <= 0.03
     assert np.mean(d[d > 0] > 0.02) == pytest.approx(1 / 3, abs=0.02)     # (0.02, 0.03]
     rng2 = net.draws()
-    assert [net.of(rng2) for _ in range(5)] == d[:5].tolist()
+    assert [net.of(n, rng2) for n in range(5)] == d[:5].tolist()
 
 
 @pytest.mark.parametrize("cls, name, value, allowed", [
@@ -154,12 +155,14 @@ def test_beyond_its_bound_the_rule_counts_late_controls():
     assert math.isclose(q["delay_s"]["max"], d.max())
 
 
+@pytest.mark.slow
 def test_a_delay_needs_the_sampled_simulator(lyapet, one_line_exit_2):
     one_line_exit_2(lyapet("simulate", "acc_distance", "--delay", "0.05"),
                     "invalid parameter 'check_period' = 0.0: allowed a sample period > 0 "
                     "with delay or delay_bound")
 
 
+@pytest.mark.slow
 def test_lyapet_simulate_reports_the_actuation_delay(lyapet):
     p = lyapet("simulate", "acc_distance", "--check-period", "0.01", "--delay", "0.05",
                "--delay-bound", "0.06")
@@ -215,3 +218,38 @@ def test_lyapet_margin_finds_the_largest_delay_each_rule_held(lyapet, tmp_path):
     _, held = run(delay=0.77, u0_waits=True)
     _, broke = run(delay=0.78, u0_waits=True)
     assert held.bound_ok and not broke.bound_ok
+
+
+@pytest.mark.ros
+def test_through_the_relay_a_delay_is_the_offline_delay(domain_id):
+    # the lossy_relay delivers a control at the first sample >= its stamp + delay, and the
+    # offline model applies it at the first sample >= its arrival: the same run, with u0
+    # delayed too (the relay sweep's V/bound of docs/loss_delay.md)
+    scen = load_scenario("acc_distance").with_overrides(t_end=20.0)
+    rep = run_dds(scen, RunOptions(domain_id=domain_id, timeout=300,
+                                   relay={"loss": 0.0, "delay": 0.05, "seed": 1}))
+    ref = scen.simulate(scen.sim_config(check_period=H, delay=0.05))
+    assert compare_with_reference(rep, ref)["identical"]
+    np.testing.assert_allclose(rep.p, ref.p, rtol=0, atol=1e-12)
+    assert rep.max_ratio == pytest.approx(ref.max_ratio, abs=1e-12) and not rep.bound_ok
+    np.testing.assert_allclose(rep.actuation.applied_at, ref.actuation.applied_at, atol=1e-9)
+    assert rep.actuation.late_controls == ref.actuation.late_controls == rep.n_events
+
+
+@pytest.mark.slow
+def test_a_measured_delay_trace_replays_offline(tmp_path, lyapet):
+    # a report whose plant measured u0 at t0 and every other control 50 ms late is the
+    # constant 50 ms delay with u0 from t0
+    rep = tmp_path / "bed.json"
+    rep.write_text(json.dumps({"dds": {"nodes": {"plant_sim": {
+        "sim_lag_s": [0.0] + [0.05] * 500}}}}))
+    s = load_scenario("acc_distance")
+    trace = s.simulate(s.sim_config(check_period=H, delay_trace=(0.0,) + (0.05,) * 500))
+    _, const = run(delay=0.05, u0_waits=True)
+    np.testing.assert_array_equal(trace.event_times, const.event_times)
+    np.testing.assert_array_equal(trace.p, const.p)
+    out = tmp_path / "r.json"
+    p = lyapet("simulate", "acc_distance", "--check-period", "0.01", "--delay-trace", str(rep),
+               "--json", str(out))
+    assert p.returncode == 0, p.stderr
+    assert json.loads(out.read_text())["event_times"] == const.event_times.tolist()

@@ -12,7 +12,7 @@ import pytest
 
 from lyapet_ros.net.netbed import has_netem
 
-pytestmark = [pytest.mark.root]
+pytestmark = [pytest.mark.root, pytest.mark.slow]
 
 PROBE = r"""
 import socket, struct, sys, time, json

@@ -55,7 +55,7 @@ def test_where_is_covers_the_paper():
 
 @pytest.mark.parametrize("paper, files, funcs", ROWS, ids=[r[0] for r in ROWS])
 def test_where_is_names_existing_code(paper, files, funcs):
-    paths = [ROOT / "src" / f.split("/")[0] / f.strip() for f in files.split(",")]
+    paths = [ROOT / "src" / f.strip().split("/")[0] / f.strip() for f in files.split(",")]
     for p in paths:
         assert p.is_file(), p
     known = set().union(*(defined_names(p) for p in paths))

@@ -46,6 +46,15 @@ def test_a_five_vehicle_fleet_closes_every_tally(tmp_path, domain_id, lyapet):
     assert agg["periodic_control_per_s"] == pytest.approx(5 / 0.01)
     assert agg["late_samples"] == sum(c["late_samples"] for c in cars)
     assert "car5" in p.stdout and "every tally closed: yes" in p.stdout
+    # overload shows up as delay: every control's effect after its stamp (sim time), u0
+    # in force from t0 (the plant starts its clock on it)
+    q = agg["actuation_delay_s"]
+    assert q["n"] == sum(len(c["actuation_delays_s"]) for c in cars)
+    assert agg["control_messages"] - 5 <= q["n"] <= agg["control_messages"]
+    assert all(c["actuation_delays_s"][0] == 0.0 for c in cars)
+    assert 0.0 <= q["max"] < 1.0
+    assert agg["late_controls"] == sum(c["late_controls"] for c in cars)
+    assert "actuation delay (a control's effect after its stamp, sim time): p50" in p.stdout
 
 
 @pytest.mark.slow

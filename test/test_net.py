@@ -266,6 +266,16 @@ def test_a_delayed_control_link_keeps_the_certificate_under_the_delay_aware_rule
         assert c["held"] == c["released"] > 100 and c["enobufs"] == 0
         assert c["kernel"]["queue_dropped"] == c["kernel"]["user_dropped"] == 0
     assert "actuation delay p50 0.07 / p99 0.07 / max 0.07 s" in p.stdout
+    # every control acted at its stamp + 70 ms on the sample grid: the realtime run is the
+    # offline sampled reference, event for event, and the replay of its measured delays
+    ref = rep["comparison"]["reference"]["event_times"]
+    assert len(ref) == rep["n_events"]
+    assert max(abs(a - b) for a, b in zip(ref, rep["event_times"])) < 1e-9
+    again = tmp_path / "again.json"
+    q = lyapet("simulate", "acc_distance", "--t-end", "20", "--check-period", "0.01",
+               "--delay-bound", "0.07", "--delay-trace", str(out), "--json", str(again))
+    assert q.returncode == 0, q.stderr
+    assert json.loads(again.read_text())["event_times"] == ref
 
 
 @pytest.mark.ros

@@ -83,11 +83,12 @@ class Playout:
     def add(self, stamp: float, u: np.ndarray, arrival: float, first: bool = False
             ) -> None:
         """A control stamped ``stamp`` that arrived at sim time ``arrival``; ``first``:
-        u_0, in force from its stamp whenever it came."""
+        u_0, due at its stamp (a plant that waits for it passes ``arrival = stamp``). A
+        control that arrived after it was due is late."""
         due = stamp if first else stamp + self.delay
-        late = not first and arrival > due + TIME_EPS
-        self.waiting.append(Waiting(due if first else max(due, arrival), stamp,
-                                    np.asarray(u, dtype=float), late))
+        late = arrival > due + TIME_EPS
+        self.waiting.append(Waiting(max(due, arrival), stamp, np.asarray(u, dtype=float),
+                                    late))
         self.waiting.sort(key=lambda w: (w.due, w.stamp))
 
     def next_due(self) -> float:

@@ -1,13 +1,15 @@
 """Command-line options made from the parameter metadata (shared by the ``lyapet``
-commands). ROS-free."""
+commands) and the checks of their values. ROS-free."""
 from __future__ import annotations
 
 import argparse
+import json
+from pathlib import Path
 from typing import Any
 
 from lyapet_plant_sim.core.params import ParameterError, param_info
 
-__all__ = ["param_option", "timeout_option", "check_timeout", "check_horizon"]
+__all__ = ["param_option", "timeout_option", "check_timeout", "check_horizon", "delay_trace"]
 
 
 def param_option(p: argparse.ArgumentParser, flag: str, cls: type, name: str,
@@ -53,3 +55,18 @@ def check_horizon(t_end: float, h: float) -> None:
     """
     if t_end < h:
         raise ParameterError("--t-end", t_end, f"at least the sample period h = {h:g} s")
+
+
+def delay_trace(path: str | None) -> tuple:
+    """The arrival delays (``sim_lag_s``) a DDS report's plant measured, u0's first."""
+    if not path:
+        return ()
+    try:
+        lag = json.loads(Path(path).read_text())["dds"]["nodes"]["plant_sim"]["sim_lag_s"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise ParameterError("--delay-trace", path, "a lyapet run / lyapet net JSON report "
+                             "with plant_sim's stats") from None
+    if not lag:
+        raise ParameterError("--delay-trace", path, "a report whose plant measured its "
+                             "controls' arrival (a realtime run)")
+    return tuple(float(x) for x in lag)

@@ -25,7 +25,7 @@ from lyapet_plant_sim.core.params_file import ConfigError
 from lyapet_plant_sim.core.process import return_large_buffers
 from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_plant_sim.wire.auth import write_key
-from lyapet_ros.cli.args import check_horizon, check_timeout, timeout_option
+from lyapet_ros.cli.args import check_horizon, check_timeout, delay_trace, timeout_option
 from lyapet_ros.cli.args import param_option as _param_option
 from lyapet_ros.cli.fleet import cmd_fleet, fleet_parser
 from lyapet_ros.cli.margin import cmd_margin, margin_parser
@@ -82,6 +82,10 @@ def _simulate_parser(sub) -> None:
                              ("--zeno-gap", "zeno_gap", "T"), ("--delay", "delay", "D"),
                              ("--jitter", "jitter", "J"), ("--delay-seed", "delay_seed", "S")):
         _param_option(sim, flag, SimConfig, name, metavar=meta)
+    sim.add_argument("--delay-trace", metavar="REPORT.json",
+                     help="replay the delays a DDS run measured: each control's arrival at "
+                          "the plant after its stamp (plant_sim's sim_lag_s in a lyapet run "
+                          "or lyapet net report), in order (default: none)")
 
 
 def _run_parser(sub) -> None:
@@ -275,7 +279,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     cfg = scen.sim_config(check_period=args.check_period, max_step=args.max_step,
                           locator=args.locator, max_events=args.max_events,
                           zeno_gap=args.zeno_gap, delay=args.delay, jitter=args.jitter,
-                          delay_seed=args.delay_seed)
+                          delay_seed=args.delay_seed, delay_trace=delay_trace(args.delay_trace))
     _check_budget(scen, cfg)
     rule = scen.strategy()
     _check_budget(scen, cfg, rule)

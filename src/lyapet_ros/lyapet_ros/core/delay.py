@@ -46,6 +46,9 @@ class NetworkDelay:
     jitter: float = param(0.0, "uniform jitter of the offline delay: d_n in [delay - "
                           "jitter, delay + jitter], never below 0 [s]", low=0.0)
     delay_seed: int = param(0, "seed of the offline jitter", low=0)
+    delay_trace: tuple = param((), "measured delays d_0, d_1, ... replayed in order instead "
+                               "of delay +- jitter (cycled when the run has more controls) "
+                               "[s]")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -53,14 +56,16 @@ class NetworkDelay:
     @property
     def on(self) -> bool:
         """Whether controls are delayed at all."""
-        return self.delay > 0.0 or self.jitter > 0.0
+        return self.delay > 0.0 or self.jitter > 0.0 or bool(self.delay_trace)
 
     def draws(self) -> np.random.Generator:
         """The generator of the jitter (one per run, seeded)."""
         return np.random.default_rng(self.delay_seed)
 
-    def of(self, rng: np.random.Generator) -> float:
-        """The next control's delay d_n."""
+    def of(self, n: int, rng: np.random.Generator) -> float:
+        """Control n's delay d_n (from the trace when there is one)."""
+        if self.delay_trace:
+            return max(float(self.delay_trace[n % len(self.delay_trace)]), 0.0)
         if self.jitter <= 0.0:
             return self.delay
         return max(self.delay + self.jitter * float(rng.uniform(-1.0, 1.0)), 0.0)

@@ -48,6 +48,7 @@ class SimConfig:
     delay: float = param_from(NetworkDelay, "delay")
     jitter: float = param_from(NetworkDelay, "jitter")
     delay_seed: int = param_from(NetworkDelay, "delay_seed")
+    delay_trace: tuple = param_from(NetworkDelay, "delay_trace")
     delay_bound: float = param_from(RunConfig, "delay_bound")
     u0_waits: bool = param(False, "under delay, u0 acts from t0 (a plant that starts once it "
                            "has it, as plant_sim does in realtime); the delay-aware rule "
@@ -66,7 +67,7 @@ class SimConfig:
     @property
     def network(self) -> NetworkDelay:
         """The offline sensor-to-actuator delay, eq. (d-net)."""
-        return NetworkDelay(self.delay, self.jitter, self.delay_seed)
+        return NetworkDelay(self.delay, self.jitter, self.delay_seed, self.delay_trace)
 
     @property
     def flow(self) -> FlowOptions:

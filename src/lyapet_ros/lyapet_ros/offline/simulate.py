@@ -102,10 +102,12 @@ def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
             rec.applied(a)
         loop, dec = step(rule, loop, t, p, plan)
         if dec.fire:
-            # u_0 acts from t_0 under the delay-aware rule (the plant starts once it has
-            # it); under the paper's rule it is delayed like every control, unless u0_waits
-            plant.playout.add(t, dec.u, t + net.of(rng),
-                              first=loop.n == 0 and (plan is not None or config.u0_waits))
+            # u_0 acts from t_0 under the delay-aware rule (the plant starts its clock
+            # once it has it); under the paper's rule it is delayed like every control,
+            # unless u0_waits
+            waits = loop.n == 0 and (plan is not None or config.u0_waits)
+            d_n = net.of(loop.n, rng)
+            plant.playout.add(t, dec.u, t if waits else t + d_n, first=loop.n == 0)
             for a in plant.play_at_sample():                 # no delay: in force now
                 rec.applied(a)
             stop = rec.add_event(t, p, dec.u, loop.frozen)

@@ -107,7 +107,7 @@ def format_fleet(report: dict) -> str:
              c["messages"]["state"], "yes" if c["tally_complete"] else "NO",
              f"{'yes' if c['certificate_held'] else 'NO'} ({c['worst_v_over_bound']:.6f})",
              c["late_samples"]] for c in report["vehicles"]]
-    late = a["late_fraction"]
+    late, q = a["late_fraction"], a["actuation_delay_s"]
     return "\n".join([
         f"fleet {report['scenario']} ({report['strategy']}): {a['n_vehicles']} vehicles in "
         f"{a['processes']} processes, {a['t_end']:g} s at real-time factor "
@@ -122,4 +122,8 @@ def format_fleet(report: dict) -> str:
         f"({fmt(100 * late if late is not None else None, '.3f')} %); CPU "
         f"{fmt(a['cpu_per_vehicle'] and 100 * a['cpu_per_vehicle'], '.2f')} % of a core "
         f"per vehicle; every tally closed: {'yes' if a['all_tallies_closed'] else 'NO'}; "
-        f"every certificate held: {'yes' if a['all_certificates_held'] else 'NO'}"])
+        f"every certificate held: {'yes' if a['all_certificates_held'] else 'NO'}",
+        f"actuation delay (a control's effect after its stamp, sim time): p50 "
+        f"{fmt(q['p50'])} / p99 {fmt(q['p99'])} / max {fmt(q['max'])} s over {q['n']} "
+        f"controls; late controls {a['late_controls']}"
+        + (f" (delay_bound {a['delay_bound']:g} s)" if a["delay_bound"] else "")])

@@ -31,11 +31,12 @@ from rclpy.context import Context
 from rclpy.parameter import Parameter
 from rclpy.task import Future
 
-from lyapet_plant_sim.core.numerics import one_thread
+from lyapet_plant_sim.core.numerics import one_thread, percentiles
 from lyapet_plant_sim.core.process import child_setup
 from lyapet_plant_sim.node.parameters import init
 from lyapet_plant_sim.node.plant_sim import PlantSim
 from lyapet_ros.core.dds_report import to_json
+from lyapet_ros.core.delay import actuation_of
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
 from lyapet_ros.offline.scenario import Scenario
@@ -141,6 +142,7 @@ def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
     states = sum(c["messages"]["state"] for c in cars)
     samples = sum(c["samples_published"] for c in cars)
     late = sum(c["late_samples"] for c in cars)
+    delays = [d for c in cars for d in c["actuation_delays_s"]]
     cpu = sum(w["cpu_s"] for w in workers)
     return {
         "scenario": scenario.name, "strategy": scenario.monitor.strategy, "vehicles": cars,
@@ -153,6 +155,8 @@ def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
             "control_fraction_of_periodic": controls / samples if samples else None,
             "late_samples": late, "samples_published": samples,
             "late_fraction": late / samples if samples else None,
+            "actuation_delay_s": percentiles(delays), "delay_bound": run.delay_bound,
+            "late_controls": sum(c["late_controls"] for c in cars),
             "worst_v_over_bound": max(c["worst_v_over_bound"] for c in cars) if cars else None,
             "all_certificates_held": all(c["certificate_held"] for c in cars),
             "all_tallies_closed": all(c["tally_complete"] for c in cars),
@@ -163,7 +167,10 @@ def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
 # -- the worker process ------------------------------------------------------------------
 def _vehicle_summary(k: int, x0: list[float], plant, monitor, meter) -> dict:
     res = meter.result()
-    pacing = plant.stats().pacing or {}
+    stats = plant.stats()
+    pacing = stats.pacing or {}
+    act = actuation_of(res.event_times, stats.actuation, plant.run.delay_bound)
+    delays = act.delays(res.event_times)
     return {"name": f"car{k}", "index": k, "namespace": f"/car{k}", "x0": x0,
             "status": res.status, "n_events": res.n_events,
             "event_times": list(res.event_times), "tally_complete": res.dds.tally_complete,
@@ -172,7 +179,10 @@ def _vehicle_summary(k: int, x0: list[float], plant, monitor, meter) -> dict:
             "late_samples": pacing.get("late_samples", 0),
             "achieved_real_time_factor": pacing.get("achieved_real_time_factor"),
             "certificate_held": bool(res.bound_ok), "worst_v_over_bound": res.max_ratio,
-            "second_sessions": res.dds.second_sessions, "foreign": res.dds.foreign}
+            "second_sessions": res.dds.second_sessions, "foreign": res.dds.foreign,
+            # overload shows up as delay: when each control took effect after its stamp
+            "actuation_delays_s": [float(d) for d in delays[np.isfinite(delays)]],
+            "late_controls": act.late_controls}
 
 
 def worker_main(spec_path: str) -> int:
