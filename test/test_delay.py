@@ -155,11 +155,28 @@ def test_beyond_its_bound_the_rule_counts_late_controls():
     assert math.isclose(q["delay_s"]["max"], d.max())
 
 
+def test_the_exact_simulator_delays_each_control_to_its_arrival():
+    s = load_scenario("acc_distance")
+    r0 = s.simulate(s.sim_config())
+    # a vanishing delay with u0 from t0 is the undelayed exact run (84 events, the paper's)
+    r = s.simulate(s.sim_config(delay=1e-12, u0_waits=True))
+    assert r.n_events == r0.n_events == 84
+    assert np.abs(r.event_times - r0.event_times).max() < 1e-9
+    # u0 delayed: the sampled simulator's worst V/bound, on continuous monitoring
+    for delay, ratio in ((0.01, 1.00018), (0.05, 1.0009)):
+        r = s.simulate(s.sim_config(delay=delay))
+        assert round(r.max_ratio, 5 if delay < 0.05 else 4) == ratio and not r.bound_ok
+        a = r.actuation
+        assert a.late_controls == r.n_events
+        assert a.delays(r.event_times) == pytest.approx(np.full(r.n_events, delay), abs=1e-12)
+
+
 @pytest.mark.slow
-def test_a_delay_needs_the_sampled_simulator(lyapet, one_line_exit_2):
-    one_line_exit_2(lyapet("simulate", "acc_distance", "--delay", "0.05"),
+def test_the_delay_aware_rule_needs_the_sampled_simulator(lyapet, one_line_exit_2):
+    one_line_exit_2(lyapet("simulate", "acc_distance", "--delay", "0.05", "--delay-bound",
+                           "0.06"),
                     "invalid parameter 'check_period' = 0.0: allowed a sample period > 0 "
-                    "with delay or delay_bound")
+                    "with delay_bound")
 
 
 @pytest.mark.slow

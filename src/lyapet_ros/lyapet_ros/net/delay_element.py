@@ -134,11 +134,10 @@ class DelayElement:
 
     def _configure(self) -> None:
         cmd = struct.pack("=BxH", NFQNL_CFG_CMD_BIND, socket.htons(socket.AF_INET))
-        params = struct.pack(">IB", 0, NFQNL_COPY_META) + b"\0" * 3
-        for i, attrs in enumerate((_attr(NFQA_CFG_CMD, cmd),
-                                   _attr(NFQA_CFG_PARAMS, params[:5]),
-                                   _attr(NFQA_CFG_QUEUE_MAXLEN, struct.pack(">I",
-                                                                            self.maxlen)))):
+        params = struct.pack(">IB", 0, NFQNL_COPY_META)      # copy_range, copy_mode (packed)
+        maxlen = struct.pack(">I", self.maxlen)
+        for i, attrs in enumerate((_attr(NFQA_CFG_CMD, cmd), _attr(NFQA_CFG_PARAMS, params),
+                                   _attr(NFQA_CFG_QUEUE_MAXLEN, maxlen))):
             self.sock.send(_message(NFQNL_MSG_CONFIG, self.queue, attrs,
                                     NLM_F_REQUEST | NLM_F_ACK, seq=i + 1))
             self._ack(i + 1)

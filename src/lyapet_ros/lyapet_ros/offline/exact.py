@@ -20,12 +20,14 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from lyapet_plant_sim.core.flow import IntegrationError, ZohFlow, ZohPropagator
+from lyapet_plant_sim.core.playout import Applied
 from lyapet_ros.core.locate import scan_interval
 from lyapet_ros.core.result import RunResult
 from lyapet_ros.core.trigger import MarginRule, Rule
 from lyapet_ros.offline.recorder import Recorder, SimConfig
 
-__all__ = ["simulate_piecewise", "simulate_margin_ivp", "simulate_continuous"]
+__all__ = ["simulate_piecewise", "simulate_margin_ivp", "simulate_continuous",
+           "simulate_delayed"]
 
 
 def _finite(rule: Rule, t: float, p: np.ndarray) -> np.ndarray:
@@ -88,6 +90,61 @@ def simulate_piecewise(rule: Rule, prop: ZohPropagator, p0: np.ndarray, config: 
             return "t_end"
         return t_n + s, flow.states_after(np.array([s]))[0]
     return _event_loop(rule, p0, config, scenario, advance)
+
+
+def simulate_delayed(rule: Rule, prop: ZohPropagator, p0: np.ndarray, config: SimConfig,
+                     scenario: str = "") -> RunResult:
+    """Margin and scheduled rules under the offline delay, eq. (d-net) of docs/delay.md
+    (lyapet's extension; the paper's rule, no ``delay_bound``): control n, computed at
+    the event t_n, acts from t_n + d_n exactly, u_0 too (``u0_waits``: from t_0). The
+    rule watches u_n, the last control it computed; the plant follows the controls in
+    force. Segment by segment along the ZOH flow, split at each control's arrival."""
+    d, net = rule.design, config.network
+    rng, rec = net.draws(), Recorder(rule, config, scenario)
+    t, p = 0.0, np.asarray(p0, dtype=float)
+    u_in = np.zeros(d.model.n_inputs)               # in force: 0 until u0 arrives
+    waiting: list[tuple[float, float, np.ndarray]] = []   # (arrival, stamp, u), by arrival
+
+    def fire(t_e: float, p_e: np.ndarray) -> tuple:
+        u, frozen, stop = rec.event(t_e, p_e)
+        n = len(rec.events) - 1
+        at = t_e if n == 0 and config.u0_waits else t_e + net.of(n, rng)
+        waiting.append((at, t_e, u))
+        waiting.sort(key=lambda w: w[0])
+        return u, d.to_design(p_e), frozen, stop
+
+    u_n, x_n, frozen, stop = fire(t, p)
+    while stop is None or frozen:
+        while waiting and waiting[0][0] <= t + 1e-12:            # arrived: in force now
+            _, stamp, u_in = waiting.pop(0)
+            rec.applied(Applied(stamp, t, t > stamp + 1e-12))
+        end = min(waiting[0][0] if waiting else math.inf, config.t_end)
+        flow = prop.flow(p, u_in, t)
+        if frozen:
+            s = None
+            grid = config.max_step * np.arange(0, int(math.ceil((end - t) / config.max_step)))
+            ts, ps = grid, flow.states_after(grid)
+        elif isinstance(rule, MarginRule):
+            s, ts, ps = scan_interval(d, flow, lambda X, u=u_n, x=x_n: rule.margin(X, u, x),
+                                      end - t, config.max_step, config.event_tol)
+        else:
+            s = rule.next_update(rec.events[-1], x_n, rec.states[-1], u_n) - t
+            s = s if s < end - t else None
+            top = end - t if s is None else s
+            ts = config.max_step * np.arange(0, int(math.ceil(top / config.max_step)))
+            ps = flow.states_after(ts)
+        rec.path(t + ts, ps)
+        if s is None:
+            p = _finite(rule, end, flow.states_after(np.array([end - t]))[0])
+            t = end
+            if t >= config.t_end:
+                rec.path([t], p)
+                return rec.result("offline-exact", "equilibrium" if frozen else "t_end")
+            continue
+        t, p = t + s, _finite(rule, t + s, flow.states_after(np.array([s]))[0])
+        u_n, x_n, frozen, stop = fire(t, p)
+    rec.path([t], p)
+    return rec.result("offline-exact", stop)
 
 
 class _Budget(Exception):

@@ -28,8 +28,21 @@ from lyapet_ros.core.delay import DelayPlan
 from lyapet_ros.core.designs import CLFDesign
 from lyapet_ros.core.result import RunResult
 from lyapet_ros.core.strategies import StrategyOptions, make_strategy
-from lyapet_ros.core.trigger import CheckedRule, ContinuousRule, LoopState, MarginRule, Rule, step
-from lyapet_ros.offline.exact import simulate_continuous, simulate_margin_ivp, simulate_piecewise
+from lyapet_ros.core.trigger import (
+    CheckedRule,
+    ContinuousRule,
+    LoopState,
+    MarginRule,
+    Rule,
+    ScheduledRule,
+    step,
+)
+from lyapet_ros.offline.exact import (
+    simulate_continuous,
+    simulate_delayed,
+    simulate_margin_ivp,
+    simulate_piecewise,
+)
 from lyapet_ros.offline.recorder import Recorder, SimConfig
 
 __all__ = ["simulate", "SimConfig"]
@@ -65,9 +78,13 @@ def simulate(design: CLFDesign, p0: Any, config: SimConfig, rule: Rule | None = 
         rule = make_strategy("event", design, StrategyOptions())
     if config.mode == "sampled":
         return _sampled(rule, prop, p0, config, scenario)
-    if config.network.on or config.delay_bound > 0:
-        raise ParameterError("check_period", 0.0, "a sample period > 0 with delay or "
-                             "delay_bound: delays are simulated on the sampled grid")
+    if config.delay_bound > 0 or (config.network.on and not isinstance(
+            rule, (MarginRule, ScheduledRule))):
+        raise ParameterError("check_period", 0.0, "a sample period > 0 with delay_bound, "
+                             "or with a delay on a checked or continuous rule: those are "
+                             "simulated on the sampled grid")
+    if config.network.on:
+        return simulate_delayed(rule, prop, p0, config, scenario)
     if isinstance(rule, CheckedRule):
         res = _sampled(rule, prop, p0, replace(config, check_period=rule.period), scenario)
         return res.with_(source="offline-exact")
