@@ -171,12 +171,40 @@ def test_the_exact_simulator_delays_each_control_to_its_arrival():
         assert a.delays(r.event_times) == pytest.approx(np.full(r.n_events, delay), abs=1e-12)
 
 
+@pytest.mark.parametrize("name, n", [("acc_distance", 84), ("acc_speed", 139)])
+def test_on_continuous_monitoring_the_delay_aware_rule_is_the_undelayed_run_sent_early(
+        name, n):
+    # with every delay within the bound the prediction is the future: each control acts
+    # at the undelayed run's event and was sent delay_bound before it
+    s = load_scenario(name)
+    r0 = s.simulate(s.sim_config())
+    r = s.simulate(s.sim_config(delay=0.05, jitter=0.01, delay_bound=0.06))
+    assert r.n_events == r0.n_events == n and r.bound_ok
+    np.testing.assert_allclose(r.event_times[1:], r0.event_times[1:] - 0.06, atol=1e-12)
+    np.testing.assert_array_equal(r.actuation.applied_at, r0.event_times)
+    np.testing.assert_array_equal(r.p, r0.p)
+    assert r.actuation.late_controls == 0 and r.event_times[0] == 0.0
+    # the state each control was sent from lies on the run's trajectory, under its bound
+    V = s.design.V(s.design.to_design(r.event_states))
+    assert np.all(np.diff(r.event_times) >= 0) and np.all(np.isfinite(V))
+
+
+def test_on_continuous_monitoring_a_delay_beyond_the_bound_is_refused_by_name():
+    s = load_scenario("acc_distance")
+    with pytest.raises(ParameterError) as e:
+        s.simulate(s.sim_config(delay=0.07, delay_bound=0.06))
+    assert e.value.name == "delay_bound" and "the largest delay, 0.07 s" in e.value.allowed
+    with pytest.raises(ParameterError) as e:
+        s.simulate(s.sim_config(delay_bound=15.0))
+    assert e.value.allowed.startswith("at most t1 = 14.09")
+
+
 @pytest.mark.slow
-def test_the_delay_aware_rule_needs_the_sampled_simulator(lyapet, one_line_exit_2):
-    one_line_exit_2(lyapet("simulate", "acc_distance", "--delay", "0.05", "--delay-bound",
-                           "0.06"),
+def test_a_delay_on_a_checked_rule_needs_the_sampled_simulator(lyapet, one_line_exit_2):
+    one_line_exit_2(lyapet("simulate", "acc_distance", "--strategy", "petc", "--period",
+                           "0.01", "--delay", "0.05"),
                     "invalid parameter 'check_period' = 0.0: allowed a sample period > 0 "
-                    "with delay_bound")
+                    "with a delay or delay_bound on a checked or continuous rule")
 
 
 @pytest.mark.slow

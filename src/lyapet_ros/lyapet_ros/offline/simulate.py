@@ -19,12 +19,14 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any
 
+import numpy as np
+
 from lyapet_plant_sim.core.flow import ZohPropagator
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_plant_sim.core.plant_loop import SampledPlant
 from lyapet_plant_sim.core.playout import playout_delay
 from lyapet_plant_sim.core.sampling import last_sample, sample_time
-from lyapet_ros.core.delay import DelayPlan
+from lyapet_ros.core.delay import Actuation, DelayPlan
 from lyapet_ros.core.designs import CLFDesign
 from lyapet_ros.core.result import RunResult
 from lyapet_ros.core.strategies import StrategyOptions, make_strategy
@@ -78,11 +80,13 @@ def simulate(design: CLFDesign, p0: Any, config: SimConfig, rule: Rule | None = 
         rule = make_strategy("event", design, StrategyOptions())
     if config.mode == "sampled":
         return _sampled(rule, prop, p0, config, scenario)
-    if config.delay_bound > 0 or (config.network.on and not isinstance(
-            rule, (MarginRule, ScheduledRule))):
-        raise ParameterError("check_period", 0.0, "a sample period > 0 with delay_bound, "
-                             "or with a delay on a checked or continuous rule: those are "
+    if (config.network.on or config.delay_bound > 0) and not isinstance(
+            rule, (MarginRule, ScheduledRule)):
+        raise ParameterError("check_period", 0.0, "a sample period > 0 with a delay or "
+                             "delay_bound on a checked or continuous rule: those are "
                              "simulated on the sampled grid")
+    if config.delay_bound > 0:
+        return _delay_aware_exact(design, rule, prop, p0, config, scenario)
     if config.network.on:
         return simulate_delayed(rule, prop, p0, config, scenario)
     if isinstance(rule, CheckedRule):
@@ -93,6 +97,42 @@ def simulate(design: CLFDesign, p0: Any, config: SimConfig, rule: Rule | None = 
     if isinstance(rule, MarginRule) and config.locator == "ivp":
         return simulate_margin_ivp(rule, p0, config, scenario)
     return simulate_piecewise(rule, prop, p0, config, scenario)
+
+
+def _delay_aware_exact(design: CLFDesign, rule: Rule, prop: ZohPropagator, p0,
+                       config: SimConfig, scenario: str) -> RunResult:
+    """The delay-aware rule on continuous monitoring (lyapet's extension, docs/delay.md):
+    with an exact model and every delay within d = ``delay_bound``, control n acts at
+    exactly t_n + d and the prediction is the future, so the rule fires at s - d for each
+    event s of the undelayed run, with u = U(x(s)): the same trajectory, each control
+    sent d earlier (u0 at t0, the plant waits for it).
+
+    Raises
+    ------
+    ParameterError
+        A delay beyond d (late controls need the sampled simulator), or a first event
+        before d (its control would have to be sent before t0).
+    """
+    d, net = config.delay_bound, config.network
+    worst = (max(net.delay_trace[1:], default=0.0) if net.delay_trace
+             else net.delay + net.jitter)
+    if worst > d + 1e-12:
+        raise ParameterError("delay_bound", d, f"at least the largest delay, {worst:g} s, "
+                             "on continuous monitoring (late controls need --check-period)")
+    r0 = simulate(design, p0, replace(config, delay=0.0, jitter=0.0, delay_trace=(),
+                                      delay_bound=0.0), rule, scenario)
+    e = r0.event_times
+    if e.size > 1 and e[1] < d - 1e-12:
+        raise ParameterError("delay_bound", d, f"at most t1 = {e[1]:g} s, the first "
+                             "event's time, on continuous monitoring (its control would "
+                             "be sent before t0)")
+    send = np.concatenate([e[:1], e[1:] - d])
+    states = r0.event_states.copy()
+    for n in range(1, e.size):           # the state when control n was sent, on its flow
+        k = int(np.searchsorted(e, send[n], side="right")) - 1
+        states[n] = prop.flow(r0.event_states[k], r0.controls[k], e[k]).state_at(send[n])
+    return r0.with_(event_times=send, event_states=states,
+                    actuation=Actuation(d, e.copy(), np.zeros(e.size, dtype=bool)))
 
 
 def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
