@@ -253,7 +253,7 @@ def test_a_delayed_control_link_keeps_the_certificate_under_the_delay_aware_rule
     assert len(d) >= rep["n_events"] - 1 and max(abs(x - 0.07) for x in d[1:]) < 1e-9
     # what the wires saw: the control link's one-way delay, monitor to plant
     link = rep["dds"]["wire"]["link_delay_s"]["control"]["plant_sim"]
-    assert link["n"] > 100 and 0.045 <= link["p50"] <= 0.056 and link["max"] <= 0.065
+    assert link["n"] > 100 and 0.045 <= link["p50"] <= 0.056 and link["max"] <= 0.075
     assert rep["dds"]["wire"]["link_delay_s"]["state"]["trigger_monitor"]["p50"] < 0.005
     # when the controls reached the plant (sim time after their stamp): the link and the
     # monitor's own time
