@@ -117,7 +117,7 @@ def simulate_delayed(rule: Rule, prop: ZohPropagator, p0: np.ndarray, config: Si
     while stop is None or frozen:
         while waiting and waiting[0][0] <= t + 1e-12:            # arrived: in force now
             _, stamp, u_in = waiting.pop(0)
-            rec.applied(Applied(stamp, t, t > stamp + 1e-12))
+            rec.took_effect(Applied(stamp, t, t > stamp + 1e-12))
         end = min(waiting[0][0] if waiting else math.inf, config.t_end)
         flow = prop.flow(p, u_in, t)
         if frozen:

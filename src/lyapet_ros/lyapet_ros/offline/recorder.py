@@ -14,7 +14,7 @@ from lyapet_plant_sim.core.flow import FlowOptions
 from lyapet_plant_sim.core.params import param, param_from, validate
 from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_ros.core.certificate import certificate
-from lyapet_ros.core.delay import Actuation, NetworkDelay
+from lyapet_ros.core.delay import Actuation, NetworkDelay, actuation_of
 from lyapet_ros.core.result import RunResult
 from lyapet_ros.core.trigger import Rule, new_control
 
@@ -86,7 +86,7 @@ class Recorder:
         self.states: list[np.ndarray] = []
         self.t: list[np.ndarray] = []
         self.p: list[np.ndarray] = []
-        self.applied_at: dict[float, tuple[float, bool]] = {}   # stamp -> (t_a, late)
+        self.applied: list = []                  # [stamp, t_a, late], as the plant books
 
     def add_event(self, t: float, p: np.ndarray, u: np.ndarray, frozen: bool) -> str | None:
         """Record an event; return why the run must end now, or None to go on."""
@@ -102,10 +102,10 @@ class Recorder:
             return "zeno_gap"
         return None
 
-    def applied(self, a) -> None:
+    def took_effect(self, a) -> None:
         """Control stamped ``a.stamp`` took effect at ``a.at``
         (:class:`~lyapet_plant_sim.core.playout.Applied`)."""
-        self.applied_at[a.stamp] = (a.at, a.late)
+        self.applied.append([a.stamp, a.at, a.late])
 
     def actuation(self) -> Actuation | None:
         """When each control took effect (None: no delay in this run, every control acted
@@ -113,9 +113,7 @@ class Recorder:
         cfg = self.config
         if not (cfg.network.on or cfg.delay_bound > 0):
             return None
-        got = [self.applied_at.get(t, (np.nan, False)) for t in self.events]
-        return Actuation(cfg.delay_bound, np.array([g[0] for g in got], dtype=float),
-                         np.array([g[1] for g in got], dtype=bool))
+        return actuation_of(np.array(self.events), self.applied, cfg.delay_bound)
 
     def event(self, t: float, p: np.ndarray) -> tuple[np.ndarray, bool, str | None]:
         """Compute u_n at an exact event (t, p) and record it: (u_n, frozen, stop)."""

@@ -156,7 +156,7 @@ def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
         ts.append(t)
         ps.append(p)
         for a in plant.play_at_sample():        # eq. (d-apply): controls whose time came
-            rec.applied(a)
+            rec.took_effect(a)
         loop, dec = step(rule, loop, t, p, plan)
         if dec.fire:
             # u_0 acts from t_0 under the delay-aware rule (the plant starts its clock
@@ -166,7 +166,7 @@ def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
             d_n = net.of(loop.n, rng)
             plant.playout.add(t, dec.u, t if waits else t + d_n, first=loop.n == 0)
             for a in plant.play_at_sample():                 # no delay: in force now
-                rec.applied(a)
+                rec.took_effect(a)
             stop = rec.add_event(t, p, dec.u, loop.frozen)
             if stop == "equilibrium":
                 status = stop if status == "t_end" else status
