@@ -117,7 +117,11 @@ def test_a_lossy_bed_gives_the_offline_reference_and_the_wire_agrees(tmp_path, c
     assert n == 21 == rep["comparison"]["reference"]["n_events"]
     assert wire["/control"]["data_samples"] == rep["dds"]["messages"]["control"] == n
     assert rep["dds"]["nodes"]["trigger_monitor"]["published"] == n
-    assert wire["/state"]["data_samples"] == rep["dds"]["messages"]["state"] == 2001
+    # (a sample the plant published again, after resend_after without an acknowledgement,
+    # is a new DDS sample on the wire with the same stamp: CI saw one under 5 % loss)
+    plant = rep["dds"]["nodes"]["plant_sim"]
+    assert rep["dds"]["messages"]["state"] == plant["samples_published"] == 2001
+    assert wire["/state"]["data_samples"] == 2001 + plant["resends"]
     assert wire["/state"]["transmissions"] == 2 * 2001      # to the monitor and the meter
     dropped = net["links"]["state"]["dropped"]["packets"]
     assert 0 < wire["/state"]["repairs"] <= dropped + wire["/state"]["acknacks_nacking"]
