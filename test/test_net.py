@@ -292,7 +292,8 @@ def test_the_papers_rule_on_a_delayed_link_comes_late(tmp_path, clean, domain_id
     assert p.returncode == 0, p.stderr
     rep = json.loads(out.read_text())
     a = rep["actuation"]
-    assert a["delay_bound"] == 0.0 and a["late_controls"] == rep["n_events"] - 1 >= 1
+    acted = sum(t is not None for t in a["applied_at"])    # a last one may act after t_end
+    assert a["delay_bound"] == 0.0 and a["late_controls"] == acted - 1 >= 1
     assert a["delay_s"]["p50"] >= 0.045
 
 
