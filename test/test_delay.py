@@ -244,7 +244,62 @@ def test_over_dds_in_lockstep_a_run_is_its_offline_reference_with_its_actuation(
             t_end=20.0).reference().n_events                  # what it costs in events
 
 
+# -- the params file's simulate section -------------------------------------------------
+SIMULATE_DELAY = "simulate:\n  ros__parameters:\n    check_period: 0.01\n    delay: 0.05\n"
+
+
+def test_a_params_files_simulate_section_sets_the_offline_delay(tmp_path, scenario_file):
+    s = load_scenario(str(scenario_file(tmp_path, append=SIMULATE_DELAY)))
+    assert s.warnings == () and dict(s.offline) == {"check_period": 0.01, "delay": 0.05}
+    r = s.simulate(s.simulate_config())
+    _, ref = run(delay=0.05)
+    np.testing.assert_array_equal(r.event_times, ref.event_times)
+    assert not r.bound_ok and r.max_ratio == pytest.approx(1.0009, abs=1e-4)
+    # the command line's options override the file; unset ones (None) leave it
+    r0 = s.simulate(s.simulate_config(delay=0.0, jitter=None))
+    assert r0.bound_ok and r0.n_events == 76 and r0.actuation is None   # no delay modelled
+    # the section does not reach the DDS reference nor the nodes' overrides
+    assert s.reference().actuation is None and s.reference().n_events == 76
+    assert s.ros_overrides() == {}
+
+
+def test_a_bad_or_unknown_simulate_setting_is_named(tmp_path, scenario_file, lyapet,
+                                                     one_line_exit_2):
+    bad = scenario_file(tmp_path, append=SIMULATE_DELAY.replace("0.05", "-0.05"))
+    with pytest.raises(ParameterError, match="'delay' = -0.05: allowed 0 <= delay"):
+        load_scenario(str(bad))
+    one_line_exit_2(lyapet("simulate", str(bad)), "'delay' = -0.05")
+    odd = scenario_file(tmp_path, append=SIMULATE_DELAY + "    delai: 0.1\n    t_end: 5.0\n")
+    w = load_scenario(str(odd)).warnings
+    assert len(w) == 2 and "'delai' in section 'simulate' (did you mean 'delay'?)" in w[0]
+    assert "'t_end' in section 'simulate' (a setting of the run: give it in '/**')" in w[1]
+
+
+@pytest.mark.slow
+def test_lyapet_simulate_reads_the_section_and_its_options_override_it(tmp_path,
+                                                                        scenario_file, lyapet):
+    f = scenario_file(tmp_path, append=SIMULATE_DELAY)
+    out = tmp_path / "r.json"
+    p = lyapet("simulate", str(f), "--json", str(out))
+    assert p.returncode == 0, p.stderr
+    assert "held: NO (worst V/bound 1.0009" in p.stdout and "65 late controls" in p.stdout
+    p = lyapet("simulate", str(f), "--delay", "0", "--json", str(out))
+    assert p.returncode == 0 and "held: yes" in p.stdout, p.stderr
+    assert json.loads(out.read_text())["n_events"] == 76
+
+
 # -- lyapet margin -------------------------------------------------------------------------
+@pytest.mark.parametrize("args, needle", [
+    (("--search-to", "0"), "'--search-to' = 0.0: allowed 0 < S <= 10"),
+    (("--search-to", "11"), "'--search-to' = 11.0: allowed 0 < S <= 10"),
+    (("--strategies", "event,zeno"), "'--strategies' = 'event,zeno': allowed a comma"),
+    (("--strategies", ","), "'--strategies' = ',': allowed a comma"),
+    (("--plot", "m.png"), "'--plot' = 'm.png': allowed no plot"),
+])
+def test_lyapet_margin_refuses_bad_options_by_name(lyapet, one_line_exit_2, args, needle):
+    one_line_exit_2(lyapet("margin", "acc_distance", *args), needle)
+
+
 @pytest.mark.slow
 def test_lyapet_margin_finds_the_largest_delay_each_rule_held(lyapet, tmp_path):
     out = tmp_path / "m.json"

@@ -13,16 +13,20 @@ __all__ = ["param_option", "timeout_option", "check_timeout", "check_horizon", "
 
 
 def param_option(p: argparse.ArgumentParser, flag: str, cls: type, name: str,
-                  scenario: bool = False, **kw: Any) -> None:
+                  scenario: bool = False, section: str = "", **kw: Any) -> None:
     """An option for the parameter ``cls.name``: its help, type and choices from the
-    metadata; ``scenario`` options default to the scenario file's value."""
+    metadata; ``scenario`` options default to the scenario file's value, ``section``
+    options to the value in that section of the file, else the field's default (unset:
+    None)."""
     info = param_info(cls, name)
     kinds = {bool: None, int: int, float: float, str: str}
     kw.setdefault("type", kinds[type(info.default)])
     if info.choices:
         kw.setdefault("choices", info.choices)
-    default = "the scenario's" if scenario else repr(info.default)
-    kw.setdefault("default", None if scenario else info.default)
+    default = ("the scenario's" if scenario else
+               f"the params file's {section} section, else {info.default!r}" if section
+               else repr(info.default))
+    kw.setdefault("default", None if scenario or section else info.default)
     p.add_argument(flag, help=f"{info.description}; allowed {info.allowed()} "
                               f"(default: {default})", **kw)
 
@@ -57,10 +61,11 @@ def check_horizon(t_end: float, h: float) -> None:
         raise ParameterError("--t-end", t_end, f"at least the sample period h = {h:g} s")
 
 
-def delay_trace(path: str | None) -> tuple:
-    """The arrival delays (``sim_lag_s``) a DDS report's plant measured, u0's first."""
+def delay_trace(path: str | None) -> tuple | None:
+    """The arrival delays (``sim_lag_s``) a DDS report's plant measured, u0's first (no
+    path: None)."""
     if not path:
-        return ()
+        return None
     try:
         lag = json.loads(Path(path).read_text())["dds"]["nodes"]["plant_sim"]["sim_lag_s"]
     except (OSError, ValueError, KeyError, TypeError):

@@ -34,7 +34,7 @@ from lyapet_ros.core.node_config import MonitorConfig
 from lyapet_ros.core.result import RunResult, write_json
 from lyapet_ros.core.trigger import CheckedRule
 from lyapet_ros.offline.recorder import SimConfig
-from lyapet_ros.offline.scenario import Scenario, load_scenario
+from lyapet_ros.offline.scenario import OFFLINE_SECTION, Scenario, load_scenario
 from lyapet_ros.report.compare import compare, format_markdown, format_text
 from lyapet_ros.report.plot import plot_compare, plot_report
 from lyapet_ros.report.text import (
@@ -81,7 +81,7 @@ def _simulate_parser(sub) -> None:
                              ("--max-events", "max_events", "N"),
                              ("--zeno-gap", "zeno_gap", "T"), ("--delay", "delay", "D"),
                              ("--jitter", "jitter", "J"), ("--delay-seed", "delay_seed", "S")):
-        _param_option(sim, flag, SimConfig, name, metavar=meta)
+        _param_option(sim, flag, SimConfig, name, section=OFFLINE_SECTION, metavar=meta)
     sim.add_argument("--delay-trace", metavar="REPORT.json",
                      help="replay the delays a DDS run measured: each control's arrival at "
                           "the plant after its stamp (plant_sim's sim_lag_s in a lyapet run "
@@ -276,10 +276,11 @@ def _check_budget(scen: Scenario, cfg: SimConfig, rule=None) -> None:
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     scen = _load(args)
-    cfg = scen.sim_config(check_period=args.check_period, max_step=args.max_step,
-                          locator=args.locator, max_events=args.max_events,
-                          zeno_gap=args.zeno_gap, delay=args.delay, jitter=args.jitter,
-                          delay_seed=args.delay_seed, delay_trace=delay_trace(args.delay_trace))
+    cfg = scen.simulate_config(check_period=args.check_period, max_step=args.max_step,
+                               locator=args.locator, max_events=args.max_events,
+                               zeno_gap=args.zeno_gap, delay=args.delay, jitter=args.jitter,
+                               delay_seed=args.delay_seed,
+                               delay_trace=delay_trace(args.delay_trace))
     _check_budget(scen, cfg)
     rule = scen.strategy()
     _check_budget(scen, cfg, rule)

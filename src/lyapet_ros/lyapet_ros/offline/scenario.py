@@ -3,9 +3,12 @@
 A scenario file has node-keyed ``ros__parameters`` sections: ``/**`` (what every node
 reads: the :class:`~lyapet_plant_sim.core.run_config.RunConfig` fields such as ``model``, ``x0``,
 ``sample_period`` and ``t_end``, ``model_params.*``, and the monitor's ``design``,
-``design_params.*``, ``sigma`` and ``strategy``), and sections of single nodes
-(``plant_sim``, ``trigger_monitor``, ``traffic_meter``). :func:`load_scenario` reads it as
-the nodes would and validates it into a :class:`Scenario`, which builds the offline runs
+``design_params.*``, ``sigma`` and ``strategy``), sections of single nodes
+(``plant_sim``, ``trigger_monitor``, ``traffic_meter``), and ``simulate``: the offline
+simulator's own settings (:class:`~lyapet_ros.offline.recorder.SimConfig` fields such as
+``check_period``, ``delay``, ``jitter``, ``delay_seed``), which no node reads.
+:func:`load_scenario` reads it as the nodes would and validates it into a
+:class:`Scenario`, which builds the offline runs
 (:meth:`Scenario.simulate`, :meth:`Scenario.reference`) and the ``-p`` overrides that make
 the nodes run the same scenario (:meth:`Scenario.ros_overrides`). The module is ROS-free.
 """
@@ -40,7 +43,8 @@ from lyapet_ros.core.trigger import OutOfDomain, Rule, check_state
 from lyapet_ros.offline.recorder import SimConfig
 from lyapet_ros.offline.simulate import simulate
 
-__all__ = ["Scenario", "load_scenario", "find_scenario", "scenario_dirs", "unknown_parameters"]
+__all__ = ["Scenario", "load_scenario", "find_scenario", "scenario_dirs", "unknown_parameters",
+           "OFFLINE_SECTION", "OFFLINE_PARAMETERS"]
 
 _SECTIONS = (RunConfig, PlantConfig, MonitorConfig)
 
@@ -62,6 +66,7 @@ class Scenario:
     design_params: Mapping[str, Any] = field(default_factory=dict)
     overridden: frozenset = frozenset()
     warnings: tuple = ()                # unknown parameters of the file, one line each
+    offline: Mapping[str, Any] = field(default_factory=dict)   # the ``simulate`` section
 
     @property
     def x0(self) -> np.ndarray:
@@ -99,6 +104,12 @@ class Scenario:
         """Offline settings for this scenario's horizon (``options``: check_period, ...)."""
         return SimConfig(**{"t_end": self.run.t_end, "delay_bound": self.run.delay_bound,
                             **options})
+
+    def simulate_config(self, **options: Any) -> SimConfig:
+        """The settings of ``lyapet simulate``: the file's ``simulate`` section, then
+        ``options`` (None values are skipped: the command line's unset options)."""
+        given = {k: v for k, v in options.items() if v is not None}
+        return self.sim_config(**{**self.offline, **given})
 
     def simulate(self, config: SimConfig | None = None, rule: Rule | None = None) -> RunResult:
         """An offline run (exact unless ``config`` has a sample period)."""
@@ -159,13 +170,39 @@ def _pick(cls: type, values: Mapping[str, Any]) -> Any:
 def unknown_parameters(data: Mapping[str, Any], path: Path) -> list[str]:
     """One warning per parameter of the file that no lyapet node declares, naming the
     closest known one."""
-    known, out = known_parameters(), []
+    out = []
     for section, body in data.items():
+        known = OFFLINE_PARAMETERS if section == OFFLINE_SECTION else known_parameters()
         params = body.get("ros__parameters") if isinstance(body, dict) else None
         for key in flatten(params or {}):
             if key not in known and not key.startswith("qos_overrides."):
+                hint = (" (a setting of the run: give it in '/**')"
+                        if section == OFFLINE_SECTION and key in known_parameters()
+                        else closest(key, known))
                 out.append(f"{path}: unknown parameter '{key}' in section '{section}'"
-                           + closest(key, known))
+                           + hint)
+    return out
+
+
+#: the params-file section of the offline simulator (no node has this name)
+OFFLINE_SECTION = "simulate"
+#: what it may set: SimConfig's fields but the run's own (t_end, delay_bound: in ``/**``)
+OFFLINE_PARAMETERS = frozenset(f.name for f in fields(SimConfig)) - {"t_end", "delay_bound"}
+
+
+def _offline(data: Mapping[str, Any], path: Path, run: RunConfig) -> dict:
+    """The ``simulate`` section's settings, validated (a bad value raises, naming it)."""
+    body = data.get(OFFLINE_SECTION)
+    if body is None:
+        return {}
+    params = body.get("ros__parameters") if isinstance(body, dict) else None
+    if not isinstance(params, dict):
+        raise ConfigError(f"{path}: section '{OFFLINE_SECTION}' has no 'ros__parameters' "
+                          "mapping")
+    out = {k: v for k, v in params.items() if k in OFFLINE_PARAMETERS}
+    if isinstance(out.get("delay_trace"), list):
+        out["delay_trace"] = tuple(out["delay_trace"])
+    SimConfig(t_end=run.t_end, delay_bound=run.delay_bound, **out)
     return out
 
 
@@ -204,7 +241,8 @@ def load_scenario(name_or_path: str) -> Scenario:
     scen = Scenario(name=run.scenario or path.stem, path=path, run=run,
                     plant=_pick(PlantConfig, plant_p), monitor=monitor,
                     model_params=model_params, design_params=design_params,
-                    warnings=tuple(unknown_parameters(data, path)))
+                    warnings=tuple(unknown_parameters(data, path)),
+                    offline=_offline(data, path, run))
     try:   # validates design, design_params, the design-model fit, and x0 in the domain
         check_state(scen.design, scen.x0)
     except OutOfDomain as e:

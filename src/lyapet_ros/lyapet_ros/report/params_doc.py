@@ -15,6 +15,8 @@ from lyapet_plant_sim.core.params import format_default, param_infos
 from lyapet_plant_sim.core.run_config import PlantConfig, RunConfig
 from lyapet_ros.core.designs import DESIGNS
 from lyapet_ros.core.node_config import RELAY_RUN_FIELDS, MeterConfig, MonitorConfig, RelayConfig
+from lyapet_ros.offline.recorder import SimConfig
+from lyapet_ros.offline.scenario import OFFLINE_PARAMETERS, OFFLINE_SECTION
 
 __all__ = ["GROUPS", "markdown", "update_readme", "BEGIN", "END"]
 
@@ -29,7 +31,8 @@ GROUPS += [(PlantConfig, "", "plant_sim"),
            (MonitorConfig, "", "trigger_monitor, traffic_meter")]
 GROUPS += [(d.params_type, "design_params.", f"trigger_monitor, traffic_meter, design "
             f"`{d.name}`") for d in DESIGNS.values() if list(param_infos(d.params_type))]
-GROUPS += [(MeterConfig, "", "traffic_meter"), (RelayConfig, "", "lossy_relay")]
+GROUPS += [(MeterConfig, "", "traffic_meter"), (RelayConfig, "", "lossy_relay"),
+           (SimConfig, "", f"`lyapet simulate` only (section `{OFFLINE_SECTION}`)")]
 
 
 def markdown() -> str:
@@ -38,6 +41,8 @@ def markdown() -> str:
              "|---|---|---|---|---|"]
     for cls, prefix, who in GROUPS:
         for i in param_infos(cls):
+            if cls is SimConfig and i.name not in OFFLINE_PARAMETERS:
+                continue                            # t_end, delay_bound: the run's (/**)
             allowed = i.allowed().replace("|", "\\|")
             by = ("every node (`/**`)" if cls is RunConfig and i.name in RELAY_RUN_FIELDS
                   else who)
