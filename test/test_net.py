@@ -156,6 +156,46 @@ def test_a_realtime_run_on_the_bed(tmp_path, clean, domain_id, lyapet):
     assert p.returncode == 0, p.stderr
     rep = json.loads(out.read_text())
     assert rep["status"] == "complete" and rep["dds"]["messages"]["state"] == 301
+    # the standard wire: event records and acknowledgements of the state stream on the
+    # control link, multicast discovery, no book rebuilt
+    dds, wire = rep["dds"], rep["dds"]["wire"]
+    assert dds["wire_setup"] == "standard" and dds["rebuilt"] == {}
+    assert dds["net"]["wire"] == "standard" and dds["net"]["discovery_server"] is None
+    assert wire["/events"]["data_samples"] == dds["messages"]["control"] == rep["n_events"]
+    assert wire["/control"]["transmissions"] == 2 * rep["n_events"]   # one per reader
+    assert wire["capture"]["hosts"]["trigger_monitor"]["topics"]["/state"] > 0
+
+
+@pytest.mark.ros
+@root
+@pytest.mark.slow
+def test_a_lean_event_run_fits_a_20_kbit_control_link(tmp_path, clean, domain_id, lyapet):
+    # issue 20's Done-when: completes (within the 120 s it is given), keeps the certificate,
+    # at most 2,000 bytes per event on the control link, discovery included
+    out = tmp_path / "r.json"
+    p = lyapet("net", "acc_distance", "--t-end", "30", "--clock-mode", "realtime",
+               "--real-time-factor", "1", "--rate-control", "20kbit", "--wire", "lean",
+               "--delay-bound", "0.3", "--timeout", "120", "--json", str(out), timeout=400)
+    assert p.returncode == 0, p.stderr
+    rep = json.loads(out.read_text())
+    dds, wire = rep["dds"], rep["dds"]["wire"]
+    n = dds["nodes"]["trigger_monitor"]["published"]
+    assert rep["status"] == "complete" and rep["decay"]["bound_ok"], rep["decay"]
+    # every control on the wire once, for both readers (one multicast copy), as many as
+    # the monitor published and the meter received; no event record crossed
+    assert wire["/control"]["data_samples"] == dds["messages"]["control"] == n
+    assert wire["/control"]["transmissions"] == n == rep["n_events"]
+    assert wire.get("/events", {}).get("data_samples", 0) == 0
+    assert dds["rebuilt"]["events"] and dds["tally_complete"]
+    link = wire["capture"]["hosts"]["trigger_monitor"]
+    assert link["bytes"] <= 2000 * n, (link, n)
+    assert "/state" not in link["topics"]          # the stream is not acknowledged
+    assert dds["net"]["links"]["control"]["rate"] == "20kbit"
+    assert dds["net"]["discovery_server"] == f"{dds['net']['addresses']['plant_sim']}:11811"
+    # best effort: every sample was taken or counted as missed (sample 0 and the final one
+    # were taken: u0 answers the one, the final acknowledgement the other)
+    mon = dds["nodes"]["trigger_monitor"]
+    assert mon["samples"] + mon["missed_samples"] == 3001
 
 
 def ns_pids(n) -> list[int]:

@@ -1,12 +1,15 @@
 """What the network does to the theory (docs/network.md, generated): ``lyapet net`` runs of
-the ACC distance scenario in realtime at real-time factor 1, over packet loss x control-link
-rate x strategy, with the wires captured.
+the ACC distance scenario in realtime at real-time factor 1, over control-link rate x packet
+loss x strategy, for the standard and the lean wire set-up, with the wires captured; the
+lean set-up's levers one at a time; and the paper's rule against lyapet's delay-aware one
+on the slow links.
 
 Loss applies to both links (state and control); the rate limits the control link (the
-monitor's egress: controls, event records, its acknowledgements of the state stream). The
-state stream is the same 100 samples per second whatever the strategy, so limiting it would
-slow the three strategies alike; what the strategy changes is what the controller sends.
-Needs root (network namespaces); each run builds and removes its own bed.
+monitor's egress: controls, event records, its acknowledgements of the state stream,
+its discovery). The state stream is the same 100 samples per second whatever the strategy,
+so limiting it would slow the strategies alike; what the strategy and the wire set-up
+change is what the monitor's host sends. Needs root (network namespaces); each run builds
+and removes its own bed.
 """
 from __future__ import annotations
 
@@ -19,24 +22,37 @@ from pathlib import Path
 
 from lyapet_ros.report.wire import heaviest_topics
 
-LOSS = (0.0, 0.01, 0.05, 0.20)
-RATE = ("", "1mbit", "100kbit", "20kbit")
+LOSS = (0.0, 0.01, 0.05)
+RATE = ("1mbit", "100kbit", "50kbit", "20kbit", "10kbit")
 STRATEGY = (("event", ()), ("petc", ("--period", "0.01")), ("periodic", ("--period", "0.01")))
+WIRES = ("standard", "lean")
+#: the lean set-up built up one lever at a time (each row adds one)
+LEVER_STEPS = ("standard", "state_best_effort", "state_best_effort+no_events",
+               "state_best_effort+no_events+few_endpoints",
+               "state_best_effort+no_events+few_endpoints+discovery_server",
+               "state_best_effort+no_events+few_endpoints+discovery_server+one_copy_control",
+               "lean")
+#: lyapet's delay-aware rule on the slow links: a bound that covers serialisation and the
+#: link's queue (a control of ~330 B takes 0.13 s at 20 kbit/s)
+DELAY_BOUND = 0.3
 LYAPET = str(Path(sys.executable).parent / "lyapet")
-#: Fast DDS heartbeat of the sweep: at the bed's default 20 ms, the reliability traffic
-#: alone (heartbeats, acknowledgements, the graph's ros_discovery_info) fills a 100 kbit/s
-#: control link and the run does not complete, whatever the controller sends
+#: the standard set-up's Fast DDS heartbeat in the sweep: at the bed's default 20 ms the
+#: reliability traffic alone fills a 100 kbit/s control link (lean's is 1 s)
 HEARTBEAT_MS = 100
+#: one ACKNACK frame on the wire: Ethernet 14 + IPv4 20 + UDP 8 + RTPS header 20 +
+#: INFO_DST 16 + ACKNACK 28 (an empty bitmap) bytes
+ACKNACK_FRAME = 106
 
 
-def one_run(strategy: tuple, loss: float, rate: str, t_end: float, timeout: float) -> dict:
+def one_run(strategy: tuple, loss: float, rate: str, wire: str, t_end: float,
+            timeout: float, delay_bound: float = 0.0) -> dict:
     """One ``lyapet net`` run; its report, or why there is none."""
     name, extra = strategy
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "r.json"
         cmd = [LYAPET, "net", "acc_distance", "--t-end", str(t_end), "--heartbeat",
                str(HEARTBEAT_MS), "--clock-mode", "realtime", "--real-time-factor", "1",
-               "--strategy", name, *extra,
+               "--strategy", name, *extra, "--wire", wire, "--delay-bound", str(delay_bound),
                "--loss", str(loss), "--json", str(out), "--timeout", str(timeout)]
         if rate:
             cmd += ["--rate-control", rate]
@@ -45,31 +61,11 @@ def one_run(strategy: tuple, loss: float, rate: str, t_end: float, timeout: floa
             lines = p.stderr.strip().splitlines()
             why = next((ln.removeprefix("lyapet: error: ") for ln in lines
                         if ln.startswith("lyapet: error: ")), (lines or ["no output"])[-1])
-            return {"error": f"exit {p.returncode}: {why[:120]}"}
+            return {"error": f"exit {p.returncode}: {why[:100]}"}
         return json.loads(out.read_text())
 
 
-def row(strategy: str, loss: float, rate: str, rep: dict) -> str:
-    """One table row."""
-    head = f"| {strategy} | {100 * loss:g} % | {rate or 'unlimited'} "
-    if "error" in rep:
-        return head + f"| did not finish: {rep['error']} |" + " |" * 11
-    dds, wire = rep["dds"], rep["dds"].get("wire", {})
-    c = wire.get("/control", {})
-    lat = dds.get("latency_wall_s") or {}
-    ms = (lambda v: f"{1e3 * v:.1f}" if v is not None else "-")
-    decay = rep["decay"]
-    mon, kbit = _control_link(rep)
-    return (head + f"| {dds['nodes'].get('trigger_monitor', {}).get('published', '-')} "
-            f"| {dds['messages']['control']} | {c.get('data_samples', 0)} "
-            f"| {c.get('repairs', 0)} | {c.get('packets', 0)} | {c.get('bytes', 0)} "
-            f"| {kbit or 0:.0f} | {heaviest_topics(mon, 3) or '-'} "
-            f"| {ms(lat.get('p50'))} / {ms(lat.get('p99'))} / {ms(lat.get('max'))} "
-            f"| {decay['max_ratio']:.6f} | {'yes' if decay['bound_ok'] else 'NO'} "
-            f"| {rep['status']} |")
-
-
-def _control_link(rep: dict) -> tuple[dict, float | None]:
+def control_link(rep: dict) -> tuple[dict, float | None]:
     """The control link's capture (the monitor's egress) and its load in kbit/s over the
     run's wall time."""
     dds = rep["dds"]
@@ -78,63 +74,171 @@ def _control_link(rep: dict) -> tuple[dict, float | None]:
     return host, 8e-3 * host.get("bytes", 0) / wall if wall else None
 
 
-def summary(runs: list) -> list[str]:
-    """Per control-link rate and strategy, over the loss levels: how many runs completed and
-    kept the certificate, the worst p99 latency and the heaviest control-link load."""
-    out = ["## Per link and strategy (over the four loss levels; computed from the table)", "",
-           "| control link | strategy | runs complete | certificate held "
-           "| worst p99 latency ms | control link kbit/s (max) |", "|---|---|---|---|---|---|"]
-    for rate in RATE:
-        for name, _ in STRATEGY:
-            reps = [r for s, q, r in runs if s == name and q == rate]
-            ok = [r for r in reps if "error" not in r]
-            done = sum(r["status"] == "complete" for r in ok)
-            held = sum(bool(r["decay"]["bound_ok"]) for r in ok)
-            p99 = [(r["dds"].get("latency_wall_s") or {}).get("p99") for r in ok]
-            p99 = [v for v in p99 if v is not None]
-            kbit = [k for k in (_control_link(r)[1] for r in ok) if k is not None]
-            out.append(f"| {rate or 'unlimited'} | {name} | {done} of {len(reps)} "
-                       f"| {held} of {len(reps)} "
-                       f"| {f'{1e3 * max(p99):.1f}' if p99 else '-'} "
-                       f"| {f'{max(kbit):.0f}' if kbit else '-'} |")
+def per_event(rep: dict, after_discovery: bool = False) -> float | None:
+    """Control-link bytes per control published (``after_discovery``: without DDS discovery
+    and the ROS graph)."""
+    host, _ = control_link(rep)
+    n = rep["dds"]["nodes"].get("trigger_monitor", {}).get("published") or 0
+    if not n or not host:
+        return None
+    b = host["bytes"] - (sum(host["topics"].get(t, 0) for t in ("discovery",
+                                                                 "ros_discovery_info"))
+                         if after_discovery else 0)
+    return b / n
+
+
+def data_frame(rep: dict) -> float | None:
+    """The mean size of one /control DATA frame on the wire [bytes]."""
+    c = rep["dds"].get("wire", {}).get("/control", {})
+    return c["data_bytes"] / c["data_frames"] if c.get("data_frames") else None
+
+
+def cells(rep: dict | None) -> str:
+    """Completed, u0 delay, worst V/bound, bytes per event, what fills the link."""
+    if rep is None:
+        return "| | | | |"
+    if "error" in rep:
+        return f"| {rep['error'].split(': ', 1)[-1][:40]} | - | - | - | - "
+    u0 = rep["dds"].get("u0_latency_wall_s")
+    b = per_event(rep)
+    done = {"complete": "yes"}.get(rep["status"], rep["status"])
+    return (f"| {done} | {f'{u0:.2f}' if u0 is not None else '-'} "
+            f"| {rep['decay']['max_ratio']:.4f}{'' if rep['decay']['bound_ok'] else ' NO'} "
+            f"| {f'{b:.0f}' if b else '-'} | {heaviest_topics(control_link(rep)[0], 2) or '-'} ")
+
+
+def side_by_side(runs: list) -> list[str]:
+    """One row per strategy, rate and loss: standard and lean."""
+    by = {(r["strategy"], r["rate"], r["loss"], r["wire"], r["delay_bound"]): r["report"]
+          for r in runs}
+    head = ("| completed | u0 s | worst V/bound | B/event | fills the link ")
+    out = ["| strategy | control link | loss " + head.replace("| ", "| std: ", 1) +
+           head.replace("| ", "| lean: ", 1) + "|", "|---" * 13 + "|"]
+    for name, _ in STRATEGY:
+        for rate in RATE:
+            for loss in LOSS:
+                if not any((name, rate, loss, w, 0.0) in by for w in WIRES):
+                    continue
+                out.append(f"| {name} | {rate} | {100 * loss:g} % "
+                           + "".join(cells(by.get((name, rate, loss, w, 0.0))) for w in WIRES)
+                           + "|")
     return out
 
 
+def aware(runs: list) -> list[str]:
+    """The paper's rule against the delay-aware one, event strategy, no loss."""
+    by = {(r["rate"], r["wire"], r["delay_bound"]): r["report"] for r in runs
+          if r["strategy"] == "event" and r["loss"] == 0.0}
+    out = ["| control link | wire | rule | completed | controls | late controls "
+           "| actuation delay s (p50 / max) | worst V/bound | held |", "|---" * 9 + "|"]
+    for rate in RATE:
+        for wire in WIRES:
+            for bound in (0.0, DELAY_BOUND):
+                rep = by.get((rate, wire, bound))
+                if rep is None:
+                    continue
+                rule = f"delay-aware, bound {bound:g} s" if bound else "paper's"
+                if "error" in rep:
+                    out.append(f"| {rate} | {wire} | {rule} | {rep['error'][:50]} |"
+                               + " |" * 5)
+                    continue
+                act = rep.get("actuation") or {}
+                d = act.get("delay_s") or {}
+                fmt = (lambda v: f"{v:.3f}" if v is not None else "-")
+                out.append(f"| {rate} | {wire} | {rule} | {rep['status']} "
+                           f"| {rep['dds']['nodes']['trigger_monitor']['published']} "
+                           f"| {act.get('late_controls', '-')} "
+                           f"| {fmt(d.get('p50'))} / {fmt(d.get('max'))} "
+                           f"| {rep['decay']['max_ratio']:.6f} "
+                           f"| {'yes' if rep['decay']['bound_ok'] else 'NO'} |")
+    return out
+
+
+def levers(runs: list) -> list[str]:
+    """The lean set-up one lever at a time: what the control link carried, topic by topic."""
+    steps = [(r["wire"], r["report"]) for r in runs if r.get("lever_step")]
+    out = ["| set-up | completed | controls | control link bytes | saved by this lever "
+           "| B/event | B/event after discovery | control link carried |", "|---" * 8 + "|"]
+    before = None
+    for wire, rep in steps:
+        if "error" in rep:
+            out.append(f"| `{wire}` | {rep['error'][:60]} |" + " |" * 6)
+            continue
+        host, _ = control_link(rep)
+        saved = f"{before - host['bytes']}" if before else "-"
+        before = host["bytes"]
+        out.append(f"| `{wire}` | {rep['status']} "
+                   f"| {rep['dds']['nodes']['trigger_monitor']['published']} | {host['bytes']} "
+                   f"| {saved} | {per_event(rep):.0f} | {per_event(rep, True):.0f} "
+                   f"| {heaviest_topics(host, 5)} |")
+    return out
+
+
+def minimum(runs: list) -> list[str]:
+    """The physical minimum of one event on the wire, and how far lean is from it."""
+    lean = [r["report"] for r in runs if r.get("lever_step") and r["wire"] == "lean"
+            and "error" not in r["report"]]
+    if not lean:
+        return []
+    rep = lean[0]
+    frame = data_frame(rep)
+    after = per_event(rep, True)
+    return [f"One event's control is one DATA frame of {frame:.0f} B on the wire (Ethernet, "
+            "IPv4, UDP and RTPS headers, the signed JointState); each reader answers it "
+            f"with one ACKNACK of {ACKNACK_FRAME} B on its own link. The physical minimum "
+            f"on the control link is one such frame per event ({frame:.0f} B, one copy for "
+            f"both readers); with one copy per reader, as the standard wire sends it, "
+            f"{2 * frame:.0f} B. Lean's control link carried {after:.0f} B per event after "
+            f"discovery and the ROS graph ({after / frame:.2f} x the minimum), "
+            f"{per_event(rep):.0f} B per event with them."]
+
+
 def header(t_end: float) -> list[str]:
-    """The page's title, set-up and column notes, and the table's head."""
+    """The page's title and set-up."""
     return [
         "# What the network does to the theory (generated by `scripts/network_sweep`; do "
         "not edit)", "",
         f"ACC distance scenario, {t_end:g} s of sim time in realtime at real-time factor "
         "1, h = 0.01 s, sigma = 0.9, on the `lyapet net` test bed: plant_sim, "
         "trigger_monitor and traffic_meter each in its own network namespace, Fast DDS over "
-        "UDPv4 only, reliable QoS, the wires captured on every host and decoded (RTPS). "
-        "Loss drops UDP packets at random on both links (nftables, in the bridge); the rate "
-        "limits the control link (`tc tbf`, queue of up to 1 s). The state stream is the "
-        "same for every strategy (100 samples/s, about 480 kbit/s to two readers), so only "
-        "the control link is limited. Fast DDS runs the bed's profile with a "
-        f"{HEARTBEAT_MS} ms heartbeat: at the bed's default 20 ms the reliability traffic "
-        "alone (heartbeats, acknowledgements of the state stream, the ROS graph's "
-        "`ros_discovery_info`) fills a 100 kbit/s control link and the run does not "
-        "complete, whatever the controller sends.", "",
-        "Columns: control messages the monitor published and the meter received; /control "
-        "samples on the wire (first transmissions; each goes to two readers) and repairs "
-        "(DDS reliable retransmissions); /control frames and bytes on the wire (samples, "
-        "heartbeats, acknowledgements); the control link's load (everything the monitor's "
-        "host sent, over the run's wall time) and its three heaviest topics by bytes "
-        "(`discovery`: SPDP and SEDP, the DDS discovery; `ros_discovery_info`: the ROS "
-        "graph); the state-to-control latency in wall "
-        "milliseconds (p50 / p99 / max, the meter's clock, from the state a control answers "
-        "to the control's arrival); the worst V / bound over every state the plant published "
-        "and whether the decay certificate V <= Gamma^-1(Gamma(V0) - sigma t) held; the "
-        "run's status (`incomplete`: records still missing when the run ended). The same "
-        "loss through the ROS-level relay, in lockstep, is in [loss_delay.md]"
-        "(loss_delay.md).", "",
-        "| strategy | loss | control link | published | received | wire samples | repairs "
-        "| frames | bytes | control link kbit/s | control link carried "
-        "| latency ms (p50 / p99 / max) "
-        "| worst V/bound | bound held | status |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        "UDPv4 only, the wires captured on every host and decoded (RTPS). Loss drops UDP "
+        "packets at random on both links (nftables, in the bridge); the rate limits the "
+        "control link (`tc tbf` on the monitor's egress, a queue of up to 1 s). The state "
+        "stream is the same for every strategy (100 samples/s), so only the control link is "
+        f"limited. The standard set-up runs the bed's profile with a {HEARTBEAT_MS} ms "
+        "heartbeat (at the bed's default 20 ms the reliability traffic alone fills a "
+        "100 kbit/s control link); the lean set-up (`--wire lean`, lyapet's own, README "
+        "\"A constrained control link\") is every lever below. A run that has not ended "
+        "within the sweep's timeout did not fit.", ""]
+
+
+def render(t_end: float, runs: list) -> str:
+    """docs/network.md."""
+    grid = [r for r in runs if not r.get("lever_step")]
+    lines = header(t_end)
+    lines += ["## The lean set-up, one lever at a time", "",
+              "Event strategy, no loss, no rate limit; each row adds one lever to the row "
+              "above. `control link bytes`: everything the monitor's host sent, discovery "
+              "included; `B/event`: that over the controls published.", "",
+              *levers(runs), "", *minimum(runs), ""]
+    lines += ["## Standard against lean", "",
+              "Per strategy, control-link rate and loss: whether the run completed (every "
+              "state, control and record accounted for), u0's delay (wall seconds from "
+              "sample 0's arrival to u0's at the meter: discovery and the start-up queue), "
+              "the worst V / bound over every state the plant published (NO: the decay "
+              "certificate V <= Gamma^-1(Gamma(V0) - sigma t) broke), the control link's bytes "
+              "per control published, and its two heaviest topics (`discovery`: SPDP and "
+              "SEDP, or the discovery server's traffic; `ros_discovery_info`: the ROS graph; "
+              "`/state`: the monitor's acknowledgements of the state stream).", "",
+              *side_by_side(grid), ""]
+    lines += ["## The paper's rule and the delay-aware one on the slow links", "",
+              "Event strategy, no loss. A slow link is a delay: serialising one control "
+              "takes 0.13 s at 20 kbit/s and a burst of events queues. The delay-aware rule "
+              f"(lyapet's extension, [delay.md](delay.md)) with delay_bound = {DELAY_BOUND:g} s "
+              "holds each control until its stamp + the bound; a control later than that is "
+              "late (the guarantee does not cover the intervals it governs).", "",
+              *aware(grid), ""]
+    return "\n".join(lines) + "\n"
 
 
 def main() -> None:
@@ -143,27 +247,38 @@ def main() -> None:
     ap.add_argument("--json", default="out/network_sweep.json",
                     help="every run's report, to render again with --from")
     ap.add_argument("--from", dest="from_json", help="render --out from a saved --json")
+    ap.add_argument("--wire", choices=("standard", "lean", "both"), default="both",
+                    help="the wire set-ups of the grid (default: both)")
     ap.add_argument("--t-end", type=float, default=20.0)
-    ap.add_argument("--timeout", type=float, default=120.0)
+    ap.add_argument("--timeout", type=float, default=60.0,
+                    help="wall seconds a run may take before it did not fit (default: 60)")
     args = ap.parse_args()
     if args.from_json:
         saved = json.loads(Path(args.from_json).read_text())
         t_end, runs = saved["t_end"], saved["runs"]
     else:
         t_end, runs = args.t_end, []
+        wires = WIRES if args.wire == "both" else (args.wire,)
+
+        def go(strategy, loss, rate, wire, bound=0.0, step=False) -> None:
+            rep = one_run(strategy, loss, rate, wire, t_end, args.timeout, bound)
+            runs.append({"strategy": strategy[0], "loss": loss, "rate": rate, "wire": wire,
+                         "delay_bound": bound, "lever_step": step, "report": rep})
+            print(f"{strategy[0]} {rate or 'unlimited'} {loss:g} {wire} {bound:g}: "
+                  f"{cells(rep)}", flush=True)
+        for wire in LEVER_STEPS:
+            go(STRATEGY[0], 0.0, "", wire, step=True)
         for strategy in STRATEGY:
             for rate in RATE:
                 for loss in LOSS:
-                    rep = one_run(strategy, loss, rate, t_end, args.timeout)
-                    runs.append({"strategy": strategy[0], "loss": loss, "rate": rate,
-                                 "report": rep})
-                    print(row(strategy[0], loss, rate, rep), flush=True)
+                    for wire in wires:
+                        go(strategy, loss, rate, wire)
+        for rate in RATE:
+            for wire in wires:
+                go(STRATEGY[0], 0.0, rate, wire, DELAY_BOUND)
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps({"t_end": t_end, "runs": runs}))
-    lines = header(t_end)
-    lines += [row(r["strategy"], r["loss"], r["rate"], r["report"]) for r in runs]
-    lines += ["", *summary([(r["strategy"], r["rate"], r["report"]) for r in runs])]
-    Path(args.out).write_text("\n".join(lines) + "\n")
+    Path(args.out).write_text(render(t_end, runs))
     print(f"wrote {args.out}")
 
 

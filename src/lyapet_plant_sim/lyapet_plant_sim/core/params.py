@@ -78,9 +78,13 @@ class ParamInfo:
     choices: tuple[str, ...] = ()
     length: int | None = None
     finite: bool = True
+    allowed_text: str = ""              # what is allowed, where a rule the type cannot say
+    #                                     checks it (the dataclass's __post_init__)
 
     def allowed(self) -> str:
         """Describe the allowed values as one short phrase."""
+        if self.allowed_text:
+            return self.allowed_text
         if self.choices:
             return "one of " + ", ".join(repr(c) for c in self.choices)
         if isinstance(self.default, bool):

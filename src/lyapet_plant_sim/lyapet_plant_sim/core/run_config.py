@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 from lyapet_plant_sim.core.models import MODELS, get_model
 from lyapet_plant_sim.core.params import param, validate
+from lyapet_plant_sim.core.wire_mode import WIRE_ALLOWED, check_wire
 
 __all__ = ["RunConfig", "PlantConfig", "CLOCK_MODES"]
 
@@ -41,6 +42,9 @@ class RunConfig:
                                "acts from its stamp + this (rounded up to the sample "
                                "grid) and the monitor fires early and compensates for it; "
                                "0 = the paper's rule", low=0.0, high=3600.0)
+    wire: str = param("standard", "the wire set-up (docs/network.md): 'standard' keeps every "
+                      "ROS tool working; 'lean' is what a constrained control link can "
+                      "carry (lyapet's own)", allowed_text=WIRE_ALLOWED)
     auth_key_file: str = param("", "file with the run's secret key (owner-only permissions): "
                                "state, control and the loop's plumbing are signed and "
                                "checked with it; empty: unauthenticated (lyapet run makes "
@@ -52,6 +56,7 @@ class RunConfig:
 
     def __post_init__(self) -> None:
         validate(self)
+        check_wire(self.wire)
         if self.x0:
             object.__setattr__(self, "x0", tuple(get_model(self.model).check_state(
                 self.x0, "x0").tolist()))

@@ -32,6 +32,7 @@ from lyapet_plant_sim.core.params_file import (
     read_params_file,
 )
 from lyapet_plant_sim.core.process import return_large_buffers
+from lyapet_plant_sim.node.node_options import node_options, wire_given
 from lyapet_plant_sim.node.parameters import cli_overrides, init, params_files
 
 __all__ = ["run_node", "params_file_error", "STATS_ENV"]
@@ -96,12 +97,13 @@ def _wants_help(argv: Sequence[str]) -> bool:
     return "--help" in own or "-h" in own
 
 
-def run_node(prog: str, make_node: Callable[[], Node], args: list | None = None,
+def run_node(prog: str, make_node: Callable[..., Node], args: list | None = None,
              done: Callable[[Node], bool] = lambda n: False,
              on_exit: Callable[[Node], None] = lambda n: None,
              usage: Callable[[], str] | None = None,
              failed: Callable[[Node], bool] = lambda n: False) -> int:
-    """Init rclpy, build the node, spin until ``done(node)``, Ctrl-C or SIGTERM, clean up.
+    """Init rclpy, build the node (``make_node(**options)``: the options of the run's wire
+    set-up, :mod:`.node_options`), spin until ``done(node)``, Ctrl-C or SIGTERM, clean up.
 
     Returns the exit code: 0 (also when stopped by SIGINT or SIGTERM, in every phase,
     however the process was started), 1 when ``failed(node)`` (the run could not go on),
@@ -131,7 +133,7 @@ def run_node(prog: str, make_node: Callable[[], Node], args: list | None = None,
     sys.stderr.write(held[0])
     node = None
     try:
-        node = make_node()
+        node = make_node(**node_options(wire_given(argv, prog)))   # wire: lean's nodes
         # one executor for the node's life (rclpy.spin_once(node) adds and removes the node
         # on the global executor at every call: a flood of forged messages, each a callback,
         # then costs a millisecond apiece); the C++ EventsExecutor, as lyapet run uses

@@ -69,10 +69,16 @@ def record_node_arguments(node: Node, cli_args: Sequence[str] | None = None,
 def _applies(section: str, node: Node) -> bool:
     """Whether a params-file section (``/**``, a node name, a fully qualified name, with
     ``*`` for one name and ``**`` for any number) applies to ``node``, as in rcl."""
-    want = [t for t in node.get_fully_qualified_name().split("/") if t]
+    return applies(section, node.get_name(), node.get_fully_qualified_name())
+
+
+def applies(section: str, name: str, fqn: str) -> bool:
+    """Whether a params-file section applies to the node ``name`` of fully qualified name
+    ``fqn`` (see :func:`_applies`)."""
+    want = [t for t in fqn.split("/") if t]
     key = [t for t in section.split("/") if t]
     if len(key) == 1 and key[0] not in ("*", "**") and not section.startswith("/"):
-        return key[0] == node.get_name()       # a bare node name, any namespace
+        return key[0] == name                  # a bare node name, any namespace
 
     def match(k: list, w: list) -> bool:
         if not k:

@@ -39,9 +39,10 @@ from sensor_msgs.msg import JointState, TimeReference
 
 from lyapet_plant_sim.wire.callbacks import guarded
 
-__all__ = ["Topic", "reliable", "QOS_STREAM", "QOS_STREAM_LIVE", "QOS_LATCHED_HISTORY",
-           "QOS_LATCHED_LATEST", "QOS_LATCHED_ALL", "QOS_DIAGNOSTICS", "QOS_CLOCK", "STATE",
-           "CONTROL", "EVENTS", "SYNC", "CLOCK", "DIAGNOSTICS", "publisher", "subscription"]
+__all__ = ["Topic", "reliable", "QOS_STREAM", "QOS_STREAM_LIVE", "QOS_STREAM_BEST_EFFORT",
+           "QOS_LATCHED_HISTORY", "QOS_LATCHED_LATEST", "QOS_LATCHED_ALL", "QOS_DIAGNOSTICS",
+           "QOS_CLOCK", "STATE", "CONTROL", "EVENTS", "SYNC", "CLOCK", "DIAGNOSTICS",
+           "publisher", "subscription"]
 
 
 def reliable(depth: int | None, latched: bool) -> QoSProfile:
@@ -66,6 +67,12 @@ QOS_STREAM = reliable(10000, latched=False)
 #: later one of the same writer, and inside one process nothing repairs it: the loop
 #: would stall for good
 QOS_STREAM_LIVE = reliable(None, latched=False)
+#: the monitor's state reader with ``wire: lean`` (``state_best_effort``): nothing
+#: acknowledged, a lost sample is not repaired (it is a sample not checked, counted);
+#: keep-all, so that no sample that did arrive is dropped from the queue
+QOS_STREAM_BEST_EFFORT = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                                    durability=DurabilityPolicy.VOLATILE,
+                                    history=HistoryPolicy.KEEP_ALL)
 #: latched records (controls, events): their writers, and readers that need every record
 #: ever written, also when they join late
 QOS_LATCHED_HISTORY = reliable(1000, latched=True)

@@ -33,6 +33,7 @@ def fleet_parser(sub) -> None:
     param_option(fleet, "--sigma", MonitorConfig, "sigma", True, metavar="S")
     param_option(fleet, "--strategy", MonitorConfig, "strategy", True)
     param_option(fleet, "--period", MonitorConfig, "period", True, metavar="P")
+    param_option(fleet, "--wire", RunConfig, "wire", True, metavar="SETUP")
     param_option(fleet, "--real-time-factor", RunConfig, "real_time_factor", True,
                   metavar="F")
     fleet.add_argument("--processes", type=int, default=os.cpu_count() or 2, metavar="P",
@@ -63,7 +64,7 @@ def cmd_fleet(args: argparse.Namespace) -> int:
     json_out = output_path(args.json, "--json")
     scen = load_scenario(args.config).with_overrides(
         t_end=args.t_end, sigma=args.sigma, strategy=args.strategy, period=args.period,
-        real_time_factor=args.real_time_factor, clock_mode="realtime")
+        real_time_factor=args.real_time_factor, clock_mode="realtime", wire=args.wire)
     check_horizon(scen.run.t_end, scen.run.sample_period)
     fleet = FleetOptions(vehicles=args.vehicles, processes=args.processes, seed=args.seed,
                          timeout=args.timeout or default_timeout(scen.run))

@@ -95,6 +95,7 @@ def _run_parser(sub) -> None:
                                      "processes (--processes), with the DDS-measured traffic "
                                      "printed next to the offline sampled reference.")
     _scenario_args(run)
+    _param_option(run, "--wire", RunConfig, "wire", True, metavar="SETUP")
     run.add_argument("--processes", action="store_true",
                      help="start the nodes as three processes from their console scripts "
                           "(default: one process, one executor)")
@@ -131,6 +132,7 @@ def _net_parser(sub) -> None:
                                      "egress) and the control link (monitor egress) impaired "
                                      "per direction. Everything is removed at the end.")
     _scenario_args(net, optional=True)             # (none with --cleanup)
+    _param_option(net, "--wire", RunConfig, "wire", True, metavar="SETUP")
     _param_option(net, "--clock-mode", RunConfig, "clock_mode", True)
     _param_option(net, "--real-time-factor", RunConfig, "real_time_factor", True, metavar="F")
     _param_option(net, "--sample-period", RunConfig, "sample_period", True, metavar="H")
@@ -342,7 +344,8 @@ def _cmd_net(args: argparse.Namespace) -> int:
                "")                                     # --loss, --rate, --delay by name
     net = NetConfig(state=link("state"), control=link("control"),
                     heartbeat_ms=args.heartbeat, keep_order=args.keep_order,
-                    delay_seed=args.delay_seed)
+                    delay_seed=args.delay_seed, wire=RunConfig(wire=args.wire).wire if (
+                        args.wire) else load_scenario(args.config).run.wire)
     check_net(net)
     if not args.no_capture:
         check_capture()
@@ -382,7 +385,7 @@ def _run_and_report(args: argparse.Namespace, options, mode: str,
 
     check_timeout(args.timeout)
     scen = _load(args, clock_mode=args.clock_mode, real_time_factor=args.real_time_factor,
-                 sample_period=args.sample_period)
+                 sample_period=args.sample_period, wire=args.wire)
     check_horizon(scen.run.t_end, scen.run.sample_period)
     _check_budget(scen, scen.sim_config(check_period=scen.run.sample_period))
     ref = scen.reference()

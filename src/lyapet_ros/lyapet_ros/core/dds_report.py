@@ -67,6 +67,9 @@ class MonitorStats:
     certificate_violations: list = documented("[t, V / bound] where a violation started",
                                         factory=list)
     sigma_changes: list = documented("[from t, sigma] of each change at run time", factory=list)
+    missed_samples: int = documented("samples never taken (a gap of more than h between two "
+                                     "taken: lost on a best-effort state stream)", 0)
+    longest_gap_samples: int = documented("the longest run of missed samples", 0)
     callback_errors: dict = documented("exceptions in callbacks, by callback", factory=dict)
     auth: dict = documented("authentication counters", factory=dict)
 
@@ -163,6 +166,9 @@ class DdsReport:
                                factory=dict)
     latency_wall_s: dict = documented("state-to-control latency percentiles [wall s]",
                                 factory=dict)
+    u0_latency_wall_s: float | None = documented("wall seconds from sample 0's arrival at "
+                                                 "the meter to u0's: what discovery and the "
+                                                 "start-up queue cost", None)
     loop_samples_per_wall_s: float | None = documented("the loop's pace, first to last state",
                                                  None)
     achieved_real_time_factor: float | None = documented("sim span / wall span of the states",
@@ -171,6 +177,10 @@ class DdsReport:
     event_records: list = documented("the first 10,000 event records, whole", factory=list)
     event_records_truncated: bool = documented("more event records came than were kept", False)
     recorded: dict | None = documented("the MCAP file written, with message counts", None)
+    wire_setup: str = documented("the wire set-up: standard, lean or its levers "
+                                 "(docs/network.md)", "standard")
+    rebuilt: dict = documented("books the meter rebuilt from what crossed anyway, by book, "
+                               "with how (wire: lean)", factory=dict)
     nodes: dict = documented("each node's stats (PlantStats, MonitorStats, ...), by name",
                        factory=dict)
     processes: dict | None = documented("mode (in-process, processes) and peak RSS per process",

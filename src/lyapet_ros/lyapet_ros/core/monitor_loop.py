@@ -48,11 +48,16 @@ class MonitorLoop:
         The triggering rule.
     plan : DelayPlan, optional
         lyapet's delay-aware rule (``docs/delay.md``); None: the paper's.
+    sample_period : float, optional
+        h: a sample taken more than h after the last one counts the samples in between as
+        missed (a best-effort state stream loses some; 0: not counted).
     """
 
     def __init__(self, design: CLFDesign, config: MonitorConfig, rule: Rule,
-                 plan: DelayPlan | None = None):
+                 plan: DelayPlan | None = None, sample_period: float = 0.0):
         self.design, self.config, self.rule, self.plan = design, config, rule, plan
+        self.h = sample_period
+        self.missed = self.longest_gap = 0     # samples never taken; the longest run
         self.loop = LoopState()
         self.last_ns: int | None = None
         self.last_control_ns: int | None = None
@@ -98,6 +103,11 @@ class MonitorLoop:
         """
         prev_t = self.loop.t_n
         self.loop, dec = step(self.rule, self.loop, t_ns * 1e-9, p, self.plan)
+        if self.h > 0 and self.last_ns is not None:
+            gap = round((t_ns - self.last_ns) * 1e-9 / self.h) - 1
+            if gap > 0:
+                self.missed += gap
+                self.longest_gap = max(self.longest_gap, gap)
         self.last_ns = t_ns
         self.samples += 1
         self.dwell_violations += dec.deferred
@@ -135,4 +145,5 @@ class MonitorLoop:
                 "rejected": dict(self.rejected), "resets": self.resets,
                 "dwell_violations": self.dwell_violations,
                 "certificate_violations": [list(v) for v in self.certificate_violations],
-                "sigma_changes": [list(v) for v in self.sigma_changes]}
+                "sigma_changes": [list(v) for v in self.sigma_changes],
+                "missed_samples": self.missed, "longest_gap_samples": self.longest_gap}

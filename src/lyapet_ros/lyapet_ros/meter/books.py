@@ -45,11 +45,15 @@ class MeterBooks:
     state_of : callable
         The physical state of a pending item (what :meth:`add_state` was given); raises a
         ValueError with a ``kind`` for one that must not be used.
+    rebuild_events : bool
+        The monitor sends no event records (``wire: lean``): each authentic control books
+        the event it answers (index, t_n = its stamp, the count published so far).
     """
 
     def __init__(self, design: CLFDesign, h: float, t_end: float, monitor: MonitorConfig,
-                 config: MeterConfig, state_of: Callable):
+                 config: MeterConfig, state_of: Callable, rebuild_events: bool = False):
         self.h, self.settle_timeout_ns = h, config.settle_timeout * 1e9
+        self.rebuild_events = rebuild_events      # wire: lean sends no event records
         self._state_of = state_of
         self.k_final = last_sample(t_end, h)              # the index of the final sample
         self.last_sample_ns = to_ns(sample_time(self.k_final, h))
@@ -63,6 +67,7 @@ class MeterBooks:
         self.ev_arrivals = array.array("q")
         self.event_records: list[dict] = []           # the first RECORDS_KEPT, whole
         self.latency = array.array("d")               # state-to-control, wall seconds
+        self.u0_latency: float | None = None           # ... of u0 (sample 0's control)
         self.event_states: dict[int, np.ndarray] = {}
         self._ctl_set: set = set()
         self.pending: list[tuple] = []   # undigested states: (stamp, values or msg, arrival)
@@ -103,6 +108,12 @@ class MeterBooks:
             self.event_states.setdefault(stamp, p)
         if stamp in self._arrival_by_stamp:
             self.latency.append((now - self._arrival_by_stamp[stamp]) * 1e-9)
+            if stamp == 0 and self.u0_latency is None:
+                self.u0_latency = self.latency[-1]
+        if self.rebuild_events:                  # the event this control says happened
+            n = len(self.ctl_stamps)
+            self.add_event(n - 1, stamp * 1e-9, n, {"event_index": str(n - 1),
+                           "t_n": repr(stamp * 1e-9), "rebuilt": "from /control"}, now)
 
     def add_event(self, index: int, t_n: float, published: int, values: Mapping[str, str],
                   now: int) -> None:

@@ -51,6 +51,13 @@ def session_books(meter: MeterBooks) -> list[dict]:
     return out
 
 
+#: how the meter books events when the monitor sends no event records (wire: lean)
+REBUILT_EVENTS = ("from /control: one event per authentic control, t_n its stamp, the "
+                  "monitor's count of controls published taken as the controls received "
+                  "(reliable, in order: the plant's final acknowledgement names the last "
+                  "control, so none is missing before it)")
+
+
 def traffic(meter: MeterBooks, session, ctl: list, run: RunConfig, auth: dict,
             recorded: dict | None) -> DdsReport:
     """The ``dds`` section (the runner adds ``nodes``, ``processes`` and the wall time):
@@ -85,10 +92,12 @@ def traffic(meter: MeterBooks, session, ctl: list, run: RunConfig, auth: dict,
                        "by_arrival_wall_s": interval_stats([c[2] * 1e-9 for c in ctl])},
         latency_wall_s=percentiles(np.frombuffer(meter.latency, dtype=float)
                                    if len(meter.latency) else []),
+        u0_latency_wall_s=meter.u0_latency,
         # the loop's own pace: first to last state arrival (no discovery, no start-up)
         loop_samples_per_wall_s=(session.states - 1) / span if span > 0 else None,
         achieved_real_time_factor=sim_span / span if span > 0 else None,
         sigma_changes=[list(x) for x in meter.book.sigmas[1:]],
         event_records=list(meter.event_records),
         event_records_truncated=n_ev > len(meter.event_records),
-        recorded=recorded)
+        recorded=recorded, wire_setup=run.wire,
+        rebuilt={"events": REBUILT_EVENTS} if meter.rebuild_events else {})

@@ -28,6 +28,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 
 from lyapet_plant_sim.core.params import node_usage
+from lyapet_plant_sim.core.wire_mode import is_lean
 from lyapet_plant_sim.node.main import run_node
 from lyapet_plant_sim.node.parameters import declare_dataclass, record_node_arguments
 from lyapet_plant_sim.wire import records, topics
@@ -67,7 +68,8 @@ class TrafficMeter(Node):
         self.run, self.monitor_config, self.design = declare_monitor(self)
         self.config = MeterConfig(**declare_dataclass(self, MeterConfig))
         self.books = MeterBooks(self.design, self.run.sample_period, self.run.t_end,
-                                self.monitor_config, self.config, self._state_of)
+                                self.monitor_config, self.config, self._state_of,
+                                rebuild_events=is_lean(self.run.wire, "no_events"))
         self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
         self._state_names = list(self.design.model.state_names)
         self._layout = JointStateLayout(self._state_names,

@@ -3,7 +3,8 @@
 A thin adapter over :func:`lyapet_ros.core.trigger.step`: each ``state`` message is decoded
 and handed to the core with the loop state. On the first sample and whenever the rule
 fires it publishes ``u_n = U(x)`` on ``control`` (stamped with the sample's sim time) and
-one record on ``events``; nothing is published on ``control`` between events. In lockstep
+one record on ``events`` (none with ``wire: lean``, whose meter rebuilds them); nothing is
+published on ``control`` between events. In lockstep
 mode every sample is acknowledged on ``sim_sync`` (simulation plumbing, not traffic); in
 realtime mode only the final one is, so that the traffic meter knows when the run is
 complete. The strategy is configured when the node is built (the scheduled strategies
@@ -19,6 +20,7 @@ from sensor_msgs.msg import JointState
 
 from lyapet_plant_sim.core.params import ParameterError, node_usage
 from lyapet_plant_sim.core.sampling import last_sample, sample_time, to_ns
+from lyapet_plant_sim.core.wire_mode import is_lean
 from lyapet_plant_sim.node.main import run_node
 from lyapet_plant_sim.node.parameters import record_node_arguments, refuse, validated_update
 from lyapet_plant_sim.wire import records, topics
@@ -68,7 +70,7 @@ class TriggerMonitor(Node):
         self.callback_errors: dict[str, int] = {}
         self.run, config, self.design = declare_monitor(self, mutable=("sigma",))
         self.monitor = MonitorLoop(self.design, config, self._make_rule(config),
-                                   delay_plan(self.run, self.design))
+                                   delay_plan(self.run, self.design), self.run.sample_period)
         self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
         # health records of refused samples, and log lines (rate-limited)
         self._limits = Limits.of(self.get_logger())
@@ -86,8 +88,11 @@ class TriggerMonitor(Node):
         # other frame is decoded whole (and checked field by field)
         self._layout = JointStateLayout(self._state_names, frame_id_length=(
             TAG_LENGTH if self.auth.on else 0))
-        topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM_LIVE,
-                            raw=True)
+        # wire: lean reads the stream best effort (no acknowledgements on the control link)
+        self._records = not is_lean(self.run.wire, "no_events")
+        topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM_BEST_EFFORT
+                            if is_lean(self.run.wire, "state_best_effort")
+                            else topics.QOS_STREAM_LIVE, raw=True)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
 
@@ -246,7 +251,12 @@ class TriggerMonitor(Node):
             if reset_from is not None:
                 self._reset(reset_from, t_ns, stamp)
             self._process(t_ns, p, stamp)
-        except (BadMessage, Stale, OutOfDomain) as e:
+        except Stale as e:
+            if t_ns == self.monitor.last_ns:      # the plant sent the last sample again:
+                self.monitor.refuse(e.kind)      # counted, no incident (no record, no log)
+            else:
+                self._reject(e.kind, str(e), stamp)
+        except (BadMessage, OutOfDomain) as e:
             self._reject(e.kind, str(e), stamp)
         if self._sync_every or t_ns >= self._final_ns:
             self.wire.acknowledge(stamp, self._peer)
@@ -284,7 +294,8 @@ class TriggerMonitor(Node):
         values = [n, loop.t_n, dec.V, dec.W, dec.threshold, self.rule.sigma,
                   loop.t_n - prev_t if n > 0 else float("nan"), loop.frozen,
                   self.published, *(float(v) for v in dec.u)]
-        self.wire.event(stamp, n, values, self._peer)
+        if self._records:                    # wire: lean: the meter rebuilds them
+            self.wire.event(stamp, n, values, self._peer)
 
 
 def main(args=None) -> int:

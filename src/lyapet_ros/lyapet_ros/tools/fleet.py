@@ -33,6 +33,7 @@ from rclpy.task import Future
 
 from lyapet_plant_sim.core.numerics import one_thread, percentiles
 from lyapet_plant_sim.core.process import child_setup
+from lyapet_plant_sim.node.node_options import node_options
 from lyapet_plant_sim.node.parameters import init
 from lyapet_plant_sim.node.plant_sim import PlantSim
 from lyapet_ros.core.dds_report import to_json
@@ -93,7 +94,8 @@ def run_fleet(scenario: Scenario, fleet: FleetOptions,
                 cars = list(range(w + 1, fleet.vehicles + 1, n_proc))
                 spec = {"args": args, "x0": scenario.run.x0, "seed": fleet.seed,
                         "vehicles": cars, "timeout": fleet.timeout,
-                        "executor": fleet.executor, "out": str(tmp / f"w{w}.json")}
+                        "executor": fleet.executor, "wire": scenario.run.wire,
+                        "out": str(tmp / f"w{w}.json")}
                 (tmp / f"w{w}.spec.json").write_text(json.dumps(spec))
                 err = open(tmp / f"w{w}.stderr", "w")
                 procs.append(subprocess.Popen(
@@ -198,8 +200,10 @@ def worker_main(spec_path: str) -> int:
         try:
             for k in spec["vehicles"]:
                 x0 = vehicle_x0(spec["x0"], k, spec["seed"])
-                kw = {"context": ctx, "namespace": f"/car{k}", "cli_args": remap,
-                      "parameter_overrides": [Parameter("x0", value=x0)]}
+                opts = node_options(spec["wire"])               # wire: lean's nodes
+                kw = {"context": ctx, "namespace": f"/car{k}", "cli_args": remap, **opts,
+                      "parameter_overrides": [Parameter("x0", value=x0),
+                                              *opts.get("parameter_overrides", [])]}
                 meter, monitor, plant = TrafficMeter(**kw), TriggerMonitor(**kw), PlantSim(**kw)
                 trios.append((k, x0, plant, monitor, meter))
                 nodes += [plant, monitor, meter]

@@ -42,6 +42,7 @@ from lyapet_plant_sim.core.process import child_setup, round_robin
 from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_plant_sim.core.sampling import last_sample
 from lyapet_plant_sim.node.main import STATS_ENV, params_file_error
+from lyapet_plant_sim.node.node_options import node_options
 from lyapet_plant_sim.node.parameters import init
 from lyapet_plant_sim.node.plant_sim import PlantSim
 from lyapet_plant_sim.wire.auth import write_key
@@ -184,16 +185,22 @@ def make_executor(kind: str, ctx: Context) -> Executor:
         context=ctx)
 
 
-def build(options: RunOptions, ctx: Context) -> Loop:
-    """The nodes of a run in ``ctx`` (initialised with the scenario's arguments)."""
+def build(options: RunOptions, ctx: Context, wire: str = "standard") -> Loop:
+    """The nodes of a run in ``ctx`` (initialised with the scenario's arguments), built
+    with the constructor options of the run's ``wire`` set-up."""
     mon_args, plant_args = relay_remaps(options.relay is not None)
-    meter = TrafficMeter(context=ctx)
-    monitor = TriggerMonitor(context=ctx, cli_args=mon_args)
-    plant = PlantSim(context=ctx, cli_args=plant_args)
+
+    def kw(overrides=()) -> dict:
+        opts = node_options(wire)
+        both = [*opts.pop("parameter_overrides", []), *overrides]
+        return {"context": ctx, **opts, **({"parameter_overrides": both} if both else {})}
+    meter = TrafficMeter(**kw())
+    monitor = TriggerMonitor(cli_args=mon_args, **kw())
+    plant = PlantSim(cli_args=plant_args, **kw())
     others = []
     if options.relay is not None:
-        others.append(LossyRelay(context=ctx, parameter_overrides=[
-            Parameter(k, value=v) for k, v in options.relay.items()]))
+        others.append(LossyRelay(**kw([Parameter(k, value=v)
+                                       for k, v in options.relay.items()])))
     loop = Loop(plant, monitor, meter, make_executor(options.executor, ctx), others)
     for n in loop.nodes:
         loop.executor.add_node(n)
@@ -258,11 +265,32 @@ def collect(loop: Loop) -> RunResult:
 
 def with_actuation(res: RunResult, delay_bound: float) -> RunResult:
     """``res`` with when each control took effect, from the plant's stats (unchanged
-    when the plant's stats are not in: a plant that died)."""
+    when the plant's stats are not in: a plant that died); with the meter's event books
+    rebuilt (``wire: lean``), checked against the monitor's own count (:func:`_counted`)."""
     plant = res.dds.nodes.get("plant_sim") if res.dds is not None else None
     if plant is None:
+        return _counted(res)
+    return _counted(res.with_(actuation=actuation_of(res.event_times, plant.actuation,
+                                                     delay_bound)))
+
+
+def _counted(res: RunResult) -> RunResult:
+    """A run whose meter rebuilt its event books from the controls it received knows the
+    controls the monitor published only from the monitor's stats: they replace the
+    rebuilt count, and a control that never came makes the run incomplete."""
+    dds = res.dds
+    mon = dds.nodes.get("trigger_monitor") if dds is not None and dds.rebuilt else None
+    if mon is None:
         return res
-    return res.with_(actuation=actuation_of(res.event_times, plant.actuation, delay_bound))
+    n = dds.messages.control
+    rebuilt = {**dds.rebuilt, "monitor_published": "from the monitor's stats "
+               f"({mon.published}), not from the controls received ({n})"}
+    missing = replace(dds.missing, controls=max(mon.published - n, 0),
+                      events=max(mon.published - n, 0))
+    dds = replace(dds, monitor_published=mon.published, tally_complete=mon.published == n,
+                  missing=missing, rebuilt=rebuilt)
+    status = "incomplete" if res.status == "complete" and mon.published != n else res.status
+    return res.with_(dds=dds, status=status)
 
 
 def run_dds(scenario: Scenario, options: RunOptions = RunOptions()) -> RunResult:
@@ -295,7 +323,7 @@ def _run_in_process(scenario: Scenario, options: RunOptions) -> RunResult:
         raise ConfigError(params_file_error(args) or str(e)) from None
     loop = None
     try:
-        loop = build(options, ctx)
+        loop = build(options, ctx, scenario.run.wire)
         spin(loop, options.timeout, options.progress)
         return collect(loop)
     finally:
