@@ -20,6 +20,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.report.wire import heaviest_topics
 
 LOSS = (0.0, 0.01, 0.05)
@@ -57,12 +58,14 @@ def one_run(strategy: tuple, loss: float, rate: str, wire: str, t_end: float,
         if rate:
             cmd += ["--rate-control", rate]
         p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout + 120)
-        if p.returncode != 0 or not out.exists():
+        if out.exists():                 # also a run that failed (exit 1): its report
+            return json.loads(out.read_text())
+        if p.returncode != 0:
             lines = p.stderr.strip().splitlines()
             why = next((ln.removeprefix("lyapet: error: ") for ln in lines
                         if ln.startswith("lyapet: error: ")), (lines or ["no output"])[-1])
             return {"error": f"exit {p.returncode}: {why[:100]}"}
-        return json.loads(out.read_text())
+        return {"error": f"exit 0 without a report: {p.stdout[-100:]}"}
 
 
 def control_link(rep: dict) -> tuple[dict, float | None]:
@@ -98,13 +101,20 @@ def cells(rep: dict | None) -> str:
     if rep is None:
         return "| | | | |"
     if "error" in rep:
-        return f"| {rep['error'].split(': ', 1)[-1][:40]} | - | - | - | - "
+        return f"| {_short(rep['error'])} | - | - | - | - "
     u0 = rep["dds"].get("u0_latency_wall_s")
     b = per_event(rep)
     done = {"complete": "yes"}.get(rep["status"], rep["status"])
     return (f"| {done} | {f'{u0:.2f}' if u0 is not None else '-'} "
             f"| {rep['decay']['max_ratio']:.4f}{'' if rep['decay']['bound_ok'] else ' NO'} "
             f"| {f'{b:.0f}' if b else '-'} | {heaviest_topics(control_link(rep)[0], 2) or '-'} ")
+
+
+def _short(error: str) -> str:
+    """A failed run in a table cell: did not fit (the timeout), or how it ended."""
+    if "did not finish in time" in error:
+        return "did not fit (timeout)"
+    return error[:60]
 
 
 def side_by_side(runs: list) -> list[str]:
@@ -151,6 +161,31 @@ def aware(runs: list) -> list[str]:
                            f"| {fmt(d.get('p50'))} / {fmt(d.get('max'))} "
                            f"| {rep['decay']['max_ratio']:.6f} "
                            f"| {'yes' if rep['decay']['bound_ok'] else 'NO'} |")
+    return out
+
+
+def gaps(runs: list) -> list[str]:
+    """Lean runs under loss: the samples the best-effort state stream lost, the longest run
+    of them, against the check period the theory allows."""
+    scen = load_scenario("acc_distance")
+    h = scen.run.sample_period
+    theory = scen.strategy(strategy="petc", period=0.0).period
+    out = [f"The theory's PETC period on B(x0) for this scenario is H = {theory:.3g} s "
+           f"(inf tau^0 over B(x0), the paper's bound), below h = {h:g} s itself: the "
+           "sampled check at h is already beyond what that bound covers, and a gap of "
+           f"(m + 1) h > H is not covered either. What the table shows is measured.", "",
+           "| strategy | control link | loss | samples missed | longest run (samples) "
+           "| longest check interval s | worst V/bound | held |", "|---" * 8 + "|"]
+    for r in runs:
+        rep = r["report"]
+        if r["wire"] != "lean" or r["loss"] == 0 or "error" in rep or r["delay_bound"]:
+            continue
+        mon = rep["dds"]["nodes"]["trigger_monitor"]
+        m = mon.get("longest_gap_samples", 0)
+        out.append(f"| {r['strategy']} | {r['rate']} | {100 * r['loss']:g} % "
+                   f"| {mon.get('missed_samples', 0)} | {m} | {(m + 1) * h:g} "
+                   f"| {rep['decay']['max_ratio']:.6f} "
+                   f"| {'yes' if rep['decay']['bound_ok'] else 'NO'} |")
     return out
 
 
@@ -231,6 +266,16 @@ def render(t_end: float, runs: list) -> str:
               "SEDP, or the discovery server's traffic; `ros_discovery_info`: the ROS graph; "
               "`/state`: the monitor's acknowledgements of the state stream).", "",
               *side_by_side(grid), ""]
+    lines += ["## A lost state on a best-effort stream", "",
+              "Lean's monitor reads the state stream best effort: a lost state is not "
+              "repaired, it is a sample the rule never checked (counted in the monitor's "
+              "`missed_samples`, the longest run in `longest_gap_samples`). The PETC reading "
+              "of the paper: a rule checked at a subset of the samples is checked at "
+              "irregular times, and the periodic event-triggered guarantee covers it while "
+              "every interval between two checks stays within the period H the theory "
+              "allows (the predicate P at a check bounds the decay over the next H, hence "
+              "over any shorter interval). A run of m lost samples makes one interval of "
+              "(m + 1) h.", "", *gaps(grid), ""]
     lines += ["## The paper's rule and the delay-aware one on the slow links", "",
               "Event strategy, no loss. A slow link is a delay: serialising one control "
               "takes 0.13 s at 20 kbit/s and a burst of events queues. The delay-aware rule "
@@ -249,6 +294,9 @@ def main() -> None:
     ap.add_argument("--from", dest="from_json", help="render --out from a saved --json")
     ap.add_argument("--wire", choices=("standard", "lean", "both"), default="both",
                     help="the wire set-ups of the grid (default: both)")
+    ap.add_argument("--redo", action="store_true",
+                    help="with --from: run again the runs that ended without a report "
+                         "(not the ones that did not fit), and save them")
     ap.add_argument("--t-end", type=float, default=20.0)
     ap.add_argument("--timeout", type=float, default=60.0,
                     help="wall seconds a run may take before it did not fit (default: 60)")
@@ -256,6 +304,16 @@ def main() -> None:
     if args.from_json:
         saved = json.loads(Path(args.from_json).read_text())
         t_end, runs = saved["t_end"], saved["runs"]
+        for r in runs if args.redo else ():
+            err = r["report"].get("error", "")
+            if err and "did not finish in time" not in err:
+                strategy = next(s for s in STRATEGY if s[0] == r["strategy"])
+                r["report"] = one_run(strategy, r["loss"], r["rate"], r["wire"], t_end,
+                                      args.timeout, r["delay_bound"])
+                print(f"{r['strategy']} {r['rate']} {r['loss']:g} {r['wire']}: "
+                      f"{cells(r['report'])}", flush=True)
+        if args.redo:
+            Path(args.from_json).write_text(json.dumps({"t_end": t_end, "runs": runs}))
     else:
         t_end, runs = args.t_end, []
         wires = WIRES if args.wire == "both" else (args.wire,)

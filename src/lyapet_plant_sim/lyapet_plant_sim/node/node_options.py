@@ -17,7 +17,12 @@ from rclpy.parameter import Parameter
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_plant_sim.core.params_file import ConfigError, flatten, read_params_file
 from lyapet_plant_sim.core.wire_mode import is_lean, levers
-from lyapet_plant_sim.node.parameters import applies, cli_overrides, params_files
+from lyapet_plant_sim.node.parameters import (
+    applies,
+    cli_overrides,
+    params_files,
+    ros_assignments,
+)
 
 __all__ = ["node_options", "wire_given", "TYPE_DESCRIPTION_PARAM"]
 
@@ -34,24 +39,10 @@ def node_options(wire: str) -> dict:
             "parameter_overrides": [Parameter(TYPE_DESCRIPTION_PARAM, value=False)]}
 
 
-def _remaps(argv: Sequence[str]) -> dict[str, str]:
-    out, inside, it = {}, False, iter(list(argv))
-    for a in it:
-        if a == "--ros-args":
-            inside = True
-        elif a == "--":
-            inside = False
-        elif inside and a in ("-r", "--remap"):
-            src, sep, dst = next(it, "").partition(":=")
-            if sep:
-                out[src] = dst
-    return out
-
-
 def wire_given(argv: Sequence[str], name: str, namespace: str = "/") -> str:
     """The ``wire`` set-up the node ``name`` will be given by ``argv`` (``standard`` when
     none is; an unreadable file or value is left to rcl and the node, which refuse it)."""
-    remaps = _remaps(argv)
+    remaps = dict(ros_assignments(argv, ("-r", "--remap")))
     name = remaps.get("__node", remaps.get("__name", name))
     ns = remaps.get("__ns", namespace)
     fqn = ns.rstrip("/") + "/" + name

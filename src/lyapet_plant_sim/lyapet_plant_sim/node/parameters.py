@@ -247,20 +247,29 @@ def declared(node: Node) -> dict[str, ParamInfo]:
     return _DECLARED.setdefault(node, {})
 
 
-def cli_overrides(argv: Iterable[str]) -> list[tuple[str | None, str, str]]:
-    """``(node or None, name, value text)`` of every ``-p [node:]name:=value`` in the
-    ``--ros-args`` sections of ``argv``."""
+def ros_assignments(argv: Iterable[str], flags: tuple[str, ...]) -> list[tuple[str, str]]:
+    """``(left, right)`` of every ``FLAG left:=right`` (``flags``: ``("-p", "--param")``,
+    ``("-r", "--remap")``) in the ``--ros-args`` sections of ``argv``."""
     out, inside, it = [], False, iter(list(argv))
     for a in it:
         if a == "--ros-args":
             inside = True
         elif a == "--":
             inside = False
-        elif inside and a in ("-p", "--param"):
-            name, sep, value = next(it, "").partition(":=")
+        elif inside and a in flags:
+            left, sep, right = next(it, "").partition(":=")
             if sep:
-                target, _, pname = name.rpartition(":")
-                out.append((target or None, pname, value))
+                out.append((left, right))
+    return out
+
+
+def cli_overrides(argv: Iterable[str]) -> list[tuple[str | None, str, str]]:
+    """``(node or None, name, value text)`` of every ``-p [node:]name:=value`` in the
+    ``--ros-args`` sections of ``argv``."""
+    out = []
+    for name, value in ros_assignments(argv, ("-p", "--param")):
+        target, _, pname = name.rpartition(":")
+        out.append((target or None, pname, value))
     return out
 
 
