@@ -12,7 +12,7 @@ from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_plant_sim.core.wire_mode import LEVERS, levers
 from lyapet_plant_sim.node.node_options import node_options, wire_given
 from lyapet_plant_sim.node.plant_sim import PlantSim
-from lyapet_ros.core.monitor_loop import MonitorLoop
+from lyapet_ros.core.monitor_loop import MonitorLoop, Stale
 from lyapet_ros.meter.summary import REBUILT_EVENTS
 from lyapet_ros.net.profile import CONTROL_GROUP, FASTDDS_PROFILE, fastdds_profile, lean_env
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
@@ -93,6 +93,12 @@ def test_the_monitor_counts_the_samples_it_never_took():
         m.take(round(k * 1e7), s.x0)
     c = m.counters()
     assert (c["missed_samples"], c["longest_gap_samples"], c["samples"]) == (5, 3, 9)
+    # the last sample again is a repeat (a resend: no incident), an earlier one is not
+    with pytest.raises(Stale) as again:
+        m.admit(round(13 * 1e7), s.x0)
+    with pytest.raises(Stale) as earlier:
+        m.admit(round(12 * 1e7), s.x0)
+    assert again.value.repeat and not earlier.value.repeat
 
 
 # -- over DDS -------------------------------------------------------------------------------

@@ -39,7 +39,8 @@ def node_processes() -> list:
                          text=True).stdout
     return [a for a in out.splitlines()
             if any(f"{BIN}/{n} --ros-args" in a for n in NODES)
-            or f"{BIN}/python -m lyapet_ros.net.delay_element" in a]
+            or f"{BIN}/python -m lyapet_ros.net.delay_element" in a
+            or f"{BIN}/fast-discovery-server " in a]
 
 
 @pytest.fixture
@@ -247,18 +248,21 @@ def test_after_a_sigkill_nothing_runs_on_and_the_bed_is_removed_later(clean, dom
     next run, which finds the bed's owner gone."""
     from lyapet_ros.net.netbed import RECORDS
     before = namespaces()
-    proc = start_bed(before, "--delay-control", "20ms")
+    proc = start_bed(before, "--delay-control", "20ms", "--wire", "lean")
     try:
         bed = sorted(namespaces() - before)
         tag = bed[0].split("-")[0]
         pids = [p for n in bed for p in ns_pids(n)]
         record = json.loads((RECORDS / f"{tag}.json").read_text())
         element = ns_pids(f"{tag}-br")
+        server = [p for p in ns_pids(f"{tag}-plant") if b"fast-discovery-server" in
+                  open(f"/proc/{p}/cmdline", "rb").read()]
     finally:
         proc.kill()                               # SIGKILL (and on a failure above)
         proc.communicate()
-    # 3 nodes, 6 dumpcaps (each host's egress and ingress), the control link's delay element
-    assert len(pids) >= 10 and record["pid"] == proc.pid
+    # 3 nodes, 6 dumpcaps (each host's egress and ingress), the control link's delay
+    # element, the lean wire's discovery server (on the plant's host)
+    assert len(pids) >= 11 and record["pid"] == proc.pid and len(server) == 1
     assert len(element) == 1                      # the delay element, in the bridge
     deadline = time.monotonic() + 60
     while any(os.path.exists(f"/proc/{p}") for p in pids) or node_processes():

@@ -117,6 +117,11 @@ def _short(error: str) -> str:
     return error[:60]
 
 
+def _failed_row(head: str, rep: dict, empty: int) -> str:
+    """A table row of a run without a report: its first cells, why, ``empty`` blanks."""
+    return f"| {head} | {_short(rep['error'])} |" + " |" * empty
+
+
 def side_by_side(runs: list) -> list[str]:
     """One row per strategy, rate and loss: standard and lean."""
     by = {(r["strategy"], r["rate"], r["loss"], r["wire"], r["delay_bound"]): r["report"]
@@ -149,8 +154,7 @@ def aware(runs: list) -> list[str]:
                     continue
                 rule = f"delay-aware, bound {bound:g} s" if bound else "paper's"
                 if "error" in rep:
-                    out.append(f"| {rate} | {wire} | {rule} | {rep['error'][:50]} |"
-                               + " |" * 5)
+                    out.append(_failed_row(f"{rate} | {wire} | {rule}", rep, 5))
                     continue
                 act = rep.get("actuation") or {}
                 d = act.get("delay_s") or {}
@@ -197,7 +201,7 @@ def levers(runs: list) -> list[str]:
     before = None
     for wire, rep in steps:
         if "error" in rep:
-            out.append(f"| `{wire}` | {rep['error'][:60]} |" + " |" * 6)
+            out.append(_failed_row(f"`{wire}`", rep, 6))
             continue
         host, _ = control_link(rep)
         saved = f"{before - host['bytes']}" if before else "-"

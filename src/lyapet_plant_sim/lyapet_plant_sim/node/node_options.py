@@ -15,14 +15,8 @@ from collections.abc import Sequence
 from rclpy.parameter import Parameter
 
 from lyapet_plant_sim.core.params import ParameterError
-from lyapet_plant_sim.core.params_file import ConfigError, flatten, read_params_file
 from lyapet_plant_sim.core.wire_mode import is_lean, levers
-from lyapet_plant_sim.node.parameters import (
-    applies,
-    cli_overrides,
-    params_files,
-    ros_assignments,
-)
+from lyapet_plant_sim.node.parameters import argv_parameters, ros_assignments
 
 __all__ = ["node_options", "wire_given", "TYPE_DESCRIPTION_PARAM"]
 
@@ -44,20 +38,8 @@ def wire_given(argv: Sequence[str], name: str, namespace: str = "/") -> str:
     none is; an unreadable file or value is left to rcl and the node, which refuse it)."""
     remaps = dict(ros_assignments(argv, ("-r", "--remap")))
     name = remaps.get("__node", remaps.get("__name", name))
-    ns = remaps.get("__ns", namespace)
-    fqn = ns.rstrip("/") + "/" + name
-    wire = "standard"
-    for f in params_files(argv):
-        try:
-            data = read_params_file(f)
-        except ConfigError:
-            continue
-        for section, body in data.items():
-            if isinstance(body, dict) and applies(str(section), name, fqn):
-                wire = flatten(body.get("ros__parameters") or {}).get("wire", wire)
-    for target, pname, text in cli_overrides(argv):
-        if pname == "wire" and target in (None, name, fqn):
-            wire = text.strip().strip("'\"")
+    fqn = remaps.get("__ns", namespace).rstrip("/") + "/" + name
+    wire = argv_parameters(argv, name, fqn).get("wire", "standard")
     try:
         levers(wire)
     except ParameterError:

@@ -66,15 +66,10 @@ def record_node_arguments(node: Node, cli_args: Sequence[str] | None = None,
     _NODE_ARGS[node] = (list(cli_args or []), list(parameter_overrides or []))
 
 
-def _applies(section: str, node: Node) -> bool:
-    """Whether a params-file section (``/**``, a node name, a fully qualified name, with
-    ``*`` for one name and ``**`` for any number) applies to ``node``, as in rcl."""
-    return applies(section, node.get_name(), node.get_fully_qualified_name())
-
-
 def applies(section: str, name: str, fqn: str) -> bool:
-    """Whether a params-file section applies to the node ``name`` of fully qualified name
-    ``fqn`` (see :func:`_applies`)."""
+    """Whether a params-file section (``/**``, a node name, a fully qualified name, with
+    ``*`` for one name and ``**`` for any number) applies to the node ``name`` of fully
+    qualified name ``fqn``, as in rcl."""
     want = [t for t in fqn.split("/") if t]
     key = [t for t in section.split("/") if t]
     if len(key) == 1 and key[0] not in ("*", "**") and not section.startswith("/"):
@@ -95,21 +90,30 @@ def given_parameters(node: Node) -> dict[str, Any]:
     cli_args, overrides = _NODE_ARGS.get(node, ([], []))
     out: dict[str, Any] = {}
     for argv in (_CONTEXT_ARGS.get(node.context, []), cli_args):
-        for f in params_files(argv):
-            try:
-                data = read_params_file(f)
-            except ConfigError:
-                continue                       # rcl refused it already
-            for section, body in data.items():
-                if _applies(str(section), node) and isinstance(body, dict):
-                    out.update(flatten(body.get("ros__parameters") or {}))
-        for target, name, text in cli_overrides(argv):
-            if target in (None, node.get_name(), node.get_fully_qualified_name()):
-                try:
-                    out[name] = parse_value(text)
-                except ValueError:
-                    out[name] = text
+        out.update(argv_parameters(argv, node.get_name(), node.get_fully_qualified_name()))
     out.update({p.name: p.value for p in overrides})
+    return out
+
+
+def argv_parameters(argv: Sequence[str], name: str, fqn: str) -> dict[str, Any]:
+    """The parameter values ``argv`` gives the node ``name`` (fully qualified ``fqn``):
+    the params files' sections that apply to it, then its ``-p`` (later ones win; a file
+    rcl refuses is left to rcl)."""
+    out: dict[str, Any] = {}
+    for f in params_files(argv):
+        try:
+            data = read_params_file(f)
+        except ConfigError:
+            continue                           # rcl refused it already
+        for section, body in data.items():
+            if applies(str(section), name, fqn) and isinstance(body, dict):
+                out.update(flatten(body.get("ros__parameters") or {}))
+    for target, pname, text in cli_overrides(argv):
+        if target in (None, name, fqn):
+            try:
+                out[pname] = parse_value(text)
+            except ValueError:
+                out[pname] = text
     return out
 
 

@@ -21,9 +21,14 @@ __all__ = ["MonitorLoop", "Outcome", "Stale"]
 
 
 class Stale(ValueError):
-    """A sample not after the last one (and not a reset): never used."""
+    """A sample not after the last one (and not a reset): never used. ``repeat``: it has
+    the last one's stamp (a plant that sent it again: counted, not an incident)."""
 
     kind = "stale"
+
+    def __init__(self, message: str, repeat: bool = False):
+        super().__init__(message)
+        self.repeat = repeat
 
 
 class Outcome(NamedTuple):
@@ -86,7 +91,7 @@ class MonitorLoop:
             return None
         if self.last_ns - t_ns < self.config.reset_jump * 1e9:
             raise Stale(f"stamp {t_ns} ns is not after {self.last_ns} ns (reordered or "
-                        "duplicate)")
+                        "duplicate)", repeat=t_ns == self.last_ns)
         check_state(self.design, p)               # no reset from a state out of domain
         last = self.last_ns * 1e-9
         self._reset()

@@ -252,8 +252,8 @@ class TriggerMonitor(Node):
                 self._reset(reset_from, t_ns, stamp)
             self._process(t_ns, p, stamp)
         except Stale as e:
-            if t_ns == self.monitor.last_ns:      # the plant sent the last sample again:
-                self.monitor.refuse(e.kind)      # counted, no incident (no record, no log)
+            if e.repeat:                          # the plant sent the last sample again:
+                self.monitor.refuse(e.kind)       # counted, no incident (no record, no log)
             else:
                 self._reject(e.kind, str(e), stamp)
         except (BadMessage, OutOfDomain) as e:
