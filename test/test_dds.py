@@ -107,7 +107,8 @@ def test_other_strategies_over_dds_equal_their_offline_reference(domain_id, stra
 
 def test_a_run_out_of_time_says_how_far_it_got(domain_id):
     from lyapet_ros.tools.runner import RunError
-    scen = load_scenario("acc_distance")
+    # 10^6 samples: no machine steps them in 0.5 s, so the run is out of time on any CI.
+    scen = load_scenario("acc_distance").with_overrides(t_end=10000.0)
     with pytest.raises(RunError, match=r"not finished after 0.5 s \(plant at sample -?\d+ of "
                                        r"\d+, meter has \d+ controls\)"):
         run_dds(scen, RunOptions(domain_id=domain_id, timeout=0.5))

@@ -64,3 +64,42 @@ def test_a_five_vehicle_fleet_closes_every_tally(tmp_path, domain_id, lyapet):
 ])
 def test_bad_fleet_options_are_one_line(args, needle, lyapet, one_line_exit_2):
     one_line_exit_2(lyapet("fleet", "acc_distance", *args), needle)
+
+
+def test_a_fleet_behind_is_named_from_its_workers_numbers():
+    from lyapet_ros.tools.fleet_watch import LATE_TARGET, MIN_SAMPLES, behind
+
+    def status(samples, late, delay=0.0, t=1.0):
+        return {"samples": samples, "late": late, "max_lateness_s": 0.25,
+                "controls_applied": 3, "max_actuation_delay_s": delay, "sim_t": t,
+                "sample_period": 0.01, "delay_bound": 0.0}
+    assert behind([status(100, 0), status(100, 0)]) is None
+    assert behind([status(50, 40)]) is None                 # too few samples to judge
+    n = MIN_SAMPLES
+    under = int(LATE_TARGET * 2 * n) - 1
+    assert behind([status(n, under), status(n, 0)]) is None
+    text = behind([status(n, under + 1, t=2.5), status(n, 0, t=2.0)])
+    assert text == ("falling behind at sim t = 2.00 s: 1.0 % of samples late (target < "
+                    "1 %), up to 0.25 s")
+    late_u = behind([status(10, 0, delay=0.02)])            # a control a period late
+    assert late_u.endswith("a control acted 0.02 s after its stamp (more than 0.01 s: "
+                           "the period h)")
+    allowed = dict(status(10, 0, delay=0.02), delay_bound=0.05)
+    assert behind([allowed]) is None                       # within the delay bound
+
+
+@pytest.mark.ros
+def test_a_fleet_that_cannot_keep_up_says_so_while_it_runs(tmp_path, domain_id, lyapet):
+    # 10 vehicles on one process at 40 times real time: no two-core machine keeps up
+    out = tmp_path / "fleet.json"
+    p = lyapet("fleet", "acc_distance", "--vehicles", "10", "--t-end", "40", "--processes",
+               "1", "--real-time-factor", "40", "--json", str(out), timeout=600)
+    assert p.returncode == 0, p.stderr
+    agg = json.loads(out.read_text())["aggregate"]
+    said = [ln for ln in p.stderr.splitlines() if ln.startswith("lyapet fleet: falling")]
+    assert len(said) == 1, p.stderr                         # once, while it ran
+    t_said = float(said[0].split("sim t = ")[1].split(" s")[0])
+    assert t_said < 40.0                                    # before the horizon
+    assert agg["kept_up"] is False and agg["fell_behind"] in said[0]
+    assert agg["late_fraction"] >= 0.01
+    assert "kept up with real time: NO (falling behind at sim t" in p.stdout

@@ -199,3 +199,53 @@ def test_a_state_frame_built_from_the_layout_is_the_serialised_message():
     back = deserialize_message(frame, JointState)
     assert back == msg
     np.testing.assert_array_equal(layout.values(frame), x)
+
+
+@pytest.mark.parametrize("source", ["trigger_monitor", "m", "ab", "abc", "абв"])
+@pytest.mark.parametrize("frame_id_length", [0, 1, 3, TAG_LENGTH])
+def test_a_sync_frame_is_the_serialised_time_reference_and_reads_back(source,
+                                                                      frame_id_length):
+    """The monitor acknowledges each sample with a TimeReference built as CDR bytes: of the
+    length serialize_message gives, deserialising to the same message, the same canonical
+    bytes for the tag; read_sync reads both back to the same fields."""
+    from sensor_msgs.msg import TimeReference
+
+    from lyapet_plant_sim.wire.codec import ns_to_time
+    from lyapet_plant_sim.wire.signing import _body
+    from lyapet_plant_sim.wire.sync_frame import SyncFrame, read_sync
+    f = SyncFrame(source, frame_id_length)
+    fid = "lyapet-t"[:frame_id_length].ljust(frame_id_length, "t")
+    for stamp, ref in ((123_456_789_012, -1_000_000_000), (5, 7), (0, 0)):
+        msg = TimeReference(source=source)
+        msg.header.stamp, msg.header.frame_id = ns_to_time(stamp), fid
+        msg.time_ref = ns_to_time(ref)
+        frame, data = f.frame(stamp, fid, ref), serialize_message(msg)
+        assert len(frame) == len(data)
+        assert deserialize_message(frame, TimeReference) == msg
+        assert f.body(stamp, ref) == _body(msg)
+        got = read_sync(frame)
+        assert got == read_sync(data) == (stamp, fid.encode(), ref, source)
+
+
+def test_read_sync_vouches_for_nothing_it_cannot_read():
+    """Whatever is not exactly one TimeReference reads as None (the plant then deserialises
+    it with rclpy and refuses it there): truncated, lengths beyond the data, strings
+    without their NUL or with one inside, a source that is not UTF-8, trailing bytes."""
+    from lyapet_plant_sim.wire.sync_frame import SyncFrame, read_sync
+    good = SyncFrame("trigger_monitor", 5).frame(10, "abcde", 3)
+    assert read_sync(good) is not None
+    for cut in range(len(good)):
+        assert read_sync(good[:cut]) is None
+    bad = bytearray(good)
+    bad[12] = 200                                  # the frame id's length beyond the data
+    assert read_sync(bytes(bad)) is None
+    bad = bytearray(good)
+    bad[16 + 5] = ord("x")                         # the frame id's NUL overwritten
+    assert read_sync(bytes(bad)) is None
+    bad = bytearray(good)
+    bad[17] = 0                                    # a NUL inside the frame id
+    assert read_sync(bytes(bad)) is None
+    assert read_sync(good + b"\x00" * 9) is None   # more than padding after it
+    assert read_sync(b"\x01\x00" + good[2:]) is None                    # big endian
+    latin = SyncFrame("trigger_monitor", 5).frame(10, "abcde", 3).replace(b"trigger", b"trig\xe9er")
+    assert read_sync(latin) is None

@@ -26,6 +26,7 @@ from lyapet_ros.tools.runner import (
     make_executor,
     run_arguments,
     run_dds,
+    run_key,
     spin,
 )
 from lyapet_ros.tools.topic import TopicTool
@@ -119,12 +120,26 @@ def bench_executor(executor: str, repeat: int, domain_id: int) -> dict:
     return {"ping_pong": raw, "lockstep": lockstep, "realtime": realtime}
 
 
+#: the per-sample targets of issue 21 (wall microseconds in the callback, keyed run)
+TARGET_MONITOR_STATE_US, TARGET_PLANT_SAMPLE_US = 40.0, 30.0
+
+
 def callback_costs(executor: str, domain_id: int, t_end: float = 20.0) -> dict:
-    """A lockstep run whose every callback is timed: wall microseconds per sample spent in
-    each callback, in the executor between callbacks, and in all."""
+    """A lockstep run, keyed as ``lyapet run`` keys it, whose every callback is timed: wall
+    microseconds per sample spent in each callback, in the executor between callbacks, and
+    in all; the monitor's state callback and the plant's per-sample work (its
+    ``sim_sync`` callback, which advances and publishes the next sample) against their
+    targets, and both against the raw ping-pong's round trip in the same run."""
     scen = load_scenario("acc_distance").with_overrides(t_end=t_end, clock_mode="lockstep")
+    raw = ping_pong(2000, domain_id, executor)
+    with run_key(RunOptions()) as keyed:
+        return _timed_run(scen, keyed, executor, domain_id, 1e6 / raw["per_wall_s"])
+
+
+def _timed_run(scen, keyed: RunOptions, executor: str, domain_id: int,
+               round_trip_us: float) -> dict:
     ctx = Context()
-    rclpy.init(args=run_arguments(scen, RunOptions()), context=ctx, domain_id=domain_id)
+    rclpy.init(args=run_arguments(scen, keyed), context=ctx, domain_id=domain_id)
     loop = build(RunOptions(executor=executor), ctx)
     spent: dict[str, list] = {}
 
@@ -154,9 +169,17 @@ def callback_costs(executor: str, domain_id: int, t_end: float = 20.0) -> dict:
     n = res.dds.messages.state
     per = {k: {"us_per_sample": v[0] / n * 1e-3, "calls": v[1]} for k, v in spent.items()}
     inside = sum(v[0] for v in spent.values()) / n * 1e-3
-    return {"samples": n, "callbacks": per, "in_callbacks_us_per_sample": inside,
+    monitor = per["trigger_monitor: /state"]["us_per_sample"]
+    plant = per["plant_sim: /sim_sync"]["us_per_sample"]
+    return {"samples": n, "authenticated": True, "callbacks": per,
+            "in_callbacks_us_per_sample": inside,
             "total_us_per_sample": wall / n * 1e6,
-            "executor_us_per_sample": wall / n * 1e6 - inside}
+            "executor_us_per_sample": wall / n * 1e6 - inside,
+            "monitor_state_us": monitor, "monitor_state_target_us": TARGET_MONITOR_STATE_US,
+            "plant_sample_us": plant, "plant_sample_target_us": TARGET_PLANT_SAMPLE_US,
+            "ping_pong_round_trip_us": round_trip_us,
+            "monitor_state_over_round_trip": monitor / round_trip_us,
+            "plant_sample_over_round_trip": plant / round_trip_us}
 
 
 def pacing(domain_id: int, rt_priority: int = 0) -> dict:

@@ -10,7 +10,7 @@ from __future__ import annotations
 from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.tools.fleet import FleetOptions, run_fleet
 
-SIZES = (5, 10, 20, 30, 40, 50, 60, 70, 80)
+SIZES = (5, 10, 20, 30, 40, 50, 60, 70, 80, 100, 120)
 LATE_TARGET = 0.01
 
 

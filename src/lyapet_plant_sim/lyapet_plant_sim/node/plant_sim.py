@@ -55,6 +55,7 @@ from lyapet_plant_sim.wire.codec import (
 )
 from lyapet_plant_sim.wire.diagnostics import Limits, diagnostic, health
 from lyapet_plant_sim.wire.signing import AuthError, MessageAuth
+from lyapet_plant_sim.wire.sync_frame import SyncFields, read_sync, sync_body
 
 __all__ = ["PlantSim", "main"]
 
@@ -338,23 +339,30 @@ class PlantSim(Node):
                                     lambda: f"{topic} message rejected ({e})")
 
     def _on_sync(self, data: bytes) -> None:
+        """An acknowledgement as DDS delivered it: read from its CDR bytes when it is one
+        (:func:`read_sync`), else deserialised (and refused there when it is not)."""
+        f = read_sync(data) if len(data) <= topics.SYNC.max_bytes else None
+        if f is None:
+            try:
+                msg = decode_raw(data, TimeReference, topics.SYNC.max_bytes)
+            except BadMessage as e:
+                rejected = self.counts.sync_rejected
+                rejected[e.kind] = rejected.get(e.kind, 0) + 1
+                why = str(e)
+                self._limits.log.warning("sync", steady_ns(),
+                                        lambda: f"acknowledgement rejected ({why})")
+                return
+            f = SyncFields(time_to_ns(msg.header.stamp), msg.header.frame_id,
+                           time_to_ns(msg.time_ref), msg.source)
         try:
-            msg = decode_raw(data, TimeReference, topics.SYNC.max_bytes)
-        except BadMessage as e:
-            rejected = self.counts.sync_rejected
-            rejected[e.kind] = rejected.get(e.kind, 0) + 1
-            why = str(e)
-            self._limits.log.warning("sync", steady_ns(),
-                                    lambda: f"acknowledgement rejected ({why})")
-            return
-        try:
-            self.auth.verify(topics.SYNC, msg, peer=self.session if self.auth.on else None)
+            self.auth.verify_tag(topics.SYNC, f.frame_id, sync_body(
+                f.stamp_ns, f.source, f.time_ref_ns), self.session if self.auth.on else None)
         except AuthError as e:
             if e.kind == "other_session":              # served instead of this plant?
                 self.watch.answered_another(e.detail)
-            self._auth_failed(topics.SYNC.name, e, msg.header.stamp)
+            self._auth_failed(topics.SYNC.name, e, ns_to_time(f.stamp_ns))
             return
-        self.lockstep.acknowledge(time_to_ns(msg.header.stamp), time_to_ns(msg.time_ref))
+        self.lockstep.acknowledge(f.stamp_ns, f.time_ref_ns)
         self.watch.progress(steady_ns())
         self._maybe_advance()
 

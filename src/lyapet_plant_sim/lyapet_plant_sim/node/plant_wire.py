@@ -10,7 +10,10 @@ from lyapet_plant_sim.wire import topics
 from lyapet_plant_sim.wire.codec import JointStateLayout, ns_to_time
 from lyapet_plant_sim.wire.signing import TAG_LENGTH, MessageAuth, joint_body
 
-__all__ = ["PlantWire"]
+__all__ = ["PlantWire", "CLOCK_RECHECK"]
+
+#: samples between two questions whether ``/clock`` has readers
+CLOCK_RECHECK = 10
 
 
 class PlantWire:
@@ -41,10 +44,20 @@ class PlantWire:
         self.last_state: tuple[int, bytes] | None = None
         self._clock_msg = ClockMsg()
         self._clock = topics.publisher(node, topics.CLOCK) if publish_clock else None
+        self._clock_readers = 0
+        self._clock_samples = CLOCK_RECHECK        # asked at the first sample
 
     def clock(self, t_ns: int) -> None:
-        """``/clock`` at sim time ``t_ns`` (no reader: nothing serialised)."""
-        if self._clock is not None and self._clock.get_subscription_count():
+        """``/clock`` at sim time ``t_ns`` (no reader: nothing serialised). Whether it has
+        readers is asked every :data:`CLOCK_RECHECK` samples (the question costs more than
+        the rest of a sample's /clock): a reader that joins misses at most that many."""
+        if self._clock is None:
+            return
+        self._clock_samples += 1
+        if self._clock_samples >= CLOCK_RECHECK:
+            self._clock_samples = 0
+            self._clock_readers = self._clock.get_subscription_count()
+        if self._clock_readers:
             self._clock_msg.clock = ns_to_time(t_ns)
             self._clock.publish(self._clock_msg)
 

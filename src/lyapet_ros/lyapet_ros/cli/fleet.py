@@ -69,7 +69,8 @@ def cmd_fleet(args: argparse.Namespace) -> int:
     fleet = FleetOptions(vehicles=args.vehicles, processes=args.processes, seed=args.seed,
                          timeout=args.timeout or default_timeout(scen.run))
     try:
-        report = run_fleet(scen, fleet, RunOptions(auth_key_file="" if args.no_auth else None))
+        report = run_fleet(scen, fleet, RunOptions(auth_key_file="" if args.no_auth else None),
+                           progress=sys.stderr)
     except RunError as e:
         print(f"lyapet: error: {e}", file=sys.stderr)
         return 1

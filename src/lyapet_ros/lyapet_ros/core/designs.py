@@ -20,6 +20,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
+from operator import mul as _mul
 from typing import Any
 
 import numpy as np
@@ -31,6 +32,7 @@ from lyapet_ros.core.rate import LinearRate, PowerRate, Rate
 __all__ = [
     "AffineLoop",
     "CLFDesign",
+    "PointForms",
     "AccBackstepping",
     "AccBacksteppingParams",
     "AntaTabuada",
@@ -138,6 +140,101 @@ class CLFDesign(ABC):
         """The loop's matrices when F(., u) is affine and U linear (None otherwise)."""
         return None
 
+    def quadratic_form(self) -> np.ndarray | None:
+        """P with V(x) = x' P x exactly (None when V is not such a form): V_scale I for
+        every design here."""
+        return self.V_scale * np.eye(len(self.coord_names))
+
+    def coordinate_map(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """(T, c) with to_design(p) = T p + c when the coordinates are affine (None when
+        not): the identity here."""
+        n = len(self.coord_names)
+        return np.eye(n), np.zeros(n)
+
+    # -- one sample: the monitor's and the sampled simulator's path -----------------
+    def point(self, p) -> tuple[np.ndarray, float, float]:
+        """x = to_design(p), V(x) and gamma(V(x)) for one physical state ``p`` (a
+        sequence of floats): with affine coordinates and a quadratic V, from the closed
+        forms of :class:`PointForms` on floats (no array work beyond x itself)."""
+        f = self.forms
+        if f is None:
+            x = self.to_design(p)
+            V = float(self.V(x))
+        else:
+            xs = f.x(p.tolist() if isinstance(p, np.ndarray) else list(p))
+            x = np.array(xs)
+            V = f.V(xs)
+        return x, V, self.rate.gamma_of(V)
+
+    def W_point(self, x: np.ndarray, u: np.ndarray) -> float:
+        """W(x, u) of eq. (w) for one design state: x'(2PA)x + x'(2PB)u on floats for an
+        affine loop with a quadratic V, else :meth:`W`."""
+        f = self.forms
+        if f is None or f.M is None:
+            return float(self.W(x, u))
+        return f.W(x.tolist(), u.tolist())
+
+    @property
+    def forms(self) -> PointForms | None:
+        """The design's :class:`PointForms` (built on first use), None without them."""
+        try:
+            return self._forms
+        except AttributeError:
+            P, cm = self.quadratic_form(), self.coordinate_map()
+            self._forms = None if P is None or cm is None else PointForms(
+                *cm, P, self.affine_loop())
+            return self._forms
+
+
+class PointForms:
+    """Closed forms of one sample for affine coordinates x = T p + c and V = x' P x:
+    V(x), and for an affine loop F(x, u) = A x + B u also W(x, u) = x' M x + x' N u with
+    M = 2 P A and N = 2 P B (eq. (w) with V'(x) = 2 P x). Lists of floats in and out: on
+    the small vectors of a sample, plain arithmetic beats array calls many times over.
+
+    Parameters
+    ----------
+    T, c : ndarray
+        The coordinate map.
+    P : ndarray
+        The quadratic form of V.
+    loop : AffineLoop or None
+        The loop's matrices (None: no closed form of W).
+    """
+
+    def __init__(self, T: np.ndarray, c: np.ndarray, P: np.ndarray,
+                 loop: AffineLoop | None):
+        n = len(c)
+        self._identity = bool(np.array_equal(T, np.eye(n)) and not np.any(c))
+        self._T, self._c = np.asarray(T, float).tolist(), np.asarray(c, float).tolist()
+        P = np.asarray(P, dtype=float)
+        self._scale = float(P[0, 0]) if np.array_equal(P, P[0, 0] * np.eye(n)) else None
+        self._P = P.tolist()
+        self.M = None if loop is None else (2.0 * P @ loop.A).tolist()
+        self._N = None if loop is None else (2.0 * P @ loop.B).tolist()
+
+    def x(self, p: list) -> list:
+        """x = T p + c."""
+        if self._identity:
+            return p
+        return [sum(map(_mul, row, p)) + ci for row, ci in zip(self._T, self._c)]
+
+    def V(self, x: list) -> float:
+        """V(x) = x' P x."""
+        if self._scale is not None:
+            return self._scale * sum(map(_mul, x, x))
+        v = 0.0
+        for xi, row in zip(x, self._P):
+            v += xi * sum(map(_mul, row, x))
+        return v
+
+    def W(self, x: list, u: list) -> float:
+        """W(x, u) = x' M x + x' N u."""
+        w = 0.0
+        for xi, m, nrow in zip(x, self.M, self._N):
+            w += xi * (sum(map(_mul, m, x)) + sum(map(_mul, nrow, u)))
+        return w
+
 
 @dataclass(frozen=True)
 class AccBacksteppingParams:
@@ -177,6 +274,9 @@ class AccBackstepping(CLFDesign):
     def to_design(self, p: Array) -> Array:
         """x1 = d - d0, x2 = (v0 - v) + k x1, x3 = -a + 2k(v0 - v) + k^2 x1 (as x = T p + c)."""
         return np.asarray(p, dtype=float) @ self._T.T + self._c
+
+    def coordinate_map(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._T, self._c
 
     def speed(self, x: Array) -> Array:
         """Vehicle speed v = v0 - (x2 - k x1), eq. (vehi1)."""

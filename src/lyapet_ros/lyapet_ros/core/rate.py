@@ -53,12 +53,20 @@ class Rate(ABC):
     def _Gamma_inv_inner(self, r):
         """Gamma^-1(r) for Gamma_low < r < Gamma_high."""
 
+    def gamma_of(self, v: float) -> float:
+        """gamma(v) for one float v: the per-sample path (closed forms override it)."""
+        return float(self.gamma(v))
+
+    def _Gamma_inv_of(self, r: float) -> float:
+        """Gamma^-1(r) for one float Gamma_low < r < Gamma_high (closed forms override)."""
+        return float(self._Gamma_inv_inner(r))
+
     def Gamma_inv(self, r):
         """Gamma^-1(r), with Gamma^-1(r) = 0 for r <= Gamma_low (eq. (Gamma))."""
         if isinstance(r, float):                  # the per-sample path: no array work
             if r >= self.Gamma_high:
                 raise ValueError(f"Gamma^-1 is defined below Gamma_high = {self.Gamma_high}")
-            return 0.0 if r <= self.Gamma_low else float(self._Gamma_inv_inner(r))
+            return 0.0 if r <= self.Gamma_low else self._Gamma_inv_of(r)
         r = np.asarray(r, dtype=float)
         if np.any(r >= self.Gamma_high):
             raise ValueError(f"Gamma^-1 is defined below Gamma_high = {self.Gamma_high}")
@@ -99,6 +107,15 @@ class LinearRate(Rate):
     def _Gamma_inv_inner(self, r):
         return np.exp(self.kappa * r)
 
+    def gamma_of(self, v: float) -> float:
+        return self.kappa * v
+
+    def _Gamma_inv_of(self, r: float) -> float:
+        try:
+            return math.exp(self.kappa * r)
+        except OverflowError:                   # as np.exp: inf beyond the float range
+            return math.inf
+
     def gamma_prime(self, v):
         return np.full(np.shape(v), self.kappa)
 
@@ -132,6 +149,21 @@ class PowerRate(Rate):
 
     def _Gamma_inv_inner(self, r):
         return np.power(1.0 - self.kappa * (self.a - 1.0) * r, 1.0 / (1.0 - self.a))
+
+    def gamma_of(self, v: float) -> float:
+        if not v >= 0.0:                        # as np.power: NaN below 0 (and for NaN)
+            return math.nan
+        try:
+            return self.kappa * v ** self.a
+        except OverflowError:
+            return math.inf
+
+    def _Gamma_inv_of(self, r: float) -> float:
+        # 1 - kappa (a - 1) r > 0 for Gamma_low < r < Gamma_high: a real power
+        try:
+            return (1.0 - self.kappa * (self.a - 1.0) * r) ** (1.0 / (1.0 - self.a))
+        except OverflowError:
+            return math.inf
 
     def gamma_prime(self, v):
         v = np.asarray(v, dtype=float)

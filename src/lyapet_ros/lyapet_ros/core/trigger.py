@@ -109,10 +109,10 @@ def check_state(design: CLFDesign, p: np.ndarray) -> None:
 
 
 def observe(design: CLFDesign, t: float, p: np.ndarray) -> Sample:
-    """The :class:`Sample` of the physical state ``p`` at time ``t``."""
-    x = design.to_design(p)
-    V = float(design.V(x))
-    return Sample(float(t), p, x, V, float(design.gamma(V)))
+    """The :class:`Sample` of the physical state ``p`` at time ``t``
+    (:meth:`CLFDesign.point`)."""
+    x, V, gamma_V = design.point(p)
+    return Sample(float(t), p, x, V, gamma_V)
 
 
 @dataclass(frozen=True)
@@ -325,7 +325,7 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray,
         if plan is not None:
             loop = replace(loop, schedule=_in_force(loop.schedule, s.t))
             e, window = _ahead(rule, plan, loop.schedule, s)
-        W = float(rule.design.W(e.x, loop.u_n))
+        W = rule.design.W_point(e.x, loop.u_n)
         if not math.isfinite(W):
             raise OutOfDomain("out_of_domain", f"W(x, u_n) = {W:g}")
         fire, loop = (False, loop) if loop.frozen else rule.fires(e, W, loop)

@@ -1,16 +1,18 @@
 """What the trigger monitor puts on the wire: controls, event and parameter records, the
 acknowledgements on ``sim_sync`` and its health records, every one signed and answering
 the plant session whose sample it concerns. The messages are reused from one sample (or
-event) to the next."""
+event) to the next; the acknowledgement, one per sample, goes out as CDR bytes
+(:class:`~lyapet_plant_sim.wire.sync_frame.SyncFrame`), without a message object."""
 from __future__ import annotations
 
 import numpy as np
 from rclpy.node import Node
 
 from lyapet_plant_sim.wire import records, topics
-from lyapet_plant_sim.wire.codec import NO_CONTROL, control_msg, doubles, ns_to_time, sync_msg
+from lyapet_plant_sim.wire.codec import NO_CONTROL, control_msg, doubles, ns_to_time, time_to_ns
 from lyapet_plant_sim.wire.diagnostics import Record, health
-from lyapet_plant_sim.wire.signing import MessageAuth
+from lyapet_plant_sim.wire.signing import TAG_LENGTH, MessageAuth
+from lyapet_plant_sim.wire.sync_frame import SyncFrame
 
 __all__ = ["MonitorWire"]
 
@@ -34,24 +36,24 @@ class MonitorWire:
         self._events = topics.publisher(node, topics.EVENTS)
         self._sync = topics.publisher(node, topics.SYNC)
         self._diagnostics = topics.publisher(node, topics.DIAGNOSTICS)
-        self._sync_msg = sync_msg(0, None, self.name)                    # reused per sample
+        self._sync_frame = SyncFrame(self.name, TAG_LENGTH if auth.on else 0)
         self._control_msg = control_msg(input_names, 0, np.zeros(len(input_names)))
         self._event = Record(records.record_name(self.name, records.EVENT),
                              records.event_keys(input_names))
         self._parameter = Record(records.record_name(self.name, records.PARAMETER),
                                  list(records.PARAMETER_KEYS))
-        self.control_time = NO_CONTROL          # the last control's stamp, for the acks
+        self.control_ns = time_to_ns(NO_CONTROL)  # the last control's stamp, for the acks
 
     def control(self, t_ns: int, u, peer: str | None) -> None:
         """The control ``u`` stamped with the sample time ``t_ns`` that fired it."""
-        self.control_time = ns_to_time(t_ns)
-        self._control_msg.header.stamp = self.control_time
+        self.control_ns = t_ns
+        self._control_msg.header.stamp = ns_to_time(t_ns)
         self._control_msg.effort = doubles(u)
         self.auth.publish(self._control, topics.CONTROL, self._control_msg, peer=peer)
 
     def forget_control(self) -> None:
         """A sim reset: no control in force any more."""
-        self.control_time = NO_CONTROL
+        self.control_ns = time_to_ns(NO_CONTROL)
 
     def event(self, stamp, n: int, values: list, peer: str | None) -> None:
         """The record of event ``n`` (``values`` in the order of the event keys)."""
@@ -64,12 +66,12 @@ class MonitorWire:
             stamp, f"sigma {change.previous:g} -> {change.sigma:g}", change.values()),
             peer=peer)
 
-    def acknowledge(self, stamp, peer: str | None) -> None:
-        """Sample ``stamp`` processed; the last control in force goes with it."""
-        m = self._sync_msg
-        m.header.stamp = stamp
-        m.time_ref = self.control_time
-        self.auth.publish(self._sync, topics.SYNC, m, peer=peer)
+    def acknowledge(self, t_ns: int, peer: str | None) -> None:
+        """Sample ``t_ns`` processed; the stamp of the last control in force goes with it
+        (``time_ref``)."""
+        f, ref = self._sync_frame, self.control_ns
+        tag = self.auth.tag(topics.SYNC, f.body(t_ns, ref), peer)
+        self._sync.publish(f.frame(t_ns, tag, ref))
 
     def health(self, stamp, message: str, rejected: dict, counts: dict) -> None:
         """One WARN health record with the monitor's counters."""

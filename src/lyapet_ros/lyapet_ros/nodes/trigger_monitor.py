@@ -244,22 +244,21 @@ class TriggerMonitor(Node):
     def _take(self, t_ns: int, decode) -> None:
         """An authentic sample of sim time ``t_ns``; ``decode()`` gives its state or raises
         :class:`BadMessage`. Acknowledged on ``sim_sync`` whatever came of it."""
-        stamp = ns_to_time(t_ns)
         try:
             p = decode()
             reset_from = self.monitor.admit(t_ns, p)
             if reset_from is not None:
-                self._reset(reset_from, t_ns, stamp)
-            self._process(t_ns, p, stamp)
+                self._reset(reset_from, t_ns, ns_to_time(t_ns))
+            self._process(t_ns, p)
         except Stale as e:
             if e.repeat:                          # the plant sent the last sample again:
                 self.monitor.refuse(e.kind)       # counted, no incident (no record, no log)
             else:
-                self._reject(e.kind, str(e), stamp)
+                self._reject(e.kind, str(e), ns_to_time(t_ns))
         except (BadMessage, OutOfDomain) as e:
-            self._reject(e.kind, str(e), stamp)
+            self._reject(e.kind, str(e), ns_to_time(t_ns))
         if self._sync_every or t_ns >= self._final_ns:
-            self.wire.acknowledge(stamp, self._peer)
+            self.wire.acknowledge(t_ns, self._peer)
 
     def _reset(self, last_t: float, t_ns: int, stamp) -> None:
         """Sim reset (time jumped back): the loop starts afresh from this sample."""
@@ -268,11 +267,14 @@ class TriggerMonitor(Node):
         self.wire.forget_control()
         self._health("sim reset", stamp)
 
-    def _process(self, t_ns: int, p, stamp) -> None:
+    def _process(self, t_ns: int, p) -> None:
         """One valid sample through the core (:class:`OutOfDomain` leaves everything as it
         was: no control, no change of the loop, the stamp not taken as the last)."""
         out = self.monitor.take(t_ns, p)
         dec = out.decision
+        if not (dec.deferred or dec.fire) and out.violation is None:
+            return                                # most samples: nothing to say
+        stamp = ns_to_time(t_ns)
         if dec.deferred:
             self._limits.log.warning("dwell", steady_ns(), lambda: (
                 f"dwell-time violation at t = {t_ns * 1e-9:.6f} s: event deferred to "

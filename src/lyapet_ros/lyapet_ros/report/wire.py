@@ -126,4 +126,6 @@ def format_fleet(report: dict) -> str:
         f"actuation delay (a control's effect after its stamp, sim time): p50 "
         f"{fmt(q['p50'])} / p99 {fmt(q['p99'])} / max {fmt(q['max'])} s over {q['n']} "
         f"controls; late controls {a['late_controls']}"
-        + (f" (delay_bound {a['delay_bound']:g} s)" if a["delay_bound"] else "")])
+        + (f" (delay_bound {a['delay_bound']:g} s)" if a["delay_bound"] else ""),
+        "kept up with real time: " + ("yes" if a.get("kept_up", True) else
+                                      f"NO ({a.get('fell_behind') or 'late samples'})")])

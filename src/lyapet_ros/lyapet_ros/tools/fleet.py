@@ -25,6 +25,7 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TextIO
 
 import numpy as np
 from rclpy.context import Context
@@ -42,11 +43,13 @@ from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
 from lyapet_ros.offline.scenario import Scenario
 from lyapet_ros.tools import interrupt
+from lyapet_ros.tools.fleet_watch import LATE_TARGET, FleetWatch, worker_status, write_status
 from lyapet_ros.tools.runner import RunError, RunOptions, make_executor, ros_arguments, run_key
 
 __all__ = ["FleetOptions", "vehicle_x0", "run_fleet", "fleet_report", "worker_main"]
 
 SPREAD = 0.2                          # x0 entries vary by up to +-20 % between vehicles
+STATUS_EVERY_S = 1.0                  # a worker writes its vehicles' pace this often
 
 
 @dataclass(frozen=True)
@@ -75,8 +78,9 @@ def _overrides(scenario: Scenario, options: RunOptions) -> dict:
 
 
 def run_fleet(scenario: Scenario, fleet: FleetOptions,
-              options: RunOptions = RunOptions()) -> dict:
-    """Run the fleet; return :func:`fleet_report`.
+              options: RunOptions = RunOptions(), progress: TextIO | None = None) -> dict:
+    """Run the fleet; return :func:`fleet_report`. ``progress`` (e.g. ``sys.stderr``) is
+    told at once when the fleet falls behind real time.
 
     Raises
     ------
@@ -95,7 +99,8 @@ def run_fleet(scenario: Scenario, fleet: FleetOptions,
                 spec = {"args": args, "x0": scenario.run.x0, "seed": fleet.seed,
                         "vehicles": cars, "timeout": fleet.timeout,
                         "executor": fleet.executor, "wire": scenario.run.wire,
-                        "out": str(tmp / f"w{w}.json")}
+                        "out": str(tmp / f"w{w}.json"),
+                        "status": str(tmp / f"w{w}.status.json")}
                 (tmp / f"w{w}.spec.json").write_text(json.dumps(spec))
                 err = open(tmp / f"w{w}.stderr", "w")
                 procs.append(subprocess.Popen(
@@ -103,16 +108,7 @@ def run_fleet(scenario: Scenario, fleet: FleetOptions,
                     stdout=subprocess.DEVNULL, stderr=err, env={**os.environ, **keyed.env},
                     preexec_fn=child_setup()))
                 err.close()
-            for w, p in enumerate(procs):
-                left = fleet.timeout + 30 - (time.monotonic() - wall0)
-                try:
-                    rc = p.wait(timeout=max(left, 1.0))
-                except subprocess.TimeoutExpired:
-                    raise RunError(f"fleet worker {w} did not finish in time: "
-                                   f"{_tail(tmp / f'w{w}.stderr')}") from None
-                if rc != 0:
-                    raise RunError(f"fleet worker {w} exited with {rc}: "
-                                   f"{_tail(tmp / f'w{w}.stderr')}")
+            watch = _wait(procs, tmp, wall0 + fleet.timeout + 30, fleet, progress)
         finally:
             for p in procs:
                 if p.poll() is None:
@@ -124,7 +120,36 @@ def run_fleet(scenario: Scenario, fleet: FleetOptions,
                         p.wait()
         wall = time.monotonic() - wall0
         workers = [json.loads((tmp / f"w{w}.json").read_text()) for w in range(n_proc)]
-    return fleet_report(scenario, fleet, workers, wall)
+    return fleet_report(scenario, fleet, workers, wall, watch.fell_behind)
+
+
+def _wait(procs: list, tmp: Path, deadline: float, fleet: FleetOptions,
+          progress: TextIO | None) -> FleetWatch:
+    """Wait for every worker (a failure or the deadline raises :class:`RunError`), reading
+    their status files meanwhile: the first time the fleet falls behind, it is said on
+    ``progress`` at once (:mod:`.fleet_watch`)."""
+    watch = FleetWatch([tmp / f"w{w}.status.json" for w in range(len(procs))])
+    while True:
+        text = watch.poll()
+        if text is not None and progress is not None:
+            print(f"lyapet fleet: {text}: {fleet.vehicles} vehicles on {len(procs)} "
+                  f"processes do not keep real time (fewer vehicles, more --processes, or "
+                  f"a real-time factor below 1)", file=progress, flush=True)
+        running = False
+        for w, p in enumerate(procs):
+            rc = p.poll()
+            if rc is None:
+                running = True
+            elif rc != 0:
+                raise RunError(f"fleet worker {w} exited with {rc}: "
+                               f"{_tail(tmp / f'w{w}.stderr')}")
+        if not running:
+            return watch
+        if time.monotonic() > deadline:
+            w = next(i for i, p in enumerate(procs) if p.poll() is None)
+            raise RunError(f"fleet worker {w} did not finish in time: "
+                           f"{_tail(tmp / f'w{w}.stderr')}")
+        time.sleep(0.2)       # the parent's own wall-clock poll (it runs no ROS loop)
 
 
 def _tail(path: Path, n: int = 1500) -> str:
@@ -135,8 +160,10 @@ def _tail(path: Path, n: int = 1500) -> str:
 
 
 def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
-                 wall_s: float) -> dict:
-    """The fleet's report: every vehicle, and the aggregate against a periodic fleet."""
+                 wall_s: float, fell_behind: str | None = None) -> dict:
+    """The fleet's report: every vehicle, and the aggregate against a periodic fleet;
+    ``kept_up`` is whether the late fraction stayed under the target and no control
+    acted more than a period late, ``fell_behind`` what was said while it ran."""
     cars = sorted((c for w in workers for c in w["vehicles"]), key=lambda c: c["index"])
     run = scenario.run
     h, t_end, n = run.sample_period, run.t_end, len(cars)
@@ -157,6 +184,9 @@ def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
             "control_fraction_of_periodic": controls / samples if samples else None,
             "late_samples": late, "samples_published": samples,
             "late_fraction": late / samples if samples else None,
+            "kept_up": (samples > 0 and late < LATE_TARGET * samples
+                        and max(delays, default=0.0) <= h + run.delay_bound),
+            "fell_behind": fell_behind,
             "actuation_delay_s": percentiles(delays), "delay_bound": run.delay_bound,
             "late_controls": sum(c["late_controls"] for c in cars),
             "worst_v_over_bound": max(c["worst_v_over_bound"] for c in cars) if cars else None,
@@ -212,10 +242,17 @@ def worker_main(spec_path: str) -> int:
                 executor.add_node(node)
             done = Future()
 
+            plants = [p for _, _, p, _, _ in trios]
+            said = [time.monotonic()]
+
             def check() -> None:
                 if not done.done() and (interrupt.requested() or all(
                         p.done and m.finished for _, _, p, _, m in trios)):
                     done.set_result(True)
+                if time.monotonic() - said[0] >= STATUS_EVERY_S:      # the pace so far
+                    said[0] = time.monotonic()
+                    write_status(spec["status"], worker_status(
+                        plants, plants[0].run.sample_period, plants[0].run.delay_bound))
             nodes[0].create_timer(0.05, check)
             deadline = time.monotonic() + spec["timeout"]
             while not done.done() and time.monotonic() < deadline:

@@ -221,11 +221,17 @@ def spin(loop: Loop, timeout: float, progress: bool = False) -> None:
     plant, done, wall0 = loop.plant, Future(), time.monotonic()
 
     def check() -> None:
-        if (interrupt.requested() or plant.done and loop.meter.finished) and not done.done():
+        # The deadline is checked here too: an executor with work queued at every turn
+        # (lockstep) need not return from spin_until_future_complete at its timeout.
+        if done.done():
+            return
+        if interrupt.requested() or plant.done and loop.meter.finished:
             done.set_result(True)
+        elif time.monotonic() - wall0 > timeout:
+            done.set_result(False)
     watch = loop.meter.create_timer(0.02, check)
     try:
-        while not done.done():
+        while not done.done() or done.result() is False:
             now = time.monotonic()
             if now - wall0 > timeout:
                 raise RunError(f"DDS run not finished after {timeout:g} s (plant at sample "

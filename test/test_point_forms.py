@@ -1,0 +1,66 @@
+"""The per-sample path of the core (CLFDesign.point, W_point, Rate.gamma_of and the scalar
+Gamma^-1) against the array forms every other part of lyapet uses: the same numbers to
+rounding, for every built-in design and for general quadratic forms."""
+import numpy as np
+import pytest
+
+from lyapet_ros.core.designs import AffineLoop, PointForms
+from lyapet_ros.core.rate import LinearRate, PowerRate
+from lyapet_ros.offline.scenario import load_scenario
+
+SCENARIOS = ["acc_distance", "acc_speed", "anta_tabuada", "rotation_zeno", "relay"]
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_point_and_W_point_are_the_array_forms_to_rounding(name):
+    scen = load_scenario(name)
+    d = scen.design
+    rng = np.random.default_rng(7)
+    x0 = np.asarray(scen.x0, dtype=float)
+    ps = x0 * rng.uniform(-1.5, 1.5, size=(200, x0.size))
+    for p in ps:
+        x, V, gV = d.point(p)
+        np.testing.assert_allclose(x, d.to_design(p), rtol=1e-13, atol=1e-12)
+        assert V == pytest.approx(float(d.V(d.to_design(p))), rel=1e-13, abs=1e-300)
+        assert gV == pytest.approx(float(d.gamma(V)), rel=1e-13, abs=1e-300)
+        assert d.point(tuple(p.tolist()))[1] == V          # a tuple of floats as well
+        u = np.asarray(d.U(x), dtype=float) * rng.uniform(0.5, 1.5)
+        W = float(d.W(x, u))
+        assert d.W_point(x, u) == pytest.approx(W, rel=1e-11, abs=1e-9 * (1 + abs(W)))
+
+
+def test_the_affine_designs_have_closed_forms_of_W():
+    assert load_scenario("acc_distance").design.forms.M is not None       # constant tau
+    assert load_scenario("anta_tabuada").design.forms.M is None           # nonlinear
+
+
+def test_general_quadratic_forms_against_numpy():
+    rng = np.random.default_rng(3)
+    for n, m in ((1, 1), (2, 1), (3, 2), (5, 3)):
+        T, c = rng.normal(size=(n, n)), rng.normal(size=n)
+        L = rng.normal(size=(n, n))
+        P = L @ L.T + n * np.eye(n)
+        loop = AffineLoop(rng.normal(size=(n, n)), rng.normal(size=(n, m)),
+                          rng.normal(size=(m, n)))
+        f = PointForms(T, c, P, loop)
+        for _ in range(20):
+            p, u = rng.normal(size=n), rng.normal(size=m)
+            x = T @ p + c
+            np.testing.assert_allclose(f.x(p.tolist()), x, rtol=1e-12, atol=1e-12)
+            assert f.V(x.tolist()) == pytest.approx(x @ P @ x, rel=1e-12)
+            W = (2 * P @ x) @ (loop.A @ x + loop.B @ u)
+            assert f.W(x.tolist(), u.tolist()) == pytest.approx(W, rel=1e-10, abs=1e-10)
+
+
+@pytest.mark.parametrize("rate", [LinearRate(0.02), LinearRate(2.0), PowerRate(1.0, 2.0),
+                                  PowerRate(2.0, 0.5), PowerRate(1.5, 0.25)], ids=repr)
+def test_the_scalar_rate_path_is_the_array_path(rate):
+    v = np.array([0.0, 1e-300, 1e-12, 0.3, 1.0, 42.0, 1e6])
+    for vi in v:
+        assert rate.gamma_of(float(vi)) == pytest.approx(float(rate.gamma(vi)), rel=1e-14)
+    for r in rate.Gamma(v[1:]):
+        r = float(r)
+        if r < rate.Gamma_high:
+            assert rate.Gamma_inv(r) == pytest.approx(float(rate.Gamma_inv(np.array(r))),
+                                                      rel=1e-13)
+    assert np.isnan(PowerRate(1.0, 0.5).gamma_of(-1.0))      # as the array form: NaN
