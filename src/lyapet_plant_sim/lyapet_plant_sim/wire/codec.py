@@ -6,6 +6,7 @@ Decoding never lets a bad message through: :func:`decode_joint_state` raises
 from __future__ import annotations
 
 import array
+import math
 import struct
 from collections.abc import Sequence
 
@@ -17,6 +18,9 @@ from sensor_msgs.msg import JointState, TimeReference
 __all__ = ["BadMessage", "decode_raw", "ns_to_time", "time_to_ns", "doubles", "state_msg",
            "control_msg", "decode_joint_state", "finite", "sync_msg", "header_stamp_ns",
            "JointStateLayout", "NO_CONTROL"]
+
+
+_SMALL = 16          # arrays up to this size are checked as Python floats (faster)
 
 
 class BadMessage(ValueError):
@@ -121,7 +125,9 @@ def finite(arr: np.ndarray, field: str) -> np.ndarray:
     BadMessage
         ``non_finite`` (NaN or Inf in ``field``).
     """
-    if not np.isfinite(arr).all():
+    ok = (all(map(math.isfinite, arr.tolist())) if arr.size <= _SMALL    # a sample's few
+          else bool(np.isfinite(arr).all()))                              # values: floats
+    if not ok:
         raise BadMessage("non_finite", f"{field} {arr.tolist()}")
     return arr
 

@@ -23,6 +23,9 @@ from lyapet_ros.core.node_config import MeterConfig, MonitorConfig
 from lyapet_ros.meter.stream_book import StreamBook
 from lyapet_ros.meter.traffic_stats import monitor_sessions
 
+#: no state for this long [ns] before the meter asks the graph whether the plant left
+QUIET_NS = 200_000_000
+
 __all__ = ["MeterBooks", "RECORDS_KEPT"]
 
 RECORDS_KEPT = 10000          # event records kept whole for the report
@@ -170,7 +173,10 @@ class MeterBooks:
         least every resend_after), or ``writers()`` (the state writers in the graph) is 0."""
         if self.settling_since is not None or not self.states_received:
             return False
-        return now - self.last_state_at > self.settle_timeout_ns or writers() == 0
+        quiet = now - self.last_state_at
+        # the graph is asked only once the states paused (a query costs more the larger
+        # the graph: a fleet's meters asking four times a second each was a core's tenth)
+        return quiet > self.settle_timeout_ns or (quiet > QUIET_NS and writers() == 0)
 
     def give_up(self, now: int) -> bool:
         """Time out the run if settle_timeout has passed since it ended with something

@@ -100,25 +100,22 @@ class StreamBook:
         """A batch of valid states (stamp ns, state, arrival ns), in arrival order."""
         start = 0
         last = self.sessions[-1].last_ns if self.sessions else None   # within the batch too
-        for i in range(len(stamps)):
-            if last is None or stamps[i] <= last - self._reset_ns:
+        for i, stamp in enumerate(stamps.tolist()):            # (Python ints: fast to walk)
+            if last is None or stamp <= last - self._reset_ns:
                 if i > start:
                     self._add(stamps[start:i], P[start:i], arrivals[start:i])
-                self.sessions.append(Session(len(self.sessions), int(stamps[i]),
-                                             int(arrivals[i])))
+                self.sessions.append(Session(len(self.sessions), stamp, int(arrivals[i])))
                 start = i
-                last = int(stamps[i])
-            last = max(last, int(stamps[i]))
+                last = stamp
+            last = max(last, stamp)
         if start < len(stamps):
             self._add(stamps[start:], P[start:], arrivals[start:])
 
     def _add(self, stamps, P, arrivals) -> None:
         s = self.sessions[-1]
-        fresh = np.empty(len(stamps), dtype=bool)
-        last = s.last_ns
-        for i, st in enumerate(stamps):          # duplicates: not after the last stamp
-            fresh[i] = st > last
-            last = max(last, st)
+        # duplicates: not after the last stamp before them (the session's, then the batch's)
+        before = np.maximum.accumulate(np.concatenate(([s.last_ns], stamps[:-1])))
+        fresh = stamps > before
         s.duplicates += int((~fresh).sum())
         stamps, P, arrivals = stamps[fresh], P[fresh], arrivals[fresh]
         if not len(stamps):
