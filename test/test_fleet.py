@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from lyapet_ros.offline.scenario import load_scenario
-from lyapet_ros.tools.fleet import SPREAD, vehicle_x0
+from lyapet_ros.tools.fleet import SPREAD, placement, vehicle_x0
 
 
 def test_initial_states_vary_deterministically_within_the_spread():
@@ -61,6 +61,10 @@ def test_a_five_vehicle_fleet_closes_every_tally(tmp_path, domain_id, lyapet):
 @pytest.mark.parametrize("args, needle", [
     (["--vehicles", "0"], "'--vehicles' = 0: allowed 1 <= N <= 500"),
     (["--processes", "0"], "'--processes' = 0: allowed P >= 1"),
+    (["--loss", "0.1"], "'--loss' = 0.1: allowed a bed link: give --hosts K as well"),
+    (["--hosts", "0"], "'--hosts' = 0: allowed 1 <= K <= min(N, 16) = 5"),
+    (["--vehicles", "3", "--hosts", "4"], "'--hosts' = 4: allowed 1 <= K <= min(N, 16) = 3"),
+    (["--hosts", "2", "--rate", "fast"], "'--rate' = 'fast': allowed a rate of at least"),
 ])
 def test_bad_fleet_options_are_one_line(args, needle, lyapet, one_line_exit_2):
     one_line_exit_2(lyapet("fleet", "acc_distance", *args), needle)
@@ -103,3 +107,22 @@ def test_a_fleet_that_cannot_keep_up_says_so_while_it_runs(tmp_path, domain_id, 
     assert agg["kept_up"] is False and agg["fell_behind"] in said[0]
     assert agg["late_fraction"] >= 0.01
     assert "kept up with real time: NO (falling behind at sim t" in p.stdout
+
+
+def test_placement_puts_whole_vehicles_on_a_machine_and_splits_them_across_hosts():
+    # one machine: vehicle k's three nodes in worker (k - 1) mod P
+    local = placement(5, 2)
+    assert local[0] == [[1, "meter"], [1, "monitor"], [1, "plant"], [3, "meter"],
+                        [3, "monitor"], [3, "plant"], [5, "meter"], [5, "monitor"],
+                        [5, "plant"]]
+    assert sorted(map(tuple, local[0] + local[1])) == sorted(
+        (k, r) for k in range(1, 6) for r in ("meter", "monitor", "plant"))
+    # across hosts: plant and meter on host (k - 1) mod K, the monitor on the next one
+    bed = placement(5, 3, hosts=True)
+    where = {(k, r): w for w, roles in enumerate(bed) for k, r in roles}
+    assert len(where) == 15
+    for k in range(1, 6):
+        assert where[(k, "plant")] == where[(k, "meter")] == (k - 1) % 3
+        assert where[(k, "monitor")] == k % 3 != where[(k, "plant")]
+    assert placement(2, 1, hosts=True) == [[[1, "meter"], [1, "monitor"], [1, "plant"],
+                                             [2, "meter"], [2, "monitor"], [2, "plant"]]]

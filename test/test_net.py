@@ -382,3 +382,40 @@ def test_the_shipped_fast_dds_profile_is_the_beds():
     root = ElementTree.fromstring(shipped)
     assert root.find(".//f:transport_descriptor/f:type", ns).text == "UDPv4"
     assert root.find(".//f:heartbeatPeriod/f:nanosec", ns).text == "20000000"
+
+
+@pytest.mark.ros
+@root
+def test_a_fleet_across_two_bed_hosts_closes_every_tally(tmp_path, clean, domain_id, lyapet):
+    # issue 21's Done-when: --hosts 2, the plant and monitor of each vehicle on different
+    # hosts, the same per-vehicle tallies as on one machine, each host's wire bytes by
+    # topic group, and what the wire carried against what the meters booked
+    out = tmp_path / "fleet.json"
+    p = lyapet("fleet", "acc_distance", "--vehicles", "4", "--hosts", "2", "--t-end", "3",
+               "--json", str(out), timeout=300)
+    assert p.returncode == 0, p.stderr
+    rep = json.loads(out.read_text())
+    cars, agg, hosts = rep["vehicles"], rep["aggregate"], rep["hosts_wire"]
+    assert agg["hosts"] == 2 and agg["processes"] == 2 and agg["all_tallies_closed"]
+    for c in cars:
+        assert c["status"] == "complete" and c["tally_complete"], c
+        assert c["samples_published"] == c["messages"]["state"] == 301
+        assert c["monitor_published"] == c["messages"]["control"] == c["n_events"] >= 1
+        assert c["hosts"]["plant"] == c["hosts"]["meter"] != c["hosts"]["monitor"]
+        # every state and control the meter booked crossed the wire: the captures saw
+        # each sample (first transmissions and any repairs counted apart)
+        wire_state = rep["wire"][f"{c['namespace']}/state"]
+        assert wire_state["data_samples"] == 301
+        assert rep["wire"][f"{c['namespace']}/control"]["data_samples"] == c["n_events"]
+    assert [c["hosts"]["plant"] for c in cars] == ["host1", "host2", "host1", "host2"]
+    assert set(hosts) == {"host1", "host2"}
+    for h in hosts.values():
+        assert h["nodes"] == {"meter": 2, "monitor": 2, "plant": 2}
+        assert h["topic_groups"]["state"] > 0 and h["topic_groups"]["control"] > 0
+        assert sum(h["topic_groups"].values()) == pytest.approx(h["bytes"], abs=50)
+    assert rep["net"]["transport"] == "UDPv4 only"
+    assert set(rep["net"]["links"]) == {"host1", "host2"}
+    assert "host1: 2 meters, 2 monitors, 2 plants; sent" in p.stdout
+    assert "every tally closed: yes" in p.stdout
+    ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    assert "lyapet_ros.tools.fleet_worker" not in ps

@@ -45,7 +45,44 @@ def fleet_parser(sub) -> None:
                                                      "none)")
     fleet.add_argument("--no-auth", action="store_true",
                        help="run unauthenticated (default: one fresh key for the fleet)")
+    bed = fleet.add_argument_group(
+        "across hosts", "--hosts K places the workers on K hosts of a test bed (network "
+        "namespaces on a bridge, UDPv4; root): one worker per host, a vehicle's plant and "
+        "meter on one host and its monitor on the next; the link options impair every "
+        "host's egress")
+    bed.add_argument("--hosts", type=int, metavar="K",
+                     help="bed hosts, 1 <= K <= min(N, 16) (default: none, this machine)")
+    bed.add_argument("--loss", type=float, metavar="P", help="drop probability per packet")
+    bed.add_argument("--rate", metavar="RATE", help="link rate, e.g. 1mbit")
+    bed.add_argument("--delay", metavar="D", help="link delay, e.g. 10ms")
+    bed.add_argument("--jitter", metavar="J", help="link delay jitter, e.g. 2ms")
+    bed.add_argument("--no-capture", action="store_true",
+                     help="no captures (no per-host wire bytes in the report)")
     timeout_option(fleet)
+
+
+def _bed(args: argparse.Namespace, wire: str):
+    """The bed's links for ``--hosts`` (checked: root, tools, impairments), or None."""
+    from lyapet_ros.net.capture import check_capture
+    from lyapet_ros.net.netbed import Link, NetConfig, check_link, check_net
+
+    link = Link(loss=args.loss or 0.0, rate=args.rate or "", delay=args.delay or "",
+                jitter=args.jitter or "")
+    if args.hosts is None:
+        for name in ("loss", "rate", "delay", "jitter"):
+            if getattr(args, name) is not None:
+                raise ParameterError(f"--{name}", getattr(args, name),
+                                     "a bed link: give --hosts K as well")
+        return None
+    if not 1 <= args.hosts <= min(args.vehicles, 16):
+        raise ParameterError("--hosts", args.hosts,
+                             f"1 <= K <= min(N, 16) = {min(args.vehicles, 16)}")
+    check_link(link, "")
+    net = NetConfig(state=link, control=link, wire=wire)
+    check_net(net)
+    if not args.no_capture:
+        check_capture()
+    return net
 
 
 def cmd_fleet(args: argparse.Namespace) -> int:
@@ -66,8 +103,11 @@ def cmd_fleet(args: argparse.Namespace) -> int:
         t_end=args.t_end, sigma=args.sigma, strategy=args.strategy, period=args.period,
         real_time_factor=args.real_time_factor, clock_mode="realtime", wire=args.wire)
     check_horizon(scen.run.t_end, scen.run.sample_period)
+    net = _bed(args, scen.run.wire)
     fleet = FleetOptions(vehicles=args.vehicles, processes=args.processes, seed=args.seed,
-                         timeout=args.timeout or default_timeout(scen.run))
+                         timeout=args.timeout or default_timeout(scen.run),
+                         hosts=args.hosts or 0, capture=not args.no_capture,
+                         **({"net": net} if net else {}))
     try:
         report = run_fleet(scen, fleet, RunOptions(auth_key_file="" if args.no_auth else None),
                            progress=sys.stderr)

@@ -24,7 +24,7 @@ from pathlib import Path
 from lyapet_plant_sim.core.numerics import percentiles
 from lyapet_plant_sim.core.params_file import ConfigError
 from lyapet_plant_sim.core.process import child_setup
-from lyapet_ros.net.netbed import HOSTS, NetBed
+from lyapet_ros.net.netbed import NetBed
 from lyapet_ros.net.rtps import Packet, read_pcap, tally
 
 __all__ = ["Capture", "check_capture"]
@@ -52,8 +52,8 @@ class Capture:
     def __init__(self, bed: NetBed, directory: str | Path):
         self.bed = bed
         self.dir = Path(directory)
-        self.files = {h: self.dir / f"{h}.pcap" for h in HOSTS}
-        self.received = {h: self.dir / f"{h}.in.pcap" for h in HOSTS}
+        self.files = {h: self.dir / f"{h}.pcap" for h in bed.hosts}
+        self.received = {h: self.dir / f"{h}.in.pcap" for h in bed.hosts}
         self._procs: dict[str, subprocess.Popen] = {}
         self.stats: dict[str, dict] = {}
 
@@ -65,7 +65,7 @@ class Capture:
         ConfigError
             When a capture does not start within ``timeout`` s (its message included).
         """
-        for host in HOSTS:
+        for host in self.bed.hosts:
             for key, filt, out in ((host, "", self.files[host]),
                                    (f"{host}.in", "not ", self.received[host])):
                 err = open(self.dir / f"{key}.dumpcap.log", "w")
@@ -102,14 +102,14 @@ class Capture:
                 proc.kill()
                 proc.wait()
             m = _STATS.search(self._log(host))
-            if host in HOSTS:
+            if host in self.bed.hosts:
                 self.stats[host] = ({"received": int(m.group(1)), "dropped": int(m.group(2))}
                                     if m else {"received": None, "dropped": None})
 
     def packets(self) -> Iterator[Packet]:
         """Every captured datagram, host by host (each host's egress totals, frames and
         bytes, counted into :attr:`stats` on the way)."""
-        for host in HOSTS:
+        for host in self.bed.hosts:
             st = self.stats.setdefault(host, {})
             st["frames"] = st["bytes"] = 0
             if self.files[host].exists():
@@ -125,14 +125,14 @@ class Capture:
         more than once, such as discovery announcements, count from the latest copy sent
         before they came)."""
         out = {}
-        for link, sender in (("state", "plant_sim"), ("control", "trigger_monitor")):
+        for link, sender, _ in self.bed.links():
             sent: dict[bytes, list[float]] = {}
             if self.files[sender].exists():
                 for p in read_pcap(self.files[sender]):
                     sent.setdefault(p.payload, []).append(p.t)
             addr = self.bed.addr[sender]
             per = {}
-            for host in HOSTS:
+            for host in self.bed.hosts:
                 if host == sender or not self.received[host].exists():
                     continue
                 d = []

@@ -128,4 +128,16 @@ def format_fleet(report: dict) -> str:
         f"controls; late controls {a['late_controls']}"
         + (f" (delay_bound {a['delay_bound']:g} s)" if a["delay_bound"] else ""),
         "kept up with real time: " + ("yes" if a.get("kept_up", True) else
-                                      f"NO ({a.get('fell_behind') or 'late samples'})")])
+                                      f"NO ({a.get('fell_behind') or 'late samples'})"),
+        *_host_lines(report)])
+
+
+def _host_lines(report: dict) -> list[str]:
+    """Across hosts: one line per bed host, its nodes and its egress bytes by topic group."""
+    out = []
+    for host, w in (report.get("hosts_wire") or {}).items():
+        nodes = ", ".join(f"{n} {r}s" for r, n in w["nodes"].items() if n)
+        groups = ", ".join(f"{g} {b:,}" for g, b in list(w["topic_groups"].items())[:5])
+        out.append(f"{host}: {nodes}; sent {fmt(w['bytes'], ',')} B"
+                   + (f" ({groups})" if groups else ""))
+    return out

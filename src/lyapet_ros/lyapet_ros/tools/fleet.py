@@ -1,14 +1,20 @@
 """``lyapet fleet``: N vehicles, each a plant_sim / trigger_monitor / traffic_meter trio in
 its own ROS namespace (``/car1`` ... ``/carN``), on one DDS domain, in realtime.
 
-The vehicles are spread round-robin over a few worker processes (``python -m
-lyapet_ros.tools.fleet SPEC``), each with one rclpy Context and one executor for all of
-its nodes, so N vehicles do not mean N interpreters. Every node reads the scenario's params
-file; a vehicle's own initial state comes in as a constructor parameter override, and its
-``/diagnostics`` is remapped into its namespace (the plant's run record and the health
-records stay per vehicle). ``/clock`` is off: N plants would fight over one sim time. One
-key authenticates the fleet; a vehicle's messages are signed with their full topic name,
-so one vehicle's state replayed on another's topic is refused.
+The vehicles are spread round-robin over a few worker processes
+(:mod:`~lyapet_ros.tools.fleet_worker`), each with one rclpy Context and one executor for
+all of its nodes, so N vehicles do not mean N interpreters. Every node reads the scenario's
+params file; a vehicle's own initial state comes in as a constructor parameter override,
+and its ``/diagnostics`` is remapped into its namespace (the plant's run record and the
+health records stay per vehicle). ``/clock`` is off: N plants would fight over one sim
+time. One key authenticates the fleet; a vehicle's messages are signed with their full
+topic name, so one vehicle's state replayed on another's topic is refused.
+
+``--hosts K`` places the workers on the K hosts of a test bed (network namespaces on a
+bridge, UDPv4, :mod:`lyapet_ros.net.netbed`), one worker per host, the plant and meter of
+vehicle k on host ((k - 1) mod K) + 1 and its monitor on the next host, so that every
+state and control crosses a link; each host's egress is captured and its bytes reported
+per topic group.
 
 Each worker writes its vehicles' summaries and its CPU time as JSON; :func:`run_fleet`
 joins them into the report (:func:`fleet_report`).
@@ -17,39 +23,30 @@ from __future__ import annotations
 
 import json
 import os
-import resource
 import signal
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TextIO
 
-import numpy as np
-from rclpy.context import Context
-from rclpy.parameter import Parameter
-from rclpy.task import Future
-
-from lyapet_plant_sim.core.numerics import one_thread, percentiles
+from lyapet_plant_sim.core.numerics import percentiles
 from lyapet_plant_sim.core.process import child_setup
-from lyapet_plant_sim.node.node_options import node_options
-from lyapet_plant_sim.node.parameters import init
-from lyapet_plant_sim.node.plant_sim import PlantSim
-from lyapet_ros.core.dds_report import to_json
-from lyapet_ros.core.delay import actuation_of
-from lyapet_ros.nodes.traffic_meter import TrafficMeter
-from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
+from lyapet_ros.net.capture import Capture
+from lyapet_ros.net.netbed import NetBed, NetConfig, fleet_hosts
 from lyapet_ros.offline.scenario import Scenario
-from lyapet_ros.tools import interrupt
-from lyapet_ros.tools.fleet_watch import LATE_TARGET, FleetWatch, worker_status, write_status
-from lyapet_ros.tools.runner import RunError, RunOptions, make_executor, ros_arguments, run_key
+from lyapet_ros.tools.fleet_watch import LATE_TARGET, FleetWatch
+from lyapet_ros.tools.fleet_worker import SPREAD, vehicle_x0
+from lyapet_ros.tools.runner import RunError, RunOptions, ros_arguments, run_key
 
-__all__ = ["FleetOptions", "vehicle_x0", "run_fleet", "fleet_report", "worker_main"]
+__all__ = ["FleetOptions", "vehicle_x0", "placement", "run_fleet", "fleet_report",
+           "topic_group", "SPREAD"]
 
-SPREAD = 0.2                          # x0 entries vary by up to +-20 % between vehicles
-STATUS_EVERY_S = 1.0                  # a worker writes its vehicles' pace this often
+ROLES = ("meter", "monitor", "plant")
 
 
 @dataclass(frozen=True)
@@ -61,15 +58,21 @@ class FleetOptions:
     seed: int = 0                     # the initial states' generator
     timeout: float = 900.0            # wall seconds before giving up
     executor: str = "events"
+    hosts: int = 0                    # test-bed hosts (0: the workers on this machine)
+    net: NetConfig = NetConfig()      # the bed's links (every host's egress alike)
+    capture: bool = True              # capture each bed host's egress (wire bytes)
 
 
-def vehicle_x0(x0: list[float], k: int, seed: int) -> list[float]:
-    """Vehicle ``k``'s initial state (k = 1 is the scenario's own): every entry scaled by
-    a factor in [1 - SPREAD, 1 + SPREAD] drawn from ``default_rng([seed, k])``."""
-    if k == 1:
-        return [float(v) for v in x0]
-    u = np.random.default_rng([seed, k]).uniform(-1.0, 1.0, len(x0))
-    return [float(v) for v in np.asarray(x0, dtype=float) * (1.0 + SPREAD * u)]
+def placement(vehicles: int, workers: int, hosts: bool = False) -> list[list]:
+    """The ``[k, role]`` pairs of each worker: whole vehicles round-robin; with ``hosts``
+    (one worker per host) the plant and meter of vehicle k on worker (k - 1) mod K and its
+    monitor on worker k mod K."""
+    out: list[list] = [[] for _ in range(workers)]
+    for k in range(1, vehicles + 1):
+        w = (k - 1) % workers
+        for role in ROLES:
+            out[(w + 1) % workers if hosts and role == "monitor" else w].append([k, role])
+    return out
 
 
 def _overrides(scenario: Scenario, options: RunOptions) -> dict:
@@ -87,54 +90,85 @@ def run_fleet(scenario: Scenario, fleet: FleetOptions,
     RunError
         When a worker fails or the fleet does not finish within ``fleet.timeout``.
     """
-    n_proc = max(1, min(fleet.processes, fleet.vehicles))
-    with run_key(options) as keyed, tempfile.TemporaryDirectory(prefix="lyapet-fleet-") as d:
-        tmp = Path(d)
-        args = ros_arguments(scenario, _overrides(scenario, keyed))
-        procs = []
+    n_proc = fleet.hosts or max(1, min(fleet.processes, fleet.vehicles))
+    with ExitStack() as stack:
+        keyed = stack.enter_context(run_key(options))
+        tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="lyapet-fleet-")))
+        bed = cap = None
+        if fleet.hosts:
+            bed = stack.enter_context(NetBed(fleet.net, hosts=fleet_hosts(fleet.hosts)))
+            if fleet.capture:
+                cap = Capture(bed, bed.dir)
+                cap.start()
+        specs = _specs(scenario, fleet, keyed, tmp, n_proc)
+        env = {**os.environ, **keyed.env, **(bed.env if bed else {})}
+        prefixes = [bed.prefix(h) for h in bed.hosts] if bed else [[]] * n_proc
         wall0 = time.monotonic()
-        try:
-            for w in range(n_proc):
-                cars = list(range(w + 1, fleet.vehicles + 1, n_proc))
-                spec = {"args": args, "x0": scenario.run.x0, "seed": fleet.seed,
-                        "vehicles": cars, "timeout": fleet.timeout,
-                        "executor": fleet.executor, "wire": scenario.run.wire,
-                        "out": str(tmp / f"w{w}.json"),
-                        "status": str(tmp / f"w{w}.status.json")}
-                (tmp / f"w{w}.spec.json").write_text(json.dumps(spec))
-                err = open(tmp / f"w{w}.stderr", "w")
-                procs.append(subprocess.Popen(
-                    [sys.executable, "-m", "lyapet_ros.tools.fleet", str(tmp / f"w{w}.spec.json")],
-                    stdout=subprocess.DEVNULL, stderr=err, env={**os.environ, **keyed.env},
-                    preexec_fn=child_setup()))
-                err.close()
-            watch = _wait(procs, tmp, wall0 + fleet.timeout + 30, fleet, progress)
-        finally:
-            for p in procs:
-                if p.poll() is None:
-                    p.send_signal(signal.SIGINT)
-                    try:
-                        p.wait(timeout=10)
-                    except subprocess.TimeoutExpired:
-                        p.kill()
-                        p.wait()
+        watch = _run_workers(specs, tmp, env, prefixes, wall0 + fleet.timeout + 30,
+                             lambda text: _say(progress, text, fleet, n_proc))
         wall = time.monotonic() - wall0
         workers = [json.loads((tmp / f"w{w}.json").read_text()) for w in range(n_proc)]
-    return fleet_report(scenario, fleet, workers, wall, watch.fell_behind)
+        where = {"net": bed.describe(), "wire": cap.report() if cap else None} if bed else {}
+    return fleet_report(scenario, fleet, workers, wall, watch.fell_behind, **where)
 
 
-def _wait(procs: list, tmp: Path, deadline: float, fleet: FleetOptions,
-          progress: TextIO | None) -> FleetWatch:
+def _specs(scenario: Scenario, fleet: FleetOptions, keyed: RunOptions, tmp: Path,
+           n_proc: int) -> list[dict]:
+    args = ros_arguments(scenario, _overrides(scenario, keyed))
+    return [{"args": args, "x0": scenario.run.x0, "seed": fleet.seed, "roles": roles,
+             "timeout": fleet.timeout, "executor": fleet.executor,
+             "wire": scenario.run.wire, "out": str(tmp / f"w{w}.json"),
+             "status": str(tmp / f"w{w}.status.json"),
+             "stop_file": str(tmp / "stop") if fleet.hosts else None}
+            for w, roles in enumerate(placement(fleet.vehicles, n_proc, bool(fleet.hosts)))]
+
+
+def _say(progress: TextIO | None, text: str, fleet: FleetOptions, n_proc: int) -> None:
+    if progress is not None:
+        print(f"lyapet fleet: {text}: {fleet.vehicles} vehicles on {n_proc} processes do "
+              f"not keep real time (fewer vehicles, more --processes, or a real-time factor "
+              f"below 1)", file=progress, flush=True)
+
+
+def _run_workers(specs: list[dict], tmp: Path, env: dict, prefixes: list[list],
+                 deadline: float, say: Callable[[str], None]) -> FleetWatch:
+    """Start one process per spec and wait for all (see :func:`_wait`); stop what still
+    runs on any exit."""
+    procs = []
+    try:
+        for w, spec in enumerate(specs):
+            path = tmp / f"w{w}.spec.json"
+            path.write_text(json.dumps(spec))
+            with open(tmp / f"w{w}.stderr", "w") as err:
+                procs.append(subprocess.Popen(
+                    [*prefixes[w], sys.executable, "-m", "lyapet_ros.tools.fleet_worker",
+                     str(path)], stdout=subprocess.DEVNULL, stderr=err, env=env,
+                    preexec_fn=child_setup()))
+        return _wait(procs, tmp, deadline, say, specs[0]["stop_file"])
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+                try:
+                    p.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+
+
+def _wait(procs: list, tmp: Path, deadline: float, say: Callable[[str], None],
+          stop_file: str | None) -> FleetWatch:
     """Wait for every worker (a failure or the deadline raises :class:`RunError`), reading
-    their status files meanwhile: the first time the fleet falls behind, it is said on
-    ``progress`` at once (:mod:`.fleet_watch`)."""
+    their status files meanwhile: the first time the fleet falls behind, ``say`` is told
+    at once (:mod:`.fleet_watch`); with a ``stop_file``, it is made once every worker is
+    done (across hosts a worker's monitors serve another host's plants till then)."""
     watch = FleetWatch([tmp / f"w{w}.status.json" for w in range(len(procs))])
     while True:
         text = watch.poll()
-        if text is not None and progress is not None:
-            print(f"lyapet fleet: {text}: {fleet.vehicles} vehicles on {len(procs)} "
-                  f"processes do not keep real time (fewer vehicles, more --processes, or "
-                  f"a real-time factor below 1)", file=progress, flush=True)
+        if text is not None:
+            say(text)
+        if stop_file is not None and watch.all_done():
+            Path(stop_file).touch()
         running = False
         for w, p in enumerate(procs):
             rc = p.poll()
@@ -159,119 +193,77 @@ def _tail(path: Path, n: int = 1500) -> str:
         return "(no output)"
 
 
+def topic_group(topic: str) -> str:
+    """A topic's group across vehicles: ``/car7/state`` is ``state``."""
+    return topic.rsplit("/", 1)[-1] or topic
+
+
+def _hosts_wire(wire: dict | None, placed: list[list], hosts: tuple) -> dict:
+    """Per bed host: its worker's nodes and (captured) the bytes its egress carried per
+    topic group."""
+    out = {}
+    for w, host in enumerate(hosts):
+        st = wire["capture"]["hosts"].get(host, {}) if wire else {}
+        groups: dict[str, int] = {}
+        for topic, b in st.get("topics", {}).items():
+            groups[topic_group(topic)] = groups.get(topic_group(topic), 0) + b
+        out[host] = {"bytes": st.get("bytes"), "frames": st.get("frames"),
+                     "topic_groups": dict(sorted(groups.items(), key=lambda kv: -kv[1])),
+                     "nodes": {r: sum(1 for _, role in placed[w] if role == r)
+                               for r in ROLES}}
+    return out
+
+
 def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
-                 wall_s: float, fell_behind: str | None = None) -> dict:
+                 wall_s: float, fell_behind: str | None = None, net: dict | None = None,
+                 wire: dict | None = None) -> dict:
     """The fleet's report: every vehicle, and the aggregate against a periodic fleet;
     ``kept_up`` is whether the late fraction stayed under the target and no control
-    acted more than a period late, ``fell_behind`` what was said while it ran."""
+    acted more than a period late, ``fell_behind`` what was said while it ran; across
+    hosts, where each vehicle's nodes ran and each host's wire bytes per topic group."""
+    monitors = {int(k): n for w in workers for k, n in w.get("monitors", {}).items()}
+    placed = placement(fleet.vehicles, len(workers), bool(fleet.hosts))
+    hosts = fleet_hosts(fleet.hosts) if fleet.hosts else None
     cars = sorted((c for w in workers for c in w["vehicles"]), key=lambda c: c["index"])
+    for c in cars:
+        c["monitor_published"] = monitors.get(c["index"])
+        if hosts:
+            c["hosts"] = {role: hosts[w] for w, roles in enumerate(placed)
+                          for k, role in roles if k == c["index"]}
     run = scenario.run
     h, t_end, n = run.sample_period, run.t_end, len(cars)
     controls = sum(c["messages"]["control"] for c in cars)
-    states = sum(c["messages"]["state"] for c in cars)
     samples = sum(c["samples_published"] for c in cars)
     late = sum(c["late_samples"] for c in cars)
     delays = [d for c in cars for d in c["actuation_delays_s"]]
     cpu = sum(w["cpu_s"] for w in workers)
-    return {
-        "scenario": scenario.name, "strategy": scenario.monitor.strategy, "vehicles": cars,
-        "aggregate": {
-            "n_vehicles": n, "processes": len(workers), "t_end": t_end, "sample_period": h,
-            "real_time_factor": run.real_time_factor, "wall_time_s": wall_s,
-            "control_messages": controls, "state_messages": states,
-            "control_per_s": controls / t_end, "state_per_s": states / t_end,
-            "periodic_control_per_s": n / h,
-            "control_fraction_of_periodic": controls / samples if samples else None,
-            "late_samples": late, "samples_published": samples,
-            "late_fraction": late / samples if samples else None,
-            "kept_up": (samples > 0 and late < LATE_TARGET * samples
-                        and max(delays, default=0.0) <= h + run.delay_bound),
-            "fell_behind": fell_behind,
-            "actuation_delay_s": percentiles(delays), "delay_bound": run.delay_bound,
-            "late_controls": sum(c["late_controls"] for c in cars),
-            "worst_v_over_bound": max(c["worst_v_over_bound"] for c in cars) if cars else None,
-            "all_certificates_held": all(c["certificate_held"] for c in cars),
-            "all_tallies_closed": all(c["tally_complete"] for c in cars),
-            "cpu_s": cpu, "cpu_per_vehicle": cpu / wall_s / n if n and wall_s > 0 else None,
-            "peak_rss_kb": {f"worker{i}": w["peak_rss_kb"] for i, w in enumerate(workers)}}}
-
-
-# -- the worker process ------------------------------------------------------------------
-def _vehicle_summary(k: int, x0: list[float], plant, monitor, meter) -> dict:
-    res = meter.result()
-    stats = plant.stats()
-    pacing = stats.pacing or {}
-    act = actuation_of(res.event_times, stats.actuation, plant.run.delay_bound)
-    delays = act.delays(res.event_times)
-    return {"name": f"car{k}", "index": k, "namespace": f"/car{k}", "x0": x0,
-            "status": res.status, "n_events": res.n_events,
-            "event_times": list(res.event_times), "tally_complete": res.dds.tally_complete,
-            "messages": to_json(res.dds.messages), "monitor_published": monitor.published,
-            "samples_published": plant.samples_published,
-            "late_samples": pacing.get("late_samples", 0),
-            "achieved_real_time_factor": pacing.get("achieved_real_time_factor"),
-            "certificate_held": bool(res.bound_ok), "worst_v_over_bound": res.max_ratio,
-            "second_sessions": res.dds.second_sessions, "foreign": res.dds.foreign,
-            # overload shows up as delay: when each control took effect after its stamp
-            "actuation_delays_s": [float(d) for d in delays[np.isfinite(delays)]],
-            "late_controls": act.late_controls}
-
-
-def worker_main(spec_path: str) -> int:
-    """One worker: build its vehicles' nodes in one Context, spin them on one executor
-    until every plant is done and every meter finished, write the summaries."""
-    spec = json.loads(Path(spec_path).read_text())
-    interrupt.install()
-    ctx = Context()
-    init(spec["args"], context=ctx)
-    remap = ["--ros-args", "-r", "/diagnostics:=diagnostics"]
-    trios, nodes = [], []
-    with one_thread():
-        try:
-            for k in spec["vehicles"]:
-                x0 = vehicle_x0(spec["x0"], k, spec["seed"])
-                opts = node_options(spec["wire"])               # wire: lean's nodes
-                kw = {"context": ctx, "namespace": f"/car{k}", "cli_args": remap, **opts,
-                      "parameter_overrides": [Parameter("x0", value=x0),
-                                              *opts.get("parameter_overrides", [])]}
-                meter, monitor, plant = TrafficMeter(**kw), TriggerMonitor(**kw), PlantSim(**kw)
-                trios.append((k, x0, plant, monitor, meter))
-                nodes += [plant, monitor, meter]
-            executor = make_executor(spec["executor"], ctx)
-            for node in nodes:
-                executor.add_node(node)
-            done = Future()
-
-            plants = [p for _, _, p, _, _ in trios]
-            said = [time.monotonic()]
-
-            def check() -> None:
-                if not done.done() and (interrupt.requested() or all(
-                        p.done and m.finished for _, _, p, _, m in trios)):
-                    done.set_result(True)
-                if time.monotonic() - said[0] >= STATUS_EVERY_S:      # the pace so far
-                    said[0] = time.monotonic()
-                    write_status(spec["status"], worker_status(
-                        plants, plants[0].run.sample_period, plants[0].run.delay_bound))
-            nodes[0].create_timer(0.05, check)
-            deadline = time.monotonic() + spec["timeout"]
-            while not done.done() and time.monotonic() < deadline:
-                with interrupt.deferred():
-                    executor.spin_until_future_complete(done, timeout_sec=0.5)
-                interrupt.raise_if_requested()
-            if not done.done():
-                raise RunError("the fleet did not finish in time")
-            usage = resource.getrusage(resource.RUSAGE_SELF)
-            out = {"vehicles": [_vehicle_summary(k, x0, p, mon, m)
-                                for k, x0, p, mon, m in trios],
-                   "cpu_s": usage.ru_utime + usage.ru_stime, "peak_rss_kb": usage.ru_maxrss}
-            Path(spec["out"]).write_text(json.dumps(out))
-        finally:
-            for node in nodes:
-                node.destroy_node()
-            ctx.try_shutdown()
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(worker_main(sys.argv[1]))
+    report = {"scenario": scenario.name, "strategy": scenario.monitor.strategy,
+              "vehicles": cars, "aggregate": {
+                  "n_vehicles": n, "processes": len(workers), "hosts": fleet.hosts or None,
+                  "t_end": t_end, "sample_period": h,
+                  "real_time_factor": run.real_time_factor, "wall_time_s": wall_s,
+                  "control_messages": controls,
+                  "state_messages": sum(c["messages"]["state"] for c in cars),
+                  "control_per_s": controls / t_end,
+                  "state_per_s": sum(c["messages"]["state"] for c in cars) / t_end,
+                  "periodic_control_per_s": n / h,
+                  "control_fraction_of_periodic": controls / samples if samples else None,
+                  "late_samples": late, "samples_published": samples,
+                  "late_fraction": late / samples if samples else None,
+                  "kept_up": (samples > 0 and late < LATE_TARGET * samples
+                              and max(delays, default=0.0) <= h + run.delay_bound),
+                  "fell_behind": fell_behind,
+                  "actuation_delay_s": percentiles(delays), "delay_bound": run.delay_bound,
+                  "late_controls": sum(c["late_controls"] for c in cars),
+                  "worst_v_over_bound": max((c["worst_v_over_bound"] for c in cars),
+                                            default=None),
+                  "all_certificates_held": all(c["certificate_held"] for c in cars),
+                  "all_tallies_closed": all(c["tally_complete"] for c in cars),
+                  "cpu_s": cpu,
+                  "cpu_per_vehicle": cpu / wall_s / n if n and wall_s > 0 else None,
+                  "peak_rss_kb": {f"worker{i}": w["peak_rss_kb"]
+                                  for i, w in enumerate(workers)}}}
+    if hosts:
+        report["net"], report["hosts_wire"] = net, _hosts_wire(wire, placed, hosts)
+        report["wire"] = wire                 # per topic, all hosts' egress (None: no capture)
+    return report

@@ -58,8 +58,8 @@ def behind(statuses: list[dict]) -> str | None:
     samples = sum(s["samples"] for s in statuses)
     late = sum(s["late"] for s in statuses)
     delay = max((s["max_actuation_delay_s"] for s in statuses), default=0.0)
-    h = statuses[0]["sample_period"] if statuses else 0.0
-    allowed = h + (statuses[0].get("delay_bound", 0.0) if statuses else 0.0)
+    h = max((s["sample_period"] for s in statuses), default=0.0)
+    allowed = h + max((s.get("delay_bound", 0.0) for s in statuses), default=0.0)
     reasons = []
     if samples >= MIN_SAMPLES and late >= LATE_TARGET * samples:
         worst = max(s["max_lateness_s"] for s in statuses)
@@ -83,15 +83,26 @@ class FleetWatch:
         self.paths = paths
         self.fell_behind: str | None = None
 
-    def poll(self) -> str | None:
-        """The verdict when it is new, else None."""
-        if self.fell_behind is not None:
-            return None
+    def _read(self) -> list[dict] | None:
         statuses = []
         for p in self.paths:
             try:
                 statuses.append(json.loads(Path(p).read_text()))
             except (OSError, ValueError):
                 return None                     # a worker not started yet
+        return statuses
+
+    def poll(self) -> str | None:
+        """The verdict when it is new, else None."""
+        if self.fell_behind is not None:
+            return None
+        statuses = self._read()
+        if statuses is None:
+            return None
         self.fell_behind = behind(statuses)
         return self.fell_behind
+
+    def all_done(self) -> bool:
+        """Whether every worker says its plants are done and its meters finished."""
+        statuses = self._read()
+        return statuses is not None and all(s.get("done") for s in statuses)
