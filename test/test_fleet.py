@@ -57,6 +57,20 @@ def test_a_five_vehicle_fleet_closes_every_tally(tmp_path, domain_id, lyapet):
     assert "actuation delay (a control's effect after its stamp, sim time): p50" in p.stdout
 
 
+@pytest.mark.ros
+def test_a_lean_fleet_closes_every_tally_from_the_controls(tmp_path, domain_id, lyapet):
+    # wire: lean in a fleet: no event records, the meters rebuild them from the controls
+    out = tmp_path / "fleet.json"
+    p = lyapet("fleet", "acc_distance", "--vehicles", "3", "--t-end", "3", "--processes",
+               "2", "--wire", "lean", "--json", str(out), timeout=300)
+    assert p.returncode == 0, p.stderr
+    rep = json.loads(out.read_text())
+    assert rep["aggregate"]["all_tallies_closed"]
+    for c in rep["vehicles"]:
+        assert c["status"] == "complete" and c["messages"]["state"] == 301
+        assert c["monitor_published"] == c["messages"]["control"] == c["n_events"] >= 1
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("args, needle", [
     (["--vehicles", "0"], "'--vehicles' = 0: allowed 1 <= N <= 500"),

@@ -84,10 +84,9 @@ def _build(spec: dict, ctx: Context) -> dict[tuple[int, str], object]:
     for k, role in sorted(spec["roles"], key=lambda r: (r[0], order[r[1]])):
         x0 = vehicle_x0(spec["x0"], k, spec["seed"])
         opts = node_options(spec["wire"])                       # wire: lean's nodes
-        nodes[(k, role)] = _NODES[role](
-            context=ctx, namespace=f"/car{k}", cli_args=remap, **opts,
-            parameter_overrides=[Parameter("x0", value=x0),
-                                 *opts.get("parameter_overrides", [])])
+        overrides = [Parameter("x0", value=x0), *opts.pop("parameter_overrides", [])]
+        nodes[(k, role)] = _NODES[role](context=ctx, namespace=f"/car{k}", cli_args=remap,
+                                        parameter_overrides=overrides, **opts)
     return nodes
 
 
