@@ -22,11 +22,8 @@ def test_initial_states_vary_deterministically_within_the_spread():
 
 @pytest.mark.ros
 def test_a_five_vehicle_fleet_closes_every_tally(tmp_path, domain_id, lyapet):
-    out = tmp_path / "fleet.json"
-    p = lyapet("fleet", "acc_distance", "--vehicles", "5", "--t-end", "4", "--processes", "2",
-               "--seed", "3", "--json", str(out), timeout=300)
-    assert p.returncode == 0, p.stderr
-    rep = json.loads(out.read_text())
+    p, rep = _fleet(lyapet, tmp_path, "--vehicles", "5", "--t-end", "4", "--processes", "2",
+                    "--seed", "3")
     cars, agg = rep["vehicles"], rep["aggregate"]
     x0 = load_scenario("acc_distance").run.x0
     assert [c["namespace"] for c in cars] == [f"/car{k}" for k in range(1, 6)]
@@ -57,14 +54,19 @@ def test_a_five_vehicle_fleet_closes_every_tally(tmp_path, domain_id, lyapet):
     assert "actuation delay (a control's effect after its stamp, sim time): p50" in p.stdout
 
 
+def _fleet(lyapet, tmp_path, *args, timeout=300):
+    """``lyapet fleet acc_distance ARGS --json``: the finished process and its report."""
+    out = tmp_path / "fleet.json"
+    p = lyapet("fleet", "acc_distance", *args, "--json", str(out), timeout=timeout)
+    assert p.returncode == 0, p.stderr
+    return p, json.loads(out.read_text())
+
+
 @pytest.mark.ros
 def test_a_lean_fleet_closes_every_tally_from_the_controls(tmp_path, domain_id, lyapet):
     # wire: lean in a fleet: no event records, the meters rebuild them from the controls
-    out = tmp_path / "fleet.json"
-    p = lyapet("fleet", "acc_distance", "--vehicles", "3", "--t-end", "3", "--processes",
-               "2", "--wire", "lean", "--json", str(out), timeout=300)
-    assert p.returncode == 0, p.stderr
-    rep = json.loads(out.read_text())
+    _, rep = _fleet(lyapet, tmp_path, "--vehicles", "3", "--t-end", "3", "--processes", "2",
+                    "--wire", "lean")
     assert rep["aggregate"]["all_tallies_closed"]
     for c in rep["vehicles"]:
         assert c["status"] == "complete" and c["messages"]["state"] == 301
@@ -109,11 +111,9 @@ def test_a_fleet_behind_is_named_from_its_workers_numbers():
 @pytest.mark.ros
 def test_a_fleet_that_cannot_keep_up_says_so_while_it_runs(tmp_path, domain_id, lyapet):
     # 10 vehicles on one process at 40 times real time: no two-core machine keeps up
-    out = tmp_path / "fleet.json"
-    p = lyapet("fleet", "acc_distance", "--vehicles", "10", "--t-end", "40", "--processes",
-               "1", "--real-time-factor", "40", "--json", str(out), timeout=600)
-    assert p.returncode == 0, p.stderr
-    agg = json.loads(out.read_text())["aggregate"]
+    p, rep = _fleet(lyapet, tmp_path, "--vehicles", "10", "--t-end", "40", "--processes",
+                    "1", "--real-time-factor", "40", timeout=600)
+    agg = rep["aggregate"]
     said = [ln for ln in p.stderr.splitlines() if ln.startswith("lyapet fleet: falling")]
     assert len(said) == 1, p.stderr                         # once, while it ran
     t_said = float(said[0].split("sim t = ")[1].split(" s")[0])
