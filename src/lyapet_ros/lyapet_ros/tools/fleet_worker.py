@@ -8,6 +8,10 @@ rclpy Context and one executor. The worker is done when its plants are done and 
 meters finished; with a ``stop_file`` in the spec (across hosts: its monitors may still
 serve another host's plants) it then spins on until that file exists.
 
+Before it spins, what the set-up made is frozen out of the garbage collector
+(``gc.freeze``): a full collection scanned it all, a 35-45 ms pause of every vehicle with
+25 vehicles in a worker, measured.
+
 About once a second it writes its vehicles' pace to ``status``
 (:mod:`~lyapet_ros.tools.fleet_watch`, with ``done``); at the end it writes, to ``out``,
 a summary per vehicle whose plant it ran, the controls each of its monitors published,
@@ -15,6 +19,7 @@ and its CPU time and peak RSS.
 """
 from __future__ import annotations
 
+import gc
 import json
 import resource
 import sys
@@ -133,6 +138,10 @@ def worker_main(spec_path: str) -> int:
     with one_thread():
         try:
             nodes = _build(spec, ctx)
+            # what the set-up made lives as long as the run: out of the collector's sight,
+            # so that no full collection (35-45 ms with 25 vehicles) stalls every vehicle
+            gc.collect()
+            gc.freeze()
             _spin(spec, nodes, ctx)
             usage = resource.getrusage(resource.RUSAGE_SELF)
             out = {"vehicles": [_vehicle_summary(k, vehicle_x0(spec["x0"], k, spec["seed"]),
