@@ -55,11 +55,16 @@ def test_a_five_vehicle_fleet_closes_every_tally(tmp_path, domain_id, lyapet):
 
 
 def _fleet(lyapet, tmp_path, *args, timeout=300):
-    """``lyapet fleet acc_distance ARGS --json``: the finished process and its report."""
+    """``lyapet fleet acc_distance ARGS --json``: the finished process and its report (no
+    node of any worker counted a callback error: the harness sees only this process's)."""
     out = tmp_path / "fleet.json"
     p = lyapet("fleet", "acc_distance", *args, "--json", str(out), timeout=timeout)
     assert p.returncode == 0, p.stderr
-    return p, json.loads(out.read_text())
+    rep = json.loads(out.read_text())
+    assert rep["aggregate"]["callback_errors"] == {}
+    assert all(set(c["callback_errors"]) == {"plant", "meter", "monitor"}
+               for c in rep["vehicles"])
+    return p, rep
 
 
 @pytest.mark.ros

@@ -396,6 +396,7 @@ def test_a_fleet_across_two_bed_hosts_closes_every_tally(tmp_path, clean, domain
     assert p.returncode == 0, p.stderr
     rep = json.loads(out.read_text())
     cars, agg, hosts = rep["vehicles"], rep["aggregate"], rep["hosts_wire"]
+    assert agg["callback_errors"] == {}           # no node of either host's worker
     assert agg["hosts"] == 2 and agg["processes"] == 2 and agg["all_tallies_closed"]
     for c in cars:
         assert c["status"] == "complete" and c["tally_complete"], c
@@ -419,3 +420,38 @@ def test_a_fleet_across_two_bed_hosts_closes_every_tally(tmp_path, clean, domain
     assert "every tally closed: yes" in p.stdout
     ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
     assert "lyapet_ros.tools.fleet_worker" not in ps
+
+
+@pytest.mark.ros
+@root
+def test_after_a_sigkill_of_a_fleet_across_hosts_nothing_runs_on(clean, domain_id, lyapet):
+    """SIGKILL of ``lyapet fleet --hosts 2``: its workers and captures die with it; the
+    namespaces are removed by ``lyapet net --cleanup``, which finds the owner gone."""
+    from lyapet_ros.net.netbed import RECORDS
+    before = namespaces()
+    proc = subprocess.Popen([str(BIN / "lyapet"), "fleet", "acc_distance", "--vehicles", "2",
+                             "--hosts", "2", "--t-end", "300"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+
+        def hosts_running() -> bool:     # each host: two captures and its worker
+            new = [n for n in namespaces() - before if not n.endswith("-br")]
+            return len(new) == 2 and all(len(ns_pids(n)) >= 3 for n in new)
+        while not hosts_running():
+            assert time.monotonic() < deadline and proc.poll() is None, "no bed came up"
+            time.sleep(0.1)
+        bed = sorted(namespaces() - before)
+        tag = bed[0].split("-")[0]
+        pids = [p for n in bed for p in ns_pids(n)]
+    finally:
+        proc.kill()
+        proc.communicate()
+    assert len(pids) >= 6 and all(n.startswith(f"{tag}-") for n in bed)
+    deadline = time.monotonic() + 60
+    while any(os.path.exists(f"/proc/{p}") for p in pids):
+        assert time.monotonic() < deadline, "a worker or capture of the killed fleet lives on"
+        time.sleep(0.05)
+    p = lyapet("net", "--cleanup")
+    assert p.returncode == 0 and p.stdout.strip() == f"removed the stale beds {tag}"
+    assert namespaces() == before and not (RECORDS / f"{tag}.json").exists()

@@ -17,7 +17,7 @@ from sensor_msgs.msg import JointState, TimeReference
 
 __all__ = ["BadMessage", "decode_raw", "ns_to_time", "time_to_ns", "doubles", "state_msg",
            "control_msg", "decode_joint_state", "finite", "sync_msg", "header_stamp_ns",
-           "JointStateLayout", "NO_CONTROL"]
+           "JointStateLayout", "NO_CONTROL", "NO_CONTROL_NS"]
 
 
 _SMALL = 16          # arrays up to this size are checked as Python floats (faster)
@@ -65,6 +65,7 @@ def time_to_ns(t: Time) -> int:
 
 #: ``time_ref`` of an acknowledgement sent before any control was published
 NO_CONTROL = Time(sec=-1, nanosec=0)
+NO_CONTROL_NS = -1_000_000_000           # the same in nanoseconds
 
 
 def doubles(values: np.ndarray) -> array.array:

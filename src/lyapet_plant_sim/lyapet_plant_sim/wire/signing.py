@@ -34,6 +34,7 @@ from lyapet_plant_sim.wire.auth import (
     new_session,
 )
 from lyapet_plant_sim.wire.codec import time_to_ns
+from lyapet_plant_sim.wire.sync_frame import sync_body
 from lyapet_plant_sim.wire.topics import Topic
 
 __all__ = ["MessageAuth", "joint_body", "AuthError", "Verified", "TAG_LENGTH", "NO_PEER"]
@@ -76,7 +77,7 @@ def _body(msg) -> bytes:
     if isinstance(msg, JointState):
         return joint_body(stamp, msg.name, msg.position, msg.velocity, msg.effort)
     if isinstance(msg, TimeReference):
-        return canonical(stamp, (msg.source,), (), (time_to_ns(msg.time_ref),))
+        return sync_body(stamp, msg.source, time_to_ns(msg.time_ref))
     if isinstance(msg, DiagnosticArray):
         strings, ints = [], [len(msg.status)]
         for st in msg.status:

@@ -20,6 +20,7 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from operator import mul as _mul
 from typing import Any
 
@@ -174,16 +175,11 @@ class CLFDesign(ABC):
             return float(self.W(x, u))
         return f.W(x.tolist(), u.tolist())
 
-    @property
+    @cached_property
     def forms(self) -> PointForms | None:
         """The design's :class:`PointForms` (built on first use), None without them."""
-        try:
-            return self._forms
-        except AttributeError:
-            P, cm = self.quadratic_form(), self.coordinate_map()
-            self._forms = None if P is None or cm is None else PointForms(
-                *cm, P, self.affine_loop())
-            return self._forms
+        P, cm = self.quadratic_form(), self.coordinate_map()
+        return None if P is None or cm is None else PointForms(*cm, P, self.affine_loop())
 
 
 class PointForms:

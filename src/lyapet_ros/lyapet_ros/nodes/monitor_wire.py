@@ -9,7 +9,7 @@ import numpy as np
 from rclpy.node import Node
 
 from lyapet_plant_sim.wire import records, topics
-from lyapet_plant_sim.wire.codec import NO_CONTROL, control_msg, doubles, ns_to_time, time_to_ns
+from lyapet_plant_sim.wire.codec import NO_CONTROL_NS, control_msg, doubles, ns_to_time
 from lyapet_plant_sim.wire.diagnostics import Record, health
 from lyapet_plant_sim.wire.signing import TAG_LENGTH, MessageAuth
 from lyapet_plant_sim.wire.sync_frame import SyncFrame
@@ -42,7 +42,7 @@ class MonitorWire:
                              records.event_keys(input_names))
         self._parameter = Record(records.record_name(self.name, records.PARAMETER),
                                  list(records.PARAMETER_KEYS))
-        self.control_ns = time_to_ns(NO_CONTROL)  # the last control's stamp, for the acks
+        self.control_ns = NO_CONTROL_NS           # the last control's stamp, for the acks
 
     def control(self, t_ns: int, u, peer: str | None) -> None:
         """The control ``u`` stamped with the sample time ``t_ns`` that fired it."""
@@ -53,7 +53,7 @@ class MonitorWire:
 
     def forget_control(self) -> None:
         """A sim reset: no control in force any more."""
-        self.control_ns = time_to_ns(NO_CONTROL)
+        self.control_ns = NO_CONTROL_NS
 
     def event(self, stamp, n: int, values: list, peer: str | None) -> None:
         """The record of event ``n`` (``values`` in the order of the event keys)."""

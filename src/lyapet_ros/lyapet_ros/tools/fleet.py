@@ -39,7 +39,7 @@ from lyapet_plant_sim.core.process import child_setup
 from lyapet_ros.net.capture import Capture
 from lyapet_ros.net.netbed import NetBed, NetConfig, fleet_hosts
 from lyapet_ros.offline.scenario import Scenario
-from lyapet_ros.tools.fleet_watch import LATE_TARGET, FleetWatch
+from lyapet_ros.tools.fleet_watch import FleetWatch, too_delayed, too_late
 from lyapet_ros.tools.fleet_worker import SPREAD, vehicle_x0
 from lyapet_ros.tools.runner import RunError, RunOptions, ros_arguments, run_key
 
@@ -221,12 +221,14 @@ def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
     ``kept_up`` is whether the late fraction stayed under the target and no control
     acted more than a period late, ``fell_behind`` what was said while it ran; across
     hosts, where each vehicle's nodes ran and each host's wire bytes per topic group."""
-    monitors = {int(k): n for w in workers for k, n in w.get("monitors", {}).items()}
+    monitors = {int(k): (m["published"], m["callback_errors"]) for w in workers
+                for k, m in w.get("monitors", {}).items()}
     placed = placement(fleet.vehicles, len(workers), bool(fleet.hosts))
     hosts = fleet_hosts(fleet.hosts) if fleet.hosts else None
     cars = sorted((c for w in workers for c in w["vehicles"]), key=lambda c: c["index"])
     for c in cars:
-        c["monitor_published"] = monitors.get(c["index"])
+        c["monitor_published"], errors = monitors.get(c["index"], (None, {}))
+        c["callback_errors"]["monitor"] = errors
         if hosts:
             c["hosts"] = {role: hosts[w] for w, roles in enumerate(placed)
                           for k, role in roles if k == c["index"]}
@@ -250,8 +252,8 @@ def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
                   "control_fraction_of_periodic": controls / samples if samples else None,
                   "late_samples": late, "samples_published": samples,
                   "late_fraction": late / samples if samples else None,
-                  "kept_up": (samples > 0 and late < LATE_TARGET * samples
-                              and max(delays, default=0.0) <= h + run.delay_bound),
+                  "kept_up": samples > 0 and not too_late(samples, late) and not
+                  too_delayed(max(delays, default=0.0), h, run.delay_bound),
                   "fell_behind": fell_behind,
                   "actuation_delay_s": percentiles(delays), "delay_bound": run.delay_bound,
                   "late_controls": sum(c["late_controls"] for c in cars),
@@ -259,6 +261,8 @@ def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
                                             default=None),
                   "all_certificates_held": all(c["certificate_held"] for c in cars),
                   "all_tallies_closed": all(c["tally_complete"] for c in cars),
+                  "callback_errors": {f"{c['namespace']}/{role}": e for c in cars
+                                      for role, e in c["callback_errors"].items() if e},
                   "cpu_s": cpu,
                   "cpu_per_vehicle": cpu / wall_s / n if n and wall_s > 0 else None,
                   "peak_rss_kb": {f"worker{i}": w["peak_rss_kb"]

@@ -16,12 +16,23 @@ import os
 from pathlib import Path
 
 __all__ = ["LATE_TARGET", "MIN_SAMPLES", "worker_status", "write_status", "FleetWatch",
-           "behind"]
+           "behind", "too_late", "too_delayed"]
 
 #: a fleet keeps up while fewer than this fraction of its samples are late
 LATE_TARGET = 0.01
 #: samples (all vehicles) before a late fraction is judged
 MIN_SAMPLES = 200
+
+
+def too_late(samples: int, late: int) -> bool:
+    """Whether ``late`` of ``samples`` misses the target (:data:`LATE_TARGET`)."""
+    return late >= LATE_TARGET * samples
+
+
+def too_delayed(delay: float, h: float, delay_bound: float = 0.0) -> bool:
+    """Whether a control that acted ``delay`` after its stamp came later than a period
+    ``h`` plus the delay the run allows by design."""
+    return h > 0 and delay > h + delay_bound
 
 
 def worker_status(plants, sample_period: float, delay_bound: float = 0.0) -> dict:
@@ -59,13 +70,14 @@ def behind(statuses: list[dict]) -> str | None:
     late = sum(s["late"] for s in statuses)
     delay = max((s["max_actuation_delay_s"] for s in statuses), default=0.0)
     h = max((s["sample_period"] for s in statuses), default=0.0)
-    allowed = h + max((s.get("delay_bound", 0.0) for s in statuses), default=0.0)
+    bound = max((s.get("delay_bound", 0.0) for s in statuses), default=0.0)
+    allowed = h + bound
     reasons = []
-    if samples >= MIN_SAMPLES and late >= LATE_TARGET * samples:
+    if samples >= MIN_SAMPLES and too_late(samples, late):
         worst = max(s["max_lateness_s"] for s in statuses)
         reasons.append(f"{100 * late / samples:.1f} % of samples late (target < "
                        f"{100 * LATE_TARGET:g} %), up to {worst:.3g} s")
-    if h > 0 and delay > allowed:
+    if too_delayed(delay, h, bound):
         reasons.append(f"a control acted {delay:.3g} s after its stamp (more than "
                        f"{allowed:g} s: the period h" + (" and the delay bound" if allowed > h
                                                       else "") + ")")

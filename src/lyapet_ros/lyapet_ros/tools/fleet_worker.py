@@ -78,7 +78,9 @@ def _vehicle_summary(k: int, x0: list[float], plant: PlantSim, meter: TrafficMet
             "second_sessions": res.dds.second_sessions, "foreign": res.dds.foreign,
             # overload shows up as delay: when each control took effect after its stamp
             "actuation_delays_s": [float(d) for d in delays[np.isfinite(delays)]],
-            "late_controls": act.late_controls}
+            "late_controls": act.late_controls,
+            "callback_errors": {"plant": dict(plant.callback_errors),
+                                "meter": dict(meter.callback_errors)}}
 
 
 def _build(spec: dict, ctx: Context) -> dict[tuple[int, str], object]:
@@ -105,12 +107,12 @@ def _spin(spec: dict, nodes: dict, ctx: Context) -> None:
     executor = make_executor(spec["executor"], ctx)
     for node in nodes.values():
         executor.add_node(node)
-    done, said = Future(), [-STATUS_EVERY_S]
+    done, said, was_done = Future(), [-STATUS_EVERY_S], [False]
 
     def check() -> None:
         local = all(p.done for p in plants) and all(m.finished for m in meters)
-        if time.monotonic() - said[0] >= STATUS_EVERY_S or (local and stop is not None):
-            said[0] = time.monotonic()
+        if time.monotonic() - said[0] >= STATUS_EVERY_S or local != was_done[0]:
+            said[0], was_done[0] = time.monotonic(), local     # (done: said at once)
             h, bound = (plants[0].run.sample_period, plants[0].run.delay_bound) if (
                 plants) else (0.0, 0.0)
             write_status(spec["status"], {**worker_status(plants, h, bound), "done": local})
@@ -147,8 +149,9 @@ def worker_main(spec_path: str) -> int:
             out = {"vehicles": [_vehicle_summary(k, vehicle_x0(spec["x0"], k, spec["seed"]),
                                                  n, nodes[(k, "meter")])
                                 for (k, r), n in nodes.items() if r == "plant"],
-                   "monitors": {str(k): n.published for (k, r), n in nodes.items()
-                                if r == "monitor"},
+                   "monitors": {str(k): {"published": n.published,
+                                         "callback_errors": dict(n.callback_errors)}
+                                for (k, r), n in nodes.items() if r == "monitor"},
                    "cpu_s": usage.ru_utime + usage.ru_stime, "peak_rss_kb": usage.ru_maxrss}
             Path(spec["out"]).write_text(json.dumps(out))
         finally:
