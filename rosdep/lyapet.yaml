@@ -12,3 +12,10 @@ python3-mcap-pip:
   ubuntu:
     pip:
       packages: [mcap]
+python3-control-pip:
+  debian:
+    pip:
+      packages: [control]
+  ubuntu:
+    pip:
+      packages: [control]

@@ -21,6 +21,8 @@ LAYERS = {
     f"{PS}.wire": (True, {f"{PS}.core"}),
     f"{PS}.node": (True, {f"{PS}.core", f"{PS}.wire"}),
     f"{LR}.core": (False, {f"{PS}.core"}),
+    # systems of one's own, written as a user would: numpy only
+    f"{LR}.examples": (False, set()),
     f"{LR}.offline": (False, {f"{PS}.core", f"{LR}.core"}),
     f"{LR}.meter": (False, {f"{PS}.core", f"{LR}.core"}),
     f"{LR}.report": (False, {f"{PS}.core", f"{LR}.core", f"{LR}.offline", f"{LR}.meter"}),
@@ -32,10 +34,16 @@ LAYERS = {
                            f"{LR}.offline", f"{LR}.meter", f"{LR}.report", f"{LR}.ros_io",
                            f"{LR}.nodes", f"{LR}.net"}),
     # the command line loads a command (and with it ROS) only when it runs (LAZY_OK)
+    f"{LR}.api": (False, {f"{PS}.core", f"{LR}.core", f"{LR}.offline", f"{LR}.report"}),
     f"{LR}.cli": (False, {f"{PS}.core", f"{PS}.wire", f"{LR}.core", f"{LR}.offline",
                           f"{LR}.meter", f"{LR}.report", f"{LR}.net", f"{LR}.tools"}),
 }
-LAZY_OK = {f"{LR}.cli.main", f"{LR}.cli.fleet"}
+LAZY_OK = {f"{LR}.cli.main", f"{LR}.cli.fleet",
+           # a result draws itself with the report layer's figure, loaded only when asked;
+           # the API runs the nodes (tools) only when run_dds is called
+           f"{LR}.core.result", f"{LR}.api.run",
+           # the package's own __init__: the API on first use, so the nodes do not load it
+           LR}
 #: every node module and its node class
 NODE_CLASSES = {f"{PS}.node.plant_sim": "PlantSim", f"{LR}.nodes.trigger_monitor":
                 "TriggerMonitor", f"{LR}.nodes.traffic_meter": "TrafficMeter",
@@ -59,13 +67,17 @@ MODULES = modules()
 
 
 def imports(name, path):
-    """(imported module, line, inside a function) for every import of a module."""
+    """(imported module, line, inside a function) for every import of a module, but those
+    for type checkers alone (``if TYPE_CHECKING:``, never run)."""
     tree = ast.parse(path.read_text())
     package = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
     found = []
 
     def visit(node, in_function):
         for child in ast.iter_child_nodes(node):
+            if (isinstance(child, ast.If) and isinstance(child.test, ast.Name)
+                    and child.test.id == "TYPE_CHECKING"):
+                continue
             inner = in_function or isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef))
             if isinstance(child, ast.Import):
                 found.extend((a.name, child.lineno, in_function) for a in child.names)
@@ -103,8 +115,11 @@ def test_every_module_lives_in_a_layer_folder():
 def test_each_folder_imports_only_what_its_rule_allows():
     bad = []
     for name, path in MODULES.items():
-        if name in PACKAGES:                 # the packages' __init__: a docstring
-            assert not imports(name, path), name
+        if name in PACKAGES:     # the packages' __init__: a docstring, and lyapet_ros's
+            # Python API on first use (PEP 562), nothing else
+            allowed_api = [f"{LR}.api"] if name == LR else []
+            assert [m for m, _, in_fn in imports(name, path)
+                    if not (in_fn and m in allowed_api)] == [], name
             continue
         ros_ok, allowed = LAYERS[layer(name)]
         for mod, line, in_fn in imports(name, path):

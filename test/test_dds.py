@@ -63,6 +63,17 @@ def test_acc_distance_three_processes_equals_offline_sampled(domain_id):
     assert back.to_json() == rep.to_json()
 
 
+@pytest.mark.parametrize("name, events", [("dc_motor_lqr", 7), ("double_integrator", 18),
+                                          ("pendulum", 16)])
+def test_a_plant_of_ones_own_over_dds_equals_offline_sampled(domain_id, name, events):
+    scen = load_scenario(name)
+    rep = run_dds(scen, RunOptions(domain_id=domain_id, timeout=300))
+    ref = scen.reference()
+    assert ref.n_events == events
+    assert_same_as_reference(rep, ref, scen)
+    assert rep.state_names == scen.design.model.state_names
+
+
 def test_anta_tabuada_over_dds_two_control_messages(domain_id):
     # 20 s cover both events (0 and 5.27 s) and 15 s of silence after the second; the
     # paper's 200 s add 18,000 lockstep samples and no event (the offline tests run them)

@@ -6,7 +6,7 @@ import pytest
 
 from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_ros.core.dds_report import DdsReport, Messages
-from lyapet_ros.core.designs import make_design
+from lyapet_ros.core.design_registry import make_design
 from lyapet_ros.core.node_config import MeterConfig, MonitorConfig
 from lyapet_ros.meter.books import MeterBooks
 from lyapet_ros.meter.summary import session_controls, traffic

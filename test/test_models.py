@@ -5,7 +5,7 @@ import pytest
 from lyapet_plant_sim.core.flow import FlowOptions, ZohPropagator
 from lyapet_plant_sim.core.models import MODELS, get_model
 from lyapet_plant_sim.core.params import ParameterError
-from lyapet_ros.core.designs import DESIGNS, make_design
+from lyapet_ros.core.design_registry import DESIGNS, make_design
 
 RNG = np.random.default_rng(7)
 

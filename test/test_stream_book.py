@@ -8,7 +8,7 @@ x(t) = x0 - sigma t sits exactly on it.
 import numpy as np
 import pytest
 
-from lyapet_ros.core.designs import make_design
+from lyapet_ros.core.design_registry import make_design
 from lyapet_ros.meter.stream_book import StreamBook
 
 H = 0.01

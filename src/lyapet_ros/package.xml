@@ -25,6 +25,7 @@
   <exec_depend>ament_index_python</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
+  <test_depend>python3-control-pip</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -39,5 +39,10 @@ setup(
             "traffic_meter = lyapet_ros.nodes.traffic_meter:main",
             "lossy_relay = lyapet_ros.nodes.lossy_relay:main",
         ],
+        # systems of one's own by name (model: python, model_params.entry: NAME); any
+        # installed package may register its own in this group
+        "lyapet.systems": [
+            "pendulum = lyapet_ros.examples.pendulum:make",
+        ],
     },
 )

@@ -1,25 +1,37 @@
-"""Plant models of the paper, as ``f(t, x, u, params)`` with named components.
+"""Plant models of the paper and the user's own, as ``f(t, x, u, params)`` with named
+components.
 
-All right-hand sides broadcast over leading axes: ``x`` has shape ``(..., n)`` and
-``u`` shape ``(..., m)``; the result has the shape of ``x``. Models that are affine
-in ``(x, u)`` for their parameters also give ``(A, B, c)`` with
-``x' = A x + B u + c``, which the propagator uses for exact matrix-exponential flows.
+The ``linear`` model, x' = A x + B u with A and B from its parameters, and the ``python``
+model, a plant from a Python module (:mod:`lyapet_plant_sim.core.user_system`), are
+*families*: their sizes and names come with their parameters, so
+:meth:`PlantModel.for_params` gives the model of one parameter set (every other model is
+its own).
+
+All right-hand sides broadcast over leading axes: ``x`` has shape ``(..., n)`` and ``u``
+shape ``(..., m)``; the result has the shape of ``x``. Models that are affine in
+``(x, u)`` for their parameters also give ``(A, B, c)`` with ``x' = A x + B u + c``, which
+the propagator uses for exact matrix-exponential flows.
 
 The module is ROS-free.
 """
 from __future__ import annotations
 
+import dataclasses
+import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
 
 from lyapet_plant_sim.core.params import ParameterError, from_mapping, param, validate
+from lyapet_plant_sim.core.user_system import PythonParams
 
 __all__ = [
     "PlantModel",
     "AccParams",
+    "LinearParams",
     "NoParams",
     "MODELS",
     "get_model",
@@ -110,6 +122,76 @@ def _integrator_affine(p: NoParams) -> tuple[Array, Array, Array]:
 
 
 @dataclass(frozen=True)
+class LinearParams:
+    """Parameters of the ``linear`` model x' = A x + B u (lyapet's own, not the paper's).
+
+    ``A`` (n x n) and ``B`` (n x m) are row-major lists, as a ROS parameter holds them
+    (rcl reads no nested lists). n is the number of ``state_names`` when they are given,
+    else the square root of the length of ``A``; m is the length of ``B`` over n.
+    """
+
+    A: tuple = param((), "the n x n matrix A of x' = A x + B u, row-major (n*n numbers)")
+    B: tuple = param((), "the n x m matrix B, row-major (n*m numbers)")
+    state_names: tuple = param((), "names of the n states (empty: x1 ... xn)", item="string")
+    input_names: tuple = param((), "names of the m inputs (empty: u1 ... um)", item="string")
+
+    def __post_init__(self) -> None:
+        for name in ("A", "B"):
+            value = getattr(self, name)
+            if any(isinstance(v, (list, tuple)) for v in value or ()):
+                raise ParameterError(name, [list(v) if isinstance(v, tuple) else v
+                                            for v in value],
+                                     "a row-major flat list of numbers (a ROS parameter "
+                                     "holds no nested lists)")
+        validate(self)
+        n = len(self.state_names) or math.isqrt(len(self.A))
+        if n < 1 or len(self.A) != n * n:
+            raise ParameterError("A", list(self.A), f"n*n numbers with n >= 1 (row-major; "
+                                 f"n = {n} from " + ("state_names" if self.state_names
+                                                     else "the length of A") + ")")
+        if not self.B or len(self.B) % n:
+            raise ParameterError("B", list(self.B), f"n*m numbers with n = {n}, m >= 1 "
+                                 "(row-major)")
+        m = len(self.B) // n
+        if self.input_names and len(self.input_names) != m:
+            raise ParameterError("input_names", list(self.input_names),
+                                 f"m = {m} names (B has {len(self.B)} = {n} x {m} entries)")
+
+    @property
+    def names(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """The state and input names (x1 ... xn and u1 ... um when none are given)."""
+        n, m = self.A_matrix.shape[0], self.B_matrix.shape[1]
+        return (self.state_names or tuple(f"x{i + 1}" for i in range(n)),
+                self.input_names or tuple(f"u{j + 1}" for j in range(m)))
+
+    @cached_property
+    def A_matrix(self) -> np.ndarray:
+        """A as an n x n array."""
+        n = len(self.state_names) or math.isqrt(len(self.A))
+        return np.array(self.A, dtype=float).reshape(n, n)
+
+    @cached_property
+    def B_matrix(self) -> np.ndarray:
+        """B as an n x m array."""
+        n = self.A_matrix.shape[0]
+        return np.array(self.B, dtype=float).reshape(n, -1)
+
+
+def _linear_f(t: float, x: Array, u: Array, p: LinearParams) -> Array:
+    """x' = A x + B u."""
+    return np.asarray(x, dtype=float) @ p.A_matrix.T + np.asarray(u, dtype=float) @ p.B_matrix.T
+
+
+def _linear_affine(p: LinearParams) -> tuple[Array, Array, Array]:
+    return p.A_matrix, p.B_matrix, np.zeros(p.A_matrix.shape[0])
+
+
+def _python_f(t: float, x: Array, u: Array, p: PythonParams) -> Array:
+    """The user's f(t, x, u, params)."""
+    return p.system.f(t, x, u)
+
+
+@dataclass(frozen=True)
 class PlantModel:
     """A plant ``x' = f(t, x, u, params)`` with named state and input components.
 
@@ -130,6 +212,9 @@ class PlantModel:
     u_bound : float
         The plant simulator's default actuator limit: each input within +-u_bound unless
         ``u_min`` / ``u_max`` say otherwise (no control beyond it is integrated).
+    bind : callable or None
+        ``bind(params) -> PlantModel`` for a family whose sizes and names come with its
+        parameters (``linear``); None for a model that is its own.
     """
 
     name: str
@@ -140,6 +225,11 @@ class PlantModel:
     affine: Callable[[Any], tuple[Array, Array, Array] | None] | None
     description: str
     u_bound: float = 1e3
+    bind: Callable[[Any], PlantModel] | None = None
+
+    def for_params(self, params: Any) -> PlantModel:
+        """The model of one parameter set: ``self``, or the family's member for ``params``."""
+        return self if self.bind is None else self.bind(params)
 
     @property
     def n_states(self) -> int:
@@ -178,8 +268,26 @@ MODELS: dict[str, PlantModel] = {
                    _rotation_affine, "rotating planar system of Appendix B, eq. (system-polar)"),
         PlantModel("integrator", ("x",), ("u",), NoParams, _integrator_f, _integrator_affine,
                    "scalar integrator x' = u (relay remark after Remark 3)", u_bound=10.0),
+        PlantModel("linear", (), (), LinearParams, _linear_f, _linear_affine,
+                   "linear plant x' = A x + B u from model_params.A and B (lyapet's own)",
+                   bind=lambda p: _bind_linear(p)),
+        PlantModel("python", (), (), PythonParams, _python_f, None,
+                   "a plant from a Python module, model_params.entry (lyapet's own)",
+                   bind=lambda p: _bind_python(p)),
     )
 }
+
+
+def _bind_python(p: PythonParams) -> PlantModel:
+    s = p.system
+    return dataclasses.replace(MODELS["python"], state_names=s.state_names,
+                               input_names=s.input_names, u_bound=s.u_bound, bind=None)
+
+
+def _bind_linear(p: LinearParams) -> PlantModel:
+    states, inputs = p.names
+    return dataclasses.replace(MODELS["linear"], state_names=states, input_names=inputs,
+                               bind=None)
 
 
 def get_model(name: str) -> PlantModel:

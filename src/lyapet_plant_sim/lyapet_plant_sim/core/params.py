@@ -66,6 +66,8 @@ class ParamInfo:
     ``low``/``high`` bound the value; ``low_open``/``high_open`` say whether the bound
     itself is excluded. ``choices`` restricts a string parameter. ``length`` fixes the
     length of a list parameter (``None``: any length); ``finite=False`` admits +-inf.
+    ``item`` is the element type of a list parameter: ``"double"`` (a ROS
+    ``DOUBLE_ARRAY``) or ``"string"`` (a ``STRING_ARRAY`` of distinct non-empty names).
     """
 
     name: str
@@ -78,6 +80,7 @@ class ParamInfo:
     choices: tuple[str, ...] = ()
     length: int | None = None
     finite: bool = True
+    item: str = "double"
     allowed_text: str = ""              # what is allowed, where a rule the type cannot say
     #                                     checks it (the dataclass's __post_init__)
 
@@ -98,6 +101,8 @@ class ParamInfo:
         core = f"{lo}{var}{hi}" if (lo or hi) else ""
         if is_list:
             n = f"{self.length} " if self.length is not None else ""
+            if self.item == "string":
+                return f"a list of {n}distinct non-empty names"
             return f"a list of {n}finite numbers" + (f", each {core}" if core else "")
         if isinstance(self.default, int):
             return "an integer" + (f", {core}" if core else "")
@@ -127,6 +132,8 @@ class ParamInfo:
             if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__iter__"):
                 raise ParameterError(name, value, self.allowed())
             value = list(value)
+            if self.item == "string":
+                return self._check_names(value, name)
             if any(isinstance(v, (bool, int)) and not isinstance(v, float) for v in value):
                 # rcl reads [40, 20, 0] as an integer array: refused for a double array
                 raise ParameterError(name, value, self.allowed() + " (doubles: write 40.0, "
@@ -144,6 +151,13 @@ class ParamInfo:
             raise ParameterError(name, value, "a number, " + self.allowed())
         self._check_range(float(value), name, value)
         return float(value)
+
+    def _check_names(self, value: list, name: str) -> tuple:
+        ok = all(isinstance(v, str) and v.strip() == v and v for v in value)
+        if (not ok or len(set(value)) != len(value)
+                or (self.length is not None and len(value) != self.length)):
+            raise ParameterError(name, value, self.allowed())
+        return tuple(value)
 
     def _check_range(self, v: float, name: str, shown: Any) -> None:
         ok = (not math.isnan(v)) and (math.isfinite(v) or not self.finite)
@@ -188,7 +202,7 @@ def param_from(cls: type, name: str, **changes: Any) -> Any:
     ``changes`` applied: one definition for a setting that two dataclasses share."""
     info = param_info(cls, name)
     meta = {k: getattr(info, k) for k in ("low", "high", "low_open", "high_open", "choices",
-                                          "length", "finite")}
+                                          "length", "finite", "item")}
     meta["description"] = info.description
     meta.update(changes)
     default = meta.pop("default", info.default)
@@ -235,7 +249,7 @@ def from_mapping(cls: type, values: Mapping[str, Any], where: str = "") -> Any:
 def format_default(v: Any) -> str:
     """A default as a params file writes it (``[40, 20, 0]``, ``true``, ``'acc'``, ``0.9``)."""
     if isinstance(v, (tuple, list)):
-        return "[" + ", ".join(f"{x:g}" for x in v) + "]"
+        return "[" + ", ".join(x if isinstance(x, str) else f"{x:g}" for x in v) + "]"
     if isinstance(v, bool):
         return "true" if v else "false"
     return f"'{v}'" if isinstance(v, str) else f"{v:g}" if isinstance(v, float) else str(v)

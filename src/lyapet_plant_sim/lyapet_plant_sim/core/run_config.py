@@ -57,7 +57,7 @@ class RunConfig:
     def __post_init__(self) -> None:
         validate(self)
         check_wire(self.wire)
-        if self.x0:
+        if self.x0 and get_model(self.model).bind is None:  # a family: sized by its params
             object.__setattr__(self, "x0", tuple(get_model(self.model).check_state(
                 self.x0, "x0").tolist()))
 

@@ -152,11 +152,23 @@ def run_node(prog: str, make_node: Callable[..., Node], args: list | None = None
     finally:
         # a second Ctrl-C (launch sends SIGINT, then SIGTERM) must not cut the report and
         # stats short, nor turn exit 0 into death by a signal: the node is finishing
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(sig, signal.SIG_IGN)
+        _ignore_interrupts()
         _close(node, on_exit)
         rclpy.try_shutdown()
     return 1 if node is not None and failed(node) else 0
+
+
+def _ignore_interrupts() -> None:
+    """Ignore SIGINT and SIGTERM from now on. A second Ctrl-C can land while the handler
+    is being replaced (a terminal and launch both send one): that KeyboardInterrupt is
+    absorbed and the replacement retried."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        while True:
+            try:
+                signal.signal(sig, signal.SIG_IGN)
+                break
+            except KeyboardInterrupt:
+                continue
 
 
 def _close(node: Node | None, on_exit: Callable[[Node], None]) -> None:

@@ -152,12 +152,12 @@ def declare_dataclass(node: Node, cls: type, prefix: str = "", read_only: bool =
     ``only`` restricts the fields declared; fields in ``mutable`` stay settable at run
     time when ``read_only`` is set (the node then validates them in its callback).
 
-    List fields are declared as ``DOUBLE_ARRAY`` (rclpy cannot infer the type of an empty
-    default) and then given the dataclass default when nothing overrides them: a
-    parameter without a value makes rclpy's GetParameters answer nothing at all, and
-    ``ros2 param dump`` print ``ros__parameters: {}``. Values are not range-checked here
-    beyond the descriptor:
-    build the dataclass from the returned mapping to validate them.
+    List fields are declared as ``DOUBLE_ARRAY`` or ``STRING_ARRAY`` (rclpy cannot infer
+    the type of an empty default) and then given the dataclass default when nothing
+    overrides them: a parameter without a value makes rclpy's GetParameters answer nothing
+    at all, and ``ros2 param dump`` print ``ros__parameters: {}``. Values are not
+    range-checked here beyond the descriptor: build the dataclass from the returned
+    mapping to validate them.
 
     Raises
     ------
@@ -195,15 +195,17 @@ def declare_dataclass(node: Node, cls: type, prefix: str = "", read_only: bool =
 
 def _declare_list(node: Node, name: str, info: ParamInfo, desc: ParameterDescriptor
                   ) -> tuple:
-    """A ``DOUBLE_ARRAY`` parameter that always has a value (the override, else the
-    default); read-only afterwards if ``desc`` says so."""
-    value = node.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY,
-                                   _descriptor(info, read_only=False)).value
+    """A ``DOUBLE_ARRAY`` (``STRING_ARRAY`` for names) parameter that always has a value
+    (the override, else the default); read-only afterwards if ``desc`` says so."""
+    kind = (Parameter.Type.STRING_ARRAY if info.item == "string"
+            else Parameter.Type.DOUBLE_ARRAY)
+    value = node.declare_parameter(name, kind, _descriptor(info, read_only=False)).value
     if value is None:
-        value = tuple(float(x) for x in info.default)
-        node.set_parameters([Parameter(name, Parameter.Type.DOUBLE_ARRAY, list(value))])
+        value = tuple(info.default) if info.item == "string" else tuple(
+            float(x) for x in info.default)
+        node.set_parameters([Parameter(name, kind, list(value))])
     if desc.read_only:
-        desc.type = Parameter.Type.DOUBLE_ARRAY.value
+        desc.type = kind.value
         node.set_descriptor(name, desc)
     return tuple(value)
 
@@ -215,8 +217,12 @@ def declare_run(node: Node) -> tuple[RunConfig, PlantModel, Any]:
     """
     run = RunConfig(**declare_dataclass(node, RunConfig))
     model = get_model(run.model)
-    return run, model, model.make_params(declare_dataclass(node, model.params_type,
-                                                           prefix="model_params."))
+    params = model.make_params(declare_dataclass(node, model.params_type,
+                                                 prefix="model_params."))
+    model = model.for_params(params)
+    if run.x0:
+        model.check_state(run.x0, "x0")
+    return run, model, params
 
 
 def validated_update(current: Any, params: Iterable[Parameter], prefix: str = ""

@@ -8,6 +8,7 @@ import sys
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_ros.cli.args import check_horizon, check_timeout, param_option, timeout_option
+from lyapet_ros.cli.checks import check_option, checked
 from lyapet_ros.cli.outputs import output_path, write_output
 from lyapet_ros.core.node_config import MonitorConfig
 from lyapet_ros.core.result import write_json
@@ -43,6 +44,7 @@ def fleet_parser(sub) -> None:
                        help="seed of the vehicles' initial states, S >= 0 (default: 0)")
     fleet.add_argument("--json", metavar="OUT", help="write the JSON report here (default: "
                                                      "none)")
+    check_option(fleet)
     fleet.add_argument("--no-auth", action="store_true",
                        help="run unauthenticated (default: one fresh key for the fleet)")
     bed = fleet.add_argument_group(
@@ -99,9 +101,10 @@ def cmd_fleet(args: argparse.Namespace) -> int:
         raise ParameterError("--seed", args.seed, "S >= 0 (a seed of numpy's default_rng)")
     check_timeout(args.timeout)
     json_out = output_path(args.json, "--json")
-    scen = load_scenario(args.config).with_overrides(
+    scen = checked(load_scenario(args.config).with_overrides(
         t_end=args.t_end, sigma=args.sigma, strategy=args.strategy, period=args.period,
-        real_time_factor=args.real_time_factor, clock_mode="realtime", wire=args.wire)
+        real_time_factor=args.real_time_factor, clock_mode="realtime", wire=args.wire),
+        args.no_check)
     check_horizon(scen.run.t_end, scen.run.sample_period)
     net = _bed(args, scen.run.wire)
     fleet = FleetOptions(vehicles=args.vehicles, processes=args.processes, seed=args.seed,

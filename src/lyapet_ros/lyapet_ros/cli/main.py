@@ -27,6 +27,7 @@ from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_plant_sim.wire.auth import write_key
 from lyapet_ros.cli.args import check_horizon, check_timeout, delay_trace, timeout_option
 from lyapet_ros.cli.args import param_option as _param_option
+from lyapet_ros.cli.checks import check_option, checked
 from lyapet_ros.cli.fleet import cmd_fleet, fleet_parser
 from lyapet_ros.cli.margin import cmd_margin, margin_parser
 from lyapet_ros.cli.outputs import PLOT_SUFFIXES, output_dir, output_path, write_output
@@ -68,6 +69,7 @@ def _scenario_args(p: argparse.ArgumentParser, optional: bool = False) -> None:
     _param_option(p, "--delay-bound", RunConfig, "delay_bound", True, metavar="B")
     p.add_argument("--json", metavar="OUT", help="write the JSON report here (default: none)")
     p.add_argument("--plot", metavar="OUT.png", help="write a PNG plot here (default: none)")
+    check_option(p)
 
 
 def _simulate_parser(sub) -> None:
@@ -246,9 +248,9 @@ def _load(args: argparse.Namespace, **more: Any) -> Scenario:
     scen = load_scenario(args.config)
     for w in scen.warnings:
         print(f"lyapet: warning: {w}", file=sys.stderr)
-    return scen.with_overrides(t_end=args.t_end, sigma=args.sigma, strategy=args.strategy,
-                               period=args.period, tau_scale=args.tau_scale,
-                               delay_bound=args.delay_bound, **more)
+    return checked(scen.with_overrides(
+        t_end=args.t_end, sigma=args.sigma, strategy=args.strategy, period=args.period,
+        tau_scale=args.tau_scale, delay_bound=args.delay_bound, **more), args.no_check)
 
 
 def _outputs(args: argparse.Namespace, result: RunResult) -> None:

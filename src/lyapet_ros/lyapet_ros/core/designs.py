@@ -18,7 +18,6 @@ ROS-free.
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
 from operator import mul as _mul
@@ -27,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from lyapet_plant_sim.core.models import NoParams, PlantModel, acc_tau, get_model
-from lyapet_plant_sim.core.params import ParameterError, from_mapping, param, validate
+from lyapet_plant_sim.core.params import param, validate
 from lyapet_ros.core.rate import LinearRate, PowerRate, Rate
 
 __all__ = [
@@ -39,8 +38,7 @@ __all__ = [
     "AntaTabuada",
     "RotationCounterexample",
     "Relay",
-    "DESIGNS",
-    "make_design",
+    "PAPER_DESIGNS",
 ]
 
 Array = np.ndarray
@@ -89,10 +87,15 @@ class CLFDesign(ABC):
     V_scale: float = 0.5
 
     def __init__(self, model_params: Any, params: Any):
-        self.model: PlantModel = get_model(self.model_name)
+        self.model: PlantModel = get_model(self.model_name).for_params(model_params)
         self.model_params = model_params
         self.params = params
         self.rate: Rate = self._make_rate()
+
+    def __reduce__(self):
+        # rebuilt from its parameters in another process (what it computes and caches,
+        # and a user's system with its closures, stay behind)
+        return type(self), (self.model_params, self.params)
 
     # -- coordinates ---------------------------------------------------------------
     def to_design(self, p: Array) -> Array:
@@ -133,9 +136,14 @@ class CLFDesign(ABC):
     def alpha3(self, r: Array) -> Array:
         """alpha_3(|x|) with V'(x) F(x, U(x)) <= -alpha_3(|x|), eq. (iss1) (Seuret et al.).
 
-        The default is gamma(V) on the sphere of radius r (valid since V = V_scale r^2).
+        The default is gamma(lambda_min(P) r^2) for a quadratic V = x'Px (V >= that on the
+        sphere of radius r, and gamma is increasing).
         """
-        return self.gamma(self.V_scale * np.asarray(r, dtype=float) ** 2)
+        P = self.quadratic_form()
+        if P is None:
+            raise NotImplementedError(f"{self.name}: no alpha_3 without a quadratic V")
+        low = float(np.min(np.linalg.eigvalsh(P)))
+        return self.gamma(low * np.asarray(r, dtype=float) ** 2)
 
     def affine_loop(self) -> AffineLoop | None:
         """The loop's matrices when F(., u) is affine and U linear (None otherwise)."""
@@ -393,27 +401,6 @@ class Relay(CLFDesign):
         return -np.sign(np.asarray(x, dtype=float)) + 0.0   # + 0.0: U(0) = +0, not -0
 
 
-DESIGNS: dict[str, type[CLFDesign]] = {
-    d.name: d for d in (AccBackstepping, AntaTabuada, RotationCounterexample, Relay)
-}
-
-
-def make_design(name: str, model_name: str, model_params: Any,
-                values: Mapping[str, Any] | None = None) -> CLFDesign:
-    """Build a design by name for a model, validating that the two fit.
-
-    Raises
-    ------
-    ParameterError
-        For an unknown design, a design built for another model, or a bad parameter
-        (named ``design_params.<field>``).
-    """
-    cls = DESIGNS.get(name)
-    if cls is None:
-        raise ParameterError("design", name, "one of " + ", ".join(map(repr, DESIGNS)))
-    if cls.model_name != model_name:
-        fits = [d for d, c in DESIGNS.items() if c.model_name == model_name]
-        raise ParameterError("design", name, f"a design for model '{model_name}': "
-                             + (", ".join(map(repr, fits)) or "none exists"))
-    params = from_mapping(cls.params_type, values or {}, where="design_params.")
-    return cls(model_params, params)
+#: the paper's designs (:mod:`lyapet_ros.core.design_registry` has every design)
+PAPER_DESIGNS: tuple[type[CLFDesign], ...] = (AccBackstepping, AntaTabuada,
+                                              RotationCounterexample, Relay)

@@ -13,11 +13,12 @@ On the sublevel set B(x*) = {x : V(x) <= V(x*)} (eq. b):
   min{0, -gamma'(v)}, which is never positive and would make the C^1 branch vacuous; its
   proof uses -gamma' <= rho, i.e. the max. For non-decreasing gamma, rho = 0.
 
-For a design with a linear closed loop (:meth:`CLFDesign.affine_loop`) the values are exact:
-F(., u) is affine, so kappa is the spectral norm of A; nu = 2 V_scale for V = V_scale |x|^2;
-and M, the sup of a degree-0 homogeneous ratio, is taken over the unit sphere. Otherwise
-they are estimated over B(x*) by sampling plus local optimisation and labelled
-``"estimate"`` -- a number, not a bound -- everywhere they are shown.
+For a design with a linear closed loop (:meth:`CLFDesign.affine_loop`) and a quadratic
+V = x'Px the values are exact: F(., u) is affine, so kappa is the spectral norm of A;
+nu = 2 lambda_max(P); and M, the sup of a degree-0 homogeneous ratio, is taken over the unit
+sphere. Otherwise they are estimated over B(x*) (a ball, an ellipsoid or any star-shaped
+sublevel set: :mod:`lyapet_ros.core.sublevel`) by sampling plus local optimisation and
+labelled ``"estimate"`` -- a number, not a bound -- everywhere they are shown.
 
 :class:`TauTable` tabulates them over the sublevel sets of B(x0) once, before a run, for
 the scheduled and periodic strategies. The module is ROS-free.
@@ -30,6 +31,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
+from lyapet_ros.core import sublevel
 from lyapet_ros.core.designs import CLFDesign
 
 __all__ = ["DwellConstants", "dwell_constants", "exact_constants", "estimate_constants",
@@ -81,23 +83,33 @@ def _jacobian(fun, x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
     return np.stack(cols, axis=-1)
 
 
-def _sup_over_ball(f, R: float, n: int, rng: np.random.Generator, samples: int,
-                   exclude_zero: bool = False) -> float:
-    """sup of a scalar function over the ball |x| <= R: sampling, then Nelder-Mead."""
+def _sup_over_set(f, radius, n: int, rng: np.random.Generator, samples: int,
+                  exclude_zero: bool = False, inside=None) -> float:
+    """sup of a scalar function over a star-shaped set given by its ``radius(d)`` along
+    unit directions (rows of d): sampling, then Nelder-Mead, which projects its points onto
+    the set along their rays, or, given ``inside(y)`` (where the radius costs a bisection),
+    rejects the points outside."""
     d = rng.normal(size=(samples, n))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
+    R = radius(d)[:, None]
     r = R * rng.uniform(0, 1, size=(samples, 1)) ** (1.0 / n)
-    pts = np.vstack([d * r, d[: samples // 4] * R])         # interior and boundary
+    pts = np.vstack([d * r, d[: samples // 4] * R[: samples // 4]])   # interior, boundary
     if exclude_zero:
-        pts = pts[np.linalg.norm(pts, axis=1) > 1e-9 * max(R, 1e-300)]
+        pts = pts[np.linalg.norm(pts, axis=1) > 1e-9 * max(float(np.max(R)), 1e-300)]
     vals = np.asarray(f(pts), dtype=float)
     best = float(np.max(vals))
     if best >= UNBOUNDED:
         return best
+    scale = float(np.max(R))
     for i in np.argsort(vals)[-3:]:
         def neg(y):
             ny = np.linalg.norm(y)
-            y = y if ny <= R else y * (R / ny)             # project onto the ball
+            if inside is not None:
+                if not inside(y):
+                    return 1e300                         # outside: the worst value
+            elif ny > 0:                                 # project onto the set
+                ry = float(radius((y / ny)[None, :])[0])
+                y = y if ny <= ry else y * (ry / ny)
             if exclude_zero and np.linalg.norm(y) == 0:
                 return 0.0
             v = float(np.asarray(f(y[None, :]))[0])
@@ -106,11 +118,15 @@ def _sup_over_ball(f, R: float, n: int, rng: np.random.Generator, samples: int,
             return -v
         try:
             res = minimize(neg, pts[i], method="Nelder-Mead", options={
-                "xatol": 1e-9 * max(R, 1e-12), "fatol": 1e-12, "maxiter": 400})
+                "xatol": 1e-9 * max(scale, 1e-12), "fatol": 1e-12, "maxiter": 400})
         except _Unbounded as e:
             return e.value
         best = max(best, -float(res.fun))
     return best
+
+
+def _unit_ball(d: np.ndarray) -> np.ndarray:
+    return np.ones(len(d))
 
 
 #: a sup estimate that reaches this is taken as unbounded on the ball and not refined
@@ -127,23 +143,30 @@ def estimate_constants(design: CLFDesign, x_star: np.ndarray, samples: int = 400
                        seed: int = 0) -> DwellConstants:
     """Numerical estimates of kappa, nu, M, rho over B(x*) (labelled ``"estimate"``).
 
-    Assumes a radially symmetric quadratic V (V = c |x|^2), so that B(x*) is the ball of
-    radius sqrt(V(x*) / c); every design of the paper has one.
+    B(x*) is sampled through its radius along each direction
+    (:func:`lyapet_ros.core.sublevel.level_radius`): a ball for V = c |x|^2, an ellipsoid
+    for V = x'Px, any star-shaped sublevel set otherwise.
     """
     x_star = np.asarray(x_star, dtype=float)
     Vs = float(design.V(x_star))
-    R = math.sqrt(Vs / design.V_scale)
     n = x_star.size
     rng = np.random.default_rng(seed)
     u_star = design.U(x_star)
-    if R == 0.0:
+    if Vs == 0.0:
         return DwellConstants(0.0, 0.0, 0.0, 0.0, "estimate")
-    kappa = _sup_over_ball(lambda x: np.linalg.norm(
+
+    def radius(d):
+        return sublevel.level_radius(design, Vs, d)
+    inside = None if design.quadratic_form() is not None else (
+        lambda y: float(design.V(y)) <= Vs)
+    kappa = _sup_over_set(lambda x: np.linalg.norm(
         _jacobian(lambda y: design.F(y, np.broadcast_to(u_star, y.shape[:-1] + u_star.shape)),
-                  x), ord=2, axis=(1, 2)), R, n, rng, samples)
-    nu = _sup_over_ball(lambda x: np.linalg.norm(_jacobian(design.grad_V, x), ord=2,
-                                                 axis=(1, 2)), R, n, rng, samples // 4)
-    M = _sup_over_ball(lambda x: m_ratio(design, x), R, n, rng, samples, exclude_zero=True)
+                  x), ord=2, axis=(1, 2)), radius, n, rng, samples, inside=inside)
+    nu = _sup_over_set(lambda x: np.linalg.norm(_jacobian(design.grad_V, x), ord=2,
+                                                axis=(1, 2)), radius, n, rng, samples // 4,
+                       inside=inside)
+    M = _sup_over_set(lambda x: m_ratio(design, x), radius, n, rng, samples, exclude_zero=True,
+                      inside=inside)
     return DwellConstants(kappa, nu, M, rho_of(design, Vs), "estimate")
 
 
@@ -159,21 +182,24 @@ _M_SPHERE: dict = {}     # memo of the pure sup over the unit sphere, per design
 
 
 def exact_constants(design: CLFDesign) -> DwellConstants | None:
-    """Exact kappa, nu, M (valid on every B(x*)) for a linear closed loop, else None.
+    """Exact kappa, nu, M (valid on every B(x*)) for a linear closed loop with a quadratic
+    V = x'Px, else None.
 
-    kappa = |A|_2 (F(., u) = A x + B u), nu = 2 V_scale, and M is the sup over the unit
-    sphere of the degree-0 homogeneous ratio of eq. (non-degen1) with Fbar = A_cl x
-    (dense sampling plus local refinement).
+    kappa = |A|_2 (F(., u) = A x + B u), nu = 2 lambda_max(P) (V' = 2 P x), and M is the
+    sup over the unit sphere of the degree-0 homogeneous ratio of eq. (non-degen1) with
+    Fbar = A_cl x (dense sampling plus local refinement).
     """
-    loop = design.affine_loop()
-    if loop is None:
+    loop, P = design.affine_loop(), design.quadratic_form()
+    if loop is None or P is None:
         return None
     key = (type(design).__name__, design.params, design.model_params)
     if key not in _M_SPHERE:
-        _M_SPHERE[key] = _sup_over_ball(lambda x: m_ratio(design, x), 1.0, loop.A.shape[0],
-                                        np.random.default_rng(0), 20000, exclude_zero=True)
-    return DwellConstants(float(np.linalg.norm(loop.A, 2)), 2.0 * design.V_scale,
-                          _M_SPHERE[key], 0.0, "bound")
+        _M_SPHERE[key] = _sup_over_set(lambda x: m_ratio(design, x), _unit_ball,
+                                       loop.A.shape[0], np.random.default_rng(0), 20000,
+                                       exclude_zero=True)
+    return DwellConstants(float(np.linalg.norm(loop.A, 2)),
+                          2.0 * float(np.max(np.linalg.eigvalsh(P))), _M_SPHERE[key], 0.0,
+                          "bound")
 
 
 def dwell_constants(design: CLFDesign, x_star: np.ndarray) -> DwellConstants:
@@ -215,16 +241,34 @@ def tau_min(design: CLFDesign, x0: np.ndarray, sigma: float, samples: int = 64,
             seed: int = 1) -> float:
     """tau_min(x0) = inf over B(x0) of tau(x), eq. (tau-min).
 
-    Evaluated at x0 and at points of B(x0) (with the sup-over-B constants, tau is
-    non-increasing in V, so the infimum is attained at the boundary; the samples check it).
+    The constants are sups over B(x*), so nu, M and rho depend on V(x*) alone and grow
+    with it; kappa also depends on u* = U(x*), unless the input enters F additively
+    through a constant matrix (F(x, u1) - F(x, u2) the same at every x), as in every
+    design here. Then tau(x) is a non-increasing function of V(x) and the infimum is
+    tau(x0) itself; otherwise it is taken over x0 and points of B(x0), on its boundary
+    and inside.
     """
     x0 = np.asarray(x0, dtype=float)
-    R = math.sqrt(float(design.V(x0)) / design.V_scale)
     rng = np.random.default_rng(seed)
     d = rng.normal(size=(samples, x0.size))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
+    R = sublevel.level_radius(design, float(design.V(x0)), d)[:, None]
     pts = np.vstack([x0, d * R, d * R * rng.uniform(0.05, 1, size=(samples, 1))])
+    if _level_only(design, x0, pts):
+        return tau(design, x0, sigma)
     return min(tau(design, p, sigma) for p in pts)
+
+
+def _level_only(design: CLFDesign, x0: np.ndarray, pts: np.ndarray) -> bool:
+    """Whether the constants on B(x*) depend on V(x*) alone: exact ones do; estimated
+    ones when F(x, U(x0)) - F(x, 0) is the same at the points ``pts`` (to rounding), so
+    that the Jacobian of F(., u*) in kappa does not depend on u*."""
+    if exact_constants(design) is not None:
+        return True
+    u1 = np.asarray(design.U(x0), dtype=float)
+    D = design.F(pts, np.broadcast_to(u1, pts.shape[:-1] + u1.shape)) - design.F(
+        pts, np.zeros(pts.shape[:-1] + u1.shape))
+    return bool(np.all(np.abs(D - D[0]) <= 1e-9 * max(1.0, float(np.max(np.abs(D))))))
 
 
 def tau0(design: CLFDesign, x_star: np.ndarray, sigma: float, sigma_t: float, K: float,
@@ -270,11 +314,8 @@ class TauTable:
     def __init__(self, design: CLFDesign, V_max: float, levels: int = 25,
                  decades: float = 12.0):
         self.design = design
-        n = len(design.coord_names)
-        e1 = np.zeros(n)
-        e1[0] = 1.0
         self.V = V_max * np.logspace(0.0, -decades, levels)          # decreasing
-        self.constants = [dwell_constants(design, e1 * math.sqrt(v / design.V_scale))
+        self.constants = [dwell_constants(design, sublevel.level_point(design, v))
                           for v in self.V]
         self.kind = "bound" if all(c.kind == "bound" for c in self.constants) else "estimate"
 
@@ -297,6 +338,5 @@ class TauTable:
 
     def tau0(self, V: float, sigma: float, sigma_t: float, K: float) -> float:
         """tau^0(x) of eqs. (tau2)/(tau2+) for V(x) = V."""
-        e1 = np.zeros(len(self.design.coord_names))
-        e1[0] = math.sqrt(V / self.design.V_scale)
-        return tau0(self.design, e1, sigma, sigma_t, K, self.constants_for(V))
+        return tau0(self.design, sublevel.level_point(self.design, V), sigma, sigma_t, K,
+                    self.constants_for(V))

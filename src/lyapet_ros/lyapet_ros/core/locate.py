@@ -59,5 +59,7 @@ def scan_interval(design: CLFDesign, flow: ZohFlow, margin: Margin, remaining: f
         if not bool(margin(at_end)[1]):
             return None, np.concatenate(ts), np.vstack(ps)
         lo, hi = (offsets[-1] if offsets.size else 0.0), remaining
+    if lo == 0.0 and g(0.0) >= 0.0:          # firing already at the event itself: the
+        return 0.0, np.zeros(1), flow.x0[None, :]     # feedback does not achieve sigma gamma
     s = brentq(g, lo, hi, xtol=tol, rtol=4 * np.finfo(float).eps)
     return s, np.concatenate(ts), np.vstack(ps)

@@ -11,7 +11,7 @@ from dataclasses import dataclass, fields
 from lyapet_plant_sim.core.models import MODELS
 from lyapet_plant_sim.core.params import param, validate
 from lyapet_plant_sim.core.run_config import PlantConfig, RunConfig
-from lyapet_ros.core.designs import DESIGNS
+from lyapet_ros.core.design_registry import DESIGNS
 from lyapet_ros.core.strategies import STRATEGIES, StrategyOptions
 
 __all__ = ["MonitorConfig", "MeterConfig", "RelayConfig", "RELAY_RUN_FIELDS", "known_parameters",
@@ -30,6 +30,9 @@ class MonitorConfig(StrategyOptions):
     reset_jump: float = param(0.5, "a stamp this much older than the last one is a sim "
                               "reset (re-initialise); a smaller step back is stale [s]",
                               low=0.0, low_open=True)
+    check_assumptions: bool = param(True, "before the run, check V > 0 and W(x, U(x)) <= "
+                                    "-gamma(V(x)) (eq. (inf-u-gamma)) on a dense sample of "
+                                    "B(x0); a failure exits 2 (false: a WARN)")
 
     def __post_init__(self) -> None:
         validate(self)

@@ -189,6 +189,16 @@ class RunResult:
         """A copy with fields replaced."""
         return replace(self, **changes)
 
+    def plot(self, path: str | None = None, title: str | None = None):
+        """The run as a matplotlib ``Figure`` (states, V against its bound, control,
+        events, inter-event times; :func:`lyapet_ros.report.plot.report_figure`), also
+        written as a PNG to ``path`` when given."""
+        from lyapet_ros.report.plot import report_figure, save_png  # plots on demand
+        fig = report_figure(self, title)
+        if path is not None:
+            save_png(fig, path)
+        return fig
+
     def to_json(self) -> dict:
         """The report: plain JSON data, the same keys for every source."""
         ctrl = self.controls

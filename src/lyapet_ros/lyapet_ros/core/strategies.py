@@ -298,9 +298,12 @@ class PredictiveRule(ScheduledRule):
 
 
 def _tabuada_threshold(design: CLFDesign, sigma: float) -> float:
-    loop = design.affine_loop()
-    lam = -float(np.max(np.linalg.eigvalsh(0.5 * (loop.A_cl + loop.A_cl.T))))
-    return (1.0 - sigma) * lam / float(np.linalg.norm(loop.B @ loop.K, 2))
+    """Tabuada's c = (1 - sigma) lambda_min(Q) / (2 |P B K|) for V = x'Px with
+    A_cl'P + P A_cl = -Q (c = (1 - sigma) lambda / |B K| for P = I / 2)."""
+    loop, P = design.affine_loop(), design.quadratic_form()
+    S = loop.A_cl.T @ P + P @ loop.A_cl
+    lam = -float(np.max(np.linalg.eigvalsh(0.5 * (S + S.T))))
+    return (1.0 - sigma) * lam / (2.0 * float(np.linalg.norm(P @ loop.B @ loop.K, 2)))
 
 
 @_register
@@ -320,9 +323,10 @@ class TabuadaRule(MarginRule):
 
     @classmethod
     def check(cls, design: CLFDesign, o: StrategyOptions) -> None:
-        if design.affine_loop() is None:
+        if design.affine_loop() is None or design.quadratic_form() is None:
             raise ParameterError("strategy", cls.name, "a design with a linear closed loop "
-                                 "(acc_backstepping with constant tau)")
+                                 "and a quadratic V (acc_backstepping with constant tau, "
+                                 "lqr, linear)")
 
     @classmethod
     def build(cls, design, o, x0=None, t_end=math.inf, table=None):
@@ -347,6 +351,12 @@ class SeuretRule(MarginRule):
         d = self.design
         r = np.sqrt((np.asarray(X) ** 2).sum(axis=-1))
         return event_margin(d.W(X, u_n) if W is None else W, d.alpha3(r), self.sigma)
+
+    @classmethod
+    def check(cls, design: CLFDesign, o: StrategyOptions) -> None:
+        if design.quadratic_form() is None:
+            raise ParameterError("strategy", cls.name, "a design with a quadratic V (alpha_3 "
+                                 "of eq. (iss1) from it): not design 'python'")
 
     @classmethod
     def build(cls, design, o, x0=None, t_end=math.inf, table=None):

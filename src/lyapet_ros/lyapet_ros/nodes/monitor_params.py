@@ -8,29 +8,46 @@ from lyapet_plant_sim.core.models import MODELS
 from lyapet_plant_sim.core.params_file import closest
 from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_plant_sim.node.parameters import declare_dataclass, declare_run, given_parameters
-from lyapet_ros.core.designs import DESIGNS, CLFDesign, make_design
+from lyapet_ros.core.assumptions import AssumptionError, require_assumptions
+from lyapet_ros.core.design_registry import DESIGNS, make_design
+from lyapet_ros.core.designs import CLFDesign
 from lyapet_ros.core.node_config import MonitorConfig, known_parameters
 
 __all__ = ["declare_monitor", "warn_unknown", "monitor_usage_groups"]
 
 
-def declare_monitor(node: Node, mutable: tuple[str, ...] = ()
+def declare_monitor(node: Node, mutable: tuple[str, ...] = (), check: bool = False
                     ) -> tuple[RunConfig, MonitorConfig, CLFDesign]:
     """Declare the run's, the monitor's and the design's parameters; return them validated.
 
-    ``mutable`` names monitor settings that stay settable at run time.
+    ``mutable`` names monitor settings that stay settable at run time; with ``check`` the
+    design is checked on B(x0) (:func:`~lyapet_ros.core.assumptions.require_assumptions`)
+    unless ``check_assumptions`` is false (then a failure is a WARN).
 
     Raises
     ------
     ParameterError
-        For an unknown model or design, a design that does not fit the model, or any
-        parameter outside its range.
+        For an unknown model or design, a design that does not fit the model, any
+        parameter outside its range, or (:class:`AssumptionError`) a design that fails
+        the check.
     """
     run, model, model_params = declare_run(node)
     config = MonitorConfig(**declare_dataclass(node, MonitorConfig, mutable=mutable))
     dvals = declare_dataclass(node, DESIGNS[config.design].params_type, prefix="design_params.")
     warn_unknown(node)
-    return run, config, make_design(config.design, model.name, model_params, dvals)
+    design = make_design(config.design, model.name, model_params, dvals)
+    if check and run.x0:
+        try:
+            c = require_assumptions(design, run.x0, hint="-p check_assumptions:=false runs "
+                                    "anyway" if config.check_assumptions else "")
+            if c.skipped:
+                node.get_logger().warning(f"the check of the assumptions is skipped: "
+                                          f"{c.skipped}")
+        except AssumptionError as e:
+            if config.check_assumptions:
+                raise
+            node.get_logger().warning(f"check_assumptions is false: {e}")
+    return run, config, design
 
 
 def warn_unknown(node: Node) -> list[str]:

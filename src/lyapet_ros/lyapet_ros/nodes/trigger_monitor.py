@@ -68,7 +68,7 @@ class TriggerMonitor(Node):
         super().__init__(node_name, **kwargs)
         record_node_arguments(self, kwargs.get("cli_args"), kwargs.get("parameter_overrides"))
         self.callback_errors: dict[str, int] = {}
-        self.run, config, self.design = declare_monitor(self, mutable=("sigma",))
+        self.run, config, self.design = declare_monitor(self, mutable=("sigma",), check=True)
         self.monitor = MonitorLoop(self.design, config, self._make_rule(config),
                                    delay_plan(self.run, self.design), self.run.sample_period)
         self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)

@@ -54,7 +54,8 @@ class SimConfig:
                            "has it, as plant_sim does in realtime); the delay-aware rule "
                            "always does")
     zeno_gap: float = param(0.0, "Zeno guard: end the run (status zeno_gap) when two "
-                            "events are closer than this [s]; 0 = off", low=0.0)
+                            "events are closer than this [s] (two at one instant end it "
+                            "always); 0 = off", low=0.0)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -98,8 +99,8 @@ class Recorder:
         if len(self.events) >= self.config.max_events:
             return "max_events"
         ev, gap = self.events, self.config.zeno_gap
-        if len(ev) > 1 and gap > 0 and ev[-1] - ev[-2] < gap:
-            return "zeno_gap"
+        if len(ev) > 1 and (ev[-1] == ev[-2] or (gap > 0 and ev[-1] - ev[-2] < gap)):
+            return "zeno_gap"          # (two events at one instant: no progress, guard on)
         return None
 
     def took_effect(self, a) -> None:

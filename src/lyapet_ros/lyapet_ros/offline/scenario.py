@@ -35,7 +35,8 @@ from lyapet_plant_sim.core.params_file import (
     read_params_file,
 )
 from lyapet_plant_sim.core.run_config import PlantConfig, RunConfig
-from lyapet_ros.core.designs import CLFDesign, make_design
+from lyapet_ros.core.design_registry import make_design
+from lyapet_ros.core.designs import CLFDesign
 from lyapet_ros.core.node_config import MonitorConfig, known_parameters
 from lyapet_ros.core.result import RunResult
 from lyapet_ros.core.strategies import make_strategy
@@ -233,9 +234,11 @@ def load_scenario(name_or_path: str) -> Scenario:
     mon_p = flatten(node_parameters(data, "trigger_monitor", path))
     run = _pick(RunConfig, plant_p)
     model = get_model(run.model)
+    model_params = model.make_params(_mapping(plant_p, "model_params.", f"model '{model.name}'"))
+    model = model.for_params(model_params)
     if not run.x0:
         raise ParameterError("x0", [], f"{model.n_states} finite numbers in {path}")
-    model_params = model.make_params(_mapping(plant_p, "model_params.", f"model '{model.name}'"))
+    model.check_state(run.x0, "x0")
     monitor = _pick(MonitorConfig, mon_p)
     design_params = _mapping(mon_p, "design_params.", f"design '{monitor.design}'")
     scen = Scenario(name=run.scenario or path.stem, path=path, run=run,

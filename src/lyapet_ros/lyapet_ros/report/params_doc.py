@@ -13,7 +13,7 @@ from pathlib import Path
 from lyapet_plant_sim.core.models import MODELS
 from lyapet_plant_sim.core.params import format_default, param_infos
 from lyapet_plant_sim.core.run_config import PlantConfig, RunConfig
-from lyapet_ros.core.designs import DESIGNS
+from lyapet_ros.core.design_registry import DESIGNS
 from lyapet_ros.core.node_config import RELAY_RUN_FIELDS, MeterConfig, MonitorConfig, RelayConfig
 from lyapet_ros.offline.recorder import SimConfig
 from lyapet_ros.offline.scenario import OFFLINE_PARAMETERS, OFFLINE_SECTION

@@ -7,13 +7,14 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from lyapet_ros.core.result import RunResult
+if TYPE_CHECKING:         # a result draws itself with this module (RunResult.plot)
+    from lyapet_ros.core.result import RunResult
 
-__all__ = ["plot_report", "plot_compare"]
+__all__ = ["plot_report", "report_figure", "save_png", "plot_compare"]
 
 
 def _pyplot():
@@ -24,16 +25,30 @@ def _pyplot():
 
 
 def plot_report(result: RunResult, path: str | Path, title: str | None = None) -> Path:
-    """Write a PNG with five panels, like the paper's Fig. 3 / Fig. 4.
+    """Write a PNG with five panels, like the paper's Fig. 3 / Fig. 4
+    (:func:`report_figure`)."""
+    return save_png(report_figure(result, title), path)
 
-    Panels: physical states; V(t) and Gamma^-1(Gamma(V0) - sigma t) (log scale);
-    control (zero-order hold); event raster; histogram of inter-event times.
-    """
-    plt = _pyplot()
+
+def save_png(fig, path: str | Path) -> Path:
+    """Write a figure as a PNG (the directory made as needed)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90, format=None if path.suffix else "png")
+    return path
+
+
+def report_figure(result: RunResult, title: str | None = None):
+    """A matplotlib ``Figure`` with five panels: physical states; V(t) and
+    Gamma^-1(Gamma(V0) - sigma t) (log scale); control (zero-order hold); event raster;
+    histogram of inter-event times. Made without pyplot: no backend is chosen or changed
+    (a notebook shows it as it is, a script saves it)."""
+    from matplotlib.figure import Figure  # lazily: heavy, and needed only for plots
     t, p, V, bound = result.t, result.p, result.V, result.bound
     ev, u, t_end = result.event_times, result.controls, result.t_end
 
-    fig, ax = plt.subplots(5, 1, figsize=(8, 11), constrained_layout=True)
+    fig = Figure(figsize=(8, 11), layout="constrained")
+    ax = fig.subplots(5, 1)
     for i, name in enumerate(result.state_names):
         ax[0].plot(t, p[:, i], label=name)
     ax[0].set_ylabel("state")
@@ -65,11 +80,7 @@ def plot_report(result: RunResult, path: str | Path, title: str | None = None) -
     ax[4].set_ylabel("count")
 
     fig.suptitle(title or f"{result.scenario}: {result.strategy} ({result.source})")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90, format=None if Path(path).suffix else "png")
-    plt.close(fig)
-    return path
+    return fig
 
 
 def plot_compare(result: Mapping[str, Any], path: str | Path) -> Path:

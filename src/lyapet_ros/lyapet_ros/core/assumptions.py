@@ -1,0 +1,175 @@
+"""The paper's assumptions, checked before a run, not taken on trust.
+
+On the sublevel set B(x0) = {x : V(x) <= V(x0)} (eq. (b), the set the dwell machinery
+works on, :mod:`lyapet_ros.core.sublevel`), a dense sample -- a scrambled Sobol design
+mapped into the set, plus Sobol directions on its boundary, plus x0 itself -- is checked
+for
+
+* V positive definite: V(x) > 0 at every sampled x != 0 (and V(0) = 0);
+* the gamma-stabilising condition of eq. (inf-u-gamma) for the design's feedback:
+  W(x, U(x)) <= -gamma(V(x)), eq. (w), to a relative tolerance ``rtol`` of rounding.
+
+:func:`check_assumptions` returns what it found, the worst point included (the largest
+W(x, U(x)) + gamma(V(x)) relative to gamma(V(x))); :func:`require_assumptions` raises
+:class:`AssumptionError`, one line giving x, W and -gamma(V), when a condition fails.
+A sample is evidence, not a proof: a violation is certain, a pass is a pass on these
+points. The module is ROS-free.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import ndtri
+
+from lyapet_plant_sim.core.params import ParameterError
+from lyapet_ros.core import sublevel
+from lyapet_ros.core.designs import CLFDesign
+
+__all__ = ["AssumptionCheck", "AssumptionError", "check_assumptions", "require_assumptions",
+           "ball_sample"]
+
+
+class AssumptionError(ParameterError):
+    """The design fails an assumption of the theory on B(x0): one line naming it, the
+    worst point, W and -gamma(V) (a :class:`ParameterError`, so every command and node
+    exits 2 with the line)."""
+
+    def __init__(self, message: str):
+        ValueError.__init__(self, message)
+        self.name, self.value, self.allowed = "x0", None, message
+
+    def __reduce__(self):
+        return type(self), (str(self),)
+
+
+@dataclass(frozen=True)
+class AssumptionCheck:
+    """What :func:`check_assumptions` found on B(x0).
+
+    Attributes
+    ----------
+    points : int
+        Points checked (x0, the interior design and the boundary).
+    V_star : float
+        V(x0), the level of B(x0).
+    x : ndarray
+        The worst point, in design coordinates.
+    W : float
+        W(x, U(x)) there.
+    minus_gamma_V : float
+        -gamma(V(x)) there.
+    excess : float
+        (W + gamma(V)) / gamma(V) there: <= 0 where eq. (inf-u-gamma) holds.
+    V_positive : bool
+        V(x) > 0 at every sampled x != 0.
+    V_min_x : ndarray
+        The sampled x != 0 with the smallest V(x) / |x|^2.
+    ok : bool
+        Both conditions hold on the sample (to ``rtol``).
+    skipped : str
+        Why nothing was checked (V(x0) not finite: no set to sample), else ``""``.
+    """
+
+    points: int
+    V_star: float
+    x: np.ndarray
+    W: float
+    minus_gamma_V: float
+    excess: float
+    V_positive: bool
+    V_min_x: np.ndarray
+    ok: bool
+    skipped: str = ""
+
+
+def ball_sample(design: CLFDesign, V_star: float, interior: int = 4096,
+                boundary: int = 1024, seed: int = 0) -> np.ndarray:
+    """Points of B(x*) = {V <= V_star}: a scrambled Sobol design mapped into the set (a
+    direction from n Gaussian coordinates, the radius fraction u^(1/n) from one more) and
+    Sobol directions on its boundary. Counts are rounded up to powers of two."""
+    from scipy.stats import qmc  # loaded by the check only (scipy.stats costs 0.5 s)
+    n = len(design.coord_names)
+    inner = qmc.Sobol(n + 1, scramble=True, seed=seed).random_base2(_log2(interior))
+    edge = qmc.Sobol(n, scramble=True, seed=seed + 1).random_base2(_log2(boundary))
+    eps = 1e-12
+    d_in = sublevel.unit_directions(ndtri(np.clip(inner[:, :n], eps, 1 - eps)))
+    d_edge = sublevel.unit_directions(ndtri(np.clip(edge, eps, 1 - eps)))
+    s = inner[:, n:] ** (1.0 / n)
+    r_in = sublevel.level_radius(design, V_star, d_in)[:, None]
+    r_edge = sublevel.level_radius(design, V_star, d_edge)[:, None]
+    return np.vstack([s * r_in * d_in, r_edge * d_edge])
+
+
+def _log2(count: int) -> int:
+    return max(1, int(np.ceil(np.log2(max(count, 2)))))
+
+
+def check_assumptions(design: CLFDesign, p0: np.ndarray, interior: int = 4096,
+                      boundary: int = 1024, seed: int = 0, rtol: float = 1e-9
+                      ) -> AssumptionCheck:
+    """Check V > 0 and W(x, U(x)) <= -gamma(V(x)) (eq. (inf-u-gamma)) on B(x0).
+
+    Parameters
+    ----------
+    design : CLFDesign
+    p0 : array_like
+        The initial state, in physical coordinates.
+    interior, boundary : int
+        Sample sizes (rounded up to powers of two).
+    seed : int
+        Scrambling seed of the Sobol designs.
+    rtol : float
+        W + gamma(V) up to ``rtol`` max(|W|, gamma(V)) counts as rounding, not a violation.
+    """
+    x0 = np.asarray(design.to_design(np.asarray(p0, dtype=float)), dtype=float)
+    V_star = float(design.V(x0))
+    if not np.isfinite(V_star):
+        return AssumptionCheck(0, V_star, x0, np.nan, np.nan, np.nan, True, x0, True,
+                               skipped=f"V(x0) = {V_star:g} is not finite")
+    X = np.vstack([x0[None, :], ball_sample(design, V_star, interior, boundary, seed)])
+    X = X[np.linalg.norm(X, axis=1) > 0]
+    V = np.asarray(design.V(X), dtype=float)
+    g = np.asarray(design.gamma(np.maximum(V, 0.0)), dtype=float)
+    W = np.asarray(design.W(X, design.U(X)), dtype=float)
+    scale = np.maximum(np.maximum(np.abs(W), g), np.finfo(float).tiny)
+    excess = np.where(np.isfinite(W + g), (W + g) / scale, np.inf)
+    i = int(np.argmax(excess))
+    r2 = (X * X).sum(axis=1)
+    j = int(np.argmin(np.where(r2 > 0, V / r2, np.inf)))
+    V_pos = bool(np.all(V > 0)) and float(design.V(np.zeros_like(x0))) == 0.0
+    return AssumptionCheck(points=len(X), V_star=V_star, x=X[i], W=float(W[i]),
+                           minus_gamma_V=-float(g[i]), excess=float(excess[i]),
+                           V_positive=V_pos, V_min_x=X[j],
+                           ok=V_pos and bool(excess[i] <= rtol))
+
+
+def require_assumptions(design: CLFDesign, p0: np.ndarray, hint: str = "",
+                        **options) -> AssumptionCheck:
+    """:func:`check_assumptions`, raising :class:`AssumptionError` when one fails
+    (``hint``, e.g. ``"--no-check runs anyway"``, ends the line).
+
+    Raises
+    ------
+    AssumptionError
+        One line: which condition, the worst point x (design coordinates), W(x, U(x)) and
+        -gamma(V(x)) there, and how many points were checked.
+    """
+    c = check_assumptions(design, p0, **options)
+    names = design.coord_names
+    if not c.V_positive:
+        x = _point(names, c.V_min_x)
+        raise AssumptionError(f"design '{design.name}': V is not positive definite on B(x0): "
+                              f"V(x) = {float(design.V(c.V_min_x)):.6g} at x = {x} (of "
+                              f"{c.points} points checked)" + (f"; {hint}" if hint else ""))
+    if not c.ok:
+        raise AssumptionError(
+            f"design '{design.name}' is not gamma-stabilising on B(x0) (eq. (inf-u-gamma)): "
+            f"W(x, U(x)) = {c.W:.6g} > -gamma(V(x)) = {c.minus_gamma_V:.6g} at x = "
+            f"{_point(names, c.x)}, the worst of {c.points} points checked"
+            + (f"; {hint}" if hint else ""))
+    return c
+
+
+def _point(names, x: np.ndarray) -> str:
+    return "(" + ", ".join(f"{k}={v:.6g}" for k, v in zip(names, x)) + ")"
