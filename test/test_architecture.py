@@ -38,7 +38,7 @@ LAYERS = {
     f"{LR}.cli": (False, {f"{PS}.core", f"{PS}.wire", f"{LR}.core", f"{LR}.offline",
                           f"{LR}.meter", f"{LR}.report", f"{LR}.net", f"{LR}.tools"}),
 }
-LAZY_OK = {f"{LR}.cli.main", f"{LR}.cli.fleet",
+LAZY_OK = {f"{LR}.cli.main", f"{LR}.cli.fleet", f"{LR}.cli.net",
            # a result draws itself with the report layer's figure, loaded only when asked;
            # the API runs the nodes (tools) only when run_dds is called
            f"{LR}.core.result", f"{LR}.api.run",

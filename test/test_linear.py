@@ -206,9 +206,9 @@ def test_a_rate_too_fast_for_the_feedback_is_refused_with_the_worst_point():
 
 
 def test_the_ellipsoid_of_a_general_p_is_sampled_inside_and_on_its_boundary():
-    from lyapet_ros.core.assumptions import ball_sample
+    from lyapet_ros.core.sublevel import sobol_sample
     d = load_scenario("dc_motor_lqr").design
-    X = ball_sample(d, 2.0)
+    X = sobol_sample(d, 2.0)
     V = d.V(X)
     assert V.max() == pytest.approx(2.0, rel=1e-12) and np.all(V <= 2.0 * (1 + 1e-12))
     assert np.sum(np.isclose(V, 2.0, rtol=1e-12)) >= 1024

@@ -66,16 +66,20 @@ def cleanly(out: str, node: str) -> bool:
                for ln in out.splitlines())
 
 
-def test_ros2_launch_runs_a_scenario_to_a_complete_report(workspace, tmp_path, domain_id):
+# the relay: t0, t1; the pendulum: a plant and CLF from a Python module, found by the
+# name its package registers in the entry-point group lyapet.systems of the install space
+@pytest.mark.parametrize("config, events", [("relay", 2), ("pendulum", 16)])
+def test_ros2_launch_runs_a_scenario_to_a_complete_report(workspace, tmp_path, domain_id,
+                                                          config, events):
     report, key = tmp_path / "report.json", tmp_path / "run.key"
     write_key(key)
-    p = ros2(workspace, "launch", "lyapet_ros", "lyapet.launch.py", "config:=relay",
+    p = ros2(workspace, "launch", "lyapet_ros", "lyapet.launch.py", f"config:={config}",
              f"report:={report}", f"auth_key_file:={key}")
     out, _ = p.communicate(timeout=300)
     assert p.returncode == 0, out[-3000:]
     rep = json.loads(report.read_text())
     assert rep["status"] == "complete" and rep["dds"]["tally_complete"], out[-3000:]
-    assert rep["dds"]["authenticated"] and rep["n_events"] == 2      # the relay: t0, t1
+    assert rep["dds"]["authenticated"] and rep["n_events"] == events
     for node in NODES:                # the meter ends the run, launch stops the others
         assert cleanly(out, node), out[-3000:]
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import replace
@@ -30,7 +29,8 @@ from lyapet_ros.cli.args import param_option as _param_option
 from lyapet_ros.cli.checks import check_option, checked
 from lyapet_ros.cli.fleet import cmd_fleet, fleet_parser
 from lyapet_ros.cli.margin import cmd_margin, margin_parser
-from lyapet_ros.cli.outputs import PLOT_SUFFIXES, output_dir, output_path, write_output
+from lyapet_ros.cli.net import cmd_net, net_parser
+from lyapet_ros.cli.outputs import PLOT_SUFFIXES, output_path, write_output
 from lyapet_ros.core.node_config import MonitorConfig
 from lyapet_ros.core.result import RunResult, write_json
 from lyapet_ros.core.trigger import CheckedRule
@@ -125,50 +125,6 @@ def _run_parser(sub) -> None:
                            "plant (default: authenticated)")
 
 
-def _net_parser(sub) -> None:
-    net = sub.add_parser("net", help="run the nodes on three emulated hosts (network "
-                                     "namespaces, root only)",
-                         description="plant_sim, trigger_monitor and traffic_meter each in a "
-                                     "network namespace of its own, joined by veth links to a "
-                                     "bridge; Fast DDS over UDPv4 only; the state link (plant "
-                                     "egress) and the control link (monitor egress) impaired "
-                                     "per direction. Everything is removed at the end.")
-    _scenario_args(net, optional=True)             # (none with --cleanup)
-    _param_option(net, "--wire", RunConfig, "wire", True, metavar="SETUP")
-    _param_option(net, "--clock-mode", RunConfig, "clock_mode", True)
-    _param_option(net, "--real-time-factor", RunConfig, "real_time_factor", True, metavar="F")
-    _param_option(net, "--sample-period", RunConfig, "sample_period", True, metavar="H")
-    for what, kw, help_ in (
-            ("loss", {"type": float, "metavar": "P"}, "drop probability of UDP packets, "
-             "0 <= P < 1"),
-            ("rate", {"metavar": "R"}, "link rate limit (tc tbf), like 1mbit or 20kbit"),
-            ("delay", {"metavar": "D"}, "link delay, like 50ms (tc netem where the kernel has "
-             "it, else lyapet's NFQUEUE delay element in the bridge)"),
-            ("jitter", {"metavar": "J"}, "uniform jitter of the delay, like 10ms (each packet "
-             "held D +- J; reorders, as netem does)")):
-        net.add_argument(f"--{what}", help=f"{help_}, both links (default: none)", **kw)
-        for d in ("state", "control"):
-            net.add_argument(f"--{what}-{d}", help=f"{what} of the {d} link only (default: "
-                             f"--{what})", **kw)
-    net.add_argument("--keep-order", action="store_true",
-                     help="a jittered link releases no packet before one that came earlier "
-                          "(default: reorder, as netem does)")
-    net.add_argument("--delay-seed", type=int, default=0, metavar="S",
-                     help="seed of the delay element's jitter (default: 0)")
-    net.add_argument("--heartbeat", type=float, default=20.0, metavar="MS",
-                     help="Fast DDS reliable writers' heartbeat period, 1 <= MS <= 10000 "
-                          "(default: 20; Fast DDS's own is 3000)")
-    net.add_argument("--no-capture", action="store_true",
-                     help="do not capture the wires (default: dumpcap on every host, RTPS "
-                          "decoded into the report's dds.wire)")
-    net.add_argument("--pcap", metavar="DIR",
-                     help="keep the captures (one pcap per host) in DIR (default: deleted)")
-    net.add_argument("--cleanup", action="store_true",
-                     help="only remove the beds of runs whose owner is gone (a SIGKILLed "
-                          "lyapet net), then exit; every run does this first anyway")
-    timeout_option(net)
-
-
 def _topic_parser(sub) -> None:
     topic = sub.add_parser("topic", help="inspect ROS 2 topics (ros2 topic is not on PyPI)",
                            description="list, echo, hz and events for any ROS 2 topic.")
@@ -229,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_argument("report", metavar="REPORT.json", help="report of simulate or run")
     plot.add_argument("--out", metavar="OUT.png",
                       help="output file (default: the report's name with .png)")
-    _net_parser(sub)
+    net_parser(sub, _scenario_args)
     fleet_parser(sub)
     _topic_parser(sub)
     _compare_parser(sub)
@@ -315,67 +271,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
         executor=args.executor, progress=_progress_wanted(), rt_priority=args.rt_priority,
         auth_key_file="" if args.no_auth else args.auth_key_file),
         "3 processes" if args.processes else "one process, one executor")
-
-
-def _cmd_net(args: argparse.Namespace) -> int:
-    from lyapet_ros.net.capture import Capture, check_capture
-    from lyapet_ros.net.netbed import (
-        Link,
-        NetBed,
-        NetConfig,
-        check_link,
-        check_net,
-        remove_stale_beds,
-    )
-    from lyapet_ros.tools.runner import RunOptions
-
-    if args.cleanup:
-        check_net(NetConfig())                         # root, ip
-        removed = remove_stale_beds()
-        print("removed the stale beds " + ", ".join(removed) if removed else
-              "no stale beds")
-        return 0
-    if args.config is None:
-        raise ParameterError("CONFIG", None, "a scenario params file or name (or --cleanup)")
-
-    def link(d: str) -> Link:
-        return Link(loss=_either(args, "loss", d, 0.0), rate=_either(args, "rate", d, ""),
-                    delay=_either(args, "delay", d, ""), jitter=_either(args, "jitter", d, ""))
-    check_link(Link(loss=args.loss or 0.0, rate=args.rate or "", delay=args.delay or "",
-                    jitter=args.jitter or ""),
-               "")                                     # --loss, --rate, --delay by name
-    net = NetConfig(state=link("state"), control=link("control"),
-                    heartbeat_ms=args.heartbeat, keep_order=args.keep_order,
-                    delay_seed=args.delay_seed, wire=RunConfig(wire=args.wire).wire if (
-                        args.wire) else load_scenario(args.config).run.wire)
-    check_net(net)
-    if not args.no_capture:
-        check_capture()
-    pcap = output_dir(args.pcap, "--pcap")
-    with NetBed(net) as bed:
-        options = RunOptions(processes=True, timeout=args.timeout, env=bed.env,
-                             node_prefix={h: bed.prefix(h) for h in bed.ns})
-        cap = None if args.no_capture else Capture(bed, bed.dir)
-        if cap is not None:
-            cap.start()
-
-        def more() -> dict:
-            out = {"net": bed.describe()}
-            if cap is not None:
-                out["wire"] = cap.report()
-                if pcap is not None:
-                    for f in cap.files.values():
-                        shutil.copy(f, pcap / f.name)
-            return out
-        return _run_and_report(args, options, "3 network namespaces, UDPv4 over a bridge",
-                               more)
-
-
-def _either(args: argparse.Namespace, what: str, direction: str, default: Any) -> Any:
-    """``--WHAT-DIRECTION``, else ``--WHAT``, else ``default``."""
-    v = getattr(args, f"{what}_{direction}")
-    v = getattr(args, what) if v is None else v
-    return default if v is None else v
 
 
 def _run_and_report(args: argparse.Namespace, options, mode: str,
@@ -474,7 +369,7 @@ def _cmd_topic(args: argparse.Namespace) -> int:
 
 
 COMMANDS = {"simulate": _cmd_simulate, "margin": lambda a: cmd_margin(a, _load),
-            "run": _cmd_run, "net": _cmd_net, "fleet": cmd_fleet,
+            "run": _cmd_run, "net": lambda a: cmd_net(a, _run_and_report), "fleet": cmd_fleet,
             "compare": _cmd_compare,
             "plot": _cmd_plot, "topic": _cmd_topic, "keygen": _cmd_keygen}
 

@@ -1,9 +1,10 @@
 """The paper's assumptions, checked before a run, not taken on trust.
 
 On the sublevel set B(x0) = {x : V(x) <= V(x0)} (eq. (b), the set the dwell machinery
-works on, :mod:`lyapet_ros.core.sublevel`), a dense sample -- a scrambled Sobol design
-mapped into the set, plus Sobol directions on its boundary, plus x0 itself -- is checked
-for
+works on), a dense sample -- a scrambled Sobol design mapped into the set, plus Sobol
+directions on its boundary (:func:`lyapet_ros.core.sublevel.sobol_sample`: the sample the
+dwell-time estimates of a system without a quadratic V start from), plus x0 itself -- is
+checked for
 
 * V positive definite: V(x) > 0 at every sampled x != 0 (and V(0) = 0);
 * the gamma-stabilising condition of eq. (inf-u-gamma) for the design's feedback:
@@ -20,14 +21,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.special import ndtri
 
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_ros.core import sublevel
 from lyapet_ros.core.designs import CLFDesign
 
-__all__ = ["AssumptionCheck", "AssumptionError", "check_assumptions", "require_assumptions",
-           "ball_sample"]
+__all__ = ["AssumptionCheck", "AssumptionError", "check_assumptions", "require_assumptions"]
 
 
 class AssumptionError(ParameterError):
@@ -83,28 +82,6 @@ class AssumptionCheck:
     skipped: str = ""
 
 
-def ball_sample(design: CLFDesign, V_star: float, interior: int = 4096,
-                boundary: int = 1024, seed: int = 0) -> np.ndarray:
-    """Points of B(x*) = {V <= V_star}: a scrambled Sobol design mapped into the set (a
-    direction from n Gaussian coordinates, the radius fraction u^(1/n) from one more) and
-    Sobol directions on its boundary. Counts are rounded up to powers of two."""
-    from scipy.stats import qmc  # loaded by the check only (scipy.stats costs 0.5 s)
-    n = len(design.coord_names)
-    inner = qmc.Sobol(n + 1, scramble=True, seed=seed).random_base2(_log2(interior))
-    edge = qmc.Sobol(n, scramble=True, seed=seed + 1).random_base2(_log2(boundary))
-    eps = 1e-12
-    d_in = sublevel.unit_directions(ndtri(np.clip(inner[:, :n], eps, 1 - eps)))
-    d_edge = sublevel.unit_directions(ndtri(np.clip(edge, eps, 1 - eps)))
-    s = inner[:, n:] ** (1.0 / n)
-    r_in = sublevel.level_radius(design, V_star, d_in)[:, None]
-    r_edge = sublevel.level_radius(design, V_star, d_edge)[:, None]
-    return np.vstack([s * r_in * d_in, r_edge * d_edge])
-
-
-def _log2(count: int) -> int:
-    return max(1, int(np.ceil(np.log2(max(count, 2)))))
-
-
 def check_assumptions(design: CLFDesign, p0: np.ndarray, interior: int = 4096,
                       boundary: int = 1024, seed: int = 0, rtol: float = 1e-9
                       ) -> AssumptionCheck:
@@ -123,11 +100,13 @@ def check_assumptions(design: CLFDesign, p0: np.ndarray, interior: int = 4096,
         W + gamma(V) up to ``rtol`` max(|W|, gamma(V)) counts as rounding, not a violation.
     """
     x0 = np.asarray(design.to_design(np.asarray(p0, dtype=float)), dtype=float)
-    V_star = float(design.V(x0))
+    with np.errstate(over="ignore", invalid="ignore"):    # a far-out x0: V = inf, said
+        V_star = float(design.V(x0))
     if not np.isfinite(V_star):
         return AssumptionCheck(0, V_star, x0, np.nan, np.nan, np.nan, True, x0, True,
                                skipped=f"V(x0) = {V_star:g} is not finite")
-    X = np.vstack([x0[None, :], ball_sample(design, V_star, interior, boundary, seed)])
+    X = np.vstack([x0[None, :], sublevel.sobol_sample(design, V_star, interior, boundary,
+                                                     seed)])
     X = X[np.linalg.norm(X, axis=1) > 0]
     V = np.asarray(design.V(X), dtype=float)
     g = np.asarray(design.gamma(np.maximum(V, 0.0)), dtype=float)

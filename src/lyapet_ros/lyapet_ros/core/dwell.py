@@ -84,16 +84,19 @@ def _jacobian(fun, x: np.ndarray, eps: float = 1e-6) -> np.ndarray:
 
 
 def _sup_over_set(f, radius, n: int, rng: np.random.Generator, samples: int,
-                  exclude_zero: bool = False, inside=None) -> float:
+                  exclude_zero: bool = False, inside=None, pts=None) -> float:
     """sup of a scalar function over a star-shaped set given by its ``radius(d)`` along
-    unit directions (rows of d): sampling, then Nelder-Mead, which projects its points onto
-    the set along their rays, or, given ``inside(y)`` (where the radius costs a bisection),
-    rejects the points outside."""
-    d = rng.normal(size=(samples, n))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    R = radius(d)[:, None]
-    r = R * rng.uniform(0, 1, size=(samples, 1)) ** (1.0 / n)
-    pts = np.vstack([d * r, d[: samples // 4] * R[: samples // 4]])   # interior, boundary
+    unit directions (rows of d): sampling (random, or the points ``pts``), then
+    Nelder-Mead, which projects its points onto the set along their rays, or, given
+    ``inside(y)`` (where the radius costs a bisection), rejects the points outside."""
+    if pts is None:
+        d = rng.normal(size=(samples, n))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        R = radius(d)[:, None]
+        r = R * rng.uniform(0, 1, size=(samples, 1)) ** (1.0 / n)
+        pts = np.vstack([d * r, d[: samples // 4] * R[: samples // 4]])   # inside, edge
+    else:
+        R = np.linalg.norm(pts, axis=1)
     if exclude_zero:
         pts = pts[np.linalg.norm(pts, axis=1) > 1e-9 * max(float(np.max(R)), 1e-300)]
     vals = np.asarray(f(pts), dtype=float)
@@ -145,7 +148,9 @@ def estimate_constants(design: CLFDesign, x_star: np.ndarray, samples: int = 400
 
     B(x*) is sampled through its radius along each direction
     (:func:`lyapet_ros.core.sublevel.level_radius`): a ball for V = c |x|^2, an ellipsoid
-    for V = x'Px, any star-shaped sublevel set otherwise.
+    for V = x'Px, any star-shaped sublevel set otherwise. Without a quadratic V (a user's
+    system) the sample is the scrambled Sobol design of the assumption check
+    (:func:`lyapet_ros.core.sublevel.sobol_sample`), the same points on B(x0).
     """
     x_star = np.asarray(x_star, dtype=float)
     Vs = float(design.V(x_star))
@@ -157,16 +162,17 @@ def estimate_constants(design: CLFDesign, x_star: np.ndarray, samples: int = 400
 
     def radius(d):
         return sublevel.level_radius(design, Vs, d)
-    inside = None if design.quadratic_form() is not None else (
-        lambda y: float(design.V(y)) <= Vs)
+    quadratic = design.quadratic_form() is not None
+    inside = None if quadratic else (lambda y: float(design.V(y)) <= Vs)
+    pts = None if quadratic else sublevel.sobol_sample(design, Vs, samples, samples // 4)
     kappa = _sup_over_set(lambda x: np.linalg.norm(
         _jacobian(lambda y: design.F(y, np.broadcast_to(u_star, y.shape[:-1] + u_star.shape)),
-                  x), ord=2, axis=(1, 2)), radius, n, rng, samples, inside=inside)
+                  x), ord=2, axis=(1, 2)), radius, n, rng, samples, inside=inside, pts=pts)
     nu = _sup_over_set(lambda x: np.linalg.norm(_jacobian(design.grad_V, x), ord=2,
                                                 axis=(1, 2)), radius, n, rng, samples // 4,
-                       inside=inside)
+                       inside=inside, pts=pts)
     M = _sup_over_set(lambda x: m_ratio(design, x), radius, n, rng, samples, exclude_zero=True,
-                      inside=inside)
+                      inside=inside, pts=pts)
     return DwellConstants(kappa, nu, M, rho_of(design, Vs), "estimate")
 
 

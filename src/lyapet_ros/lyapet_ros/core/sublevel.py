@@ -10,10 +10,11 @@ which needs V to grow along every ray from the origin (the sets are then star-sh
 from __future__ import annotations
 
 import numpy as np
+from scipy.special import ndtri
 
 from lyapet_ros.core.designs import CLFDesign
 
-__all__ = ["level_radius", "level_point", "project", "unit_directions"]
+__all__ = ["level_radius", "level_point", "project", "unit_directions", "sobol_sample"]
 
 _DOUBLINGS = 200          # a ray whose V stays below V(x*) past 2^200: unbounded set
 _BISECTIONS = 64
@@ -79,3 +80,25 @@ def unit_directions(z: np.ndarray) -> np.ndarray:
     z = np.asarray(z, dtype=float)
     norm = np.linalg.norm(z, axis=1, keepdims=True)
     return np.divide(z, norm, out=np.zeros_like(z), where=norm > 0)
+
+
+def sobol_sample(design: CLFDesign, V_star: float, interior: int = 4096,
+                boundary: int = 1024, seed: int = 0) -> np.ndarray:
+    """Points of B(x*) = {V <= V_star}: a scrambled Sobol design mapped into the set (a
+    direction from n Gaussian coordinates, the radius fraction u^(1/n) from one more) and
+    Sobol directions on its boundary. Counts are rounded up to powers of two."""
+    from scipy.stats import qmc  # loaded by the check only (scipy.stats costs 0.5 s)
+    n = len(design.coord_names)
+    inner = qmc.Sobol(n + 1, scramble=True, seed=seed).random_base2(_log2(interior))
+    edge = qmc.Sobol(n, scramble=True, seed=seed + 1).random_base2(_log2(boundary))
+    eps = 1e-12
+    d_in = unit_directions(ndtri(np.clip(inner[:, :n], eps, 1 - eps)))
+    d_edge = unit_directions(ndtri(np.clip(edge, eps, 1 - eps)))
+    s = inner[:, n:] ** (1.0 / n)
+    r_in = level_radius(design, V_star, d_in)[:, None]
+    r_edge = level_radius(design, V_star, d_edge)[:, None]
+    return np.vstack([s * r_in * d_in, r_edge * d_edge])
+
+
+def _log2(count: int) -> int:
+    return max(1, int(np.ceil(np.log2(max(count, 2)))))
