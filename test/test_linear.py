@@ -180,9 +180,32 @@ def test_the_trajectory_is_python_controls_forced_response(name):
 def test_every_shipped_design_passes_the_check(name):
     scen = load_scenario(name)
     c = check_assumptions(scen.design, scen.x0)
-    assert c.ok and c.V_positive and c.points == 4096 + 1024 + 1
-    # the sample lies in B(x0): on the boundary V = V(x0)
+    linear = name in ("acc_distance", "acc_speed", "dc_motor_lqr", "double_integrator")
+    assert c.ok and c.V_positive and c.exact == linear
+    assert c.points == (0 if linear else 4096 + 1024 + 1)
+    # the worst point lies in B(x0) (for the closed form: on its boundary)
     assert float(scen.design.V(c.x)) <= c.V_star * (1 + 1e-9)
+    if linear:                     # the sample agrees with the eigenvalue, from below
+        s = check_assumptions(scen.design, scen.x0, closed_form=False)
+        assert s.points == 4096 + 1024 + 1 and s.ok
+        assert c.excess - 0.03 <= s.excess <= c.excess + 1e-12
+        assert float(scen.design.V(c.x)) == pytest.approx(c.V_star, rel=1e-12)
+
+
+def test_the_closed_form_check_refuses_a_rate_above_the_certified_one():
+    # the double integrator's loop certifies 3 - sqrt(5); claim 1.2 times that (bypassing
+    # the design's own refusal): the worst direction is the pencil's top eigenvector
+    d = load_scenario("double_integrator").design
+    from lyapet_ros.core.rate import LinearRate
+    d.rate = LinearRate(1.2 * d.lambda_star)
+    c = check_assumptions(d, np.array([1.0, 0.0]))
+    assert c.exact and not c.ok
+    # W = -lambda* V and gamma = 1.2 lambda* V there: (W + gamma) / gamma = 0.2 / 1.2
+    assert c.excess == pytest.approx(0.2 / 1.2, rel=1e-9)
+    s = check_assumptions(d, np.array([1.0, 0.0]), closed_form=False)
+    assert not s.ok and s.excess == pytest.approx(c.excess, abs=1e-3)
+    with pytest.raises(AssumptionError, match="the worst direction, in closed form"):
+        require_assumptions(d, np.array([1.0, 0.0]))
 
 
 def test_a_rate_too_fast_for_the_feedback_is_refused_with_the_worst_point():

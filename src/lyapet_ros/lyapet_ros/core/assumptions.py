@@ -21,10 +21,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import eigh
 
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_ros.core import sublevel
 from lyapet_ros.core.designs import CLFDesign
+from lyapet_ros.core.rate import LinearRate
 
 __all__ = ["AssumptionCheck", "AssumptionError", "check_assumptions", "require_assumptions"]
 
@@ -68,6 +70,8 @@ class AssumptionCheck:
         Both conditions hold on the sample (to ``rtol``).
     skipped : str
         Why nothing was checked (V(x0) not finite: no set to sample), else ``""``.
+    exact : bool
+        Decided in closed form (a linear loop, V = x'Px, gamma = kappa V), not on a sample.
     """
 
     points: int
@@ -80,11 +84,12 @@ class AssumptionCheck:
     V_min_x: np.ndarray
     ok: bool
     skipped: str = ""
+    exact: bool = False
 
 
 def check_assumptions(design: CLFDesign, p0: np.ndarray, interior: int = 4096,
-                      boundary: int = 1024, seed: int = 0, rtol: float = 1e-9
-                      ) -> AssumptionCheck:
+                      boundary: int = 1024, seed: int = 0, rtol: float = 1e-9,
+                      closed_form: bool = True) -> AssumptionCheck:
     """Check V > 0 and W(x, U(x)) <= -gamma(V(x)) (eq. (inf-u-gamma)) on B(x0).
 
     Parameters
@@ -98,6 +103,9 @@ def check_assumptions(design: CLFDesign, p0: np.ndarray, interior: int = 4096,
         Scrambling seed of the Sobol designs.
     rtol : float
         W + gamma(V) up to ``rtol`` max(|W|, gamma(V)) counts as rounding, not a violation.
+    closed_form : bool
+        Decide a linear loop with V = x'Px and gamma = kappa V exactly, by an eigenvalue
+        (:func:`_closed_form`; no sample); False samples it like any other design.
     """
     x0 = np.asarray(design.to_design(np.asarray(p0, dtype=float)), dtype=float)
     with np.errstate(over="ignore", invalid="ignore"):    # a far-out x0: V = inf, said
@@ -105,6 +113,9 @@ def check_assumptions(design: CLFDesign, p0: np.ndarray, interior: int = 4096,
     if not np.isfinite(V_star):
         return AssumptionCheck(0, V_star, x0, np.nan, np.nan, np.nan, True, x0, True,
                                skipped=f"V(x0) = {V_star:g} is not finite")
+    exact = _closed_form(design, x0, V_star, rtol) if closed_form else None
+    if exact is not None:
+        return exact
     X = np.vstack([x0[None, :], sublevel.sobol_sample(design, V_star, interior, boundary,
                                                      seed)])
     X = X[np.linalg.norm(X, axis=1) > 0]
@@ -123,6 +134,31 @@ def check_assumptions(design: CLFDesign, p0: np.ndarray, interior: int = 4096,
                            ok=V_pos and bool(excess[i] <= rtol))
 
 
+def _closed_form(design: CLFDesign, x0: np.ndarray, V_star: float, rtol: float
+                 ) -> AssumptionCheck | None:
+    """The check in closed form for a linear loop F(x, U(x)) = A_cl x with V = x'Px and
+    gamma(V) = kappa V: W + gamma(V) = x'(A_cl'P + P A_cl + kappa P)x is homogeneous, so it
+    holds on B(x0) iff the largest eigenvalue mu of the pencil (A_cl'P + P A_cl + kappa P,
+    P) is <= 0; its eigenvector, scaled onto the boundary of B(x0), is the worst point."""
+    loop, P = design.affine_loop(), design.quadratic_form()
+    kappa = getattr(design.rate, "kappa", None)
+    if loop is None or P is None or not isinstance(design.rate, LinearRate):
+        return None
+    low = float(np.min(np.linalg.eigvalsh(P)))
+    if not low > 0:
+        v = np.linalg.eigh(P)[1][:, 0]
+        return AssumptionCheck(0, V_star, v, np.nan, np.nan, np.nan, False, v, False,
+                               exact=True)
+    S = loop.A_cl.T @ P + P @ loop.A_cl
+    mu, vecs = eigh(0.5 * (S + S.T) + kappa * P, P)
+    x = vecs[:, -1] * np.sqrt(max(V_star, 0.0) / float(vecs[:, -1] @ P @ vecs[:, -1]))
+    W, g = float(x @ S @ x), kappa * V_star
+    # on the worst ray (W + gamma) / gamma = mu / kappa, whatever the scale
+    excess = float(mu[-1]) / max(abs(float(mu[-1]) - kappa), kappa)
+    return AssumptionCheck(0, V_star, x, W, -g, excess, True, vecs[:, 0], excess <= rtol,
+                           exact=True)
+
+
 def require_assumptions(design: CLFDesign, p0: np.ndarray, hint: str = "",
                         **options) -> AssumptionCheck:
     """:func:`check_assumptions`, raising :class:`AssumptionError` when one fails
@@ -136,16 +172,18 @@ def require_assumptions(design: CLFDesign, p0: np.ndarray, hint: str = "",
     """
     c = check_assumptions(design, p0, **options)
     names = design.coord_names
+    how = "in closed form" if c.exact else f"of {c.points} points checked"
     if not c.V_positive:
         x = _point(names, c.V_min_x)
         raise AssumptionError(f"design '{design.name}': V is not positive definite on B(x0): "
-                              f"V(x) = {float(design.V(c.V_min_x)):.6g} at x = {x} (of "
-                              f"{c.points} points checked)" + (f"; {hint}" if hint else ""))
+                              f"V(x) = {float(design.V(c.V_min_x)):.6g} at x = {x} ({how})"
+                              + (f"; {hint}" if hint else ""))
     if not c.ok:
         raise AssumptionError(
             f"design '{design.name}' is not gamma-stabilising on B(x0) (eq. (inf-u-gamma)): "
             f"W(x, U(x)) = {c.W:.6g} > -gamma(V(x)) = {c.minus_gamma_V:.6g} at x = "
-            f"{_point(names, c.x)}, the worst of {c.points} points checked"
+            f"{_point(names, c.x)}, the worst " + ("direction, in closed form" if c.exact
+                                                   else f"of {c.points} points checked")
             + (f"; {hint}" if hint else ""))
     return c
 
