@@ -144,7 +144,7 @@ class LinearParams:
                                      "a row-major flat list of numbers (a ROS parameter "
                                      "holds no nested lists)")
         validate(self)
-        n = len(self.state_names) or math.isqrt(len(self.A))
+        n = self._n
         if n < 1 or len(self.A) != n * n:
             raise ParameterError("A", list(self.A), f"n*n numbers with n >= 1 (row-major; "
                                  f"n = {n} from " + ("state_names" if self.state_names
@@ -164,11 +164,15 @@ class LinearParams:
         return (self.state_names or tuple(f"x{i + 1}" for i in range(n)),
                 self.input_names or tuple(f"u{j + 1}" for j in range(m)))
 
+    @property
+    def _n(self) -> int:
+        """n: the number of state names, else the square root of the length of A."""
+        return len(self.state_names) or math.isqrt(len(self.A))
+
     @cached_property
     def A_matrix(self) -> np.ndarray:
         """A as an n x n array."""
-        n = len(self.state_names) or math.isqrt(len(self.A))
-        return np.array(self.A, dtype=float).reshape(n, n)
+        return np.array(self.A, dtype=float).reshape(self._n, self._n)
 
     @cached_property
     def B_matrix(self) -> np.ndarray:

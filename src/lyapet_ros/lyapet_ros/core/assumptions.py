@@ -21,11 +21,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import eigh
 
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_ros.core import sublevel
 from lyapet_ros.core.designs import CLFDesign
+from lyapet_ros.core.linear_designs import certified_rate
 from lyapet_ros.core.rate import LinearRate
 
 __all__ = ["AssumptionCheck", "AssumptionError", "check_assumptions", "require_assumptions"]
@@ -141,22 +141,23 @@ def _closed_form(design: CLFDesign, x0: np.ndarray, V_star: float, rtol: float
     holds on B(x0) iff the largest eigenvalue mu of the pencil (A_cl'P + P A_cl + kappa P,
     P) is <= 0; its eigenvector, scaled onto the boundary of B(x0), is the worst point."""
     loop, P = design.affine_loop(), design.quadratic_form()
-    kappa = getattr(design.rate, "kappa", None)
     if loop is None or P is None or not isinstance(design.rate, LinearRate):
         return None
+    kappa = design.rate.kappa
     low = float(np.min(np.linalg.eigvalsh(P)))
     if not low > 0:
         v = np.linalg.eigh(P)[1][:, 0]
         return AssumptionCheck(0, V_star, v, np.nan, np.nan, np.nan, False, v, False,
                                exact=True)
-    S = loop.A_cl.T @ P + P @ loop.A_cl
-    mu, vecs = eigh(0.5 * (S + S.T) + kappa * P, P)
-    x = vecs[:, -1] * np.sqrt(max(V_star, 0.0) / float(vecs[:, -1] @ P @ vecs[:, -1]))
-    W, g = float(x @ S @ x), kappa * V_star
-    # on the worst ray (W + gamma) / gamma = mu / kappa, whatever the scale
-    excess = float(mu[-1]) / max(abs(float(mu[-1]) - kappa), kappa)
-    return AssumptionCheck(0, V_star, x, W, -g, excess, True, vecs[:, 0], excess <= rtol,
-                           exact=True)
+    # the pencil's top eigenvalue is kappa - lambda*, with lambda* the certified rate
+    lam, unit = certified_rate(loop.A_cl, P)
+    x = unit * np.sqrt(max(V_star, 0.0))                 # V(unit) = 1: onto the boundary
+    W, g = -lam * V_star, kappa * V_star
+    # on the worst ray (W + gamma) / max(|W|, gamma) = (kappa - lambda*) / max(lambda*,
+    # kappa), whatever the scale
+    excess = (kappa - lam) / max(abs(lam), kappa)
+    return AssumptionCheck(0, V_star, x, W, -g, excess, True, np.linalg.eigh(P)[1][:, 0],
+                           excess <= rtol, exact=True)
 
 
 def require_assumptions(design: CLFDesign, p0: np.ndarray, hint: str = "",

@@ -139,11 +139,16 @@ class CLFDesign(ABC):
         The default is gamma(lambda_min(P) r^2) for a quadratic V = x'Px (V >= that on the
         sphere of radius r, and gamma is increasing).
         """
-        P = self.quadratic_form()
-        if P is None:
+        low = self._lambda_min_P
+        if low is None:
             raise NotImplementedError(f"{self.name}: no alpha_3 without a quadratic V")
-        low = float(np.min(np.linalg.eigvalsh(P)))
         return self.gamma(low * np.asarray(r, dtype=float) ** 2)
+
+    @cached_property
+    def _lambda_min_P(self) -> float | None:
+        """lambda_min(P) of a quadratic V (None without one): once, not per sample."""
+        P = self.quadratic_form()
+        return None if P is None else float(np.min(np.linalg.eigvalsh(P)))
 
     def affine_loop(self) -> AffineLoop | None:
         """The loop's matrices when F(., u) is affine and U linear (None otherwise)."""

@@ -153,7 +153,6 @@ class QuadraticDesign(CLFDesign):
             raise ParameterError("design_params.rate", params.rate, f"0 <= rate <= "
                                  f"{self.lambda_star:.10g}, the rate the loop certifies")
         self._A, self._B = A, B
-        self._lam_min_P = float(np.min(np.linalg.eigvalsh(self.P)))
         super().__init__(model_params, params)
         self.coord_names = self.model.state_names
 
@@ -185,15 +184,6 @@ class QuadraticDesign(CLFDesign):
 
     def quadratic_form(self) -> Array:
         return self.P
-
-    def alpha3(self, r: Array) -> Array:
-        # W(x, U(x)) <= -gamma(V(x)) <= -gamma(lambda_min(P) |x|^2)
-        return self.gamma(self._lam_min_P * np.asarray(r, dtype=float) ** 2)
-
-    def describe(self) -> str:
-        """K, P and the certified rate, one line."""
-        return (f"K = {np.array2string(self.K, precision=4)}, lambda* = "
-                f"{self.lambda_star:.6g} (gamma(V) = {self.rate.gamma_of(1.0):.6g} V)")
 
 
 class Lqr(QuadraticDesign):

@@ -91,12 +91,5 @@ class PythonDesign(CLFDesign):
         """The user's U(x)."""
         return self.system.U(x)
 
-    def F(self, x: Array, u: Array) -> Array:
-        """The user's f(0, x, u, params) (design coordinates are the plant's)."""
-        return self.system.f(0.0, x, u)
-
     def quadratic_form(self) -> None:
         return None
-
-    def alpha3(self, r: Array) -> Array:
-        raise NotImplementedError("design 'python': no alpha_3 without a quadratic V")

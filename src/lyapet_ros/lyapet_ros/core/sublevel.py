@@ -14,7 +14,7 @@ from scipy.special import ndtri
 
 from lyapet_ros.core.designs import CLFDesign
 
-__all__ = ["level_radius", "level_point", "project", "unit_directions", "sobol_sample"]
+__all__ = ["level_radius", "level_point", "unit_directions", "sobol_sample"]
 
 _DOUBLINGS = 200          # a ray whose V stays below V(x*) past 2^200: unbounded set
 _BISECTIONS = 64
@@ -64,15 +64,6 @@ def level_point(design: CLFDesign, V_star: float) -> np.ndarray:
     e1 = np.zeros(len(design.coord_names))
     e1[0] = 1.0
     return e1 * float(level_radius(design, V_star, e1[None, :])[0])
-
-
-def project(design: CLFDesign, V_star: float, y: np.ndarray) -> np.ndarray:
-    """``y`` pulled back along its ray onto B(x*) when it lies outside."""
-    ny = float(np.linalg.norm(y))
-    if ny == 0.0:
-        return y
-    r = float(level_radius(design, V_star, (y / ny)[None, :])[0])
-    return y if ny <= r else y * (r / ny)
 
 
 def unit_directions(z: np.ndarray) -> np.ndarray:
