@@ -64,3 +64,54 @@ def test_the_scalar_rate_path_is_the_array_path(rate):
             assert rate.Gamma_inv(r) == pytest.approx(float(rate.Gamma_inv(np.array(r))),
                                                       rel=1e-13)
     assert np.isnan(PowerRate(1.0, 0.5).gamma_of(-1.0))      # as the array form: NaN
+
+
+@pytest.mark.parametrize("n, m", [(1, 1), (3, 1), (4, 2), (12, 3)])
+def test_the_written_out_forms_are_the_loops_bit_for_bit(n, m, monkeypatch):
+    from lyapet_ros.core import point_forms
+    rng = np.random.default_rng(n)
+    T, c = rng.normal(size=(n, n)), rng.normal(size=n)
+    L = rng.normal(size=(n, n))
+    P = L @ L.T + n * np.eye(n)
+    loop = AffineLoop(rng.normal(size=(n, n)), rng.normal(size=(n, m)),
+                      rng.normal(size=(m, n)))
+    fast = PointForms(T, c, P, loop)
+    monkeypatch.setattr(point_forms, "UNROLL_MAX", 0)        # the same sums as loops
+    slow = PointForms(T, c, P, loop)
+    assert "for" not in fast.W.source and fast.W.source.count("*") > n * (n + m)
+    for _ in range(50):
+        p, u = rng.normal(size=n).tolist(), rng.normal(size=m).tolist()
+        x = fast.x(p)
+        assert x == slow.x(p) and fast.xV(p) == (x, slow.V(x)) and fast.V(x) == slow.V(x)
+        assert fast.W(x, u) == slow.W(x, u)
+
+
+def test_the_forms_above_the_unroll_size_are_loops_and_still_exact():
+    from lyapet_ros.core.point_forms import UNROLL_MAX
+    n = UNROLL_MAX + 3
+    rng = np.random.default_rng(1)
+    T, c, P = rng.normal(size=(n, n)), rng.normal(size=n), 2.0 * np.eye(n)
+    f = PointForms(T, c, P, AffineLoop(np.eye(n), np.ones((n, 1)), np.ones((1, n))))
+    assert not hasattr(f.W, "source")
+    p = rng.normal(size=n)
+    x = T @ p + c
+    np.testing.assert_allclose(f.x(p.tolist()), x, rtol=1e-12)
+    assert f.xV(p.tolist())[1] == pytest.approx(2.0 * x @ x, rel=1e-12)
+
+
+def test_a_non_finite_coordinate_gives_nan_as_numpy_does():
+    """Every term is kept: 0 * inf is NaN in the written-out form as in T @ p."""
+    T = np.array([[1.0, 0.0], [0.0, 1.0]])
+    f = PointForms(T, np.array([0.5, 0.0]), np.eye(2), None)
+    x = f.x([1.0, np.inf])
+    with np.errstate(invalid="ignore"):
+        ref = T @ np.array([1.0, np.inf]) + [0.5, 0.0]
+    assert np.isnan(x[0]) == np.isnan(ref[0]) and x[1] == ref[1] == np.inf
+
+
+def test_matvec_is_the_matrix_product():
+    from lyapet_plant_sim.core.straight_line import UNROLL_MAX, matvec
+    rng = np.random.default_rng(5)
+    for n in (1, 4, UNROLL_MAX, UNROLL_MAX + 2):
+        A, z = rng.normal(size=(n, n)), rng.normal(size=n)
+        np.testing.assert_allclose(matvec(A)(z.tolist()), A @ z, rtol=1e-12, atol=1e-14)

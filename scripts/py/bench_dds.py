@@ -17,6 +17,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
+from lyapet_plant_sim.core.numerics import one_thread
 from lyapet_ros.meter.traffic_stats import rate_stats
 from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.tools.runner import (
@@ -132,7 +133,7 @@ def callback_costs(executor: str, domain_id: int, t_end: float = 20.0) -> dict:
     targets, and both against the raw ping-pong's round trip in the same run."""
     scen = load_scenario("acc_distance").with_overrides(t_end=t_end, clock_mode="lockstep")
     raw = ping_pong(2000, domain_id, executor)
-    with run_key(RunOptions()) as keyed:
+    with run_key(RunOptions()) as keyed, one_thread():      # as run_dds runs the loop
         return _timed_run(scen, keyed, executor, domain_id, 1e6 / raw["per_wall_s"])
 
 

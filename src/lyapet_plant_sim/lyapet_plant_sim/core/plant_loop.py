@@ -23,6 +23,7 @@ from lyapet_plant_sim.core.flow import ZohPropagator
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_plant_sim.core.playout import Applied, Playout
 from lyapet_plant_sim.core.sampling import sample_time
+from lyapet_plant_sim.core.straight_line import matvec
 
 __all__ = ["SampledPlant", "Writers", "Verdict", "ControlGate", "LockstepHandshake", "Pace",
            "UNKNOWN_NODE"]
@@ -35,11 +36,12 @@ class SampledPlant:
     """The plant's state at the samples ``t_k = k h`` under zero-order-hold controls.
 
     An affine plant is propagated sample to sample with one cached transition matrix
-    ``expm(M h)`` of the augmented state ``z = [x; u; 1]``. A control that arrives between
-    two samples (realtime) acts from its arrival time rounded to ``h / SUBSTEPS``, so the
-    two transitions it needs (to the arrival and on to the next sample) come from a cache
-    of at most ``2 SUBSTEPS`` matrices. Other plants follow the flow from the last control
-    change (dense output, asked by integer sample offset).
+    ``expm(M h)`` of the augmented state ``z = [x; u; 1]``, applied as straight-line
+    arithmetic on floats (:func:`~lyapet_plant_sim.core.straight_line.matvec`). A control
+    that arrives between two samples (realtime) acts from its arrival time rounded to
+    ``h / SUBSTEPS``, so the two transitions it needs (to the arrival and on to the next
+    sample) come from a cache of at most ``2 SUBSTEPS`` matrices. Other plants follow the
+    flow from the last control change (dense output, asked by integer sample offset).
 
     Parameters
     ----------
@@ -66,9 +68,10 @@ class SampledPlant:
         self.k = -1                                   # last sample advanced to
         self.p = np.array(x0, dtype=float)            # state at sample k (x0 before)
         self.u = np.zeros(prop.model.n_inputs)        # the control in force
-        self._z = np.concatenate([self.p, self.u, [1.0]])   # affine: [x; u; 1] ...
+        self._z = [*self.p.tolist(), *self.u.tolist(), 1.0]   # affine: [x; u; 1] ...
         self._j = 0                                   # ... at t_k + j h / SUBSTEPS
-        self._step = prop.transitions(np.array([h]))[0] if prop.is_affine else None
+        self._step = (matvec(prop.transitions(np.array([h]))[0]) if prop.is_affine
+                      else None)
         self.flow = prop.flow(self.p, self.u, 0.0)
         self._k_flow: int | None = 0                  # sample the flow starts on (None:
         #                                               between samples, realtime)
@@ -80,15 +83,18 @@ class SampledPlant:
         self.k = k
         return self.p
 
-    def _transition(self, substeps: int) -> np.ndarray:
-        return self.prop.transitions(np.array([substeps * (self.h / self.SUBSTEPS)]))[0]
+    def _transition(self, substeps: int, z: list) -> list:
+        M = self.prop.transitions(np.array([substeps * (self.h / self.SUBSTEPS)]))[0]
+        return (M @ np.array(z)).tolist()
 
     def _affine_to(self, k: int) -> np.ndarray:
+        z = self._z
         for _ in range(max(self.k, 0), k):
-            self._z = (self._step if self._j == 0 else
-                       self._transition(self.SUBSTEPS - self._j)) @ self._z
+            z = self._step(z) if self._j == 0 else self._transition(
+                self.SUBSTEPS - self._j, z)
             self._j = 0
-        return self._z[:self.n].copy()
+        self._z = z
+        return np.array(z[:self.n])
 
     def _flow_to(self, k: int) -> np.ndarray:
         # flows that start on a sample are asked by integer offset, exactly as the offline
@@ -100,7 +106,7 @@ class SampledPlant:
     def hold(self, u: np.ndarray) -> None:
         """Lockstep: ``u`` acts from the current sample on (from ``t_0`` before the start)."""
         self.u = np.asarray(u, dtype=float)
-        self._z[self.n:-1] = self.u
+        self._z[self.n:-1] = self.u.tolist()
         if self._step is None:
             k0 = max(self.k, 0)
             self.flow = self.prop.flow(self.p, self.u, sample_time(k0, self.h))
@@ -114,9 +120,9 @@ class SampledPlant:
             t_k = sample_time(max(self.k, 0), self.h)
             j = min(max(round((t0 - t_k) / (self.h / self.SUBSTEPS)), self._j), self.SUBSTEPS)
             if j > self._j:
-                self._z = self._transition(j - self._j) @ self._z
+                self._z = self._transition(j - self._j, self._z)
                 self._j = j
-            self._z[self.n:-1] = self.u
+            self._z[self.n:-1] = self.u.tolist()
             return
         self.flow = self.prop.flow(self.flow.state_at(t0), self.u, t0)
         self._k_flow = None

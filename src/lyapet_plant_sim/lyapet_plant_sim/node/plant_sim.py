@@ -10,6 +10,7 @@ simulator. In ``realtime`` mode samples follow the steady clock scaled by
 """
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Callable
 from time import monotonic_ns as steady_ns
@@ -235,12 +236,13 @@ class PlantSim(Node):
         except IntegrationError as e:
             self._fail(f"the integrator failed before sample {k}: {e}")
             return
-        if not np.isfinite(p).all():
-            self._fail(f"the state at sample {k} is not finite: {p.tolist()}")
+        values = p.tolist()
+        if not all(map(math.isfinite, values)):
+            self._fail(f"the state at sample {k} is not finite: {values}")
             return
         t_ns = to_ns(self.t_of(k))
         self.wire.clock(t_ns)
-        self.wire.send_state(t_ns, np.ascontiguousarray(p, dtype="<f8").tobytes())
+        self.wire.send_state(t_ns, self.wire.pack(values))
         self.watch.progress(steady_ns())
         self.counts.samples_published += 1
         if self.lockstep is not None and self.counts.samples_published % ACK_EVERY == 0:

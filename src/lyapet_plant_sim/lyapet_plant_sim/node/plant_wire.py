@@ -2,13 +2,15 @@
 ``/diagnostics``, with the publishers they go out on."""
 from __future__ import annotations
 
+import struct
+
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from lyapet_plant_sim.wire import topics
 from lyapet_plant_sim.wire.codec import JointStateLayout, ns_to_time
-from lyapet_plant_sim.wire.signing import TAG_LENGTH, MessageAuth, joint_body
+from lyapet_plant_sim.wire.signing import TAG_LENGTH, JointBody, MessageAuth
 
 __all__ = ["PlantWire", "CLOCK_RECHECK"]
 
@@ -41,6 +43,8 @@ class PlantWire:
         self.diagnostics = topics.publisher(node, topics.DIAGNOSTICS)
         self.layout = JointStateLayout(self.names, frame_id_length=(
             TAG_LENGTH if auth.on else 0))
+        self._body = JointBody(self.names)
+        self._values = struct.Struct(f"<{len(self.names)}d")
         self.last_state: tuple[int, bytes] | None = None
         self._clock_msg = ClockMsg()
         self._clock = topics.publisher(node, topics.CLOCK) if publish_clock else None
@@ -61,10 +65,14 @@ class PlantWire:
             self._clock_msg.clock = ns_to_time(t_ns)
             self._clock.publish(self._clock_msg)
 
+    def pack(self, values: list) -> bytes:
+        """A state's values as the little-endian float64 bytes a frame carries."""
+        return self._values.pack(*values)
+
     def send_state(self, t_ns: int, values: bytes) -> None:
         """Publish the state of sample time ``t_ns`` (``values``: little-endian float64),
         signed with the next tag, as the serialised JointState DDS carries."""
-        tag = self.auth.tag(topics.STATE, joint_body(t_ns, self.names, values))
+        tag = self.auth.tag_bytes(topics.STATE, self._body(t_ns, values))
         self.state.publish(self.layout.frame(t_ns, tag, values))
         self.last_state = (t_ns, values)
 

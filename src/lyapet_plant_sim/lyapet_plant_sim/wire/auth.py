@@ -118,11 +118,32 @@ class Key:
 
     def mac(self, data: bytes) -> str:
         """HMAC-SHA256(secret, data) in hex, truncated to 128 bits."""
+        return self.topic_mac(b"").mac(data).decode()
+
+    def topic_mac(self, prefix: bytes) -> _PrefixedMac:
+        """The MAC of messages whose bytes all start with ``prefix`` (a topic's name),
+        the prefix hashed once."""
+        inner = self._inner.copy()
+        inner.update(prefix)
+        return _PrefixedMac(inner, self._outer)
+
+
+class _PrefixedMac:
+    """HMAC-SHA256 of ``prefix + data``, hex, truncated to 128 bits, with the keyed inner
+    state after the prefix computed once (:meth:`Key.topic_mac`)."""
+
+    __slots__ = ("_inner", "_outer")
+
+    def __init__(self, inner, outer):
+        self._inner, self._outer = inner, outer
+
+    def mac(self, data: bytes) -> bytes:
+        """The MAC of ``prefix + data`` as 32 ASCII hex digits."""
         inner = self._inner.copy()
         inner.update(data)
         outer = self._outer.copy()
         outer.update(inner.digest())
-        return outer.hexdigest()[:_TAG_HEX]
+        return outer.hexdigest()[:_TAG_HEX].encode("ascii")
 
 
 def load_key(path: str | os.PathLike, name: str = "auth_key_file") -> Key:
@@ -191,7 +212,15 @@ def _started(session: str) -> int:
 
 
 def _mac(key: Key, topic: str, head: bytes, body: bytes) -> bytes:
-    return key.mac(topic.encode() + b"\0" + head + b"\0" + body).encode("ascii")
+    return key.topic_mac(topic.encode() + b"\0").mac(head + b"\0" + body)
+
+
+# where the fields of a tag sit (the tag is of fixed length: its fields are sliced, not split)
+_KID = slice(len(PREFIX) + 1, len(PREFIX) + 9)
+_SESSION = slice(_KID.stop + 1, _KID.stop + 17)
+_TIME = slice(_SESSION.stop + 1, _SESSION.stop + 17)
+_PEER = slice(_TIME.stop + 1, _TIME.stop + 17)
+_HEAD_END = _PEER.stop
 
 
 class Tag(NamedTuple):
@@ -225,12 +254,10 @@ def parse_tag(tag: str | bytes) -> Tag:
         if not tag.isascii():
             raise AuthError("bad_signature", "a malformed tag (not ASCII)")
         tag = tag.encode("ascii")
-    m = _TAG.fullmatch(tag)
-    if m is None:
+    if _TAG.fullmatch(tag) is None:
         raise AuthError("bad_signature", f"a malformed tag ({tag[:40]!r}...)")
-    kid, session, time_hex, peer, mac = m.groups()
-    return Tag(kid.decode(), session.decode(), int(time_hex, 16), peer.decode(), mac,
-               tag[:-_TAG_HEX - 1])
+    return Tag(tag[_KID].decode(), tag[_SESSION].decode(), int(tag[_TIME], 16),
+               tag[_PEER].decode(), tag[_HEAD_END + 1:], tag[:_HEAD_END])
 
 
 class Signer:
@@ -251,17 +278,28 @@ class Signer:
             raise ValueError("a session id has 16 hex digits")
         self.key, self.topic, self.session = key, topic, session
         self.last_ns = 0                 # the time field of the last message signed
-        self._head = f"{PREFIX}:{key.kid}:{session}:"
+        self._head = f"{PREFIX}:{key.kid}:{session}:".encode("ascii")
+        self._mac = key.topic_mac(topic.encode() + b"\0")
+        self._peers: dict[str, bytes] = {}           # the peers answered, as bytes
 
     def sign(self, body: bytes, now_ns: int, peer: str = NO_PEER) -> str:
         """The tag string for the next message with canonical bytes ``body``, signed at
         ``now_ns`` (the real-time clock; the tag's time never repeats nor goes back),
         answering the session ``peer``."""
-        if len(peer) != 16:
-            raise ValueError("a peer session id has 16 hex digits")
-        self.last_ns = max(self.last_ns + 1, now_ns)
-        head = f"{self._head}{self.last_ns:016x}:{peer}"
-        return f"{head}:{_mac(self.key, self.topic, head.encode(), body).decode()}"
+        return self.sign_bytes(body, now_ns, peer).decode("ascii")
+
+    def sign_bytes(self, body: bytes, now_ns: int, peer: str = NO_PEER) -> bytes:
+        """:meth:`sign` as the ASCII bytes of the tag (what a frame carries)."""
+        p = self._peers.get(peer)
+        if p is None:
+            if len(peer) != 16 or not peer.isascii():
+                raise ValueError("a peer session id has 16 hex digits")
+            p = peer.encode("ascii")
+            if len(self._peers) < _SESSIONS_KEPT:
+                self._peers[peer] = p
+        self.last_ns = t = max(self.last_ns + 1, now_ns)
+        head = b"%s%016x:%s" % (self._head, t, p)
+        return b"%s:%s" % (head, self._mac.mac(head + b"\0" + body))
 
 
 class Verified(NamedTuple):
@@ -314,6 +352,9 @@ class Verifier:
         self.foreign_keys: dict[str, int] = {}
         self.second_sessions: set[str] = set()
         self.accepted = 0
+        self._mac = key.topic_mac(topic.encode() + b"\0")
+        self._kid = key.kid.encode("ascii")
+        self._names: dict[bytes, str] = {}           # session ids seen, bytes to text
 
     def verify(self, tag: str | bytes, body: bytes, peer: str | None = None) -> Verified:
         """What the message with tag ``tag`` and canonical bytes ``body`` says of itself.
@@ -337,12 +378,25 @@ class Verifier:
             raise
 
     def _verify(self, tag: str | bytes, body: bytes, peer: str | None) -> Verified:
-        t = parse_tag(tag)
-        if t.kid != self.key.kid:
-            raise AuthError("bad_signature", f"signed with key {t.kid}, not this run's "
-                            f"{self.key.kid} (another run on this domain?)", kid=t.kid)
-        if not hmac.compare_digest(t.mac, _mac(self.key, self.topic, t.head, body)):
-            raise AuthError("bad_signature", "the tag does not match the message")
+        if type(tag) is bytes and len(tag) == TAG_LENGTH and _TAG.fullmatch(tag):
+            if tag[_KID] != self._kid:                 # a well-formed tag: sliced
+                raise AuthError("bad_signature", f"signed with key {tag[_KID].decode()}, "
+                                f"not this run's {self.key.kid} (another run on this "
+                                "domain?)", kid=tag[_KID].decode())
+            head = tag[:_HEAD_END]
+            if not hmac.compare_digest(tag[_HEAD_END + 1:],
+                                       self._mac.mac(head + b"\0" + body)):
+                raise AuthError("bad_signature", "the tag does not match the message")
+            t = Tag(self.key.kid, self._name(tag[_SESSION]), int(tag[_TIME], 16),
+                    self._name(tag[_PEER]), b"", head)
+        else:
+            t = parse_tag(tag)
+            if t.kid != self.key.kid:
+                raise AuthError("bad_signature", f"signed with key {t.kid}, not this "
+                                f"run's {self.key.kid} (another run on this domain?)",
+                                kid=t.kid)
+            if not hmac.compare_digest(t.mac, self._mac.mac(t.head + b"\0" + body)):
+                raise AuthError("bad_signature", "the tag does not match the message")
         self._track(t)
         if peer is not None and t.peer != peer:
             live = t.time_ns > self.started_ns + self.skew_ns
@@ -351,6 +405,15 @@ class Verifier:
                             session=t.session, conflict=live)
         self.accepted += 1
         return Verified(t.session, t.time_ns, t.peer)
+
+    def _name(self, b: bytes) -> str:
+        """A session id's text (the ids of authentic messages are few: kept)."""
+        s = self._names.get(b)
+        if s is None:
+            s = b.decode("ascii")
+            if len(self._names) < 4 * _SESSIONS_KEPT:
+                self._names[b] = s
+        return s
 
     def _track(self, t: Tag) -> None:
         """The session bookkeeping of a message whose MAC matched."""

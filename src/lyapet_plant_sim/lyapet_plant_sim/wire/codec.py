@@ -16,8 +16,8 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import JointState, TimeReference
 
 __all__ = ["BadMessage", "decode_raw", "ns_to_time", "time_to_ns", "doubles", "state_msg",
-           "control_msg", "decode_joint_state", "finite", "sync_msg", "header_stamp_ns",
-           "JointStateLayout", "NO_CONTROL", "NO_CONTROL_NS"]
+           "control_msg", "decode_joint_state", "finite", "finite_floats", "sync_msg",
+           "header_stamp_ns", "JointStateLayout", "NO_CONTROL", "NO_CONTROL_NS"]
 
 
 _SMALL = 16          # arrays up to this size are checked as Python floats (faster)
@@ -116,6 +116,19 @@ def decode_joint_state(msg: JointState, names: list[str], field: str) -> np.ndar
         index = {n: i for i, n in enumerate(got)}
         arr = np.array([values[index[n]] for n in names], dtype=float)
     return finite(arr, field)
+
+
+def finite_floats(values: list, field: str) -> list:
+    """``values`` (a list of floats) when every one is finite.
+
+    Raises
+    ------
+    BadMessage
+        ``non_finite`` (NaN or Inf in ``field``).
+    """
+    if not all(map(math.isfinite, values)):
+        raise BadMessage("non_finite", f"{field} {values}")
+    return values
 
 
 def finite(arr: np.ndarray, field: str) -> np.ndarray:
@@ -225,15 +238,27 @@ class JointStateLayout:
         self._between = self._tpl[12:fa]                # the frame id's length
         self._after_frame = self._tpl[fb:self.offset]
         self._after_values = self._tpl[self.offset + 8 * n:]
+        self._floats = struct.Struct(f"<{n}d")
+
+    def _laid_out(self, data: bytes) -> bool:
+        if not self.end <= len(data) <= self.size or data[:2] != _CDR_LE:
+            return False
+        for a, b, want in self._checks:
+            if data[a:b] != want:
+                return False
+        return True
 
     def values(self, data: bytes) -> np.ndarray | None:
         """The values of one frame, or None when its layout differs."""
-        if not self.end <= len(data) <= self.size or data[:2] != _CDR_LE:
+        if not self._laid_out(data):
             return None
-        for a, b, want in self._checks:
-            if data[a:b] != want:
-                return None
         return np.frombuffer(data, dtype="<f8", count=self.n, offset=self.offset).copy()
+
+    def floats(self, data: bytes) -> list | None:
+        """:meth:`values` as a list of floats (the monitor's per-sample path)."""
+        if not self._laid_out(data):
+            return None
+        return list(self._floats.unpack_from(data, self.offset))
 
     def frame(self, stamp_ns: int, frame_id: str | bytes, values: bytes) -> bytes:
         """The frame of a message of this layout, as DDS delivers it (no trailing padding,

@@ -37,7 +37,8 @@ from lyapet_plant_sim.wire.codec import time_to_ns
 from lyapet_plant_sim.wire.sync_frame import sync_body
 from lyapet_plant_sim.wire.topics import Topic
 
-__all__ = ["MessageAuth", "joint_body", "AuthError", "Verified", "TAG_LENGTH", "NO_PEER"]
+__all__ = ["MessageAuth", "joint_body", "JointBody", "AuthError", "Verified", "TAG_LENGTH",
+           "NO_PEER"]
 
 _SWAP = sys.byteorder == "big"
 
@@ -70,6 +71,24 @@ def joint_body(stamp_ns: int, names, position, velocity=b"", effort=b"") -> byte
         a = v if isinstance(v, bytes) else _le(v)
         parts += (b"f", _Q.pack(len(a)), a)
     return b"".join(parts)
+
+
+class JointBody:
+    """:func:`joint_body` of the frames of one layout -- these names, their values as
+    ``position`` and no other arrays -- with all but the stamp and the values encoded once
+    (the state stream's signing and checking, one per sample)."""
+
+    __slots__ = ("_mid", "_end")
+
+    def __init__(self, names):
+        whole = joint_body(0, list(names), b"\x00" * 8 * len(names))
+        self._mid = whole[_Q.size:len(whole) - 2 * (1 + _Q.size) - 8 * len(names)]
+        self._end = whole[len(whole) - 2 * (1 + _Q.size):]
+
+    def __call__(self, stamp_ns: int, values: bytes) -> bytes:
+        """The canonical bytes of the frame of sample time ``stamp_ns`` whose values are
+        ``values`` (little-endian float64 bytes)."""
+        return b"".join((_Q.pack(stamp_ns), self._mid, values, self._end))
 
 
 def _body(msg) -> bytes:
@@ -146,11 +165,17 @@ class MessageAuth:
         ("" without a key)."""
         if self.key is None:
             return ""
+        return self.tag_bytes(topic, body, peer).decode("ascii")
+
+    def tag_bytes(self, topic: Topic, body: bytes, peer: str | None = None) -> bytes:
+        """:meth:`tag` as ASCII bytes (b"" without a key): what a frame carries."""
+        if self.key is None:
+            return b""
         s = self._signers.get(topic.name)
         if s is None:
             s = self._signers[topic.name] = Signer(self.key, self.signed_name(topic),
                                                    self.session)
-        return s.sign(body, time.time_ns(), peer or NO_PEER)
+        return s.sign_bytes(body, time.time_ns(), peer or NO_PEER)
 
     def publish(self, pub, topic: Topic, msg, peer: str | None = None) -> None:
         """Sign ``msg`` (:meth:`sign`) and publish it on ``pub``."""

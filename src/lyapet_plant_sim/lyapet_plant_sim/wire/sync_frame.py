@@ -31,10 +31,20 @@ def _pad4(n: int) -> int:
     return -n % 4
 
 
+_MIDS: dict[str, bytes] = {}          # the sources' part of the body, for the few in use
+_MIDS_MAX = 16                        # (sources from the wire are attacker-chosen: bounded)
+
+
 def sync_body(stamp_ns: int, source: str, time_ref_ns: int) -> bytes:
     """The canonical bytes a sync's tag covers:
-    ``canonical(stamp_ns, (source,), (), (time_ref_ns,))``, as for the message itself."""
-    return canonical(stamp_ns, (source,), (), (time_ref_ns,))
+    ``canonical(stamp_ns, (source,), (), (time_ref_ns,))``, as for the message itself
+    (the source's part encoded once)."""
+    mid = _MIDS.get(source)
+    if mid is None:
+        mid = canonical(0, (source,), (), (0,))[_Q.size:-_Q.size]
+        if len(_MIDS) < _MIDS_MAX:
+            _MIDS[source] = mid
+    return b"".join((_Q.pack(stamp_ns), mid, _Q.pack(time_ref_ns)))
 
 
 class SyncFields(NamedTuple):
@@ -66,8 +76,7 @@ class SyncFrame:
         self._gap = b"\x00" + b"\x00" * _pad4(after_frame)     # NUL, then the padding
         self._source = struct.pack("<I", len(src) + 1) + src + b"\x00"  # no end padding
         # the canonical body is stamp, the source's part, then time_ref
-        whole = sync_body(0, source, 0)
-        self._body_mid = whole[_Q.size:-_Q.size]
+        self._body_mid = canonical(0, (source,), (), (0,))[_Q.size:-_Q.size]
 
     def body(self, stamp_ns: int, time_ref_ns: int) -> bytes:
         """:func:`sync_body` of this writer's frame."""

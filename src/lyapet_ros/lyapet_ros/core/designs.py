@@ -20,13 +20,13 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from functools import cached_property
-from operator import mul as _mul
 from typing import Any
 
 import numpy as np
 
 from lyapet_plant_sim.core.models import NoParams, PlantModel, acc_tau, get_model
 from lyapet_plant_sim.core.params import param, validate
+from lyapet_ros.core.point_forms import PointForms
 from lyapet_ros.core.rate import LinearRate, PowerRate, Rate
 
 __all__ = [
@@ -170,79 +170,35 @@ class CLFDesign(ABC):
         """x = to_design(p), V(x) and gamma(V(x)) for one physical state ``p`` (a
         sequence of floats): with affine coordinates and a quadratic V, from the closed
         forms of :class:`PointForms` on floats (no array work beyond x itself)."""
+        x, _, V, gamma_V = self.point_lists(p)
+        return x, V, gamma_V
+
+    def point_lists(self, p) -> tuple[np.ndarray, list | None, float, float]:
+        """:meth:`point` and x as a list of floats too (None without closed forms): what
+        :meth:`W_point` takes on the per-sample path."""
         f = self.forms
         if f is None:
             x = self.to_design(p)
             V = float(self.V(x))
-        else:
-            xs = f.x(p.tolist() if isinstance(p, np.ndarray) else list(p))
-            x = np.array(xs)
-            V = f.V(xs)
-        return x, V, self.rate.gamma_of(V)
+            return x, None, V, self.rate.gamma_of(V)
+        xs, V = f.xV(p.tolist() if isinstance(p, np.ndarray) else p)
+        return np.array(xs), xs, V, self.rate.gamma_of(V)
 
-    def W_point(self, x: np.ndarray, u: np.ndarray) -> float:
+    def W_point(self, x: np.ndarray, u: np.ndarray, xs: list | None = None,
+                us: list | None = None) -> float:
         """W(x, u) of eq. (w) for one design state: x'(2PA)x + x'(2PB)u on floats for an
-        affine loop with a quadratic V, else :meth:`W`."""
+        affine loop with a quadratic V, else :meth:`W`; ``xs`` and ``us`` are x and u as
+        lists when the caller has them."""
         f = self.forms
-        if f is None or f.M is None:
+        if f is None or f.W is None:
             return float(self.W(x, u))
-        return f.W(x.tolist(), u.tolist())
+        return f.W(x.tolist() if xs is None else xs, u.tolist() if us is None else us)
 
     @cached_property
     def forms(self) -> PointForms | None:
         """The design's :class:`PointForms` (built on first use), None without them."""
         P, cm = self.quadratic_form(), self.coordinate_map()
         return None if P is None or cm is None else PointForms(*cm, P, self.affine_loop())
-
-
-class PointForms:
-    """Closed forms of one sample for affine coordinates x = T p + c and V = x' P x:
-    V(x), and for an affine loop F(x, u) = A x + B u also W(x, u) = x' M x + x' N u with
-    M = 2 P A and N = 2 P B (eq. (w) with V'(x) = 2 P x). Lists of floats in and out: on
-    the small vectors of a sample, plain arithmetic beats array calls many times over.
-
-    Parameters
-    ----------
-    T, c : ndarray
-        The coordinate map.
-    P : ndarray
-        The quadratic form of V.
-    loop : AffineLoop or None
-        The loop's matrices (None: no closed form of W).
-    """
-
-    def __init__(self, T: np.ndarray, c: np.ndarray, P: np.ndarray,
-                 loop: AffineLoop | None):
-        n = len(c)
-        self._identity = bool(np.array_equal(T, np.eye(n)) and not np.any(c))
-        self._T, self._c = np.asarray(T, float).tolist(), np.asarray(c, float).tolist()
-        P = np.asarray(P, dtype=float)
-        self._scale = float(P[0, 0]) if np.array_equal(P, P[0, 0] * np.eye(n)) else None
-        self._P = P.tolist()
-        self.M = None if loop is None else (2.0 * P @ loop.A).tolist()
-        self._N = None if loop is None else (2.0 * P @ loop.B).tolist()
-
-    def x(self, p: list) -> list:
-        """x = T p + c."""
-        if self._identity:
-            return p
-        return [sum(map(_mul, row, p)) + ci for row, ci in zip(self._T, self._c)]
-
-    def V(self, x: list) -> float:
-        """V(x) = x' P x."""
-        if self._scale is not None:
-            return self._scale * sum(map(_mul, x, x))
-        v = 0.0
-        for xi, row in zip(x, self._P):
-            v += xi * sum(map(_mul, row, x))
-        return v
-
-    def W(self, x: list, u: list) -> float:
-        """W(x, u) = x' M x + x' N u."""
-        w = 0.0
-        for xi, m, nrow in zip(x, self.M, self._N):
-            w += xi * (sum(map(_mul, m, x)) + sum(map(_mul, nrow, u)))
-        return w
 
 
 @dataclass(frozen=True)

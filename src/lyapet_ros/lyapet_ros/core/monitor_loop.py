@@ -62,6 +62,7 @@ class MonitorLoop:
                  plan: DelayPlan | None = None, sample_period: float = 0.0):
         self.design, self.config, self.rule, self.plan = design, config, rule, plan
         self.h = sample_period
+        self._gap_ns = 1.5 * sample_period * 1e9    # a gap of more than this misses samples
         self.missed = self.longest_gap = 0     # samples never taken; the longest run
         self.loop = LoopState()
         self.last_ns: int | None = None
@@ -108,7 +109,7 @@ class MonitorLoop:
         """
         prev_t = self.loop.t_n
         self.loop, dec = step(self.rule, self.loop, t_ns * 1e-9, p, self.plan)
-        if self.h > 0 and self.last_ns is not None:
+        if self.h > 0 and self.last_ns is not None and t_ns - self.last_ns > self._gap_ns:
             gap = round((t_ns - self.last_ns) * 1e-9 / self.h) - 1
             if gap > 0:
                 self.missed += gap

@@ -123,6 +123,10 @@ class EventRule(MarginRule):
         return event_margin(d.W(X, u_n) if W is None else W,
                             d.gamma(d.V(X)) if gamma_V is None else gamma_V, self.sigma)
 
+    def fires(self, s, W, loop):
+        # event_margin's comparison on floats, eq. (alg1) (the per-sample path)
+        return W + self.sigma * s.gamma_V >= 0.0, loop
+
     def dwell_bound(self, tau_min):
         return tau_min                      # Theorem 1: inter-event times >= tau_min(x0)
 

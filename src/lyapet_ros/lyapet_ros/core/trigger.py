@@ -87,13 +87,15 @@ class OutOfDomain(ValueError):
 
 class Sample(NamedTuple):
     """The quantities of one sample, computed once: time, physical and design state,
-    V(x) and gamma(V(x))."""
+    V(x) and gamma(V(x)); ``xs`` is x as a list of floats for the closed forms (None
+    without them)."""
 
     t: float
     p: np.ndarray
     x: np.ndarray
     V: float
     gamma_V: float
+    xs: list | None = None
 
 
 def check_state(design: CLFDesign, p: np.ndarray) -> None:
@@ -111,8 +113,8 @@ def check_state(design: CLFDesign, p: np.ndarray) -> None:
 def observe(design: CLFDesign, t: float, p: np.ndarray) -> Sample:
     """The :class:`Sample` of the physical state ``p`` at time ``t``
     (:meth:`CLFDesign.point`)."""
-    x, V, gamma_V = design.point(p)
-    return Sample(float(t), p, x, V, gamma_V)
+    x, xs, V, gamma_V = design.point_lists(p)
+    return Sample(float(t), p, x, V, gamma_V, xs)
 
 
 @dataclass(frozen=True)
@@ -127,6 +129,9 @@ class LoopState:
         Time of the last event t_n.
     u_n, x_n : ndarray
         The held control u_n = U(x(t_n)) and the design state x(t_n).
+    u_list : list or None
+        u_n as a list of floats (the closed forms' argument, made once per event; None:
+        from u_n when needed).
     t_next : float
         Scheduled rules: time of the next update.
     t_check : float
@@ -149,6 +154,7 @@ class LoopState:
     t_n: float = float("nan")
     u_n: np.ndarray = field(default_factory=lambda: _EMPTY, compare=False)
     x_n: np.ndarray = field(default_factory=lambda: _EMPTY, compare=False)
+    u_list: list | None = field(default=None, compare=False)
     t_next: float = math.inf
     t_check: float = math.inf
     t_start: float = float("nan")
@@ -325,7 +331,7 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray,
         if plan is not None:
             loop = replace(loop, schedule=_in_force(loop.schedule, s.t))
             e, window = _ahead(rule, plan, loop.schedule, s)
-        W = rule.design.W_point(e.x, loop.u_n)
+        W = rule.design.W_point(e.x, loop.u_n, e.xs, loop.u_list)
         if not math.isfinite(W):
             raise OutOfDomain("out_of_domain", f"W(x, u_n) = {W:g}")
         fire, loop = (False, loop) if loop.frozen else rule.fires(e, W, loop)
@@ -345,6 +351,7 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray,
     t_next = math.inf if frozen else rule.next_update(e.t, e.x, np.asarray(e.p, dtype=float),
                                                       u)
     loop = replace(loop, n=loop.n + 1, t_n=e.t, u_n=u, x_n=np.array(e.x, dtype=float),
+                   u_list=u.tolist(),
                    t_next=t_next, frozen=frozen, pending=False,
                    schedule=() if plan is None else (*loop.schedule, (e.t, u)))
     return loop, Decision(True, e.V, W, threshold, u, ratio=ratio)

@@ -70,7 +70,7 @@ class MonitorWire:
         """Sample ``t_ns`` processed; the stamp of the last control in force goes with it
         (``time_ref``)."""
         f, ref = self._sync_frame, self.control_ns
-        tag = self.auth.tag(topics.SYNC, f.body(t_ns, ref), peer)
+        tag = self.auth.tag_bytes(topics.SYNC, f.body(t_ns, ref), peer)
         self._sync.publish(f.frame(t_ns, tag, ref))
 
     def health(self, stamp, message: str, rejected: dict, counts: dict) -> None:

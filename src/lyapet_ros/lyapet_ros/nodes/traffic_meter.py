@@ -43,7 +43,7 @@ from lyapet_plant_sim.wire.codec import (
     time_to_ns,
 )
 from lyapet_plant_sim.wire.diagnostics import diagnostic_values
-from lyapet_plant_sim.wire.signing import TAG_LENGTH, AuthError, MessageAuth, joint_body
+from lyapet_plant_sim.wire.signing import TAG_LENGTH, AuthError, JointBody, MessageAuth
 from lyapet_ros.core.dds_report import MeterStats
 from lyapet_ros.core.node_config import MeterConfig
 from lyapet_ros.core.result import RunResult, write_json
@@ -74,6 +74,7 @@ class TrafficMeter(Node):
         self._state_names = list(self.design.model.state_names)
         self._layout = JointStateLayout(self._state_names,
                                         frame_id_length=TAG_LENGTH if self.auth.on else 0)
+        self._body = JointBody(self._state_names)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.callback_errors: dict[str, int] = {}
         self.report_written = False
@@ -112,7 +113,7 @@ class TrafficMeter(Node):
             a = self._layout.offset
             if self.auth.on and not self._authentic(
                     topics.STATE, tag=self._layout.frame_id(data),
-                    body=joint_body(stamp, self._state_names, data[a:a + 8 * self._layout.n])):
+                    body=self._body(stamp, data[a:a + 8 * self._layout.n])):
                 return
             item = p                                # its values, read once
         else:                                       # laid out otherwise: decode it now

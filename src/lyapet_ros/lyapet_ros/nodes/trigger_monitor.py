@@ -29,13 +29,13 @@ from lyapet_plant_sim.wire.codec import (
     JointStateLayout,
     decode_joint_state,
     decode_raw,
-    finite,
+    finite_floats,
     header_stamp_ns,
     ns_to_time,
     time_to_ns,
 )
 from lyapet_plant_sim.wire.diagnostics import Limits
-from lyapet_plant_sim.wire.signing import TAG_LENGTH, AuthError, MessageAuth, joint_body
+from lyapet_plant_sim.wire.signing import TAG_LENGTH, AuthError, JointBody, MessageAuth
 from lyapet_ros.core.dds_report import MonitorStats
 from lyapet_ros.core.delay import delay_plan
 from lyapet_ros.core.monitor_loop import MonitorLoop, Stale
@@ -88,6 +88,7 @@ class TriggerMonitor(Node):
         # other frame is decoded whole (and checked field by field)
         self._layout = JointStateLayout(self._state_names, frame_id_length=(
             TAG_LENGTH if self.auth.on else 0))
+        self._body = JointBody(self._state_names)
         # wire: lean reads the stream best effort (no acknowledgements on the control link)
         self._records = not is_lean(self.run.wire, "no_events")
         topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM_BEST_EFFORT
@@ -210,7 +211,7 @@ class TriggerMonitor(Node):
         """A state sample as DDS delivered it (serialised): its size checked, then
         authenticated, decoded and taken."""
         layout = self._layout
-        p = layout.values(data)                    # None for any other layout or size
+        p = layout.floats(data)                    # None for any other layout or size
         if p is None:                              # not the plant's layout: decode it all
             try:
                 msg = decode_raw(data, JointState, topics.STATE.max_bytes)
@@ -222,13 +223,13 @@ class TriggerMonitor(Node):
         t_ns = header_stamp_ns(data)
         a = layout.offset
         try:
-            v = self.auth.verify_tag(topics.STATE, layout.frame_id(data), joint_body(
-                t_ns, self._state_names, data[a:a + 8 * layout.n]))
+            v = self.auth.verify_tag(topics.STATE, layout.frame_id(data), self._body(
+                t_ns, data[a:a + 8 * layout.n]))
         except AuthError as e:
             self._unauthentic(e, ns_to_time(t_ns))
             return
         self._peer = v.session if v is not None else None
-        self._take(t_ns, lambda: finite(p, "position"))
+        self._take(t_ns, lambda: finite_floats(p, "position"))
 
     def _on_message(self, msg: JointState) -> None:
         """A state decoded whole (another layout than the plant's frames)."""
