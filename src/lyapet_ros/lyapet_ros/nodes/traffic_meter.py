@@ -4,8 +4,10 @@ Subscribes to ``control``, ``events``, ``state``, the plant's run records on
 ``/diagnostics`` (and ``sim_sync`` once the final sample is in). Controls and event records
 are kept as they come (compactly: a stamp, the values and the arrival time). Every reader
 takes the serialised bytes and checks their size before anything is deserialised. States are
-authenticated on arrival (a forged one never becomes an arrival time), their values read
-from the plant's frame layout, and digested in batches into a
+stamped with their arrival time as they come and checked in batches (at most
+:data:`INBOX_MAX` states wait, never past another message or a timer of the meter): each is
+authenticated before anything of it is booked (a forged one never becomes an arrival
+time), its values read from the plant's frame layout, and digested in batches into a
 :class:`~lyapet_ros.meter.stream_book.StreamBook`, each on its own: sessions (a plant
 restart starts one), missing samples, the certificate on every state (piecewise when sigma
 changed) and a trajectory of bounded size -- so the meter costs the loop next to nothing
@@ -55,6 +57,7 @@ from lyapet_ros.ros_io.bag import McapRecorder
 __all__ = ["TrafficMeter", "main"]
 
 DIGEST_LAG = 200              # frames left undigested until the end (late sigma records)
+INBOX_MAX = 64                # states taken in, not yet checked: checked as one batch
 
 
 class TrafficMeter(Node):
@@ -79,6 +82,7 @@ class TrafficMeter(Node):
         self.callback_errors: dict[str, int] = {}
         self.report_written = False
         self.states_deserialised = 0    # frames not laid out as the plant's (slow path)
+        self._inbox: list[tuple[int, bytes]] = []   # (arrival, frame), not checked yet
         # every reader takes bytes: a message is deserialised only once its size is known
         topics.subscription(self, topics.CONTROL, self._on_control, topics.QOS_LATCHED_ALL,
                             raw=True)
@@ -104,9 +108,22 @@ class TrafficMeter(Node):
         return steady_ns()          # the same CLOCK_MONOTONIC as rclpy's STEADY_TIME
 
     def _on_state(self, data: bytes) -> None:
-        """A state as DDS delivered it: authenticated now (a forged stamp never reaches the
-        books, not even as an arrival time), decoded later in batches."""
-        now = self._now()
+        """A state as DDS delivered it: its arrival time taken now, the frame checked with
+        the next batch (:meth:`_drain`)."""
+        self._inbox.append((self._now(), data))
+        if len(self._inbox) >= INBOX_MAX:
+            self._drain()
+
+    def _drain(self) -> None:
+        """Check and book the states taken in, in arrival order (before any other message
+        or timer of the meter is handled: the books see everything in arrival order)."""
+        inbox, self._inbox = self._inbox, []
+        for now, data in inbox:
+            self._take_state(now, data)
+
+    def _take_state(self, now: int, data: bytes) -> None:
+        """One state that arrived at ``now``: authenticated (a forged stamp never reaches the
+        books, not even as an arrival time), its values decoded later in batches."""
         p = self._layout.values(data)
         if p is not None:
             stamp = header_stamp_ns(data)
@@ -161,6 +178,7 @@ class TrafficMeter(Node):
             return False
 
     def _on_control(self, data: bytes) -> None:
+        self._drain()
         msg = self._decoded(topics.CONTROL, data)
         if msg is None or not self._authentic(topics.CONTROL, msg):
             return
@@ -173,6 +191,7 @@ class TrafficMeter(Node):
         self._maybe_finish()
 
     def _on_events(self, data: bytes) -> None:
+        self._drain()
         msg = self._decoded(topics.EVENTS, data)
         if msg is None or not self._authentic(topics.EVENTS, msg):
             return
@@ -188,6 +207,7 @@ class TrafficMeter(Node):
         self._maybe_finish()
 
     def _on_diagnostics(self, data: bytes) -> None:
+        self._drain()
         msg = self._decoded(topics.DIAGNOSTICS, data)
         runs = [] if msg is None else [st for st in msg.status
                                        if records.record_kind(st.name) == records.RUN]
@@ -202,6 +222,7 @@ class TrafficMeter(Node):
         self._maybe_finish()
 
     def _on_sync(self, data: bytes) -> None:
+        self._drain()
         msg = self._decoded(topics.SYNC, data)
         if msg is None or not self._authentic(topics.SYNC, msg):
             return
@@ -218,6 +239,7 @@ class TrafficMeter(Node):
                                        self._steady)
 
     def _digest_timer(self) -> None:
+        self._drain()
         self.books.digest(keep=DIGEST_LAG)
         if self.books.plant_gone(self._now(), lambda: self.count_publishers(
                 self._state_sub.topic_name)):
@@ -264,6 +286,7 @@ class TrafficMeter(Node):
         return self.books.finished
 
     def _check_settled(self) -> None:
+        self._drain()
         if self.books.give_up(self._now()):
             self.destroy_timer(self._settle_timer)
             self.get_logger().warning("run incomplete: states, controls or event records are "
@@ -290,6 +313,7 @@ class TrafficMeter(Node):
 
     def stats(self) -> MeterStats:
         """Counters of what the meter received (read by the runner and written at exit)."""
+        self._drain()
         b = self.books
         return MeterStats(controls=len(b.ctl_stamps), events=len(b.ev_index),
                           states=b.states_received, rejected=b.rejected,
@@ -300,6 +324,7 @@ class TrafficMeter(Node):
     def result(self) -> RunResult:
         """The run as DDS delivered it so far: its last session, with every session's books
         in ``dds.sessions``."""
+        self._drain()
         books = self.books
         books.digest()
         d, mc, book = self.design, self.monitor_config, books.book
