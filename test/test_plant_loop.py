@@ -166,3 +166,61 @@ def test_round_robin_is_set_for_the_block_and_restored():
     assert os.sched_getscheduler(0) == before
     with round_robin(0) as refused:                   # 0: the normal scheduler, untouched
         assert refused is None and os.sched_getscheduler(0) == before
+
+
+class _FakePlant:
+    """What SharedTick uses of a plant_sim node: create_timer, destroy_timer, tick and
+    its pace."""
+
+    def __init__(self):
+        from lyapet_plant_sim.core.plant_loop import Pace
+        self.pace, self.ticks, self.timers, self.callback_errors = Pace(0.01), 0, [], {}
+        self.context = None
+
+    def create_timer(self, period, callback, clock=None):
+        self.timers.append(callback)
+        return callback
+
+    def destroy_timer(self, timer):
+        self.timers.remove(timer)
+
+    def tick(self):
+        self.ticks += 1
+
+
+def test_a_shared_tick_starts_its_plants_together_and_ticks_each_once(monkeypatch):
+    from lyapet_plant_sim.node import shared_tick
+    monkeypatch.setattr(shared_tick, "steady_ns", lambda: 3_000)
+    tick = shared_tick.SharedTick(0.01, expected=2)
+    a, b = _FakePlant(), _FakePlant()
+    assert tick.join(a, 1_000) is None                 # waits for the other plant
+    tick._on_tick()
+    assert not tick.started and a.ticks == 0 and a.pace.start_ns is None
+    assert tick.join(b, 2_000) is None and len(a.timers) == 1 and not b.timers
+    tick._on_tick()                                    # both in: their schedules start
+    assert tick.started and a.pace.start_ns == b.pace.start_ns == tick._phase_ns
+    assert a.ticks == b.ticks == 0
+    for _ in range(3):
+        tick._on_tick()
+    assert a.ticks == b.ticks == 3
+    c = _FakePlant()                                   # a late joiner: on the tick's phase
+    start = tick.join(c, tick._phase_ns + 5 * tick.period_ns + 1234)
+    assert start == tick._phase_ns + 5 * tick.period_ns
+    for p in (a, b, c):
+        tick.leave(p)
+    assert not a.timers and tick._timer is None        # the timer went with the last one
+
+
+def test_a_shared_tick_starts_without_a_plant_that_never_comes(monkeypatch):
+    from lyapet_plant_sim.node import shared_tick
+    now = [0]
+    monkeypatch.setattr(shared_tick, "steady_ns", lambda: now[0])
+    tick = shared_tick.SharedTick(0.01, expected=3, start_timeout_s=1.0)
+    a = _FakePlant()
+    tick.join(a, 0)
+    now[0] = 999_000_000
+    tick._on_tick()
+    assert not tick.started
+    now[0] = 1_000_000_000
+    tick._on_tick()
+    assert tick.started and a.pace.start_ns == 1_000_000_000

@@ -80,6 +80,10 @@ class PlantSim(Node):
     writers : callable, optional
         ``writers() -> Writers``: who writes on the control topic (default: the ROS graph
         and the subscription's matched count).
+    ticker : SharedTick, optional
+        Realtime: pace the samples on this
+        :class:`~lyapet_plant_sim.node.shared_tick.SharedTick` (one timer for the plants of
+        a process) instead of a timer of the plant's own.
     **kwargs
         Passed to :class:`rclpy.node.Node` (``context``, ``parameter_overrides``, ...).
 
@@ -90,7 +94,7 @@ class PlantSim(Node):
     """
 
     def __init__(self, node_name: str = "plant_sim",
-                 writers: Callable[[], Writers] | None = None, **kwargs):
+                 writers: Callable[[], Writers] | None = None, ticker=None, **kwargs):
         super().__init__(node_name, **kwargs)
         record_node_arguments(self, kwargs.get("cli_args"), kwargs.get("parameter_overrides"))
         self.run, self.model, model_params = declare_run(self)
@@ -131,6 +135,8 @@ class PlantSim(Node):
             self._sync_sub = topics.subscription(self, topics.SYNC, self._on_sync,
                                                  topics.QOS_LATCHED_ALL, raw=True)
         self._tick = None
+        self._ticker = ticker                   # a SharedTick instead of a timer of its own
+        self._ticking = False
         self._start_timer = timer(self, 0.01, self._try_start, "start timer", _steady())
         timer(self, 0.25, self._check_stall, "stall timer", _steady())
 
@@ -218,6 +224,12 @@ class PlantSim(Node):
     def _start_clock(self) -> None:
         """Realtime: t = 0 is now; the samples follow the steady clock from here."""
         self.watch.u0_in_force()
+        self._ticking = True
+        if self._ticker is not None:             # on the shared tick's phase (it may wait
+            start = self._ticker.join(self, steady_ns())   # for the process's other plants)
+            if start is not None:
+                self.pace.start(start)
+            return
         self.pace.start(steady_ns())
         self._tick = timer(self, self.pace.period_ns * 1e-9, self._on_tick, "tick",
                            _steady())
@@ -262,8 +274,11 @@ class PlantSim(Node):
         """The run is over: one record on /diagnostics says how many samples this session
         published (the traffic meter's books check against it)."""
         self.done = True
-        if self._tick is not None:
-            self._tick.cancel()
+        if self._ticking:
+            if self._tick is not None:
+                self._tick.cancel()
+            if self._ticker is not None:
+                self._ticker.leave(self)
             self._check_pace(final=True)
         level = DiagnosticStatus.OK if self.failed is None else DiagnosticStatus.ERROR
         self.wire.record(diagnostic(
@@ -278,6 +293,10 @@ class PlantSim(Node):
         self.failed = reason
         self.get_logger().error(f"stopping the run: {reason}")
         self._end()
+
+    def tick(self) -> None:
+        """Realtime: publish every sample that is due by now (the shared tick's call)."""
+        self._on_tick()
 
     def _on_tick(self) -> None:
         """Realtime: publish every sample that is due by now (one, unless ticks were missed);

@@ -118,6 +118,7 @@ def _specs(scenario: Scenario, fleet: FleetOptions, keyed: RunOptions, tmp: Path
     return [{"args": args, "x0": scenario.run.x0, "seed": fleet.seed, "roles": roles,
              "timeout": fleet.timeout, "executor": fleet.executor,
              "wire": scenario.run.wire, "out": str(tmp / f"w{w}.json"),
+             "tick_period": scenario.run.sample_period / scenario.run.real_time_factor,
              "status": str(tmp / f"w{w}.status.json"),
              "stop_file": str(tmp / "stop") if fleet.hosts else None}
             for w, roles in enumerate(placement(fleet.vehicles, n_proc, bool(fleet.hosts)))]
