@@ -111,6 +111,8 @@ def test_a_fleet_behind_is_named_from_its_workers_numbers():
                            "the period h)")
     allowed = dict(status(10, 0, delay=0.02), delay_bound=0.05)
     assert behind([allowed]) is None                       # within the delay bound
+    # a control that acted at the next sample is one period after its stamp, not more
+    assert behind([status(10, 0, delay=1.23 - 1.22)]) is None
 
 
 @pytest.mark.ros

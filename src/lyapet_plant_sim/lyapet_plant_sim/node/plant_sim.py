@@ -19,7 +19,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from sensor_msgs.msg import JointState, TimeReference
+from sensor_msgs.msg import TimeReference
 
 from lyapet_plant_sim.core.flow import IntegrationError, ZohPropagator
 from lyapet_plant_sim.core.models import MODELS
@@ -29,7 +29,6 @@ from lyapet_plant_sim.core.plant_loop import (
     LockstepHandshake,
     Pace,
     SampledPlant,
-    Verdict,
     Writers,
 )
 from lyapet_plant_sim.core.plant_watch import (
@@ -44,17 +43,18 @@ from lyapet_plant_sim.core.run_config import PlantConfig, RunConfig
 from lyapet_plant_sim.core.sampling import last_sample, sample_time, to_ns
 from lyapet_plant_sim.node.main import run_node
 from lyapet_plant_sim.node.parameters import declare_dataclass, declare_run, record_node_arguments
+from lyapet_plant_sim.node.plant_controls import ControlIntake
 from lyapet_plant_sim.node.plant_wire import PlantWire
+from lyapet_plant_sim.node.shared_tick import SharedTick
 from lyapet_plant_sim.wire import records, topics
 from lyapet_plant_sim.wire.callbacks import timer
 from lyapet_plant_sim.wire.codec import (
     BadMessage,
-    decode_joint_state,
     decode_raw,
     ns_to_time,
     time_to_ns,
 )
-from lyapet_plant_sim.wire.diagnostics import Limits, diagnostic, health
+from lyapet_plant_sim.wire.diagnostics import Limits, diagnostic
 from lyapet_plant_sim.wire.signing import AuthError, MessageAuth
 from lyapet_plant_sim.wire.sync_frame import SyncFields, read_sync, sync_body
 
@@ -64,7 +64,7 @@ ACK_EVERY = 5000                   # lockstep: wait for every state reader every
 ACK_WAIT_S = 30.0                  # ... for at most this long (a dead reader is let go)
 
 
-class PlantSim(Node):
+class PlantSim(ControlIntake, Node):
     """The plant-simulator node (see the module docstring): the loop is
     :class:`~lyapet_plant_sim.core.plant_loop.SampledPlant` (``plant``), the controls are
     judged by a :class:`~lyapet_plant_sim.core.plant_loop.ControlGate` (``gate``), the
@@ -129,14 +129,13 @@ class PlantSim(Node):
         self.held = HeldControl()
         self._limits = Limits.of(self.get_logger())   # of health records and log lines
         self.wire = PlantWire(self, self.auth, list(self.model.state_names),
+                              list(self.model.input_names),
                               self.config.publish_clock)
         self._sync_sub = None
         if self.lockstep is not None:
             self._sync_sub = topics.subscription(self, topics.SYNC, self._on_sync,
                                                  topics.QOS_LATCHED_ALL, raw=True)
-        self._tick = None
-        self._ticker = ticker                   # a SharedTick instead of a timer of its own
-        self._ticking = False
+        self._tick = ticker       # realtime: its own timer, made at the start, or a SharedTick
         self._start_timer = timer(self, 0.01, self._try_start, "start timer", _steady())
         timer(self, 0.25, self._check_stall, "stall timer", _steady())
 
@@ -224,9 +223,8 @@ class PlantSim(Node):
     def _start_clock(self) -> None:
         """Realtime: t = 0 is now; the samples follow the steady clock from here."""
         self.watch.u0_in_force()
-        self._ticking = True
-        if self._ticker is not None:             # on the shared tick's phase (it may wait
-            start = self._ticker.join(self, steady_ns())   # for the process's other plants)
+        if isinstance(self._tick, SharedTick):   # on the shared tick's phase (it may wait
+            start = self._tick.join(self, steady_ns())     # for the process's other plants)
             if start is not None:
                 self.pace.start(start)
             return
@@ -274,11 +272,12 @@ class PlantSim(Node):
         """The run is over: one record on /diagnostics says how many samples this session
         published (the traffic meter's books check against it)."""
         self.done = True
-        if self._ticking:
-            if self._tick is not None:
-                self._tick.cancel()
-            if self._ticker is not None:
-                self._ticker.leave(self)
+        tick = self._tick
+        if isinstance(tick, SharedTick):
+            if tick.leave(self):                  # (it had joined: the clock had started)
+                self._check_pace(final=True)
+        elif tick is not None:
+            tick.cancel()
             self._check_pace(final=True)
         level = DiagnosticStatus.OK if self.failed is None else DiagnosticStatus.ERROR
         self.wire.record(diagnostic(
@@ -391,102 +390,6 @@ class PlantSim(Node):
         if not self.done and self.k >= 0 and self.lockstep.may_advance(
                 to_ns(self.t_of(self.k))):
             self._finish_or_next()
-
-    # -- control ----------------------------------------------------------------------
-    def _on_control_data(self, data: bytes) -> None:
-        """A control as DDS delivered it: deserialised only when it is of a control's size."""
-        try:
-            msg = decode_raw(data, JointState, topics.CONTROL.max_bytes)
-        except BadMessage as e:
-            self._report(self.gate.refuse(e.kind, str(e)), None)
-            return
-        self._on_control(msg)
-
-    def _on_control(self, msg: JointState, retry: bool = False) -> None:
-        s_ns = time_to_ns(msg.header.stamp)
-        if not retry:
-            try:       # signed controls answer this plant session, or are not for it
-                self.auth.verify(topics.CONTROL, msg,
-                                 peer=self.session if self.auth.on else None)
-            except AuthError as e:
-                self._auth_failed(topics.CONTROL.name, e, msg.header.stamp)
-                self._report(self.gate.refuse(e.kind, str(e)), msg)
-                return
-        try:
-            u = decode_joint_state(msg, list(self.model.input_names), "effort")
-        except BadMessage as e:
-            self._report(self.gate.refuse(e.kind, str(e)), msg)
-            return
-        nxt = to_ns(self.t_of(self.k + 1)) if self.k >= 0 else None
-        verdict = self.gate.judge(u, s_ns, nxt, retry=retry)
-        if verdict.action == "apply":
-            if verdict.new_rogues:
-                self._report(verdict, msg)
-            self._apply(u, s_ns)
-        elif verdict.action == "hold":
-            if self.held.hold(msg, steady_ns(), retry):
-                self.get_logger().warning(
-                    "control held for more than 2 s: a writer on the control topic is still "
-                    "not named in the ROS graph (a non-ROS DDS writer?)",
-                    throttle_duration_sec=5.0)
-        else:
-            self._report(verdict, msg)
-
-    def _apply(self, u: np.ndarray, s_ns: int) -> None:
-        """A control that passed the gate goes into the playout buffer (eq. (d-apply) of
-        docs/delay.md: it acts from its stamp + the delay bound, or when it came if later;
-        u0 from t = 0); what is due now acts now."""
-        self.counts.applied.append((self.k, s_ns, tuple(u.tolist())))
-        first, playout = s_ns == to_ns(self.t_of(0)), self.plant.playout
-        if self.lockstep is not None:
-            playout.add(s_ns * 1e-9, u, self.t_of(max(self.k, 0)), first)
-            self.plant.play_at_sample()            # acts from the current sample, if due
-            if self.k >= 0:
-                self.lockstep.applied(s_ns, to_ns(self.t_of(self.k)))
-            self._maybe_advance()
-            return
-        t0 = 0.0
-        if self.watch.waiting_for_u0:
-            if first:                              # u0: in force from t = 0 exactly
-                playout.add(0.0, u, 0.0, first=True)
-                self.plant.play_until(self.plant.t0)
-                self.counts.control_lags.append(0.0)
-                self._start_clock()
-                return
-        elif self.k >= 0:
-            t0 = min(max(self._now_sim(), self.plant.t0), self.t_of(self.k + 1))
-        self.counts.control_lags.append(t0 - s_ns * 1e-9)
-        playout.add(s_ns * 1e-9, u, t0, first)
-        self.plant.play_until(t0)
-
-    def _report(self, v: Verdict, msg: JointState | None) -> None:
-        """Log and publish a refused control (WARN, rate-limited, one WARN status on
-        /diagnostics with every counter); the last valid control stays in force. ``msg``
-        is None for bytes that never became a message (oversized, malformed)."""
-        if v.new_rogues and msg is not None:
-            text = (f"second publisher(s) {sorted(self.gate.rogues)} on the control topic: "
-                    + ("their messages are checked like every control (signed)"
-                       if self.auth.on else "ignoring control messages while they are there"))
-            (self.get_logger().warning if self.auth.on else self.get_logger().error)(text)
-            self.wire.record(diagnostic(
-                msg.header.stamp, records.record_name(self.get_name(), records.CONTROL_WRITER),
-                text,
-                {"allowed": self.config.controller, "foreign": ",".join(sorted(v.new_rogues))},
-                DiagnosticStatus.WARN if self.auth.on else DiagnosticStatus.ERROR))
-        if v.action == "apply":
-            return
-        now = steady_ns()
-        self._limits.log.warning(f"control {v.kind}", now, lambda: (
-            f"control rejected ({v.kind}), holding the last valid one: {v.detail[:200]}"))
-        if not self._limits.records.allow(v.kind, now):
-            return                             # a flood: the counters say how many
-        s = self.stats()
-        self.wire.record(health(
-            ns_to_time(to_ns(self.t_of(max(self.k, 0)))), self.get_name(),
-            f"control rejected: {v.kind}", self.gate.rejected,
-            {k: getattr(s, k) for k in ("samples_published", "controls_applied",
-                                        "controls_held", "resends")}
-            | {"u": ", ".join(f"{x!r}" for x in self.u.tolist())}))
 
 
 def _steady() -> Clock:

@@ -19,10 +19,12 @@ CLOCK_RECHECK = 10
 
 
 class PlantWire:
-    """The plant's publishers.
+    """The plant's publishers, and the layout of the controls it reads.
 
     States go out as CDR frames built from their layout (no message object to fill and
-    convert); the last one is kept for a resend, which gets a new tag.
+    convert); the last one is kept for a resend, which gets a new tag. Controls laid out
+    as the monitor's frames (``control_layout``, their canonical bytes ``control_body``)
+    are read the same way.
 
     Parameters
     ----------
@@ -32,12 +34,14 @@ class PlantWire:
         Signs states and records.
     state_names : list of str
         The model's states.
+    input_names : list of str
+        The model's inputs.
     publish_clock : bool
         Publish ``/clock`` (sim time) before each state.
     """
 
     def __init__(self, node: Node, auth: MessageAuth, state_names: list[str],
-                 publish_clock: bool):
+                 input_names: list[str], publish_clock: bool):
         self.auth, self.names = auth, list(state_names)
         self.state = topics.publisher(node, topics.STATE)
         self.diagnostics = topics.publisher(node, topics.DIAGNOSTICS)
@@ -45,6 +49,9 @@ class PlantWire:
             TAG_LENGTH if auth.on else 0))
         self._body = JointBody(self.names)
         self._values = struct.Struct(f"<{len(self.names)}d")
+        self.control_layout = JointStateLayout(list(input_names), "effort",
+                                               TAG_LENGTH if auth.on else 0)
+        self.control_body = JointBody(input_names, "effort")
         self.last_state: tuple[int, bytes] | None = None
         self._clock_msg = ClockMsg()
         self._clock = topics.publisher(node, topics.CLOCK) if publish_clock else None

@@ -68,14 +68,17 @@ class SharedTick:
             return now_ns - (now_ns - self._phase_ns) % self.period_ns
         return None
 
-    def leave(self, plant: Node) -> None:
-        """``plant`` is done (the timer goes with the last one)."""
-        if plant in self.plants:
+    def leave(self, plant: Node) -> bool:
+        """``plant`` is done (the timer goes with the last one); returns whether it had
+        joined."""
+        joined = plant in self.plants
+        if joined:
             self.plants.remove(plant)
             del self._ticks[id(plant)]
         if not self.plants and self._timer is not None:
             self._owner.destroy_timer(self._timer)
             self._timer = self._owner = None
+        return joined
 
     def _on_tick(self) -> None:
         if not self.started:

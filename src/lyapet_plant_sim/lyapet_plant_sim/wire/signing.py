@@ -73,17 +73,23 @@ def joint_body(stamp_ns: int, names, position, velocity=b"", effort=b"") -> byte
     return b"".join(parts)
 
 
+_FIELDS = ("position", "velocity", "effort")
+
+
 class JointBody:
-    """:func:`joint_body` of the frames of one layout -- these names, their values as
-    ``position`` and no other arrays -- with all but the stamp and the values encoded once
-    (the state stream's signing and checking, one per sample)."""
+    """:func:`joint_body` of the frames of one layout -- these names, their values in
+    ``field`` (``position`` for states, ``effort`` for controls) and no other arrays --
+    with all but the stamp and the values encoded once (signing and checking a stream of
+    them, one per message)."""
 
     __slots__ = ("_mid", "_end")
 
-    def __init__(self, names):
-        whole = joint_body(0, list(names), b"\x00" * 8 * len(names))
-        self._mid = whole[_Q.size:len(whole) - 2 * (1 + _Q.size) - 8 * len(names)]
-        self._end = whole[len(whole) - 2 * (1 + _Q.size):]
+    def __init__(self, names, field: str = "position"):
+        n, i = len(names), _FIELDS.index(field)
+        empty = b"f" + _Q.pack(0)
+        self._mid = (canonical(0, list(names))[_Q.size:] + empty * i
+                     + b"f" + _Q.pack(8 * n))
+        self._end = empty * (len(_FIELDS) - 1 - i)
 
     def __call__(self, stamp_ns: int, values: bytes) -> bytes:
         """The canonical bytes of the frame of sample time ``stamp_ns`` whose values are

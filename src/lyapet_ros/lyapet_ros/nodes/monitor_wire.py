@@ -1,17 +1,19 @@
 """What the trigger monitor puts on the wire: controls, event and parameter records, the
 acknowledgements on ``sim_sync`` and its health records, every one signed and answering
-the plant session whose sample it concerns. The messages are reused from one sample (or
-event) to the next; the acknowledgement, one per sample, goes out as CDR bytes
-(:class:`~lyapet_plant_sim.wire.sync_frame.SyncFrame`), without a message object."""
+the plant session whose sample it concerns. The records are reused from one event to the
+next; the acknowledgement, one per sample, and the control go out as CDR bytes
+(:class:`~lyapet_plant_sim.wire.sync_frame.SyncFrame`,
+:class:`~lyapet_plant_sim.wire.codec.JointStateLayout`), without a message object."""
 from __future__ import annotations
 
-import numpy as np
+import struct
+
 from rclpy.node import Node
 
 from lyapet_plant_sim.wire import records, topics
-from lyapet_plant_sim.wire.codec import NO_CONTROL_NS, control_msg, doubles, ns_to_time
+from lyapet_plant_sim.wire.codec import NO_CONTROL_NS, JointStateLayout
 from lyapet_plant_sim.wire.diagnostics import Record, health
-from lyapet_plant_sim.wire.signing import TAG_LENGTH, MessageAuth
+from lyapet_plant_sim.wire.signing import TAG_LENGTH, JointBody, MessageAuth
 from lyapet_plant_sim.wire.sync_frame import SyncFrame
 
 __all__ = ["MonitorWire"]
@@ -37,7 +39,10 @@ class MonitorWire:
         self._sync = topics.publisher(node, topics.SYNC)
         self._diagnostics = topics.publisher(node, topics.DIAGNOSTICS)
         self._sync_frame = SyncFrame(self.name, TAG_LENGTH if auth.on else 0)
-        self._control_msg = control_msg(input_names, 0, np.zeros(len(input_names)))
+        self._control_layout = JointStateLayout(list(input_names), "effort",
+                                                TAG_LENGTH if auth.on else 0)
+        self._control_body = JointBody(input_names, "effort")
+        self._u = struct.Struct(f"<{len(input_names)}d")
         self._event = Record(records.record_name(self.name, records.EVENT),
                              records.event_keys(input_names))
         self._parameter = Record(records.record_name(self.name, records.PARAMETER),
@@ -47,9 +52,9 @@ class MonitorWire:
     def control(self, t_ns: int, u, peer: str | None) -> None:
         """The control ``u`` stamped with the sample time ``t_ns`` that fired it."""
         self.control_ns = t_ns
-        self._control_msg.header.stamp = ns_to_time(t_ns)
-        self._control_msg.effort = doubles(u)
-        self.auth.publish(self._control, topics.CONTROL, self._control_msg, peer=peer)
+        values = self._u.pack(*(float(v) for v in u))
+        tag = self.auth.tag_bytes(topics.CONTROL, self._control_body(t_ns, values), peer)
+        self._control.publish(self._control_layout.frame(t_ns, tag, values))
 
     def forget_control(self) -> None:
         """A sim reset: no control in force any more."""

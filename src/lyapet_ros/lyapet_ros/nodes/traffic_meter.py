@@ -20,6 +20,7 @@ the run ends ``incomplete`` with the missing counts and time ranges.
 """
 from __future__ import annotations
 
+import math
 import sys
 from time import monotonic_ns as steady_ns
 
@@ -57,6 +58,7 @@ from lyapet_ros.ros_io.bag import McapRecorder
 __all__ = ["TrafficMeter", "main"]
 
 DIGEST_LAG = 200              # frames left undigested until the end (late sigma records)
+DIGEST_BATCH = 100            # ... digested (into the books' arrays) in batches of this many
 INBOX_MAX = 64                # states taken in, not yet checked: checked as one batch
 
 
@@ -78,6 +80,10 @@ class TrafficMeter(Node):
         self._layout = JointStateLayout(self._state_names,
                                         frame_id_length=TAG_LENGTH if self.auth.on else 0)
         self._body = JointBody(self._state_names)
+        inputs = list(self.design.model.input_names)
+        self._control_layout = JointStateLayout(
+            inputs, "effort", frame_id_length=TAG_LENGTH if self.auth.on else 0)
+        self._control_body = JointBody(inputs, "effort")
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.callback_errors: dict[str, int] = {}
         self.report_written = False
@@ -179,15 +185,30 @@ class TrafficMeter(Node):
 
     def _on_control(self, data: bytes) -> None:
         self._drain()
-        msg = self._decoded(topics.CONTROL, data)
-        if msg is None or not self._authentic(topics.CONTROL, msg):
-            return
-        try:
-            u = decode_joint_state(msg, list(self.design.model.input_names), "effort")
-        except BadMessage as e:
-            self.books.refuse(topics.CONTROL.name, e.kind)
-            return
-        self.books.add_control(time_to_ns(msg.header.stamp), u, self._now())
+        now, layout = self._now(), self._control_layout
+        values = layout.floats(data)                 # the monitor's frames: read in place
+        if values is not None:
+            stamp = header_stamp_ns(data)
+            a = layout.offset
+            if self.auth.on and not self._authentic(
+                    topics.CONTROL, tag=layout.frame_id(data),
+                    body=self._control_body(stamp, data[a:a + 8 * layout.n])):
+                return
+            if not all(map(math.isfinite, values)):
+                self.books.refuse(topics.CONTROL.name, "non_finite")
+                return
+            u = np.array(values)
+        else:
+            msg = self._decoded(topics.CONTROL, data)
+            if msg is None or not self._authentic(topics.CONTROL, msg):
+                return
+            try:
+                u = decode_joint_state(msg, list(self.design.model.input_names), "effort")
+            except BadMessage as e:
+                self.books.refuse(topics.CONTROL.name, e.kind)
+                return
+            stamp = time_to_ns(msg.header.stamp)
+        self.books.add_control(stamp, u, now)
         self._maybe_finish()
 
     def _on_events(self, data: bytes) -> None:
@@ -240,7 +261,8 @@ class TrafficMeter(Node):
 
     def _digest_timer(self) -> None:
         self._drain()
-        self.books.digest(keep=DIGEST_LAG)
+        if len(self.books.pending) >= DIGEST_LAG + DIGEST_BATCH:   # (array work per batch)
+            self.books.digest(keep=DIGEST_LAG)
         if self.books.plant_gone(self._now(), lambda: self.count_publishers(
                 self._state_sub.topic_name)):
             self.get_logger().warning("the plant's states stopped before the run's final "

@@ -15,6 +15,8 @@ import json
 import os
 from pathlib import Path
 
+from lyapet_plant_sim.core.playout import TIME_EPS
+
 __all__ = ["LATE_TARGET", "MIN_SAMPLES", "worker_status", "write_status", "FleetWatch",
            "behind", "too_late", "too_delayed"]
 
@@ -31,8 +33,9 @@ def too_late(samples: int, late: int) -> bool:
 
 def too_delayed(delay: float, h: float, delay_bound: float = 0.0) -> bool:
     """Whether a control that acted ``delay`` after its stamp came later than a period
-    ``h`` plus the delay the run allows by design."""
-    return h > 0 and delay > h + delay_bound
+    ``h`` plus the delay the run allows by design (to the sim-time grid's rounding: one
+    that acted at the next sample is not late)."""
+    return h > 0 and delay > h + delay_bound + TIME_EPS
 
 
 def worker_status(plants, sample_period: float, delay_bound: float = 0.0) -> dict:
