@@ -152,6 +152,18 @@ def test_realtime_control_acts_from_its_arrival_rounded_to_a_substep():
                                        / SampledPlant.SUBSTEPS, rel=1e-12)
 
 
+def test_a_substep_transition_is_the_matrix_exponential_over_its_span():
+    """j substeps as the product of the power-of-two transitions over j's bits."""
+    from scipy.linalg import expm
+    m = get_model("acc")
+    prop, h = ZohPropagator(m, m.make_params()), 0.01
+    plant = SampledPlant(prop, [40.0, 20.0, 0.0], h)
+    z = [40.0, 20.0, -0.5, 0.3, 1.0]
+    for j in (0, 1, 2, 3, 511, 512, 700, 1023, SampledPlant.SUBSTEPS):
+        want = expm(prop.M * (j * h / SampledPlant.SUBSTEPS)) @ np.array(z)
+        np.testing.assert_allclose(plant._transition(j, z), want, rtol=1e-12, atol=1e-12)
+
+
 def test_round_robin_is_set_for_the_block_and_restored():
     import os
 

@@ -39,9 +39,11 @@ class SampledPlant:
     ``expm(M h)`` of the augmented state ``z = [x; u; 1]``, applied as straight-line
     arithmetic on floats (:func:`~lyapet_plant_sim.core.straight_line.matvec`). A control
     that arrives between two samples (realtime) acts from its arrival time rounded to
-    ``h / SUBSTEPS``, so the two transitions it needs (to the arrival and on to the next
-    sample) come from a cache of at most ``2 SUBSTEPS`` matrices. Other plants follow the
-    flow from the last control change (dense output, asked by integer sample offset).
+    ``h / SUBSTEPS``; the two transitions it needs (to the arrival and on to the next
+    sample), over j substeps each, are the products of ``expm(M 2^b h / SUBSTEPS)`` over
+    the bits b of j (at most 10 matrix-vector products; the 11 matrices made once). Other
+    plants follow the flow from the last control change (dense output, asked by integer
+    sample offset).
 
     Parameters
     ----------
@@ -72,6 +74,7 @@ class SampledPlant:
         self._j = 0                                   # ... at t_k + j h / SUBSTEPS
         self._step = (matvec(prop.transitions(np.array([h]))[0]) if prop.is_affine
                       else None)
+        self._pow2: list = []                        # matvec of expm(M 2^b h / SUBSTEPS)
         self.flow = prop.flow(self.p, self.u, 0.0)
         self._k_flow: int | None = 0                  # sample the flow starts on (None:
         #                                               between samples, realtime)
@@ -84,8 +87,18 @@ class SampledPlant:
         return self.p
 
     def _transition(self, substeps: int, z: list) -> list:
-        M = self.prop.transitions(np.array([substeps * (self.h / self.SUBSTEPS)]))[0]
-        return (M @ np.array(z)).tolist()
+        """z moved on by ``substeps`` (0 .. SUBSTEPS) substeps: one factor per set bit."""
+        if not self._pow2:
+            d = self.h / self.SUBSTEPS
+            self._pow2 = [matvec(self.prop.transitions(np.array([(1 << b) * d]))[0])
+                          for b in range(self.SUBSTEPS.bit_length())]
+        b = 0
+        while substeps:
+            if substeps & 1:
+                z = self._pow2[b](z)
+            substeps >>= 1
+            b += 1
+        return z
 
     def _affine_to(self, k: int) -> np.ndarray:
         z = self._z
