@@ -154,6 +154,8 @@ class SampledPlant:
         """Realtime: apply the controls due by sim time ``t`` (before the next sample),
         each from its own time (not before the last change)."""
         out = []
+        if not self.playout.waiting:          # (most samples: nothing due)
+            return out
         for w in self.playout.due(t):
             self.hold_from(w.u, w.due)
             out.append(self.playout.book(w, self.t0))
@@ -341,11 +343,10 @@ class Pace:
     last_ns: int | None = None       # when the last sample went out
     warned: bool = False             # the run fell behind (said once)
     checked_k: int = 0               # the sample the pace was last checked at
+    period_ns: int = field(init=False)   # the period in nanoseconds
 
-    @property
-    def period_ns(self) -> int:
-        """The period in nanoseconds."""
-        return int(round(self.period_s * 1e9))
+    def __post_init__(self) -> None:
+        self.period_ns = int(round(self.period_s * 1e9))
 
     def start(self, now_ns: int) -> None:
         """Sample 0 goes out now."""

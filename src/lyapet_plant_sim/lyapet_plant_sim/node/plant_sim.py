@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import sys
 from collections.abc import Callable
+from functools import cached_property
 from time import monotonic_ns as steady_ns
 
 import numpy as np
@@ -145,7 +146,7 @@ class PlantSim(ControlIntake, Node):
         """Index of the last published sample (-1 before the start)."""
         return self.plant.k
 
-    @property
+    @cached_property
     def k_final(self) -> int:
         """Index of the final sample."""
         return last_sample(self.run.t_end, self.run.sample_period)

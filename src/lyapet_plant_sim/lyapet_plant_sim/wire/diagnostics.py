@@ -14,8 +14,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
 from lyapet_plant_sim.wire.records import HEALTH, record_name
 
-__all__ = ["diagnostic", "health", "diagnostic_values", "Record", "Burst", "LogLimit",
-           "Limits"]
+__all__ = ["diagnostic", "health", "diagnostic_values", "value_text", "Record", "Burst",
+           "LogLimit", "Limits"]
 
 
 def diagnostic(stamp: Time, name: str, message: str, values: dict,
@@ -25,7 +25,7 @@ def diagnostic(stamp: Time, name: str, message: str, values: dict,
     arr = DiagnosticArray()
     arr.header.stamp = stamp
     st = DiagnosticStatus(level=level, name=name, message=message, hardware_id=hardware_id)
-    st.values = [KeyValue(key=k, value=_fmt(v)) for k, v in values.items()]
+    st.values = [KeyValue(key=k, value=value_text(v)) for k, v in values.items()]
     arr.status = [st]
     return arr
 
@@ -40,7 +40,8 @@ def health(stamp: Time, node: str, message: str, rejected: dict, counters: dict
                       DiagnosticStatus.WARN)
 
 
-def _fmt(v) -> str:
+def value_text(v) -> str:
+    """A record value as its key/value string (floats exactly, NaN as ``nan``)."""
     if isinstance(v, float):
         return "nan" if math.isnan(v) else repr(v)
     return str(v)
@@ -67,7 +68,7 @@ class Record:
         self.msg.header.stamp = stamp
         self._status.message = message
         for kv, v in zip(self._kv, values, strict=True):
-            kv.value = _fmt(v)
+            kv.value = value_text(v)
         return self.msg
 
 

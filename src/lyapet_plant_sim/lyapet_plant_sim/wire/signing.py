@@ -16,6 +16,7 @@ import array
 import struct
 import sys
 import time
+from typing import NamedTuple
 
 from diagnostic_msgs.msg import DiagnosticArray
 from sensor_msgs.msg import JointState, TimeReference
@@ -33,12 +34,12 @@ from lyapet_plant_sim.wire.auth import (
     load_key,
     new_session,
 )
-from lyapet_plant_sim.wire.codec import time_to_ns
+from lyapet_plant_sim.wire.codec import JointStateLayout, time_to_ns
 from lyapet_plant_sim.wire.sync_frame import sync_body
 from lyapet_plant_sim.wire.topics import Topic
 
-__all__ = ["MessageAuth", "joint_body", "JointBody", "AuthError", "Verified", "TAG_LENGTH",
-           "NO_PEER"]
+__all__ = ["MessageAuth", "joint_body", "JointBody", "JointFrames", "status_body",
+           "AuthError", "Verified", "TAG_LENGTH", "NO_PEER"]
 
 _SWAP = sys.byteorder == "big"
 
@@ -97,6 +98,23 @@ class JointBody:
         return b"".join((_Q.pack(stamp_ns), self._mid, values, self._end))
 
 
+class JointFrames(NamedTuple):
+    """How the frames of one JointState stream are read and checked: their ``layout``
+    (:class:`~lyapet_plant_sim.wire.codec.JointStateLayout`) and canonical ``body``
+    (:class:`JointBody`)."""
+
+    layout: JointStateLayout
+    body: JointBody
+
+    @classmethod
+    def of(cls, names, field: str = "position", signed: bool = True) -> JointFrames:
+        """The frames with these names and values in ``field``, carrying a tag when
+        ``signed``."""
+        names = list(names)
+        return cls(JointStateLayout(names, field, TAG_LENGTH if signed else 0),
+                   JointBody(names, field))
+
+
 def _body(msg) -> bytes:
     stamp = time_to_ns(msg.header.stamp)
     if isinstance(msg, JointState):
@@ -104,15 +122,24 @@ def _body(msg) -> bytes:
     if isinstance(msg, TimeReference):
         return sync_body(stamp, msg.source, time_to_ns(msg.time_ref))
     if isinstance(msg, DiagnosticArray):
-        strings, ints = [], [len(msg.status)]
-        for st in msg.status:
-            level = st.level
-            ints += (level[0] if isinstance(level, bytes) else int(level), len(st.values))
-            strings += (st.name, st.message, st.hardware_id)
-            for kv in st.values:
-                strings += (kv.key, kv.value)
-        return canonical(stamp, strings, (), ints)
+        return status_body(stamp, [
+            (st.level[0] if isinstance(st.level, bytes) else int(st.level), st.name,
+             st.message, st.hardware_id, [(kv.key, kv.value) for kv in st.values])
+            for st in msg.status])
     raise TypeError(f"cannot sign a {type(msg).__name__}")
+
+
+def status_body(stamp_ns: int, statuses) -> bytes:
+    """Canonical bytes of a DiagnosticArray from its statuses, each ``(level, name,
+    message, hardware_id, [(key, value), ...])``: the strings in order, and the ints the
+    number of statuses, then each one's level and number of key/values."""
+    strings, ints = [], [len(statuses)]
+    for level, name, message, hardware_id, values in statuses:
+        ints += (level, len(values))
+        strings += (name, message, hardware_id)
+        for key, value in values:
+            strings += (key, value)
+    return canonical(stamp_ns, strings, (), ints)
 
 
 _ALARMED_KEYS = 8                    # other runs' key ids named in an ERROR, at most

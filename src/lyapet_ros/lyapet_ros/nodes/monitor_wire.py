@@ -1,9 +1,10 @@
 """What the trigger monitor puts on the wire: controls, event and parameter records, the
 acknowledgements on ``sim_sync`` and its health records, every one signed and answering
 the plant session whose sample it concerns. The records are reused from one event to the
-next; the acknowledgement, one per sample, and the control go out as CDR bytes
-(:class:`~lyapet_plant_sim.wire.sync_frame.SyncFrame`,
-:class:`~lyapet_plant_sim.wire.codec.JointStateLayout`), without a message object."""
+next; the acknowledgement, one per sample, the control and the event record go out as
+CDR bytes (:class:`~lyapet_plant_sim.wire.sync_frame.SyncFrame`,
+:class:`~lyapet_plant_sim.wire.codec.JointStateLayout`,
+:func:`~lyapet_plant_sim.wire.status_frame.status_frame`), without a message object."""
 from __future__ import annotations
 
 import struct
@@ -12,8 +13,9 @@ from rclpy.node import Node
 
 from lyapet_plant_sim.wire import records, topics
 from lyapet_plant_sim.wire.codec import NO_CONTROL_NS, JointStateLayout
-from lyapet_plant_sim.wire.diagnostics import Record, health
-from lyapet_plant_sim.wire.signing import TAG_LENGTH, JointBody, MessageAuth
+from lyapet_plant_sim.wire.diagnostics import Record, health, value_text
+from lyapet_plant_sim.wire.signing import TAG_LENGTH, JointBody, MessageAuth, status_body
+from lyapet_plant_sim.wire.status_frame import status_frame
 from lyapet_plant_sim.wire.sync_frame import SyncFrame
 
 __all__ = ["MonitorWire"]
@@ -43,8 +45,8 @@ class MonitorWire:
                                                 TAG_LENGTH if auth.on else 0)
         self._control_body = JointBody(input_names, "effort")
         self._u = struct.Struct(f"<{len(input_names)}d")
-        self._event = Record(records.record_name(self.name, records.EVENT),
-                             records.event_keys(input_names))
+        self._event_name = records.record_name(self.name, records.EVENT)
+        self._event_keys = records.event_keys(input_names)
         self._parameter = Record(records.record_name(self.name, records.PARAMETER),
                                  list(records.PARAMETER_KEYS))
         self.control_ns = NO_CONTROL_NS           # the last control's stamp, for the acks
@@ -60,10 +62,13 @@ class MonitorWire:
         """A sim reset: no control in force any more."""
         self.control_ns = NO_CONTROL_NS
 
-    def event(self, stamp, n: int, values: list, peer: str | None) -> None:
-        """The record of event ``n`` (``values`` in the order of the event keys)."""
-        self.auth.publish(self._events, topics.EVENTS,
-                          self._event.fill(stamp, f"event {n}", values), peer=peer)
+    def event(self, t_ns: int, n: int, values: list, peer: str | None) -> None:
+        """The record of event ``n`` at sim time ``t_ns`` (``values`` in the order of the
+        event keys), level OK."""
+        status = (0, self._event_name, f"event {n}", "",
+                  [(k, value_text(v)) for k, v in zip(self._event_keys, values, strict=True)])
+        tag = self.auth.tag_bytes(topics.EVENTS, status_body(t_ns, [status]), peer)
+        self._events.publish(status_frame(t_ns, tag, *status))
 
     def parameter(self, stamp, change: records.ParameterRecord, peer: str | None) -> None:
         """sigma changed from ``change.t`` on."""

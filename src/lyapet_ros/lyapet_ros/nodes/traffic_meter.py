@@ -5,9 +5,10 @@ Subscribes to ``control``, ``events``, ``state``, the plant's run records on
 are kept as they come (compactly: a stamp, the values and the arrival time). Every reader
 takes the serialised bytes and checks their size before anything is deserialised. States are
 stamped with their arrival time as they come and checked in batches (at most
-:data:`INBOX_MAX` states wait, never past another message or a timer of the meter): each is
-authenticated before anything of it is booked (a forged one never becomes an arrival
-time), its values read from the plant's frame layout, and digested in batches into a
+:data:`INBOX_MAX` states, for at most :data:`INBOX_AGE_S`, and never past another message
+of the meter): each is authenticated before anything of it is booked (a forged one never
+becomes an arrival time), its values read from the plant's frame layout, and digested in
+batches into a
 :class:`~lyapet_ros.meter.stream_book.StreamBook`, each on its own: sessions (a plant
 restart starts one), missing samples, the certificate on every state (piecewise when sigma
 changed) and a trajectory of bounded size -- so the meter costs the loop next to nothing
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import math
 import sys
+import zlib
 from time import monotonic_ns as steady_ns
 
 import numpy as np
@@ -38,7 +40,6 @@ from lyapet_plant_sim.wire import records, topics
 from lyapet_plant_sim.wire.callbacks import timer
 from lyapet_plant_sim.wire.codec import (
     BadMessage,
-    JointStateLayout,
     decode_joint_state,
     decode_raw,
     finite,
@@ -46,7 +47,8 @@ from lyapet_plant_sim.wire.codec import (
     time_to_ns,
 )
 from lyapet_plant_sim.wire.diagnostics import diagnostic_values
-from lyapet_plant_sim.wire.signing import TAG_LENGTH, AuthError, JointBody, MessageAuth
+from lyapet_plant_sim.wire.signing import AuthError, JointFrames, MessageAuth, status_body
+from lyapet_plant_sim.wire.status_frame import read_status_frame
 from lyapet_ros.core.dds_report import MeterStats
 from lyapet_ros.core.node_config import MeterConfig
 from lyapet_ros.core.result import RunResult, write_json
@@ -60,6 +62,7 @@ __all__ = ["TrafficMeter", "main"]
 DIGEST_LAG = 200              # frames left undigested until the end (late sigma records)
 DIGEST_BATCH = 100            # ... digested (into the books' arrays) in batches of this many
 INBOX_MAX = 64                # states taken in, not yet checked: checked as one batch
+INBOX_AGE_S = 0.5             # ... or once the oldest waited this long (a timer looks)
 
 
 class TrafficMeter(Node):
@@ -77,18 +80,17 @@ class TrafficMeter(Node):
                                 rebuild_events=is_lean(self.run.wire, "no_events"))
         self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
         self._state_names = list(self.design.model.state_names)
-        self._layout = JointStateLayout(self._state_names,
-                                        frame_id_length=TAG_LENGTH if self.auth.on else 0)
-        self._body = JointBody(self._state_names)
-        inputs = list(self.design.model.input_names)
-        self._control_layout = JointStateLayout(
-            inputs, "effort", frame_id_length=TAG_LENGTH if self.auth.on else 0)
-        self._control_body = JointBody(inputs, "effort")
+        self._states = JointFrames.of(self._state_names, signed=self.auth.on)
+        self._controls = JointFrames.of(self.design.model.input_names, "effort", self.auth.on)
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.callback_errors: dict[str, int] = {}
         self.report_written = False
         self.states_deserialised = 0    # frames not laid out as the plant's (slow path)
         self._inbox: list[tuple[int, bytes]] = []   # (arrival, frame), not checked yet
+        # the first batch is of a size of this meter's own (1 .. INBOX_MAX, from its name):
+        # the meters of a fleet, whose plants tick together, then check and digest their
+        # batches at different ticks, not all at once
+        self._batch = 1 + zlib.crc32(self.get_fully_qualified_name().encode()) % INBOX_MAX
         # every reader takes bytes: a message is deserialised only once its size is known
         topics.subscription(self, topics.CONTROL, self._on_control, topics.QOS_LATCHED_ALL,
                             raw=True)
@@ -106,7 +108,7 @@ class TrafficMeter(Node):
                 (topics.CONTROL, topics.QOS_LATCHED_HISTORY),
                 (topics.EVENTS, topics.QOS_LATCHED_HISTORY),
                 (topics.CLOCK, topics.QOS_STREAM)])
-        timer(self, 0.25, self._digest_timer, "digest timer", self._steady)
+        timer(self, 0.25, self._watch_timer, "watch timer", self._steady)
         self._settle_timer = None      # made when the final sample is in
 
     # -- arrivals ---------------------------------------------------------------------
@@ -117,26 +119,31 @@ class TrafficMeter(Node):
         """A state as DDS delivered it: its arrival time taken now, the frame checked with
         the next batch (:meth:`_drain`)."""
         self._inbox.append((self._now(), data))
-        if len(self._inbox) >= INBOX_MAX:
+        if len(self._inbox) >= self._batch:
+            self._batch = INBOX_MAX
             self._drain()
 
     def _drain(self) -> None:
         """Check and book the states taken in, in arrival order (before any other message
-        or timer of the meter is handled: the books see everything in arrival order)."""
+        of the meter is handled: the books see everything in arrival order), and digest
+        the books' pending states into their arrays once there are enough."""
         inbox, self._inbox = self._inbox, []
         for now, data in inbox:
             self._take_state(now, data)
+        if len(self.books.pending) >= DIGEST_LAG + DIGEST_BATCH:   # (array work per batch)
+            self.books.digest(keep=DIGEST_LAG)
 
     def _take_state(self, now: int, data: bytes) -> None:
         """One state that arrived at ``now``: authenticated (a forged stamp never reaches the
         books, not even as an arrival time), its values decoded later in batches."""
-        p = self._layout.values(data)
+        layout = self._states.layout
+        p = layout.values(data)
         if p is not None:
             stamp = header_stamp_ns(data)
-            a = self._layout.offset
+            a = layout.offset
             if self.auth.on and not self._authentic(
-                    topics.STATE, tag=self._layout.frame_id(data),
-                    body=self._body(stamp, data[a:a + 8 * self._layout.n])):
+                    topics.STATE, tag=layout.frame_id(data),
+                    body=self._states.body(stamp, data[a:a + 8 * layout.n])):
                 return
             item = p                                # its values, read once
         else:                                       # laid out otherwise: decode it now
@@ -185,14 +192,14 @@ class TrafficMeter(Node):
 
     def _on_control(self, data: bytes) -> None:
         self._drain()
-        now, layout = self._now(), self._control_layout
+        now, layout = self._now(), self._controls.layout
         values = layout.floats(data)                 # the monitor's frames: read in place
         if values is not None:
             stamp = header_stamp_ns(data)
             a = layout.offset
             if self.auth.on and not self._authentic(
                     topics.CONTROL, tag=layout.frame_id(data),
-                    body=self._control_body(stamp, data[a:a + 8 * layout.n])):
+                    body=self._controls.body(stamp, data[a:a + 8 * layout.n])):
                 return
             if not all(map(math.isfinite, values)):
                 self.books.refuse(topics.CONTROL.name, "non_finite")
@@ -213,12 +220,19 @@ class TrafficMeter(Node):
 
     def _on_events(self, data: bytes) -> None:
         self._drain()
-        msg = self._decoded(topics.EVENTS, data)
-        if msg is None or not self._authentic(topics.EVENTS, msg):
-            return
-        for st in msg.status:
-            values = diagnostic_values(st)
-            if records.record_kind(st.name) == records.PARAMETER:   # sigma from t on
+        f = read_status_frame(data) if len(data) <= topics.EVENTS.max_bytes else None
+        if f is not None:                  # read in place (what the monitor writes)
+            if self.auth.on and not self._authentic(topics.EVENTS, tag=f.frame_id, body=(
+                    status_body(f.stamp_ns, f.status))):
+                return
+            statuses = [(st.name, dict(st.values)) for st in f.status]
+        else:
+            msg = self._decoded(topics.EVENTS, data)
+            if msg is None or not self._authentic(topics.EVENTS, msg):
+                return
+            statuses = [(st.name, diagnostic_values(st)) for st in msg.status]
+        for name, values in statuses:
+            if records.record_kind(name) == records.PARAMETER:      # sigma from t on
                 change = records.ParameterRecord.decode(values)
                 self.books.book.sigma_from(change.t, change.sigma)
                 continue
@@ -259,10 +273,13 @@ class TrafficMeter(Node):
             self._settle_timer = timer(self, 0.1, self._check_settled, "settle timer",
                                        self._steady)
 
-    def _digest_timer(self) -> None:
-        self._drain()
-        if len(self.books.pending) >= DIGEST_LAG + DIGEST_BATCH:   # (array work per batch)
-            self.books.digest(keep=DIGEST_LAG)
+    def _watch_timer(self) -> None:
+        """Four times a second: states that waited too long are checked, and a plant that
+        went away is noticed (states still waiting: it has not)."""
+        if self._inbox:
+            if self._now() - self._inbox[0][0] <= INBOX_AGE_S * 1e9:
+                return
+            self._drain()                      # (a stream that paused or ended)
         if self.books.plant_gone(self._now(), lambda: self.count_publishers(
                 self._state_sub.topic_name)):
             self.get_logger().warning("the plant's states stopped before the run's final "

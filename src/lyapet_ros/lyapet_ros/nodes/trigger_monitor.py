@@ -298,7 +298,7 @@ class TriggerMonitor(Node):
                   loop.t_n - prev_t if n > 0 else float("nan"), loop.frozen,
                   self.published, *(float(v) for v in dec.u)]
         if self._records:                    # wire: lean: the meter rebuilds them
-            self.wire.event(stamp, n, values, self._peer)
+            self.wire.event(t_ns, n, values, self._peer)
 
 
 def main(args=None) -> int:
