@@ -236,3 +236,20 @@ def test_a_shared_tick_starts_without_a_plant_that_never_comes(monkeypatch):
     now[0] = 1_000_000_000
     tick._on_tick()
     assert tick.started and a.pace.start_ns == 1_000_000_000
+
+
+def test_a_shared_tick_with_a_start_file_waits_for_it_once_ready(monkeypatch, tmp_path):
+    from lyapet_plant_sim.node import shared_tick
+    now = [0]
+    monkeypatch.setattr(shared_tick, "steady_ns", lambda: now[0])
+    start = tmp_path / "start"
+    tick = shared_tick.SharedTick(0.01, expected=1, start_timeout_s=1.0,
+                                  start_file=str(start))
+    a = _FakePlant()
+    tick.join(a, 0)
+    tick._on_tick()
+    assert tick.ready and not tick.started              # ready: the parent may say go
+    start.touch()
+    now[0] = 10_000_000
+    tick._on_tick()
+    assert tick.started and a.pace.start_ns == 10_000_000

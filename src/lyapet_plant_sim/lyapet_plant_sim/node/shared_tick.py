@@ -12,6 +12,7 @@ topics.
 """
 from __future__ import annotations
 
+import os
 from time import monotonic_ns as steady_ns
 
 from rclpy.clock import Clock, ClockType
@@ -26,9 +27,11 @@ class SharedTick:
     """A steady-clock timer of period ``period_s`` that ticks every plant joined to it.
 
     The plants start together: the tick waits until ``expected`` plants have joined (each
-    with u0 in force), or ``start_timeout_s`` after the first one, and then starts every
-    waiting plant's schedule at that instant -- so that no vehicle's samples fall late
-    while the others are still being discovered. A plant that joins later starts on the
+    with u0 in force; then it is :attr:`ready`), or ``start_timeout_s`` after the first
+    one, and -- given a ``start_file`` (a fleet whose processes start together) -- until
+    that file exists, or ``start_timeout_s`` after it was ready; then it starts every
+    waiting plant's schedule at that instant, so that no vehicle's samples fall late while
+    the others are still starting. A plant that joins later starts on the
     tick's phase (the last tick at or before it joined). The timer is made on the node of
     the first plant that joins and removed when the last one leaves.
 
@@ -39,11 +42,16 @@ class SharedTick:
     expected : int
         The plants that will join (those of the process).
     start_timeout_s : float
-        How long the first plant waits for the others.
+        How long the first plant waits for the others (and the ready tick for the file).
+    start_file : str, optional
+        The file whose existence says: start.
     """
 
-    def __init__(self, period_s: float, expected: int = 1, start_timeout_s: float = 10.0):
-        self.period_s, self.expected = period_s, expected
+    def __init__(self, period_s: float, expected: int = 1, start_timeout_s: float = 10.0,
+                 start_file: str | None = None):
+        self.period_s, self.expected, self.start_file = period_s, expected, start_file
+        self.ready = expected == 0
+        self._ready_ns: int | None = None
         self.period_ns = int(round(period_s * 1e9))
         self.start_timeout_ns = int(start_timeout_s * 1e9)
         self.plants: list = []
@@ -85,6 +93,11 @@ class SharedTick:
             now = steady_ns()
             if (len(self.plants) < self.expected
                     and now - self._first_ns < self.start_timeout_ns):
+                return
+            if self._ready_ns is None:
+                self.ready, self._ready_ns = True, now
+            if (self.start_file is not None and not os.path.exists(self.start_file)
+                    and now - self._ready_ns < self.start_timeout_ns):
                 return
             self.started, self._phase_ns = True, now   # the schedules start at this tick
             for plant in self.plants:

@@ -119,6 +119,7 @@ def _specs(scenario: Scenario, fleet: FleetOptions, keyed: RunOptions, tmp: Path
              "timeout": fleet.timeout, "executor": fleet.executor,
              "wire": scenario.run.wire, "out": str(tmp / f"w{w}.json"),
              "tick_period": scenario.run.sample_period / scenario.run.real_time_factor,
+             "start_file": str(tmp / "start"),
              "status": str(tmp / f"w{w}.status.json"),
              "stop_file": str(tmp / "stop") if fleet.hosts else None}
             for w, roles in enumerate(placement(fleet.vehicles, n_proc, bool(fleet.hosts)))]
@@ -160,11 +161,15 @@ def _run_workers(specs: list[dict], tmp: Path, env: dict, prefixes: list[list],
 def _wait(procs: list, tmp: Path, deadline: float, say: Callable[[str], None],
           stop_file: str | None) -> FleetWatch:
     """Wait for every worker (a failure or the deadline raises :class:`RunError`), reading
-    their status files meanwhile: the first time the fleet falls behind, ``say`` is told
-    at once (:mod:`.fleet_watch`); with a ``stop_file``, it is made once every worker is
-    done (across hosts a worker's monitors serve another host's plants till then)."""
+    their status files meanwhile: once every worker's plants are ready, the start file is
+    made (all clocks start together); the first time the fleet falls behind, ``say`` is
+    told at once (:mod:`.fleet_watch`); with a ``stop_file``, it is made once every worker
+    is done (across hosts a worker's monitors serve another host's plants till then)."""
     watch = FleetWatch([tmp / f"w{w}.status.json" for w in range(len(procs))])
+    start = tmp / "start"
     while True:
+        if not start.exists() and watch.all_ready():
+            start.touch()                 # every worker's plants start their clocks now
         text = watch.poll()
         if text is not None:
             say(text)

@@ -117,6 +117,11 @@ class FleetWatch:
         self.fell_behind = behind(statuses)
         return self.fell_behind
 
+    def all_ready(self) -> bool:
+        """Whether every worker says its plants are ready to start their clocks."""
+        statuses = self._read()
+        return statuses is not None and all(s.get("ready") for s in statuses)
+
     def all_done(self) -> bool:
         """Whether every worker says its plants are done and its meters finished."""
         statuses = self._read()

@@ -88,12 +88,14 @@ def _vehicle_summary(k: int, x0: list[float], plant: PlantSim, meter: TrafficMet
                                 "meter": dict(meter.callback_errors)}}
 
 
-def _build(spec: dict, ctx: Context) -> dict[tuple[int, str], object]:
-    """The worker's nodes by (vehicle, role), meters first (they must not miss a state)."""
+def _build(spec: dict, ctx: Context) -> tuple[dict[tuple[int, str], object], SharedTick]:
+    """The worker's nodes by (vehicle, role), meters first (they must not miss a state),
+    and its plants' shared tick."""
     remap = ["--ros-args", "-r", "/diagnostics:=diagnostics"]
     nodes = {}
     order = {"meter": 0, "monitor": 1, "plant": 2}
-    tick = SharedTick(spec["tick_period"], sum(r == "plant" for _, r in spec["roles"]))
+    tick = SharedTick(spec["tick_period"], sum(r == "plant" for _, r in spec["roles"]),
+                      start_file=spec.get("start_file"))
     for k, role in sorted(spec["roles"], key=lambda r: (r[0], order[r[1]])):
         x0 = vehicle_x0(spec["x0"], k, spec["seed"])
         opts = node_options(spec["wire"])                       # wire: lean's nodes
@@ -102,11 +104,12 @@ def _build(spec: dict, ctx: Context) -> dict[tuple[int, str], object]:
             opts["ticker"] = tick
         nodes[(k, role)] = _NODES[role](context=ctx, namespace=f"/car{k}", cli_args=remap,
                                         parameter_overrides=overrides, **opts)
-    return nodes
+    return nodes, tick
 
 
-def _spin(spec: dict, nodes: dict, ctx: Context) -> None:
-    """Spin the nodes until done (and, with a stop file, until it exists)."""
+def _spin(spec: dict, nodes: dict, tick: SharedTick, ctx: Context) -> None:
+    """Spin the nodes until done (and, with a stop file, until it exists); the status says
+    at once when the plants are all ready to start (``ready``) and when they are done."""
     if not nodes:
         return
     plants = [n for (_, r), n in nodes.items() if r == "plant"]
@@ -115,15 +118,17 @@ def _spin(spec: dict, nodes: dict, ctx: Context) -> None:
     executor = make_executor(spec["executor"], ctx)
     for node in nodes.values():
         executor.add_node(node)
-    done, said, was_done = Future(), [-STATUS_EVERY_S], [False]
+    done, said, was = Future(), [-STATUS_EVERY_S], [(False, False)]
 
     def check() -> None:
         local = all(p.done for p in plants) and all(m.finished for m in meters)
-        if time.monotonic() - said[0] >= STATUS_EVERY_S or local != was_done[0]:
-            said[0], was_done[0] = time.monotonic(), local     # (done: said at once)
+        now = (local, tick.ready)
+        if time.monotonic() - said[0] >= STATUS_EVERY_S or now != was[0]:
+            said[0], was[0] = time.monotonic(), now     # (ready, done: said at once)
             h, bound = (plants[0].run.sample_period, plants[0].run.delay_bound) if (
                 plants) else (0.0, 0.0)
-            write_status(spec["status"], {**worker_status(plants, h, bound), "done": local})
+            write_status(spec["status"], {**worker_status(plants, h, bound), "done": local,
+                                          "ready": tick.ready})
         if not done.done() and (interrupt.requested() or local and (
                 stop is None or stop.exists())):
             done.set_result(True)
@@ -147,12 +152,12 @@ def worker_main(spec_path: str) -> int:
     nodes: dict = {}
     with one_thread():
         try:
-            nodes = _build(spec, ctx)
+            nodes, tick = _build(spec, ctx)
             # what the set-up made lives as long as the run: out of the collector's sight,
             # so that no full collection (35-45 ms with 25 vehicles) stalls every vehicle
             gc.collect()
             gc.freeze()
-            _spin(spec, nodes, ctx)
+            _spin(spec, nodes, tick, ctx)
             usage = resource.getrusage(resource.RUSAGE_SELF)
             out = {"vehicles": [_vehicle_summary(k, vehicle_x0(spec["x0"], k, spec["seed"]),
                                                  n, nodes[(k, "meter")])
