@@ -89,9 +89,7 @@ class SampledPlant:
     def _transition(self, substeps: int, z: list) -> list:
         """z moved on by ``substeps`` (0 .. SUBSTEPS) substeps: one factor per set bit."""
         if not self._pow2:
-            d = self.h / self.SUBSTEPS
-            self._pow2 = [matvec(self.prop.transitions(np.array([(1 << b) * d]))[0])
-                          for b in range(self.SUBSTEPS.bit_length())]
+            self._pow2 = _power_transitions(self.prop, self.h, self.SUBSTEPS)
         b = 0
         while substeps:
             if substeps & 1:
@@ -169,6 +167,25 @@ class SampledPlant:
         return sample_time(max(self.k, 0), self.h) + self._j * (self.h / self.SUBSTEPS)
 
 
+_POW2: dict[tuple[bytes, float], list] = {}   # the plants of one process share them
+_POW2_KEPT = 16
+
+
+def _power_transitions(prop: ZohPropagator, h: float, substeps: int) -> list:
+    """matvec of expm(M 2^b h / substeps) for b = 0 .. bit length of ``substeps`` - 1,
+    made once per generator M and period (a fleet's plants of one scenario share them)."""
+    key = (prop.M.tobytes(), h)
+    got = _POW2.get(key)
+    if got is None:
+        d = h / substeps
+        got = [matvec(prop.transitions(np.array([(1 << b) * d]))[0])
+               for b in range(substeps.bit_length())]
+        if len(_POW2) >= _POW2_KEPT:
+            _POW2.clear()
+        _POW2[key] = got
+    return got
+
+
 class Writers(NamedTuple):
     """What the ROS graph and DDS say about the writers of the control topic."""
 
@@ -236,6 +253,7 @@ class ControlGate:
         self._hi = np.array(self.u_max or [np.inf] * m, dtype=float)
         if np.any(self._lo > self._hi):
             raise ParameterError("u_min", list(self.u_min), "u_min <= u_max")
+        self._lo_list, self._hi_list = self._lo.tolist(), self._hi.tolist()
 
     def refuse(self, kind: str, detail: str) -> Verdict:
         """Count a rejection of ``kind``."""
@@ -250,7 +268,8 @@ class ControlGate:
         start): a control stamped later belongs to an earlier run. ``retry`` marks a
         held control judged again (it is not counted as held twice).
         """
-        if np.any(u < self._lo) or np.any(u > self._hi):
+        if not all(lo <= v <= hi for v, lo, hi in zip(u.tolist(), self._lo_list,
+                                                       self._hi_list)):
             return self.refuse("out_of_limits", f"u = {u.tolist()} outside "
                                f"[{self._lo.tolist()}, {self._hi.tolist()}]")
         rogue, unknown = self._foreign()

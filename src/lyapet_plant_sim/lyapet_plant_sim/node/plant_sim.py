@@ -61,6 +61,11 @@ from lyapet_plant_sim.wire.sync_frame import SyncFields, read_sync, sync_body
 
 __all__ = ["PlantSim", "main"]
 
+#: how long the graph's names of the control writers are trusted (a new writer changes the
+#: matched count and is looked up at once): signed, a writer's name only goes into a
+#: report -- its controls are checked by their tags -- so a fleet's plants, whose graph is
+#: large, ask it seldom
+GRAPH_AGE_NS, SIGNED_GRAPH_AGE_NS = 1_000_000_000, 10_000_000_000
 ACK_EVERY = 5000                   # lockstep: wait for every state reader every so often
 ACK_WAIT_S = 30.0                  # ... for at most this long (a dead reader is let go)
 
@@ -114,9 +119,10 @@ class PlantSim(ControlIntake, Node):
         m, bound = self.model.n_inputs, self.model.u_bound
         self.gate = ControlGate(self.model.input_names, self.config.u_min or (-bound,) * m,
                                 self.config.u_max or (bound,) * m, self.config.controller,
-                                writers or CachedWriters(self._graph_writers,
-                                                         self._control_sub.get_publisher_count,
-                                                         steady_ns),
+                                writers or CachedWriters(
+                                    self._graph_writers, self._control_sub.get_publisher_count,
+                                    steady_ns, SIGNED_GRAPH_AGE_NS if self.auth.on else
+                                    GRAPH_AGE_NS),
                                 signed=self.auth.on, namespace=self.get_namespace())
         self.lockstep = LockstepHandshake() if self.run.clock_mode == "lockstep" else None
         self.done = False
