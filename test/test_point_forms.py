@@ -34,14 +34,20 @@ def test_the_affine_designs_have_closed_forms_of_W():
     assert load_scenario("anta_tabuada").design.forms.M is None           # nonlinear
 
 
+def _random_forms(rng, n, m):
+    """A random coordinate map, positive definite P and affine loop of n states, m inputs."""
+    T, c = rng.normal(size=(n, n)), rng.normal(size=n)
+    L = rng.normal(size=(n, n))
+    P = L @ L.T + n * np.eye(n)
+    loop = AffineLoop(rng.normal(size=(n, n)), rng.normal(size=(n, m)),
+                      rng.normal(size=(m, n)))
+    return T, c, P, loop
+
+
 def test_general_quadratic_forms_against_numpy():
     rng = np.random.default_rng(3)
     for n, m in ((1, 1), (2, 1), (3, 2), (5, 3)):
-        T, c = rng.normal(size=(n, n)), rng.normal(size=n)
-        L = rng.normal(size=(n, n))
-        P = L @ L.T + n * np.eye(n)
-        loop = AffineLoop(rng.normal(size=(n, n)), rng.normal(size=(n, m)),
-                          rng.normal(size=(m, n)))
+        T, c, P, loop = _random_forms(rng, n, m)
         f = PointForms(T, c, P, loop)
         for _ in range(20):
             p, u = rng.normal(size=n), rng.normal(size=m)
@@ -70,11 +76,7 @@ def test_the_scalar_rate_path_is_the_array_path(rate):
 def test_the_written_out_forms_are_the_loops_bit_for_bit(n, m, monkeypatch):
     from lyapet_ros.core import point_forms
     rng = np.random.default_rng(n)
-    T, c = rng.normal(size=(n, n)), rng.normal(size=n)
-    L = rng.normal(size=(n, n))
-    P = L @ L.T + n * np.eye(n)
-    loop = AffineLoop(rng.normal(size=(n, n)), rng.normal(size=(n, m)),
-                      rng.normal(size=(m, n)))
+    T, c, P, loop = _random_forms(rng, n, m)
     fast = PointForms(T, c, P, loop)
     monkeypatch.setattr(point_forms, "UNROLL_MAX", 0)        # the same sums as loops
     slow = PointForms(T, c, P, loop)

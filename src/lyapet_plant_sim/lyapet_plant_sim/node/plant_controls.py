@@ -43,7 +43,7 @@ class ControlIntake:
         """A control as DDS delivered it: read from its frame when it is laid out as the
         monitor's (the message object made only if it is held or reported), else
         deserialised, once it is of a control's size."""
-        layout = self.wire.control_layout
+        layout = self.wire.controls.layout
         u = layout.floats(data)
         if u is None:
             try:
@@ -60,7 +60,7 @@ class ControlIntake:
         if self.auth.on:
             a = layout.offset
             try:       # signed controls answer this plant session, or are not for it
-                self.auth.verify_tag(topics.CONTROL, layout.frame_id(data), self.wire.control_body(
+                self.auth.verify_tag(topics.CONTROL, layout.frame_id(data), self.wire.controls.body(
                     s_ns, data[a:a + 8 * layout.n]), peer=self.session)
             except AuthError as e:
                 self._auth_failed(topics.CONTROL.name, e, ns_to_time(s_ns))

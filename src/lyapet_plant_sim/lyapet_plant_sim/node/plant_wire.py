@@ -9,8 +9,8 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from lyapet_plant_sim.wire import topics
-from lyapet_plant_sim.wire.codec import JointStateLayout, ns_to_time
-from lyapet_plant_sim.wire.signing import TAG_LENGTH, JointBody, MessageAuth
+from lyapet_plant_sim.wire.codec import ns_to_time
+from lyapet_plant_sim.wire.signing import JointFrames, MessageAuth
 
 __all__ = ["PlantWire", "CLOCK_RECHECK"]
 
@@ -23,8 +23,7 @@ class PlantWire:
 
     States go out as CDR frames built from their layout (no message object to fill and
     convert); the last one is kept for a resend, which gets a new tag. Controls laid out
-    as the monitor's frames (``control_layout``, their canonical bytes ``control_body``)
-    are read the same way.
+    as the monitor's frames (``controls``) are read the same way.
 
     Parameters
     ----------
@@ -45,13 +44,9 @@ class PlantWire:
         self.auth, self.names = auth, list(state_names)
         self.state = topics.publisher(node, topics.STATE)
         self.diagnostics = topics.publisher(node, topics.DIAGNOSTICS)
-        self.layout = JointStateLayout(self.names, frame_id_length=(
-            TAG_LENGTH if auth.on else 0))
-        self._body = JointBody(self.names)
+        self.states = JointFrames.of(self.names, signed=auth.on)
+        self.controls = JointFrames.of(input_names, "effort", auth.on)   # (read)
         self._values = struct.Struct(f"<{len(self.names)}d")
-        self.control_layout = JointStateLayout(list(input_names), "effort",
-                                               TAG_LENGTH if auth.on else 0)
-        self.control_body = JointBody(input_names, "effort")
         self.last_state: tuple[int, bytes] | None = None
         self._clock_msg = ClockMsg()
         self._clock = topics.publisher(node, topics.CLOCK) if publish_clock else None
@@ -79,8 +74,8 @@ class PlantWire:
     def send_state(self, t_ns: int, values: bytes) -> None:
         """Publish the state of sample time ``t_ns`` (``values``: little-endian float64),
         signed with the next tag, as the serialised JointState DDS carries."""
-        tag = self.auth.tag_bytes(topics.STATE, self._body(t_ns, values))
-        self.state.publish(self.layout.frame(t_ns, tag, values))
+        tag = self.auth.tag_bytes(topics.STATE, self.states.body(t_ns, values))
+        self.state.publish(self.states.layout.frame(t_ns, tag, values))
         self.last_state = (t_ns, values)
 
     def resend_state(self) -> None:

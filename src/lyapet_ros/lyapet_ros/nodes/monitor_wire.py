@@ -12,9 +12,9 @@ import struct
 from rclpy.node import Node
 
 from lyapet_plant_sim.wire import records, topics
-from lyapet_plant_sim.wire.codec import NO_CONTROL_NS, JointStateLayout
+from lyapet_plant_sim.wire.codec import NO_CONTROL_NS
 from lyapet_plant_sim.wire.diagnostics import Record, health, value_text
-from lyapet_plant_sim.wire.signing import TAG_LENGTH, JointBody, MessageAuth, status_body
+from lyapet_plant_sim.wire.signing import TAG_LENGTH, JointFrames, MessageAuth, status_body
 from lyapet_plant_sim.wire.status_frame import status_frame
 from lyapet_plant_sim.wire.sync_frame import SyncFrame
 
@@ -41,9 +41,7 @@ class MonitorWire:
         self._sync = topics.publisher(node, topics.SYNC)
         self._diagnostics = topics.publisher(node, topics.DIAGNOSTICS)
         self._sync_frame = SyncFrame(self.name, TAG_LENGTH if auth.on else 0)
-        self._control_layout = JointStateLayout(list(input_names), "effort",
-                                                TAG_LENGTH if auth.on else 0)
-        self._control_body = JointBody(input_names, "effort")
+        self._controls = JointFrames.of(input_names, "effort", auth.on)
         self._u = struct.Struct(f"<{len(input_names)}d")
         self._event_name = records.record_name(self.name, records.EVENT)
         self._event_keys = records.event_keys(input_names)
@@ -55,8 +53,8 @@ class MonitorWire:
         """The control ``u`` stamped with the sample time ``t_ns`` that fired it."""
         self.control_ns = t_ns
         values = self._u.pack(*(float(v) for v in u))
-        tag = self.auth.tag_bytes(topics.CONTROL, self._control_body(t_ns, values), peer)
-        self._control.publish(self._control_layout.frame(t_ns, tag, values))
+        tag = self.auth.tag_bytes(topics.CONTROL, self._controls.body(t_ns, values), peer)
+        self._control.publish(self._controls.layout.frame(t_ns, tag, values))
 
     def forget_control(self) -> None:
         """A sim reset: no control in force any more."""

@@ -136,14 +136,10 @@ class TrafficMeter(Node):
     def _take_state(self, now: int, data: bytes) -> None:
         """One state that arrived at ``now``: authenticated (a forged stamp never reaches the
         books, not even as an arrival time), its values decoded later in batches."""
-        layout = self._states.layout
-        p = layout.values(data)
+        p = self._states.layout.values(data)
         if p is not None:
-            stamp = header_stamp_ns(data)
-            a = layout.offset
-            if self.auth.on and not self._authentic(
-                    topics.STATE, tag=layout.frame_id(data),
-                    body=self._states.body(stamp, data[a:a + 8 * layout.n])):
+            stamp = self._framed(topics.STATE, self._states, data)
+            if stamp is None:
                 return
             item = p                                # its values, read once
         else:                                       # laid out otherwise: decode it now
@@ -172,6 +168,17 @@ class TrafficMeter(Node):
             self.books.refuse(topic.name, e.kind)
             return None
 
+    def _framed(self, topic, frames: JointFrames, data: bytes) -> int | None:
+        """The stamp of ``data``, a frame laid out as ``frames``, when it is authentic
+        (always, without a key), else None (refused and counted by :meth:`_authentic`)."""
+        layout, stamp = frames.layout, header_stamp_ns(data)
+        a = layout.offset
+        if self.auth.on and not self._authentic(
+                topic, tag=layout.frame_id(data),
+                body=frames.body(stamp, data[a:a + 8 * layout.n])):
+            return None
+        return stamp
+
     def _authentic(self, topic, msg=None, tag: str | bytes = "", body: bytes = b"") -> bool:
         """Whether ``msg`` (or the message with ``tag`` and canonical ``body``) passes
         authentication (always, without a key); a message that fails is counted by topic
@@ -192,14 +199,11 @@ class TrafficMeter(Node):
 
     def _on_control(self, data: bytes) -> None:
         self._drain()
-        now, layout = self._now(), self._controls.layout
-        values = layout.floats(data)                 # the monitor's frames: read in place
+        now = self._now()
+        values = self._controls.layout.floats(data)  # the monitor's frames: read in place
         if values is not None:
-            stamp = header_stamp_ns(data)
-            a = layout.offset
-            if self.auth.on and not self._authentic(
-                    topics.CONTROL, tag=layout.frame_id(data),
-                    body=self._controls.body(stamp, data[a:a + 8 * layout.n])):
+            stamp = self._framed(topics.CONTROL, self._controls, data)
+            if stamp is None:
                 return
             if not all(map(math.isfinite, values)):
                 self.books.refuse(topics.CONTROL.name, "non_finite")

@@ -26,7 +26,6 @@ from lyapet_plant_sim.node.parameters import record_node_arguments, refuse, vali
 from lyapet_plant_sim.wire import records, topics
 from lyapet_plant_sim.wire.codec import (
     BadMessage,
-    JointStateLayout,
     decode_joint_state,
     decode_raw,
     finite_floats,
@@ -35,7 +34,7 @@ from lyapet_plant_sim.wire.codec import (
     time_to_ns,
 )
 from lyapet_plant_sim.wire.diagnostics import Limits
-from lyapet_plant_sim.wire.signing import TAG_LENGTH, AuthError, JointBody, MessageAuth
+from lyapet_plant_sim.wire.signing import AuthError, JointFrames, MessageAuth
 from lyapet_ros.core.dds_report import MonitorStats
 from lyapet_ros.core.delay import delay_plan
 from lyapet_ros.core.monitor_loop import MonitorLoop, Stale
@@ -86,9 +85,7 @@ class TriggerMonitor(Node):
         self.wire = MonitorWire(self, self.auth, self.design.model.input_names)
         # states arrive as CDR bytes: the plant's frames are read from their layout, any
         # other frame is decoded whole (and checked field by field)
-        self._layout = JointStateLayout(self._state_names, frame_id_length=(
-            TAG_LENGTH if self.auth.on else 0))
-        self._body = JointBody(self._state_names)
+        self._states = JointFrames.of(self._state_names, signed=self.auth.on)
         # wire: lean reads the stream best effort (no acknowledgements on the control link)
         self._records = not is_lean(self.run.wire, "no_events")
         topics.subscription(self, topics.STATE, self._on_state, topics.QOS_STREAM_BEST_EFFORT
@@ -210,7 +207,7 @@ class TriggerMonitor(Node):
     def _on_state(self, data: bytes) -> None:
         """A state sample as DDS delivered it (serialised): its size checked, then
         authenticated, decoded and taken."""
-        layout = self._layout
+        layout = self._states.layout
         p = layout.floats(data)                    # None for any other layout or size
         if p is None:                              # not the plant's layout: decode it all
             try:
@@ -223,7 +220,7 @@ class TriggerMonitor(Node):
         t_ns = header_stamp_ns(data)
         a = layout.offset
         try:
-            v = self.auth.verify_tag(topics.STATE, layout.frame_id(data), self._body(
+            v = self.auth.verify_tag(topics.STATE, layout.frame_id(data), self._states.body(
                 t_ns, data[a:a + 8 * layout.n]))
         except AuthError as e:
             self._unauthentic(e, ns_to_time(t_ns))
