@@ -26,7 +26,6 @@ from lyapet_plant_sim.wire.codec import (
     BadMessage,
     decode_joint_state,
     decode_raw,
-    header_stamp_ns,
     ns_to_time,
     time_to_ns,
 )
@@ -43,8 +42,7 @@ class ControlIntake:
         """A control as DDS delivered it: read from its frame when it is laid out as the
         monitor's (the message object made only if it is held or reported), else
         deserialised, once it is of a control's size."""
-        layout = self.wire.controls.layout
-        u = layout.floats(data)
+        u = self.wire.controls.layout.floats(data)
         if u is None:
             try:
                 msg = decode_raw(data, JointState, topics.CONTROL.max_bytes)
@@ -53,15 +51,13 @@ class ControlIntake:
                 return
             self._on_control(msg)
             return
-        s_ns = header_stamp_ns(data)
+        s_ns, tag, body = self.wire.controls.parts(data)
 
         def message() -> JointState:
             return decode_raw(data, JointState, topics.CONTROL.max_bytes)
         if self.auth.on:
-            a = layout.offset
             try:       # signed controls answer this plant session, or are not for it
-                self.auth.verify_tag(topics.CONTROL, layout.frame_id(data), self.wire.controls.body(
-                    s_ns, data[a:a + 8 * layout.n]), peer=self.session)
+                self.auth.verify_tag(topics.CONTROL, tag, body, peer=self.session)
             except AuthError as e:
                 self._auth_failed(topics.CONTROL.name, e, ns_to_time(s_ns))
                 self._report(self.gate.refuse(e.kind, str(e)), message())

@@ -2,8 +2,6 @@
 ``/diagnostics``, with the publishers they go out on."""
 from __future__ import annotations
 
-import struct
-
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -46,7 +44,6 @@ class PlantWire:
         self.diagnostics = topics.publisher(node, topics.DIAGNOSTICS)
         self.states = JointFrames.of(self.names, signed=auth.on)
         self.controls = JointFrames.of(input_names, "effort", auth.on)   # (read)
-        self._values = struct.Struct(f"<{len(self.names)}d")
         self.last_state: tuple[int, bytes] | None = None
         self._clock_msg = ClockMsg()
         self._clock = topics.publisher(node, topics.CLOCK) if publish_clock else None
@@ -69,7 +66,7 @@ class PlantWire:
 
     def pack(self, values: list) -> bytes:
         """A state's values as the little-endian float64 bytes a frame carries."""
-        return self._values.pack(*values)
+        return self.states.layout.pack(values)
 
     def send_state(self, t_ns: int, values: bytes) -> None:
         """Publish the state of sample time ``t_ns`` (``values``: little-endian float64),

@@ -260,6 +260,10 @@ class JointStateLayout:
             return None
         return list(self._floats.unpack_from(data, self.offset))
 
+    def pack(self, values) -> bytes:
+        """The field's values (floats) as the little-endian float64 bytes a frame carries."""
+        return self._floats.pack(*values)
+
     def frame(self, stamp_ns: int, frame_id: str | bytes, values: bytes) -> bytes:
         """The frame of a message of this layout, as DDS delivers it (no trailing padding,
         zeros in the alignment padding): ``stamp_ns`` (>= 0), ``frame_id`` (ASCII text, or

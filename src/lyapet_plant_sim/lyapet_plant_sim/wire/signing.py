@@ -34,7 +34,7 @@ from lyapet_plant_sim.wire.auth import (
     load_key,
     new_session,
 )
-from lyapet_plant_sim.wire.codec import JointStateLayout, time_to_ns
+from lyapet_plant_sim.wire.codec import JointStateLayout, header_stamp_ns, time_to_ns
 from lyapet_plant_sim.wire.sync_frame import sync_body
 from lyapet_plant_sim.wire.topics import Topic
 
@@ -113,6 +113,14 @@ class JointFrames(NamedTuple):
         names = list(names)
         return cls(JointStateLayout(names, field, TAG_LENGTH if signed else 0),
                    JointBody(names, field))
+
+    def parts(self, data: bytes) -> tuple[int, bytes, bytes]:
+        """``(stamp_ns, tag, canonical body)`` of a frame laid out as :attr:`layout` (one
+        :meth:`~lyapet_plant_sim.wire.codec.JointStateLayout.values` accepted): what its
+        tag is checked against."""
+        layout, stamp = self.layout, header_stamp_ns(data)
+        a = layout.offset
+        return stamp, layout.frame_id(data), self.body(stamp, data[a:a + 8 * layout.n])
 
 
 def _body(msg) -> bytes:

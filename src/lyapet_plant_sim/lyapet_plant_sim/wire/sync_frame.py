@@ -75,12 +75,10 @@ class SyncFrame:
         self._length = _HEAD.pack(0, 0, frame_id_length + 1)[8:]
         self._gap = b"\x00" + b"\x00" * _pad4(after_frame)     # NUL, then the padding
         self._source = struct.pack("<I", len(src) + 1) + src + b"\x00"  # no end padding
-        # the canonical body is stamp, the source's part, then time_ref
-        self._body_mid = canonical(0, (source,), (), (0,))[_Q.size:-_Q.size]
 
     def body(self, stamp_ns: int, time_ref_ns: int) -> bytes:
         """:func:`sync_body` of this writer's frame."""
-        return b"".join((_Q.pack(stamp_ns), self._body_mid, _Q.pack(time_ref_ns)))
+        return sync_body(stamp_ns, self.source, time_ref_ns)
 
     def frame(self, stamp_ns: int, frame_id: str | bytes, time_ref_ns: int) -> bytes:
         """The CDR bytes of the TimeReference (zeros in the padding, none at the end, as

@@ -124,8 +124,8 @@ class EventRule(MarginRule):
                             d.gamma(d.V(X)) if gamma_V is None else gamma_V, self.sigma)
 
     def fires(self, s, W, loop):
-        # event_margin's comparison on floats, eq. (alg1) (the per-sample path)
-        return W + self.sigma * s.gamma_V >= 0.0, loop
+        # eq. (alg1) on the sample's floats (no margin of X to evaluate)
+        return event_margin(W, s.gamma_V, self.sigma)[1], loop
 
     def dwell_bound(self, tau_min):
         return tau_min                      # Theorem 1: inter-event times >= tau_min(x0)

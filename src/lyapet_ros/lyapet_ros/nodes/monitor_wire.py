@@ -7,8 +7,6 @@ CDR bytes (:class:`~lyapet_plant_sim.wire.sync_frame.SyncFrame`,
 :func:`~lyapet_plant_sim.wire.status_frame.status_frame`), without a message object."""
 from __future__ import annotations
 
-import struct
-
 from rclpy.node import Node
 
 from lyapet_plant_sim.wire import records, topics
@@ -42,7 +40,6 @@ class MonitorWire:
         self._diagnostics = topics.publisher(node, topics.DIAGNOSTICS)
         self._sync_frame = SyncFrame(self.name, TAG_LENGTH if auth.on else 0)
         self._controls = JointFrames.of(input_names, "effort", auth.on)
-        self._u = struct.Struct(f"<{len(input_names)}d")
         self._event_name = records.record_name(self.name, records.EVENT)
         self._event_keys = records.event_keys(input_names)
         self._parameter = Record(records.record_name(self.name, records.PARAMETER),
@@ -52,7 +49,7 @@ class MonitorWire:
     def control(self, t_ns: int, u, peer: str | None) -> None:
         """The control ``u`` stamped with the sample time ``t_ns`` that fired it."""
         self.control_ns = t_ns
-        values = self._u.pack(*(float(v) for v in u))
+        values = self._controls.layout.pack([float(v) for v in u])
         tag = self.auth.tag_bytes(topics.CONTROL, self._controls.body(t_ns, values), peer)
         self._control.publish(self._controls.layout.frame(t_ns, tag, values))
 

@@ -43,7 +43,6 @@ from lyapet_plant_sim.wire.codec import (
     decode_joint_state,
     decode_raw,
     finite,
-    header_stamp_ns,
     time_to_ns,
 )
 from lyapet_plant_sim.wire.diagnostics import diagnostic_values
@@ -171,11 +170,8 @@ class TrafficMeter(Node):
     def _framed(self, topic, frames: JointFrames, data: bytes) -> int | None:
         """The stamp of ``data``, a frame laid out as ``frames``, when it is authentic
         (always, without a key), else None (refused and counted by :meth:`_authentic`)."""
-        layout, stamp = frames.layout, header_stamp_ns(data)
-        a = layout.offset
-        if self.auth.on and not self._authentic(
-                topic, tag=layout.frame_id(data),
-                body=frames.body(stamp, data[a:a + 8 * layout.n])):
+        stamp, tag, body = frames.parts(data)
+        if self.auth.on and not self._authentic(topic, tag=tag, body=body):
             return None
         return stamp
 

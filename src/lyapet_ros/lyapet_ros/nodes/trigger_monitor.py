@@ -29,7 +29,6 @@ from lyapet_plant_sim.wire.codec import (
     decode_joint_state,
     decode_raw,
     finite_floats,
-    header_stamp_ns,
     ns_to_time,
     time_to_ns,
 )
@@ -217,11 +216,9 @@ class TriggerMonitor(Node):
                 return
             self._on_message(msg)
             return
-        t_ns = header_stamp_ns(data)
-        a = layout.offset
+        t_ns, tag, body = self._states.parts(data)
         try:
-            v = self.auth.verify_tag(topics.STATE, layout.frame_id(data), self._states.body(
-                t_ns, data[a:a + 8 * layout.n]))
+            v = self.auth.verify_tag(topics.STATE, tag, body)
         except AuthError as e:
             self._unauthentic(e, ns_to_time(t_ns))
             return
