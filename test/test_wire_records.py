@@ -79,7 +79,7 @@ def test_a_status_frame_is_what_rclpy_reads_and_writes():
         assert [(kv.key, kv.value) for kv in back.status[0].values] == values
         mine, theirs = read_status_frame(frame), read_status_frame(ref)
         assert mine == theirs and mine.stamp_ns == stamp and mine.frame_id == fid.encode()
-        assert status_body(stamp, mine.status) == _body(back)
+        assert status_body(stamp, mine.status) == _body(back) == mine.body
 
 
 def test_a_status_frame_that_is_not_one_is_not_read():

@@ -241,6 +241,9 @@ class ControlGate:
     applied: int = 0
     held: int = 0
     rogues: set = field(default_factory=set)
+    # the last graph answer judged, and what it said (the look-up's answer is reused)
+    _judged: tuple = field(default=(None, (frozenset(), False)), init=False, repr=False,
+                           compare=False)
 
     def __post_init__(self) -> None:
         m = len(self.input_names)
@@ -274,10 +277,12 @@ class ControlGate:
                                f"[{self._lo.tolist()}, {self._hi.tolist()}]")
         rogue, unknown = self._foreign()
         if self.signed:
-            new = frozenset(rogue - self.rogues)
-            self.rogues |= rogue
             verdict = self._stamp_verdict(stamp_ns, next_sample_ns)
-            return verdict._replace(new_rogues=new)
+            if not rogue <= self.rogues:
+                new = frozenset(rogue - self.rogues)
+                self.rogues |= rogue
+                verdict = verdict._replace(new_rogues=new)
+            return verdict
         if unknown and not rogue:
             # held, not dropped: judged again once the graph names every writer
             self.held += 0 if retry else 1
@@ -306,16 +311,20 @@ class ControlGate:
             return self.controller
         return f"{self.namespace.rstrip('/')}/{self.controller}"
 
-    def _foreign(self) -> tuple[set[str], bool]:
+    def _foreign(self) -> tuple[frozenset[str], bool]:
         """Writers other than the controller, and whether some writer is unidentified:
         discovery knows an endpoint before its node's name, and DDS may have matched a
         writer that the graph does not list yet."""
         if not self.controller:
-            return set(), False
+            return frozenset(), False
         w = self.writers()
+        if w is self._judged[0]:                  # the same answer as for the last one
+            return self._judged[1]
         unknown = any(n == UNKNOWN_NODE for _, n in w.nodes) or w.matched > len(w.nodes)
         full = {f"{ns.rstrip('/')}/{n}" for ns, n in w.nodes if n != UNKNOWN_NODE}
-        return full - {self.controller_name}, unknown
+        out = frozenset(full - {self.controller_name}), unknown
+        self._judged = (w, out)
+        return out
 
 
 @dataclass

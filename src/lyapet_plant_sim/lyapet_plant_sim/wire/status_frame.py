@@ -23,6 +23,7 @@ __all__ = ["Status", "StatusFrame", "status_frame", "read_status_frame"]
 
 _ENCAPSULATION = b"\x00\x01\x00\x00"      # CDR, little endian
 _U32 = struct.Struct("<I")
+_Q = struct.Struct("<q")                  # the canonical bytes' lengths and ints
 _STAMP = struct.Struct("<iI")
 _NS = 1_000_000_000
 _TRAILING_MAX = 8                          # a writer's padding at the end, at most
@@ -39,11 +40,14 @@ class Status(NamedTuple):
 
 
 class StatusFrame(NamedTuple):
-    """A DiagnosticArray read from its bytes."""
+    """A DiagnosticArray read from its bytes; ``body`` is its canonical bytes
+    (:func:`~lyapet_plant_sim.wire.signing.status_body` of its statuses, made from the
+    strings as they came)."""
 
     stamp_ns: int
     frame_id: bytes
     status: list
+    body: bytes
 
 
 def _string(out: list, at: int, text: bytes) -> int:
@@ -74,70 +78,72 @@ def status_frame(stamp_ns: int, frame_id: bytes, level: int, name: str, message:
     return b"".join(out)
 
 
-class _Reader:
-    """A cursor over a frame's payload; every read raises ValueError past the end."""
+def _raw_string(data: bytes, at: int, end: int) -> tuple[bytes, int]:
+    """The CDR string at payload offset ``at`` (aligned to 4 first) and the offset after
+    it; ValueError past ``end``, without its NUL or with one inside."""
+    at += -(at - 4) % 4
+    if at + 4 > end:
+        raise ValueError("truncated")
+    (n,) = _U32.unpack_from(data, at)
+    stop = at + 3 + n                      # the NUL's offset
+    if n == 0 or stop >= end or data[stop] != 0:
+        raise ValueError("a string without its NUL")
+    s = data[at + 4:stop]
+    if b"\x00" in s:
+        raise ValueError("a NUL inside a string")
+    return s, stop + 1
 
-    def __init__(self, data: bytes):
-        self.data, self.at, self.end = data, 4, len(data)
 
-    def _align(self, n: int) -> None:
-        self.at += -(self.at - 4) % n
-
-    def u32(self) -> int:
-        self._align(4)
-        if self.at + 4 > self.end:
-            raise ValueError("truncated")
-        (v,) = _U32.unpack_from(self.data, self.at)
-        self.at += 4
-        return v
-
-    def octet(self) -> int:
-        if self.at >= self.end:
-            raise ValueError("truncated")
-        self.at += 1
-        return self.data[self.at - 1]
-
-    def raw_string(self) -> bytes:
-        n = self.u32()
-        if n == 0 or self.at + n > self.end or self.data[self.at + n - 1] != 0:
-            raise ValueError("a string without its NUL")
-        s = self.data[self.at:self.at + n - 1]
-        if b"\x00" in s:
-            raise ValueError("a NUL inside a string")
-        self.at += n
-        return s
-
-    def string(self) -> str:
-        return self.raw_string().decode("utf-8")
+def _count(data: bytes, at: int, end: int) -> tuple[int, int]:
+    """The uint32 at ``at`` (aligned to 4 first) and the offset after it."""
+    at += -(at - 4) % 4
+    if at + 4 > end:
+        raise ValueError("truncated")
+    return _U32.unpack_from(data, at)[0], at + 4
 
 
 def read_status_frame(data: bytes, max_items: int = 4096) -> StatusFrame | None:
     """The DiagnosticArray in ``data`` (little-endian CDR), or None when ``data`` is not
     exactly one (see the module docstring); at most ``max_items`` statuses and key/values
     in all (a length field cannot make the reader loop on what is not there)."""
-    if len(data) < 4 + 16 or data[:2] != _ENCAPSULATION[:2]:
+    end = len(data)
+    if end < 4 + 16 or data[:2] != _ENCAPSULATION[:2]:
         return None
-    r = _Reader(data)
+    sec, nanosec = _STAMP.unpack_from(data, 4)
+    stamp_ns = sec * _NS + nanosec
+    body, ints = [_Q.pack(stamp_ns)], []             # the canonical bytes, as they come
     try:
-        sec, nanosec = _STAMP.unpack_from(data, 4)
-        r.at = 12
-        frame_id = r.raw_string()
+        frame_id, at = _raw_string(data, 12, end)
+        n_status, at = _count(data, at, end)
+        ints.append(n_status)
         statuses, items = [], 0
-        for _ in range(r.u32()):
+        for _ in range(n_status):
             items += 1
-            if items > max_items:
+            if items > max_items or at >= end:
                 return None
-            level = r.octet()
-            name, message, hardware_id = r.string(), r.string(), r.string()
+            level, at = data[at], at + 1
+            texts = []
+            for _ in range(3):                       # name, message, hardware_id
+                raw, at = _raw_string(data, at, end)
+                texts.append(raw)
+                body += (b"s", _Q.pack(len(raw)), raw)
+            n_values, at = _count(data, at, end)
+            ints += (level, n_values)
             values = []
-            for _ in range(r.u32()):
+            for _ in range(n_values):
                 items += 1
                 if items > max_items:
                     return None
-                values.append((r.string(), r.string()))
+                key, at = _raw_string(data, at, end)
+                value, at = _raw_string(data, at, end)
+                body += (b"s", _Q.pack(len(key)), key, b"s", _Q.pack(len(value)), value)
+                values.append((key.decode(), value.decode()))
+            name, message, hardware_id = (t.decode() for t in texts)
             statuses.append(Status(level, name, message, hardware_id, values))
     except (ValueError, UnicodeDecodeError):
         return None
-    if r.end - r.at > _TRAILING_MAX:
+    if end - at > _TRAILING_MAX:
         return None
-    return StatusFrame(sec * _NS + nanosec, frame_id, statuses)
+    for i in ints:
+        body += (b"i", _Q.pack(i))
+    return StatusFrame(stamp_ns, frame_id, statuses, b"".join(body))

@@ -1,4 +1,5 @@
-"""Closed forms of one sample on floats: x = T p + c, V(x) = x' P x and W(x, u) (ROS-free).
+"""Closed forms of one sample on floats: x = T p + c, V(x) = x' P x, W(x, u) and U(x) = K x
+(ROS-free).
 
 A monitor evaluates V, gamma(V) and W once per sample on vectors of a handful of entries,
 where every numpy call costs more than the arithmetic it does. :class:`PointForms` turns
@@ -21,6 +22,7 @@ import numpy as np
 from lyapet_plant_sim.core.straight_line import (
     UNROLL_MAX,
     compile_function,
+    matvec,
     row,
     terms_sum,
     unpack,
@@ -53,6 +55,10 @@ class PointForms:
         ``xV(p)``: ``(x(p), V(x(p)))`` in one call.
     W : callable or None
         ``W(x, u)`` = x' M x + x' N u (None without an affine loop).
+    U : callable or None
+        ``U(x)`` = K x as a list, the loop's linear feedback (None without an affine
+        loop); the design's own U to rounding (its K is the design's U at the unit
+        vectors).
     M : list or None
         2 P A (None without an affine loop).
     """
@@ -67,6 +73,7 @@ class PointForms:
         N = None if loop is None else 2.0 * P @ loop.B
         self.M = None if M is None else M.tolist()
         self.n = n
+        self.U = None if loop is None else matvec(loop.K)
         if n <= UNROLL_MAX:
             self._unrolled(n, T, c, P, M, N, identity, scale)
         else:

@@ -286,16 +286,21 @@ class ContinuousRule(Rule):
         return True, loop
 
 
-def new_control(rule: Rule, x: np.ndarray, V: float | None = None
+def new_control(rule: Rule, x: np.ndarray, V: float | None = None, xs: list | None = None
                 ) -> tuple[np.ndarray, bool]:
     """The control u_n = U(x(t_n)) computed at an event, and whether it is frozen.
 
     If V(x(t_n)) <= ``v_zero`` the system is at the equilibrium: u is frozen at U(0)
-    and no further event is fired (the pseudocode form of the algorithm).
+    and no further event is fired (the pseudocode form of the algorithm). With ``xs`` (x
+    as a list of floats) and an affine loop, U(x) = K x from its closed form
+    (:class:`~lyapet_ros.core.point_forms.PointForms`).
     """
     d = rule.design
     V = float(d.V(x)) if V is None else V
     frozen = V <= rule.v_zero
+    f = d.forms
+    if xs is not None and f is not None and f.U is not None:
+        return np.array(f.U([0.0] * len(xs) if frozen else xs)), frozen
     return np.asarray(d.U(np.zeros_like(x) if frozen else x), dtype=float), frozen
 
 
@@ -345,7 +350,7 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray,
     ratio = loop.bound.ratio_at(s.t, s.V, rule.v_zero)     # eq. (conv-rate1)
     if not fire:
         return loop, Decision(False, e.V, W, threshold, deferred=deferred, ratio=ratio)
-    u, frozen = new_control(rule, e.x, e.V)
+    u, frozen = new_control(rule, e.x, e.V, e.xs)
     if not np.isfinite(u).all():
         raise OutOfDomain("non_finite_control", f"U(x) = {u.tolist()}")
     t_next = math.inf if frozen else rule.next_update(e.t, e.x, np.asarray(e.p, dtype=float),

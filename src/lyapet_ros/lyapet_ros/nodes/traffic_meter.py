@@ -46,7 +46,7 @@ from lyapet_plant_sim.wire.codec import (
     time_to_ns,
 )
 from lyapet_plant_sim.wire.diagnostics import diagnostic_values
-from lyapet_plant_sim.wire.signing import AuthError, JointFrames, MessageAuth, status_body
+from lyapet_plant_sim.wire.signing import AuthError, JointFrames, MessageAuth
 from lyapet_plant_sim.wire.status_frame import read_status_frame
 from lyapet_ros.core.dds_report import MeterStats
 from lyapet_ros.core.node_config import MeterConfig
@@ -222,8 +222,8 @@ class TrafficMeter(Node):
         self._drain()
         f = read_status_frame(data) if len(data) <= topics.EVENTS.max_bytes else None
         if f is not None:                  # read in place (what the monitor writes)
-            if self.auth.on and not self._authentic(topics.EVENTS, tag=f.frame_id, body=(
-                    status_body(f.stamp_ns, f.status))):
+            if self.auth.on and not self._authentic(topics.EVENTS, tag=f.frame_id,
+                                                    body=f.body):
                 return
             statuses = [(st.name, dict(st.values)) for st in f.status]
         else:

@@ -121,7 +121,8 @@ def format_fleet(report: dict) -> str:
         f"late samples: {a['late_samples']} of {a['samples_published']} "
         f"({fmt(100 * late if late is not None else None, '.3f')} %); CPU "
         f"{fmt(a['cpu_per_vehicle'] and 100 * a['cpu_per_vehicle'], '.2f')} % of a core "
-        f"per vehicle; every tally closed: {'yes' if a['all_tallies_closed'] else 'NO'}; "
+        f"per vehicle while running; every tally closed: "
+        f"{'yes' if a['all_tallies_closed'] else 'NO'}; "
         f"every certificate held: {'yes' if a['all_certificates_held'] else 'NO'}",
         f"actuation delay (a control's effect after its stamp, sim time): p50 "
         f"{fmt(q['p50'])} / p99 {fmt(q['p99'])} / max {fmt(q['max'])} s over {q['n']} "

@@ -245,6 +245,8 @@ def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
     late = sum(c["late_samples"] for c in cars)
     delays = [d for c in cars for d in c["actuation_delays_s"]]
     cpu = sum(w["cpu_s"] for w in workers)
+    busy = [w["run_cpu_s"] / w["run_wall_s"] for w in workers
+            if w.get("run_cpu_s") is not None and w["run_wall_s"] > 0]
     report = {"scenario": scenario.name, "strategy": scenario.monitor.strategy,
               "vehicles": cars, "aggregate": {
                   "n_vehicles": n, "processes": len(workers), "hosts": fleet.hosts or None,
@@ -270,7 +272,9 @@ def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
                   "callback_errors": {f"{c['namespace']}/{role}": e for c in cars
                                       for role, e in c["callback_errors"].items() if e},
                   "cpu_s": cpu,
-                  "cpu_per_vehicle": cpu / wall_s / n if n and wall_s > 0 else None,
+                  # cores busy per vehicle while the plants ran (set-up and tear-down out)
+                  "cpu_per_vehicle": sum(busy) / n if n and busy else None,
+                  "cpu_per_vehicle_with_setup": cpu / wall_s / n if n and wall_s > 0 else None,
                   "peak_rss_kb": {f"worker{i}": w["peak_rss_kb"]
                                   for i, w in enumerate(workers)}}}
     if hosts:

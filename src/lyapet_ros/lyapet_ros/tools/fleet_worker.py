@@ -107,11 +107,14 @@ def _build(spec: dict, ctx: Context) -> tuple[dict[tuple[int, str], object], Sha
     return nodes, tick
 
 
-def _spin(spec: dict, nodes: dict, tick: SharedTick, ctx: Context) -> None:
+def _spin(spec: dict, nodes: dict, tick: SharedTick, ctx: Context) -> dict:
     """Spin the nodes until done (and, with a stop file, until it exists); the status says
-    at once when the plants are all ready to start (``ready``) and when they are done."""
+    at once when the plants are all ready to start (``ready``) and when they are done.
+    Returns the process's CPU and wall seconds from the plants' start to their end (to
+    within the 50 ms of the check; None without plants)."""
+    running = {"run_cpu_s": None, "run_wall_s": None}
     if not nodes:
-        return
+        return running
     plants = [n for (_, r), n in nodes.items() if r == "plant"]
     meters = [n for (_, r), n in nodes.items() if r == "meter"]
     stop = Path(spec["stop_file"]) if spec.get("stop_file") else None
@@ -119,9 +122,15 @@ def _spin(spec: dict, nodes: dict, tick: SharedTick, ctx: Context) -> None:
     for node in nodes.values():
         executor.add_node(node)
     done, said, was = Future(), [-STATUS_EVERY_S], [(False, False)]
+    started: list = []                  # (CPU, wall) when the plants' clocks started
 
     def check() -> None:
         local = all(p.done for p in plants) and all(m.finished for m in meters)
+        if plants and tick.started and not started:
+            started.append((time.process_time(), time.monotonic()))
+        if started and running["run_cpu_s"] is None and all(p.done for p in plants):
+            running["run_cpu_s"] = time.process_time() - started[0][0]
+            running["run_wall_s"] = time.monotonic() - started[0][1]
         now = (local, tick.ready)
         if time.monotonic() - said[0] >= STATUS_EVERY_S or now != was[0]:
             said[0], was[0] = time.monotonic(), now     # (ready, done: said at once)
@@ -140,6 +149,7 @@ def _spin(spec: dict, nodes: dict, tick: SharedTick, ctx: Context) -> None:
         interrupt.raise_if_requested()
     if not done.done():
         raise RunError("the fleet did not finish in time")
+    return running
 
 
 def worker_main(spec_path: str) -> int:
@@ -157,7 +167,7 @@ def worker_main(spec_path: str) -> int:
             # so that no full collection (35-45 ms with 25 vehicles) stalls every vehicle
             gc.collect()
             gc.freeze()
-            _spin(spec, nodes, tick, ctx)
+            running = _spin(spec, nodes, tick, ctx)
             usage = resource.getrusage(resource.RUSAGE_SELF)
             out = {"vehicles": [_vehicle_summary(k, vehicle_x0(spec["x0"], k, spec["seed"]),
                                                  n, nodes[(k, "meter")])
@@ -165,7 +175,8 @@ def worker_main(spec_path: str) -> int:
                    "monitors": {str(k): {"published": n.published,
                                          "callback_errors": dict(n.callback_errors)}
                                 for (k, r), n in nodes.items() if r == "monitor"},
-                   "cpu_s": usage.ru_utime + usage.ru_stime, "peak_rss_kb": usage.ru_maxrss}
+                   "cpu_s": usage.ru_utime + usage.ru_stime, **running,
+                   "peak_rss_kb": usage.ru_maxrss}
             Path(spec["out"]).write_text(json.dumps(out))
         finally:
             for node in nodes.values():
