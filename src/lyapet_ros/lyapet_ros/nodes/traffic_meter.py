@@ -3,12 +3,12 @@
 Subscribes to ``control``, ``events``, ``state``, the plant's run records on
 ``/diagnostics`` (and ``sim_sync`` once the final sample is in). Controls and event records
 are kept as they come (compactly: a stamp, the values and the arrival time). Every reader
-takes the serialised bytes and checks their size before anything is deserialised. States are
-stamped with their arrival time as they come and checked in batches (at most
-:data:`INBOX_MAX` states, for at most :data:`INBOX_AGE_S`, and never past another message
-of the meter): each is authenticated before anything of it is booked (a forged one never
-becomes an arrival time), its values read from the plant's frame layout, and digested in
-batches into a
+takes the serialised bytes and checks their size before anything is deserialised. The state
+reader is not dispatched message by message: the meter takes what it holds in one batch
+every :data:`POLL_S` (and before any other message of the meter, so that the books see
+everything in arrival order), each state with the time DDS received it. Each is
+authenticated before anything of it is booked (a forged one never becomes an arrival
+time), its values read from the plant's frame layout, and digested in batches into a
 :class:`~lyapet_ros.meter.stream_book.StreamBook`, each on its own: sessions (a plant
 restart starts one), missing samples, the certificate on every state (piecewise when sigma
 changed) and a trajectory of bounded size -- so the meter costs the loop next to nothing
@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import math
 import sys
-import zlib
 from time import monotonic_ns as steady_ns
+from time import time_ns
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticStatus
@@ -60,8 +60,7 @@ __all__ = ["TrafficMeter", "main"]
 
 DIGEST_LAG = 200              # frames left undigested until the end (late sigma records)
 DIGEST_BATCH = 100            # ... digested (into the books' arrays) in batches of this many
-INBOX_MAX = 64                # states taken in, not yet checked: checked as one batch
-INBOX_AGE_S = 0.5             # ... or once the oldest waited this long (a timer looks)
+POLL_S = 0.05                 # the state reader is taken (and checked) this often
 
 
 class TrafficMeter(Node):
@@ -85,16 +84,13 @@ class TrafficMeter(Node):
         self.callback_errors: dict[str, int] = {}
         self.report_written = False
         self.states_deserialised = 0    # frames not laid out as the plant's (slow path)
-        self._inbox: list[tuple[int, bytes]] = []   # (arrival, frame), not checked yet
-        # the first batch is of a size of this meter's own (1 .. INBOX_MAX, from its name):
-        # the meters of a fleet, whose plants tick together, then check and digest their
-        # batches at different ticks, not all at once
-        self._batch = 1 + zlib.crc32(self.get_fully_qualified_name().encode()) % INBOX_MAX
         # every reader takes bytes: a message is deserialised only once its size is known
         topics.subscription(self, topics.CONTROL, self._on_control, topics.QOS_LATCHED_ALL,
                             raw=True)
         topics.subscription(self, topics.EVENTS, self._on_events, topics.QOS_LATCHED_ALL,
                             raw=True)
+        # taken in batches by _drain (see subscriptions); _on_state serves an executor
+        # that dispatches it all the same
         self._state_sub = topics.subscription(self, topics.STATE, self._on_state,
                                               topics.QOS_STREAM, raw=True)
         topics.subscription(self, topics.DIAGNOSTICS, self._on_diagnostics,
@@ -107,28 +103,46 @@ class TrafficMeter(Node):
                 (topics.CONTROL, topics.QOS_LATCHED_HISTORY),
                 (topics.EVENTS, topics.QOS_LATCHED_HISTORY),
                 (topics.CLOCK, topics.QOS_STREAM)])
+        timer(self, POLL_S, self._drain, "state timer", self._steady)
         timer(self, 0.25, self._watch_timer, "watch timer", self._steady)
         self._settle_timer = None      # made when the final sample is in
 
     # -- arrivals ---------------------------------------------------------------------
+    @property
+    def subscriptions(self):
+        """The subscriptions an executor dispatches: all but the state reader, which the
+        meter takes itself in batches (:meth:`_drain`): a stream of states then costs the
+        executor one timer callback per :data:`POLL_S`, not one callback per state
+        (measured in a fleet worker's shape, 50 vehicles: 37 against 44 us of CPU per
+        sample, best of 8). Every executor asks a node for this; the reader is the node's
+        all the same, in the graph and destroyed with it."""
+        polled = getattr(self, "_state_sub", None)
+        return (s for s in super().subscriptions if s is not polled)
+
     def _now(self) -> int:
         return steady_ns()          # the same CLOCK_MONOTONIC as rclpy's STEADY_TIME
 
     def _on_state(self, data: bytes) -> None:
-        """A state as DDS delivered it: its arrival time taken now, the frame checked with
-        the next batch (:meth:`_drain`)."""
-        self._inbox.append((self._now(), data))
-        if len(self._inbox) >= self._batch:
-            self._batch = INBOX_MAX
-            self._drain()
+        """A state dispatched on its own (by an executor that does not ask
+        :attr:`subscriptions`): the states before it, then it, arrived now."""
+        self._drain()
+        self._take_state(self._now(), data)
 
     def _drain(self) -> None:
-        """Check and book the states taken in, in arrival order (before any other message
-        of the meter is handled: the books see everything in arrival order), and digest
-        the books' pending states into their arrays once there are enough."""
-        inbox, self._inbox = self._inbox, []
-        for now, data in inbox:
-            self._take_state(now, data)
+        """Take every state the reader holds, in arrival order, each with the time DDS
+        received it (on the meter's steady clock; the time it is taken when DDS gives
+        none), check and book them -- before any other message of the meter is handled, so
+        that the books see everything in arrival order -- and digest the books' pending
+        states into their arrays once there are enough."""
+        sub = self._state_sub
+        with sub.handle:
+            take = sub.handle.take_message
+            # DDS stamps a reception on CLOCK_REALTIME: moved onto the steady clock
+            to_steady = steady_ns() - time_ns()
+            while (got := take(JointState, True)) is not None:
+                data, info = got
+                received = info.get("received_timestamp") or 0
+                self._take_state(received + to_steady if received else self._now(), data)
         if len(self.books.pending) >= DIGEST_LAG + DIGEST_BATCH:   # (array work per batch)
             self.books.digest(keep=DIGEST_LAG)
 
@@ -274,12 +288,9 @@ class TrafficMeter(Node):
                                        self._steady)
 
     def _watch_timer(self) -> None:
-        """Four times a second: states that waited too long are checked, and a plant that
-        went away is noticed (states still waiting: it has not)."""
-        if self._inbox:
-            if self._now() - self._inbox[0][0] <= INBOX_AGE_S * 1e9:
-                return
-            self._drain()                      # (a stream that paused or ended)
+        """Four times a second: a plant that went away is noticed (after the states the
+        reader still holds are booked)."""
+        self._drain()
         if self.books.plant_gone(self._now(), lambda: self.count_publishers(
                 self._state_sub.topic_name)):
             self.get_logger().warning("the plant's states stopped before the run's final "
