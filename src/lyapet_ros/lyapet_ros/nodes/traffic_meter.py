@@ -60,7 +60,7 @@ __all__ = ["TrafficMeter", "main"]
 
 DIGEST_LAG = 200              # frames left undigested until the end (late sigma records)
 DIGEST_BATCH = 100            # ... digested (into the books' arrays) in batches of this many
-POLL_S = 0.05                 # the state reader is taken (and checked) this often
+POLL_S = 0.25                 # the state reader is taken (and checked) this often
 
 
 class TrafficMeter(Node):
@@ -103,8 +103,7 @@ class TrafficMeter(Node):
                 (topics.CONTROL, topics.QOS_LATCHED_HISTORY),
                 (topics.EVENTS, topics.QOS_LATCHED_HISTORY),
                 (topics.CLOCK, topics.QOS_STREAM)])
-        timer(self, POLL_S, self._drain, "state timer", self._steady)
-        timer(self, 0.25, self._watch_timer, "watch timer", self._steady)
+        timer(self, POLL_S, self._watch_timer, "watch timer", self._steady)
         self._settle_timer = None      # made when the final sample is in
 
     # -- arrivals ---------------------------------------------------------------------
@@ -112,10 +111,13 @@ class TrafficMeter(Node):
     def subscriptions(self):
         """The subscriptions an executor dispatches: all but the state reader, which the
         meter takes itself in batches (:meth:`_drain`): a stream of states then costs the
-        executor one timer callback per :data:`POLL_S`, not one callback per state
-        (measured in a fleet worker's shape, 50 vehicles: 37 against 44 us of CPU per
-        sample, best of 8). Every executor asks a node for this; the reader is the node's
-        all the same, in the graph and destroyed with it."""
+        executor one timer callback per :data:`POLL_S`, not one callback per state.
+        Measured, ``lyapet fleet acc_distance --vehicles 100``, two runs each, interleaved:
+        0.60 and 0.35 % of samples late at 1.50-1.59 % of a core per vehicle, against 4.7
+        and 2.9 % late at 1.65-1.70 % with a callback per state (and worse than that with
+        a batch every 50 ms: 1000 more timer callbacks a second in a worker of 50 meters).
+        Every executor asks a node for this; the reader is the node's all the same, in the
+        graph and destroyed with it."""
         polled = getattr(self, "_state_sub", None)
         return (s for s in super().subscriptions if s is not polled)
 
@@ -288,8 +290,8 @@ class TrafficMeter(Node):
                                        self._steady)
 
     def _watch_timer(self) -> None:
-        """Four times a second: a plant that went away is noticed (after the states the
-        reader still holds are booked)."""
+        """Every :data:`POLL_S`: the states the reader holds are booked, and a plant that
+        went away is noticed."""
         self._drain()
         if self.books.plant_gone(self._now(), lambda: self.count_publishers(
                 self._state_sub.topic_name)):
