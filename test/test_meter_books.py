@@ -106,3 +106,19 @@ def test_a_state_that_cannot_be_used_is_counted_and_costs_no_other():
     b.digest()
     assert b.rejected == {"state": {"non_finite": 1}}
     assert b.book.sessions[-1].states == 2 and b.states_received == 3
+
+
+def test_frame_values_are_decoded_in_one_batch_and_a_non_finite_one_is_counted():
+    # the plant's frames are booked as their values' bytes (little-endian float64): one
+    # array per digest; a NaN among them is refused as non_finite, the others kept, in
+    # order, beside a state that came as something else (decoded by state_of)
+    b = books()
+    xs = [1.0, np.nan, 0.98, 0.97]
+    for k, x in enumerate(xs):
+        b.add_state(k * NS, np.array([x], dtype="<f8").tobytes(), k)
+    b.add_state(4 * NS, np.array([0.96]), 4)
+    b.digest()
+    assert b.rejected == {"state": {"non_finite": 1}}
+    s = b.book.sessions[-1]
+    assert s.states == 4 and s.last_k == 4 and s.missing == 1 and s.gaps == [[1, 1]]
+    assert b.book.state_at(2 * NS).tolist() == [0.98] and b.book.state_at(NS) is None

@@ -240,7 +240,8 @@ class JointStateLayout:
         self._after_values = self._tpl[self.offset + 8 * n:]
         self._floats = struct.Struct(f"<{n}d")
 
-    def _laid_out(self, data: bytes) -> bool:
+    def laid_out(self, data: bytes) -> bool:
+        """Whether ``data`` is a frame of this layout (see :meth:`values`)."""
         if not self.end <= len(data) <= self.size or data[:2] != _CDR_LE:
             return False
         for a, b, want in self._checks:
@@ -250,13 +251,13 @@ class JointStateLayout:
 
     def values(self, data: bytes) -> np.ndarray | None:
         """The values of one frame, or None when its layout differs."""
-        if not self._laid_out(data):
+        if not self.laid_out(data):
             return None
         return np.frombuffer(data, dtype="<f8", count=self.n, offset=self.offset).copy()
 
     def floats(self, data: bytes) -> list | None:
         """:meth:`values` as a list of floats (the monitor's per-sample path)."""
-        if not self._laid_out(data):
+        if not self.laid_out(data):
             return None
         return list(self._floats.unpack_from(data, self.offset))
 

@@ -122,6 +122,17 @@ class JointFrames(NamedTuple):
         a = layout.offset
         return stamp, layout.frame_id(data), self.body(stamp, data[a:a + 8 * layout.n])
 
+    def read(self, data: bytes) -> tuple[int, bytes, bytes, bytes] | None:
+        """``(stamp_ns, tag, values, canonical body)`` of a frame laid out as
+        :attr:`layout` (``values``: its little-endian float64 bytes, unchecked), or None
+        for any other frame."""
+        layout = self.layout
+        if not layout.laid_out(data):
+            return None
+        stamp, a = header_stamp_ns(data), layout.offset
+        values = data[a:a + 8 * layout.n]
+        return stamp, layout.frame_id(data), values, self.body(stamp, values)
+
 
 def _body(msg) -> bytes:
     stamp = time_to_ns(msg.header.stamp)

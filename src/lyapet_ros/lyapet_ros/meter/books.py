@@ -46,8 +46,9 @@ class MeterBooks:
     config : MeterConfig
         settle_timeout and the trajectory budget.
     state_of : callable
-        The physical state of a pending item (what :meth:`add_state` was given); raises a
-        ValueError with a ``kind`` for one that must not be used.
+        The physical state of a pending item that is not bytes (what :meth:`add_state`
+        was given: a message); raises a ValueError with a ``kind`` for one that must not be
+        used.
     rebuild_events : bool
         The monitor sends no event records (``wire: lean``): each authentic control books
         the event it answers (index, t_n = its stamp, the count published so far).
@@ -62,7 +63,7 @@ class MeterBooks:
         self.last_sample_ns = to_ns(sample_time(self.k_final, h))
         self.book = StreamBook(design, h, monitor.sigma, monitor.v_zero,
                                monitor.reset_jump, config.trajectory_points)
-        self.n_u = design.model.n_inputs
+        self.n_u, self.n_x = design.model.n_inputs, design.model.n_states
         self.ctl_stamps, self.ctl_arrivals = array.array("q"), array.array("q")
         self.ctl_values = array.array("d")            # n_u per control
         self.ev_index, self.ev_t, self.ev_published = (array.array("q"), array.array("d"),
@@ -88,8 +89,8 @@ class MeterBooks:
 
     # -- arrivals -----------------------------------------------------------------------
     def add_state(self, stamp: int, item, now: int) -> bool:
-        """An authentic state (its values, or a message to decode at digest time); returns
-        whether it is the final sample (or later)."""
+        """An authentic state (its values as little-endian float64 bytes, or a message), to
+        decode at digest time; returns whether it is the final sample (or later)."""
         self.pending.append((stamp, item, now))
         self.states_received += 1
         self.last_state_at = now
@@ -196,21 +197,36 @@ class MeterBooks:
         if n <= 0:
             return
         batch, self.pending = self.pending[:n], self.pending[n:]
-        stamps, P, arrivals = [], [], []
-        for stamp, item, arrival in batch:
-            try:
-                p = self._state_of(item)
-            except ValueError as e:
-                self.refuse(topic, getattr(e, "kind", "malformed"))
-                continue
-            stamps.append(stamp)
-            P.append(p)
-            arrivals.append(arrival)
-            if stamp in self._control_stamp_set():
-                self.event_states.setdefault(stamp, p)
-        if stamps:
-            self.book.add(np.array(stamps, dtype=np.int64), np.array(P),
-                          np.array(arrivals, dtype=np.int64))
+        stamps, items, arrivals = zip(*batch)
+        refused: set[int] = set()
+        if all(type(item) is bytes for item in items):   # the plant's frames: one array
+            P = np.frombuffer(b"".join(items), dtype="<f8").reshape(n, self.n_x).copy()
+        else:
+            P = np.full((n, self.n_x), np.nan)
+            for i, item in enumerate(items):
+                try:
+                    P[i] = (np.frombuffer(item, dtype="<f8") if type(item) is bytes
+                            else self._state_of(item))
+                except ValueError as e:
+                    self.refuse(topic, getattr(e, "kind", "malformed"))
+                    refused.add(i)
+        ok = np.isfinite(P).all(axis=1)
+        if not ok.all():
+            for i in np.flatnonzero(~ok).tolist():
+                if i not in refused:
+                    self.refuse(topic, "non_finite")
+            keep = ok.tolist()
+            stamps = [s for s, good in zip(stamps, keep, strict=True) if good]
+            arrivals = [a for a, good in zip(arrivals, keep, strict=True) if good]
+            P = P[ok]
+        if not stamps:
+            return
+        controls = self._control_stamp_set()
+        for i, stamp in enumerate(stamps):
+            if stamp in controls:
+                self.event_states.setdefault(stamp, P[i].copy())
+        self.book.add(np.array(stamps, dtype=np.int64), P,
+                      np.array(arrivals, dtype=np.int64))
 
     def _control_stamp_set(self) -> set:
         if len(self._ctl_set) != len(self.ctl_stamps):

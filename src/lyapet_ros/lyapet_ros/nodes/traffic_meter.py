@@ -42,7 +42,6 @@ from lyapet_plant_sim.wire.codec import (
     BadMessage,
     decode_joint_state,
     decode_raw,
-    finite,
     time_to_ns,
 )
 from lyapet_plant_sim.wire.diagnostics import diagnostic_values
@@ -151,12 +150,11 @@ class TrafficMeter(Node):
     def _take_state(self, now: int, data: bytes) -> None:
         """One state that arrived at ``now``: authenticated (a forged stamp never reaches the
         books, not even as an arrival time), its values decoded later in batches."""
-        p = self._states.layout.values(data)
-        if p is not None:
-            stamp = self._framed(topics.STATE, self._states, data)
-            if stamp is None:
+        got = self._states.read(data)
+        if got is not None:                         # the plant's frame: its values' bytes
+            stamp, tag, item, body = got            # (decoded with their batch)
+            if self.auth.on and not self._authentic(topics.STATE, tag=tag, body=body):
                 return
-            item = p                                # its values, read once
         else:                                       # laid out otherwise: decode it now
             msg = self._decoded(topics.STATE, data)
             if msg is None or not self._authentic(topics.STATE, msg):
@@ -308,18 +306,16 @@ class TrafficMeter(Node):
             self.destroy_timer(self._settle_timer)
             self._settle_timer = None
 
-    def _state_of(self, item) -> np.ndarray:
-        """The physical state of an authentic pending state (the values read from its frame,
-        or the message it was decoded into).
+    def _state_of(self, item: JointState) -> np.ndarray:
+        """The physical state of an authentic pending state decoded into a message (the
+        plant's frames are decoded by the books, their values' bytes in one batch).
 
         Raises
         ------
         BadMessage
             Wrong names or size, or not finite.
         """
-        if isinstance(item, JointState):
-            return decode_joint_state(item, self._state_names, "position")
-        return finite(item, "position")
+        return decode_joint_state(item, self._state_names, "position")
 
     # -- the end of the run -----------------------------------------------------------
     @property
