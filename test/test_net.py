@@ -5,8 +5,10 @@ import json
 import os
 import signal
 import subprocess
+import tempfile
 import time
 from collections import Counter
+from pathlib import Path
 from xml.etree import ElementTree
 
 import pytest
@@ -455,3 +457,5 @@ def test_after_a_sigkill_of_a_fleet_across_hosts_nothing_runs_on(clean, domain_i
     p = lyapet("net", "--cleanup")
     assert p.returncode == 0 and p.stdout.strip() == f"removed the stale beds {tag}"
     assert namespaces() == before and not (RECORDS / f"{tag}.json").exists()
+    # nor its key and working files (a SIGKILL left them, the cleanup found them)
+    assert not list(Path(tempfile.gettempdir()).glob(f"lyapet-*-{proc.pid}-*"))

@@ -253,3 +253,27 @@ def test_a_shared_tick_with_a_start_file_waits_for_it_once_ready(monkeypatch, tm
     now[0] = 10_000_000
     tick._on_tick()
     assert tick.started and a.pace.start_ns == 10_000_000
+
+
+def test_a_run_directory_whose_owner_is_gone_is_removed_by_the_next_sweep(tmp_path):
+    # a SIGKILL leaves no finally: the next lyapet command removes what the dead process
+    # left (its key above all), nothing of a live owner's and nothing else
+    import subprocess
+    import sys
+
+    from lyapet_plant_sim.core.process import private_prefix, remove_stale_dirs
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    pid = int(dead.stdout)
+    gone = tmp_path / f"lyapet-key-{pid}-abc123"
+    gone.mkdir()
+    (gone / "run.key").write_text("secret")
+    mine = tmp_path / f"{private_prefix('run')}xyz"          # this process: alive
+    mine.mkdir()
+    other = tmp_path / f"lyapet-key-{pid}"                   # not a private dir's name
+    other.mkdir()
+    plain = tmp_path / f"lyapet-fleet-{pid}-file"
+    plain.write_text("")                                     # a file, not a directory
+    assert remove_stale_dirs(tmp_path) == [gone.name]
+    assert not gone.exists() and mine.exists() and other.exists() and plain.exists()
+    assert remove_stale_dirs(tmp_path) == []

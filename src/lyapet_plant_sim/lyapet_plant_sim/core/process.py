@@ -13,6 +13,11 @@ dies, however it dies (``prctl(PR_SET_PDEATHSIG)``, kept across ``exec``, also t
 ``ip netns exec``): a SIGKILL of ``lyapet run --processes`` or ``lyapet net`` leaves no node
 or capture running.
 
+:func:`private_dir` makes a run's working directory (its key, its nodes' output), named
+after the process that owns it; :func:`remove_stale_dirs` removes those whose owner is
+gone -- a SIGKILL leaves no ``finally`` to remove them, and a key file would stay behind
+in the temp directory. Every lyapet command that makes one sweeps first.
+
 :func:`return_large_buffers` makes glibc give every buffer of 128 KiB or more back to the
 system when it is freed. By default glibc raises its mmap threshold to the largest buffer
 freed so far (up to 32 MiB), so after one 10 MB message from a flooding writer every later
@@ -24,11 +29,18 @@ from __future__ import annotations
 
 import ctypes
 import os
+import re
+import shutil
 import signal
+import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
-__all__ = ["round_robin", "use_round_robin", "child_setup", "return_large_buffers"]
+__all__ = ["round_robin", "use_round_robin", "child_setup", "return_large_buffers",
+           "private_prefix", "private_dir", "remove_stale_dirs"]
+
+_PRIVATE = re.compile(r"lyapet-([a-z]+)-(\d+)-[^/]+")
 
 _PR_SET_PDEATHSIG = 1
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
@@ -94,3 +106,49 @@ def round_robin(priority: int) -> Iterator[str | None]:
         yield None
     finally:
         os.sched_setscheduler(0, *old)
+
+
+def private_prefix(kind: str) -> str:
+    """``lyapet-KIND-PID-``: the prefix of this process's :func:`private_dir` directories
+    (for ``tempfile.TemporaryDirectory`` too)."""
+    return f"lyapet-{kind}-{os.getpid()}-"
+
+
+def private_dir(kind: str) -> str:
+    """A new directory of mode 0700 in the temp directory, ``lyapet-KIND-PID-XXXXXXXX``
+    (PID: this process, its owner; see :func:`remove_stale_dirs`)."""
+    return tempfile.mkdtemp(prefix=private_prefix(kind))
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:             # someone else's: alive
+        return True
+    return True
+
+
+def remove_stale_dirs(root: str | os.PathLike | None = None) -> list[str]:
+    """Remove this user's :func:`private_dir` directories in ``root`` (the temp directory)
+    whose owner process is gone; returns their names. (A directory whose owner's PID was
+    taken again by another process stays until that one is gone too.)"""
+    base = Path(root or tempfile.gettempdir())
+    gone = []
+    try:
+        entries = list(base.iterdir())
+    except OSError:
+        return gone
+    for d in entries:
+        m = _PRIVATE.fullmatch(d.name)
+        if m is None or _alive(int(m.group(2))):
+            continue
+        try:
+            if not d.is_dir() or d.is_symlink() or d.stat().st_uid != os.getuid():
+                continue
+        except OSError:
+            continue
+        shutil.rmtree(d, ignore_errors=True)
+        gone.append(d.name)
+    return sorted(gone)

@@ -9,6 +9,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
+from lyapet_plant_sim.core.process import private_prefix
 from lyapet_ros.api.system import System, params_file_text
 from lyapet_ros.core.assumptions import AssumptionError, require_assumptions
 from lyapet_ros.core.result import RunResult
@@ -106,7 +107,7 @@ def run_dds(system: System, x0, *, sigma: float = 0.9, strategy: str = "event",
     scen, _ = _scenario(system, x0, check, {"sigma": sigma, "strategy": strategy,
                                             "t_end": t_end, "sample_period": sample_period,
                                             **settings})
-    with tempfile.TemporaryDirectory(prefix="lyapet-api-") as d:
+    with tempfile.TemporaryDirectory(prefix=private_prefix("api")) as d:
         path = Path(d) / f"{scen.name}.yaml"
         path.write_text(params_file_text(scen))
         scen = dataclasses.replace(scen, path=path, overridden=frozenset())

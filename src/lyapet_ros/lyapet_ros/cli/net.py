@@ -65,6 +65,7 @@ def net_parser(sub, scenario_args: Callable) -> None:
 def cmd_net(args: argparse.Namespace, run_and_report: Callable) -> int:
     """Run the scenario on a test bed of three hosts (``run_and_report(args, options, mode,
     more)``: the run, its comparison with the offline reference and its outputs)."""
+    from lyapet_plant_sim.core.process import remove_stale_dirs
     from lyapet_ros.net.capture import Capture, check_capture
     from lyapet_ros.net.netbed import (
         Link,
@@ -79,6 +80,7 @@ def cmd_net(args: argparse.Namespace, run_and_report: Callable) -> int:
     if args.cleanup:
         check_net(NetConfig())                         # root, ip
         removed = remove_stale_beds()
+        remove_stale_dirs()                            # (their keys and working files)
         print("removed the stale beds " + ", ".join(removed) if removed else
               "no stale beds")
         return 0

@@ -35,7 +35,7 @@ from pathlib import Path
 from typing import TextIO
 
 from lyapet_plant_sim.core.numerics import percentiles
-from lyapet_plant_sim.core.process import child_setup
+from lyapet_plant_sim.core.process import child_setup, private_prefix
 from lyapet_ros.net.capture import Capture
 from lyapet_ros.net.netbed import NetBed, NetConfig, fleet_hosts
 from lyapet_ros.offline.scenario import Scenario
@@ -93,7 +93,8 @@ def run_fleet(scenario: Scenario, fleet: FleetOptions,
     n_proc = fleet.hosts or max(1, min(fleet.processes, fleet.vehicles))
     with ExitStack() as stack:
         keyed = stack.enter_context(run_key(options))
-        tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="lyapet-fleet-")))
+        tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(
+            prefix=private_prefix("fleet"))))     # (a SIGKILL's is removed by the next run)
         bed = cap = None
         if fleet.hosts:
             bed = stack.enter_context(NetBed(fleet.net, hosts=fleet_hosts(fleet.hosts)))

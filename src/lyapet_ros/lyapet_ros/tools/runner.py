@@ -38,7 +38,13 @@ from rclpy.task import Future
 
 from lyapet_plant_sim.core.numerics import one_thread
 from lyapet_plant_sim.core.params_file import ConfigError
-from lyapet_plant_sim.core.process import child_setup, round_robin
+from lyapet_plant_sim.core.process import (
+    child_setup,
+    private_dir,
+    private_prefix,
+    remove_stale_dirs,
+    round_robin,
+)
 from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_plant_sim.core.sampling import last_sample
 from lyapet_plant_sim.node.main import STATS_ENV, params_file_error
@@ -107,7 +113,8 @@ def run_key(options: RunOptions) -> Iterator[RunOptions]:
         yield replace(options, overrides={"auth_key_file": options.auth_key_file,
                                           **options.overrides})
         return
-    directory = tempfile.mkdtemp(prefix="lyapet-key-")      # mode 0700
+    remove_stale_dirs()                     # (a run killed with SIGKILL left its key)
+    directory = private_dir("key")                          # mode 0700
     try:
         path = Path(directory) / "run.key"
         write_key(path)
@@ -373,7 +380,8 @@ def _start(scenario: Scenario, options: RunOptions, tmp: Path) -> dict:
 
 
 def _run_processes(scenario: Scenario, options: RunOptions) -> RunResult:
-    with tempfile.TemporaryDirectory(prefix="lyapet-run-") as tmp_name:
+    remove_stale_dirs()
+    with tempfile.TemporaryDirectory(prefix=private_prefix("run")) as tmp_name:
         tmp = Path(tmp_name)
         rss: dict[str, int] = {}
         procs = {}
