@@ -221,6 +221,16 @@ def _hosts_wire(wire: dict | None, placed: list[list], hosts: tuple) -> dict:
     return out
 
 
+def _cpu(workers: list[dict], wall_s: float, n: int) -> dict:
+    """The workers' CPU seconds, and per vehicle the cores busy while the plants ran (the
+    set-up and the tear-down left out) and over the whole wall time."""
+    cpu = sum(w["cpu_s"] for w in workers)
+    busy = [w["run_cpu_s"] / w["run_wall_s"] for w in workers
+            if w.get("run_cpu_s") is not None and w["run_wall_s"] > 0]
+    return {"cpu_s": cpu, "cpu_per_vehicle": sum(busy) / n if n and busy else None,
+            "cpu_per_vehicle_with_setup": cpu / wall_s / n if n and wall_s > 0 else None}
+
+
 def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
                  wall_s: float, fell_behind: str | None = None, net: dict | None = None,
                  wire: dict | None = None) -> dict:
@@ -245,9 +255,6 @@ def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
     samples = sum(c["samples_published"] for c in cars)
     late = sum(c["late_samples"] for c in cars)
     delays = [d for c in cars for d in c["actuation_delays_s"]]
-    cpu = sum(w["cpu_s"] for w in workers)
-    busy = [w["run_cpu_s"] / w["run_wall_s"] for w in workers
-            if w.get("run_cpu_s") is not None and w["run_wall_s"] > 0]
     report = {"scenario": scenario.name, "strategy": scenario.monitor.strategy,
               "vehicles": cars, "aggregate": {
                   "n_vehicles": n, "processes": len(workers), "hosts": fleet.hosts or None,
@@ -272,10 +279,7 @@ def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
                   "all_tallies_closed": all(c["tally_complete"] for c in cars),
                   "callback_errors": {f"{c['namespace']}/{role}": e for c in cars
                                       for role, e in c["callback_errors"].items() if e},
-                  "cpu_s": cpu,
-                  # cores busy per vehicle while the plants ran (set-up and tear-down out)
-                  "cpu_per_vehicle": sum(busy) / n if n and busy else None,
-                  "cpu_per_vehicle_with_setup": cpu / wall_s / n if n and wall_s > 0 else None,
+                  **_cpu(workers, wall_s, n),
                   "peak_rss_kb": {f"worker{i}": w["peak_rss_kb"]
                                   for i, w in enumerate(workers)}}}
     if hosts:
