@@ -117,14 +117,16 @@ def test_a_fleet_behind_is_named_from_its_workers_numbers():
 
 @pytest.mark.ros
 def test_a_fleet_that_cannot_keep_up_says_so_while_it_runs(tmp_path, domain_id, lyapet):
-    # 10 vehicles on one process at 40 times real time: no two-core machine keeps up
-    p, rep = _fleet(lyapet, tmp_path, "--vehicles", "10", "--t-end", "40", "--processes",
+    # 10 vehicles on one process at 40 times real time: no two-core machine keeps up (for
+    # 120 s of sim time: a run of 40 s was over, 2 s after its start, before a worker's
+    # first status of the run, written once a wall second)
+    p, rep = _fleet(lyapet, tmp_path, "--vehicles", "10", "--t-end", "120", "--processes",
                     "1", "--real-time-factor", "40", timeout=600)
     agg = rep["aggregate"]
     said = [ln for ln in p.stderr.splitlines() if ln.startswith("lyapet fleet: falling")]
     assert len(said) == 1, p.stderr                         # once, while it ran
     t_said = float(said[0].split("sim t = ")[1].split(" s")[0])
-    assert t_said < 40.0                                    # before the horizon
+    assert t_said < 120.0                                   # before the horizon
     assert agg["kept_up"] is False and agg["fell_behind"] in said[0]
     assert agg["late_fraction"] >= 0.01
     assert "kept up with real time: NO (falling behind at sim t" in p.stdout
