@@ -8,9 +8,10 @@ rclpy Context and one executor, and its plants one realtime clock
 (:class:`~lyapet_plant_sim.node.shared_tick.SharedTick`): they start together once all
 have u0 in force, and each tick publishes every plant's sample, so that the worker wakes
 once a period instead of once per vehicle (2.3-2.4 % of a core per vehicle at N = 40
-instead of 3.3-3.5 %, measured). The worker is done when its plants are done and its
-meters finished; with a ``stop_file`` in the spec (across hosts: its monitors may still
-serve another host's plants) it then spins on until that file exists.
+instead of 3.3-3.5 %, measured over the whole wall time, set-up included). The worker is
+done when its plants are done and its meters finished; with a ``stop_file`` in the spec
+(across hosts: its monitors may still serve another host's plants) it then spins on until
+that file exists.
 
 Before it spins, what the set-up made is frozen out of the garbage collector
 (``gc.freeze``): a full collection scanned it all, a 35-45 ms pause of every vehicle with
