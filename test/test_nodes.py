@@ -249,3 +249,38 @@ def test_read_sync_vouches_for_nothing_it_cannot_read():
     assert read_sync(b"\x01\x00" + good[2:]) is None                    # big endian
     latin = SyncFrame("trigger_monitor", 5).frame(10, "abcde", 3).replace(b"trigger", b"trig\xe9er")
     assert read_sync(latin) is None
+
+
+@pytest.mark.ros
+def test_the_meter_takes_its_states_in_batches_with_the_time_dds_received_them(ros):
+    # no executor dispatches the meter's state reader, yet it is the node's (the graph
+    # lists it); the meter takes what the reader holds when it gets round to it, and each
+    # state arrived when DDS received it: here it takes them 100 ms after they came
+    from time import monotonic_ns
+
+    from lyapet_plant_sim.wire import topics
+    r = ros()
+    meter = TrafficMeter(context=r.ctx)            # on no executor: it takes when told
+    try:
+        assert meter._state_sub not in list(meter.subscriptions)
+        assert len(list(meter.subscriptions)) >= 3               # control, events, records
+        graph = dict(meter.get_subscriber_names_and_types_by_node(meter.get_name(),
+                                                                  meter.get_namespace()))
+        assert graph["/state"] == ["sensor_msgs/msg/JointState"]
+        pub = r.node("probe").create_publisher(JointState, topics.STATE.name,
+                                               topics.STATE.qos)
+        r.spin_until(lambda: pub.get_subscription_count() >= 1, what="the meter's reader")
+        sent = []
+        for k in range(3):
+            sent.append(monotonic_ns())
+            pub.publish(state_msg(NAMES, k * 10_000_000, np.array([40.0, 20.0, 0.0])))
+        r.spin_until(lambda: monotonic_ns() > sent[-1] + 100_000_000, what="100 ms on")
+        assert meter.books.states_received == 0
+        meter._drain()
+        assert meter.books.states_received == 3
+        arrivals = [meter.books._arrival_by_stamp[k * 10_000_000] for k in range(3)]
+        assert arrivals == sorted(arrivals)
+        for s_ns, a_ns in zip(sent, arrivals, strict=True):
+            assert s_ns - 1_000_000 <= a_ns <= s_ns + 50_000_000   # when it came
+    finally:
+        meter.destroy_node()
