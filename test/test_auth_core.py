@@ -182,6 +182,54 @@ def test_a_message_answering_another_session_is_refused_and_a_live_one_is_a_conf
     assert v.rejected == {"other_session": 2} and v.accepted == 1
 
 
+class FullPathOnly(Verifier):
+    """A verifier that never takes the fast path (the reference)."""
+
+    _fast = property(lambda self: None, lambda self, value: None)
+
+
+def _verdict(v, tag, b, peer):
+    try:
+        return v.verify(tag, b, peer)
+    except AuthError as e:
+        return e.kind
+
+
+def test_the_fast_path_of_a_session_gives_the_full_paths_verdict_on_every_message():
+    """Frames carry tags as bytes; the current session's next ones take a fast path (MAC
+    and time only). Replays, tampering, a non-hex time under a valid MAC, another peer,
+    a restart and the superseded writer still sending: each verdict as the full path's."""
+    a, b2 = signer("state"), signer("state", T0 + 5)
+    peer, other = new_session(T0), new_session(T0)
+
+    def raw(s, u, at, p=peer):
+        return s.sign_bytes(body(u), int(at * NS), p), body(u)
+    m1, m2, m3 = raw(a, 1.0, T0 + 1), raw(a, 2.0, T0 + 2), raw(a, 3.0, T0 + 3)
+    head = m3[0][:TAG_LENGTH - 33]
+    t_field = slice(len("lyapet-hmac2:") + 9 + 17, len("lyapet-hmac2:") + 9 + 33)
+    upper = head[:t_field.start] + b"7000000000000ABC" + head[t_field.stop:]
+    forged = upper + b":" + KEY.topic_mac(b"state\0").mac(upper + b"\0" + m3[1])
+    sequence = [(*m1, peer), (*m2, peer), (m2[0], m2[1], peer),          # a replay
+                (m3[0], body(3.5), peer),                                # tampered body
+                (forged, m3[1], peer),                                   # non-hex time
+                (*m3, other),                 # another peer (the time is taken: then a replay)
+                (*m3, None), (*raw(a, 4.0, T0 + 4), peer),
+                (*raw(b2, 5.0, T0 + 5, other), peer),         # a restart, answering another
+                (*raw(a, 6.0, T0 + 6), peer),                            # the old writer
+                (*raw(b2, 7.0, T0 + 7), peer), (*raw(b2, 8.0, T0 + 8), None)]
+    fast, full = verifier("state"), FullPathOnly(KEY, "state", T0 * NS)
+    verdicts = [_verdict(fast, *m) for m in sequence]
+    assert verdicts == [_verdict(full, *m) for m in sequence]
+    assert [v if isinstance(v, str) else v.session for v in verdicts] == [
+        a.session, a.session, "replayed", "bad_signature", "bad_signature", "other_session",
+        "replayed", a.session, "other_session", "second_session", b2.session, b2.session]
+    assert (fast.rejected, fast.accepted, fast.current) == (full.rejected, full.accepted,
+                                                            full.current)
+    # and the fast path is the one taken: with the full path gone, the session goes on
+    fast._verify = None
+    assert fast.verify(*raw(b2, 9.0, T0 + 9), peer).time_ns == (T0 + 9) * NS
+
+
 def test_session_ids_carry_their_start_and_differ():
     s1, s2 = new_session(T0), new_session(T0)
     assert len(s1) == 16 and s1[:8] == f"{T0:08x}" == s2[:8] and s1 != s2

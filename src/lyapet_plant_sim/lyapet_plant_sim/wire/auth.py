@@ -71,6 +71,7 @@ _TAG_HEX = 32                        # HMAC-SHA256 truncated to 128 bits
 TAG_LENGTH = len(PREFIX) + 1 + 8 + 1 + 16 + 1 + 16 + 1 + 16 + 1 + _TAG_HEX
 _TAG = re.compile(rb"lyapet-hmac2:([0-9a-f]{8}):([0-9a-f]{16}):([0-9a-f]{16}):"
                   rb"([0-9a-f]{16}):([0-9a-f]{32})")
+_HEX16 = re.compile(rb"[0-9a-f]{16}")
 _FAMILY = "lyapet-hmac"              # any lyapet tag, of this version or another
 _MIN_KEY_BYTES = 16
 _BLOCK = 64                          # SHA-256's block size (RFC 2104's B)
@@ -355,6 +356,8 @@ class Verifier:
         self._mac = key.topic_mac(topic.encode() + b"\0")
         self._kid = key.kid.encode("ascii")
         self._names: dict[bytes, str] = {}           # session ids seen, bytes to text
+        # (the current session's tag prefix, its _Session, ":peer:", peer): the fast path
+        self._fast: tuple | None = None
 
     def verify(self, tag: str | bytes, body: bytes, peer: str | None = None) -> Verified:
         """What the message with tag ``tag`` and canonical bytes ``body`` says of itself.
@@ -367,6 +370,21 @@ class Verifier:
         AuthError
             The message fails (counted in :attr:`rejected` by kind).
         """
+        f = self._fast
+        if (f is not None and type(tag) is bytes and len(tag) == TAG_LENGTH
+                and tag[:_TIME.start] == f[0] and _HEX16.fullmatch(tag, _TIME.start,
+                                                                    _TIME.stop)):
+            # the current session's next message, answering the peer of the last one: the
+            # MAC and the time are all that is left to check (anything else: the full path)
+            t_ns = int(tag[_TIME], 16)
+            s = f[1]
+            if (t_ns > s.last_ns and not s.superseded and tag[_TIME.stop:_HEAD_END + 1] == f[2]
+                    and (peer is None or peer == f[3])
+                    and hmac.compare_digest(tag[_HEAD_END + 1:],
+                                            self._mac.mac(tag[:_HEAD_END] + b"\0" + body))):
+                s.last_ns = t_ns
+                self.accepted += 1
+                return Verified(self.current, t_ns, f[3])
         try:
             return self._verify(tag, body, peer)
         except AuthError as e:
@@ -404,6 +422,9 @@ class Verifier:
                             + (": another live run with this run's key?" if live else ""),
                             session=t.session, conflict=live)
         self.accepted += 1
+        if t.session == self.current and type(tag) is bytes:
+            self._fast = (tag[:_TIME.start], self.sessions[t.session],
+                          tag[_TIME.stop:_HEAD_END + 1], t.peer)
         return Verified(t.session, t.time_ns, t.peer)
 
     def _name(self, b: bytes) -> str:
