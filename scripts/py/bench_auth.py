@@ -30,20 +30,27 @@ def _us_per_call(fn, args: list, repeat: int) -> list[float]:
 
 def per_message(n: int = 20000, repeat: int = 5) -> dict:
     """Canonical encoding, tag and check of a state message (3 positions, as the plant
-    publishes), in microseconds per message."""
+    publishes), in microseconds per message. The tags as a frame carries them (bytes: a
+    verifier's fast path for the session's next message) and as a message object's
+    ``frame_id`` (text: the full path)."""
     key = Key(secrets.token_bytes(32))
     rng = np.random.default_rng(1)
     states = [(k * 10_000_000, NAMES, rng.normal(size=3).tolist()) for k in range(n)]
     bodies = [joint_body(*s) for s in states]
     encode = _us_per_call(joint_body, states, repeat)
-    sign, verify = [], []
+    sign, verify, verify_text = [], [], []
     for _ in range(repeat):
-        signer, verifier = Signer(key, "state", new_session(time.time())), Verifier(key, "state")
-        sign += _us_per_call(signer.sign, [(b,) for b in bodies], 1)
-        tags = [signer.sign(b) for b in bodies]
-        verify += _us_per_call(verifier.verify, list(zip(tags, bodies)), 1)
+        now = time.time_ns()
+        signer = Signer(key, "state", new_session(now * 1e-9))
+        sign += _us_per_call(signer.sign_bytes, [(b, now + i) for i, b in enumerate(bodies)],
+                             1)
+        tags = [signer.sign_bytes(b, now + n + i) for i, b in enumerate(bodies)]
+        verify += _us_per_call(Verifier(key, "state", now).verify, list(zip(tags, bodies)), 1)
+        verify_text += _us_per_call(Verifier(key, "state", now).verify,
+                                    [(t.decode(), b) for t, b in zip(tags, bodies)], 1)
     return {"messages": n, "encode_us": [min(encode), max(encode)],
-            "sign_us": [min(sign), max(sign)], "verify_us": [min(verify), max(verify)]}
+            "sign_us": [min(sign), max(sign)], "verify_us": [min(verify), max(verify)],
+            "verify_text_tag_us": [min(verify_text), max(verify_text)]}
 
 
 def lockstep_on_off(repeat: int, domain_id: int) -> dict:

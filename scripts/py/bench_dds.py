@@ -9,15 +9,18 @@ from __future__ import annotations
 
 import os
 import time
+from collections import deque
 
 import numpy as np
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
 from lyapet_plant_sim.core.numerics import one_thread
+from lyapet_plant_sim.core.process import round_robin
 from lyapet_ros.meter.traffic_stats import rate_stats
 from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.tools.runner import (
@@ -35,12 +38,16 @@ from lyapet_ros.tools.topic import TopicTool
 QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
-def ping_pong(n: int, domain_id: int, executor: str, period: float | None = None) -> dict:
+def ping_pong(n: int, domain_id: int, executor: str, period: float | None = None,
+              raw: bool = False) -> dict:
     """Round trips per second and round-trip latency of two nodes on one executor.
 
     ``period`` None: back to back (the throughput baseline); otherwise one round trip
     every ``period`` seconds from a timer, the executor idle in between (the latency
-    baseline of a realtime loop, whose process sleeps between samples too).
+    baseline of a realtime loop, whose process sleeps between samples too). ``raw``: the
+    serialised message goes back and forth as bytes, as lyapet's frames do (no message
+    object on either side), and the pong callback -- take one, publish one -- is timed:
+    the floor of a lockstep callback without any of lyapet's work.
     """
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
@@ -51,13 +58,21 @@ def ping_pong(n: int, domain_id: int, executor: str, period: float | None = None
     ex.add_node(b)
     ping = a.create_publisher(JointState, "bench_ping", QOS)
     pong = b.create_publisher(JointState, "bench_pong", QOS)
-    b.create_subscription(JointState, "bench_ping", pong.publish, QOS)
+    in_pong = [0]
+
+    def on_ping(msg):
+        t0 = time.perf_counter_ns()
+        pong.publish(msg)
+        in_pong[0] += time.perf_counter_ns() - t0
+    b.create_subscription(JointState, "bench_ping", on_ping if raw else pong.publish, QOS,
+                          raw=raw)
     rtts, state = [], {"sent": 0, "t": 0}
+    frame = serialize_message(JointState(name=["d", "v", "a"], position=[1.0, 2.0, 3.0]))
 
     def send():
         if state["sent"] >= n:
             return
-        msg = JointState(name=["d", "v", "a"], position=[1.0, 2.0, 3.0])
+        msg = frame if raw else JointState(name=["d", "v", "a"], position=[1.0, 2.0, 3.0])
         state["t"] = time.perf_counter_ns()
         state["sent"] += 1
         ping.publish(msg)
@@ -67,7 +82,7 @@ def ping_pong(n: int, domain_id: int, executor: str, period: float | None = None
         if period is None:
             send()
 
-    a.create_subscription(JointState, "bench_pong", on_pong, QOS)
+    a.create_subscription(JointState, "bench_pong", on_pong, QOS, raw=raw)
     try:
         while ping.get_subscription_count() < 1 or pong.get_subscription_count() < 1:
             ex.spin_once(timeout_sec=0.05)
@@ -85,25 +100,43 @@ def ping_pong(n: int, domain_id: int, executor: str, period: float | None = None
         ex.shutdown()
         ctx.try_shutdown()
     r = np.array(rtts[n // 10:]) * 1e-9          # drop the warm-up tenth
-    return {"round_trips": n, "period_s": period, "per_wall_s": n / wall,
-            "rtt_p50_s": float(np.percentile(r, 50)), "rtt_p99_s": float(np.percentile(r, 99))}
+    out = {"round_trips": n, "period_s": period, "per_wall_s": n / wall,
+           "rtt_p50_s": float(np.percentile(r, 50)), "rtt_p99_s": float(np.percentile(r, 99))}
+    return {**out, "raw": True, "pong_callback_us": in_pong[0] / n * 1e-3} if raw else out
 
 
-def bench_executor(executor: str, repeat: int, domain_id: int) -> dict:
-    raw = ping_pong(5000, domain_id, executor)
+def lockstep_against_ping_pong(executor: str, repeat: int, domain_id: int,
+                               rt_priority: int = 0) -> tuple[dict, object]:
+    """The raw ping-pong and the lockstep loop in turn, ``repeat`` pairs: each pair's ratio
+    is of two measurements a few seconds apart (this host's speed drifts by 2x within
+    minutes), both scheduled alike (``rt_priority``). Returns the figures (the best of
+    each, their ratio, every pair's ratio) and the best lockstep run."""
     scen = load_scenario("acc_distance").with_overrides(clock_mode="lockstep")
-    best = None
+    best, raw, ratios = None, None, []
     for _ in range(repeat):
-        rep = run_dds(scen, RunOptions(domain_id=domain_id, executor=executor))
+        with round_robin(rt_priority):          # the baseline scheduled as the loop is
+            pp = ping_pong(5000, domain_id, executor)
+        rep = run_dds(scen, RunOptions(domain_id=domain_id, executor=executor,
+                                       rt_priority=rt_priority))
+        ratios.append(rep.dds.loop_samples_per_wall_s / pp["per_wall_s"])
+        if raw is None or pp["per_wall_s"] > raw["per_wall_s"]:
+            raw = pp
         if best is None or (rep.dds.loop_samples_per_wall_s
                             > best.dds.loop_samples_per_wall_s):
             best = rep
     rate = best.dds.loop_samples_per_wall_s   # first to last state, as ping-pong is timed
     published = best.dds.nodes["plant_sim"].samples_published
-    lockstep = {"samples": published, "wall_s": best.dds.wall_time_s,
-                "samples_per_wall_s": rate,
-                "samples_per_wall_s_with_startup": published / best.dds.wall_time_s,
-                "ratio_to_ping_pong": rate / raw["per_wall_s"], "target_ratio": 0.8}
+    return {"ping_pong": raw, "samples": published, "wall_s": best.dds.wall_time_s,
+            "samples_per_wall_s": rate,
+            "samples_per_wall_s_with_startup": published / best.dds.wall_time_s,
+            "ratio_to_ping_pong": rate / raw["per_wall_s"],       # best against best
+            "pair_ratios": ratios, "target_ratio": 0.9}, best
+
+
+def bench_executor(executor: str, repeat: int, domain_id: int) -> dict:
+    lockstep, _ = lockstep_against_ping_pong(executor, repeat, domain_id)
+    raw = lockstep.pop("ping_pong")
+    scen = load_scenario("acc_distance").with_overrides(clock_mode="lockstep")
     # the continuous strategy answers every sample: 1001 latency samples in 10 s
     rt = run_dds(scen.with_overrides(clock_mode="realtime", t_end=10.0, real_time_factor=1.0,
                                      strategy="continuous"),
@@ -130,11 +163,18 @@ def callback_costs(executor: str, domain_id: int, t_end: float = 20.0) -> dict:
     microseconds per sample spent in each callback, in the executor between callbacks, and
     in all; the monitor's state callback and the plant's per-sample work (its
     ``sim_sync`` callback, which advances and publishes the next sample) against their
-    targets, and both against the raw ping-pong's round trip in the same run."""
+    targets, and both against the raw ping-pong's round trip in the same run; the floor
+    is the callback of a ping-pong of frames (bytes in, the same bytes out: a DDS write)."""
     scen = load_scenario("acc_distance").with_overrides(t_end=t_end, clock_mode="lockstep")
     raw = ping_pong(2000, domain_id, executor)
+    frames = ping_pong(2000, domain_id, executor, raw=True)
     with run_key(RunOptions()) as keyed, one_thread():      # as run_dds runs the loop
-        return _timed_run(scen, keyed, executor, domain_id, 1e6 / raw["per_wall_s"])
+        out = _timed_run(scen, keyed, executor, domain_id, 1e6 / raw["per_wall_s"])
+    floor = frames["pong_callback_us"]
+    return {**out, "frames_ping_pong_round_trip_us": 1e6 / frames["per_wall_s"],
+            "floor_callback_us": floor,
+            "monitor_state_above_floor_us": out["monitor_state_us"] - floor,
+            "plant_sample_above_floor_us": out["plant_sample_us"] - floor}
 
 
 def _timed_run(scen, keyed: RunOptions, executor: str, domain_id: int,
@@ -181,6 +221,63 @@ def _timed_run(scen, keyed: RunOptions, executor: str, domain_id: int,
             "ping_pong_round_trip_us": round_trip_us,
             "monitor_state_over_round_trip": monitor / round_trip_us,
             "plant_sample_over_round_trip": plant / round_trip_us}
+
+
+def without_transport(domain_id: int, keyed: bool, t_end: float = 20.0, runs: int = 3
+                      ) -> dict:
+    """Wall microseconds per lockstep sample of the plant's and the monitor's Python alone:
+    their callbacks called in turn on the frames they publish (captured, never written;
+    the nodes discover each other first, as the plant's control gate asks the graph), the
+    traffic meter left out. Best of ``runs``; the events against the offline reference."""
+    scen = load_scenario("acc_distance").with_overrides(t_end=t_end, clock_mode="lockstep")
+    best = []
+    for _ in range(runs):
+        if keyed:
+            with run_key(RunOptions()) as opts, one_thread():
+                us, events = _callbacks_in_turn(scen, opts, domain_id)
+        else:
+            with one_thread():
+                us, events = _callbacks_in_turn(scen, RunOptions(), domain_id)
+        best.append(us)
+    return {"authenticated": keyed, "us_per_sample": min(best), "runs": best,
+            "events": events, "reference_events": scen.reference().n_events}
+
+
+def _callbacks_in_turn(scen, opts: RunOptions, domain_id: int) -> tuple[float, int]:
+    ctx = Context()
+    rclpy.init(args=run_arguments(scen, opts), context=ctx, domain_id=domain_id)
+    loop = build(RunOptions(), ctx)
+    plant, monitor = loop.plant, loop.monitor
+    try:
+        deadline = time.monotonic() + 30.0
+        while plant.wire.readers() < 2 or plant.count_publishers("sim_sync") < 1:
+            if time.monotonic() > deadline:
+                raise RuntimeError("the nodes did not discover each other in 30 s")
+            loop.executor.spin_once(timeout_sec=0.05)
+        sent: deque = deque()
+        readers: dict[str, list] = {}
+        for node in (plant, monitor):
+            for sub in node.subscriptions:
+                readers.setdefault(sub.topic_name, []).append(sub)
+            for pub in node.publishers:
+                pub.publish = (lambda name: lambda msg: sent.append((name, msg)))(
+                    pub.topic_name)
+        plant.destroy_timer(plant._start_timer)      # started here, not by its timer
+        plant.pace.start(time.monotonic_ns())
+        t0 = time.perf_counter()
+        plant._publish(0)
+        samples = 0
+        while sent and not plant.done:
+            name, msg = sent.popleft()
+            samples += name == "/state"
+            for sub in readers.get(name, ()):
+                sub.callback(msg if sub.raw == isinstance(msg, bytes) else
+                             deserialize_message(msg, sub.msg_type) if not sub.raw
+                             else serialize_message(msg))
+        return (time.perf_counter() - t0) / samples * 1e6, monitor.published
+    finally:
+        loop.close()
+        ctx.try_shutdown()
 
 
 def pacing(domain_id: int, rt_priority: int = 0) -> dict:
@@ -273,6 +370,8 @@ def bench_dds(repeat: int = 1, domain_id: int | None = None) -> dict:
     out["realtime_paced_ping_pong"] = {k: ping_pong(1000, domain_id, k, period=0.01)
                                        for k in ("single", "events")}
     out["callback_costs"] = {k: callback_costs(k, domain_id) for k in ("single", "events")}
+    out["without_transport"] = {k: without_transport(domain_id, k == "keyed")
+                                for k in ("keyed", "unkeyed")}
     out["pacing"] = pacing(domain_id)
     out["realtime_vs_reference"] = realtime_vs_reference(domain_id)
     out["topic_hz"] = topic_hz(domain_id)
@@ -294,15 +393,15 @@ def meter_memory(t_ends=(60.0, 600.0, 3600.0)) -> dict:
 
 
 def bench_busy(repeat: int = 1, domain_id: int | None = None) -> dict:
-    """With the machine busy (burners started by the caller): lockstep throughput and the
-    realtime plant's pacing."""
+    """With the machine busy (burners started by the caller): lockstep throughput against
+    the raw ping-pong (pairs in turn) and the realtime plant's pacing."""
     domain_id = domain_id if domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID",
                                                                            "77"))
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     out = {}
     for prio in (0, 10):        # the normal scheduler, and SCHED_RR (lyapet run --rt-priority)
         out[f"rt_priority_{prio}"] = {
-            "lockstep": {k: lockstep_rate(domain_id, k, repeat, prio) for k in ("single",
-                                                                               "events")},
+            "lockstep": {k: lockstep_against_ping_pong(k, repeat, domain_id, prio)[0]
+                         for k in ("single", "events")},
             "pacing": pacing(domain_id, prio)}
     return out

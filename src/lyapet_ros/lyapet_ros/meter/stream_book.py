@@ -121,7 +121,10 @@ class StreamBook:
         if not len(stamps):
             return
         t = stamps * 1e-9
-        V = np.asarray(self.design.V(self.design.to_design(P)), dtype=float)
+        # a state far out of the domain gives V = inf (or nan): counted out of domain
+        # below, with no warning on the way
+        with np.errstate(over="ignore", invalid="ignore"):
+            V = np.asarray(self.design.V(self.design.to_design(P)), dtype=float)
         rate = self.design.rate
         if math.isnan(s.Gamma0):               # the certificate starts at the first state
             s.t0 = float(t[0])                  # at which it can be evaluated

@@ -1,0 +1,31 @@
+"""The benchmarks' instruments (``scripts/py``), run small: they keep measuring what they
+say they measure. Their figures are the bench's (``scripts/bench``), never asserted here."""
+import sys
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts" / "py"))
+
+import bench_auth  # noqa: E402
+import bench_dds  # noqa: E402
+
+
+def test_the_auth_bench_signs_and_checks_frames_tags_and_text_tags():
+    """Every tag it makes is checked (a failed check raises): as frames carry them and as
+    a message's frame_id carries them."""
+    r = bench_auth.per_message(n=300, repeat=2)
+    assert r["messages"] == 300
+    for k in ("encode_us", "sign_us", "verify_us", "verify_text_tag_us"):
+        assert len(r[k]) == 2 and 0 < r[k][0] <= r[k][1]
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("keyed", [True, False])
+def test_the_loop_without_transport_fires_the_offline_reference_events(domain_id, keyed):
+    """The plant's and the monitor's callbacks called in turn on the frames they publish
+    (none written to DDS) run the whole loop: the offline reference's 21 events."""
+    r = bench_dds.without_transport(domain_id, keyed, t_end=20.0, runs=1)
+    assert r["authenticated"] is keyed
+    assert r["events"] == r["reference_events"] == 21
+    assert r["us_per_sample"] > 0
