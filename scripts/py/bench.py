@@ -18,6 +18,7 @@ import platform
 import subprocess
 import sys
 import time
+import timeit
 from pathlib import Path
 
 import numpy as np
@@ -112,16 +113,26 @@ def main() -> None:
               "busy": args.busy}
     burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
                for _ in range(args.busy)]
+    probe = {"before": python_probe_us()}
     try:
         run(args, result)
     finally:
         for b in burners:
             b.kill()
             b.wait()
+    result["machine"]["python_probe_us"] = {**probe, "after": python_probe_us()}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")
     print(json.dumps(result, indent=1))
+
+
+def python_probe_us() -> float:
+    """Microseconds of a fixed pure-Python loop (100 additions, best of 5 x 20,000): how
+    fast this host runs Python at the moment, to compare runs of different hours by (on
+    this shared 2-core machine it moved between 2.9 and 4.9 us within one afternoon)."""
+    return min(timeit.repeat("s = 0\nfor i in range(100): s += i", number=20000,
+                             repeat=5)) / 20000 * 1e6
 
 
 def bench_compare() -> dict:
