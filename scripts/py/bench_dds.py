@@ -249,11 +249,6 @@ def _callbacks_in_turn(scen, opts: RunOptions, domain_id: int) -> tuple[float, i
     loop = build(RunOptions(), ctx)
     plant, monitor = loop.plant, loop.monitor
     try:
-        deadline = time.monotonic() + 30.0
-        while plant.wire.readers() < 2 or plant.count_publishers("sim_sync") < 1:
-            if time.monotonic() > deadline:
-                raise RuntimeError("the nodes did not discover each other in 30 s")
-            loop.executor.spin_once(timeout_sec=0.05)
         sent: deque = deque()
         readers: dict[str, list] = {}
         for node in (plant, monitor):
@@ -262,10 +257,14 @@ def _callbacks_in_turn(scen, opts: RunOptions, domain_id: int) -> tuple[float, i
             for pub in node.publishers:
                 pub.publish = (lambda name: lambda msg: sent.append((name, msg)))(
                     pub.topic_name)
-        plant.destroy_timer(plant._start_timer)      # started here, not by its timer
-        plant.pace.start(time.monotonic_ns())
+        # the plant starts as it always does (once it sees its monitor in the graph) and
+        # its first sample is captured; from there on nothing is spun
+        deadline = time.monotonic() + 30.0
+        while plant.k < 0:
+            if time.monotonic() > deadline:
+                raise RuntimeError("the plant did not start in 30 s")
+            loop.executor.spin_once(timeout_sec=0.05)
         t0 = time.perf_counter()
-        plant._publish(0)
         samples = 0
         while sent and not plant.done:
             name, msg = sent.popleft()
