@@ -204,15 +204,18 @@ def _one_line_exit_2(p, needle):
     assert "Traceback" not in p.stderr
 
 
-def _wait_for_samples(ros, n=10, timeout=60.0):
+def _wait_for_samples(ros, n=10, timeout=60.0, nodes=()):
     """Wait (with a deadline) until the plant went ``n`` samples on: the run is on. The
     probe reads ``/clock`` (published before each state), not the state topic: a probe on
     the state topic would take one of the plant's ``wait_for_subscribers`` seats, and the
-    plant could start before the meter matched (which then books no state)."""
+    plant could start before the meter matched (which then books no state). ``nodes``:
+    node names that must be in the graph too (a node process the plant does not wait for,
+    the meter, may still be starting when the samples are in)."""
     r = ros()
     probe, got = r.node("probe"), []
     probe.create_subscription(Clock, topics.CLOCK.name, got.append, topics.QOS_CLOCK)
-    r.spin_until(lambda: len(got) >= n, timeout=timeout, what=f"{n} states")
+    r.spin_until(lambda: len(got) >= n and set(nodes) <= set(probe.get_node_names()),
+                 timeout=timeout, what=f"{n} states and the nodes {list(nodes)}")
     r.close()
 
 

@@ -274,11 +274,13 @@ def test_nodes_exit_0_on_signals_mid_run_however_started(ros, sig, wait_for_samp
     common = ["--ros-args", "--params-file", str(CONFIG / "acc_distance.yaml"), "-p",
               "t_end:=3000.0"]
     ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))   # as `cmd &` in sh
+    names = ("traffic_meter", "trigger_monitor", "plant_sim")
     procs = [subprocess.Popen([str(BIN / name), *common], stderr=subprocess.PIPE, text=True,
-                              preexec_fn=ignore)
-             for name in ("traffic_meter", "trigger_monitor", "plant_sim")]
+                              preexec_fn=ignore) for name in names]
     try:
-        wait_for_samples(ros, n=200)                  # mid-run
+        # mid-run: each node in the graph (the plant does not wait for the meter, which a
+        # signal during its imports would kill as any Python process) and 200 samples on
+        wait_for_samples(ros, n=200, nodes=names)
         for p in procs:
             p.send_signal(sig)
         outs = [p.communicate(timeout=60) for p in procs]
