@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import time
 from collections import deque
+from contextlib import nullcontext
 
 import numpy as np
 import rclpy
@@ -102,7 +103,7 @@ def ping_pong(n: int, domain_id: int, executor: str, period: float | None = None
     r = np.array(rtts[n // 10:]) * 1e-9          # drop the warm-up tenth
     out = {"round_trips": n, "period_s": period, "per_wall_s": n / wall,
            "rtt_p50_s": float(np.percentile(r, 50)), "rtt_p99_s": float(np.percentile(r, 99))}
-    return {**out, "raw": True, "pong_callback_us": in_pong[0] / n * 1e-3} if raw else out
+    return {**out, "pong_callback_us": in_pong[0] / n * 1e-3} if raw else out
 
 
 def lockstep_against_ping_pong(executor: str, repeat: int, domain_id: int,
@@ -232,12 +233,9 @@ def without_transport(domain_id: int, keyed: bool, t_end: float = 20.0, runs: in
     scen = load_scenario("acc_distance").with_overrides(t_end=t_end, clock_mode="lockstep")
     best = []
     for _ in range(runs):
-        if keyed:
-            with run_key(RunOptions()) as opts, one_thread():
-                us, events = _callbacks_in_turn(scen, opts, domain_id)
-        else:
-            with one_thread():
-                us, events = _callbacks_in_turn(scen, RunOptions(), domain_id)
+        with (run_key(RunOptions()) if keyed else nullcontext(RunOptions())) as opts, \
+                one_thread():
+            us, events = _callbacks_in_turn(scen, opts, domain_id)
         best.append(us)
     return {"authenticated": keyed, "us_per_sample": min(best), "runs": best,
             "events": events, "reference_events": scen.reference().n_events}
@@ -290,15 +288,6 @@ def pacing(domain_id: int, rt_priority: int = 0) -> dict:
         out[f"rtf_{rtf:g}"] = {"samples": rep.dds.nodes["plant_sim"].samples_published,
                               **(rep.dds.nodes["plant_sim"].pacing or {})}
     return out
-
-
-def lockstep_rate(domain_id: int, executor: str, repeat: int, rt_priority: int = 0) -> dict:
-    """Lockstep samples per wall second (first to last state), best of ``repeat``."""
-    scen = load_scenario("acc_distance").with_overrides(clock_mode="lockstep")
-    rates = [run_dds(scen, RunOptions(domain_id=domain_id, executor=executor,
-                                      rt_priority=rt_priority)).dds.loop_samples_per_wall_s
-             for _ in range(repeat)]
-    return {"samples_per_wall_s": max(rates), "runs": rates}
 
 
 def realtime_vs_reference(domain_id: int) -> dict:
@@ -364,7 +353,8 @@ def bench_dds(repeat: int = 1, domain_id: int | None = None) -> dict:
     out["processes"] = {"wall_s": procs.dds.wall_time_s,
                         "samples": procs.dds.messages.state,
                         "peak_rss_kb": procs.dds.processes["peak_rss_kb"]}
-    out["lockstep_rt_priority_10"] = {k: lockstep_rate(domain_id, k, repeat, 10)
+    out["lockstep_rt_priority_10"] = {k: lockstep_against_ping_pong(k, repeat, domain_id,
+                                                                     10)[0]
                                       for k in ("single", "events")}
     out["realtime_paced_ping_pong"] = {k: ping_pong(1000, domain_id, k, period=0.01)
                                        for k in ("single", "events")}

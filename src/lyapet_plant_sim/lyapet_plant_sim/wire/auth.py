@@ -318,6 +318,17 @@ class _Session:
     superseded: bool = False
 
 
+class _Current(NamedTuple):
+    """What the fast path of :meth:`Verifier.verify` compares a tag with: the current
+    session's tag up to its time field, its :class:`_Session`, the ``:peer:`` field of
+    its last message and that peer."""
+
+    prefix: bytes
+    session: _Session
+    peer_field: bytes
+    peer: str
+
+
 class Verifier:
     """Verifies the messages of one topic and keeps its sessions (see the module docstring).
 
@@ -356,8 +367,7 @@ class Verifier:
         self._mac = key.topic_mac(topic.encode() + b"\0")
         self._kid = key.kid.encode("ascii")
         self._names: dict[bytes, str] = {}           # session ids seen, bytes to text
-        # (the current session's tag prefix, its _Session, ":peer:", peer): the fast path
-        self._fast: tuple | None = None
+        self._fast: _Current | None = None           # (the fast path's comparands)
 
     def verify(self, tag: str | bytes, body: bytes, peer: str | None = None) -> Verified:
         """What the message with tag ``tag`` and canonical bytes ``body`` says of itself.
@@ -372,19 +382,20 @@ class Verifier:
         """
         f = self._fast
         if (f is not None and type(tag) is bytes and len(tag) == TAG_LENGTH
-                and tag[:_TIME.start] == f[0] and _HEX16.fullmatch(tag, _TIME.start,
-                                                                    _TIME.stop)):
+                and tag[:_TIME.start] == f.prefix and _HEX16.fullmatch(tag, _TIME.start,
+                                                                        _TIME.stop)):
             # the current session's next message, answering the peer of the last one: the
             # MAC and the time are all that is left to check (anything else: the full path)
             t_ns = int(tag[_TIME], 16)
-            s = f[1]
-            if (t_ns > s.last_ns and not s.superseded and tag[_TIME.stop:_HEAD_END + 1] == f[2]
-                    and (peer is None or peer == f[3])
+            s = f.session
+            if (t_ns > s.last_ns and not s.superseded
+                    and tag[_TIME.stop:_HEAD_END + 1] == f.peer_field
+                    and (peer is None or peer == f.peer)
                     and hmac.compare_digest(tag[_HEAD_END + 1:],
                                             self._mac.mac(tag[:_HEAD_END] + b"\0" + body))):
                 s.last_ns = t_ns
                 self.accepted += 1
-                return Verified(self.current, t_ns, f[3])
+                return Verified(self.current, t_ns, f.peer)
         try:
             return self._verify(tag, body, peer)
         except AuthError as e:
@@ -423,8 +434,8 @@ class Verifier:
                             session=t.session, conflict=live)
         self.accepted += 1
         if t.session == self.current and type(tag) is bytes:
-            self._fast = (tag[:_TIME.start], self.sessions[t.session],
-                          tag[_TIME.stop:_HEAD_END + 1], t.peer)
+            self._fast = _Current(tag[:_TIME.start], self.sessions[t.session],
+                                  tag[_TIME.stop:_HEAD_END + 1], t.peer)
         return Verified(t.session, t.time_ns, t.peer)
 
     def _name(self, b: bytes) -> str:
