@@ -130,7 +130,7 @@ def main() -> None:
 def python_probe_us() -> float:
     """Microseconds of a fixed pure-Python loop (100 additions, best of 5 x 20,000): how
     fast this host runs Python at the moment, to compare runs of different hours by (on
-    this shared 2-core machine it moved between 2.9 and 4.9 us within one afternoon)."""
+    this shared 2-core machine it moved between 2.6 and 5.4 us within one afternoon)."""
     return min(timeit.repeat("s = 0\nfor i in range(100): s += i", number=20000,
                              repeat=5)) / 20000 * 1e6
 
