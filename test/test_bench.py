@@ -9,6 +9,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts" / "py"))
 
 import bench_auth  # noqa: E402
 import bench_dds  # noqa: E402
+import bench_floor  # noqa: E402
 
 
 def test_the_auth_bench_signs_and_checks_frames_tags_and_text_tags():
@@ -29,3 +30,21 @@ def test_the_loop_without_transport_fires_the_offline_reference_events(domain_id
     assert r["authenticated"] is keyed
     assert r["events"] == r["reference_events"] == 21
     assert r["us_per_sample"] > 0
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("executor", ["single", "events"])
+def test_the_bare_loop_delivers_its_closed_form_trajectory(domain_id, executor):
+    """The bare plant and monitor (the bench's floor of a lockstep sample) really run the
+    loop over DDS: every state and acknowledgement is checked and accepted, the last state
+    is the cached transition applied n times to x0, bit for bit, and the monitor's
+    verdicts are the offline ones on that trajectory."""
+    n = 1500                       # (the rule's condition first holds after 12 s)
+    r = bench_floor.bare_loop(n, domain_id, executor)
+    last, fired = bench_floor.offline(n)
+    assert r["samples"] == n + 1
+    assert r["accepted"] == {"state": n + 1, "sim_sync": n + 1}
+    assert r["rejected"] == {"state": {}, "sim_sync": {}}
+    assert r["last_state"] == last
+    assert r["fired"] == fired and 0 < fired < n + 1
+    assert r["monitor_us"] > 0 and r["plant_us"] > 0

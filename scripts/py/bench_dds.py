@@ -16,7 +16,6 @@ import numpy as np
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
 
@@ -36,7 +35,7 @@ from lyapet_ros.tools.runner import (
 )
 from lyapet_ros.tools.topic import TopicTool
 
-QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+from bench_floor import QOS, bare_loop
 
 
 def ping_pong(n: int, domain_id: int, executor: str, period: float | None = None,
@@ -108,15 +107,17 @@ def ping_pong(n: int, domain_id: int, executor: str, period: float | None = None
 
 def lockstep_against_ping_pong(executor: str, repeat: int, domain_id: int,
                                rt_priority: int = 0) -> tuple[dict, object]:
-    """The raw ping-pong and the lockstep loop in turn, ``repeat`` pairs: each pair's ratio
-    is of two measurements a few seconds apart (this host's speed drifts by 2x within
-    minutes), both scheduled alike (``rt_priority``). Returns the figures (the best of
-    each, their ratio, every pair's ratio) and the best lockstep run."""
+    """The raw ping-pong, the bare loop (:func:`bench_floor.bare_loop`) and the lockstep
+    loop in turn, ``repeat`` times: each ratio is of measurements a few seconds apart
+    (this host's speed drifts by 2x within minutes), all scheduled alike
+    (``rt_priority``). Returns the figures (the best of each, their ratio, every pair's
+    ratio, the bare loop's against the same ping-pong) and the best lockstep run."""
     scen = load_scenario("acc_distance").with_overrides(clock_mode="lockstep")
-    best, raw, ratios = None, None, []
+    best, raw, ratios, bare = None, None, [], []
     for _ in range(repeat):
-        with round_robin(rt_priority):          # the baseline scheduled as the loop is
+        with round_robin(rt_priority):          # the baselines scheduled as the loop is
             pp = ping_pong(5000, domain_id, executor)
+            bare.append(bare_loop(5000, domain_id, executor)["per_wall_s"] / pp["per_wall_s"])
         rep = run_dds(scen, RunOptions(domain_id=domain_id, executor=executor,
                                        rt_priority=rt_priority))
         ratios.append(rep.dds.loop_samples_per_wall_s / pp["per_wall_s"])
@@ -131,7 +132,7 @@ def lockstep_against_ping_pong(executor: str, repeat: int, domain_id: int,
             "samples_per_wall_s": rate,
             "samples_per_wall_s_with_startup": published / best.dds.wall_time_s,
             "ratio_to_ping_pong": rate / raw["per_wall_s"],       # best against best
-            "pair_ratios": ratios, "target_ratio": 0.9}, best
+            "pair_ratios": ratios, "bare_loop_ratios": bare, "target_ratio": 0.9}, best
 
 
 def bench_executor(executor: str, repeat: int, domain_id: int) -> dict:
@@ -165,17 +166,23 @@ def callback_costs(executor: str, domain_id: int, t_end: float = 20.0) -> dict:
     in all; the monitor's state callback and the plant's per-sample work (its
     ``sim_sync`` callback, which advances and publishes the next sample) against their
     targets, and both against the raw ping-pong's round trip in the same run; the floor
-    is the callback of a ping-pong of frames (bytes in, the same bytes out: a DDS write)."""
+    is the callback of a ping-pong of frames (bytes in, the same bytes out: a DDS write);
+    the bare monitor's and the bare plant's callbacks (:func:`bench_floor.bare_loop`: the
+    tags, the closed forms, the frames and the writes, nothing else) are what the
+    targets compare with."""
     scen = load_scenario("acc_distance").with_overrides(t_end=t_end, clock_mode="lockstep")
     raw = ping_pong(2000, domain_id, executor)
     frames = ping_pong(2000, domain_id, executor, raw=True)
+    bare = bare_loop(2000, domain_id, executor)
     with run_key(RunOptions()) as keyed, one_thread():      # as run_dds runs the loop
         out = _timed_run(scen, keyed, executor, domain_id, 1e6 / raw["per_wall_s"])
     floor = frames["pong_callback_us"]
     return {**out, "frames_ping_pong_round_trip_us": 1e6 / frames["per_wall_s"],
             "floor_callback_us": floor,
             "monitor_state_above_floor_us": out["monitor_state_us"] - floor,
-            "plant_sample_above_floor_us": out["plant_sample_us"] - floor}
+            "plant_sample_above_floor_us": out["plant_sample_us"] - floor,
+            "bare_monitor_us": bare["monitor_us"], "bare_plant_us": bare["plant_us"],
+            "bare_loop_round_trip_us": 1e6 / bare["per_wall_s"]}
 
 
 def _timed_run(scen, keyed: RunOptions, executor: str, domain_id: int,
