@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import socket
 import subprocess
 import sys
 import time
@@ -113,7 +114,7 @@ def main() -> None:
               "busy": args.busy}
     burners = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
                for _ in range(args.busy)]
-    probe = {"before": python_probe_us()}
+    probe, kernel = {"before": python_probe_us()}, {"before": udp_probe_us()}
     try:
         run(args, result)
     finally:
@@ -121,6 +122,7 @@ def main() -> None:
             b.kill()
             b.wait()
     result["machine"]["python_probe_us"] = {**probe, "after": python_probe_us()}
+    result["machine"]["udp_probe_us"] = {**kernel, "after": udp_probe_us()}
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")
@@ -133,6 +135,24 @@ def python_probe_us() -> float:
     this shared 2-core machine it moved between 2.6 and 5.4 us within one afternoon)."""
     return min(timeit.repeat("s = 0\nfor i in range(100): s += i", number=20000,
                              repeat=5)) / 20000 * 1e6
+
+
+def udp_probe_us() -> float:
+    """Microseconds of one 200-byte UDP datagram sent to and read back from a loopback
+    socket (best of 5 x 5,000): what this host's kernel path costs at the moment, which the
+    Python probe does not see (a DDS sample between processes is a few such calls; here,
+    a Firecracker VM with user/kernel mitigations, 5.7-12.8 us, and a bare ``getppid``
+    0.9 us)."""
+    a, b = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    with a, b:
+        b.bind(("127.0.0.1", 0))
+        to, msg = b.getsockname(), b"\0" * 200
+
+        def once():
+            for _ in range(5000):
+                a.sendto(msg, to)
+                b.recv(512)
+        return min(timeit.repeat(once, number=1, repeat=5)) / 5000 * 1e6
 
 
 def bench_compare() -> dict:
