@@ -5,11 +5,11 @@ without, with lyapet's own wire pieces and closed forms and none of its bookkeep
 
 * the *bare plant*, on an acknowledgement: read it (:func:`read_sync`), check its tag
   (:class:`Verifier`, the fast path), advance the state one sample (the plant's cached
-  transition on floats, as :class:`SampledPlant` does), pack, sign and write the next
-  state frame;
-* the *bare monitor*, on a state frame: read it, check its tag, evaluate V, gamma(V) and
-  W(x, u_0) from the design's :class:`PointForms`, compare W with -sigma gamma(V)
-  (eq. (alg1)), sign and write the acknowledgement.
+  transition on floats, as :class:`SampledPlant` does), check that it is finite, pack,
+  sign and write the next state frame;
+* the *bare monitor*, on a state frame: read it, check its tag and that its values are
+  finite, evaluate V, gamma(V) and W(x, u_0) from the design's :class:`PointForms`,
+  compare W with -sigma gamma(V) (eq. (alg1)), sign and write the acknowledgement.
 
 The held control is u_0 = U(x_0) for the whole run (no control messages: they are one
 sample in a hundred), so the trajectory and the rule's verdicts have a closed form to be
@@ -19,6 +19,7 @@ lockstep ratio of issue 21 can be set against.
 """
 from __future__ import annotations
 
+import math
 import os
 import time
 
@@ -113,7 +114,8 @@ def _run(n: int, ctx: Context, executor: str, bare: Bare) -> dict:
         p = layout.floats(data)
         t_ns, tag, body = frames.parts(data)
         states[1].verify(tag, body)
-        at["fired"] += bare.fires(p)
+        if all(map(math.isfinite, p)):            # no verdict on an invalid state
+            at["fired"] += bare.fires(p)
         tag = acks[0].sign_bytes(sync.body(t_ns, 0), time.time_ns(), plant_s)
         ack_pub.publish(sync.frame(t_ns, tag, 0))
         ns["monitor"] += clock() - t0
@@ -125,6 +127,8 @@ def _run(n: int, ctx: Context, executor: str, bare: Bare) -> dict:
         if at["k"] < n:
             at["k"] += 1
             at["z"] = z = bare.step(at["z"])
+            if not all(map(math.isfinite, z)):    # no state out that is not a number
+                raise RuntimeError(f"the state at sample {at['k']} is not finite")
             send(at["k"], z[:n_x])
         else:
             at["done"] = True
