@@ -3,12 +3,14 @@
 ``core``: wall time of the offline exact simulator on the three paper scenarios and,
 measured in the same run, a plain solve_ivp-with-terminal-events loop at the same
 event-time accuracy (1e-6 s against a tight reference). Target: ratio <= 0.5.
-``dds`` (when the nodes exist): lockstep throughput against raw rclpy ping-pong, realtime
-latency against ping-pong latency, the cost of each callback per sample, the realtime
-plant's pacing, and peak RSS per node process. ``--busy N`` runs N CPU burners meanwhile
+``dds`` (when the nodes exist): lockstep throughput against raw rclpy ping-pong (and the
+bare loop's, ``bench_floor``: the floor of an authenticated sample), realtime latency
+against ping-pong latency, the cost of each callback per sample, the realtime plant's
+pacing, and peak RSS per node process. ``--busy N`` runs N CPU burners meanwhile
 (and measures lockstep throughput and pacing only, unless ``--only`` says otherwise);
 compare the ``busy`` figures with those of an idle run. ``compare``: the wall time of
-``lyapet compare acc_distance``.
+``lyapet compare acc_distance``. ``machine`` records the host's Python and kernel-path
+speed before and after (``python_probe_us``, ``udp_probe_us``).
 """
 from __future__ import annotations
 
