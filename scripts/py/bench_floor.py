@@ -30,10 +30,12 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState, TimeReference
 
 from lyapet_plant_sim.core.flow import ZohPropagator
+from lyapet_plant_sim.core.plant_loop import SampledPlant
 from lyapet_plant_sim.core.straight_line import matvec
 from lyapet_plant_sim.wire.auth import Key, Signer, Verifier, new_session
 from lyapet_plant_sim.wire.signing import JointFrames
 from lyapet_plant_sim.wire.sync_frame import SyncFrame, read_sync
+from lyapet_ros.core.trigger import event_margin
 from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.tools.runner import make_executor
 
@@ -54,25 +56,27 @@ class Bare:
         self.h, self.names = s.run.sample_period, list(d.model.state_names)
         self.x0 = s.x0.tolist()
         self.u0 = self.forms.U(self.forms.x(self.x0))
-        prop = ZohPropagator(d.model, d.model_params)
-        self.step = matvec(prop.transitions(np.array([self.h]))[0])
+        self.prop = ZohPropagator(d.model, d.model_params)
+        self.step = matvec(self.prop.transitions(np.array([self.h]))[0])
 
     def fires(self, p: list) -> bool:
-        """Whether W(x, u_0) >= -sigma gamma(V(x)) at the physical state ``p``, eq. (alg1)."""
+        """Whether W(x, u_0) >= -sigma gamma(V(x)) at the physical state ``p``, eq. (alg1),
+        as the event rule compares them (:func:`event_margin`)."""
         xs, V = self.forms.xV(p)
-        return self.forms.W(xs, self.u0) >= -self.sigma * self.gamma_of(V)
+        return event_margin(self.forms.W(xs, self.u0), self.gamma_of(V), self.sigma)[1]
 
 
 def offline(n: int, bare: Bare | None = None) -> tuple[list, int]:
-    """The bare loop's outcome without DDS: the state at sample ``n`` and how many of the
-    samples 0..n meet the rule's condition."""
+    """The bare loop's outcome without DDS, from the plant's own :class:`SampledPlant`
+    under u_0: the state at sample ``n`` and how many of the samples 0..n meet the rule's
+    condition."""
     bare = bare or Bare()
-    z, fired = [*bare.x0, *bare.u0, 1.0], 0
+    plant = SampledPlant(bare.prop, bare.x0, bare.h)
+    plant.hold(np.array(bare.u0))
+    fired = 0
     for k in range(n + 1):
-        if k:
-            z = bare.step(z)
-        fired += bare.fires(z[:len(bare.x0)])
-    return z[:len(bare.x0)], fired
+        fired += bare.fires(plant.advance(k).tolist())
+    return plant.p.tolist(), fired
 
 
 def bare_loop(n: int, domain_id: int, executor: str) -> dict:
