@@ -3,6 +3,9 @@ attack on a real signed lockstep run. In every one the run is complete, its cont
 the offline sampled reference exactly, every forged message is counted by kind at each
 node that received it, and no callback raised. Memory and time under these floods are
 measured by ``scripts/bench --only attacks``, not here."""
+import json
+import subprocess
+
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
@@ -14,12 +17,14 @@ from lyapet_plant_sim.core.plant_loop import SampledPlant
 from lyapet_plant_sim.core.sampling import to_ns
 from lyapet_plant_sim.node.plant_sim import PlantSim
 from lyapet_plant_sim.wire import topics
-from lyapet_plant_sim.wire.auth import NO_PEER, TAG_LENGTH, Key
+from lyapet_plant_sim.wire.auth import NO_PEER, NO_RUN, TAG_LENGTH, Key
 from lyapet_plant_sim.wire.codec import JointStateLayout, time_to_ns
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
 from lyapet_ros.offline.scenario import load_scenario
+from lyapet_ros.report.text import compare_with_reference
 
+from conftest import BIN
 from conftest import SIGNED_T_END as T_END
 
 pytestmark = [pytest.mark.ros]
@@ -37,10 +42,10 @@ def frame(names, stamp_ns: int, frame_id: bytes, values, field: str = "position"
 
 
 def non_ascii_tags(kid: str) -> list[bytes]:
-    """Tags with the run's public key id and a MAC that is not hex ASCII: 32 'é' (105
-    characters, 137 bytes: not the plant's layout) and 16 (105 bytes: the plant's layout,
+    """Tags with the run's public key id and a MAC that is not hex ASCII: 32 'é' (122
+    characters, 154 bytes: not the plant's layout) and 16 (122 bytes: the plant's layout,
     read on the fast path), as issue 17 found them crashing ``hmac.compare_digest``."""
-    head = f"lyapet-hmac2:{kid}:{'0' * 16}:{'0' * 15}1:{NO_PEER}:"
+    head = f"lyapet-hmac3:{kid}:{NO_RUN}:{'0' * 16}:{'0' * 15}1:{NO_PEER}:"
     return [(head + "é" * 32).encode(), (head + "é" * 16).encode()]
 
 
@@ -60,8 +65,8 @@ def test_non_ascii_and_malformed_tags_are_bad_signatures_and_cost_nothing_else(
     r, (meter, mon, plant) = signed_run(ros, key[0])
     rogue, state_pub, control_pub = rogue_publishers(r)
     tags = non_ascii_tags(key[1].kid) + [
-        b"lyapet-hmac2:" + b"z" * (TAG_LENGTH - 13),            # right length, not hex
-        b"lyapet-hmac2:" + key[1].kid.encode() + b":" + b"0" * 40]   # wrong length
+        b"lyapet-hmac3:" + b"z" * (TAG_LENGTH - 13),            # right length, not hex
+        b"lyapet-hmac3:" + key[1].kid.encode() + b":" + b"0" * 40]   # wrong length
     sent, forged = [0], {t.decode() for t in tags}
 
     def on_state(s):                  # a forged state and control beside every real state
@@ -143,27 +148,55 @@ def assert_own_controls(plant, scen):
     assert i == len(applied)
 
 
-def test_two_live_runs_with_one_key_file_both_end_failed_never_applying_the_others(
-        ros, key, signed_run, spin_until):
-    """Two runs with the same key file on one domain (different x0, so that their controls
-    differ): each plant applies only controls computed from its own states, and both runs
-    end at once with status failed and the conflict named -- neither hangs."""
-    x0_b = (30.0, 22.0, 0.0)
-    a, (meter_a, mon_a, plant_a) = signed_run(ros, key[0], "wait_for_subscribers:=4")
-    b, (meter_b, mon_b, plant_b) = signed_run(ros, key[0], "wait_for_subscribers:=4",
-                                              f"x0:=[{', '.join(map(str, x0_b))}]")
-
+def _both_runs(a, b, runs, spin_until) -> None:
     def both_done():                                     # one thread, both runs, in turn
         b.ex.spin_once(timeout_sec=0.002)
-        return all(p.done and m.finished for p, m in ((plant_a, meter_a), (plant_b, meter_b)))
+        return all(p.done and m.finished for m, _, p in runs)
     spin_until(a.ex, both_done, timeout=120, what="both runs ended", step=0.002)
+
+
+def test_two_runs_of_other_configurations_with_one_key_file_never_cross(
+        ros, key, signed_run, spin_until):
+    """One key file, two configurations on one domain at once (another x0): each run's
+    messages carry its run id, so every node refuses the other run's as ``foreign_run``
+    (counted, never used) and both runs complete, equal to their offline references."""
+    x0_b = (30.0, 22.0, 0.0)
+    a, run_a = signed_run(ros, key[0])
+    b, run_b = signed_run(ros, key[0], f"x0:=[{', '.join(map(str, x0_b))}]")
+    _both_runs(a, b, (run_a, run_b), spin_until)
     scen = load_scenario("acc_distance").with_overrides(t_end=T_END)
-    for plant, meter, s in ((plant_a, meter_a, scen), (plant_b, meter_b,
-                                                       scen.with_overrides(x0=x0_b))):
+    for (meter, mon, plant), s, other in ((run_a, scen, run_b),
+                                          (run_b, scen.with_overrides(x0=x0_b), run_a)):
+        assert plant.auth.run != other[2].auth.run
+        ref, rep = s.reference(), meter.result()
+        assert compare_with_reference(rep, ref)["identical"] and rep.status == "complete"
+        assert plant.failed is None and mon.failed is None and rep.dds.tally_complete
         assert_own_controls(plant, s)
-        assert plant.failed.startswith("conflict on ") and plant.k < plant.k_final
+        for node in (meter, mon, plant):                 # every rejection a foreign run
+            kinds = {k for t in node.auth.stats()["rejected"].values() for k in t}
+            assert kinds == {"foreign_run"}, (node.get_name(), node.auth.stats())
+            assert set(node.auth.stats()["foreign_runs"]) == {other[2].auth.run}
+        assert set(mon.rejected) == {"foreign_run"} and mon.resets == 0
+
+
+def test_two_live_runs_of_one_configuration_with_one_key_file_both_end_failed(
+        ros, key, signed_run, spin_until):
+    """One key file, one configuration, two runs at once: the same trust domain, the same
+    run id, so neither can tell its nodes from the other's -- a conflict that ends both
+    at once (status failed, the conflict named; neither hangs), and every control a plant
+    applied was computed from its own states."""
+    a, run_a = signed_run(ros, key[0])
+    b, run_b = signed_run(ros, key[0])
+    _both_runs(a, b, (run_a, run_b), spin_until)
+    scen = load_scenario("acc_distance").with_overrides(t_end=T_END)
+    for meter, mon, plant in (run_a, run_b):
+        assert_own_controls(plant, scen)
+        assert "conflict" in plant.failed and plant.k < plant.k_final
+        spin_until(a.ex, lambda m=mon: b.ex.spin_once(timeout_sec=0.002) or (
+            m.failed is not None), what="the monitor stopped", step=0.002)
+        assert "conflict" in mon.failed
         rep = meter.result()
-        assert rep.status == "failed" and rep.dds.failure
+        assert rep.status == "failed" and "conflict" in rep.dds.failure
 
 
 @pytest.mark.parametrize("attack", ["a million names", "a 10 MB frame id",
@@ -181,14 +214,14 @@ def test_floods_from_writers_without_the_key_are_sized_before_use_and_bounded(
         flood = [frame(names, 5_000_000, b"", np.zeros(len(names)))] * 5
         big_control = frame(names, 5_000_000, b"", np.zeros(len(names)), "effort")
     elif attack == "a 10 MB frame id":
-        flood = [frame(STATE_NAMES, 5_000_000, b"lyapet-hmac2:" + b"0" * 10_000_000,
+        flood = [frame(STATE_NAMES, 5_000_000, b"lyapet-hmac3:" + b"0" * 10_000_000,
                        [0.0, 0.0, 0.0])] * 5
         big_control = frame(("u",), 5_000_000, b"x" * 10_000_000, [0.0], "effort")
     else:                                          # 2,000 key ids, a tag each, each new
         flood = []
         for i in range(2000):
             kid = Key(b"%032d" % i).kid
-            tag = f"lyapet-hmac2:{kid}:{'0' * 16}:{'0' * 15}1:{NO_PEER}:{'0' * 32}"
+            tag = f"lyapet-hmac3:{kid}:{NO_RUN}:{'0' * 16}:{'0' * 15}1:{NO_PEER}:{'0' * 32}"
             flood.append(frame(STATE_NAMES, 5_000_000 + i, tag.encode(), [0.0, 0.0, 0.0]))
     sent = {"state": 0, "control": 0}
 
@@ -230,3 +263,53 @@ def test_floods_from_writers_without_the_key_are_sized_before_use_and_bounded(
                      what="the plant's count")
         assert plant.gate.rejected == {"oversized": sent["control"]}
     assert mon.callback_errors == plant.callback_errors == meter.callback_errors == {}
+
+
+@pytest.mark.parametrize("same", [False, True], ids=["another configuration",
+                                                     "the same configuration"])
+def test_a_second_lyapet_run_with_the_key_file_of_a_running_one(
+        ros, key, tmp_path, wait_for_samples, same):
+    """Run A is under way when run B starts on the same domain with the same key file.
+    Another configuration: every message of the other run is ``foreign_run`` at every node,
+    and both runs complete, equal to their offline references. The same configuration:
+    a conflict that ends both, and no plant ever applied a control that its own run's
+    reference does not have (none of the other run's monitor acted)."""
+    t_end = "300"                        # A goes on long after B started (and ended)
+    a_out, b_out = tmp_path / "a.json", tmp_path / "b.json"
+    common = ["run", "acc_distance", "--auth-key-file", str(key[0])]
+    a = subprocess.Popen([str(BIN / "lyapet"), *common, "--t-end", t_end, "--json",
+                          str(a_out)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    try:
+        wait_for_samples(ros, n=300)                         # A is under way
+        b_args = ["--t-end", t_end] if same else ["--t-end", "20", "--strategy", "periodic"]
+        b = subprocess.run([str(BIN / "lyapet"), *common, *b_args, "--json", str(b_out)],
+                           capture_output=True, text=True, timeout=180)
+        a_stdout, a_stderr = a.communicate(timeout=180)
+    finally:
+        if a.poll() is None:
+            a.kill()
+            a.wait()
+    scen = load_scenario("acc_distance")
+    refs = ((scen.with_overrides(t_end=float(t_end)), a_out, a.returncode, a_stderr),
+            (scen.with_overrides(t_end=float(t_end) if same else 20.0,
+                                 **({} if same else {"strategy": "periodic"})),
+             b_out, b.returncode, b.stderr))
+    for s, out, rc, stderr in refs:
+        rep = json.loads(out.read_text())
+        plant = rep["dds"]["nodes"]["plant_sim"]
+        if same:
+            assert rc == 1 and rep["status"] == "failed", stderr
+            assert "conflict" in rep["dds"]["failure"]
+            ref = np.round(s.reference().event_times * 1e9).astype(np.int64)
+            applied = np.round(np.array([a[0] for a in plant["actuation"]]) * 1e9)
+            assert set(applied.astype(np.int64).tolist()) <= set(ref.tolist())
+            assert plant["samples_published"] < s.run.t_end / s.run.sample_period
+        else:
+            assert rc == 0 and rep["status"] == "complete", stderr
+            assert rep["comparison"]["check"]["identical"]
+            for name, node in rep["dds"]["nodes"].items():
+                kinds = {k for t in node["auth"]["rejected"].values() for k in t}
+                assert kinds <= {"foreign_run"}, (name, node["auth"])
+            assert set(rep["dds"]["foreign"]) and {k for t in rep["dds"]["foreign"].values()
+                                                   for k in t} == {"foreign_run"}

@@ -17,7 +17,7 @@ from sensor_msgs.msg import JointState
 
 from lyapet_plant_sim.node.plant_sim import PlantSim
 from lyapet_plant_sim.wire import topics
-from lyapet_plant_sim.wire.auth import AuthError, Key, Signer, new_session, write_key
+from lyapet_plant_sim.wire.auth import NO_RUN, AuthError, Key, Signer, new_session, write_key
 from lyapet_plant_sim.wire.codec import state_msg, time_to_ns
 from lyapet_plant_sim.wire.signing import MessageAuth, joint_body
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
@@ -174,8 +174,8 @@ def test_two_runs_on_one_domain_are_cross_talk_to_each_other(
         ros, key, tmp_path, signed_run, assert_clean, spin_until):
     other_file = tmp_path / "other.key"
     other_key = write_key(other_file)
-    a, (meter_a, mon_a, plant_a) = signed_run(ros, key[0], "wait_for_subscribers:=4")
-    b, (meter_b, mon_b, plant_b) = signed_run(ros, other_file, "wait_for_subscribers:=4")
+    a, (meter_a, mon_a, plant_a) = signed_run(ros, key[0])
+    b, (meter_b, mon_b, plant_b) = signed_run(ros, other_file)
 
     def both_done():                                     # one thread, both runs, in turn
         b.ex.spin_once(timeout_sec=0.002)
@@ -256,7 +256,7 @@ def test_a_flood_of_10000_forged_controls_changes_nothing(ros, key, signed_run, 
 
 @pytest.mark.ros
 def test_a_second_monitor_with_the_key_ends_the_run_failed_with_a_conflict(ros, key, signed_run):
-    r, (meter, mon, plant) = signed_run(ros, key[0], "wait_for_subscribers:=3")
+    r, (meter, mon, plant) = signed_run(ros, key[0])
     mon2 = r.add(TriggerMonitor(context=r.ctx, cli_args=[
         "--ros-args", "-r", "__node:=trigger_monitor_2"]))
     r.spin_until(lambda: plant.done and meter.finished, what="the run, ended")
@@ -324,7 +324,7 @@ def test_state_messages_stay_plain_joint_states(ros, key):
     r = ros(params=[f"auth_key_file:={key[0]}"])
     a = MessageAuth(r.node("signer"), str(key[0]))
     a.sign(topics.STATE, msg)
-    assert msg.header.frame_id.startswith(f"lyapet-hmac2:{key[1].kid}:{a.session}:")
+    assert msg.header.frame_id.startswith(f"lyapet-hmac3:{key[1].kid}:{NO_RUN}:{a.session}:")
     assert list(msg.position) == x.tolist() and struct.calcsize("<d") == 8
 
 
@@ -376,7 +376,9 @@ def test_a_restarted_plant_is_a_new_session_the_monitor_follows(ros, key, signed
     r.spin_until(lambda: plant2.done and mon.resets == 1, what="the second run")
     v = mon.auth.verifiers["state"]
     assert v.current == plant2.auth.session != old
-    assert mon.rejected == {} and plant2.failed is None
+    # the second plant's first samples were held until the first had been silent for the
+    # handover time (a restart, not a second live plant)
+    assert set(mon.rejected) <= {"pending_session"} and plant2.failed is None
     # the controller's latched history answers the first plant: never applied to the
     # second (signed before it started, or answering another session), and no conflict
     refused = plant2.auth.stats()["rejected"].get("control", {})
@@ -409,3 +411,19 @@ def test_one_vehicles_state_is_a_bad_signature_on_another_vehicles_topic(ros, ke
     with pytest.raises(AuthError) as e:
         car2.verify(topics.STATE, msg)
     assert e.value.kind == "bad_signature"
+
+
+@pytest.mark.ros
+def test_on_a_signed_run_sigma_is_read_only_unless_the_params_file_allows_changes(ros, key):
+    """The parameter services are not authenticated: on a signed run nothing on the domain
+    may change what the guarantee rests on, unless the params file says so."""
+    from rclpy.parameter import Parameter
+    r1 = ros(params=[f"auth_key_file:={key[0]}"])
+    mon = r1.add(TriggerMonitor(context=r1.ctx))
+    res = mon.set_parameters([Parameter("sigma", value=1e-9)])[0]
+    assert not res.successful and "read-only" in res.reason
+    assert mon.config.sigma == mon.get_parameter("sigma").value == 0.9
+    r = ros(params=[f"auth_key_file:={key[0]}", "allow_runtime_changes:=true"])
+    mon2 = r.add(TriggerMonitor(context=r.ctx))
+    assert mon2.set_parameters([Parameter("sigma", value=0.5)])[0].successful
+    assert mon2.config.sigma == 0.5

@@ -7,18 +7,19 @@ import pytest
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_plant_sim.wire.auth import (
     NO_PEER,
-    OTHER_KEYS,
+    NO_RUN,
     TAG_LENGTH,
     AuthError,
     Key,
     Signer,
-    Verifier,
     canonical,
     load_key,
     new_session,
     parse_tag,
+    run_id,
     write_key,
 )
+from lyapet_plant_sim.wire.verifier import OTHER_KEYS, Verifier
 
 KEY = Key(b"0123456789abcdef0123456789abcdef")
 T0 = 1_797_000_000                       # a session start, seconds
@@ -53,7 +54,7 @@ def rejected_as(v, tag, b, kind, peer=None):
 def test_a_signed_message_verifies_and_every_change_is_a_bad_signature():
     s, v = signer(), verifier()
     tag = sign(s, body())
-    assert len(tag) == TAG_LENGTH and tag.startswith(f"lyapet-hmac2:{KEY.kid}:")
+    assert len(tag) == TAG_LENGTH and tag.startswith(f"lyapet-hmac3:{KEY.kid}:{NO_RUN}:")
     assert v.verify(tag, body()) == (s.session, (T0 + 1) * NS, NO_PEER)
     t2 = sign(s, body())
     for changed in (body(u=1.5000000000000002), body(stamp=10_000_001), body(names=("v",))):
@@ -73,7 +74,7 @@ def test_no_tag_is_unauthenticated_a_malformed_one_a_bad_signature_another_key_f
     good = sign(signer(), body())
     head = good[:-32]
     for bad in ("lyapet-hmac1:" + "0" * 80,                  # another version's tag
-                "lyapet-hmac2:" + "0" * 10_000_000,           # 10 MB: refused by length
+                "lyapet-hmac3:" + "0" * 10_000_000,           # 10 MB: refused by length
                 head + "é" * 32,                              # non-ASCII, right length
                 head + good[-32:].upper(),                    # not lowercase hex
                 head + "g" * 32, good[:-1] + "\n", good.encode("latin-1")[:-1] + b"\xe9"):
@@ -83,7 +84,7 @@ def test_no_tag_is_unauthenticated_a_malformed_one_a_bad_signature_another_key_f
     assert e.kid == other.kid != KEY.kid
     assert v.rejected == {"unauthenticated": 3, "bad_signature": 8}
     assert v.foreign_keys == {other.kid: 1}
-    assert v.verify(good, body()).session == good.split(":")[2]    # nothing was broken
+    assert v.verify(good, body()).session == good.split(":")[3]    # nothing was broken
 
 
 def test_a_tag_is_parsed_as_ascii_bytes_of_one_length_before_any_comparison():
@@ -93,7 +94,7 @@ def test_a_tag_is_parsed_as_ascii_bytes_of_one_length_before_any_comparison():
     assert t.head == good[:-33].encode() and t.peer == NO_PEER
     with pytest.raises(AuthError, match="not ASCII"):
         parse_tag(good[:-32] + "é" * 32)          # once hmac.compare_digest's TypeError
-    with pytest.raises(AuthError, match="10000105 characters"):
+    with pytest.raises(AuthError, match="10000122 characters"):
         parse_tag(good + "0" * 10_000_000)
 
 
@@ -116,7 +117,7 @@ def test_a_replay_is_rejected_and_a_restart_is_accepted():
     v = verifier()
     a = signer()
     tags = [sign(a, body(u)) for u in (1.0, 2.0, 3.0)]       # one clock reading: the
-    assert len({t.split(":")[3] for t in tags}) == 3          # time field still increases
+    assert len({t.split(":")[4] for t in tags}) == 3          # time field still increases
     for t, u in zip(tags, (1.0, 2.0, 3.0)):
         v.verify(t, body(u))
     rejected_as(v, tags[1], body(2.0), "replayed")           # an old message again
@@ -206,7 +207,8 @@ def test_the_fast_path_of_a_session_gives_the_full_paths_verdict_on_every_messag
         return s.sign_bytes(body(u), int(at * NS), p), body(u)
     m1, m2, m3 = raw(a, 1.0, T0 + 1), raw(a, 2.0, T0 + 2), raw(a, 3.0, T0 + 3)
     head = m3[0][:TAG_LENGTH - 33]
-    t_field = slice(len("lyapet-hmac2:") + 9 + 17, len("lyapet-hmac2:") + 9 + 33)
+    t_at = len("lyapet-hmac3:") + 9 + 17 + 17               # kid, run, session
+    t_field = slice(t_at, t_at + 16)
     upper = head[:t_field.start] + b"7000000000000ABC" + head[t_field.stop:]
     forged = upper + b":" + KEY.topic_mac(b"state\0").mac(upper + b"\0" + m3[1])
     sequence = [(*m1, peer), (*m2, peer), (m2[0], m2[1], peer),          # a replay
@@ -259,10 +261,11 @@ def test_key_files_only_their_owner_can_read(tmp_path):
 def test_the_tag_is_standard_hmac_sha256():
     import hmac
 
-    head = f"lyapet-hmac2:{KEY.kid}:{'ab' * 8}:{(T0 * NS):016x}:{'cd' * 8}"
+    head = f"lyapet-hmac3:{KEY.kid}:{'ef' * 8}:{'ab' * 8}:{(T0 * NS):016x}:{'cd' * 8}"
     ref = hmac.new(KEY.secret, ("control\0" + head).encode() + b"\0" + body(),
                    "sha256").hexdigest()[:32]
-    assert Signer(KEY, "control", "ab" * 8).sign(body(), T0 * NS, "cd" * 8) == f"{head}:{ref}"
+    assert Signer(KEY, "control", "ab" * 8, "ef" * 8).sign(body(), T0 * NS,
+                                                           "cd" * 8) == f"{head}:{ref}"
     long_key = Key(b"k" * 100)                                # longer than a block
     assert long_key.mac(b"m") == hmac.new(b"k" * 100, b"m", "sha256").hexdigest()[:32]
 
@@ -276,3 +279,80 @@ def test_the_cached_joint_encoding_is_the_canonical_one():
         for _ in range(2):                                    # uncached, then cached
             assert joint_body(7, list(names), pos, b"", [0.25]) == canonical(
                 7, names, [pos.tobytes(), b"", array.array("d", [0.25]).tobytes()])
+
+
+def test_a_run_of_another_configuration_with_this_key_is_a_foreign_run():
+    """One key, two configurations: each run's messages carry and cover its run id, so
+    another run's authentic messages are refused as ``foreign_run`` (counted by run id),
+    never followed, and a forged run id is a bad signature."""
+    mine, theirs = run_id({"x0": [40.0, 20.0, 0.0]}), run_id({"x0": [80.0, 20.0, 0.0]})
+    v = Verifier(KEY, "state", T0 * NS, run=mine)
+    other = Signer(KEY, "state", new_session(T0), theirs)
+    for u in (1.0, 2.0):
+        e = rejected_as(v, sign(other, body(u)), body(u), "foreign_run")
+        assert e.run == theirs and not e.conflict and not e.kid
+    assert v.current is None and v.foreign_runs == {theirs: 2}
+    own = Signer(KEY, "state", new_session(T0), mine)
+    tag = sign(own, body())
+    assert v.verify(tag, body()).session == own.session
+    forged = tag.replace(mine, theirs)                     # the run id is covered by the MAC
+    rejected_as(v, forged, body(), "bad_signature")
+    assert v.rejected == {"foreign_run": 2, "bad_signature": 1}
+
+
+def test_the_run_id_is_a_digest_of_the_shared_values_numbers_as_numbers():
+    a = run_id({"sigma": 0.9, "x0": [40.0, 20.0, 0.0], "model": "acc"})
+    assert len(a) == 16 and int(a, 16) >= 0
+    assert run_id({"model": "acc", "x0": (40, 20, 0), "sigma": 0.9}) == a   # order, ints
+    assert run_id({"model": "acc", "x0": [40.0, 20.0, 0.0], "sigma": 0.5}) != a
+    assert run_id({"model": "acc", "x0": [40.0, 20.0], "sigma": 0.9}) != a
+    assert run_id({}) != a and run_id({"model": "acc"}) != run_id({"model": "'acc'"})
+
+
+def test_a_new_session_is_held_while_the_one_followed_is_alive():
+    """Handover: a restart is followed once the session it replaces has been silent for
+    the handover time; a new session that comes sooner is held (``pending_session``),
+    and the old one sending again afterwards makes the two a conflict."""
+    v = Verifier(KEY, "state", T0 * NS, handover_s=0.5)
+    a, b = signer("state"), signer("state", T0 + 1)
+    v.verify(sign(a, body(1.0), T0 + 1.0), body(1.0))
+    rejected_as(v, sign(b, body(2.0), T0 + 1.2), body(2.0), "pending_session")
+    assert v.current == a.session and not v.second_sessions
+    rejected_as(v, sign(b, body(2.0), T0 + 1.4), body(2.0), "pending_session")
+    # the old writer goes on, signed after the new one came: both alive
+    e = rejected_as(v, sign(a, body(3.0), T0 + 1.45), body(3.0), "second_session")
+    assert e.conflict and e.session == b.session and v.second_sessions == {b.session}
+    # a restart: the old writer silent for the handover time
+    w = Verifier(KEY, "state", T0 * NS, handover_s=0.5)
+    a, b = signer("state"), signer("state", T0 + 1)
+    last = sign(a, body(1.0), T0 + 1.0)
+    w.verify(last, body(1.0))
+    rejected_as(w, sign(b, body(2.0), T0 + 1.3), body(2.0), "pending_session")
+    assert w.verify(sign(b, body(2.0), T0 + 1.6), body(2.0)).session == b.session == w.current
+    assert w.pending == {}
+    # the old writer's last message, delivered late, is no evidence it lives
+    rejected_as(w, sign(a, body(0.5), T0 + 1.1), body(0.5), "replayed")
+    assert not w.second_sessions
+
+
+def test_a_superseded_session_is_alive_only_if_it_signs_after_it_was_superseded():
+    v = verifier("state")
+    a, b = signer("state"), signer("state", T0 + 1)
+    v.verify(sign(a, body(1.0), T0 + 1.0), body(1.0))
+    v.verify(sign(b, body(2.0), T0 + 2.0), body(2.0))          # no handover time: at once
+    rejected_as(v, sign(a, body(1.5), T0 + 1.5), body(1.5), "replayed")     # came late
+    e = rejected_as(v, sign(a, body(3.0), T0 + 3.0), body(3.0), "second_session")
+    assert e.conflict
+
+
+def test_the_peers_channel_has_many_writers_each_checked_on_its_own():
+    v = Verifier(KEY, "sim_peers", T0 * NS, handover_s=0.5, many=True)
+    writers = [signer("sim_peers") for _ in range(3)]
+    for i, w in enumerate(writers):
+        assert v.verify(sign(w, body(i), T0 + 1 + i / 10), body(i)).session == w.session
+    again = sign(writers[0], body(5.0), T0 + 2)
+    assert v.verify(again, body(5.0)).session == writers[0].session
+    rejected_as(v, again, body(5.0), "replayed")
+    old = Signer(KEY, "sim_peers", new_session(T0 - 10))
+    rejected_as(v, sign(old, body(), T0 - 5), body(), "replayed")        # a recording
+    assert not v.second_sessions and v.rejected == {"replayed": 2}

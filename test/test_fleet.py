@@ -36,13 +36,14 @@ def test_a_five_vehicle_fleet_closes_every_tally(tmp_path, domain_id, lyapet):
         assert c["monitor_published"] == c["messages"]["control"] == c["n_events"] >= 1
         assert c["second_sessions"] == [] and c["foreign"] == {} and \
             c["messages"]["rejected"] == 0
-    assert agg["n_vehicles"] == 5 and agg["processes"] == 2 and agg["all_tallies_closed"]
+    assert agg["n_vehicles"] == 5 and agg["processes"] == 2
+    assert agg["all_tallies_closed"] and agg["all_complete"]
     assert agg["control_messages"] == sum(c["n_events"] for c in cars)
     assert agg["state_messages"] == 5 * 401
     assert agg["control_per_s"] == pytest.approx(agg["control_messages"] / 4.0)
     assert agg["periodic_control_per_s"] == pytest.approx(5 / 0.01)
     assert agg["late_samples"] == sum(c["late_samples"] for c in cars)
-    assert "car5" in p.stdout and "every tally closed: yes" in p.stdout
+    assert "car5" in p.stdout and "every vehicle complete: yes" in p.stdout
     # overload shows up as delay: every control's effect after its stamp (sim time), u0
     # in force from t0 (the plant starts its clock on it)
     q = agg["actuation_delay_s"]

@@ -15,6 +15,7 @@ from lyapet_plant_sim.wire.codec import state_msg
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
 from lyapet_ros.offline.scenario import load_scenario
+from lyapet_ros.report.text import certificate_verdict
 from lyapet_ros.tools.runner import RunOptions, run_dds
 
 from conftest import BIN, CONFIG
@@ -325,6 +326,10 @@ def test_a_sigma_change_is_recorded_and_the_certificate_is_piecewise(ros):
     r.spin_until(lambda: plant.done and meter.finished, timeout=60, what="the end")
     res = meter.result()
     assert res.dds.sigma_changes == [[t_c, 0.5]]
+    # the summary says it next to the verdict, with when
+    assert certificate_verdict(res).startswith("certificate held")
+    assert f"sigma changed at run time: 0.5 from t = {t_c:.6g} s (from 0.9" in \
+        certificate_verdict(res)
     later = [e for e in res.dds.event_records if float(e["t_n"]) > t_c]
     assert later and {e["sigma"] for e in later} == {"0.5"}
     assert res.bound_ok and mon.certificate_violations == []

@@ -59,8 +59,9 @@ def test_a_killed_monitor_process_ends_the_run_failed_naming_it(
     # what the meter had: consistent books (the meter does not always book the states the
     # probe saw before the kill: in about 2 of 8 --processes runs it booked none, an open
     # bug noted in issue 19's closing note, found by CI)
-    m = rep["dds"]["messages"]
-    assert 0 <= m["state"] == m["state_received"] < 30001 and m["rejected"] == 0
+    m, plant = rep["dds"]["messages"], rep["dds"]["nodes"]["plant_sim"]
+    assert 0 <= m["state"] <= m["state_received"] < 30001 and m["rejected"] == 0
+    assert m["state_received"] - m["state"] <= plant["resends"]    # sample 0 sent again
     assert "status failed (trigger_monitor was killed by SIGKILL)" in stdout
 
 

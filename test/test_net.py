@@ -400,7 +400,8 @@ def test_a_fleet_across_two_bed_hosts_closes_every_tally(tmp_path, clean, domain
     rep = json.loads(out.read_text())
     cars, agg, hosts = rep["vehicles"], rep["aggregate"], rep["hosts_wire"]
     assert agg["callback_errors"] == {}           # no node of either host's worker
-    assert agg["hosts"] == 2 and agg["processes"] == 2 and agg["all_tallies_closed"]
+    assert agg["hosts"] == 2 and agg["processes"] == 2
+    assert agg["all_tallies_closed"] and agg["all_complete"]
     for c in cars:
         assert c["status"] == "complete" and c["tally_complete"], c
         assert c["samples_published"] == c["messages"]["state"] == 301
@@ -420,7 +421,7 @@ def test_a_fleet_across_two_bed_hosts_closes_every_tally(tmp_path, clean, domain
     assert rep["net"]["transport"] == "UDPv4 only"
     assert set(rep["net"]["links"]) == {"host1", "host2"}
     assert "host1: 2 meters, 2 monitors, 2 plants; sent" in p.stdout
-    assert "every tally closed: yes" in p.stdout
+    assert "every vehicle complete: yes" in p.stdout
     ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
     assert "lyapet_ros.tools.fleet_worker" not in ps
 

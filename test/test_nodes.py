@@ -154,13 +154,13 @@ def _msg(name, value):
 
 def test_the_state_layout_reads_frames_as_dds_delivers_them():
     """DDS delivers a JointState without the alignment padding serialize_message appends
-    (188 bytes against 196 for a signed 3-state frame): both read, other layouts do not."""
+    (204 bytes against 212 for a signed 3-state frame): both read, other layouts do not."""
     x = np.array([40.0, 20.0, -0.5])
     msg = state_msg(("d", "v", "a"), 1_230_000_000, x)
     msg.header.frame_id = "t" * TAG_LENGTH
     data = serialize_message(msg)
     layout = JointStateLayout(("d", "v", "a"), frame_id_length=TAG_LENGTH)
-    assert layout.end == 188 and len(data) == 196
+    assert layout.end == 204 and len(data) == 212
     np.testing.assert_array_equal(layout.values(data[:layout.end]), x)
     np.testing.assert_array_equal(layout.values(data), x)
     assert layout.frame_id(data[:layout.end]) == b"t" * TAG_LENGTH
@@ -170,7 +170,7 @@ def test_the_state_layout_reads_frames_as_dds_delivers_them():
         a <= i < b for a, b, _ in layout._checks) and not (
         layout.offset <= i < layout.offset + 24 or 4 <= i < 12
         or layout._frame[0] <= i < layout._frame[1])]
-    assert len(pads) == 2 + 2 + 2 + 2            # after the frame id, "d", "v" and "a"
+    assert len(pads) == 1 + 2 + 2 + 2            # after the frame id, "d", "v" and "a"
     for i in pads:
         padded[i] = 0xAA
     np.testing.assert_array_equal(layout.values(bytes(padded)), x)

@@ -177,7 +177,7 @@ def run(args, result: dict) -> None:
     if args.only in ("auth", "all"):
         result["auth"] = bench_auth(args.repeat)
     if args.only in ("attacks", "all"):
-        result["attacks"] = bench_attacks(min(args.repeat, 2))
+        result["attacks"] = bench_attacks(args.repeat)
     if args.only in ("fleet", "all"):
         result["fleet"] = bench_fleet(min(args.repeat, 2))
 

@@ -9,8 +9,9 @@ import time
 
 import numpy as np
 
-from lyapet_plant_sim.wire.auth import Key, Signer, Verifier, new_session
+from lyapet_plant_sim.wire.auth import Key, Signer, new_session
 from lyapet_plant_sim.wire.signing import joint_body
+from lyapet_plant_sim.wire.verifier import Verifier
 from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.tools.runner import RunOptions, run_dds
 

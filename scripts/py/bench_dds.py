@@ -11,6 +11,7 @@ import os
 import time
 from collections import deque
 from contextlib import nullcontext
+from dataclasses import replace
 
 import numpy as np
 import rclpy
@@ -250,6 +251,8 @@ def without_transport(domain_id: int, keyed: bool, t_end: float = 20.0, runs: in
 
 def _callbacks_in_turn(scen, opts: RunOptions, domain_id: int) -> tuple[float, int]:
     ctx = Context()
+    # the meter is left out, so the plant waits for its monitor alone
+    opts = replace(opts, overrides={**opts.overrides, "wait_for_subscribers": 1})
     rclpy.init(args=run_arguments(scen, opts), context=ctx, domain_id=domain_id)
     loop = build(RunOptions(), ctx)
     plant, monitor = loop.plant, loop.monitor

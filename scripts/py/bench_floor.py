@@ -32,9 +32,10 @@ from sensor_msgs.msg import JointState, TimeReference
 from lyapet_plant_sim.core.flow import ZohPropagator
 from lyapet_plant_sim.core.plant_loop import SampledPlant
 from lyapet_plant_sim.core.straight_line import matvec
-from lyapet_plant_sim.wire.auth import Key, Signer, Verifier, new_session
+from lyapet_plant_sim.wire.auth import Key, Signer, new_session
 from lyapet_plant_sim.wire.signing import JointFrames
 from lyapet_plant_sim.wire.sync_frame import SyncFrame, read_sync
+from lyapet_plant_sim.wire.verifier import Verifier
 from lyapet_ros.core.trigger import event_margin
 from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.tools.runner import make_executor

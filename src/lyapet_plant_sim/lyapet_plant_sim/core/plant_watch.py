@@ -4,6 +4,9 @@
 
 * **start**: the plant starts once it has been ready (its readers and, in lockstep, a
   controller matched) for ``READY_TICKS`` checks in a row -- a latched control has landed;
+  a signed run moves past sample 0 only once the run's own traffic meters have said they
+  take its states (``ready`` on the peers channel: whatever else subscribes), and ends
+  failed when they have not within ``stall_timeout``;
 * **u0** (realtime): sim time starts only once u0 = U(x(0)) is in force; until then sample
   0 goes out again every ``resend_after``, and without u0 within ``stall_timeout`` the run
   ends failed (it never runs under the initial control);
@@ -12,6 +15,10 @@
   ends the run failed, naming the controller. When, meanwhile, authentic acknowledgements
   came that answer another plant session (``other_session``), a second live run with this
   key is being served instead of this one: the run ends at once, a conflict.
+
+:class:`ControllerBinding` decides, for a signed run, which controller session the plant
+obeys: the first one that answers, and a new one only once the one followed stayed silent
+when asked (a restart); a new one while the old one still answers is a conflict.
 
 :class:`PlantCounts` holds the plant's counters and the last controls applied,
 :class:`CachedWriters` what the ROS graph says about the control topic's writers (asked
@@ -27,11 +34,15 @@ from typing import Any, NamedTuple
 
 from lyapet_plant_sim.core.params import documented
 from lyapet_plant_sim.core.plant_loop import UNKNOWN_NODE, Writers
+from lyapet_plant_sim.core.run_config import HANDOVER_S
 
 __all__ = ["PlantWatch", "Alarm", "PlantCounts", "PlantStats", "CachedWriters",
-           "HeldControl", "READY_TICKS"]
+           "HeldControl", "ControllerBinding", "READY_TICKS", "START_RESEND_S"]
 
 READY_TICKS = 3          # checks in a row (every 10 ms) the plant must be ready to start
+#: signed runs: sample 0 goes out again this often until the run's own monitor and meters
+#: have answered it [s]
+START_RESEND_S = 0.1
 
 
 class Alarm(NamedTuple):
@@ -40,6 +51,63 @@ class Alarm(NamedTuple):
 
     action: str
     text: str = ""
+
+
+@dataclass
+class ControllerBinding:
+    """Which controller session a signed plant obeys (times in steady ns, passed in).
+
+    The first session whose control arrives is followed. A control of another session is
+    held while the one followed is probed (the plant asks it on the peers channel whether
+    it is still there): an answer means two live controllers (a conflict: the run ends,
+    the held controls never act); none within ``handover_ns`` means a restart, and the
+    new session is followed from then on, its held controls first.
+
+    Parameters
+    ----------
+    handover_ns : int
+        How long the probe waits for an answer.
+    held_max : int
+        Controls held at most (the newest are kept).
+    """
+
+    handover_ns: int
+    held_max: int = 64
+    session: str | None = None            # the controller followed
+    candidate: str | None = None          # a new session, while the old one is probed
+    deadline: int = 0
+    held: list = field(default_factory=list)
+
+    def admit(self, session: str, now: int) -> str:
+        """What to do with an authentic control of ``session``: ``apply`` it (the
+        controller's), ``probe`` (the first control of a new session: held, and the one
+        followed must be asked now), ``hold`` (the new session's, while asking), or
+        ``conflict`` (a third session while one is on trial)."""
+        if self.session is None or session == self.session:
+            self.session = session
+            return "apply"
+        if self.candidate is None:
+            self.candidate, self.deadline = session, now + self.handover_ns
+            return "probe"
+        return "hold" if session == self.candidate else "conflict"
+
+    def hold(self, item) -> None:
+        """Keep a control of the candidate until the probe's verdict."""
+        self.held = [*self.held, item][-self.held_max:]
+
+    def answered(self, session: str) -> bool:
+        """The session followed answered a probe: is that a conflict (a new session is on
+        trial)?"""
+        return self.candidate is not None and session == self.session
+
+    def settled(self, now: int) -> list | None:
+        """When the probe went unanswered for ``handover_ns``: the candidate is followed
+        from now on, and its held controls are returned (else None)."""
+        if self.candidate is None or now < self.deadline:
+            return None
+        self.session, self.candidate = self.candidate, None
+        held, self.held = self.held, []
+        return held
 
 
 @dataclass
@@ -60,6 +128,31 @@ class PlantWatch:
     answered_at: int = 0                # steady ns of the last sample or ack
     u0_deadline: int | None = None      # realtime: waiting for u0 until then
     others_answered: str = ""           # how another plant session was acknowledged
+    meters_needed: int = 0              # signed: the run's meters that must say ready
+    meters_ready: set = field(default_factory=set)     # ... and the sessions that did
+    start_deadline: int | None = None   # ... by then
+    clock_waits: bool = False           # realtime: u0 is in force, the meters not ready
+    clock_started: bool = False         # realtime: sim time runs
+    #: signed: which controller session the plant obeys
+    binding: ControllerBinding = field(default_factory=lambda: ControllerBinding(
+        int(HANDOVER_S * 1e9)))
+
+    @property
+    def gate_open(self) -> bool:
+        """Whether the run's own meters have said they are ready (signed runs)."""
+        return len(self.meters_ready) >= self.meters_needed
+
+    def meter_ready(self, session: str) -> bool:
+        """A meter of the run (``session``) takes this plant's states; returns whether
+        that opened the gate just now."""
+        was = self.gate_open
+        if len(self.meters_ready) < 64:
+            self.meters_ready.add(session)
+        return self.gate_open and not was
+
+    def sample0_out(self, now: int) -> None:
+        """Sample 0 went out for the first time: the meters must be ready in time."""
+        self.start_deadline = now + int(self.stall_timeout * 1e9)
 
     def ready(self, now_ready: bool) -> bool:
         """One readiness check (every 10 ms): whether the plant may start now."""
@@ -91,6 +184,13 @@ class PlantWatch:
 
     def check(self, now: int, k: int, lockstep: bool) -> Alarm | None:
         """The watchdog's verdict at ``now`` for the current sample ``k`` (every 0.25 s)."""
+        if (not self.gate_open and self.start_deadline is not None
+                and now > self.start_deadline):
+            return Alarm("fail", f"{len(self.meters_ready)} of the {self.meters_needed} "
+                                 "traffic meter(s) of this run said they take the states "
+                                 f"within stall_timeout = {self.stall_timeout:g} s (signed "
+                                 "runs start only once the run's own readers are there; "
+                                 "wait_for_subscribers counts the monitor and the meters)")
         if self.u0_deadline is not None:
             if now > self.u0_deadline:
                 return Alarm("fail", f"no control for sample 0 within stall_timeout = "

@@ -12,9 +12,14 @@ from lyapet_plant_sim.core.models import MODELS, get_model
 from lyapet_plant_sim.core.params import param, validate
 from lyapet_plant_sim.core.wire_mode import WIRE_ALLOWED, check_wire
 
-__all__ = ["RunConfig", "PlantConfig", "CLOCK_MODES"]
+__all__ = ["RunConfig", "PlantConfig", "CLOCK_MODES", "NODE_LOCAL_PARAMETERS",
+           "shared_parameter", "HANDOVER_S"]
 
 CLOCK_MODES = ("lockstep", "realtime")
+#: signed runs: how long a writer session must have been silent before a new one in its
+#: role is followed (a restart) [s]; a new one that comes sooner is held meanwhile, and
+#: one that answers while the old one still does is a conflict
+HANDOVER_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -85,3 +90,28 @@ class PlantConfig:
 
     def __post_init__(self) -> None:
         validate(self)
+
+
+#: the parameters that are not part of a run's identity (its run id, which every tag
+#: carries): each node's own settings (the plant's, the traffic meter's and the lossy
+#: relay's), the key's, and rclpy's own; everything else a node is given -- the
+#: ``/**`` section and the ``-p`` overrides -- is the configuration the nodes of one run
+#: share (a test keeps this list equal to the nodes' settings)
+NODE_LOCAL_PARAMETERS = frozenset({
+    # plant_sim (PlantConfig)
+    "publish_clock", "wait_for_subscribers", "u_min", "u_max", "controller", "resend_after",
+    "stall_timeout",
+    # traffic_meter (MeterConfig)
+    "report", "exit_when_complete", "settle_timeout", "record", "trajectory_points",
+    # lossy_relay (RelayConfig)
+    "loss", "delay", "seed",
+    # the key, and how far the hosts' clocks may differ
+    "auth_key_file", "auth_clock_skew",
+    # rclpy's own
+    "use_sim_time", "start_type_description_service"})
+
+
+def shared_parameter(name: str) -> bool:
+    """Whether the parameter ``name`` is part of the configuration the nodes of a run
+    share (:data:`NODE_LOCAL_PARAMETERS`; QoS overrides are each endpoint's own)."""
+    return name not in NODE_LOCAL_PARAMETERS and not name.startswith("qos_overrides.")

@@ -42,10 +42,12 @@ from rclpy.parameter import Parameter
 from lyapet_plant_sim.core.models import PlantModel, get_model
 from lyapet_plant_sim.core.params import ParameterError, ParamInfo, param_infos
 from lyapet_plant_sim.core.params_file import ConfigError, flatten, parse_value, read_params_file
-from lyapet_plant_sim.core.run_config import RunConfig
+from lyapet_plant_sim.core.run_config import RunConfig, shared_parameter
+from lyapet_plant_sim.wire.auth import run_id
 
 __all__ = ["declare_dataclass", "declare_run", "validated_update", "refuse", "cli_overrides",
-           "declared", "init", "record_node_arguments", "given_parameters", "params_files"]
+           "declared", "init", "record_node_arguments", "given_parameters", "params_files",
+           "run_identity"]
 
 _CONTEXT_ARGS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _NODE_ARGS: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
@@ -93,6 +95,13 @@ def given_parameters(node: Node) -> dict[str, Any]:
         out.update(argv_parameters(argv, node.get_name(), node.get_fully_qualified_name()))
     out.update({p.name: p.value for p in overrides})
     return out
+
+
+def run_identity(node: Node) -> str:
+    """The run id of ``node`` (:func:`~lyapet_plant_sim.wire.auth.run_id`): a digest of
+    the shared settings it was given (params files and ``-p``, its own settings left
+    out), the same at every node of one run."""
+    return run_id({k: v for k, v in given_parameters(node).items() if shared_parameter(k)})
 
 
 def argv_parameters(argv: Sequence[str], name: str, fqn: str) -> dict[str, Any]:

@@ -55,9 +55,10 @@ class ControlIntake:
 
         def message() -> JointState:
             return decode_raw(data, JointState, topics.CONTROL.max_bytes)
+        v = None
         if self.auth.on:
             try:       # signed controls answer this plant session, or are not for it
-                self.auth.verify_tag(topics.CONTROL, tag, body, peer=self.session)
+                v = self.auth.verify_tag(topics.CONTROL, tag, body, peer=self.session)
             except AuthError as e:
                 self._auth_failed(topics.CONTROL.name, e, ns_to_time(s_ns))
                 self._report(self.gate.refuse(e.kind, str(e)), message())
@@ -65,14 +66,16 @@ class ControlIntake:
         if not all(map(math.isfinite, u)):
             self._report(self.gate.refuse("non_finite", f"effort {u}"), message())
             return
-        self._judge(np.array(u), s_ns, message, retry=False)
+        u = np.array(u)
+        if v is None or self._bound(v.session, u, s_ns, message):
+            self._judge(u, s_ns, message, retry=False)
 
     def _on_control(self, msg: JointState, retry: bool = False) -> None:
-        s_ns = time_to_ns(msg.header.stamp)
+        s_ns, v = time_to_ns(msg.header.stamp), None
         if not retry:
             try:       # signed controls answer this plant session, or are not for it
-                self.auth.verify(topics.CONTROL, msg,
-                                 peer=self.session if self.auth.on else None)
+                v = self.auth.verify(topics.CONTROL, msg,
+                                     peer=self.session if self.auth.on else None)
             except AuthError as e:
                 self._auth_failed(topics.CONTROL.name, e, msg.header.stamp)
                 self._report(self.gate.refuse(e.kind, str(e)), msg)
@@ -82,7 +85,8 @@ class ControlIntake:
         except BadMessage as e:
             self._report(self.gate.refuse(e.kind, str(e)), msg)
             return
-        self._judge(u, s_ns, lambda: msg, retry)
+        if v is None or self._bound(v.session, u, s_ns, lambda: msg):
+            self._judge(u, s_ns, lambda: msg, retry)
 
     def _judge(self, u: np.ndarray, s_ns: int, message: Callable[[], JointState],
                retry: bool) -> None:

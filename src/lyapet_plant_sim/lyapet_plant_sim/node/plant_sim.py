@@ -33,6 +33,7 @@ from lyapet_plant_sim.core.plant_loop import (
     Writers,
 )
 from lyapet_plant_sim.core.plant_watch import (
+    START_RESEND_S,
     CachedWriters,
     HeldControl,
     PlantCounts,
@@ -43,8 +44,14 @@ from lyapet_plant_sim.core.playout import TIME_EPS, playout_delay
 from lyapet_plant_sim.core.run_config import PlantConfig, RunConfig
 from lyapet_plant_sim.core.sampling import last_sample, sample_time, to_ns
 from lyapet_plant_sim.node.main import run_node
-from lyapet_plant_sim.node.parameters import declare_dataclass, declare_run, record_node_arguments
+from lyapet_plant_sim.node.parameters import (
+    declare_dataclass,
+    declare_run,
+    record_node_arguments,
+    run_identity,
+)
 from lyapet_plant_sim.node.plant_controls import ControlIntake
+from lyapet_plant_sim.node.plant_peers import PeerIntake
 from lyapet_plant_sim.node.plant_wire import PlantWire
 from lyapet_plant_sim.node.shared_tick import SharedTick
 from lyapet_plant_sim.wire import records, topics
@@ -70,7 +77,7 @@ ACK_EVERY = 5000                   # lockstep: wait for every state reader every
 ACK_WAIT_S = 30.0                  # ... for at most this long (a dead reader is let go)
 
 
-class PlantSim(ControlIntake, Node):
+class PlantSim(ControlIntake, PeerIntake, Node):
     """The plant-simulator node (see the module docstring): the loop is
     :class:`~lyapet_plant_sim.core.plant_loop.SampledPlant` (``plant``), the controls are
     judged by a :class:`~lyapet_plant_sim.core.plant_loop.ControlGate` (``gate``), the
@@ -113,7 +120,8 @@ class PlantSim(ControlIntake, Node):
             raise ParameterError("sample_period", h, f"at most t_end = {self.run.t_end}")
         self.plant = SampledPlant(ZohPropagator(self.model, model_params), self.run.x0, h,
                                   playout_delay(self.run.delay_bound, h))
-        self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
+        self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew,
+                                run_identity(self))
         self._control_sub = topics.subscription(self, topics.CONTROL, self._on_control_data,
                                                 topics.QOS_LATCHED_ALL, raw=True)
         m, bound = self.model.n_inputs, self.model.u_bound
@@ -132,12 +140,16 @@ class PlantSim(ControlIntake, Node):
         # wall-clock pacing, watchdogs and timers run on the steady clock (time.monotonic_ns
         # is the same CLOCK_MONOTONIC as rclpy's STEADY_TIME); sim time is t_k = k h
         self.watch = PlantWatch(self.config.resend_after, self.config.stall_timeout)
+        # signed: the run's own meters say they are ready (wait_for_subscribers counts
+        # the monitor and the meters), the controller obeyed is bound to one session
+        if self.auth.on:
+            self.watch.meters_needed = max(self.config.wait_for_subscribers - 1, 0)
         self.pace = Pace(self.run.sample_period / self.run.real_time_factor)
         self.held = HeldControl()
         self._limits = Limits.of(self.get_logger())   # of health records and log lines
         self.wire = PlantWire(self, self.auth, list(self.model.state_names),
                               list(self.model.input_names),
-                              self.config.publish_clock)
+                              self.config.publish_clock, self._on_peer)
         self._sync_sub = None
         if self.lockstep is not None:
             self._sync_sub = topics.subscription(self, topics.SYNC, self._on_sync,
@@ -211,7 +223,12 @@ class PlantSim(ControlIntake, Node):
 
     # -- start and samples --------------------------------------------------------------
     def _try_start(self) -> None:
-        ready = self.wire.readers() >= self.config.wait_for_subscribers
+        # signed: whoever else subscribes, the run's own readers say they are there (the
+        # monitor answers sample 0, the meters say ready): the graph only says when
+        # sample 0 is worth sending
+        need = min(self.config.wait_for_subscribers, 1) if self.auth.on else (
+            self.config.wait_for_subscribers)
+        ready = self.wire.readers() >= need
         if self._sync_sub is not None:
             ready = ready and self.count_publishers(self._sync_sub.topic_name) >= 1
             # a controller is matched, so its latched last control (if any) is on its way
@@ -220,6 +237,10 @@ class PlantSim(ControlIntake, Node):
             return
         self.destroy_timer(self._start_timer)     # out of every wait set from now on
         self.pace.start(steady_ns())
+        if self.auth.on:                # sample 0 again until the run's readers answered
+            self.watch.sample0_out(steady_ns())
+            self._start_timer = timer(self, START_RESEND_S, self._resend_sample0,
+                                      "start timer", _steady())
         if self.run.clock_mode == "realtime":
             # sim time starts once u0 = U(x(0)) is in force (no start-up transient under the
             # initial control): sample 0 goes out again every resend_after until it is, and
@@ -228,8 +249,14 @@ class PlantSim(ControlIntake, Node):
         self._publish(0)
 
     def _start_clock(self) -> None:
-        """Realtime: t = 0 is now; the samples follow the steady clock from here."""
-        self.watch.u0_in_force()
+        """Realtime: t = 0 is now; the samples follow the steady clock from here (once the
+        run's own meters are there too)."""
+        w = self.watch
+        w.u0_in_force()
+        if not w.gate_open:
+            w.clock_waits = True
+            return
+        w.clock_waits, w.clock_started = False, True
         if isinstance(self._tick, SharedTick):   # on the shared tick's phase (it may wait
             start = self._tick.join(self, steady_ns())     # for the process's other plants)
             if start is not None:
@@ -294,8 +321,14 @@ class PlantSim(ControlIntake, Node):
             level))
         self.wire.flush_records()
 
-    def _fail(self, reason: str) -> None:
-        """The plant cannot go on (never a crash): an ERROR, and the run ends here."""
+    def _fail(self, reason: str, tell: bool = False) -> None:
+        """The plant cannot go on (never a crash): an ERROR, and the run ends here; with
+        ``tell`` (a conflict it saw, an error of its own) every node of the run hears why
+        (the peers channel)."""
+        if self.done:
+            return
+        if tell and self.wire.peers is not None:
+            self.wire.peers.stop(to_ns(self.t_of(max(self.k, 0))), f"plant_sim: {reason}")
         self.failed = reason
         self.get_logger().error(f"stopping the run: {reason}")
         self._end()
@@ -335,7 +368,10 @@ class PlantSim(ControlIntake, Node):
         sample), or end the run failed."""
         if (msg := self.held.take()) is not None:
             self._on_control(msg, retry=True)
-        if self.done or self.k < 0:
+        if self.done:
+            return
+        self._settle_controller()
+        if self.k < 0:
             return
         alarm = self.watch.check(steady_ns(), self.k, self.lockstep is not None)
         if alarm is None:
@@ -356,7 +392,7 @@ class PlantSim(ControlIntake, Node):
         answering another plant) ends the run: neither run can trust its loop."""
         text = self.auth.alarm(topic, e)
         if e.conflict and not self.done:
-            self._fail(f"conflict on '{topic}': {e}")
+            self._fail(f"conflict on '{topic}': {e}", tell=True)
         if text is not None:
             name = records.record_name(self.get_name(), records.AUTHENTICATION)
             self.wire.record(diagnostic(stamp, name, text, {"topic": topic, "kind": e.kind},
@@ -394,8 +430,8 @@ class PlantSim(ControlIntake, Node):
         self._maybe_advance()
 
     def _maybe_advance(self) -> None:
-        if not self.done and self.k >= 0 and self.lockstep.may_advance(
-                to_ns(self.t_of(self.k))):
+        if not self.done and self.k >= 0 and (self.k > 0 or self.watch.gate_open) and (
+                self.lockstep.may_advance(to_ns(self.t_of(self.k)))):
             self._finish_or_next()
 
 

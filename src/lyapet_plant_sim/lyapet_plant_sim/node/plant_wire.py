@@ -8,6 +8,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 
 from lyapet_plant_sim.wire import topics
 from lyapet_plant_sim.wire.codec import ns_to_time
+from lyapet_plant_sim.wire.peers import PeerChannel
 from lyapet_plant_sim.wire.signing import JointFrames, MessageAuth
 
 __all__ = ["PlantWire", "CLOCK_RECHECK"]
@@ -35,11 +36,14 @@ class PlantWire:
         The model's inputs.
     publish_clock : bool
         Publish ``/clock`` (sim time) before each state.
+    on_peer : callable
+        The handler of the run's peers channel (signed runs: :attr:`peers`).
     """
 
     def __init__(self, node: Node, auth: MessageAuth, state_names: list[str],
-                 input_names: list[str], publish_clock: bool):
+                 input_names: list[str], publish_clock: bool, on_peer=None):
         self.auth, self.names = auth, list(state_names)
+        self.peers = PeerChannel(node, auth, on_peer) if auth.on and on_peer else None
         self.state = topics.publisher(node, topics.STATE)
         self.diagnostics = topics.publisher(node, topics.DIAGNOSTICS)
         self.states = JointFrames.of(self.names, signed=auth.on)

@@ -1,7 +1,10 @@
 """Callbacks that cannot kill a node: every subscription and timer callback of lyapet runs
 through :func:`guarded`, which counts an unexpected exception by callback (the node's
-``callback_errors``, in its stats), logs the first one of each with its cause, and lets the
-node go on. Exceptions raised while the context shuts down are dropped silently.
+``callback_errors``, in its stats) and logs the first one of each with its cause. The node
+does not die; a node whose loop cannot go on after such an error (the plant, the monitor)
+says so through its ``callback_failed(name, error)``, which ends the run with a status
+naming the node and the error. Exceptions raised while the context shuts down are dropped
+silently.
 """
 from __future__ import annotations
 
@@ -10,7 +13,13 @@ from collections.abc import Callable
 
 from rclpy.node import Node
 
-__all__ = ["guarded", "timer"]
+__all__ = ["guarded", "timer", "one_line"]
+
+
+def one_line(text: str, limit: int = 300) -> str:
+    """``text`` on one line, at most ``limit`` characters (for a status)."""
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def guarded(node: Node, name: str, callback: Callable) -> Callable:
@@ -27,7 +36,10 @@ def guarded(node: Node, name: str, callback: Callable) -> Callable:
                 where = traceback.extract_tb(e.__traceback__)[-1]
                 node.get_logger().error(
                     f"{name}: {type(e).__name__}: {e} (at {where.filename}:{where.lineno}); "
-                    f"counted in callback_errors, the node goes on")
+                    f"counted in callback_errors")
+            failed = getattr(node, "callback_failed", None)
+            if failed is not None:
+                failed(name, f"{type(e).__name__}: {one_line(str(e))}")
             return None
     return run
 

@@ -23,20 +23,21 @@ from sensor_msgs.msg import JointState, TimeReference
 
 from lyapet_plant_sim.wire.auth import (
     CLOCK_SKEW_S,
+    HANDOVER_S,
     NO_PEER,
+    NO_RUN,
     TAG_LENGTH,
     AuthError,
     Key,
     Signer,
-    Verified,
-    Verifier,
     canonical,
     load_key,
     new_session,
 )
 from lyapet_plant_sim.wire.codec import JointStateLayout, header_stamp_ns, time_to_ns
 from lyapet_plant_sim.wire.sync_frame import sync_body
-from lyapet_plant_sim.wire.topics import Topic
+from lyapet_plant_sim.wire.topics import PEERS, Topic
+from lyapet_plant_sim.wire.verifier import Verified, Verifier
 
 __all__ = ["MessageAuth", "joint_body", "JointBody", "JointFrames", "status_body",
            "AuthError", "Verified", "TAG_LENGTH", "NO_PEER"]
@@ -175,6 +176,10 @@ class MessageAuth:
         ``auth_key_file``; empty for none.
     clock_skew : float
         ``auth_clock_skew``: how far a writer's clock may be behind this node's [s].
+    run : str
+        The run's id (:func:`~lyapet_plant_sim.wire.auth.run_id` of the settings the
+        nodes share): every tag carries it, and a message of another run is
+        ``foreign_run``.
 
     Raises
     ------
@@ -182,15 +187,17 @@ class MessageAuth:
         The key file cannot be used (see :func:`~lyapet_plant_sim.wire.auth.load_key`).
     """
 
-    def __init__(self, node, key_file: str, clock_skew: float = CLOCK_SKEW_S):
+    def __init__(self, node, key_file: str, clock_skew: float = CLOCK_SKEW_S,
+                 run: str = NO_RUN):
         self.key: Key | None = load_key(key_file) if key_file else None
+        self.run = run
         self.started_ns = time.time_ns()                # this run of the node
         self.session = new_session(self.started_ns * 1e-9)
         self.clock_skew = clock_skew
         self._signers: dict[str, Signer] = {}
         self.verifiers: dict[str, Verifier] = {}
         self._alarmed: set[str] = set()
-        self._alarmed_keys = 0
+        self._alarmed_ids: dict[str, set[str]] = {}
         self._log = node.get_logger()
         self._ns = node.get_namespace().rstrip("/")
         if self.key is None:
@@ -226,7 +233,7 @@ class MessageAuth:
         s = self._signers.get(topic.name)
         if s is None:
             s = self._signers[topic.name] = Signer(self.key, self.signed_name(topic),
-                                                   self.session)
+                                                   self.session, self.run)
         return s.sign_bytes(body, time.time_ns(), peer or NO_PEER)
 
     def publish(self, pub, topic: Topic, msg, peer: str | None = None) -> None:
@@ -238,8 +245,10 @@ class MessageAuth:
         """The verifier of ``topic`` (made on first use)."""
         v = self.verifiers.get(topic.name)
         if v is None:
-            v = self.verifiers[topic.name] = Verifier(self.key, self.signed_name(topic),
-                                                      self.started_ns, self.clock_skew)
+            v = self.verifiers[topic.name] = Verifier(
+                self.key, self.signed_name(topic), self.started_ns, self.clock_skew,
+                self.run, HANDOVER_S if topic.handover else 0.0,
+                many=topic.name == PEERS.name)   # every node of the run writes there
         return v
 
     def signed_name(self, topic: Topic) -> str:
@@ -285,35 +294,50 @@ class MessageAuth:
 
     def _news(self, topic: str, e: AuthError) -> str | None:
         if e.kid:
-            if e.kid in self._alarmed or self._alarmed_keys > _ALARMED_KEYS:
-                return None
-            self._alarmed_keys += 1
-            if self._alarmed_keys > _ALARMED_KEYS:
-                return (f"cross-talk: more than {_ALARMED_KEYS} other keys seen on "
-                        f"'{topic}': further ones are counted, not logged")
-            self._alarmed.add(e.kid)
-            return (f"cross-talk: messages on '{topic}' signed with another key ({e.kid}): "
-                    f"another lyapet run on this ROS domain? They are rejected, never used")
+            return self._first(e.kid, "cross-talk", "keys", topic, lambda: (
+                f"cross-talk: messages on '{topic}' signed with another key ({e.kid}): "
+                "another lyapet run on this ROS domain? They are rejected, never used"))
+        if e.run:
+            return self._first(e.run, "foreign run", "configurations", topic, lambda: (
+                f"foreign run: messages on '{topic}' signed with this run's key by a run of "
+                f"another configuration (run {e.run}, this one is {self.run}): another run "
+                "shares the key file. They are refused (foreign_run), never used"))
         if e.conflict and e.session not in self._alarmed:
             self._alarmed.add(e.session)
             current = self.verifiers[topic].current if topic in self.verifiers else "?"
             if e.kind == "second_session":
                 return (f"two writers with this run's key on '{topic}' (sessions {e.session}"
-                        f" and {current}): two live runs with one key file on this domain?")
+                        f" and {current}): two live runs of one configuration with one key "
+                        "file on this domain?")
             return (f"a live writer with this run's key on '{topic}' answers another "
                     f"session ({e}): two live runs with one key file on this domain?")
         return None
+
+    def _first(self, name: str, head: str, what: str, topic: str, text) -> str | None:
+        """``text()`` for each of the first few other keys or configurations seen (8 of
+        each), then one line saying that more are counted only; None after that."""
+        seen = self._alarmed_ids.setdefault(what, set())
+        if name in seen or len(seen) > _ALARMED_KEYS:
+            return None
+        seen.add(name)
+        if len(seen) > _ALARMED_KEYS:
+            return (f"{head}: more than {_ALARMED_KEYS} other {what} seen on '{topic}': "
+                    "further ones are counted, not logged")
+        return text()
 
     def stats(self) -> dict:
         """``authenticated``, this node's session, rejections by topic and kind, other
         runs' keys seen (cross-talk) and superseded sessions still sending."""
         vs = list(self.verifiers.values())
         foreign: dict[str, int] = {}
+        runs: dict[str, int] = {}
         for v in vs:
             for k, n in v.foreign_keys.items():
                 foreign[k] = foreign.get(k, 0) + n
+            for k, n in v.foreign_runs.items():
+                runs[k] = runs.get(k, 0) + n
         return {"authenticated": self.on, "session": self.session,
                 "rejected": {name: dict(v.rejected) for name, v in self.verifiers.items()
                              if v.rejected},
-                "foreign_keys": foreign,
+                "foreign_keys": foreign, "run": self.run, "foreign_runs": runs,
                 "second_sessions": sorted({s for v in vs for s in v.second_sessions})}

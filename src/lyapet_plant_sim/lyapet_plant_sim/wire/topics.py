@@ -11,6 +11,10 @@ control    sensor_msgs/JointState           ``header.stamp`` = t_n of the sample
 events     diagnostic_msgs/DiagnosticArray  one status per event (index, t_n, V, W, ...)
 sim_sync   sensor_msgs/TimeReference        lockstep plumbing (not traffic): sample t_k
                                             processed, ``time_ref`` = last control's t_n
+sim_peers  sensor_msgs/TimeReference        how the nodes of a run find each other (not
+                                            traffic; signed runs only): ``source`` =
+                                            ``ready``, ``probe``, ``alive`` or
+                                            ``conflict: ...`` (:mod:`.peers`)
 /clock     rosgraph_msgs/Clock              sim time, published by plant_sim
 /diagnostics diagnostic_msgs/DiagnosticArray health records (WARN/ERROR) and node stats
 ========== ================================ ===================================================
@@ -41,7 +45,8 @@ from lyapet_plant_sim.wire.callbacks import guarded
 
 __all__ = ["Topic", "reliable", "QOS_STREAM", "QOS_STREAM_LIVE", "QOS_STREAM_BEST_EFFORT",
            "QOS_LATCHED_HISTORY", "QOS_LATCHED_LATEST", "QOS_LATCHED_ALL", "QOS_DIAGNOSTICS",
-           "QOS_CLOCK", "STATE", "CONTROL", "EVENTS", "SYNC", "CLOCK", "DIAGNOSTICS",
+           "QOS_CLOCK", "QOS_PEERS", "STATE", "CONTROL", "EVENTS", "SYNC", "PEERS", "CLOCK",
+           "DIAGNOSTICS",
            "publisher", "subscription"]
 
 
@@ -83,6 +88,10 @@ QOS_LATCHED_LATEST = reliable(10, latched=True)
 #: keep-all, so that a burst from another writer cannot push a genuine record out of the
 #: queue before it is taken and checked (keep-last would, whatever its depth)
 QOS_LATCHED_ALL = reliable(None, latched=True)
+#: the run's peers channel: every node of the run writes and reads it; reliable and
+#: volatile (a record of the past is no news), readers keep-all so that a flood of forged
+#: messages cannot push a genuine one out of the queue
+QOS_PEERS = reliable(None, latched=False)
 #: ``/diagnostics``, as rclpy's default publisher profile (reliable, volatile, depth 10)
 QOS_DIAGNOSTICS = reliable(10, latched=False)
 #: ``/clock``: reliable for readers that want it; the ``use_sim_time`` subscriptions rclpy
@@ -101,14 +110,19 @@ class Topic:
     type: type
     qos: QoSProfile
     max_bytes: int
+    #: a stream whose writer sends again what went unanswered (states, acknowledgements):
+    #: a new writer session is followed once the one before fell silent (a restart),
+    #: and held until then (:data:`~lyapet_plant_sim.wire.auth.HANDOVER_S`)
+    handover: bool = False
 
 
 #: a JointState of up to 64 named values carries fewer bytes than this (with its tag)
 _JOINT_BYTES = 8192
-STATE = Topic("state", JointState, QOS_STREAM, _JOINT_BYTES)
+STATE = Topic("state", JointState, QOS_STREAM, _JOINT_BYTES, handover=True)
 CONTROL = Topic("control", JointState, QOS_LATCHED_HISTORY, _JOINT_BYTES)
 EVENTS = Topic("events", DiagnosticArray, QOS_LATCHED_HISTORY, 16384)
-SYNC = Topic("sim_sync", TimeReference, QOS_LATCHED_LATEST, 1024)
+SYNC = Topic("sim_sync", TimeReference, QOS_LATCHED_LATEST, 1024, handover=True)
+PEERS = Topic("sim_peers", TimeReference, QOS_PEERS, 1024)
 CLOCK = Topic("/clock", Clock, QOS_CLOCK, 64)
 #: other nodes' diagnostics share the topic; lyapet reads only its run records
 DIAGNOSTICS = Topic("/diagnostics", DiagnosticArray, QOS_DIAGNOSTICS, 65536)

@@ -88,8 +88,8 @@ def _bed(args: argparse.Namespace, wire: str):
 
 
 def cmd_fleet(args: argparse.Namespace) -> int:
-    """Run the fleet, print its table, write the report; 1 when it did not finish (ROS is
-    loaded here, when the command runs)."""
+    """Run the fleet, print its table, write the report; 1 when it did not finish or a
+    vehicle failed, as ``lyapet run`` (ROS is loaded here, when the command runs)."""
     from lyapet_ros.tools.fleet import FleetOptions, run_fleet
     from lyapet_ros.tools.runner import RunError, RunOptions, default_timeout
 
@@ -121,4 +121,4 @@ def cmd_fleet(args: argparse.Namespace) -> int:
     if json_out:
         write_output(json_out, lambda p: write_json(report, p))
         print(f"report: {json_out}")
-    return 0
+    return 1 if report["aggregate"]["failed"] else 0

@@ -72,6 +72,8 @@ class MonitorStats:
     longest_gap_samples: int = documented("the longest run of missed samples", 0)
     callback_errors: dict = documented("exceptions in callbacks, by callback", factory=dict)
     auth: dict = documented("authentication counters", factory=dict)
+    failed: str | None = documented("why the monitor stopped acting (a conflict, an error "
+                                    "in a callback; None: it did not)", None)
 
 
 @dataclass

@@ -33,6 +33,10 @@ class MonitorConfig(StrategyOptions):
     check_assumptions: bool = param(True, "before the run, check V > 0 and W(x, U(x)) <= "
                                     "-gamma(V(x)) (eq. (inf-u-gamma)) on a dense sample of "
                                     "B(x0); a failure exits 2 (false: a WARN)")
+    allow_runtime_changes: bool = param(False, "let the parameter services change sigma "
+                                        "while a signed run goes on (they are not "
+                                        "authenticated: any node on the domain could); "
+                                        "unsigned runs always allow it")
 
     def __post_init__(self) -> None:
         validate(self)

@@ -24,7 +24,11 @@ from sensor_msgs.msg import JointState, TimeReference
 from lyapet_plant_sim.core.params import node_usage
 from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_plant_sim.node.main import run_node
-from lyapet_plant_sim.node.parameters import declare_dataclass, record_node_arguments
+from lyapet_plant_sim.node.parameters import (
+    declare_dataclass,
+    record_node_arguments,
+    run_identity,
+)
 from lyapet_plant_sim.wire import topics
 from lyapet_plant_sim.wire.codec import BadMessage, decode_raw, sync_msg, time_to_ns
 from lyapet_plant_sim.wire.signing import AuthError, MessageAuth
@@ -44,13 +48,15 @@ class LossyRelay(Node):
         self.config = RelayConfig(**declare_dataclass(self, RelayConfig))
         self._rng = np.random.default_rng(self.config.seed)
         run = declare_dataclass(self, RunConfig, only=RELAY_RUN_FIELDS)
-        self.auth = MessageAuth(self, run["auth_key_file"], run["auth_clock_skew"])
+        self.auth = MessageAuth(self, run["auth_key_file"], run["auth_clock_skew"],
+                                run_identity(self))
         self._delay_ns = int(round(self.config.delay * 1e9))
         self._held: list[tuple[int, JointState]] = []    # (release at ns, control)
         self._released_ns: int | None = None
         self._seen_ns = -(2 ** 62)                      # newest control received
         self._pending_sync: list[TimeReference] = []
         self._last_state_ns = -1
+        self._dropped_last = False         # the last sample was dropped
         self._peer: str | None = None      # the plant session the states come from
         self.refused = 0                   # messages too big, undecodable or unauthentic
         self.dropped = 0
@@ -102,14 +108,20 @@ class LossyRelay(Node):
         except AuthError:
             self.refused += 1
             return
-        self._peer = v.session if v is not None else None
         t = time_to_ns(msg.header.stamp)
+        again = t == self._last_state_ns and (v is None or v.session == self._peer)
+        self._peer = v.session if v is not None else None
         self._last_state_ns = t
         self._release_due(t)
-        if self.config.loss > 0 and self._rng.random() < self.config.loss:
-            self.dropped += 1
+        # a sample the plant sent again meets the fate of its first copy (no new draw: the
+        # drop sequence stays the seed's, however often a sample is repeated)
+        if again and self._dropped_last or not again and self.config.loss > 0 and (
+                self._rng.random() < self.config.loss):
+            self._dropped_last = True
+            self.dropped += 0 if again else 1
             self._ack(t)
             return
+        self._dropped_last = False
         self.forwarded += 1
         self._state_out.publish(msg)
 

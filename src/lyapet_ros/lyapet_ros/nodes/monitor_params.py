@@ -2,6 +2,8 @@
 settings and the CLF design they evaluate."""
 from __future__ import annotations
 
+from dataclasses import fields as dataclass_fields
+
 from rclpy.node import Node
 
 from lyapet_plant_sim.core.models import MODELS
@@ -15,14 +17,18 @@ from lyapet_ros.core.node_config import MonitorConfig, known_parameters
 
 __all__ = ["declare_monitor", "warn_unknown", "monitor_usage_groups"]
 
+_MONITOR_FIELDS = tuple(f.name for f in dataclass_fields(MonitorConfig))
+
 
 def declare_monitor(node: Node, mutable: tuple[str, ...] = (), check: bool = False
                     ) -> tuple[RunConfig, MonitorConfig, CLFDesign]:
     """Declare the run's, the monitor's and the design's parameters; return them validated.
 
-    ``mutable`` names monitor settings that stay settable at run time; with ``check`` the
-    design is checked on B(x0) (:func:`~lyapet_ros.core.assumptions.require_assumptions`)
-    unless ``check_assumptions`` is false (then a failure is a WARN).
+    ``mutable`` names monitor settings that stay settable at run time -- on a signed run
+    (``auth_key_file`` set) only with ``allow_runtime_changes``, since ROS's parameter
+    services are not authenticated; with ``check`` the design is checked on B(x0)
+    (:func:`~lyapet_ros.core.assumptions.require_assumptions`) unless
+    ``check_assumptions`` is false (then a failure is a WARN).
 
     Raises
     ------
@@ -32,7 +38,12 @@ def declare_monitor(node: Node, mutable: tuple[str, ...] = (), check: bool = Fal
         the check.
     """
     run, model, model_params = declare_run(node)
-    config = MonitorConfig(**declare_dataclass(node, MonitorConfig, mutable=mutable))
+    allow = declare_dataclass(node, MonitorConfig, only=("allow_runtime_changes",))
+    if run.auth_key_file and not allow["allow_runtime_changes"]:
+        mutable = ()
+    config = MonitorConfig(**allow, **declare_dataclass(
+        node, MonitorConfig, mutable=mutable,
+        only=[n for n in _MONITOR_FIELDS if n != "allow_runtime_changes"]))
     dvals = declare_dataclass(node, DESIGNS[config.design].params_type, prefix="design_params.")
     warn_unknown(node)
     design = make_design(config.design, model.name, model_params, dvals)

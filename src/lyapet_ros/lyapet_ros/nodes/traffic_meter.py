@@ -35,7 +35,11 @@ from sensor_msgs.msg import JointState
 from lyapet_plant_sim.core.params import node_usage
 from lyapet_plant_sim.core.wire_mode import is_lean
 from lyapet_plant_sim.node.main import run_node
-from lyapet_plant_sim.node.parameters import declare_dataclass, record_node_arguments
+from lyapet_plant_sim.node.parameters import (
+    declare_dataclass,
+    record_node_arguments,
+    run_identity,
+)
 from lyapet_plant_sim.wire import records, topics
 from lyapet_plant_sim.wire.callbacks import timer
 from lyapet_plant_sim.wire.codec import (
@@ -45,7 +49,8 @@ from lyapet_plant_sim.wire.codec import (
     time_to_ns,
 )
 from lyapet_plant_sim.wire.diagnostics import diagnostic_values
-from lyapet_plant_sim.wire.signing import AuthError, JointFrames, MessageAuth
+from lyapet_plant_sim.wire.peers import READY, STOP, PeerChannel
+from lyapet_plant_sim.wire.signing import AuthError, JointFrames, MessageAuth, Verified
 from lyapet_plant_sim.wire.status_frame import read_status_frame
 from lyapet_ros.core.dds_report import MeterStats
 from lyapet_ros.core.node_config import MeterConfig
@@ -75,7 +80,8 @@ class TrafficMeter(Node):
         self.books = MeterBooks(self.design, self.run.sample_period, self.run.t_end,
                                 self.monitor_config, self.config, self._state_of,
                                 rebuild_events=is_lean(self.run.wire, "no_events"))
-        self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
+        self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew,
+                                run_identity(self))
         self._state_names = list(self.design.model.state_names)
         self._states = JointFrames.of(self._state_names, signed=self.auth.on)
         self._controls = JointFrames.of(self.design.model.input_names, "effort", self.auth.on)
@@ -104,6 +110,9 @@ class TrafficMeter(Node):
                 (topics.CLOCK, topics.QOS_STREAM)])
         timer(self, POLL_S, self._watch_timer, "watch timer", self._steady)
         self._settle_timer = None      # made when the final sample is in
+        # signed runs: the meter tells each plant session it takes its states (ready, for
+        # each copy of sample 0: the plant starts only then), and hears of conflicts
+        self.peers = PeerChannel(self, self.auth, self._on_peer) if self.auth.on else None
 
     # -- arrivals ---------------------------------------------------------------------
     @property
@@ -153,15 +162,18 @@ class TrafficMeter(Node):
         got = self._states.read(data)
         if got is not None:                         # the plant's frame: its values' bytes
             stamp, tag, item, body = got            # (decoded with their batch)
-            if self.auth.on and not self._authentic(topics.STATE, tag=tag, body=body):
-                return
+            v = self._authentic(topics.STATE, tag=tag, body=body) if self.auth.on else True
         else:                                       # laid out otherwise: decode it now
             msg = self._decoded(topics.STATE, data)
-            if msg is None or not self._authentic(topics.STATE, msg):
-                return
-            self.states_deserialised += 1
-            stamp = time_to_ns(msg.header.stamp)
-            item = msg
+            v = msg is not None and self._authentic(topics.STATE, msg)
+            if v:
+                self.states_deserialised += 1
+                stamp = time_to_ns(msg.header.stamp)
+                item = msg
+        if not v:
+            return
+        if stamp == 0 and isinstance(v, Verified):     # a plant's sample 0: say ready
+            self.peers.say(READY, stamp, peer=v.session)
         final = self.books.add_state(stamp, item, now)
         if self.books.writer_left:                 # a plant is back (a restart): not over
             self._cancel_settling()
@@ -189,23 +201,35 @@ class TrafficMeter(Node):
             return None
         return stamp
 
-    def _authentic(self, topic, msg=None, tag: str | bytes = "", body: bytes = b"") -> bool:
-        """Whether ``msg`` (or the message with ``tag`` and canonical ``body``) passes
-        authentication (always, without a key); a message that fails is counted by topic
-        and kind (``dds.foreign``), never booked. A second live session with this run's
-        key is a conflict: the run's books cannot be trusted (status ``failed``)."""
+    def _authentic(self, topic, msg=None, tag: str | bytes = "", body: bytes = b""
+                   ) -> Verified | bool:
+        """What ``msg`` (or the message with ``tag`` and canonical ``body``) says of its
+        writer when it passes authentication (True without a key), else False; a message
+        that fails is counted by topic and kind (``dds.foreign``), never booked. A second
+        live session with this run's key is a conflict: the run's books cannot be trusted
+        (status ``failed``), and every node of the run hears of it."""
         try:
             if msg is not None:
-                self.auth.verify(topic, msg)
+                v = self.auth.verify(topic, msg)
             else:
-                self.auth.verify_tag(topic, tag, body)
-            return True
+                v = self.auth.verify_tag(topic, tag, body)
+            return True if v is None else v
         except AuthError as e:
             text = self.auth.alarm(topic.name, e)      # news is an ERROR, once
             if e.conflict and text is not None:
-                self.books.conflict(text, self._now())
-                self._settle_timer_on()                # over within settle_timeout
+                self._conflict(text)
+                self.peers.stop(0, f"traffic_meter: conflict on '{topic.name}': {text}")
             return False
+
+    def _conflict(self, text: str) -> None:
+        self.books.conflict(text, self._now())
+        self._settle_timer_on()                        # over within settle_timeout
+        self._maybe_finish()
+
+    def _on_peer(self, kind: str, text: str, v: Verified, stamp_ns: int) -> None:
+        """A message of another node of the run: a stop ends the run's books."""
+        if kind == STOP:
+            self._conflict(f"stopped by session {v.session} of this run: {text}")
 
     def _on_control(self, data: bytes) -> None:
         self._drain()

@@ -22,7 +22,12 @@ from lyapet_plant_sim.core.params import ParameterError, node_usage
 from lyapet_plant_sim.core.sampling import last_sample, sample_time, to_ns
 from lyapet_plant_sim.core.wire_mode import is_lean
 from lyapet_plant_sim.node.main import run_node
-from lyapet_plant_sim.node.parameters import record_node_arguments, refuse, validated_update
+from lyapet_plant_sim.node.parameters import (
+    record_node_arguments,
+    refuse,
+    run_identity,
+    validated_update,
+)
 from lyapet_plant_sim.wire import records, topics
 from lyapet_plant_sim.wire.codec import (
     BadMessage,
@@ -33,7 +38,8 @@ from lyapet_plant_sim.wire.codec import (
     time_to_ns,
 )
 from lyapet_plant_sim.wire.diagnostics import Limits
-from lyapet_plant_sim.wire.signing import AuthError, JointFrames, MessageAuth
+from lyapet_plant_sim.wire.peers import ALIVE, PROBE, STOP, PeerChannel
+from lyapet_plant_sim.wire.signing import AuthError, JointFrames, MessageAuth, Verified
 from lyapet_ros.core.dds_report import MonitorStats
 from lyapet_ros.core.delay import delay_plan
 from lyapet_ros.core.monitor_loop import MonitorLoop, Stale
@@ -69,9 +75,12 @@ class TriggerMonitor(Node):
         self.run, config, self.design = declare_monitor(self, mutable=("sigma",), check=True)
         self.monitor = MonitorLoop(self.design, config, self._make_rule(config),
                                    delay_plan(self.run, self.design), self.run.sample_period)
-        self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
+        self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew,
+                                run_identity(self))
         # health records of refused samples, and log lines (rate-limited)
         self._limits = Limits.of(self.get_logger())
+        self.failed: str | None = None     # a conflict: the monitor acts on nothing more
+        self.peers = PeerChannel(self, self.auth, self._on_peer) if self.auth.on else None
         self._state_names = list(self.design.model.state_names)
         rule = self.monitor.rule
         log = self.get_logger().info if rule.guaranteed else self.get_logger().warning
@@ -173,7 +182,7 @@ class TriggerMonitor(Node):
         """Counters of the run so far (read by the runner and written at exit)."""
         return MonitorStats(**self.monitor.counters(),
                             callback_errors=dict(self.callback_errors),
-                            auth=self.auth.stats())
+                            auth=self.auth.stats(), failed=self.failed)
 
     def _health(self, message: str, stamp) -> None:
         """One WARN status on /diagnostics with every counter (published on each incident)."""
@@ -198,14 +207,44 @@ class TriggerMonitor(Node):
         acknowledged; news (another run's key, a second plant) is an ERROR."""
         self.monitor.refuse(e.kind)
         text = self.auth.alarm(topics.STATE.name, e)
+        if e.conflict:
+            self._stop(f"conflict on '{topics.STATE.name}': {e}", stamp, said=False)
         now = steady_ns()
         self._limits.log.warning(e.kind, now, lambda: f"state sample rejected ({e}); not used")
         if text is not None or self._limits.records.allow(e.kind, now):
             self._health(text or f"sample rejected: {e.kind}", stamp)
 
+    def _on_peer(self, kind: str, text: str, v: Verified, stamp_ns: int) -> None:
+        """A message of another node of the run: a probe of this monitor is answered (it is
+        alive), a conflict ends what it does."""
+        if kind == PROBE and v.peer == self.auth.session and self.failed is None:
+            self.peers.say(ALIVE, stamp_ns, peer=v.session)
+        elif kind == STOP:
+            self._stop(f"stopped by session {v.session} of this run: {text}",
+                       ns_to_time(stamp_ns), said=True)
+
+    def callback_failed(self, name: str, error: str) -> None:
+        """An exception in one of the monitor's callbacks (the design raised, a bug): no
+        control can be trusted from it, so it stops, and the run ends, naming it."""
+        self._stop(f"{name}: {error}", ns_to_time(self.monitor.last_ns or 0), said=False)
+
+    def _stop(self, reason: str, stamp, said: bool) -> None:
+        """The run cannot go on (two live runs of one configuration share the key, or an
+        error here): no control is computed from now on; what this node saw goes to every
+        node of the run."""
+        if self.failed is not None:
+            return
+        self.failed = reason
+        self.get_logger().error(f"stopping: {reason}")
+        if not said and self.peers is not None:
+            self.peers.stop(time_to_ns(stamp), f"trigger_monitor: {reason}")
+        self._health(f"stopped: {reason}", stamp)
+
     def _on_state(self, data: bytes) -> None:
         """A state sample as DDS delivered it (serialised): its size checked, then
-        authenticated, decoded and taken."""
+        authenticated, decoded and taken (nothing once the monitor stopped)."""
+        if self.failed is not None:
+            return
         layout = self._states.layout
         p = layout.floats(data)                    # None for any other layout or size
         if p is None:                              # not the plant's layout: decode it all

@@ -54,6 +54,11 @@ def certificate_verdict(r: RunResult) -> str:
     missing = r.dds.missing.states if r.dds is not None else 0
     if missing:
         out += f", checked on {r.n_checked} states only ({missing} missing)"
+    changes = r.dds.sigma_changes if r.dds is not None else []
+    if changes:
+        out += "; sigma changed at run time: " + ", ".join(
+            f"{s:g} from t = {t:.6g} s" for t, s in changes) + (
+            f" (from {r.sigma:g}; the certificate is checked piecewise)")
     return out
 
 

@@ -104,7 +104,7 @@ def format_fleet(report: dict) -> str:
     """The vehicles of a ``lyapet fleet`` report, one row each, and the aggregate."""
     a = report["aggregate"]
     rows = [[c["name"], ", ".join(f"{v:.4g}" for v in c["x0"]), c["n_events"],
-             c["messages"]["state"], "yes" if c["tally_complete"] else "NO",
+             c["messages"]["state"], c["status"],
              f"{'yes' if c['certificate_held'] else 'NO'} ({c['worst_v_over_bound']:.6f})",
              c["late_samples"]] for c in report["vehicles"]]
     late, q = a["late_fraction"], a["actuation_delay_s"]
@@ -112,7 +112,7 @@ def format_fleet(report: dict) -> str:
         f"fleet {report['scenario']} ({report['strategy']}): {a['n_vehicles']} vehicles in "
         f"{a['processes']} processes, {a['t_end']:g} s at real-time factor "
         f"{a['real_time_factor']:g}, {a['wall_time_s']:.1f} s wall",
-        format_table(["vehicle", "x0", "events", "states", "tally closed",
+        format_table(["vehicle", "x0", "events", "states", "status",
                       "bound held (worst V/bound)", "late"], rows),
         f"control messages: {a['control_per_s']:.1f}/s for the fleet, against "
         f"{a['periodic_control_per_s']:.0f}/s periodic at h = {a['sample_period']:g} s "
@@ -121,8 +121,8 @@ def format_fleet(report: dict) -> str:
         f"late samples: {a['late_samples']} of {a['samples_published']} "
         f"({fmt(100 * late if late is not None else None, '.3f')} %); CPU "
         f"{fmt(a['cpu_per_vehicle'] and 100 * a['cpu_per_vehicle'], '.2f')} % of a core "
-        f"per vehicle while running; every tally closed: "
-        f"{'yes' if a['all_tallies_closed'] else 'NO'}; "
+        f"per vehicle while running; every vehicle complete: "
+        f"{'yes' if a['all_complete'] else 'NO'}; "
         f"every certificate held: {'yes' if a['all_certificates_held'] else 'NO'}",
         f"actuation delay (a control's effect after its stamp, sim time): p50 "
         f"{fmt(q['p50'])} / p99 {fmt(q['p99'])} / max {fmt(q['max'])} s over {q['n']} "
@@ -130,7 +130,8 @@ def format_fleet(report: dict) -> str:
         + (f" (delay_bound {a['delay_bound']:g} s)" if a["delay_bound"] else ""),
         "kept up with real time: " + ("yes" if a.get("kept_up", True) else
                                       f"NO ({a.get('fell_behind') or 'late samples'})"),
-        *_host_lines(report)])
+        *_host_lines(report),
+        *(f"{name} failed: {why}" for name, why in a.get("failed", {}).items())])
 
 
 def _host_lines(report: dict) -> list[str]:

@@ -277,6 +277,9 @@ def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
                                             default=None),
                   "all_certificates_held": all(c["certificate_held"] for c in cars),
                   "all_tallies_closed": all(c["tally_complete"] for c in cars),
+                  # every sample each plant was to publish, every control and event record
+                  "all_complete": bool(cars) and all(c["status"] == "complete" for c in cars),
+                  "failed": {c["name"]: c["failure"] for c in cars if c["status"] == "failed"},
                   "callback_errors": {f"{c['namespace']}/{role}": e for c in cars
                                       for role, e in c["callback_errors"].items() if e},
                   **_cpu(workers, wall_s, n),

@@ -74,7 +74,7 @@ def _vehicle_summary(k: int, x0: list[float], plant: PlantSim, meter: TrafficMet
     act = actuation_of(res.event_times, stats.actuation, plant.run.delay_bound)
     delays = act.delays(res.event_times)
     return {"name": f"car{k}", "index": k, "namespace": f"/car{k}", "x0": x0,
-            "status": res.status, "n_events": res.n_events,
+            "status": res.status, "failure": res.dds.failure, "n_events": res.n_events,
             "event_times": list(res.event_times), "tally_complete": res.dds.tally_complete,
             "messages": to_json(res.dds.messages),
             "samples_published": plant.samples_published,

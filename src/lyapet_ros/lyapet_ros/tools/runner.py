@@ -232,6 +232,8 @@ def spin(loop: Loop, timeout: float, progress: bool = False) -> None:
         # (lockstep) need not return from spin_until_future_complete at its timeout.
         if done.done():
             return
+        if loop.monitor.failed is not None and not plant.done:   # (unsigned: no peers)
+            plant.stop_run(f"trigger_monitor: {loop.monitor.failed}")
         if interrupt.requested() or plant.done and loop.meter.finished:
             done.set_result(True)
         elif time.monotonic() - wall0 > timeout:
