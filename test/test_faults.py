@@ -44,7 +44,7 @@ def test_sim_reset_reinitialises_and_reordered_samples_are_rejected(ros):
 
 
 @pytest.mark.ros
-def test_plant_holds_the_last_valid_control(ros):
+def test_plant_holds_the_last_valid_control_and_saturates_a_finite_one(ros):
     r = ros(params=["plant_sim:u_min:=[-3.0]", "plant_sim:u_max:=[3.0]",
                     "wait_for_subscribers:=1"])
     plant = r.add(PlantSim(context=r.ctx))
@@ -56,25 +56,30 @@ def test_plant_holds_the_last_valid_control(ros):
                             lambda m: health.extend(m.status), 10)
     r.spin_until(lambda: pub.get_subscription_count() >= 1 and
                  plant.count_subscribers("/diagnostics") >= 1, what="discovery")
-    pub.publish(control_msg(("u",), 0, np.array([1.25])))
-    r.spin_until(lambda: plant.gate.applied == 1, what="a valid control")
-    msgs = [control_msg(("u",), 0, np.array([v])) for v in (math.nan, math.inf, 7.0, -3.5)]
+    # a finite control outside the limits is applied saturated, counted and reported
+    pub.publish(control_msg(("u",), 0, np.array([7.0])))
+    r.spin_until(lambda: plant.gate.applied == 1 and len(health) == 1, what="saturated")
+    assert plant.u.tolist() == [3.0] and plant.gate.rejected == {}
+    assert health[0].message == "control saturated"
+    assert diagnostic_values(health[0])["applied_as"] == "3.0"
+    st = plant.stats()
+    assert st.saturated == [[0.0, 0.0]] and st.u_limits == [[-3.0], [3.0]]
+    msgs = [control_msg(("u",), 0, np.array([v])) for v in (math.nan, math.inf)]
     msgs.append(control_msg(("u",), 0, np.array([0.5])))
     msgs[-1].effort = [0.5, 0.5]                               # wrong size
     for i, m in enumerate(msgs, 1):     # one at a time: the plant keeps only the latest
         pub.publish(m)
         r.spin_until(lambda i=i: sum(plant.gate.rejected.values()) == i, what="a rejection")
-    assert plant.gate.rejected == {"non_finite": 2, "out_of_limits": 2, "wrong_size": 1}
-    assert plant.u.tolist() == [1.25] and plant.stats().controls_applied == 1
+    assert plant.gate.rejected == {"non_finite": 2, "wrong_size": 1}
+    assert plant.u.tolist() == [3.0] and plant.stats().controls_applied == 1
     # each rejection is one WARN status on /diagnostics carrying every counter
-    r.spin_until(lambda: len(health) == 5, what="the health records")
+    r.spin_until(lambda: len(health) == 4, what="the health records")
     assert {st.level for st in health} == {DiagnosticStatus.WARN}
-    assert [st.message for st in health] == [
-        f"control rejected: {k}" for k in ("non_finite", "non_finite", "out_of_limits",
-                                           "out_of_limits", "wrong_size")]
+    assert [st.message for st in health[1:]] == [
+        f"control rejected: {k}" for k in ("non_finite", "non_finite", "wrong_size")]
     last = diagnostic_values(health[-1])
     assert last["rejected.non_finite"] == "2" and last["rejected.wrong_size"] == "1"
-    assert last["controls_applied"] == "1" and last["u"] == "1.25"
+    assert last["controls_applied"] == "1" and last["u"] == "3.0"
 
 
 @pytest.mark.ros

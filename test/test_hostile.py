@@ -37,9 +37,9 @@ def test_huge_and_infinite_states_are_refused_and_no_control_leaves_the_limits(r
                  what="the refusals")
     assert mon.rejected["out_of_domain"] == 2               # V = inf for the first two
     assert all(np.isfinite(m.effort).all() for m in got)    # never a non-finite control
-    r.spin_until(lambda: plant.gate.rejected.get("out_of_limits", 0) >= 1,
-                 what="the plant refusing u ~ 1e150")
-    assert all(abs(u[0]) <= 10.0 for _, _, u in plant.applied)
+    r.spin_until(lambda: len(plant.plant.saturated) >= 1,
+                 what="the plant saturating u ~ 1e150")
+    assert abs(plant.u[0]) <= 10.0 and "out_of_limits" not in plant.gate.rejected
     assert mon.callback_errors == {} and plant.callback_errors == {}
 
 

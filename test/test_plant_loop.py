@@ -3,6 +3,7 @@ handshake, and the sampled plant the node and the offline simulator share."""
 import numpy as np
 import pytest
 
+from lyapet_plant_sim.core.actuator import ActuatorLimits
 from lyapet_plant_sim.core.flow import ZohPropagator
 from lyapet_plant_sim.core.models import get_model
 from lyapet_plant_sim.core.params import ParameterError
@@ -31,8 +32,7 @@ class Graph:
 
 
 def gate(graph, **kw):
-    return ControlGate(("u",), kw.get("u_min", ()), kw.get("u_max", ()),
-                       kw.get("controller", "trigger_monitor"), graph)
+    return ControlGate(("u",), kw.get("controller", "trigger_monitor"), graph)
 
 
 U = np.array([1.25])
@@ -71,13 +71,15 @@ def test_a_foreign_writer_makes_every_control_rejected_and_is_reported_once():
     assert g.judge(U, 0, None).action == "apply"
 
 
-def test_limits_and_stamps_are_judged_before_anything_is_applied():
-    g = gate(Graph(("/", "trigger_monitor")), u_min=(-3.0,), u_max=(3.0,))
-    assert g.judge(np.array([7.0]), 0, None).kind == "out_of_limits"
-    assert g.judge(np.array([-3.5]), 0, None).kind == "out_of_limits"
+def test_content_and_stamps_are_judged_before_anything_is_applied():
+    # a finite control however large passes: the actuator saturates it (SampledPlant)
+    g = gate(Graph(("/", "trigger_monitor")))
+    assert g.judge(np.array([7.0]), 0, None).action == "apply"
+    assert g.judge(np.array([np.nan]), 0, None).kind == "non_finite"
+    assert g.judge(np.array([-np.inf]), 0, None).kind == "non_finite"
     assert g.judge(U, 30, 20).kind == "future_stamp"   # stamped after the next sample
     assert g.judge(U, 20, 20).action == "apply"
-    assert g.rejected == {"out_of_limits": 2, "future_stamp": 1} and g.applied == 1
+    assert g.rejected == {"non_finite": 2, "future_stamp": 1} and g.applied == 2
 
 
 def test_any_writer_is_accepted_without_a_configured_controller():
@@ -86,10 +88,11 @@ def test_any_writer_is_accepted_without_a_configured_controller():
 
 
 @pytest.mark.parametrize("kw, needle", [({"u_min": (1.0, 2.0)}, "'u_min'"),
+                                         ({"u_max": (1.0, 2.0)}, "'u_max'"),
                                          ({"u_min": (2.0,), "u_max": (1.0,)}, "u_min <= u_max")])
 def test_bad_limits_are_refused(kw, needle):
     with pytest.raises(ParameterError, match=needle):
-        gate(Graph(), **kw)
+        ActuatorLimits.of(get_model("integrator"), **kw)
 
 
 def test_lockstep_waits_for_the_ack_and_for_the_control_it_announces():

@@ -215,7 +215,8 @@ class PlantModel:
         One line, with the paper's equation label.
     u_bound : float
         The plant simulator's default actuator limit: each input within +-u_bound unless
-        ``u_min`` / ``u_max`` say otherwise (no control beyond it is integrated).
+        ``u_min`` / ``u_max`` say otherwise (a control beyond it acts saturated,
+        docs/saturation.md).
     bind : callable or None
         ``bind(params) -> PlantModel`` for a family whose sizes and names come with its
         parameters (``linear``); None for a model that is its own.

@@ -4,6 +4,9 @@ lockstep handshake. The ``plant_sim`` node only moves messages in and out of the
 * :class:`SampledPlant` integrates the plant under zero-order-hold controls and gives the
   state at the samples ``t_k = k h``; the offline sampled simulator uses the same class, so
   the states the node publishes are the same floats the offline reference computes.
+  A control outside the actuator's limits acts saturated, clip(u, u_min, u_max)
+  (:class:`~lyapet_plant_sim.core.actuator.ActuatorLimits`, eq. (sat) of
+  docs/saturation.md), and is counted.
 * :class:`ControlGate` decides what happens to a received control: applied, rejected (by
   kind) or held until the ROS graph names its writer. The graph look-up is injected.
 * :class:`LockstepHandshake` says when a lockstep plant may publish the next sample.
@@ -13,14 +16,15 @@ The module is ROS-free.
 """
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 
+from lyapet_plant_sim.core.actuator import ActuatorLimits
 from lyapet_plant_sim.core.flow import ZohPropagator
-from lyapet_plant_sim.core.params import ParameterError
 from lyapet_plant_sim.core.playout import Applied, Playout
 from lyapet_plant_sim.core.sampling import sample_time
 from lyapet_plant_sim.core.straight_line import matvec
@@ -57,15 +61,24 @@ class SampledPlant:
         Timestamped actuation (lyapet's extension): a control acts from its stamp + this
         (:func:`~lyapet_plant_sim.core.playout.playout_delay`; 0 = when it arrives). The
         controls wait in ``playout``.
+    limits : ActuatorLimits, optional
+        The actuator's limits: a control outside them acts as sat(u), eq. (sat), and is
+        booked in :attr:`saturated`; None: every control acts as it came.
+
+    Attributes
+    ----------
+    saturated : list of Applied
+        The controls that acted saturated, as :attr:`playout` booked them.
     """
 
     #: a realtime control acts from a multiple of h / SUBSTEPS after the last sample
     SUBSTEPS = 1024
 
     def __init__(self, prop: ZohPropagator, x0: Sequence[float], h: float,
-                 delay: float = 0.0):
-        self.prop, self.h = prop, h
+                 delay: float = 0.0, limits: ActuatorLimits | None = None):
+        self.prop, self.h, self.limits = prop, h, limits
         self.playout = Playout(delay)
+        self.saturated: list[Applied] = []
         self.n = prop.model.n_states
         self.k = -1                                   # last sample advanced to
         self.p = np.array(x0, dtype=float)            # state at sample k (x0 before)
@@ -114,19 +127,29 @@ class SampledPlant:
             return self.flow.sample(k - self._k_flow, self.h)
         return self.flow.state_at(sample_time(k, self.h))
 
-    def hold(self, u: np.ndarray) -> None:
-        """Lockstep: ``u`` acts from the current sample on (from ``t_0`` before the start)."""
-        self.u = np.asarray(u, dtype=float)
+    def _actuate(self, u: np.ndarray) -> bool:
+        """``u`` becomes the control in force, as the actuator applies it: sat(u), eq.
+        (sat). Whether it saturated."""
+        u = np.asarray(u, dtype=float)
+        saturated = self.limits is not None and self.limits.saturates(u)
+        self.u = self.limits.sat(u) if saturated else u
+        return saturated
+
+    def hold(self, u: np.ndarray) -> bool:
+        """Lockstep: ``u`` acts from the current sample on (from ``t_0`` before the start),
+        saturated to the limits; whether it was."""
+        saturated = self._actuate(u)
         self._z[self.n:-1] = self.u.tolist()
         if self._step is None:
             k0 = max(self.k, 0)
             self.flow = self.prop.flow(self.p, self.u, sample_time(k0, self.h))
             self._k_flow = k0
+        return saturated
 
-    def hold_from(self, u: np.ndarray, t0: float) -> None:
+    def hold_from(self, u: np.ndarray, t0: float) -> bool:
         """Realtime: ``u`` acts from sim time ``t0`` (not before the last change, not after
-        the next sample)."""
-        self.u = np.asarray(u, dtype=float)
+        the next sample), saturated to the limits; whether it was."""
+        saturated = self._actuate(u)
         if self._step is not None:
             t_k = sample_time(max(self.k, 0), self.h)
             j = min(max(round((t0 - t_k) / (self.h / self.SUBSTEPS)), self._j), self.SUBSTEPS)
@@ -134,9 +157,10 @@ class SampledPlant:
                 self._z = self._transition(j - self._j, self._z)
                 self._j = j
             self._z[self.n:-1] = self.u.tolist()
-            return
+            return saturated
         self.flow = self.prop.flow(self.flow.state_at(t0), self.u, t0)
         self._k_flow = None
+        return saturated
 
     def play_at_sample(self) -> list[Applied]:
         """Apply the controls due by the current sample t_k (eq. (d-apply)), each from
@@ -144,8 +168,8 @@ class SampledPlant:
         t = sample_time(max(self.k, 0), self.h)
         out = []
         for w in self.playout.due(t):
-            self.hold(w.u)
-            out.append(self.playout.book(w, t))
+            saturated = self.hold(w.u)
+            out.append(self._book(w, t, saturated))
         return out
 
     def play_until(self, t: float) -> list[Applied]:
@@ -155,9 +179,15 @@ class SampledPlant:
         if not self.playout.waiting:          # (most samples: nothing due)
             return out
         for w in self.playout.due(t):
-            self.hold_from(w.u, w.due)
-            out.append(self.playout.book(w, self.t0))
+            saturated = self.hold_from(w.u, w.due)
+            out.append(self._book(w, self.t0, saturated))
         return out
+
+    def _book(self, w, at: float, saturated: bool) -> Applied:
+        a = self.playout.book(w, at)
+        if saturated:
+            self.saturated.append(a)
+        return a
 
     @property
     def t0(self) -> float:
@@ -204,14 +234,14 @@ class Verdict(NamedTuple):
 
 @dataclass
 class ControlGate:
-    """Judges received controls (content, actuator limits, writer, stamp) and counts them.
+    """Judges received controls (content, writer, stamp) and counts them. A finite control
+    outside the actuator's limits is not refused: the plant applies it saturated
+    (:class:`SampledPlant`, eq. (sat)); a non-finite one is (``non_finite``).
 
     Parameters
     ----------
     input_names : sequence of str
         The model's inputs (for messages).
-    u_min, u_max : sequence of float
-        Actuator limits, empty for none.
     controller : str
         The only node allowed to write controls ('' = any): a name relative to
         ``namespace`` (``trigger_monitor``) or a fully qualified one (``/ns/monitor``).
@@ -223,16 +253,9 @@ class ControlGate:
         controls, and an unnamed writer holds nothing.
     namespace : str
         The plant's namespace.
-
-    Raises
-    ------
-    ParameterError
-        Limits of the wrong length or with ``u_min > u_max``.
     """
 
     input_names: Sequence[str]
-    u_min: Sequence[float]
-    u_max: Sequence[float]
     controller: str
     writers: Callable[[], Writers]
     signed: bool = False
@@ -244,19 +267,6 @@ class ControlGate:
     # the last graph answer judged, and what it said (the look-up's answer is reused)
     _judged: tuple = field(default=(None, (frozenset(), False)), init=False, repr=False,
                            compare=False)
-
-    def __post_init__(self) -> None:
-        m = len(self.input_names)
-        for name in ("u_min", "u_max"):
-            lim = getattr(self, name)
-            if lim and len(lim) != m:
-                raise ParameterError(name, list(lim), f"empty or {m} numbers "
-                                     f"({', '.join(self.input_names)})")
-        self._lo = np.array(self.u_min or [-np.inf] * m, dtype=float)
-        self._hi = np.array(self.u_max or [np.inf] * m, dtype=float)
-        if np.any(self._lo > self._hi):
-            raise ParameterError("u_min", list(self.u_min), "u_min <= u_max")
-        self._lo_list, self._hi_list = self._lo.tolist(), self._hi.tolist()
 
     def refuse(self, kind: str, detail: str) -> Verdict:
         """Count a rejection of ``kind``."""
@@ -271,10 +281,8 @@ class ControlGate:
         start): a control stamped later belongs to an earlier run. ``retry`` marks a
         held control judged again (it is not counted as held twice).
         """
-        if not all(lo <= v <= hi for v, lo, hi in zip(u.tolist(), self._lo_list,
-                                                       self._hi_list)):
-            return self.refuse("out_of_limits", f"u = {u.tolist()} outside "
-                               f"[{self._lo.tolist()}, {self._hi.tolist()}]")
+        if not all(map(math.isfinite, u.tolist())):
+            return self.refuse("non_finite", f"u = {u.tolist()}")
         rogue, unknown = self._foreign()
         if self.signed:
             verdict = self._stamp_verdict(stamp_ns, next_sample_ns)

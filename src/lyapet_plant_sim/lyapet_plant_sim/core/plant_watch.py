@@ -212,3 +212,8 @@ class PlantStats:
                                  "control, sim seconds (docs/delay.md)", factory=list)
     stale_controls: int = documented("controls overtaken in the network by a newer one "
                                      "before their time: never applied", 0)
+    saturated: list = documented("the controls that acted saturated, clip(u, u_min, u_max): "
+                                 "[stamp, t_a] per control, sim seconds (docs/saturation.md)",
+                                 factory=list)
+    u_limits: list = documented("the actuator's limits [u_min, u_max], one value per input",
+                                factory=list)

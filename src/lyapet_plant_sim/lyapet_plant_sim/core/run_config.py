@@ -69,8 +69,9 @@ class PlantConfig:
     publish_clock: bool = param(True, "publish /clock (rosgraph_msgs/Clock) at every sample")
     wait_for_subscribers: int = param(1, "start only when this many subscriptions to the "
                                       "state topic are matched", low=0, high=64)
-    u_min: tuple = param((), "actuator lower limits, one per input (empty: -u_bound of the "
-                         "model: 10 for acc and integrator, 1000 otherwise)")
+    u_min: tuple = param((), "actuator lower limits, one per input: a control below acts "
+                         "saturated, clip(u, u_min, u_max) (docs/saturation.md) (empty: "
+                         "-u_bound of the model: 10 for acc and integrator, 1000 otherwise)")
     u_max: tuple = param((), "actuator upper limits, one per input (empty: +u_bound of the "
                          "model)")
     controller: str = param("trigger_monitor", "name of the only node allowed to publish "

@@ -20,7 +20,8 @@ and returns an object with (docs/your_system.md):
                           0 and infinity (default -inf and +inf)
 ``gamma_nondecreasing``   True when gamma is non-decreasing (optional; the tau~ branch of
                           eq. (tau-final))
-``u_bound`` (optional)    the actuator limit: each input within +-u_bound (default 1000)
+``u_bound`` (optional)    the actuator limit: each input within +-u_bound (default 1000;
+                          beyond it a control acts saturated)
 ========================  =====================================================================
 
 Functions may take one point (1-D arrays) or broadcast over leading axes; lyapet finds out

@@ -7,7 +7,8 @@ values in ``effort``, a tag of the tag's length) is read from its CDR bytes; any
 is deserialised, once it is of a control's size. Every control is authenticated before it
 is judged, and judged (:class:`~lyapet_plant_sim.core.plant_loop.ControlGate`) before it
 acts; a refused one is counted, logged and reported, and the last valid control stays in
-force.
+force. A control outside the actuator's limits acts saturated (the plant's
+:class:`~lyapet_plant_sim.core.plant_loop.SampledPlant`), with a WARN.
 """
 from __future__ import annotations
 
@@ -109,6 +110,8 @@ class ControlIntake:
         docs/delay.md: it acts from its stamp + the delay bound, or when it came if later;
         u0 from t = 0); what is due now acts now."""
         self.counts.applied.append((self.k, s_ns, tuple(u.tolist())))
+        if self.plant.limits.saturates(u):
+            self._saturating(u)
         first, playout = s_ns == to_ns(self.t_of(0)), self.plant.playout
         if self.lockstep is not None:
             playout.add(s_ns * 1e-9, u, self.t_of(max(self.k, 0)), first)
@@ -130,6 +133,21 @@ class ControlIntake:
         self.counts.control_lags.append(t0 - s_ns * 1e-9)
         playout.add(s_ns * 1e-9, u, t0, first)
         self.plant.play_until(t0)
+
+    def _saturating(self, u: np.ndarray) -> None:
+        """A control outside the actuator's limits: applied saturated, eq. (sat) of
+        docs/saturation.md (WARN, rate-limited, and a WARN status on /diagnostics)."""
+        now, lim = steady_ns(), self.plant.limits
+        sat = lim.sat(u).tolist()
+        self._limits.log.warning("control saturated", now, lambda: (
+            f"control saturated: u = {u.tolist()} outside {lim.describe()}, applied as "
+            f"{sat}: the certificate is not guaranteed while it acts"))
+        if self._limits.records.allow("saturated", now):
+            self.wire.record(health(
+                ns_to_time(to_ns(self.t_of(max(self.k, 0)))), self.get_name(),
+                "control saturated", self.gate.rejected,
+                {"saturated_before": len(self.plant.saturated),
+                 "u": ", ".join(map(repr, u.tolist())), "applied_as": ", ".join(map(repr, sat))}))
 
     def _report(self, v: Verdict, msg: JointState | None) -> None:
         """Log and publish a refused control (WARN, rate-limited, one WARN status on

@@ -22,6 +22,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import TimeReference
 
+from lyapet_plant_sim.core.actuator import ActuatorLimits
 from lyapet_plant_sim.core.flow import IntegrationError, ZohPropagator
 from lyapet_plant_sim.core.models import MODELS
 from lyapet_plant_sim.core.params import ParameterError, node_usage
@@ -112,13 +113,13 @@ class PlantSim(ControlIntake, Node):
         if self.k_final < 1:
             raise ParameterError("sample_period", h, f"at most t_end = {self.run.t_end}")
         self.plant = SampledPlant(ZohPropagator(self.model, model_params), self.run.x0, h,
-                                  playout_delay(self.run.delay_bound, h))
+                                  playout_delay(self.run.delay_bound, h),
+                                  ActuatorLimits.of(self.model, self.config.u_min,
+                                                    self.config.u_max))
         self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
         self._control_sub = topics.subscription(self, topics.CONTROL, self._on_control_data,
                                                 topics.QOS_LATCHED_ALL, raw=True)
-        m, bound = self.model.n_inputs, self.model.u_bound
-        self.gate = ControlGate(self.model.input_names, self.config.u_min or (-bound,) * m,
-                                self.config.u_max or (bound,) * m, self.config.controller,
+        self.gate = ControlGate(self.model.input_names, self.config.controller,
                                 writers or CachedWriters(
                                     self._graph_writers, self._control_sub.get_publisher_count,
                                     steady_ns, SIGNED_GRAPH_AGE_NS if self.auth.on else
@@ -207,7 +208,9 @@ class PlantSim(ControlIntake, Node):
             pacing=(self.pace.stats(self.t_of(max(self.k, 0)))
                     if self.run.clock_mode == "realtime" else None),
             actuation=[[a.stamp, a.at, a.late] for a in self.plant.playout.applied],
-            stale_controls=self.plant.playout.stale)
+            stale_controls=self.plant.playout.stale,
+            saturated=[[a.stamp, a.at] for a in self.plant.saturated],
+            u_limits=[list(self.plant.limits.u_min), list(self.plant.limits.u_max)])
 
     # -- start and samples --------------------------------------------------------------
     def _try_start(self) -> None:
