@@ -33,6 +33,9 @@ def assert_same_as_reference(rep, ref, scen):
     assert nodes["trigger_monitor"].published == rep.n_events
     assert nodes["plant_sim"].controls_applied == rep.n_events
     assert nodes["plant_sim"].samples_published == K + 1
+    # every control within the actuator's limits: none saturated, here and offline
+    assert rep.saturation.guaranteed and ref.saturation.guaranteed
+    assert nodes["plant_sim"].saturated == []
     # the meter read every state from its CDR bytes as DDS delivered them (the frame
     # without serialize_message's trailing padding), never through the slow full decode
     assert nodes["traffic_meter"].states_deserialised == 0

@@ -5,10 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 
-from lyapet_ros.core.assumptions import require_assumptions
+from lyapet_ros.core.assumptions import limits_warning, require_assumptions
 from lyapet_ros.offline.scenario import Scenario
 
-__all__ = ["check_option", "checked"]
+__all__ = ["check_option", "checked", "warn_limits"]
 
 
 def check_option(p: argparse.ArgumentParser) -> None:
@@ -37,3 +37,13 @@ def checked(scen: Scenario, no_check: bool) -> Scenario:
     except ValueError as e:
         print(f"lyapet: warning: --no-check: {e}", file=sys.stderr)
     return scen.with_overrides(check_assumptions=False)
+
+
+def warn_limits(scen: Scenario) -> None:
+    """A warning, with the numbers, when the design's U leaves the actuator's limits at x0
+    or on B(x0) (:func:`~lyapet_ros.core.assumptions.limits_warning`): there a control acts
+    saturated (docs/saturation.md). Given once the offline run is done, so that a bad
+    option stays one line."""
+    text = limits_warning(scen.design, scen.x0, scen.limits)
+    if text is not None:
+        print(f"lyapet: warning: {text}", file=sys.stderr)

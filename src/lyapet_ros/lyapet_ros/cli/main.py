@@ -26,7 +26,7 @@ from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_plant_sim.wire.auth import write_key
 from lyapet_ros.cli.args import check_horizon, check_timeout, delay_trace, timeout_option
 from lyapet_ros.cli.args import param_option as _param_option
-from lyapet_ros.cli.checks import check_option, checked
+from lyapet_ros.cli.checks import check_option, checked, warn_limits
 from lyapet_ros.cli.fleet import cmd_fleet, fleet_parser
 from lyapet_ros.cli.margin import cmd_margin, margin_parser
 from lyapet_ros.cli.net import cmd_net, net_parser
@@ -245,6 +245,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     rule = scen.strategy()
     _check_budget(scen, cfg, rule)
     result = scen.simulate(cfg, rule)
+    warn_limits(scen)
     print(f"strategy {rule.name}: {rule.note}")
     print(format_summary(result))
     _outputs(args, result)
@@ -286,6 +287,7 @@ def _run_and_report(args: argparse.Namespace, options, mode: str,
     check_horizon(scen.run.t_end, scen.run.sample_period)
     _check_budget(scen, scen.sim_config(check_period=scen.run.sample_period))
     ref = scen.reference()
+    warn_limits(scen)
     try:
         result = run_dds(scen, options)
     except RunError as e:
@@ -320,6 +322,7 @@ def _cmd_compare(args: argparse.Namespace) -> int:
         options = RunOptions(executor=args.executor)
         dds = (lambda s: run_dds(s, options))
     result = compare(scen, max_events=args.max_events, dds=dds)
+    warn_limits(scen)
     print(format_text(result))
     if args.json:
         write_output(args.json, lambda p: write_json(result, p))

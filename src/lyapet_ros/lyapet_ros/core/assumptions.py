@@ -14,7 +14,13 @@ checked for
 W(x, U(x)) + gamma(V(x)) relative to gamma(V(x))); :func:`require_assumptions` raises
 :class:`AssumptionError`, one line giving x, W and -gamma(V), when a condition fails.
 A sample is evidence, not a proof: a violation is certain, a pass is a pass on these
-points. The module is ROS-free.
+points.
+
+The paper's feedback maps into the plant's input set (eq. (syst): u in U). With actuator
+limits, :func:`check_limits` checks U(x) within ``[u_min, u_max]`` at x0 and on B(x0)
+(in closed form for U(x) = U(0) + K x and V = x'Px: U_i ranges over U_i(0) +- sqrt(V(x0)
+k_i P^-1 k_i')); :func:`limits_warning` says, with the numbers, where U leaves them: there
+a control acts saturated (docs/saturation.md). The module is ROS-free.
 """
 from __future__ import annotations
 
@@ -22,13 +28,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from lyapet_plant_sim.core.actuator import ActuatorLimits
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_ros.core import sublevel
 from lyapet_ros.core.designs import CLFDesign
 from lyapet_ros.core.linear_designs import certified_rate
 from lyapet_ros.core.rate import LinearRate
 
-__all__ = ["AssumptionCheck", "AssumptionError", "check_assumptions", "require_assumptions"]
+__all__ = ["AssumptionCheck", "AssumptionError", "check_assumptions", "require_assumptions",
+           "LimitCheck", "check_limits", "limits_warning"]
 
 
 class AssumptionError(ParameterError):
@@ -191,3 +199,99 @@ def require_assumptions(design: CLFDesign, p0: np.ndarray, hint: str = "",
 
 def _point(names, x: np.ndarray) -> str:
     return "(" + ", ".join(f"{k}={v:.6g}" for k, v in zip(names, x)) + ")"
+
+
+@dataclass(frozen=True)
+class LimitCheck:
+    """What :func:`check_limits` found: U(x) against the actuator's limits on B(x0).
+
+    Attributes
+    ----------
+    U_x0 : ndarray
+        U(x0), the first control.
+    x0_inside : bool
+        U(x0) is within the limits.
+    x : ndarray
+        The point of B(x0) where U leaves the limits by the most (design coordinates).
+    U : ndarray
+        U(x) there.
+    excess : float
+        By how much, in the inputs' units (<= 0: inside, everywhere checked).
+    points : int
+        Points checked (0: in closed form).
+    exact : bool
+        Decided in closed form.
+    """
+
+    U_x0: np.ndarray
+    x0_inside: bool
+    x: np.ndarray
+    U: np.ndarray
+    excess: float
+    points: int
+    exact: bool
+
+    @property
+    def inside(self) -> bool:
+        """U stays within the limits at x0 and on every point of B(x0) checked."""
+        return self.x0_inside and self.excess <= 0.0
+
+
+def _excess(limits: ActuatorLimits, U: np.ndarray) -> np.ndarray:
+    """How far each row of U lies outside the limits (<= 0 inside)."""
+    lo, hi = np.array(limits.u_min), np.array(limits.u_max)
+    return np.max(np.maximum(U - hi, lo - U), axis=-1)
+
+
+def check_limits(design: CLFDesign, p0: np.ndarray, limits: ActuatorLimits,
+                 interior: int = 4096, boundary: int = 1024, seed: int = 0) -> LimitCheck:
+    """U(x) within the actuator's limits at x0 and on B(x0) = {V <= V(x0)}: in closed form
+    for a linear feedback with V = x'Px, else on the sample :func:`check_assumptions` uses
+    (x0, a Sobol design of the set and its boundary)."""
+    x0 = np.asarray(design.to_design(np.asarray(p0, dtype=float)), dtype=float)
+    U0 = np.asarray(design.U(x0), dtype=float).reshape(-1)
+    inside0 = not limits.saturates(U0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        V_star = float(design.V(x0))
+    loop, P = design.affine_loop(), design.quadratic_form()
+    if loop is not None and P is not None and np.isfinite(V_star):
+        c = np.asarray(design.U(np.zeros_like(x0)), dtype=float).reshape(-1)
+        Pinv_k = np.linalg.solve(P, loop.K.T)                # columns P^-1 k_i'
+        r = np.sqrt(np.maximum(V_star * np.einsum("ij,ji->i", loop.K, Pinv_k), 0.0))
+        lo, hi = np.array(limits.u_min), np.array(limits.u_max)
+        over = np.stack([c + r - hi, lo - (c - r)])          # (2, m): above, below
+        side, i = np.unravel_index(int(np.argmax(over)), over.shape)
+        # k_i x is largest on B(x0) at x = V(x0) P^-1 k_i' / r_i (smallest at -x)
+        x = ((1.0 if side == 0 else -1.0) * V_star * Pinv_k[:, i] / r[i] if r[i] > 0
+             else np.zeros_like(x0))
+        U = np.asarray(design.U(x), dtype=float).reshape(-1)
+        return LimitCheck(U0, inside0, x, U, float(over[side, i]), 0, True)
+    X = x0[None, :]
+    if np.isfinite(V_star):
+        X = np.vstack([X, sublevel.sobol_sample(design, V_star, interior, boundary, seed)])
+    U = np.asarray(design.U(X), dtype=float).reshape(len(X), -1)
+    ex = np.where(np.all(np.isfinite(U), axis=1), _excess(limits, U), -np.inf)
+    j = int(np.argmax(ex))
+    return LimitCheck(U0, inside0, X[j], U[j], float(ex[j]), len(X), False)
+
+
+def limits_warning(design: CLFDesign, p0: np.ndarray, limits: ActuatorLimits
+                   ) -> str | None:
+    """One line, with the numbers, when U leaves the actuator's limits at x0 or on B(x0)
+    (:func:`check_limits`); None when it stays within them."""
+    c = check_limits(design, p0, limits)
+    if c.inside:
+        return None
+    names = design.model.input_names
+    where = ("the worst direction, in closed form" if c.exact
+             else f"the worst of {c.points} points checked")
+    on_set = (f"on B(x0) = {{V <= V(x0)}} U reaches {_point(names, c.U)} at x = "
+              f"{_point(design.coord_names, c.x)}, {where}")
+    if not c.x0_inside:
+        return (f"actuator limits {limits.describe()}: U(x0) = {_point(names, c.U_x0)} "
+                f"leaves them, so u0 acts saturated and the decay bound is not guaranteed "
+                f"(docs/saturation.md); {on_set}")
+    return (f"actuator limits {limits.describe()}: U(x0) = {_point(names, c.U_x0)} is "
+            f"within them, but the theory does not keep U there: {on_set}; a control "
+            f"outside them acts saturated, and the run then says the decay bound is not "
+            f"guaranteed (docs/saturation.md)")

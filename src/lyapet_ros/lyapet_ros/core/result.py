@@ -22,6 +22,7 @@ from lyapet_ros.core.certificate import decay_ratio
 from lyapet_ros.core.dds_report import DdsReport
 from lyapet_ros.core.delay import Actuation
 from lyapet_ros.core.rate import v_floor
+from lyapet_ros.core.saturation import Saturation
 
 __all__ = ["RunResult", "interval_stats", "paper_metrics",
            "write_json", "RATIO_TOL", "SOURCES"]
@@ -100,7 +101,8 @@ class RunResult:
     V, bound : ndarray, shape (K,)
         V(x(t)) and Gamma^-1(Gamma(V(x(t_0))) - sigma (t - t_0)), eq. (conv-rate1).
     guaranteed : bool
-        Whether the theory guarantees the bound for the strategy's configuration.
+        Whether the theory guarantees the bound for the strategy's configuration, with
+        every control applied as computed (False when a control saturated).
     note : str
         The strategy's note (its source and any warning).
     dds : DdsReport or None
@@ -114,6 +116,10 @@ class RunResult:
     actuation : Actuation or None
         When each control took effect, under a delay (lyapet's extension,
         :mod:`lyapet_ros.core.delay`); None when every control acted at its event.
+    saturation : Saturation or None
+        The actuator's limits and the controls it saturated (lyapet's own,
+        :mod:`lyapet_ros.core.saturation`); None when the limits are not known (a run
+        without them, a traffic meter's own report).
     """
 
     source: str
@@ -141,6 +147,7 @@ class RunResult:
     comparison: dict | None = None
     checked: tuple | None = None
     actuation: Actuation | None = None
+    saturation: Saturation | None = None
     ratio: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -189,6 +196,11 @@ class RunResult:
         """A copy with fields replaced."""
         return replace(self, **changes)
 
+    def with_saturation(self, saturation: Saturation | None) -> RunResult:
+        """A copy with the actuator's books: not guaranteed once a control saturated."""
+        return replace(self, saturation=saturation, guaranteed=self.guaranteed and (
+            saturation is None or saturation.guaranteed))
+
     def plot(self, path: str | None = None, title: str | None = None):
         """The run as a matplotlib ``Figure`` (states, V against its bound, control,
         events, inter-event times; :func:`lyapet_ros.report.plot.report_figure`), also
@@ -225,6 +237,8 @@ class RunResult:
             "comparison": self.comparison,
             "actuation": (None if self.actuation is None else
                           self.actuation.to_json(self.event_times)),
+            "saturation": (None if self.saturation is None else
+                           self.saturation.to_json(self.event_times)),
         }
 
     @classmethod
@@ -253,6 +267,8 @@ class RunResult:
             comparison=data["comparison"],
             actuation=(Actuation.from_json(data["actuation"]) if data.get("actuation")
                        else None),
+            saturation=(Saturation.from_json(data["saturation"]) if data.get("saturation")
+                        else None),
             checked=((data["decay"]["n_checked"], data["decay"]["max_ratio"] or math.inf)
                      if data["decay"].get("trajectory_decimated") else None))
 

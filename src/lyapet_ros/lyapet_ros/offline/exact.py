@@ -9,7 +9,9 @@
   see :func:`lyapet_ros.offline.simulate.simulate`);
 * the continuous rule: the closed loop x' = F(x, U(x)).
 
-The module is ROS-free.
+Each takes the actuator's ``limits`` (None: none): the plant integrates under sat(u), eq.
+(sat) of docs/saturation.md, while the rule watches the control it computed. The module is
+ROS-free.
 """
 from __future__ import annotations
 
@@ -19,10 +21,12 @@ from collections.abc import Callable
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from lyapet_plant_sim.core.actuator import ActuatorLimits
 from lyapet_plant_sim.core.flow import IntegrationError, ZohFlow, ZohPropagator
 from lyapet_plant_sim.core.playout import Applied
 from lyapet_ros.core.locate import scan_interval
 from lyapet_ros.core.result import RunResult
+from lyapet_ros.core.saturation import Saturation, saturated_intervals
 from lyapet_ros.core.trigger import MarginRule, Rule
 from lyapet_ros.offline.recorder import Recorder, SimConfig
 
@@ -58,10 +62,10 @@ def _next_event(rule: Rule, flow: ZohFlow, t_n: float, p_n: np.ndarray, u: np.nd
 
 
 def _event_loop(rule: Rule, p0: np.ndarray, config: SimConfig, scenario: str,
-                advance: Callable) -> RunResult:
+                advance: Callable, limits: ActuatorLimits | None = None) -> RunResult:
     """Event to event: ``advance(rec, t_n, p_n, u_n, frozen)`` records the trajectory up to
     the next event and returns its ``(t, p)``, or the status that ends the run."""
-    rec = Recorder(rule, config, scenario)
+    rec = Recorder(rule, config, scenario, limits)
     t_n, p_n = 0.0, p0
     while True:
         u, frozen, stop = rec.event(t_n, p_n)
@@ -75,10 +79,10 @@ def _event_loop(rule: Rule, p0: np.ndarray, config: SimConfig, scenario: str,
 
 
 def simulate_piecewise(rule: Rule, prop: ZohPropagator, p0: np.ndarray, config: SimConfig,
-                       scenario: str = "") -> RunResult:
-    """Margin and scheduled rules: event to event along the ZOH flow."""
+                       scenario: str = "", limits: ActuatorLimits | None = None) -> RunResult:
+    """Margin and scheduled rules: event to event along the ZOH flow (of sat(u_n))."""
     def advance(rec, t_n, p_n, u, frozen):
-        flow = prop.flow(p_n, u, t_n)
+        flow = prop.flow(p_n, rec.sat(u), t_n)
         if frozen:
             remaining = config.t_end - t_n
             grid = config.max_step * np.arange(0, int(math.ceil(remaining / config.max_step)))
@@ -89,18 +93,18 @@ def simulate_piecewise(rule: Rule, prop: ZohPropagator, p0: np.ndarray, config: 
         if s is None:
             return "t_end"
         return t_n + s, flow.states_after(np.array([s]))[0]
-    return _event_loop(rule, p0, config, scenario, advance)
+    return _event_loop(rule, p0, config, scenario, advance, limits)
 
 
 def simulate_delayed(rule: Rule, prop: ZohPropagator, p0: np.ndarray, config: SimConfig,
-                     scenario: str = "") -> RunResult:
+                     scenario: str = "", limits: ActuatorLimits | None = None) -> RunResult:
     """Margin and scheduled rules under the offline delay, eq. (d-net) of docs/delay.md
     (lyapet's extension; the paper's rule, no ``delay_bound``): control n, computed at
     the event t_n, acts from t_n + d_n exactly, u_0 too (``u0_waits``: from t_0). The
     rule watches u_n, the last control it computed; the plant follows the controls in
     force. Segment by segment along the ZOH flow, split at each control's arrival."""
     d, net = rule.design, config.network
-    rng, rec = net.draws(), Recorder(rule, config, scenario)
+    rng, rec = net.draws(), Recorder(rule, config, scenario, limits)
     t, p = 0.0, np.asarray(p0, dtype=float)
     u_in = np.zeros(d.model.n_inputs)               # in force: 0 until u0 arrives
     waiting: list[tuple[float, float, np.ndarray]] = []   # (arrival, stamp, u), by arrival
@@ -119,7 +123,7 @@ def simulate_delayed(rule: Rule, prop: ZohPropagator, p0: np.ndarray, config: Si
             _, stamp, u_in = waiting.pop(0)
             rec.took_effect(Applied(stamp, t, t > stamp + 1e-12))
         end = min(waiting[0][0] if waiting else math.inf, config.t_end)
-        flow = prop.flow(p, u_in, t)
+        flow = prop.flow(p, rec.sat(u_in), t)
         if frozen:
             s = None
             grid = config.max_step * np.arange(0, int(math.ceil((end - t) / config.max_step)))
@@ -168,7 +172,8 @@ class _Counted:
 
 
 def simulate_margin_ivp(rule: MarginRule, p0: np.ndarray, config: SimConfig,
-                        scenario: str = "") -> RunResult:
+                        scenario: str = "", limits: ActuatorLimits | None = None
+                        ) -> RunResult:
     """Margin rules with ``solve_ivp`` terminal events (the reference locator); the run
     ends with status ``max_evaluations`` when the evaluation budget is spent."""
     model, mp, d = rule.design.model, rule.design.model_params, rule.design
@@ -181,8 +186,9 @@ def simulate_margin_ivp(rule: MarginRule, p0: np.ndarray, config: SimConfig,
             return float(rule.margin(d.to_design(p), u, x_n)[0])
 
         margin.terminal, margin.direction = True, 1.0
+        u_a = rec.sat(u)                                  # what the actuator applies
         try:
-            res = solve_ivp(budget(lambda t, p: model.f(t, p, u, mp)), (t_n, config.t_end),
+            res = solve_ivp(budget(lambda t, p: model.f(t, p, u_a, mp)), (t_n, config.t_end),
                             p_n, method="DOP853", rtol=config.rtol, atol=config.atol,
                             max_step=config.max_step, events=None if frozen else margin)
         except _Budget:
@@ -197,22 +203,23 @@ def simulate_margin_ivp(rule: MarginRule, p0: np.ndarray, config: SimConfig,
         if res.status == 0:      # reached t_end without an event
             return "t_end"
         return float(res.t_events[0][0]), res.y_events[0][0].copy()
-    return _event_loop(rule, p0, config, scenario, advance)
+    return _event_loop(rule, p0, config, scenario, advance, limits)
 
 
 _SEGMENT = 50            # grid points per solve_ivp call of the closed loop
 
 
 def simulate_continuous(rule: Rule, p0: np.ndarray, config: SimConfig,
-                        scenario: str = "") -> RunResult:
-    """The continuous rule: the closed loop x' = F(x, U(x)) (a single 'event' at t_0),
+                        scenario: str = "", limits: ActuatorLimits | None = None
+                        ) -> RunResult:
+    """The continuous rule: the closed loop x' = F(x, sat(U(x))) (a single 'event' at t_0),
     integrated in segments of the ``max_step`` grid; when the evaluation budget is spent
     the run ends with status ``max_evaluations`` and the segments done so far."""
     d = rule.design
     model, mp = d.model, d.model_params
-    rhs = _Counted(config)(lambda t, p: model.f(t, p, d.U(d.to_design(p)), mp))
+    rec = Recorder(rule, config, scenario, limits)
+    rhs = _Counted(config)(lambda t, p: model.f(t, p, rec.sat(d.U(d.to_design(p))), mp))
     grid = np.linspace(0.0, config.t_end, int(round(config.t_end / config.max_step)) + 1)
-    rec = Recorder(rule, config, scenario)
     rec.add_event(0.0, p0, d.U(d.to_design(p0)), False)
     rec.path([0.0], p0)
     status, p = "t_end", np.asarray(p0, dtype=float)
@@ -229,4 +236,18 @@ def simulate_continuous(rule: Rule, p0: np.ndarray, config: SimConfig,
                                    f"{res.message}")
         rec.path(res.t[1:], res.y.T[1:])
         p = res.y[:, -1]
+    rec.saturation = _closed_loop_saturation(rec)
     return rec.result("offline-continuous", status)
+
+
+def _closed_loop_saturation(rec: Recorder) -> Saturation | None:
+    """Where the continuous rule's feedback left the limits: the stretches of the recorded
+    grid from each state at which U(x) did to the next; its one control counts as
+    saturated when it ever did (None: no limits)."""
+    if rec.limits is None:
+        return None
+    d, t = rec.rule.design, np.concatenate(rec.t)
+    out = np.atleast_1d(rec.limits.saturates(d.U(d.to_design(np.concatenate(rec.p)))))
+    grid = [[s, s] for s in t.tolist()]
+    iv = saturated_intervals(grid, [g for g, o in zip(grid, out) if o], rec.config.t_end)
+    return Saturation(rec.limits.u_min, rec.limits.u_max, np.array([bool(out.any())]), iv)

@@ -10,12 +10,14 @@ from typing import Any
 
 import numpy as np
 
+from lyapet_plant_sim.core.actuator import ActuatorLimits
 from lyapet_plant_sim.core.flow import FlowOptions
 from lyapet_plant_sim.core.params import param, param_from, validate
 from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_ros.core.certificate import certificate
 from lyapet_ros.core.delay import Actuation, NetworkDelay, actuation_of
 from lyapet_ros.core.result import RunResult
+from lyapet_ros.core.saturation import Saturation, saturation_of
 from lyapet_ros.core.trigger import Rule, new_control
 
 __all__ = ["SimConfig", "Recorder"]
@@ -77,10 +79,15 @@ class SimConfig:
 
 
 class Recorder:
-    """Accumulates the events and trajectory pieces of one run into a :class:`RunResult`."""
+    """Accumulates the events and trajectory pieces of one run into a :class:`RunResult`.
 
-    def __init__(self, rule: Rule, config: SimConfig, scenario: str = ""):
-        self.rule, self.config, self.scenario = rule, config, scenario
+    ``limits``: the actuator's (None: none); a control outside them acts as sat(u), eq.
+    (sat) of docs/saturation.md (:meth:`sat`), and the result says which did.
+    """
+
+    def __init__(self, rule: Rule, config: SimConfig, scenario: str = "",
+                 limits: ActuatorLimits | None = None):
+        self.rule, self.config, self.scenario, self.limits = rule, config, scenario, limits
         self.n_states = rule.design.model.n_states
         self.events: list[float] = []
         self.controls: list[np.ndarray] = []
@@ -88,6 +95,10 @@ class Recorder:
         self.t: list[np.ndarray] = []
         self.p: list[np.ndarray] = []
         self.applied: list = []                  # [stamp, t_a, late], as the plant books
+        #: [stamp, t_a] of the controls that acted saturated, as the plant books them (None:
+        #: every control acted from its event; found from the controls and the limits)
+        self.saturated: list | None = None
+        self.saturation: Saturation | None = None   # given whole (the continuous rule)
 
     def add_event(self, t: float, p: np.ndarray, u: np.ndarray, frozen: bool) -> str | None:
         """Record an event; return why the run must end now, or None to go on."""
@@ -103,6 +114,13 @@ class Recorder:
             return "zeno_gap"          # (two events at one instant: no progress, guard on)
         return None
 
+    def sat(self, u: np.ndarray) -> np.ndarray:
+        """The control the actuator applies for ``u``: sat(u), eq. (sat) (``u`` itself
+        inside the limits, or without any)."""
+        if self.limits is None or not self.limits.saturates(u):
+            return u
+        return self.limits.sat(u)
+
     def took_effect(self, a) -> None:
         """Control stamped ``a.stamp`` took effect at ``a.at``
         (:class:`~lyapet_plant_sim.core.playout.Applied`)."""
@@ -115,6 +133,21 @@ class Recorder:
         if not (cfg.network.on or cfg.delay_bound > 0):
             return None
         return actuation_of(np.array(self.events), self.applied, cfg.delay_bound)
+
+    def saturation_books(self) -> Saturation | None:
+        """Which controls acted saturated (None: no limits): the plant's books when it kept
+        them, else each control that took effect (``applied``; every event when no delay
+        was simulated) outside the limits."""
+        if self.limits is None or self.saturation is not None:
+            return self.saturation
+        lim, events = self.limits, self.events
+        applied = self.applied or [[t, t, False] for t in events]
+        sat = self.saturated
+        if sat is None:
+            by_stamp = dict(zip(events, self.controls))
+            sat = [[s, at] for s, at, *_ in applied if lim.saturates(by_stamp[s])]
+        return saturation_of(lim.u_min, lim.u_max, np.array(events), applied, sat,
+                             self.config.t_end)
 
     def event(self, t: float, p: np.ndarray) -> tuple[np.ndarray, bool, str | None]:
         """Compute u_n at an exact event (t, p) and record it: (u_n, frozen, stop)."""
@@ -133,7 +166,7 @@ class Recorder:
         t, p = t[order], p[order]
         d, cfg = self.rule.design, self.config
         V, bound = certificate(d, self.rule.sigma, t, p)
-        m = d.model.n_inputs
+        m, saturation = d.model.n_inputs, self.saturation_books()
         return RunResult(
             source=source, scenario=self.scenario, strategy=self.rule.name,
             model=d.model.name, design=d.name, sigma=self.rule.sigma, v_zero=self.rule.v_zero,
@@ -141,5 +174,6 @@ class Recorder:
             status=status, state_names=d.model.state_names, input_names=d.model.input_names,
             event_times=np.array(self.events), controls=np.array(self.controls).reshape(-1, m),
             event_states=np.array(self.states).reshape(-1, self.n_states), t=t, p=p, V=V,
-            bound=bound, guaranteed=self.rule.guaranteed, note=self.rule.note,
-            actuation=self.actuation())
+            bound=bound, note=self.rule.note, actuation=self.actuation(),
+            guaranteed=self.rule.guaranteed and (saturation is None or saturation.guaranteed),
+            saturation=saturation)

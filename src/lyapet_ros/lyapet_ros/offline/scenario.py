@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from lyapet_plant_sim.core.actuator import ActuatorLimits
 from lyapet_plant_sim.core.models import get_model
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_plant_sim.core.params_file import (
@@ -80,6 +81,12 @@ class Scenario:
         return make_design(self.monitor.design, self.run.model, self.model_params,
                            self.design_params)
 
+    @cached_property
+    def limits(self) -> ActuatorLimits:
+        """The actuator's limits, as ``plant_sim`` applies them: ``u_min`` / ``u_max`` of
+        the file (``plant_sim`` or ``/**``), an empty one the model's ``u_bound``."""
+        return ActuatorLimits.of(self.design.model, self.plant.u_min, self.plant.u_max)
+
     def strategy(self, **changes: Any) -> Rule:
         """The configured strategy (``changes`` replace monitor settings: ``strategy``,
         ``period``, ``tau_scale``, ...)."""
@@ -113,9 +120,10 @@ class Scenario:
         return self.sim_config(**{**self.offline, **given})
 
     def simulate(self, config: SimConfig | None = None, rule: Rule | None = None) -> RunResult:
-        """An offline run (exact unless ``config`` has a sample period)."""
+        """An offline run (exact unless ``config`` has a sample period), under the
+        actuator's :attr:`limits` as the plant applies them."""
         return simulate(self.design, self.x0, config or self.sim_config(),
-                        rule or self.strategy(), scenario=self.name)
+                        rule or self.strategy(), scenario=self.name, limits=self.limits)
 
     def reference(self, rule: Rule | None = None, **options: Any) -> RunResult:
         """The offline sampled run at the scenario's sample period: what a lockstep DDS run
@@ -251,4 +259,5 @@ def load_scenario(name_or_path: str) -> Scenario:
     except OutOfDomain as e:
         raise ParameterError("x0", list(run.x0), f"a state the design can be evaluated "
                              f"at ({e})") from None
+    _ = scen.limits                  # u_min / u_max: one per input, u_min <= u_max
     return scen

@@ -10,6 +10,10 @@
     ``trigger_monitor`` node sees from a state stream of period ``h``, and the same
     arithmetic the ``plant_sim`` node integrates with. This is the DDS reference.
 
+With actuator limits (``limits``, the plant's: ``u_min`` / ``u_max``), every mode
+integrates under sat(u_n) = clip(u_n, u_min, u_max), eq. (sat) of docs/saturation.md, as
+``plant_sim`` does; the rule still watches W(x, u_n) with the control it computed.
+
 Both return a :class:`~lyapet_ros.core.result.RunResult` whose ``source`` is
 ``offline-exact``, ``offline-sampled`` or ``offline-continuous``. A solver failure raises
 :class:`~lyapet_plant_sim.core.flow.IntegrationError`. The module is ROS-free.
@@ -21,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from lyapet_plant_sim.core.actuator import ActuatorLimits
 from lyapet_plant_sim.core.flow import ZohPropagator
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_plant_sim.core.plant_loop import SampledPlant
@@ -51,7 +56,7 @@ __all__ = ["simulate", "SimConfig"]
 
 
 def simulate(design: CLFDesign, p0: Any, config: SimConfig, rule: Rule | None = None,
-             scenario: str = "") -> RunResult:
+             scenario: str = "", limits: ActuatorLimits | None = None) -> RunResult:
     """Run a triggering rule from the physical state ``p0`` over ``[0, config.t_end]``.
 
     Parameters
@@ -66,6 +71,9 @@ def simulate(design: CLFDesign, p0: Any, config: SimConfig, rule: Rule | None = 
         The configured strategy; default: the event rule with default options.
     scenario : str
         Name written into the result.
+    limits : ActuatorLimits, optional
+        The actuator's limits: a control outside them acts as sat(u), eq. (sat), and the
+        result's ``saturation`` says which did; None: no limits (``saturation`` None).
 
     Raises
     ------
@@ -79,28 +87,30 @@ def simulate(design: CLFDesign, p0: Any, config: SimConfig, rule: Rule | None = 
     if rule is None:
         rule = make_strategy("event", design, StrategyOptions())
     if config.mode == "sampled":
-        return _sampled(rule, prop, p0, config, scenario)
+        return _sampled(rule, prop, p0, config, scenario, limits)
     if (config.network.on or config.delay_bound > 0) and not isinstance(
             rule, (MarginRule, ScheduledRule)):
         raise ParameterError("check_period", 0.0, "a sample period > 0 with a delay or "
                              "delay_bound on a checked or continuous rule: those are "
                              "simulated on the sampled grid")
     if config.delay_bound > 0:
-        return _delay_aware_exact(design, rule, prop, p0, config, scenario)
+        return _delay_aware_exact(design, rule, prop, p0, config, scenario, limits)
     if config.network.on:
-        return simulate_delayed(rule, prop, p0, config, scenario)
+        return simulate_delayed(rule, prop, p0, config, scenario, limits)
     if isinstance(rule, CheckedRule):
-        res = _sampled(rule, prop, p0, replace(config, check_period=rule.period), scenario)
+        res = _sampled(rule, prop, p0, replace(config, check_period=rule.period), scenario,
+                       limits)
         return res.with_(source="offline-exact")
     if isinstance(rule, ContinuousRule):
-        return simulate_continuous(rule, p0, config, scenario)
+        return simulate_continuous(rule, p0, config, scenario, limits)
     if isinstance(rule, MarginRule) and config.locator == "ivp":
-        return simulate_margin_ivp(rule, p0, config, scenario)
-    return simulate_piecewise(rule, prop, p0, config, scenario)
+        return simulate_margin_ivp(rule, p0, config, scenario, limits)
+    return simulate_piecewise(rule, prop, p0, config, scenario, limits)
 
 
 def _delay_aware_exact(design: CLFDesign, rule: Rule, prop: ZohPropagator, p0,
-                       config: SimConfig, scenario: str) -> RunResult:
+                       config: SimConfig, scenario: str,
+                       limits: ActuatorLimits | None) -> RunResult:
     """The delay-aware rule on continuous monitoring (lyapet's extension, docs/delay.md):
     with an exact model and every delay within d = ``delay_bound``, control n acts at
     exactly t_n + d and the prediction is the future, so the rule fires at s - d for each
@@ -120,7 +130,7 @@ def _delay_aware_exact(design: CLFDesign, rule: Rule, prop: ZohPropagator, p0,
         raise ParameterError("delay_bound", d, f"at least the largest delay, {worst:g} s, "
                              "on continuous monitoring (late controls need --check-period)")
     r0 = simulate(design, p0, replace(config, delay=0.0, jitter=0.0, delay_trace=(),
-                                      delay_bound=0.0), rule, scenario)
+                                      delay_bound=0.0), rule, scenario, limits)
     e = r0.event_times
     if e.size > 1 and e[1] < d - 1e-12:
         raise ParameterError("delay_bound", d, f"at most t1 = {e[1]:g} s, the first "
@@ -128,24 +138,26 @@ def _delay_aware_exact(design: CLFDesign, rule: Rule, prop: ZohPropagator, p0,
                              "be sent before t0)")
     send = np.concatenate([e[:1], e[1:] - d])
     states = r0.event_states.copy()
+    sat = (lambda u: u) if limits is None else limits.sat
     for n in range(1, e.size):           # the state when control n was sent, on its flow
         k = int(np.searchsorted(e, send[n], side="right")) - 1
-        states[n] = prop.flow(r0.event_states[k], r0.controls[k], e[k]).state_at(send[n])
+        states[n] = prop.flow(r0.event_states[k], sat(r0.controls[k]), e[k]).state_at(
+            send[n])
     return r0.with_(event_times=send, event_states=states,
                     actuation=Actuation(d, e.copy(), np.zeros(e.size, dtype=bool)))
 
 
 def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
-             scenario: str) -> RunResult:
+             scenario: str, limits: ActuatorLimits | None = None) -> RunResult:
     h = config.check_period
     K = last_sample(config.t_end, h)
     if K < 1:
         raise ParameterError("check_period", h, f"at most t_end = {config.t_end}")
-    rec = Recorder(rule, config, scenario)
+    rec = Recorder(rule, config, scenario, limits)
     status = "t_end"
     if K + 1 > config.max_samples:
         K, status = config.max_samples - 1, "max_samples"
-    plant = SampledPlant(prop, p0, h, playout_delay(config.delay_bound, h))
+    plant = SampledPlant(prop, p0, h, playout_delay(config.delay_bound, h), limits)
     loop = LoopState()
     plan = DelayPlan(config.delay_bound, h, prop) if config.delay_bound > 0 else None
     net, rng = config.network, config.network.draws()
@@ -174,4 +186,5 @@ def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
                 status = stop
                 break
     rec.path(ts, ps)
+    rec.saturated = [[a.stamp, a.at] for a in plant.saturated]    # as plant_sim books them
     return rec.result("offline-sampled", status)

@@ -15,7 +15,7 @@ from lyapet_ros.core.rate import FLOOR_FACTOR, v_floor
 from lyapet_ros.core.result import RunResult, interval_stats, paper_metrics
 
 __all__ = ["fmt", "format_table", "format_summary", "actuation_lines", "compare_with_reference",
-           "format_comparison", "certificate_verdict"]
+           "format_comparison", "certificate_verdict", "saturation_lines", "saturated_text"]
 
 
 def fmt(x: Any, spec: str = ".4g") -> str:
@@ -54,7 +54,34 @@ def certificate_verdict(r: RunResult) -> str:
     missing = r.dds.missing.states if r.dds is not None else 0
     if missing:
         out += f", checked on {r.n_checked} states only ({missing} missing)"
+    if r.saturation is not None and not r.saturation.guaranteed:
+        out += f"; not guaranteed: {saturated_text(r)}"
     return out
+
+
+def saturated_text(r: RunResult) -> str:
+    """How many controls the actuator saturated, and from when (``2 of 7 controls
+    saturated, from t = 0 s``)."""
+    s = r.saturation
+    first = s.first(r.event_times)
+    return (f"{s.count} of {r.n_events} controls saturated"
+            + ("" if first is None else f", from t = {first:g} s"))
+
+
+def saturation_lines(r: RunResult) -> list[str]:
+    """The actuator's saturation (docs/saturation.md): the limits, how many controls
+    saturated and when saturated controls were in force (none when no control did, or
+    the limits are not known)."""
+    s = r.saturation
+    if s is None or s.guaranteed:
+        return []
+    names = ", ".join(f"{n} in [{lo:g}, {hi:g}]" for n, lo, hi in
+                      zip(r.input_names, s.u_min, s.u_max))
+    iv = ", ".join(f"[{a:.6g}, {b:.6g}]" for a, b in s.intervals[:3].tolist())
+    more = f" and {len(s.intervals) - 3} more" if len(s.intervals) > 3 else ""
+    return [f"actuator limits {names}: {saturated_text(r)}; saturated controls in force "
+            f"over {iv}{more} s ({s.time_s:.6g} s in all): the decay bound is not "
+            f"guaranteed there nor after (docs/saturation.md)"]
 
 
 def format_summary(r: RunResult) -> str:
@@ -62,6 +89,11 @@ def format_summary(r: RunResult) -> str:
     ie, pm = interval_stats(r.event_times), paper_metrics(r.event_times, r.t_end)
     state = ", ".join(f"{n}={v:.6g}" for n, v in zip(r.state_names, r.final_state))
     ctrl = ", ".join(f"{n}={v:.6g}" for n, v in zip(r.input_names, r.controls[-1]))
+    sat = r.saturation
+    if sat is not None and sat.saturated.size and sat.saturated[-1]:
+        applied = np.clip(r.controls[-1], sat.u_min, sat.u_max)
+        ctrl += " (saturated: applied as " + ", ".join(
+            f"{n}={v:.6g}" for n, v in zip(r.input_names, applied)) + ")"
     h = r.sample_period
     return "\n".join([
         f"scenario {r.scenario}  strategy {r.strategy}  source {r.source}"
@@ -76,9 +108,10 @@ def format_summary(r: RunResult) -> str:
            f"; from t = {r.floor_since:g} s the bound is under the numerical floor "
            f"{v_floor(r.v_zero):g} = {FLOOR_FACTOR:g} v_zero and V is judged against the floor"
            + (" (control frozen at U(0): the equilibrium)" if r.status == "equilibrium"
-              else "")),
+              else ""))
+        + ("" if sat is None or sat.guaranteed else f"; not guaranteed: {saturated_text(r)}"),
         f"final state {state}  final control {ctrl}",
-    ] + actuation_lines(r))
+    ] + actuation_lines(r) + saturation_lines(r))
 
 
 def actuation_lines(r: RunResult) -> list[str]:
@@ -103,6 +136,17 @@ def actuation_lines(r: RunResult) -> list[str]:
         lines.append(f"arrival at the plant (sim time after the stamp): p50 {fmt(q['p50'])} "
                      f"/ p99 {fmt(q['p99'])} / max {fmt(q['max'])} s")
     return lines
+
+
+def _saturation_comparison(run: RunResult, reference: RunResult) -> list[str]:
+    """Saturated controls over DDS next to the offline reference (none when neither saw
+    one)."""
+    both = (run.saturation, reference.saturation)
+    if all(s is None or s.guaranteed for s in both):
+        return []
+    dds, off = (("unknown" if s is None else saturated_text(r))
+                for s, r in zip(both, (run, reference)))
+    return [f"actuator saturation: DDS {dds}; offline {off} (docs/saturation.md)"]
 
 
 def compare_with_reference(run: RunResult, reference: RunResult) -> dict:
@@ -147,6 +191,7 @@ def format_comparison(run: RunResult, reference: RunResult, check: dict | None) 
                    f"s would send")
     out.append(f"messages: {to_json(msgs)}; tally complete (published = received = "
                f"events): {dds.tally_complete}")
+    out += _saturation_comparison(run, reference)
     failure = f" ({dds.failure})" if dds.failure else ""
     out.append(f"status {run.status}{failure}; {certificate_verdict(run)}")
     return "\n".join(out)

@@ -55,6 +55,7 @@ from lyapet_plant_sim.wire.auth import write_key
 from lyapet_ros.core.dds_report import node_stats
 from lyapet_ros.core.delay import actuation_of
 from lyapet_ros.core.result import RunResult
+from lyapet_ros.core.saturation import plant_saturation
 from lyapet_ros.nodes.lossy_relay import LossyRelay
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
@@ -277,12 +278,14 @@ def collect(loop: Loop) -> RunResult:
 
 
 def with_actuation(res: RunResult, delay_bound: float) -> RunResult:
-    """``res`` with when each control took effect, from the plant's stats (unchanged
-    when the plant's stats are not in: a plant that died); with the meter's event books
-    rebuilt (``wire: lean``), checked against the monitor's own count (:func:`_counted`)."""
+    """``res`` with when each control took effect and which acted saturated, from the
+    plant's stats (unchanged when the plant's stats are not in: a plant that died); with
+    the meter's event books rebuilt (``wire: lean``), checked against the monitor's own
+    count (:func:`_counted`)."""
     plant = res.dds.nodes.get("plant_sim") if res.dds is not None else None
     if plant is None:
         return _counted(res)
+    res = res.with_saturation(plant_saturation(res.event_times, plant, res.t_end))
     return _counted(res.with_(actuation=actuation_of(res.event_times, plant.actuation,
                                                      delay_bound)))
 
