@@ -39,7 +39,11 @@ def guarded(node: Node, name: str, callback: Callable) -> Callable:
                     f"counted in callback_errors")
             failed = getattr(node, "callback_failed", None)
             if failed is not None:
-                failed(name, f"{type(e).__name__}: {one_line(str(e))}")
+                try:
+                    failed(name, f"{type(e).__name__}: {one_line(str(e))}")
+                except Exception as again:          # never out of the executor
+                    node.get_logger().error(f"{name}: ending the run failed too: "
+                                            f"{type(again).__name__}: {again}")
             return None
     return run
 
