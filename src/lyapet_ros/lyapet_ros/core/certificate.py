@@ -11,6 +11,18 @@ d Gamma(V)/dt <= -sigma_i there; the argument in full: docs/piecewise_sigma.md).
 traffic meter's books and the report; the ratio V / bound is :func:`decay_ratio` (down to
 the numerical floor v_floor(v_zero)).
 
+The paper's promise is a *rate*, not only the bound from t_0: since the rule keeps
+W(x, u_n) <= -sigma gamma(V(x)) at all times, the bound holds restarted from any time s,
+
+    V(x(t)) <= Gamma^-1( Gamma(V(x(s))) - int_s^t sigma )   for all s <= t,
+
+which (Gamma increasing) is one condition: G(t) = Gamma(V(x(t))) + int_{t_0}^t sigma is
+non-increasing. :class:`RateCheck` checks it on every interval in one pass, with a running
+minimum of G: the worst s for a t is where G was least so far, and the ratio there is
+V(x(t)) / Gamma^-1(min_{s <= t} G(s) - int_{t_0}^t sigma), judged against the numerical
+floor v_floor(v_zero) as the bound from t_0 is (lyapet's reading of eq. (conv-rate1);
+docs/rate.md).
+
 The module is ROS-free.
 """
 from __future__ import annotations
@@ -18,13 +30,15 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
 from lyapet_ros.core.designs import CLFDesign
 from lyapet_ros.core.rate import Rate, v_floor
 
-__all__ = ["DecayBound", "decay_bound", "decay_ratio", "certificate"]
+__all__ = ["DecayBound", "decay_bound", "decay_ratio", "certificate", "RateCheck",
+           "RateVerdict", "rate_check"]
 
 
 @dataclass(frozen=True)
@@ -104,6 +118,14 @@ class DecayBound:
         return (np.asarray(self.Gammas)[i]
                 - np.asarray(self.sigmas)[i] * (t - np.asarray(self.starts)[i]))
 
+    def spent(self, t) -> np.ndarray:
+        """int_{t_0}^t sigma (0 before t_0): how far Gamma of the bound has fallen."""
+        t = np.maximum(np.asarray(t, dtype=float), self.t0)
+        starts, sigmas = np.asarray(self.starts), np.asarray(self.sigmas)
+        ends = np.append(starts[1:], np.inf)
+        lengths = np.clip(t[..., None] - starts, 0.0, ends - starts)
+        return lengths @ sigmas
+
     def bound(self, t) -> np.ndarray:
         """The bound on V(x(t)) (0 throughout when V(x(t_0)) = 0)."""
         t = np.asarray(t, dtype=float)
@@ -167,3 +189,111 @@ def certificate(design: CLFDesign, sigma: float, t: np.ndarray,
         return np.zeros(0), np.zeros(0)
     V = np.asarray(design.V(design.to_design(p)), dtype=float)
     return V, DecayBound.start(design.rate, float(t[0]), float(V[0]), sigma).bound(t)
+
+
+class RateVerdict(NamedTuple):
+    """The rate on every interval of a run (:class:`RateCheck`): the worst ratio
+    V(x(t)) / Gamma^-1(Gamma(V(x(s))) - int_s^t sigma) over all checked s <= t, the t and
+    the s where it was reached, and on how many states it was checked."""
+
+    max_ratio: float
+    t: float | None
+    s: float | None
+    n_checked: int
+
+    @property
+    def ok(self) -> bool:
+        """Whether the rate held on every interval (to :data:`RATE_TOL`)."""
+        return self.max_ratio <= 1.0 + RATE_TOL
+
+
+#: V may exceed the restarted bound by this fraction (float noise) and still count as held
+RATE_TOL = 1e-6
+
+
+@dataclass
+class RateCheck:
+    """The rate on every interval, checked in one pass over states in time order (see the
+    module docstring): G(t) = Gamma(V(x(t))) + int_{t_0}^t sigma must not increase.
+
+    Feed it states with :meth:`add` (arrays of times and V, ascending, in as many batches
+    as they come); :attr:`verdict` is the worst ratio so far and where.
+
+    Parameters
+    ----------
+    bound : DecayBound
+        The certificate from t_0: its rate (Gamma and its inverse) and its sigma schedule.
+    v_zero : float
+        V at or below it counts as 0; V is judged against max(bound, v_floor(v_zero)).
+    """
+
+    bound: DecayBound
+    v_zero: float
+    min_G: float = math.inf           # the least G so far ...
+    min_t: float | None = None        # ... and where
+    worst: float = 0.0
+    worst_t: float | None = None
+    worst_s: float | None = None
+    n: int = 0
+
+    def add(self, t, V) -> np.ndarray:
+        """Check the states ``(t, V)`` (ascending times, after any checked before);
+        returns their ratios: 1 where G reached a new least value (s = t is the worst
+        start), V / Gamma^-1(min G - int sigma) elsewhere (judged against the floor), 0
+        where V <= v_zero, inf where V is not finite."""
+        t, V = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (t, V))
+        if not t.size:
+            return np.zeros(0)
+        rate, S = self.bound.rate, self.bound.spent(t)
+        pos, fin = V > 0.0, np.isfinite(V)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            G = np.where(pos & fin, np.asarray(rate.Gamma(np.where(pos & fin, V, 1.0)),
+                                               dtype=float), np.where(pos, math.inf,
+                                                                      -math.inf)) + S
+        before = np.minimum.accumulate(np.concatenate(([self.min_G], G)))
+        M, prev = before[1:], before[:-1]
+        new = G < prev                                   # a new least G: the best start
+        at = np.maximum.accumulate(np.where(new, np.arange(1, len(t) + 1), 0))
+        s_of = np.concatenate(([t[0] if self.min_t is None else self.min_t], t))[at]
+        ratio = np.where(fin, np.where(V <= self.v_zero, 0.0, 1.0), math.inf)
+        late = np.flatnonzero(fin & ~new & (V > self.v_zero))   # after a lower G: judged
+        if late.size:
+            restarted = _Gamma_inv(rate, M[late] - S[late])
+            ratio[late] = decay_ratio(V[late], restarted, self.v_zero)
+        i = int(np.argmax(ratio))
+        if ratio[i] > self.worst:
+            self.worst, self.worst_t = float(ratio[i]), float(t[i])
+            self.worst_s = float(s_of[i])
+        self.min_G, self.min_t, self.n = float(M[-1]), float(s_of[-1]), self.n + len(t)
+        return ratio
+
+    def add_one(self, t: float, V: float) -> float:
+        """:meth:`add` for one state (the monitor's per-sample path): its ratio."""
+        return float(self.add(np.array([t]), np.array([V]))[0])
+
+    def rebase(self, bound: DecayBound) -> None:
+        """The sigma schedule changed (a new piece from some t on): go on under ``bound``,
+        whose pieces before that are the ones checked so far."""
+        self.bound = bound
+
+    @property
+    def verdict(self) -> RateVerdict:
+        """The worst ratio so far, where (t) and from where (s)."""
+        return RateVerdict(self.worst, self.worst_t, self.worst_s, self.n)
+
+
+def _Gamma_inv(rate: Rate, r: np.ndarray) -> np.ndarray:
+    """Gamma^-1 of ``r`` (0 at -inf), inf where r reaches Gamma_high (no finite bound)."""
+    out = np.full(r.shape, math.inf)
+    inside = r < rate.Gamma_high
+    out[inside] = np.asarray(rate.Gamma_inv(r[inside]), dtype=float)
+    return out
+
+
+def rate_check(design: CLFDesign, bound: DecayBound, t: np.ndarray, V: np.ndarray,
+               v_zero: float) -> RateVerdict:
+    """The rate on every interval of a trajectory ``(t, V)`` whose certificate from t_0 is
+    ``bound`` (:class:`RateCheck` in one batch)."""
+    check = RateCheck(bound, v_zero)
+    check.add(t, V)
+    return check.verdict

@@ -1,0 +1,116 @@
+"""The rate on every interval (lyapet_ros.core.certificate.RateCheck): G(t) = Gamma(V(x(t)))
++ int sigma must not increase; checked in one pass, against closed forms."""
+import math
+
+import numpy as np
+import pytest
+
+from lyapet_ros.core.certificate import DecayBound, RateCheck, decay_ratio, rate_check
+from lyapet_ros.core.rate import LinearRate, PowerRate
+
+KAPPA, SIGMA, V0 = 2.0, 0.9, 4.0
+RATE = LinearRate(KAPPA)
+
+
+def check(t, V, sigma=SIGMA, rate=RATE, v_zero=0.0, schedule=None):
+    bound = (DecayBound.start(rate, float(t[0]), float(V[0]), sigma) if schedule is None
+             else DecayBound.piecewise(rate, float(t[0]), float(rate.Gamma(V[0])), schedule))
+    c = RateCheck(bound, v_zero)
+    return c, c.add(t, V)
+
+
+@pytest.mark.parametrize("c", [SIGMA * KAPPA, KAPPA, 3.0])
+def test_a_decay_at_least_as_fast_as_the_rate_holds_on_every_interval(c):
+    """V = V0 exp(-c t) with c >= sigma kappa: G is non-increasing, every ratio <= 1."""
+    t = np.linspace(0.0, 10.0, 2001)
+    v, ratios = check(t, V0 * np.exp(-c * t))
+    assert v.verdict.ok and v.verdict.max_ratio <= 1.0 + 1e-12 and v.verdict.n_checked == 2001
+    assert np.all(ratios <= 1.0 + 1e-12)
+
+
+def test_a_slower_decay_breaks_the_rate_by_the_closed_form_from_t0():
+    """c < sigma kappa: the worst start is t_0 and the ratio at t is
+    exp((sigma kappa - c) t), as the bound from t_0 says too."""
+    c, t = 1.5, np.linspace(0.0, 5.0, 501)
+    V = V0 * np.exp(-c * t)
+    v, ratios = check(t, V)
+    want = np.exp((SIGMA * KAPPA - c) * t)
+    np.testing.assert_allclose(ratios[1:], want[1:], rtol=1e-12)
+    assert v.verdict.t == 5.0 and v.verdict.s == 0.0 and not v.verdict.ok
+    b = DecayBound.start(RATE, 0.0, V0, SIGMA).bound(t)
+    np.testing.assert_allclose(decay_ratio(V, b, 0.0), want, rtol=1e-12)
+
+
+def test_a_violation_the_bound_from_t0_hides_is_found_where_it_is():
+    """V decays at the full rate kappa, then jumps up by r = 3 at t1 = 6 s: the bound from
+    t_0 has the slack exp((1 - sigma) kappa t1) = e^1.2 = 3.32 > r and still holds, while
+    restarted at the sample before t1 the rate breaks by exactly r exp(-(1 - sigma) kappa
+    h)."""
+    h, t1, r = 0.01, 6.0, 3.0
+    t = np.round(np.arange(0.0, 10.0 + h / 2, h), 12)
+    V = V0 * np.exp(-KAPPA * t) * np.where(t >= t1, r, 1.0)
+    assert r < math.exp((1 - SIGMA) * KAPPA * t1)           # the slack hides it from t_0
+    b = DecayBound.start(RATE, 0.0, V0, SIGMA).bound(t)
+    assert decay_ratio(V, b, 0.0).max() <= 1.0
+    v, _ = check(t, V)
+    assert v.verdict.max_ratio == pytest.approx(r * math.exp(-(1 - SIGMA) * KAPPA * h),
+                                                rel=1e-12)
+    assert v.verdict.t == pytest.approx(t1) and v.verdict.s == pytest.approx(t1 - h)
+
+
+def test_batches_give_the_verdict_of_one_pass():
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(0.005, 0.02, 3000))
+    V = V0 * np.exp(-1.7 * t) * np.exp(0.05 * rng.standard_normal(3000))
+    one, ratios = check(t, V)
+    b = DecayBound.start(RATE, float(t[0]), float(V[0]), SIGMA)
+    streamed = RateCheck(b, 0.0)
+    cuts = [0, 777, 1554, 2331, 2990]
+    parts = [streamed.add(t[a:b], V[a:b]) for a, b in zip(cuts, cuts[1:])]
+    parts += [np.array([streamed.add_one(float(a), float(b))])     # one state at a time
+              for a, b in zip(t[2990:], V[2990:])]
+    np.testing.assert_array_equal(np.concatenate(parts), ratios)
+    assert streamed.verdict.max_ratio == one.verdict.max_ratio
+    assert (streamed.verdict.t, streamed.verdict.s) == (one.verdict.t, one.verdict.s)
+    # brute force over every pair s <= t
+    G = np.log(V) / KAPPA + SIGMA * (t - t[0])
+    worst = max(math.exp(KAPPA * (G[j] - G[: j + 1].min())) for j in range(len(t)))
+    assert one.verdict.max_ratio == pytest.approx(worst, rel=1e-9)
+
+
+def test_sigma_changes_are_integrated_piece_by_piece():
+    """sigma 0.9 up to t = 2, then 0.3: V = V0 exp(-0.4 kappa t) breaks the rate before
+    and keeps it after."""
+    t = np.linspace(0.0, 4.0, 401)
+    V = V0 * np.exp(-0.4 * KAPPA * t)
+    v, ratios = check(t, V, schedule=[(-math.inf, 0.9), (2.0, 0.3)])
+    assert v.verdict.t == pytest.approx(2.0) and v.verdict.s == 0.0
+    assert v.verdict.max_ratio == pytest.approx(math.exp(KAPPA * (0.9 - 0.4) * 2.0), rel=1e-9)
+    assert np.all(ratios[t > 2.0 + 1e-9] < ratios[t <= 2.0 + 1e-9].max())
+
+
+def test_at_the_numerical_floor_v_is_judged_against_the_floor():
+    """V reaches 0 (the equilibrium), then drifts at rounding level: judged against
+    v_floor, not against a restarted bound of 0; a drift beyond the floor is a violation."""
+    t = np.linspace(0.0, 2.0, 201)
+    V = np.where(t < 1.0, V0 * np.exp(-KAPPA * t), 0.0)
+    V[150:] = 1e-22                                       # noise under the floor
+    v, _ = check(t, V, v_zero=1e-20)
+    assert v.verdict.ok
+    V[180] = 1e-15                                       # beyond 1e3 v_zero: broken
+    v, _ = check(t, V, v_zero=1e-20)
+    assert not v.verdict.ok and v.verdict.t == pytest.approx(t[180])
+
+
+def test_a_finite_time_rate_has_its_own_gamma():
+    """gamma = kappa V^a, a = 1/2: V(t) = (sqrt(V0) - kappa c t / 2)^2 with c >= sigma
+    holds, c < sigma breaks by the closed form of Gamma."""
+    rate = PowerRate(KAPPA, 0.5)
+    t = np.linspace(0.0, 0.9, 91)
+    for c, ok in ((1.0, True), (0.5, False)):
+        V = (math.sqrt(V0) - KAPPA * c * t / 2) ** 2
+        verdict = rate_check(None, DecayBound.start(rate, 0.0, V0, SIGMA), t, V, 0.0)
+        assert verdict.ok == ok
+        if not ok:
+            want = (V[-1] / (math.sqrt(V0) - KAPPA * SIGMA * t[-1] / 2) ** 2)
+            assert verdict.max_ratio == pytest.approx(want, rel=1e-9)
