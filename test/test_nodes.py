@@ -105,9 +105,9 @@ def test_console_scripts_exit_2_naming_the_parameter(domain_id, script, args, ne
 
 
 @pytest.mark.ros
-def test_scheduled_strategy_without_x0_is_refused_naming_x0(domain_id, tmp_path):
-    # the self-triggered rule sizes B(x0) for its constants: a monitor that is not told
-    # x0 (here: x0 only in the plant's own section) cannot configure it
+def test_a_monitor_not_told_x0_is_refused_naming_x0_as_the_plant_is(domain_id, tmp_path):
+    # x0 only in the plant's own section: the monitor (which sizes B(x0) for the scheduled
+    # strategies and checks the assumptions on it) is refused as the plant would be
     text = (CONFIG / "acc_distance.yaml").read_text()
     x0 = next(ln for ln in text.splitlines() if ln.strip().startswith("x0:"))
     cfg = tmp_path / "no_x0.yaml"
@@ -116,7 +116,36 @@ def test_scheduled_strategy_without_x0_is_refused_naming_x0(domain_id, tmp_path)
                            str(cfg), "-p", "strategy:=self"],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2, proc.stderr
-    assert "'x0' = []: allowed the initial state: strategy 'self' sizes B(x0)" in proc.stderr
+    assert "'x0' = []: allowed 3 finite numbers (d, v, a)" in proc.stderr
+
+
+SHARED_SECTION_ERRORS = [
+    ("x0: [40.0, 20.0, 0.0]", "x0: []", "invalid parameter 'x0' = []: allowed 3 finite "
+     "numbers (d, v, a)"),
+    ("x0: [40.0, 20.0, 0.0]", "x0: [40.0, 20.0]",
+     "invalid parameter 'x0' = [40.0, 20.0]: allowed 3 finite numbers (d, v, a)"),
+    ("t_end: 40.0", "t_end: 0.005", "invalid parameter 'sample_period' = 0.01: allowed at "
+     "most t_end = 0.005"),
+]
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("old, new, line", SHARED_SECTION_ERRORS)
+def test_every_node_refuses_the_shared_section_with_the_same_line(domain_id, tmp_path,
+                                                                  old, new, line):
+    """One check of the ``/**`` section for every node that declares it: none accepts a
+    file another refuses (a monitor that took x0: [] and waited for a plant that never
+    came)."""
+    text = (CONFIG / "acc_distance.yaml").read_text()
+    assert old in text
+    cfg = tmp_path / "bad.yaml"
+    cfg.write_text(text.replace(old, new))
+    for script in ("plant_sim", "trigger_monitor", "traffic_meter"):
+        proc = subprocess.run([str(BIN / script), "--ros-args", "--params-file", str(cfg)],
+                              capture_output=True, text=True, timeout=60)
+        lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+        assert proc.returncode == 2, (script, proc.stderr)
+        assert lines == [f"{script}: error: {line}"], (script, proc.stderr)
 
 
 @pytest.mark.ros

@@ -42,6 +42,7 @@ from rclpy.parameter import Parameter
 from lyapet_plant_sim.core.models import PlantModel, get_model
 from lyapet_plant_sim.core.params import ParameterError, ParamInfo, param_infos
 from lyapet_plant_sim.core.params_file import ConfigError, flatten, parse_value, read_params_file
+from lyapet_plant_sim.core.run_checks import check_run
 from lyapet_plant_sim.core.run_config import RunConfig
 
 __all__ = ["declare_dataclass", "declare_run", "validated_update", "refuse", "cli_overrides",
@@ -214,14 +215,19 @@ def declare_run(node: Node) -> tuple[RunConfig, PlantModel, Any]:
     """Declare the ``/**`` settings every node shares and the model's ``model_params.*``.
 
     Returns the validated :class:`RunConfig`, the plant model and its parameters.
+
+    Raises
+    ------
+    ParameterError
+        A setting outside its range, or a run no node can take part in
+        (:func:`~lyapet_plant_sim.core.run_checks.check_run`: ``x0``, ``sample_period``).
     """
     run = RunConfig(**declare_dataclass(node, RunConfig))
     model = get_model(run.model)
     params = model.make_params(declare_dataclass(node, model.params_type,
                                                  prefix="model_params."))
     model = model.for_params(params)
-    if run.x0:
-        model.check_state(run.x0, "x0")
+    check_run(run, model)                  # the same checks for every node
     return run, model, params
 
 

@@ -24,7 +24,7 @@ from sensor_msgs.msg import TimeReference
 
 from lyapet_plant_sim.core.flow import IntegrationError, ZohPropagator
 from lyapet_plant_sim.core.models import MODELS
-from lyapet_plant_sim.core.params import ParameterError, node_usage
+from lyapet_plant_sim.core.params import node_usage
 from lyapet_plant_sim.core.plant_loop import (
     ControlGate,
     LockstepHandshake,
@@ -105,12 +105,7 @@ class PlantSim(ControlIntake, Node):
         record_node_arguments(self, kwargs.get("cli_args"), kwargs.get("parameter_overrides"))
         self.run, self.model, model_params = declare_run(self)
         self.config = PlantConfig(**declare_dataclass(self, PlantConfig))
-        if not self.run.x0:
-            raise ParameterError("x0", [], f"{self.model.n_states} finite numbers "
-                                 f"({', '.join(self.model.state_names)})")
         h = self.run.sample_period
-        if self.k_final < 1:
-            raise ParameterError("sample_period", h, f"at most t_end = {self.run.t_end}")
         self.plant = SampledPlant(ZohPropagator(self.model, model_params), self.run.x0, h,
                                   playout_delay(self.run.delay_bound, h))
         self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew)
