@@ -43,7 +43,9 @@ LAZY_OK = {f"{LR}.cli.main", f"{LR}.cli.fleet", f"{LR}.cli.net",
            # the API runs the nodes (tools) only when run_dds is called
            f"{LR}.core.result", f"{LR}.api.run",
            # the package's own __init__: the API on first use, so the nodes do not load it
-           LR}
+           LR,
+           # the nodes' console scripts hold SIGINT / SIGTERM before they load the node
+           f"{PS}.node.console", f"{LR}.nodes.console"}
 #: every node module and its node class
 NODE_CLASSES = {f"{PS}.node.plant_sim": "PlantSim", f"{LR}.nodes.trigger_monitor":
                 "TriggerMonitor", f"{LR}.nodes.traffic_meter": "TrafficMeter",

@@ -292,6 +292,62 @@ def test_nodes_exit_0_on_signals_mid_run_however_started(ros, sig, wait_for_samp
         assert p.returncode == 0 and "Traceback" not in err, err[-2000:]
 
 
+def _holds_sigterm(pid: int) -> bool:
+    """Whether process ``pid`` catches SIGTERM (Python itself does not: the console
+    script's first line does, holding SIGINT and SIGTERM while the node loads)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            caught = next(int(ln.split()[1], 16) for ln in f if ln.startswith("SigCgt:"))
+    except (OSError, StopIteration):
+        return False
+    return bool(caught & (1 << (signal.SIGTERM - 1)))
+
+
+@pytest.mark.parametrize("script", ["plant_sim", "trigger_monitor", "traffic_meter",
+                                    "lossy_relay"])
+def test_a_node_stopped_while_it_loads_still_says_what_is_wrong(tmp_path, script):
+    """What ``ros2 launch`` does when one node exits at start: SIGINT to the others while
+    they load numpy, scipy and rclpy. A node holds the signal until its start-up checks
+    are done: its one line and exit 2, not a KeyboardInterrupt traceback."""
+    missing = tmp_path / "nosuch.yaml"
+    p = subprocess.Popen([str(BIN / script), "--ros-args", "--params-file", str(missing)],
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not _holds_sigterm(p.pid) and p.poll() is None:
+            assert time.monotonic() < deadline, "the console script never held SIGTERM"
+            time.sleep(0.002)                         # (polling /proc, not a sync)
+        assert p.poll() is None, "the node exited before it held any signal"
+        p.send_signal(signal.SIGINT)                  # launch's shutdown, while loading
+        err = p.communicate(timeout=60)[1]
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert p.returncode == 2 and "Traceback" not in err, err
+    assert lines == [f"{script}: error: {missing}: cannot read params file: No such file "
+                     "or directory"], err
+
+
+@pytest.mark.ros
+def test_a_node_stopped_while_it_starts_exits_0_without_spinning(ros, domain_id):
+    p = subprocess.Popen([str(BIN / "trigger_monitor"), "--ros-args", "--params-file",
+                          str(CONFIG / "acc_distance.yaml")], stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not _holds_sigterm(p.pid) and p.poll() is None:
+            assert time.monotonic() < deadline, "the console script never held SIGTERM"
+            time.sleep(0.002)                         # (polling /proc, not a sync)
+        p.send_signal(signal.SIGTERM)
+        err = p.communicate(timeout=60)[1]
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    assert p.returncode == 0 and "Traceback" not in err, err
+
+
 # -- 9: the real-time factor achieved ----------------------------------------------------------
 @pytest.mark.ros
 def test_a_real_time_factor_out_of_reach_is_warned_and_reported(ros):

@@ -32,7 +32,8 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "plant_sim = lyapet_plant_sim.node.plant_sim:main",
+            # signals held while it loads (lyapet_plant_sim/node/console.py)
+            "plant_sim = lyapet_plant_sim.node.console:plant_sim",
         ],
     },
 )

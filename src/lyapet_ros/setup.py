@@ -35,9 +35,10 @@ setup(
     entry_points={
         "console_scripts": [
             "lyapet = lyapet_ros.cli.main:main",
-            "trigger_monitor = lyapet_ros.nodes.trigger_monitor:main",
-            "traffic_meter = lyapet_ros.nodes.traffic_meter:main",
-            "lossy_relay = lyapet_ros.nodes.lossy_relay:main",
+            # the nodes: signals held while they load (lyapet_ros/nodes/console.py)
+            "trigger_monitor = lyapet_ros.nodes.console:trigger_monitor",
+            "traffic_meter = lyapet_ros.nodes.console:traffic_meter",
+            "lossy_relay = lyapet_ros.nodes.console:lossy_relay",
         ],
         # systems of one's own by name (model: python, model_params.entry: NAME); any
         # installed package may register its own in this group

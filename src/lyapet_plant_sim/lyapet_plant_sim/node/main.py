@@ -22,6 +22,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions, install_signal_handlers
 
 from lyapet_plant_sim.core.numerics import one_thread, quiet_overflow
 from lyapet_plant_sim.core.params import ParameterError
@@ -32,6 +33,7 @@ from lyapet_plant_sim.core.params_file import (
     read_params_file,
 )
 from lyapet_plant_sim.core.process import return_large_buffers
+from lyapet_plant_sim.node import start_signals
 from lyapet_plant_sim.node.node_options import node_options, wire_given
 from lyapet_plant_sim.node.parameters import cli_overrides, init, params_files
 
@@ -109,37 +111,32 @@ def run_node(prog: str, make_node: Callable[..., Node], args: list | None = None
     however the process was started), 1 when ``failed(node)`` (the run could not go on),
     or 2 for a user error (printed as one line): an invalid parameter, a params file that
     cannot be read, a ``-p`` override of another type than declared. ``--help`` prints
-    ``usage()`` and returns 0. numpy and scipy stay on one thread
-    (:func:`lyapet_plant_sim.core.numerics.one_thread`); freed large buffers go back to the
-    system (:func:`lyapet_plant_sim.core.process.return_large_buffers`).
+    ``usage()`` and returns 0. A signal held while the node started (:mod:`.start_signals`:
+    the console scripts hold them from their first line) is obeyed once the node is
+    built: its user errors are still reported, then it exits 0 without spinning. numpy
+    and scipy stay on one thread (:func:`lyapet_plant_sim.core.numerics.one_thread`);
+    freed large buffers go back to the system
+    (:func:`lyapet_plant_sim.core.process.return_large_buffers`).
     """
     argv = list(args if args is not None else sys.argv)
     if usage is not None and _wants_help(argv):
         print(usage())
         return 0
     _process_settings()
-    try:                       # what no params file needs is refused before rcl reads it
-        for f in params_files(argv):
-            check_params_file(f)
-    except ConfigError as e:
-        print(f"{prog}: error: {e}", file=sys.stderr)
+    error = _init(argv)
+    if error is not None:
+        print(f"{prog}: error: {error}", file=sys.stderr)
         return 2
-    try:
-        with _stderr_held() as held:
-            init(argv)
-    except Exception as e:                       # rcl refuses the arguments: one line
-        print(f"{prog}: error: {params_file_error(argv) or e}", file=sys.stderr)
-        return 2
-    sys.stderr.write(held[0])
     node = None
     try:
         node = make_node(**node_options(wire_given(argv, prog)))   # wire: lean's nodes
+        stopped = _started()                   # a signal while it started: stop now
         # one executor for the node's life (rclpy.spin_once(node) adds and removes the node
         # on the global executor at every call: a flood of forged messages, each a callback,
         # then costs a millisecond apiece); the C++ EventsExecutor, as lyapet run uses
         executor = EventsExecutor(context=node.context)
         executor.add_node(node)
-        while rclpy.ok() and not done(node):
+        while stopped is None and rclpy.ok() and not done(node):
             executor.spin_once(timeout_sec=0.1)
     except ParameterError as e:
         print(f"{prog}: error: {e}", file=sys.stderr)
@@ -156,6 +153,31 @@ def run_node(prog: str, make_node: Callable[..., Node], args: list | None = None
         _close(node, on_exit)
         rclpy.try_shutdown()
     return 1 if node is not None and failed(node) else 0
+
+
+def _init(argv: Sequence[str]) -> str | None:
+    """Check the params files, then init rclpy (its signal handlers come once the node is
+    built, :func:`_started`); None, or why the arguments are refused (one line)."""
+    try:                       # what no params file needs is refused before rcl reads it
+        for f in params_files(argv):
+            check_params_file(f)
+    except ConfigError as e:
+        return str(e)
+    try:
+        with _stderr_held() as held:
+            init(argv, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as e:                       # rcl refuses the arguments: one line
+        return params_file_error(argv) or str(e)
+    sys.stderr.write(held[0])
+    return None
+
+
+def _started() -> int | None:
+    """The node is built: the signals held meanwhile are let go (the first one is
+    returned), rclpy's handlers installed (SIGINT and SIGTERM end the spin)."""
+    held = start_signals.release()
+    install_signal_handlers(SignalHandlerOptions.ALL)
+    return held
 
 
 def _ignore_interrupts() -> None:

@@ -1,0 +1,40 @@
+"""SIGINT and SIGTERM while a node is still starting: held until its start-up checks are
+done, then obeyed.
+
+``ros2 launch`` stops every node with SIGINT as soon as one of them exits. A node that is
+still loading numpy, scipy and rclpy then would die with a ``KeyboardInterrupt``
+traceback, and one whose parameters are wrong would never say so. The console scripts
+(:mod:`.console`) call :func:`hold` before anything heavy is imported; :func:`run_node
+<lyapet_plant_sim.node.main.run_node>` calls :func:`release` once the node is built (a
+user error is still its one line and exit code 2) and exits 0 at once when a signal came
+meanwhile. The module imports nothing but the standard library.
+"""
+from __future__ import annotations
+
+import signal
+
+__all__ = ["hold", "release", "SIGNALS"]
+
+SIGNALS = (signal.SIGINT, signal.SIGTERM)
+_held: list[int] = []
+_before: dict[int, object] = {}
+
+
+def _note(signum: int, _frame) -> None:
+    _held.append(signum)
+
+
+def hold() -> None:
+    """From now until :func:`release`, SIGINT and SIGTERM are noted, not acted on."""
+    for sig in SIGNALS:
+        _before.setdefault(sig, signal.getsignal(sig))
+        signal.signal(sig, _note)
+
+
+def release() -> int | None:
+    """Put back the handlers :func:`hold` found (none held: nothing changes); returns
+    the first signal that came meanwhile, or None."""
+    for sig, handler in _before.items():
+        signal.signal(sig, handler)
+    _before.clear()
+    return _held[0] if _held else None
