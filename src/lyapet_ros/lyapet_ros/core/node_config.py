@@ -33,6 +33,12 @@ class MonitorConfig(StrategyOptions):
     check_assumptions: bool = param(True, "before the run, check V > 0 and W(x, U(x)) <= "
                                     "-gamma(V(x)) (eq. (inf-u-gamma)) on a dense sample of "
                                     "B(x0); a failure exits 2 (false: a WARN)")
+    exit_when_complete: bool = param(True, "console scripts: exit 0 once the run is over "
+                                     "-- the meter when its books are closed (summary "
+                                     "printed, report written), the monitor when it has "
+                                     "answered the final sample, the plant has left and "
+                                     "so have the run's other state readers (at most 10 s "
+                                     "later); false: keep running for a next run")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -43,10 +49,6 @@ class MeterConfig:
     """Settings of the traffic meter."""
 
     report: str = param("", "write the JSON report here when the run is over ('' = no)")
-    exit_when_complete: bool = param(False, "exit once the report is written (console "
-                                     "script): when every control and event record of "
-                                     "the run is in, or settle_timeout after the final "
-                                     "sample")
     settle_timeout: float = param(5.0, "after the final sample, wait this many wall seconds "
                                   "for missing controls and events before the run ends "
                                   "incomplete", low=0.0, low_open=True)

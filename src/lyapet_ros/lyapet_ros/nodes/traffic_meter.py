@@ -52,6 +52,7 @@ from lyapet_ros.core.node_config import MeterConfig
 from lyapet_ros.core.result import RunResult, write_json
 from lyapet_ros.meter.books import MeterBooks
 from lyapet_ros.meter.summary import session_controls, traffic
+from lyapet_ros.meter.summary_text import format_meter_summary
 from lyapet_ros.nodes.monitor_params import declare_monitor, monitor_usage_groups
 from lyapet_ros.ros_io.bag import McapRecorder
 
@@ -82,6 +83,7 @@ class TrafficMeter(Node):
         self._steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.callback_errors: dict[str, int] = {}
         self.report_written = False
+        self.summary_printed = False      # (the console script's, when the run is over)
         self.states_deserialised = 0    # frames not laid out as the plant's (slow path)
         # every reader takes bytes: a message is deserialised only once its size is known
         topics.subscription(self, topics.CONTROL, self._on_control, topics.QOS_LATCHED_ALL,
@@ -398,6 +400,24 @@ class TrafficMeter(Node):
                                                                        session.max_ratio))
 
 
+    def run_over(self) -> bool:
+        """Whether the run is over for the meter's console script (its books are closed:
+        :attr:`finished`); the first time, the report is written and the summary ``lyapet
+        run`` prints about the traffic goes to stdout."""
+        if not self.books.finished:
+            return False
+        if self.config.report and not self.report_written:
+            self.write_report()
+        if not self.summary_printed:
+            self.summary_printed = True
+            sessions = self.books.book.sessions
+            wall = (self._now() - sessions[-1].first_arrival_ns) * 1e-9 if sessions else 0.0
+            print(format_meter_summary(self.result(), self.run.scenario or "(unnamed)", wall)
+                  + (f"\nreport: {self.config.report}" if self.config.report else ""),
+                  flush=True)
+        return True
+
+
 def _finish(node: TrafficMeter) -> None:
     node.close_recorder()
     if node.config.report and not node.report_written:
@@ -405,9 +425,10 @@ def _finish(node: TrafficMeter) -> None:
 
 
 def main(args=None) -> int:
-    """Console script ``traffic_meter``: writes ``report`` when the run is over or at Ctrl-C."""
+    """Console script ``traffic_meter``: when the run is over it prints the summary and
+    writes ``report`` (also at Ctrl-C), then exits 0 unless ``exit_when_complete`` is false."""
     return run_node("traffic_meter", TrafficMeter, args,
-                    done=lambda n: n.config.exit_when_complete and n.report_written,
+                    done=lambda n: n.run_over() and n.monitor_config.exit_when_complete,
                     on_exit=_finish, usage=lambda: node_usage(
                         "traffic_meter", __doc__.strip(), [*monitor_usage_groups(), (
                             MeterConfig, "", "traffic_meter", None)]))

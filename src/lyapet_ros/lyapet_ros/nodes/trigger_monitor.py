@@ -38,6 +38,7 @@ from lyapet_ros.core.dds_report import MonitorStats
 from lyapet_ros.core.delay import delay_plan
 from lyapet_ros.core.monitor_loop import MonitorLoop, Stale
 from lyapet_ros.core.node_config import MonitorConfig
+from lyapet_ros.core.run_end import RunEnd
 from lyapet_ros.core.strategies import make_strategy
 from lyapet_ros.core.trigger import Decision, LoopState, OutOfDomain
 from lyapet_ros.nodes.monitor_params import declare_monitor, monitor_usage_groups
@@ -80,6 +81,7 @@ class TriggerMonitor(Node):
         self._sync_every = self.run.clock_mode == "lockstep"
         h = self.run.sample_period
         self._final_ns = to_ns(sample_time(last_sample(self.run.t_end, h), h))
+        self.ending = RunEnd(self._final_ns)      # when the console script may exit
         self._peer: str | None = None      # the plant session of the sample in hand
         self.wire = MonitorWire(self, self.auth, self.design.model.input_names)
         # states arrive as CDR bytes: the plant's frames are read from their layout, any
@@ -295,13 +297,26 @@ class TriggerMonitor(Node):
             self.wire.event(t_ns, n, values, self._peer)
 
 
+    def run_over(self) -> bool:
+        """The run is over for this monitor (:class:`~lyapet_ros.core.run_end.RunEnd`): it
+        answered the final sample, the plant has left, and so have the run's other state
+        readers (the traffic meter), or 10 s have passed since the plant left."""
+        name = self.resolve_topic_name(topics.STATE.name)
+        return self.ending.over(self.monitor.last_ns, steady_ns(),
+                                lambda: self.count_publishers(name),
+                                lambda: self.count_subscribers(name) - 1)
+
+
 def main(args=None) -> int:
-    """Console script ``trigger_monitor``.
+    """Console script ``trigger_monitor``: exits 0 once the run is over (:meth:`run_over
+    <TriggerMonitor.run_over>`), unless ``exit_when_complete`` is false.
 
     Same as ``ros2 run lyapet_ros trigger_monitor --ros-args ...`` in a workspace.
     """
-    return run_node("trigger_monitor", TriggerMonitor, args, usage=lambda: node_usage(
-        "trigger_monitor", __doc__.strip(), monitor_usage_groups()))
+    return run_node("trigger_monitor", TriggerMonitor, args,
+                    done=lambda n: n.config.exit_when_complete and n.run_over(),
+                    usage=lambda: node_usage("trigger_monitor", __doc__.strip(),
+                                             monitor_usage_groups()))
 
 
 if __name__ == "__main__":

@@ -1,60 +1,27 @@
 """Text for people: summaries and tables of run results, and the check of a DDS run
-against its offline reference. ROS-free.
+against its offline reference. ROS-free. The lines about a DDS run's traffic are
+:mod:`lyapet_ros.meter.summary_text`'s (the traffic meter prints them too).
 """
 from __future__ import annotations
-
-import math
-from collections.abc import Iterable, Sequence
-from typing import Any
 
 import numpy as np
 
 from lyapet_plant_sim.core.numerics import percentiles
-from lyapet_ros.core.dds_report import DdsReport, to_json
+from lyapet_ros.core.dds_report import DdsReport
 from lyapet_ros.core.rate import FLOOR_FACTOR, v_floor
 from lyapet_ros.core.result import RunResult, interval_stats, paper_metrics
+from lyapet_ros.meter.summary_text import (
+    TABLE_HEADER,
+    certificate_verdict,
+    fmt,
+    format_table,
+    result_row,
+    status_line,
+    traffic_lines,
+)
 
 __all__ = ["fmt", "format_table", "format_summary", "actuation_lines", "compare_with_reference",
            "format_comparison", "certificate_verdict"]
-
-
-def fmt(x: Any, spec: str = ".4g") -> str:
-    """A number for a table: ``-`` for None, ``inf`` for infinities, else ``spec``."""
-    if x is None:
-        return "-"
-    if isinstance(x, float) and not math.isfinite(x):
-        return "inf" if x > 0 else ("-inf" if x < 0 else "nan")
-    return format(x, spec)
-
-
-def format_table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
-    """A plain aligned text table."""
-    rows = [[str(c) for c in r] for r in rows]
-    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h)
-              for i, h in enumerate(header)]
-    line = "  ".join(h.ljust(w) for h, w in zip(header, widths))
-    sep = "  ".join("-" * w for w in widths)
-    body = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
-    return "\n".join([line, sep, *body])
-
-
-def _held(r: RunResult) -> str:
-    return f"{'yes' if r.bound_ok else 'NO'} ({r.max_ratio:.6f})"
-
-
-def certificate_verdict(r: RunResult) -> str:
-    """The decay certificate of eq. (conv-rate1) in words: held or BROKEN (where, and by
-    how much), and on how many states of the run it was checked when some are missing."""
-    if r.bound_ok:
-        out = f"certificate held (worst V/bound {r.max_ratio:.6f})"
-    else:
-        bad = np.flatnonzero(r.ratio > 1.0) if r.ratio.size else []
-        where = f" at t = {r.t[bad[0]]:.6g} s" if len(bad) else ""
-        out = f"CERTIFICATE BROKEN (V/bound {r.max_ratio:.6f}{where})"
-    missing = r.dds.missing.states if r.dds is not None else 0
-    if missing:
-        out += f", checked on {r.n_checked} states only ({missing} missing)"
-    return out
 
 
 def format_summary(r: RunResult) -> str:
@@ -117,36 +84,13 @@ def compare_with_reference(run: RunResult, reference: RunResult) -> dict:
             "identical": bool(same_stamps and du is not None and du <= 1e-12)}
 
 
-def _row(r: RunResult) -> list[str]:
-    ie, pm = interval_stats(r.event_times), paper_metrics(r.event_times, r.t_end)
-    return [str(r.n_events), fmt(pm["first_event"]), fmt(ie["min"]), fmt(ie["mean"]),
-            fmt(ie["max"]), _held(r)]
-
-
 def format_comparison(run: RunResult, reference: RunResult, check: dict | None) -> str:
     """Table of the DDS-measured traffic next to the offline reference."""
-    header = ["", "control msgs", "first event [s]", "min [s]", "mean [s]", "max [s]",
-              "decay bound held (worst V/bound)"]
     dds = run.dds if run.dds is not None else DdsReport(clock_mode="")
-    rows = [[f"DDS ({dds.clock_mode})", *_row(run)],
-            [f"offline, h = {reference.sample_period:g} s", *_row(reference)]]
-    out = [format_table(header, rows)]
+    rows = [[f"DDS ({dds.clock_mode})", *result_row(run)],
+            [f"offline, h = {reference.sample_period:g} s", *result_row(reference)]]
+    out = [format_table(TABLE_HEADER, rows)]
     if check is not None:
         out.append("DDS controls identical to the offline reference (count, stamps, values "
                    f"to 1e-12): {'yes' if check['identical'] else 'NO'} {check}")
-    lat = dds.latency_wall_s
-    if lat.get("n"):
-        out.append(f"state-to-control latency (wall): p50 {lat['p50'] * 1e6:.0f} us, p99 "
-                   f"{lat['p99'] * 1e6:.0f} us, max {lat['max'] * 1e6:.0f} us over "
-                   f"{lat['n']} controls")
-    msgs = dds.messages
-    if msgs.state:
-        out.append(f"control traffic: {msgs.control} messages in {run.t_end:g} s of "
-                   f"sim time, {100.0 * msgs.control / msgs.state:.1f}% of the "
-                   f"{msgs.state} a periodic controller at h = {run.sample_period:g} "
-                   f"s would send")
-    out.append(f"messages: {to_json(msgs)}; tally complete (published = received = "
-               f"events): {dds.tally_complete}")
-    failure = f" ({dds.failure})" if dds.failure else ""
-    out.append(f"status {run.status}{failure}; {certificate_verdict(run)}")
-    return "\n".join(out)
+    return "\n".join([*out, *traffic_lines(run), status_line(run)])

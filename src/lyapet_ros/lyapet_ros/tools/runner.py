@@ -368,6 +368,8 @@ def _start(scenario: Scenario, options: RunOptions, tmp: Path) -> dict:
     for name in _NODES:
         extra = {"report": str(tmp / "report.json"), "exit_when_complete": True} if (
             name == "traffic_meter") else {}
+        if name == "trigger_monitor":       # stopped by the runner once the run is over
+            extra = {"exit_when_complete": False}
         # stderr to a file: a pipe nobody reads could fill up and stall the node
         with open(tmp / f"{name}.stderr", "w") as err:
             procs[name] = subprocess.Popen(

@@ -1,0 +1,106 @@
+"""The summary of a DDS run in words: the lines ``lyapet run`` prints about the traffic it
+measured, which the traffic meter prints too when a run it watched is over. ROS-free; the
+offline reference ``lyapet run`` puts beside them is :mod:`lyapet_ros.report.text`'s (the
+nodes load no offline simulator).
+"""
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from lyapet_ros.core.dds_report import DdsReport, to_json
+from lyapet_ros.core.result import RunResult, interval_stats, paper_metrics
+
+__all__ = ["fmt", "format_table", "certificate_verdict", "result_row", "TABLE_HEADER",
+           "traffic_lines", "status_line", "format_meter_summary"]
+
+#: the columns of the traffic table (a DDS run, its offline reference)
+TABLE_HEADER = ["", "control msgs", "first event [s]", "min [s]", "mean [s]", "max [s]",
+                "decay bound held (worst V/bound)"]
+
+
+def fmt(x: Any, spec: str = ".4g") -> str:
+    """A number for a table: ``-`` for None, ``inf`` for infinities, else ``spec``."""
+    if x is None:
+        return "-"
+    if isinstance(x, float) and not math.isfinite(x):
+        return "inf" if x > 0 else ("-inf" if x < 0 else "nan")
+    return format(x, spec)
+
+
+def format_table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
+    """A plain aligned text table."""
+    rows = [[str(c) for c in r] for r in rows]
+    widths = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h)
+              for i, h in enumerate(header)]
+    line = "  ".join(h.ljust(w) for h, w in zip(header, widths))
+    sep = "  ".join("-" * w for w in widths)
+    body = ["  ".join(c.ljust(w) for c, w in zip(r, widths)) for r in rows]
+    return "\n".join([line, sep, *body])
+
+
+def certificate_verdict(r: RunResult) -> str:
+    """The decay certificate of eq. (conv-rate1) in words: held or BROKEN (where, and by
+    how much), and on how many states of the run it was checked when some are missing."""
+    if r.bound_ok:
+        out = f"certificate held (worst V/bound {r.max_ratio:.6f})"
+    else:
+        bad = np.flatnonzero(r.ratio > 1.0) if r.ratio.size else []
+        where = f" at t = {r.t[bad[0]]:.6g} s" if len(bad) else ""
+        out = f"CERTIFICATE BROKEN (V/bound {r.max_ratio:.6f}{where})"
+    missing = r.dds.missing.states if r.dds is not None else 0
+    if missing:
+        out += f", checked on {r.n_checked} states only ({missing} missing)"
+    return out
+
+
+def result_row(r: RunResult) -> list[str]:
+    """A result's cells of :data:`TABLE_HEADER` (but the first)."""
+    ie, pm = interval_stats(r.event_times), paper_metrics(r.event_times, r.t_end)
+    held = f"{'yes' if r.bound_ok else 'NO'} ({r.max_ratio:.6f})"
+    return [str(r.n_events), fmt(pm["first_event"]), fmt(ie["min"]), fmt(ie["mean"]),
+            fmt(ie["max"]), held]
+
+
+def _dds(run: RunResult) -> DdsReport:
+    return run.dds if run.dds is not None else DdsReport(clock_mode="")
+
+
+def traffic_lines(run: RunResult) -> list[str]:
+    """The latency, the traffic against a periodic controller's, the message tally."""
+    dds, out = _dds(run), []
+    lat = dds.latency_wall_s
+    if lat.get("n"):
+        out.append(f"state-to-control latency (wall): p50 {lat['p50'] * 1e6:.0f} us, p99 "
+                   f"{lat['p99'] * 1e6:.0f} us, max {lat['max'] * 1e6:.0f} us over "
+                   f"{lat['n']} controls")
+    msgs = dds.messages
+    if msgs.state:
+        out.append(f"control traffic: {msgs.control} messages in {run.t_end:g} s of "
+                   f"sim time, {100.0 * msgs.control / msgs.state:.1f}% of the "
+                   f"{msgs.state} a periodic controller at h = {run.sample_period:g} "
+                   f"s would send")
+    out.append(f"messages: {to_json(msgs)}; tally complete (published = received = "
+               f"events): {dds.tally_complete}")
+    return out
+
+
+def status_line(run: RunResult) -> str:
+    """The run's status (and why it failed) and the certificate's verdict."""
+    dds = _dds(run)
+    failure = f" ({dds.failure})" if dds.failure else ""
+    return f"status {run.status}{failure}; {certificate_verdict(run)}"
+
+
+def format_meter_summary(run: RunResult, scenario: str, wall_s: float) -> str:
+    """What the traffic meter prints when the run is over: the lines ``lyapet run`` prints
+    about the traffic (its heading, the DDS row of the table, latency, traffic, tally,
+    status and certificate), without the offline reference beside them."""
+    dds = _dds(run)
+    head = (f"scenario {scenario}: {run.t_end:g} s of sim time over DDS (traffic_meter, "
+            f"{dds.clock_mode}) in {wall_s:.2f} s wall")
+    table = format_table(TABLE_HEADER, [[f"DDS ({dds.clock_mode})", *result_row(run)]])
+    return "\n".join([head, table, *traffic_lines(run), status_line(run)])
