@@ -3,15 +3,27 @@ as ``lyapet run --processes`` starts them.
 
 traffic_meter, trigger_monitor and plant_sim, each from its console script with the
 scenario's params file (``--ros-args --params-file CONFIG``) and the settings a run needs:
-the plant waits for the monitor's and the meter's state subscriptions, the meter writes its
-report and exits when the run is over, and launch then shuts the others down (SIGINT: every
-node exits 0). Arguments (``ros2 launch lyapet_ros lyapet.launch.py --show-args``):
+the plant waits for the monitor's and the meter's state subscriptions; when the run is
+over the meter prints its summary, writes its report and exits. Arguments (``ros2 launch
+lyapet_ros lyapet.launch.py --show-args``):
 
 * ``config``: a params file, or the name of one installed in ``share/lyapet_ros/config``
   (default ``acc_distance``);
 * ``auth_key_file``: the run's key file (``lyapet keygen FILE``); empty: unauthenticated;
 * ``report``: where the meter writes its JSON report (default ``lyapet_report.json``);
-* ``namespace``: the ROS namespace of the three nodes (default: none).
+* ``namespace``: the ROS namespace of the three nodes (default: none);
+* every other parameter of the nodes (``t_end:=5 sigma:=0.5 clock_mode:=realtime``,
+  ``x0:='[35.0, 20.0, 0.0]'``, ``model_params.v0:=25.0``): given to each node that declares
+  it as ``-p NAME:=VALUE`` after the params file, read and checked as ``-p`` is (empty,
+  the default: the params file's value).
+
+The params file goes to the nodes as it is given (launch_ros would drop a path that is
+not a file, and the plant would then complain of its ``x0``): a file that does not exist
+or cannot be read is one line from every node, which exits 2. When a node exits, launch
+shuts the others down (SIGINT: each exits 0), but for the plant finishing its run, after
+which the meter closes its books and exits. A node that exits with another code than 0 --
+the plant's run failed (1), a parameter was refused (2) -- ends ``ros2 launch`` with exit
+code 1 and an ERROR naming the node and its code; a complete run ends it with 0.
 """
 import os
 
@@ -23,6 +35,8 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from lyapet_ros.core.launch_args import overrides
+
 ARGUMENTS = (
     ("config", "acc_distance", "a params file, or a scenario installed in "
                                "share/lyapet_ros/config (acc_distance, acc_speed, ...)"),
@@ -31,39 +45,71 @@ ARGUMENTS = (
     ("report", "lyapet_report.json", "the traffic meter's JSON report"),
     ("namespace", "", "ROS namespace of the three nodes"),
 )
+#: the nodes' parameters, each a launch argument (but those above)
+OVERRIDES = overrides(skip=tuple(name for name, _, _ in ARGUMENTS))
+PACKAGES = {"traffic_meter": "lyapet_ros", "trigger_monitor": "lyapet_ros",
+            "plant_sim": "lyapet_plant_sim"}
+
+
+class NodeExited(RuntimeError):
+    """A node of the run exited with another code than 0: launch stops with exit code 1."""
 
 
 def params_file(config: str) -> str:
-    """``config`` as a params file: a path as it is, a bare name from the installed share."""
+    """``config`` as a params file: a path as it is, a bare name from the installed share
+    (passed on whether or not it exists: every node then says what is wrong with it)."""
     if os.sep in config or config.endswith((".yaml", ".yml")):
-        return config
+        return os.path.abspath(config)
     return os.path.join(get_package_share_directory("lyapet_ros"), "config",
                         f"{config}.yaml")
 
 
+def ros_arguments(name: str, cfg: str, fixed: dict, given: dict) -> list:
+    """The params file, then the launch's settings for node ``name``, then the overrides
+    given on the command line for the parameters it declares (later ones win)."""
+    args = ["--params-file", cfg]
+    for key, value in fixed.items():
+        args += ["-p", f"{key}:={value}"]
+    for o in OVERRIDES:
+        if name in o.nodes and given.get(o.name, "") != "":
+            args += ["-p", f"{o.name}:={given[o.name]}"]
+    return args
+
+
+def on_exit(name: str):
+    """What launch does when node ``name`` exits (see the module docstring)."""
+    def handler(event, _context):
+        if event.returncode != 0:
+            raise NodeExited(f"{name} exited with code {event.returncode}")
+        if name == "plant_sim":
+            return []                  # the run is over: the meter closes its books
+        return [EmitEvent(event=Shutdown(reason=f"{name} exited"))]
+    return handler
+
+
 def nodes(context):
-    """The three nodes, once the arguments are known."""
-    arg = {name: LaunchConfiguration(name).perform(context) for name, _, _ in ARGUMENTS}
-    cfg = params_file(arg["config"])
-    common = {"auth_key_file": arg["auth_key_file"]}
-    ns = arg["namespace"] or None
-    meter = Node(package="lyapet_ros", executable="traffic_meter", name="traffic_meter",
-                 namespace=ns, output="screen",
-                 parameters=[cfg, {**common, "report": os.path.abspath(arg["report"]),
-                                   "exit_when_complete": True}])
-    monitor = Node(package="lyapet_ros", executable="trigger_monitor",
-                   name="trigger_monitor", namespace=ns, output="screen",
-                   parameters=[cfg, common])
-    plant = Node(package="lyapet_plant_sim", executable="plant_sim", name="plant_sim",
-                 namespace=ns, output="screen",
-                 parameters=[cfg, {**common, "wait_for_subscribers": 2}])
-    over = RegisterEventHandler(OnProcessExit(target_action=meter, on_exit=[
-        EmitEvent(event=Shutdown(reason="the traffic meter wrote its report"))]))
-    return [meter, monitor, plant, over]
+    """The three nodes and their exit handlers, once the arguments are known."""
+    given = {a: LaunchConfiguration(a).perform(context)
+             for a in [n for n, _, _ in ARGUMENTS] + [o.name for o in OVERRIDES]}
+    cfg = params_file(given["config"])
+    key = {"auth_key_file": given["auth_key_file"]} if given["auth_key_file"] else {}
+    fixed = {"traffic_meter": {**key, "report": os.path.abspath(given["report"])},
+             "trigger_monitor": key, "plant_sim": {**key, "wait_for_subscribers": 2}}
+    out = []
+    for name in ("traffic_meter", "trigger_monitor", "plant_sim"):
+        node = Node(package=PACKAGES[name], executable=name, name=name,
+                    namespace=given["namespace"] or None, output="screen",
+                    ros_arguments=ros_arguments(name, cfg, fixed[name], given))
+        out += [node, RegisterEventHandler(OnProcessExit(target_action=node,
+                                                         on_exit=on_exit(name)))]
+    return out
 
 
 def generate_launch_description():
     """The launch description (see the module docstring)."""
     return LaunchDescription(
         [DeclareLaunchArgument(name, default_value=default, description=text)
-         for name, default, text in ARGUMENTS] + [OpaqueFunction(function=nodes)])
+         for name, default, text in ARGUMENTS]
+        + [DeclareLaunchArgument(o.name, default_value="", description=o.description)
+           for o in OVERRIDES]
+        + [OpaqueFunction(function=nodes)])

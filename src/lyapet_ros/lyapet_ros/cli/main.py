@@ -126,7 +126,7 @@ def _run_parser(sub) -> None:
 
 
 def _topic_parser(sub) -> None:
-    topic = sub.add_parser("topic", help="inspect ROS 2 topics (ros2 topic is not on PyPI)",
+    topic = sub.add_parser("topic", help="inspect ROS 2 topics (with the PyPI packages alone)",
                            description="list, echo, hz and events for any ROS 2 topic.")
     verbs = topic.add_subparsers(dest="verb", required=True, parser_class=_Parser)
     tl = verbs.add_parser("list", help="topics in the graph")

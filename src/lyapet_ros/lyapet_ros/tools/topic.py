@@ -1,4 +1,5 @@
-"""``lyapet topic``: list, echo, hz and events for any ROS 2 topic (ros2cli is not on PyPI).
+"""``lyapet topic``: list, echo, hz and events for any ROS 2 topic, with the PyPI packages
+alone (the official ``ros2 topic`` of ``.venv-ros2`` works too: ``scripts/ros2-env.bash``).
 
 Works against any publisher of a common_interfaces type, not only lyapet's: the type is
 taken from the graph and the subscription QoS is matched to the publishers.
