@@ -122,6 +122,33 @@ def test_topic_events_counts_exactly_with_stamps(domain_id, tool):
 
 
 @pytest.mark.ros
+@pytest.mark.parametrize("live", [0, 3])
+def test_topic_events_started_late_marks_the_latched_history(domain_id, tool, live):
+    """Started mid-run, the tool gets a transient-local writer's history in one burst: it
+    is counted and its stamps used, but its arrival times (when the tool started) are not
+    inter-arrival times of the traffic."""
+    t, out = tool
+    latched = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+    pub = Publisher(domain_id, "plain_latched", JointState, latched, joint, count=5 + live)
+    for _ in range(5):
+        pub.publish()                           # before the tool subscribes: history
+    pub.wait_for_reader = True                  # the rest once the tool reads: live
+    pub.node.create_timer(0.05, pub.publish)
+    try:
+        summary = t.events("plain_latched", duration=3.0, live=False)
+    finally:
+        pub.close()
+    assert len(pub.times) == 5 + live
+    assert summary["count"] == 5 + live and summary["history"] == 5
+    assert summary["inter_arrival_by_stamp_s"]["min"] is not None    # every stamp counts
+    by_arrival = summary["inter_arrival_by_arrival_s"]
+    assert (by_arrival["min"] is None) == (live < 2)                 # the live ones only
+    assert f"summary: {5 + live} messages on /plain_latched (5 of them latched history, " \
+           "sent before this subscription: not in the by-arrival statistics)" in out.getvalue()
+
+
+@pytest.mark.ros
 def test_topic_echo_once_and_list(domain_id, tool):
     t, out = tool
     latched = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,

@@ -96,36 +96,61 @@ class TopicTool:
 
     def events(self, topic: str, duration: float = float("inf"), live: bool = True,
                report_every: float = 2.0) -> dict:
+        """Count the messages on ``topic`` with their inter-arrival times, by header stamp
+        and by arrival. A latched history (what a transient-local writer sent before this
+        subscription, delivered in one burst when it matches) is counted and its stamps
+        are used, but it is marked ``history`` and left out of the by-arrival statistics:
+        its arrival times say when the tool started, not how the messages came. History is
+        what its writer sent before the subscription was made (the writer's source stamp,
+        on the hosts' real-time clocks)."""
         stamps: list[float] = []
         arrivals: list[float] = []
+        history = [0]
+        since = time.time_ns()                  # the writers' source stamps: real time
 
-        def cb(msg) -> None:
-            arrivals.append(self.steady.now().nanoseconds * 1e-9)
+        def cb(msg, info) -> None:
+            if (info.get("source_timestamp") or since) < since:
+                history[0] += 1                     # sent before this subscription
+            else:
+                arrivals.append(self.steady.now().nanoseconds * 1e-9)
             h = getattr(msg, "header", None)
             if h is not None:
                 stamps.append(h.stamp.sec + h.stamp.nanosec * 1e-9)
 
         self.subscribe(topic, cb)
+        self._spin_events(duration, live, report_every, stamps, arrivals)
+        summary = {"topic": self.node.resolve_topic_name(topic),
+                   "count": len(arrivals) + history[0], "history": history[0],
+                   "inter_arrival_by_stamp_s": interval_stats(stamps),
+                   "inter_arrival_by_arrival_s": interval_stats(arrivals)}
+        self._print_summary(summary, stamps)
+        return summary
+
+    def _spin_events(self, duration: float, live: bool, report_every: float,
+                     stamps: list, arrivals: list) -> None:
+        """Spin for ``duration`` (or until Ctrl-C), printing a live histogram."""
         end = time.monotonic() + duration
         try:
             while time.monotonic() < end:
                 self.spin_for(min(report_every, end - time.monotonic()))
-                if live and len(arrivals) > 1:
-                    self.out.write(f"{len(arrivals)} messages; inter-arrival (by stamp):\n"
+                n = max(len(stamps), len(arrivals))
+                if live and n > 1:
+                    self.out.write(f"{n} messages; inter-arrival (by stamp):\n"
                                    + text_histogram(_diff(stamps or arrivals)) + "\n")
                     self.out.flush()
         except KeyboardInterrupt:
             pass
-        summary = {"topic": self.node.resolve_topic_name(topic), "count": len(arrivals),
-                   "inter_arrival_by_stamp_s": interval_stats(stamps),
-                   "inter_arrival_by_arrival_s": interval_stats(arrivals)}
-        self.out.write(f"summary: {summary['count']} messages on {summary['topic']}\n"
+
+    def _print_summary(self, summary: dict, stamps: list) -> None:
+        past = summary["history"]
+        note = (f" ({past} of them latched history, sent before this subscription: "
+                f"not in the by-arrival statistics)" if past else "")
+        self.out.write(f"summary: {summary['count']} messages on {summary['topic']}{note}\n"
                        f"  by header stamp: {_fmt(summary['inter_arrival_by_stamp_s'])}\n"
                        f"  by arrival:      {_fmt(summary['inter_arrival_by_arrival_s'])}\n")
         if len(stamps) > 1:
             self.out.write(text_histogram(_diff(stamps)) + "\n")
         self.out.flush()
-        return summary
 
 
 def _diff(t: list[float]) -> list[float]:
