@@ -399,7 +399,6 @@ class TrafficMeter(Node):
             checked=None if session is None or session.step == 1 else (session.states,
                                                                        session.max_ratio))
 
-
     def run_over(self) -> bool:
         """Whether the run is over for the meter's console script (its books are closed:
         :attr:`finished`); the first time, the report is written and the summary ``lyapet

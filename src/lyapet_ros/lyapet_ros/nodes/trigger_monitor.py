@@ -296,15 +296,15 @@ class TriggerMonitor(Node):
         if self._records:                    # wire: lean: the meter rebuilds them
             self.wire.event(t_ns, n, values, self._peer)
 
-
     def run_over(self) -> bool:
         """The run is over for this monitor (:class:`~lyapet_ros.core.run_end.RunEnd`): it
         answered the final sample, the plant has left, and so have the run's other state
         readers (the traffic meter), or 10 s have passed since the plant left."""
-        name = self.resolve_topic_name(topics.STATE.name)
+        def state() -> str:
+            return self.resolve_topic_name(topics.STATE.name)
         return self.ending.over(self.monitor.last_ns, steady_ns(),
-                                lambda: self.count_publishers(name),
-                                lambda: self.count_subscribers(name) - 1)
+                                lambda: self.count_publishers(state()),
+                                lambda: self.count_subscribers(state()) - 1)
 
 
 def main(args=None) -> int:
