@@ -3,6 +3,7 @@ survives, every report tells the truth about what it saw. One test (or more) per
 import json
 import signal
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -346,6 +347,26 @@ def test_a_node_stopped_while_it_starts_exits_0_without_spinning(ros, domain_id)
             p.kill()
             p.communicate()
     assert p.returncode == 0 and "Traceback" not in err, err
+
+
+def test_a_node_takes_one_keyboard_interrupt_however_many_ctrl_cs_come():
+    """A terminal's Ctrl-C and launch's SIGINT come milliseconds apart: the second must not
+    raise again while the node winds down (it did, now and then: exit -2, a traceback
+    from the node's finally, the report never written)."""
+    code = ("import os, signal, sys\n"
+            "from lyapet_plant_sim.node import start_signals\n"
+            "start_signals.interrupt_once()\n"
+            "try:\n"
+            "    os.kill(os.getpid(), signal.SIGINT)\n"
+            "    signal.pause()\n"
+            "except KeyboardInterrupt:\n"
+            "    for _ in range(3):\n"
+            "        os.kill(os.getpid(), signal.SIGINT)   # no second KeyboardInterrupt\n"
+            "    sum(range(10 ** 6))                       # (bytecodes for it to land on)\n"
+            "    print('wound down')\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 0 and p.stdout == "wound down\n", p.stderr
 
 
 # -- 9: the real-time factor achieved ----------------------------------------------------------

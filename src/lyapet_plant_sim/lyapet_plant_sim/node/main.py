@@ -174,8 +174,10 @@ def _init(argv: Sequence[str]) -> str | None:
 
 def _started() -> int | None:
     """The node is built: the signals held meanwhile are let go (the first one is
-    returned), rclpy's handlers installed (SIGINT and SIGTERM end the spin)."""
+    returned), rclpy's handlers installed (SIGINT and SIGTERM end the spin; SIGINT raises
+    one KeyboardInterrupt however many come, :func:`.start_signals.interrupt_once`)."""
     held = start_signals.release()
+    start_signals.interrupt_once()
     install_signal_handlers(SignalHandlerOptions.ALL)
     return held
 

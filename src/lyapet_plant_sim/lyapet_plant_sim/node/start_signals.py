@@ -1,5 +1,5 @@
 """SIGINT and SIGTERM while a node is still starting: held until its start-up checks are
-done, then obeyed.
+done, then obeyed; and while it runs, one KeyboardInterrupt for any number of Ctrl-Cs.
 
 ``ros2 launch`` stops every node with SIGINT as soon as one of them exits. A node that is
 still loading numpy, scipy and rclpy then would die with a ``KeyboardInterrupt``
@@ -7,17 +7,21 @@ traceback, and one whose parameters are wrong would never say so. The console sc
 (:mod:`.console`) call :func:`hold` before anything heavy is imported; :func:`run_node
 <lyapet_plant_sim.node.main.run_node>` calls :func:`release` once the node is built (a
 user error is still its one line and exit code 2) and exits 0 at once when a signal came
-meanwhile. The module imports nothing but the standard library.
+meanwhile. Once it runs, SIGINT raises one KeyboardInterrupt (:func:`interrupt_once`):
+``ros2 launch`` sends its own SIGINT right after the terminal's Ctrl-C, and a second
+KeyboardInterrupt landing while the node winds down would kill it (exit -2, a traceback)
+before its report is written. The module imports nothing but the standard library.
 """
 from __future__ import annotations
 
 import signal
 
-__all__ = ["hold", "release", "SIGNALS"]
+__all__ = ["hold", "release", "interrupt_once", "SIGNALS"]
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 _held: list[int] = []
 _before: dict[int, object] = {}
+_interrupted: list[int] = []
 
 
 def _note(signum: int, _frame) -> None:
@@ -38,3 +42,17 @@ def release() -> int | None:
         signal.signal(sig, handler)
     _before.clear()
     return _held[0] if _held else None
+
+
+def _interrupt(signum: int, _frame) -> None:
+    if not _interrupted:
+        _interrupted.append(signum)
+        raise KeyboardInterrupt
+
+
+def interrupt_once() -> None:
+    """From now on the first SIGINT raises KeyboardInterrupt and later ones do nothing
+    (where SIGINT has Python's default handler; one ignored, as under ``cmd &``, stays
+    ignored)."""
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _interrupt)
