@@ -356,3 +356,16 @@ def test_the_peers_channel_has_many_writers_each_checked_on_its_own():
     old = Signer(KEY, "sim_peers", new_session(T0 - 10))
     rejected_as(v, sign(old, body(), T0 - 5), body(), "replayed")        # a recording
     assert not v.second_sessions and v.rejected == {"replayed": 2}
+
+
+def test_the_run_id_leaves_out_exactly_each_nodes_own_settings():
+    """NODE_LOCAL_PARAMETERS (what the run id leaves out) is every setting of one node
+    alone -- the plant's, the meter's, the relay's, the key's, rclpy's -- and nothing
+    the nodes share."""
+    from dataclasses import fields
+
+    from lyapet_plant_sim.core.run_config import NODE_LOCAL_PARAMETERS, PlantConfig
+    from lyapet_ros.core.node_config import ROS_PARAMETERS, MeterConfig, RelayConfig
+    own = {f.name for c in (PlantConfig, MeterConfig, RelayConfig) for f in fields(c)}
+    assert NODE_LOCAL_PARAMETERS == own | {"auth_key_file", "auth_clock_skew",
+                                           "exit_when_complete"} | ROS_PARAMETERS

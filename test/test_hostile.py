@@ -3,6 +3,7 @@ survives, every report tells the truth about what it saw. One test (or more) per
 import json
 import signal
 import subprocess
+import sys
 import time
 
 import numpy as np
@@ -291,6 +292,82 @@ def test_nodes_exit_0_on_signals_mid_run_however_started(ros, sig, wait_for_samp
                 p.kill()
     for p, (_, err) in zip(procs, outs, strict=True):
         assert p.returncode == 0 and "Traceback" not in err, err[-2000:]
+
+
+def _holds_sigterm(pid: int) -> bool:
+    """Whether process ``pid`` catches SIGTERM (Python itself does not: the console
+    script's first line does, holding SIGINT and SIGTERM while the node loads)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            caught = next(int(ln.split()[1], 16) for ln in f if ln.startswith("SigCgt:"))
+    except (OSError, StopIteration):
+        return False
+    return bool(caught & (1 << (signal.SIGTERM - 1)))
+
+
+@pytest.mark.parametrize("script", ["plant_sim", "trigger_monitor", "traffic_meter",
+                                    "lossy_relay"])
+def test_a_node_stopped_while_it_loads_still_says_what_is_wrong(tmp_path, script):
+    """What ``ros2 launch`` does when one node exits at start: SIGINT to the others while
+    they load numpy, scipy and rclpy. A node holds the signal until its start-up checks
+    are done: its one line and exit 2, not a KeyboardInterrupt traceback."""
+    missing = tmp_path / "nosuch.yaml"
+    p = subprocess.Popen([str(BIN / script), "--ros-args", "--params-file", str(missing)],
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not _holds_sigterm(p.pid) and p.poll() is None:
+            assert time.monotonic() < deadline, "the console script never held SIGTERM"
+            time.sleep(0.002)                         # (polling /proc, not a sync)
+        assert p.poll() is None, "the node exited before it held any signal"
+        p.send_signal(signal.SIGINT)                  # launch's shutdown, while loading
+        err = p.communicate(timeout=60)[1]
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert p.returncode == 2 and "Traceback" not in err, err
+    assert lines == [f"{script}: error: {missing}: cannot read params file: No such file "
+                     "or directory"], err
+
+
+@pytest.mark.ros
+def test_a_node_stopped_while_it_starts_exits_0_without_spinning(ros, domain_id):
+    p = subprocess.Popen([str(BIN / "trigger_monitor"), "--ros-args", "--params-file",
+                          str(CONFIG / "acc_distance.yaml")], stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while not _holds_sigterm(p.pid) and p.poll() is None:
+            assert time.monotonic() < deadline, "the console script never held SIGTERM"
+            time.sleep(0.002)                         # (polling /proc, not a sync)
+        p.send_signal(signal.SIGTERM)
+        err = p.communicate(timeout=60)[1]
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.communicate()
+    assert p.returncode == 0 and "Traceback" not in err, err
+
+
+def test_a_node_takes_one_keyboard_interrupt_however_many_ctrl_cs_come():
+    """A terminal's Ctrl-C and launch's SIGINT come milliseconds apart: the second must not
+    raise again while the node winds down (it did, now and then: exit -2, a traceback
+    from the node's finally, the report never written)."""
+    code = ("import os, signal, sys\n"
+            "from lyapet_plant_sim.node import start_signals\n"
+            "start_signals.interrupt_once()\n"
+            "try:\n"
+            "    os.kill(os.getpid(), signal.SIGINT)\n"
+            "    signal.pause()\n"
+            "except KeyboardInterrupt:\n"
+            "    for _ in range(3):\n"
+            "        os.kill(os.getpid(), signal.SIGINT)   # no second KeyboardInterrupt\n"
+            "    sum(range(10 ** 6))                       # (bytecodes for it to land on)\n"
+            "    print('wound down')\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                       timeout=60)
+    assert p.returncode == 0 and p.stdout == "wound down\n", p.stderr
 
 
 # -- 9: the real-time factor achieved ----------------------------------------------------------

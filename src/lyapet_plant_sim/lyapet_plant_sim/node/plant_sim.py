@@ -25,7 +25,7 @@ from sensor_msgs.msg import TimeReference
 from lyapet_plant_sim.core.actuator import ActuatorLimits
 from lyapet_plant_sim.core.flow import IntegrationError, ZohPropagator
 from lyapet_plant_sim.core.models import MODELS
-from lyapet_plant_sim.core.params import ParameterError, node_usage
+from lyapet_plant_sim.core.params import node_usage
 from lyapet_plant_sim.core.plant_loop import (
     ControlGate,
     LockstepHandshake,
@@ -113,12 +113,7 @@ class PlantSim(ControlIntake, PeerIntake, Node):
         record_node_arguments(self, kwargs.get("cli_args"), kwargs.get("parameter_overrides"))
         self.run, self.model, model_params = declare_run(self)
         self.config = PlantConfig(**declare_dataclass(self, PlantConfig))
-        if not self.run.x0:
-            raise ParameterError("x0", [], f"{self.model.n_states} finite numbers "
-                                 f"({', '.join(self.model.state_names)})")
         h = self.run.sample_period
-        if self.k_final < 1:
-            raise ParameterError("sample_period", h, f"at most t_end = {self.run.t_end}")
         self.plant = SampledPlant(ZohPropagator(self.model, model_params), self.run.x0, h,
                                   playout_delay(self.run.delay_bound, h),
                                   ActuatorLimits.of(self.model, self.config.u_min,

@@ -37,6 +37,12 @@ class MonitorConfig(StrategyOptions):
                                         "while a signed run goes on (they are not "
                                         "authenticated: any node on the domain could); "
                                         "unsigned runs always allow it")
+    exit_when_complete: bool = param(True, "console scripts: exit 0 once the run is over "
+                                     "-- the meter when its books are closed (summary "
+                                     "printed, report written), the monitor when it has "
+                                     "answered the final sample, the plant has left and "
+                                     "so have the run's other state readers (at most 10 s "
+                                     "later); false: keep running for a next run")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -47,10 +53,6 @@ class MeterConfig:
     """Settings of the traffic meter."""
 
     report: str = param("", "write the JSON report here when the run is over ('' = no)")
-    exit_when_complete: bool = param(False, "exit once the report is written (console "
-                                     "script): when every control and event record of "
-                                     "the run is in, or settle_timeout after the final "
-                                     "sample")
     settle_timeout: float = param(5.0, "after the final sample, wait this many wall seconds "
                                   "for missing controls and events before the run ends "
                                   "incomplete", low=0.0, low_open=True)
