@@ -35,8 +35,10 @@ ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / "config"
 BIN = Path(sys.executable).parent
 
-# domains 1..100, offset by the process id so that concurrent runs rarely meet
-_DOMAINS = itertools.count((os.getpid() * 7) % 50)
+# domains 1..100 (LYAPET_TEST_DOMAINS=LO-HI narrows them, for suites run side by side),
+# offset by the process id so that concurrent runs rarely meet
+_LO, _HI = (int(x) for x in os.environ.get("LYAPET_TEST_DOMAINS", "1-100").split("-"))
+_DOMAINS = itertools.count((os.getpid() * 7) % (_HI - _LO + 1))
 
 
 def pytest_addoption(parser):
@@ -113,7 +115,7 @@ def key(tmp_path):
 @pytest.fixture
 def domain_id(monkeypatch) -> int:
     """A ROS_DOMAIN_ID of this test's own (also exported for child processes)."""
-    d = 1 + next(_DOMAINS) % 100
+    d = _LO + next(_DOMAINS) % (_HI - _LO + 1)
     monkeypatch.setenv("ROS_DOMAIN_ID", str(d))
     return d
 
