@@ -15,7 +15,6 @@ the nodes run the same scenario (:meth:`Scenario.ros_overrides`). The module is 
 from __future__ import annotations
 
 import os
-import sys
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields, replace
 from functools import cached_property
@@ -41,6 +40,7 @@ from lyapet_ros.core.node_config import MonitorConfig, known_parameters
 from lyapet_ros.core.result import RunResult
 from lyapet_ros.core.strategies import make_strategy
 from lyapet_ros.core.trigger import OutOfDomain, Rule, check_state
+from lyapet_ros.offline.installed import installed_config_dirs
 from lyapet_ros.offline.recorder import SimConfig
 from lyapet_ros.offline.simulate import simulate
 
@@ -135,16 +135,11 @@ class Scenario:
 
 
 def scenario_dirs() -> list[Path]:
-    """Where scenario names are looked up: ./config, the source tree, the install share."""
-    dirs = [Path.cwd() / "config", Path(__file__).resolve().parents[3] / "config"]
-    prefixes = os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) + [sys.prefix]
-    dirs += [Path(p) / "share" / "lyapet_ros" / "config" for p in prefixes if p]
-    seen, out = set(), []
-    for d in dirs:
-        if d.is_dir() and d.resolve() not in seen:
-            seen.add(d.resolve())
-            out.append(d)
-    return out
+    """Where scenario names are looked up: ./config, then the scenario files the package
+    installed (``share/lyapet_ros/config``: :func:`~.installed.installed_config_dirs`)."""
+    out = [Path.cwd() / "config"] if (Path.cwd() / "config").is_dir() else []
+    return out + [d for d in installed_config_dirs()
+                  if not out or d.resolve() != out[0].resolve()]
 
 
 def find_scenario(name_or_path: str) -> Path:
@@ -158,7 +153,12 @@ def find_scenario(name_or_path: str) -> Path:
         cand = d / f"{name_or_path}.yaml"
         if cand.is_file():
             return cand
-    known = sorted({f.stem for d in scenario_dirs() for f in d.glob("*.yaml")})
+    dirs = scenario_dirs()
+    known = sorted({f.stem for d in dirs for f in d.glob("*.yaml")})
+    if not known:
+        raise ParameterError("scenario", name_or_path, "a params file (no scenario files "
+                             "found: none in ./config, and share/lyapet_ros/config is not "
+                             "installed)")
     raise ParameterError("scenario", name_or_path,
                          "a params file or one of " + ", ".join(map(repr, known)))
 
