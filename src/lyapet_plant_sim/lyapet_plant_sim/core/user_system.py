@@ -27,13 +27,23 @@ Functions may take one point (1-D arrays) or broadcast over leading axes; lyapet
 which at load time, comparing a batch call with calls point by point, and loops where a
 function does not broadcast. Anything missing, a call that raises or a result of the wrong
 shape is refused at load with :class:`~lyapet_plant_sim.core.params.ParameterError` naming
-``model_params.entry`` and what is wrong. The module is ROS-free.
+``model_params.entry`` and what is wrong; so is a factory or member that raises
+``SystemExit`` (``entry: builtins:exit``), and a gamma that is not positive where it is
+probed (v = 0.5, 1, 2.5).
+
+An entry is code: loading it runs the module in every process that loads it (each node
+that needs the dynamics or the CLF, the command line). A file entry is refused unless it
+is trusted as ssh trusts a key file: owned by the user (or root), not writable by group
+or others, in a directory that others cannot write to (unless it is sticky, as ``/tmp``).
+The module is ROS-free.
 """
 from __future__ import annotations
 
 import importlib
 import importlib.metadata
 import importlib.util
+import os
+import stat
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -52,6 +62,9 @@ ENTRY_POINT_GROUP = "lyapet.systems"
 REQUIRED = ("state_names", "input_names", "f", "V", "grad_V", "U", "gamma")
 
 _LOADED: dict[tuple, UserSystem] = {}
+#: what the user's code may raise that is refused as a user error (SystemExit too: a
+#: factory that exits must not end the process with status 0 and no word)
+_USER_ERRORS = (Exception, SystemExit)
 
 
 @dataclass(frozen=True)
@@ -77,6 +90,7 @@ class PythonParams:
 
 
 def _refuse(entry: str, what: str) -> ParameterError:
+    what = " ".join(what.split())          # one line, whatever the user's message holds
     return ParameterError("entry", entry, f"a system factory (docs/your_system.md): {what}")
 
 
@@ -92,7 +106,7 @@ def _factory(entry: str) -> Callable[..., Any]:
                                  f"group {ENTRY_POINT_GROUP}")
         try:
             return found[0].load()
-        except Exception as e:  # noqa: BLE001 - a broken plug-in is a user error
+        except _USER_ERRORS as e:  # a broken plug-in is a user error
             raise _refuse(entry, f"loading it raised {type(e).__name__}: {e}") from None
     where, _, attr = entry.rpartition(":")
     try:
@@ -100,6 +114,7 @@ def _factory(entry: str) -> Callable[..., Any]:
             path = Path(where).resolve()
             if not path.is_file():
                 raise _refuse(entry, f"no file {path}")
+            _trusted(entry, path)
             spec = importlib.util.spec_from_file_location(f"lyapet_user_{path.stem}", path)
             module = importlib.util.module_from_spec(spec)
             sys.modules[spec.name] = module
@@ -108,12 +123,29 @@ def _factory(entry: str) -> Callable[..., Any]:
             module = importlib.import_module(where)
     except ParameterError:
         raise
-    except Exception as e:  # noqa: BLE001 - the user's module: any failure is refused
+    except _USER_ERRORS as e:  # the user's module: any failure is refused
         raise _refuse(entry, f"importing {where} raised {type(e).__name__}: {e}") from None
     fn = getattr(module, attr, None)
     if not callable(fn):
         raise _refuse(entry, f"{where} has no callable {attr!r}")
     return fn
+
+
+def _trusted(entry: str, path: Path) -> None:
+    """Refuse a file entry others could have written (see the module notes)."""
+    st, me = path.stat(), os.geteuid()
+    if st.st_mode & 0o022:
+        raise _refuse(entry, f"{path} is writable by group or others (mode "
+                             f"{stat.S_IMODE(st.st_mode):04o}); it runs as your code: "
+                             f"chmod go-w {path}")
+    if st.st_uid not in (me, 0):
+        raise _refuse(entry, f"{path} is owned by uid {st.st_uid}, not by you (uid {me}) "
+                             f"or root; it runs as your code")
+    d = path.parent.stat()
+    if d.st_mode & 0o022 and not d.st_mode & stat.S_ISVTX:
+        raise _refuse(entry, f"its directory {path.parent} is writable by group or others "
+                             f"(mode {stat.S_IMODE(d.st_mode):04o}) and not sticky: anyone "
+                             f"allowed could replace the file")
 
 
 def load_system(entry: str, params: tuple = ()) -> UserSystem:
@@ -130,7 +162,7 @@ def load_system(entry: str, params: tuple = ()) -> UserSystem:
         factory = _factory(entry)
         try:
             obj = factory(np.array(params, dtype=float)) if params else factory()
-        except Exception as e:  # noqa: BLE001
+        except _USER_ERRORS as e:
             raise _refuse(entry, f"the factory raised {type(e).__name__}: {e}") from None
         _LOADED[key] = UserSystem(entry, obj)
     return _LOADED[key]
@@ -172,8 +204,13 @@ class UserSystem:
         self._grad_V = self._vector_fn("grad_V", obj.grad_V, (n,), X)
         self._U = self._vector_fn("U", obj.U, (m,), X)
         self._gamma = obj.gamma
-        self._gamma_batched = self._batched("gamma", obj.gamma, (), np.array([0.5, 1.0, 2.5]),
-                                            scalar=True)
+        probes = np.array([0.5, 1.0, 2.5])
+        self._gamma_batched = self._batched("gamma", obj.gamma, (), probes, scalar=True)
+        g = self.gamma(probes)
+        if not np.all(np.isfinite(g) & (g > 0)):
+            bad = int(np.flatnonzero(~(np.isfinite(g) & (g > 0)))[0])
+            raise _refuse(entry, f"gamma({probes[bad]:g}) = {g[bad]:g}: gamma must be "
+                                 f"positive for v > 0 (a rate function, eq. (inf-u-gamma))")
         self.Gamma = self.Gamma_inv = None
         if callable(getattr(obj, "Gamma", None)) and callable(getattr(obj, "Gamma_inv", None)):
             self.Gamma = self._scalar("Gamma", obj.Gamma, 2.0)
@@ -182,25 +219,42 @@ class UserSystem:
         self.Gamma_high = float(getattr(obj, "Gamma_high", np.inf))
 
     # -- the protocol, broadcasting over leading axes -----------------------------------
+    # (a call that raises at run time is refused as at load: ParameterError naming
+    # model_params.entry, the function and what it raised; never a bare traceback)
     def f(self, t: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """x' = f(t, x, u, params), shape of ``x``."""
-        return _broadcast(lambda a, b: self._f(t, a, b, self.params), (len(self.state_names),),
-                          self._f_batched, x, u)
+        return self._guarded(f"f at t = {t:g}", lambda: _broadcast(
+            lambda a, b: self._f(t, a, b, self.params), (len(self.state_names),),
+            self._f_batched, x, u))
 
     def V(self, x: np.ndarray) -> np.ndarray:
         """V(x), shape ``x.shape[:-1]``."""
-        return self._V(x)
+        return self._guarded("V", lambda: self._V(x))
 
     def grad_V(self, x: np.ndarray) -> np.ndarray:
         """V'(x), shape of ``x``."""
-        return self._grad_V(x)
+        return self._guarded("grad_V", lambda: self._grad_V(x))
 
     def U(self, x: np.ndarray) -> np.ndarray:
         """U(x), shape ``x.shape[:-1] + (m,)``."""
-        return self._U(x)
+        return self._guarded("U", lambda: self._U(x))
 
     def gamma(self, v) -> np.ndarray:
         """gamma(v), shape of ``v``."""
+        return self._guarded("gamma", lambda: self._gamma_of(v))
+
+    def _guarded(self, what: str, call: Callable[[], np.ndarray]) -> np.ndarray:
+        try:
+            return call()
+        except ParameterError:
+            raise
+        except _USER_ERRORS as e:
+            raise ParameterError("model_params.entry", self.entry, "a system whose "
+                                 "functions do not raise (docs/your_system.md): " + " ".join(
+                                     f"{what} raised {type(e).__name__}: {e}".split())
+                                 ) from None
+
+    def _gamma_of(self, v) -> np.ndarray:
         v = np.asarray(v, dtype=float)
         if v.ndim == 0:
             return np.asarray(self._gamma(float(v)), dtype=float).reshape(())
@@ -223,7 +277,7 @@ class UserSystem:
     def _scalar(self, key: str, fn: Callable, probe: float) -> Callable:
         try:
             value = np.asarray(fn(probe), dtype=float)
-        except Exception as e:  # noqa: BLE001
+        except _USER_ERRORS as e:
             raise _refuse(self.entry, f"{key}({probe:g}) raised {type(e).__name__}: {e}"
                           ) from None
         if value.shape not in ((), (1,)):
@@ -243,7 +297,7 @@ class UserSystem:
             args = tuple(float(a) for a in args) if scalar else args
             try:
                 out = np.asarray(fn(*args), dtype=float)
-            except Exception as e:  # noqa: BLE001 - the user's code: any failure is refused
+            except _USER_ERRORS as e:  # the user's code: any failure is refused
                 raise _refuse(self.entry, f"{key}({', '.join(map(_show, args))}) raised "
                                           f"{type(e).__name__}: {e}") from None
             if out.shape != shape and not (shape == () and out.shape == (1,)):
@@ -253,7 +307,7 @@ class UserSystem:
         expected = np.stack(rows)
         try:
             batch = np.asarray(fn(*probes), dtype=float)
-        except Exception:  # noqa: BLE001 - it takes one point at a time
+        except _USER_ERRORS:  # it takes one point at a time
             return False
         return batch.shape == expected.shape and bool(np.allclose(
             batch, expected, rtol=1e-12, atol=1e-300, equal_nan=True))

@@ -15,6 +15,7 @@ import os
 import signal
 import sys
 import tempfile
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 
@@ -133,7 +134,8 @@ def run_node(prog: str, make_node: Callable[..., Node], args: list | None = None
     sys.stderr.write(held[0])
     node = None
     try:
-        node = make_node(**node_options(wire_given(argv, prog)))   # wire: lean's nodes
+        with _stoppable(rclpy.get_default_context()):     # (a user's factory may loop)
+            node = make_node(**node_options(wire_given(argv, prog)))   # wire: lean's nodes
         # one executor for the node's life (rclpy.spin_once(node) adds and removes the node
         # on the global executor at every call: a flood of forged messages, each a callback,
         # then costs a millisecond apiece); the C++ EventsExecutor, as lyapet run uses
@@ -156,6 +158,33 @@ def run_node(prog: str, make_node: Callable[..., Node], args: list | None = None
         _close(node, on_exit)
         rclpy.try_shutdown()
     return 1 if node is not None and failed(node) else 0
+
+
+@contextmanager
+def _stoppable(context) -> Iterator[None]:
+    """While the node is built (it may load a user's system: a factory that loops or
+    sleeps), a SIGINT or SIGTERM stops it. rclpy's handlers only shut the context down,
+    which Python code never sees; a watcher then interrupts the main thread with SIGUSR1,
+    whose handler here raises ``KeyboardInterrupt``."""
+    def stop(signum, frame) -> None:
+        raise KeyboardInterrupt
+    old = signal.signal(signal.SIGUSR1, stop)
+    done = threading.Event()
+    main = threading.main_thread().ident
+
+    def watch() -> None:
+        while not done.wait(0.05):
+            if not context.ok():
+                signal.pthread_kill(main, signal.SIGUSR1)
+                return
+    watcher = threading.Thread(target=watch, name="lyapet-stoppable", daemon=True)
+    watcher.start()
+    try:
+        yield
+    finally:
+        done.set()
+        watcher.join()
+        signal.signal(signal.SIGUSR1, old)
 
 
 def _ignore_interrupts() -> None:

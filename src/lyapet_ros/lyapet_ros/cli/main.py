@@ -18,6 +18,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from lyapet_plant_sim.core.flow import IntegrationError
 from lyapet_plant_sim.core.numerics import quiet_overflow
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_plant_sim.core.params_file import ConfigError
@@ -27,16 +28,18 @@ from lyapet_plant_sim.wire.auth import write_key
 from lyapet_ros.cli.args import check_horizon, check_timeout, delay_trace, timeout_option
 from lyapet_ros.cli.args import param_option as _param_option
 from lyapet_ros.cli.checks import check_option, checked
+from lyapet_ros.cli.deadline import DeadlinePassed, wall_limit
 from lyapet_ros.cli.fleet import cmd_fleet, fleet_parser
 from lyapet_ros.cli.margin import cmd_margin, margin_parser
 from lyapet_ros.cli.net import cmd_net, net_parser
 from lyapet_ros.cli.outputs import PLOT_SUFFIXES, output_path, write_output
 from lyapet_ros.core.node_config import MonitorConfig
 from lyapet_ros.core.result import RunResult, write_json
-from lyapet_ros.core.trigger import CheckedRule
+from lyapet_ros.core.trigger import CheckedRule, OutOfDomain
 from lyapet_ros.offline.recorder import SimConfig
 from lyapet_ros.offline.scenario import OFFLINE_SECTION, Scenario, load_scenario
 from lyapet_ros.report.compare import compare, format_markdown, format_text
+from lyapet_ros.report.parallel import WorkerFailed
 from lyapet_ros.report.plot import plot_compare, plot_report
 from lyapet_ros.report.text import (
     actuation_lines,
@@ -273,6 +276,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         "3 processes" if args.processes else "one process, one executor")
 
 
+#: wall seconds that loading the scenario and the offline reference may take without
+#: --timeout (the start-up allowance of the runner's default timeout)
+START_LIMIT = 120.0
+
+
 def _run_and_report(args: argparse.Namespace, options, mode: str,
                     more: Callable[[], dict] = dict) -> int:
     """Run the scenario over DDS, print the traffic next to the offline reference, write the
@@ -281,11 +289,18 @@ def _run_and_report(args: argparse.Namespace, options, mode: str,
     from lyapet_ros.tools.runner import RunError, run_dds
 
     check_timeout(args.timeout)
-    scen = _load(args, clock_mode=args.clock_mode, real_time_factor=args.real_time_factor,
-                 sample_period=args.sample_period, wire=args.wire)
-    check_horizon(scen.run.t_end, scen.run.sample_period)
-    _check_budget(scen, scen.sim_config(check_period=scen.run.sample_period))
-    ref = scen.reference()
+    with wall_limit(args.timeout or START_LIMIT, f"--timeout {args.timeout:g} s" if
+                    args.timeout else f"the {START_LIMIT:g} s start-up limit of the default "
+                    "timeout (give --timeout)") as limit:
+        limit.phase = f"loading the scenario {args.config}"
+        scen = _load(args, clock_mode=args.clock_mode, real_time_factor=args.real_time_factor,
+                     sample_period=args.sample_period, wire=args.wire)
+        check_horizon(scen.run.t_end, scen.run.sample_period)
+        _check_budget(scen, scen.sim_config(check_period=scen.run.sample_period))
+        limit.phase = "computing the offline reference"
+        ref = scen.reference()
+    if args.timeout:                     # the run has what loading and the reference left
+        options = replace(options, timeout=limit.left())
     try:
         result = run_dds(scen, options)
     except RunError as e:
@@ -344,10 +359,16 @@ def _cmd_plot(args: argparse.Namespace) -> int:
         raise ConfigError(f"{path}: not a JSON report (not UTF-8 text)") from None
     except json.JSONDecodeError as e:
         raise ConfigError(f"{path}:{e.lineno}: not a JSON report: {e.msg}") from None
-    except (KeyError, TypeError, ValueError, AttributeError):
+    except RecursionError:
+        raise ConfigError(f"{path}: not a JSON report (nested too deeply)") from None
+    except (KeyError, TypeError, ValueError, AttributeError) as e:
         raise ConfigError(f"{path}: not a lyapet run report (keys or values of another "
-                          f"schema)") from None
-    write_output(out, lambda p: plot_report(result, p))
+                          f"schema: " + " ".join(str(e).split())[:200] + ")") from None
+    try:
+        write_output(out, lambda p: plot_report(result, p))
+    except (TypeError, ValueError, IndexError, OverflowError) as e:
+        raise ConfigError(f"{path}: a report that cannot be plotted ({type(e).__name__}: "
+                          + " ".join(str(e).split())[:200] + ")") from None
     print(f"plot: {out}")
     return 0
 
@@ -375,8 +396,9 @@ COMMANDS = {"simulate": _cmd_simulate, "margin": lambda a: cmd_margin(a, _load),
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``lyapet`` console script: 0, 1 for a run that failed, 2 for a
-    user error (one line), 130 when interrupted (Ctrl-C or SIGTERM)."""
+    """Entry point of the ``lyapet`` console script: 0, 1 for a run that failed (a timeout,
+    a compare worker that died), 2 for a user error (one line; a model whose run cannot go
+    on, a user's function that raises), 130 when interrupted (Ctrl-C or SIGTERM)."""
     args = build_parser().parse_args(argv)
     interrupt.install()
     quiet_overflow()
@@ -385,6 +407,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         return COMMANDS[args.command](args)
     except (ParameterError, ConfigError) as e:
         print(f"lyapet: error: {e}", file=sys.stderr)
+        return 2
+    except DeadlinePassed as e:
+        print(f"lyapet: error: {e}", file=sys.stderr)
+        return 1
+    except WorkerFailed as e:                 # lyapet compare: a row's worker, named
+        print(f"lyapet: error: {e}", file=sys.stderr)
+        return 2 if e.user else 1
+    except (IntegrationError, OutOfDomain) as e:    # the model left the finite numbers
+        print("lyapet: error: the run cannot go on: " + " ".join(str(e).split()),
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("lyapet: interrupted", file=sys.stderr)

@@ -7,26 +7,28 @@ guarantee"), predictive, the Tabuada and Seuret baselines where they apply, and 
 continuous-time controller. Each rule states the dwell time the theory guarantees it.
 Guaranteed variants whose period is far below the horizon are capped at ``max_events``
 and say so in their status. The offline rows run in parallel worker processes (one per
-core, numpy on one thread each); a DDS run per row is made afterwards, one at a time, by
-the function the caller passes (the command line passes the runner's), so this module
-stays ROS-free.
+core, numpy on one thread each, a process per row: :mod:`.parallel`), so a worker that dies
+or a row that raises ends the comparison at once with :class:`~.parallel.WorkerFailed`
+naming its strategy; a DDS run per row is made afterwards, one at a time, by the function
+the caller passes (the command line passes the runner's), so this module stays ROS-free.
 """
 from __future__ import annotations
 
 import math
-import multiprocessing
 import os
 import signal
 from collections.abc import Callable
 
 import numpy as np
 
+from lyapet_plant_sim.core.flow import IntegrationError
 from lyapet_plant_sim.core.numerics import one_thread
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_ros.core import dwell
 from lyapet_ros.core.result import RunResult, interval_stats, paper_metrics
 from lyapet_ros.core.strategies import STRATEGIES, Variant, check_strategy
 from lyapet_ros.offline.scenario import Scenario
+from lyapet_ros.report.parallel import Job, run_parallel
 from lyapet_ros.report.text import fmt, format_table
 
 __all__ = ["variants", "compare", "format_markdown", "format_text"]
@@ -95,16 +97,11 @@ def compare(scen: Scenario, max_events: int = 5000, dds: DdsRun | None = None,
     """
     vs = variants(scen)
     n = workers or os.cpu_count() or 1
-    pool = multiprocessing.get_context("fork").Pool(min(n, len(vs) + 1),
-                                                    initializer=_worker_init)
-    try:                  # an interrupt (or an error) ends every worker, never waits on one
-        tmin_job = pool.apply_async(_tau_min, (scen,))
-        jobs = [pool.apply_async(_offline_row, (scen, v, max_events)) for v in vs]
-        tmin, rows = tmin_job.get(), [j.get() for j in jobs]
-        pool.close()
-    finally:
-        pool.terminate()
-        pool.join()
+    # an interrupt, an error or a dead worker ends every worker, never waits on one
+    tmin, *rows = run_parallel(
+        [Job("tau_min(x0)", _tau_min, (scen,))]
+        + [Job(f"strategy {v.label!r}", _offline_row, (scen, v, max_events)) for v in vs],
+        n, init=_worker_init, user_errors=(IntegrationError,))
     for row in rows:
         b = row["guaranteed_dwell_s"]
         if b is not None and math.isnan(b):

@@ -401,8 +401,8 @@ def _run_processes(scenario: Scenario, options: RunOptions) -> RunResult:
                     p.kill()
                     p.wait()
         if not (tmp / "report.json").exists():
-            raise RunError(f"{failure}: the traffic meter wrote no report" if failure else
-                           "the traffic meter wrote no report")
+            raise RunError((f"{failure}: the traffic meter wrote no report" if failure else
+                            "the traffic meter wrote no report") + _logs(procs, tmp))
         res = RunResult.from_json(json.loads((tmp / "report.json").read_text()))
         stats = {n: node_stats(n, json.loads((tmp / f"{n}.stats.json").read_text()))
                  for n in _NODES if (tmp / f"{n}.stats.json").exists()}
@@ -423,13 +423,8 @@ def _exit_text(name: str, code: int) -> str:
 def _supervise(procs: dict, deadline: float, log_dir: Path, rss: dict) -> str | None:
     """Wait until the plant and the meter have exited; None when both ended as they should,
     else why the run failed: a node that died or exited early (noticed within 20 ms,
-    named with its signal or exit code).
-
-    Raises
-    ------
-    RunError
-        The run took longer than the deadline (every node's stderr attached).
-    """
+    named with its signal or exit code), or the deadline passed (the nodes still
+    running named; the caller stops them and the meter writes what it has)."""
     # how the plant and the meter may end (a plant that failed exits 1; the meter's report
     # says why); any other exit, and any exit of the monitor before them, is a failure
     ending = {"plant_sim": (0, 1, -signal.SIGINT), "traffic_meter": (0, -signal.SIGINT)}
@@ -443,12 +438,16 @@ def _supervise(procs: dict, deadline: float, log_dir: Path, rss: dict) -> str | 
         if all(procs[n].poll() is not None for n in ending):
             return None
         if time.monotonic() > deadline:
-            logs = "\n".join(f"--- {n} stderr:\n" + _tail(log_dir / f"{n}.stderr")
-                             for n in procs)
             running = ", ".join(n for n in procs if procs[n].poll() is None)
-            raise RunError(f"the run did not finish in time (still running: {running})\n"
-                           f"{logs}")
+            return f"the run did not finish in time (still running: {running})"
         time.sleep(0.02)
+
+
+def _logs(procs: dict, log_dir: Path) -> str:
+    """The tail of every node's stderr that has something in it (none: "")."""
+    tails = {n: _tail(log_dir / f"{n}.stderr").strip() for n in procs}
+    return "".join(f"\n--- {n} stderr:\n{t}" for n, t in tails.items()
+                   if t and t != "(none)")
 
 
 def _peak_rss_kb(pid: int) -> int:

@@ -1,0 +1,130 @@
+"""Calls in forked worker processes, at most ``workers`` at a time, one process per call
+(``lyapet compare``'s rows). ROS-free.
+
+Each call knows its label (a strategy's name), so a worker that dies (SIGKILL, the OOM
+killer) is noticed at once -- the pipe of its result closes -- and named:
+:class:`WorkerFailed`, the other workers ended. An exception raised in a worker comes back
+as one line, its type and message, with the label (its traceback stays in the worker).
+"""
+from __future__ import annotations
+
+import multiprocessing
+import signal
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from multiprocessing.connection import Connection, wait
+from typing import Any
+
+__all__ = ["Job", "WorkerFailed", "run_parallel"]
+
+
+@dataclass(frozen=True)
+class Job:
+    """One call: ``fn(*args)`` in a worker, ``label`` naming it in errors."""
+
+    label: str
+    fn: Callable[..., Any]
+    args: tuple = ()
+
+
+class WorkerFailed(RuntimeError):
+    """A worker died, or its call raised.
+
+    Attributes
+    ----------
+    label : str
+        The job's label.
+    kind : str
+        ``died`` (the worker ended without a result), or the name of the exception class
+        the call raised.
+    user : bool
+        The exception is a user error (a :class:`ValueError`, which the parameter errors
+        and refusals of the core derive from, or one of ``user_errors``).
+    """
+
+    def __init__(self, label: str, kind: str, detail: str, user: bool = False):
+        self.label, self.kind, self.detail, self.user = label, kind, detail, user
+        super().__init__(f"{label}: {detail}")
+
+
+def _serve(conn: Connection, init: Callable[[], None] | None, jobs: Sequence[Job],
+           user_errors: tuple) -> None:
+    """A worker: run the jobs the parent names by index (the list came with the fork)
+    until it sends None."""
+    if init is not None:
+        init()
+    while True:
+        try:
+            i = conn.recv()
+        except EOFError:
+            return
+        if i is None:
+            return
+        try:
+            out = ("ok", jobs[i].fn(*jobs[i].args))
+        except Exception as e:  # noqa: BLE001 - every failure goes back to the parent
+            text = " ".join(str(e).split()) or type(e).__name__
+            out = ("error", type(e).__name__, text, isinstance(e, (ValueError, *user_errors)))
+        conn.send(out)
+
+
+def _death(proc) -> str:
+    proc.join(5.0)
+    code = proc.exitcode
+    if code is None:
+        return "the worker stopped answering"
+    if code < 0:
+        return f"the worker was killed by {signal.Signals(-code).name}"
+    return f"the worker exited with code {code} before it answered"
+
+
+def run_parallel(jobs: Sequence[Job], workers: int, init: Callable[[], None] | None = None,
+                 user_errors: tuple = ()) -> list:
+    """``[job.fn(*job.args) for job in jobs]`` in at most ``workers`` forked processes
+    (``init`` runs first in each; a worker keeps what it computed, caches too, from one
+    job to the next).
+
+    Raises
+    ------
+    WorkerFailed
+        The first worker that died or raised, named by its job's label; the others are
+        terminated (also on any other exception, ``KeyboardInterrupt`` included).
+    """
+    ctx = multiprocessing.get_context("fork")
+    results: list = [None] * len(jobs)
+    pending = list(range(len(jobs)))
+    procs, busy = [], {}                     # busy: the parent's end -> (job, process)
+    try:
+        for _ in range(min(max(workers, 1), len(jobs))):
+            mine, theirs = ctx.Pipe()
+            proc = ctx.Process(target=_serve, args=(theirs, init, jobs, user_errors),
+                               daemon=True)
+            proc.start()
+            theirs.close()                   # the worker's end only: EOF when it is gone
+            procs.append(proc)
+            i = pending.pop(0)
+            mine.send(i)
+            busy[mine] = (i, proc)
+        while busy:
+            for conn in wait(list(busy)):
+                i, proc = busy.pop(conn)
+                try:
+                    out = conn.recv()
+                except EOFError:
+                    raise WorkerFailed(jobs[i].label, "died", _death(proc)) from None
+                if out[0] == "error":
+                    raise WorkerFailed(jobs[i].label, out[1], f"{out[1]}: {out[2]}", out[3])
+                results[i] = out[1]
+                if pending:
+                    busy[conn] = (pending[0], proc)
+                    conn.send(pending.pop(0))
+                else:
+                    conn.send(None)
+                    conn.close()
+    finally:
+        for proc in procs:
+            if proc.is_alive():
+                proc.terminate()
+        for proc in procs:
+            proc.join()
+    return results
