@@ -40,7 +40,7 @@ def cmd_margin(args: argparse.Namespace, load: Callable) -> int:
                              "--json)")
     if not 0 < args.search_to <= 10:
         raise ParameterError("--search-to", args.search_to, "0 < S <= 10")
-    names = [s for s in args.strategies.split(",") if s]
+    names = list(dict.fromkeys(s for s in args.strategies.split(",") if s))   # each once
     bad = [s for s in names if s not in MARGIN_STRATEGIES]
     if bad or not names:
         raise ParameterError("--strategies", args.strategies, "a comma-separated list of "
@@ -48,6 +48,10 @@ def cmd_margin(args: argparse.Namespace, load: Callable) -> int:
     scen = load(args)
     bound = scen.run.delay_bound or 0.05
     h = scen.run.sample_period
+    budget = scen.sim_config(check_period=h).max_samples     # every run is sampled at h
+    if scen.run.t_end / h > budget:
+        raise ParameterError("--t-end", scen.run.t_end, f"t_end / sample_period <= {budget} "
+                             f"(at most {budget * h:g} s)")
     print(f"scenario {scen.name}: h = {h:g} s, t_end {scen.run.t_end:g} s; delays tried on "
           f"the sample grid up to {args.search_to:g} s (empirical: bisection, this x0)")
     rows, out = [], []

@@ -229,13 +229,21 @@ class RunResult:
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> RunResult:
-        """A result back from :meth:`to_json` data.
+        """A result back from :meth:`to_json` data: every key of the schema and no other,
+        arrays of consistent lengths, a finite horizon.
 
         Raises
         ------
         KeyError, TypeError, ValueError
             When ``data`` is not a report of this schema.
         """
+        _check_keys(data)
+        res = cls._from_json(data)
+        _check_lengths(res)
+        return res
+
+    @classmethod
+    def _from_json(cls, data: Mapping[str, Any]) -> RunResult:
         n, m = len(data["state_names"]), len(data["input_names"])
         tr = data["trajectory"]
         return cls(
@@ -255,6 +263,40 @@ class RunResult:
                        else None),
             checked=((data["decay"]["n_checked"], data["decay"]["max_ratio"] or math.inf)
                      if data["decay"].get("trajectory_decimated") else None))
+
+
+#: the keys of a report (:meth:`RunResult.to_json`) and of its nested mappings
+REPORT_KEYS = frozenset((
+    "scenario", "strategy", "source", "model", "design", "sigma", "v_zero", "t_end",
+    "sample_period", "status", "guaranteed", "note", "state_names", "input_names", "x0",
+    "event_times", "controls", "event_states", "n_events", "inter_event", "paper_metrics",
+    "decay", "final_state", "final_control", "trajectory", "dds", "comparison", "actuation"))
+_NESTED_KEYS = {"trajectory": frozenset(("t", "V", "bound", "p")),
+                "decay": frozenset(("bound_ok", "max_ratio", "n_checked", "floor",
+                                    "floor_since", "trajectory_decimated"))}
+
+
+def _check_keys(data: Any) -> None:
+    if not isinstance(data, Mapping):
+        raise TypeError(f"a report is a JSON object, not {type(data).__name__}")
+    for where, keys, known in [("", data, REPORT_KEYS)] + [
+            (f"{k}.", data.get(k), v) for k, v in _NESTED_KEYS.items()]:
+        if not isinstance(keys, Mapping):
+            raise TypeError(f"{where.rstrip('.')}: not a JSON object")
+        unknown = set(keys) - known
+        if unknown:
+            raise ValueError(f"unknown keys {sorted(where + str(k) for k in unknown)}")
+
+
+def _check_lengths(r: RunResult) -> None:
+    if not all(isinstance(s, str) for s in r.state_names + r.input_names):
+        raise TypeError("state and input names are strings")
+    if r.event_times.ndim != 1 or len(r.controls) != r.n_events != len(r.event_states):
+        raise ValueError("event_times, controls and event_states of one length")
+    if r.t.ndim != 1 or not len(r.t) == len(r.p) == len(r.V) == len(r.bound):
+        raise ValueError("trajectory t, p, V and bound of one length")
+    if not math.isfinite(r.t_end):
+        raise ValueError("a finite t_end")
 
 
 def write_json(data: Mapping[str, Any], path: str | Path) -> Path:

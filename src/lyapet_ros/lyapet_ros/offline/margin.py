@@ -16,6 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from lyapet_plant_sim.core.sampling import sample_time
+from lyapet_ros.core.trigger import OutOfDomain
 from lyapet_ros.offline.scenario import Scenario
 
 __all__ = ["Tolerance", "tolerance", "MARGIN_STRATEGIES"]
@@ -59,10 +60,15 @@ class Tolerance:
 
 
 def _held(scen: Scenario, strategy: str, samples: int, u0_waits: bool) -> bool:
+    """Whether the certificate held at this delay; a state that left the design's domain
+    (V overflowed: the loop diverged under the delay) did not hold it."""
     h = scen.run.sample_period
     cfg = scen.sim_config(check_period=h, delay=sample_time(samples, h), delay_bound=0.0,
                           u0_waits=u0_waits)
-    return scen.simulate(cfg, scen.strategy(strategy=strategy)).bound_ok
+    try:
+        return scen.simulate(cfg, scen.strategy(strategy=strategy)).bound_ok
+    except OutOfDomain:
+        return False
 
 
 def _largest(scen: Scenario, strategy: str, top: int, u0_waits: bool) -> int | None:

@@ -62,7 +62,7 @@ def report_figure(result: RunResult, title: str | None = None):
     ax[1].legend(loc="best", fontsize=8)
 
     tt = np.append(ev, t_end)
-    for j, name in enumerate(result.input_names):
+    for j, name in enumerate(result.input_names if ev.size else ()):   # (no event: none)
         ax[2].step(tt, np.append(u[:, j], u[-1, j]), where="post", label=name)
     ax[2].set_ylabel("control")
     ax[2].legend(loc="best", fontsize=8)
