@@ -133,10 +133,12 @@ def test_a_bad_given_design_is_refused_naming_the_parameter(values, name, says):
 
 
 def test_a_plant_that_cannot_be_stabilised_is_refused_by_lqr():
-    # x2 is uncontrollable and unstable: no stabilising Riccati solution
+    # x2 is uncontrollable and unstable: no gain stabilises it (the PBH test, before the
+    # Riccati equation), named by what the user gave: B, not a Q or K never set
     with pytest.raises(ParameterError) as e:
         make_design("lqr", "linear", linear_params([0.0, 0.0, 0.0, 1.0], [1.0, 0.0]), {})
-    assert e.value.name == "design_params.Q"
+    assert e.value.name == "model_params.B"
+    assert "(A, B) is not stabilisable (the mode lambda = 1 of A does not decay" in str(e.value)
 
 
 def test_the_worst_direction_of_a_p_that_certifies_nothing_is_named():

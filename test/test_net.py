@@ -358,7 +358,7 @@ def test_a_pcap_path_that_is_a_file_is_one_line(tmp_path, clean, lyapet, one_lin
     (["--loss", "1.0"], "'--loss' = 1.0: allowed 0 <= P < 1"),
     (["--loss", "-1"], "'--loss' = -1.0: allowed 0 <= P < 1"),
     (["--loss-control", "-0.1"], "'--loss-control' = -0.1: allowed 0 <= P < 1"),
-    (["--rate", "fast"], "'--rate' = 'fast': allowed a rate of at least 8kbit"),
+    (["--rate", "fast"], "'--rate' = 'fast': allowed a rate from 8kbit to 10gbit"),
     (["--delay-control", "soon"], "'--delay-control' = 'soon': allowed a delay like 10ms"),
     (["--jitter", "2ms"], "'--jitter' = '2ms': allowed a jitter with a --delay"),
     (["--delay", "5ms", "--jitter-state", "x"], "'--jitter-state' = 'x': allowed a jitter "

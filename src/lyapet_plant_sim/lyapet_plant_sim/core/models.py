@@ -25,7 +25,13 @@ from typing import Any
 
 import numpy as np
 
-from lyapet_plant_sim.core.params import ParameterError, from_mapping, param, validate
+from lyapet_plant_sim.core.params import (
+    ParameterError,
+    from_mapping,
+    param,
+    real_array,
+    validate,
+)
 from lyapet_plant_sim.core.user_system import PythonParams
 
 __all__ = [
@@ -36,6 +42,7 @@ __all__ = [
     "MODELS",
     "get_model",
     "acc_tau",
+    "MAX_LINEAR_SIZE",
 ]
 
 Array = np.ndarray
@@ -121,13 +128,19 @@ def _integrator_affine(p: NoParams) -> tuple[Array, Array, Array]:
     return np.zeros((1, 1)), np.ones((1, 1)), np.zeros(1)
 
 
+#: the most states, and the most inputs, of a ``linear`` plant
+MAX_LINEAR_SIZE = 50
+
+
 @dataclass(frozen=True)
 class LinearParams:
     """Parameters of the ``linear`` model x' = A x + B u (lyapet's own, not the paper's).
 
     ``A`` (n x n) and ``B`` (n x m) are row-major lists, as a ROS parameter holds them
     (rcl reads no nested lists). n is the number of ``state_names`` when they are given,
-    else the square root of the length of ``A``; m is the length of ``B`` over n.
+    else the square root of the length of ``A``; m is the length of ``B`` over n. Both are
+    at most :data:`MAX_LINEAR_SIZE` (the exact dwell-time constants and the event scan
+    grow as n^3: a 50-state plant takes seconds, n = 1000 took minutes).
     """
 
     A: tuple = param((), "the n x n matrix A of x' = A x + B u, row-major (n*n numbers)")
@@ -149,10 +162,16 @@ class LinearParams:
             raise ParameterError("A", list(self.A), f"n*n numbers with n >= 1 (row-major; "
                                  f"n = {n} from " + ("state_names" if self.state_names
                                                      else "the length of A") + ")")
+        if n > MAX_LINEAR_SIZE:
+            raise ParameterError("A", list(self.A), f"at most {MAX_LINEAR_SIZE} states "
+                                 f"(this A has n = {n})")
         if not self.B or len(self.B) % n:
             raise ParameterError("B", list(self.B), f"n*m numbers with n = {n}, m >= 1 "
                                  "(row-major)")
         m = len(self.B) // n
+        if m > MAX_LINEAR_SIZE:
+            raise ParameterError("B", list(self.B), f"at most {MAX_LINEAR_SIZE} inputs "
+                                 f"(this B has m = {m})")
         if self.input_names and len(self.input_names) != m:
             raise ParameterError("input_names", list(self.input_names),
                                  f"m = {m} names (B has {len(self.B)} = {n} x {m} entries)")
@@ -250,12 +269,13 @@ class PlantModel:
         return from_mapping(self.params_type, values or {}, where="model_params.")
 
     def check_state(self, x: Any, name: str = "x0") -> Array:
-        """Return ``x`` as a finite float vector of the right length or raise."""
-        arr = np.asarray(x, dtype=float).reshape(-1) if np.ndim(x) <= 1 else None
-        if arr is None or arr.size != self.n_states or not np.all(np.isfinite(arr)):
-            raise ParameterError(name, np.ravel(x).tolist() if arr is not None else x,
-                                 f"{self.n_states} finite numbers ({', '.join(self.state_names)})")
-        return arr
+        """Return ``x`` as a finite float vector of the right length or raise (None, text,
+        ragged or complex input too: :func:`~.params.real_array`)."""
+        allowed = f"{self.n_states} finite numbers ({', '.join(self.state_names)})"
+        arr = real_array(name, x, allowed)
+        if arr.ndim > 1 or arr.size != self.n_states or not np.all(np.isfinite(arr)):
+            raise ParameterError(name, arr.ravel().tolist() if arr.ndim <= 1 else x, allowed)
+        return arr.reshape(-1)
 
 
 MODELS: dict[str, PlantModel] = {

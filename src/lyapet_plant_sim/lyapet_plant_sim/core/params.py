@@ -21,7 +21,10 @@ from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 __all__ = [
+    "real_array",
     "ParameterError",
     "ParamInfo",
     "param",
@@ -53,10 +56,43 @@ class ParameterError(ValueError):
         self.name = name
         self.value = value
         self.allowed = allowed
-        super().__init__(f"invalid parameter '{name}' = {value!r}: allowed {allowed}")
+        super().__init__(f"invalid parameter '{name}' = {_shown(value)}: allowed {allowed}")
 
     def __reduce__(self):                 # picklable: raised in worker processes too
         return type(self), (self.name, self.value, self.allowed)
+
+
+def real_array(name: str, value: Any, allowed: str = "an array of real numbers"
+               ) -> np.ndarray:
+    """``value`` as a float array, or refused in one line naming ``name``: None, a string,
+    ragged rows, complex or other non-numeric entries (numpy would raise its own error,
+    or read None as NaN).
+
+    Raises
+    ------
+    ParameterError
+    """
+    if value is None or isinstance(value, (str, bytes)):
+        raise ParameterError(name, value, allowed)
+    try:
+        arr = np.asarray(value)
+    except (ValueError, TypeError):
+        raise ParameterError(name, value, allowed + " (rows of one length)") from None
+    if arr.dtype.kind not in "biuf":
+        raise ParameterError(name, value, allowed + (
+            " (not complex)" if arr.dtype.kind == "c" else ""))
+    return arr.astype(float)
+
+
+def _shown(value: Any, limit: int = 300) -> str:
+    """``repr(value)``, a long list cut to its first values and its length (an error
+    naming a 200 x 200 matrix stays a line one can read)."""
+    text = repr(value)
+    if len(text) <= limit:
+        return text
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(map(repr, value[:6])) + f", ... ({len(value)} values)]"
+    return text[:limit] + "..."
 
 
 @dataclass(frozen=True)

@@ -74,6 +74,8 @@ _TAG = re.compile(rb"lyapet-hmac2:([0-9a-f]{8}):([0-9a-f]{16}):([0-9a-f]{16}):"
 _HEX16 = re.compile(rb"[0-9a-f]{16}")
 _FAMILY = "lyapet-hmac"              # any lyapet tag, of this version or another
 _MIN_KEY_BYTES = 16
+#: the largest key file read (a key is 64 hex digits; a bigger file is not a key)
+_MAX_KEY_BYTES = 4096
 _BLOCK = 64                          # SHA-256's block size (RFC 2104's B)
 _Q = struct.Struct("<q")
 _SESSIONS_KEPT = 64                  # writer sessions remembered per topic
@@ -154,7 +156,7 @@ def load_key(path: str | os.PathLike, name: str = "auth_key_file") -> Key:
     ------
     ParameterError
         Named ``name``: the file is missing, not a regular file, readable or writable by
-        group or others, or holds fewer than 16 bytes.
+        group or others, or holds fewer than 16 bytes or more than 4096.
     """
     p = Path(path)
     try:
@@ -166,8 +168,12 @@ def load_key(path: str | os.PathLike, name: str = "auth_key_file") -> Key:
     if st.st_mode & 0o077:
         raise ParameterError(name, str(path), f"a key file only its owner can read or write "
                              f"(mode {stat.S_IMODE(st.st_mode):04o}; chmod 600 it)")
+    if st.st_size > _MAX_KEY_BYTES:
+        raise ParameterError(name, str(path), f"a key file of at most {_MAX_KEY_BYTES} bytes "
+                             f"(this one has {st.st_size})")
     try:
-        secret = p.read_bytes().strip()
+        with p.open("rb") as f:
+            secret = f.read(_MAX_KEY_BYTES + 1).strip()
     except OSError as e:
         raise ParameterError(name, str(path), f"a readable key file ({e.strerror})") from None
     if len(secret) < _MIN_KEY_BYTES:

@@ -13,7 +13,7 @@ import numpy as np
 import yaml
 
 from lyapet_plant_sim.core.models import get_model
-from lyapet_plant_sim.core.params import ParameterError
+from lyapet_plant_sim.core.params import ParameterError, real_array
 from lyapet_plant_sim.core.run_config import PlantConfig, RunConfig
 from lyapet_ros.core.assumptions import AssumptionCheck, check_assumptions
 from lyapet_ros.core.design_registry import make_design
@@ -74,12 +74,12 @@ class System:
         rate : float
             gamma(V) = rate V; 0 takes the largest rate the loop certifies.
         """
-        A = np.atleast_2d(np.asarray(A, dtype=float))
-        B = np.asarray(B, dtype=float)
+        A = np.atleast_2d(real_array("A", A, "an n x n array of real numbers"))
+        B = real_array("B", B, "an n x m array of real numbers")
         B = B[:, None] if B.ndim == 1 else B
         mp = {"A": _flat(A), "B": _flat(B), "state_names": tuple(state_names),
               "input_names": tuple(input_names)}
-        plant = {k: tuple(float(v) for v in val) for k, val in
+        plant = {k: tuple(real_array(k, val).ravel()) for k, val in
                  (("u_min", u_min), ("u_max", u_max)) if len(val)}
         if (K is None) != (P is None):
             raise ParameterError("K" if K is None else "P", None, "K and P together (design "
@@ -87,9 +87,10 @@ class System:
         if K is not None:
             if Q is not None or R is not None:
                 raise ParameterError("Q", Q, "no Q or R with a given K and P")
-            dp = {"K": _flat(np.atleast_2d(K)), "P": _flat(P), "rate": float(rate)}
+            dp = {"K": _flat(np.atleast_2d(real_array("K", K))), "P": _flat(real_array("P", P)),
+                  "rate": _rate(rate)}
             return cls("linear", "linear", mp, dp, plant, name)
-        dp = {"rate": float(rate), **{k: _flat(np.atleast_2d(v)) for k, v in
+        dp = {"rate": _rate(rate), **{k: _flat(np.atleast_2d(real_array(k, v))) for k, v in
                                       (("Q", Q), ("R", R)) if v is not None}}
         return cls("linear", "lqr", mp, dp, plant, name)
 
@@ -98,7 +99,8 @@ class System:
         """The plant and CLF of a Python factory (``package.module:factory``,
         ``path/file.py:factory`` or a name in the entry-point group ``lyapet.systems``;
         docs/your_system.md); ``params`` go to the factory as one array."""
-        return cls("python", "python", {"entry": entry, "params": tuple(map(float, params))},
+        params = tuple(real_array("params", params, "a list of real numbers").ravel())
+        return cls("python", "python", {"entry": entry, "params": params},
                    {}, {}, name or entry.rpartition(":")[0].rpartition("/")[2] or entry)
 
     @classmethod
@@ -160,6 +162,12 @@ class System:
         mon = MonitorConfig(design=self.design, **pick[MonitorConfig])
         return Scenario(name=name, path=API_PATH, run=run, plant=plant, monitor=mon,
                         model_params=d.model_params, design_params=dict(self.design_params))
+
+
+def _rate(rate: Any) -> float:
+    if isinstance(rate, bool) or not isinstance(rate, (int, float, np.integer, np.floating)):
+        raise ParameterError("rate", rate, "a number, 0 <= rate")
+    return float(rate)
 
 
 def _flat(M) -> tuple[float, ...]:

@@ -264,9 +264,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     if not 0 <= args.rt_priority <= 99:
         raise ParameterError("--rt-priority", args.rt_priority, "0 <= N <= 99")
-    if args.auth_key_file == "":
-        raise ParameterError("--auth-key-file", "", "a key file (lyapet keygen FILE makes "
-                             "one); --no-auth runs unauthenticated")
+    if args.auth_key_file is not None and not args.auth_key_file.strip():
+        raise ParameterError("--auth-key-file", args.auth_key_file, "a key file (lyapet "
+                             "keygen FILE makes one); --no-auth runs unauthenticated")
     record = output_path(args.record, "--record", (".mcap",))
     extra = {"record": str(record.resolve())} if record else {}
     return _run_and_report(args, RunOptions(

@@ -34,7 +34,8 @@ def net_parser(sub, scenario_args: Callable) -> None:
     for what, kw, help_ in (
             ("loss", {"type": float, "metavar": "P"}, "drop probability of UDP packets, "
              "0 <= P < 1"),
-            ("rate", {"metavar": "R"}, "link rate limit (tc tbf), like 1mbit or 20kbit"),
+            ("rate", {"metavar": "R"}, "link rate limit (tc tbf), 8kbit to 10gbit, like "
+             "1mbit or 20kbit"),
             ("delay", {"metavar": "D"}, "link delay, like 50ms (tc netem where the kernel has "
              "it, else lyapet's NFQUEUE delay element in the bridge)"),
             ("jitter", {"metavar": "J"}, "uniform jitter of the delay, like 10ms (each packet "
@@ -47,7 +48,7 @@ def net_parser(sub, scenario_args: Callable) -> None:
                      help="a jittered link releases no packet before one that came earlier "
                           "(default: reorder, as netem does)")
     net.add_argument("--delay-seed", type=int, default=0, metavar="S",
-                     help="seed of the delay element's jitter (default: 0)")
+                     help="seed of the delay element's jitter, S >= 0 (default: 0)")
     net.add_argument("--heartbeat", type=float, default=20.0, metavar="MS",
                      help="Fast DDS reliable writers' heartbeat period, 1 <= MS <= 10000 "
                           "(default: 20; Fast DDS's own is 3000)")

@@ -28,7 +28,7 @@ from lyapet_ros.core.designs import AffineLoop, CLFDesign
 from lyapet_ros.core.rate import LinearRate, Rate
 
 __all__ = ["LqrParams", "GivenLinearParams", "QuadraticDesign", "Lqr", "GivenLinear",
-           "certified_rate", "lqr_gain"]
+           "certified_rate", "lqr_gain", "check_stabilisable"]
 
 Array = np.ndarray
 
@@ -122,6 +122,29 @@ def lqr_gain(A: Array, B: Array, Q: Array, R: Array) -> tuple[Array, Array]:
     return np.linalg.solve(R, B.T @ P), P
 
 
+def check_stabilisable(A: Array, B: Array) -> None:
+    """Refuse an (A, B) that no gain stabilises (the PBH test: a mode of A with
+    Re(lambda) >= 0 that no input reaches, rank [A - lambda I, B] < n).
+
+    Raises
+    ------
+    ParameterError
+        Naming ``model_params.B``.
+    """
+    n = A.shape[0]
+    scale = max(1.0, float(np.max(np.abs(A))), float(np.max(np.abs(B), initial=0.0)))
+    for lam in np.linalg.eigvals(A):
+        if lam.real < -1e-12 * scale:
+            continue
+        s = np.linalg.svd(np.hstack([A - lam * np.eye(n), B]), compute_uv=False)
+        if s[-1] <= 1e-9 * scale:
+            raise ParameterError("model_params.B", B.ravel().tolist(), "an input matrix "
+                                 "that can stabilise the plant: (A, B) is not stabilisable "
+                                 f"(the mode lambda = {lam:.4g} of A does not decay and no "
+                                 "input reaches it), so no feedback stabilises it and "
+                                 "design lqr has no solution")
+
+
 class QuadraticDesign(CLFDesign):
     """V(x) = x' P x, U(x) = -K x and gamma(V) = lambda V for x' = A x + B u.
 
@@ -196,11 +219,20 @@ class Lqr(QuadraticDesign):
 
     def _gains(self, A: Array, B: Array, params: LqrParams) -> tuple[Array, Array]:
         n, m = B.shape
+        check_stabilisable(A, B)
         Q = _symmetric("design_params.Q", _matrix("design_params.Q", params.Q, n, n,
                                                   np.eye(n)), definite=False)
         R = _symmetric("design_params.R", _matrix("design_params.R", params.R, m, m,
                                                   np.eye(m)), definite=True)
-        return lqr_gain(A, B, Q, R)
+        K, P = lqr_gain(A, B, Q, R)
+        low = float(np.min(np.linalg.eigvalsh(P)))
+        if not low > 1e-12 * max(1.0, float(np.max(np.abs(P)))):
+            raise ParameterError("design_params.Q", Q.ravel().tolist(), "a state weight "
+                                 "that makes V = x'Px positive definite: with this Q the "
+                                 f"Riccati solution P is singular (smallest eigenvalue "
+                                 f"{low:.3g}); Q must see every mode of A ((Q, A) "
+                                 "observable), e.g. a positive definite Q")
+        return K, P
 
 
 class GivenLinear(QuadraticDesign):

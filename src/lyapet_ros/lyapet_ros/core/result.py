@@ -291,7 +291,7 @@ def _check_keys(data: Any) -> None:
 def _check_lengths(r: RunResult) -> None:
     if not all(isinstance(s, str) for s in r.state_names + r.input_names):
         raise TypeError("state and input names are strings")
-    if r.event_times.ndim != 1 or len(r.controls) != r.n_events != len(r.event_states):
+    if r.event_times.ndim != 1 or not len(r.controls) == r.n_events == len(r.event_states):
         raise ValueError("event_times, controls and event_states of one length")
     if r.t.ndim != 1 or not len(r.t) == len(r.p) == len(r.V) == len(r.bound):
         raise ValueError("trajectory t, p, V and bound of one length")

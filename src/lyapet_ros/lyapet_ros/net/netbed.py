@@ -112,9 +112,9 @@ def check_link(link: Link, direction: str) -> None:
     suffix = f"-{direction}" if direction else ""
     if not 0.0 <= link.loss < 1.0:
         raise ParameterError(f"--loss{suffix}", link.loss, "0 <= P < 1")
-    if link.rate and (not _RATE.match(link.rate) or rate_bps(link.rate) < 8000):
-        raise ParameterError(f"--rate{suffix}", link.rate,
-                             "a rate of at least 8kbit, like 1mbit, 100kbit or 20kbit")
+    if link.rate and (not _RATE.match(link.rate) or not 8e3 <= rate_bps(link.rate) <= 1e10):
+        raise ParameterError(f"--rate{suffix}", link.rate, "a rate from 8kbit to 10gbit, "
+                             "like 1mbit, 100kbit or 20kbit")
     if link.delay and not _DELAY.match(link.delay):
         raise ParameterError(f"--delay{suffix}", link.delay, "a delay like 10ms")
     if link.jitter and not _DELAY.match(link.jitter):
@@ -157,6 +157,8 @@ def check_net(net: NetConfig) -> None:
         check_link(link, direction)
     if not 1.0 <= net.heartbeat_ms <= 10000.0:
         raise ParameterError("--heartbeat", net.heartbeat_ms, "1 <= MS <= 10000")
+    if not net.delay_seed >= 0:                           # as lyapet simulate's delay_seed
+        raise ParameterError("--delay-seed", net.delay_seed, "an integer, 0 <= S")
     if os.geteuid() != 0:
         raise ConfigError("lyapet net needs root (network namespaces, veth links, nftables): "
                           "run it as root")
