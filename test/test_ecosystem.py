@@ -205,6 +205,7 @@ def test_colcon_build_and_run_from_the_install_space(domain_id, tmp_path):
     ws.mkdir()
     shutil.copytree(ROOT / "src", ws / "src")
     shutil.copytree(ROOT / "config", ws / "config")
+    shutil.copy(ROOT / "config" / "relay.yaml", ws / "config" / "only_in_this_ws.yaml")
     r = subprocess.run([str(colcon), "build", "--base-paths", "src"], cwd=ws,
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
@@ -249,6 +250,11 @@ def test_colcon_build_and_run_from_the_install_space(domain_id, tmp_path):
     which = subprocess.run(["bash", "-c", src + f"{sys.executable} -c 'import lyapet_ros; "
                             "print(lyapet_ros.__file__)'"], capture_output=True, text=True)
     assert str(inst) in which.stdout                     # the installed copy, not src/
+    # a scenario name from any directory: the installed share, through the ament index
+    by_name = subprocess.run(["bash", "-c", src + f"{inst}/lyapet_ros/lib/lyapet_ros/lyapet "
+                              "simulate only_in_this_ws"], cwd=tmp_path, capture_output=True,
+                             text=True, timeout=120)
+    assert by_name.returncode == 0 and "status equilibrium" in by_name.stdout, by_name.stderr
 
 
 @pytest.mark.slow
