@@ -85,7 +85,7 @@ def test_a_lean_fleet_closes_every_tally_from_the_controls(tmp_path, domain_id, 
     (["--loss", "0.1"], "'--loss' = 0.1: allowed a bed link: give --hosts K as well"),
     (["--hosts", "0"], "'--hosts' = 0: allowed 1 <= K <= min(N, 16) = 5"),
     (["--vehicles", "3", "--hosts", "4"], "'--hosts' = 4: allowed 1 <= K <= min(N, 16) = 3"),
-    (["--hosts", "2", "--rate", "fast"], "'--rate' = 'fast': allowed a rate of at least"),
+    (["--hosts", "2", "--rate", "fast"], "'--rate' = 'fast': allowed a rate from 8kbit to 10gbit"),
 ])
 def test_bad_fleet_options_are_one_line(args, needle, lyapet, one_line_exit_2):
     one_line_exit_2(lyapet("fleet", "acc_distance", *args), needle)

@@ -64,12 +64,13 @@ def wait_for(pred, timeout, what):
 # -- 5: loading is inside the timeout and stops on a signal ------------------------------
 @pytest.mark.slow
 @pytest.mark.ros
-@pytest.mark.parametrize("processes", [False, True])
-def test_a_factory_that_never_returns_ends_lyapet_run_at_its_timeout(tmp_path, domain_id,
-                                                                     processes, lyapet):
+@pytest.mark.parametrize("command", [["run"], ["run", "--processes"],
+                                     ["fleet", "--vehicles", "2"]])
+def test_a_factory_that_never_returns_ends_the_command_at_its_timeout(tmp_path, domain_id,
+                                                                      command, lyapet):
     f, marker = loops_after_marking(tmp_path)
-    p = lyapet("run", str(config(tmp_path, f"{f}:make")), "--timeout", "3",
-               *(["--processes"] if processes else []), timeout=60)
+    p = lyapet(command[0], str(config(tmp_path, f"{f}:make")), "--timeout", "3",
+               *command[1:], timeout=60)
     lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert p.returncode == 1, p.stderr
     assert lines == ["lyapet: error: --timeout 3 s passed while loading the scenario "

@@ -19,10 +19,13 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 
-__all__ = ["DeadlinePassed", "Limit", "wall_limit", "GRACE"]
+__all__ = ["DeadlinePassed", "Limit", "wall_limit", "timeout_limit", "GRACE", "START_LIMIT"]
 
 #: seconds after the limit at which the backstop ends the process
 GRACE = 5.0
+#: wall seconds that what runs before a DDS run may take without --timeout (the start-up
+#: allowance of the runner's default timeout)
+START_LIMIT = 120.0
 
 
 class DeadlinePassed(BaseException):
@@ -44,6 +47,13 @@ class Limit:
 
     def message(self) -> str:
         return f"{self.option} passed while {self.phase}"
+
+
+def timeout_limit(timeout: float | None):
+    """:func:`wall_limit` of a command's ``--timeout`` (None: :data:`START_LIMIT`)."""
+    return wall_limit(timeout or START_LIMIT, f"--timeout {timeout:g} s" if timeout else
+                      f"the {START_LIMIT:g} s start-up limit of the default timeout (give "
+                      "--timeout)")
 
 
 @contextmanager

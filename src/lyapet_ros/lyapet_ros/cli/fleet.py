@@ -9,6 +9,7 @@ from lyapet_plant_sim.core.params import ParameterError
 from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_ros.cli.args import check_horizon, check_timeout, param_option, timeout_option
 from lyapet_ros.cli.checks import check_option, checked
+from lyapet_ros.cli.deadline import timeout_limit
 from lyapet_ros.cli.outputs import output_path, write_output
 from lyapet_ros.core.node_config import MonitorConfig
 from lyapet_ros.core.result import write_json
@@ -101,14 +102,16 @@ def cmd_fleet(args: argparse.Namespace) -> int:
         raise ParameterError("--seed", args.seed, "S >= 0 (a seed of numpy's default_rng)")
     check_timeout(args.timeout)
     json_out = output_path(args.json, "--json")
-    scen = checked(load_scenario(args.config).with_overrides(
-        t_end=args.t_end, sigma=args.sigma, strategy=args.strategy, period=args.period,
-        real_time_factor=args.real_time_factor, clock_mode="realtime", wire=args.wire),
-        args.no_check)
+    with timeout_limit(args.timeout) as limit:       # (a Python entry may never return)
+        limit.phase = f"loading the scenario {args.config}"
+        scen = checked(load_scenario(args.config).with_overrides(
+            t_end=args.t_end, sigma=args.sigma, strategy=args.strategy, period=args.period,
+            real_time_factor=args.real_time_factor, clock_mode="realtime", wire=args.wire),
+            args.no_check)
     check_horizon(scen.run.t_end, scen.run.sample_period)
     net = _bed(args, scen.run.wire)
     fleet = FleetOptions(vehicles=args.vehicles, processes=args.processes, seed=args.seed,
-                         timeout=args.timeout or default_timeout(scen.run),
+                         timeout=limit.left() if args.timeout else default_timeout(scen.run),
                          hosts=args.hosts or 0, capture=not args.no_capture,
                          **({"net": net} if net else {}))
     try:

@@ -28,7 +28,7 @@ from lyapet_plant_sim.wire.auth import write_key
 from lyapet_ros.cli.args import check_horizon, check_timeout, delay_trace, timeout_option
 from lyapet_ros.cli.args import param_option as _param_option
 from lyapet_ros.cli.checks import check_option, checked
-from lyapet_ros.cli.deadline import DeadlinePassed, wall_limit
+from lyapet_ros.cli.deadline import DeadlinePassed, timeout_limit
 from lyapet_ros.cli.fleet import cmd_fleet, fleet_parser
 from lyapet_ros.cli.margin import cmd_margin, margin_parser
 from lyapet_ros.cli.net import cmd_net, net_parser
@@ -276,11 +276,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
         "3 processes" if args.processes else "one process, one executor")
 
 
-#: wall seconds that loading the scenario and the offline reference may take without
-#: --timeout (the start-up allowance of the runner's default timeout)
-START_LIMIT = 120.0
-
-
 def _run_and_report(args: argparse.Namespace, options, mode: str,
                     more: Callable[[], dict] = dict) -> int:
     """Run the scenario over DDS, print the traffic next to the offline reference, write the
@@ -289,9 +284,7 @@ def _run_and_report(args: argparse.Namespace, options, mode: str,
     from lyapet_ros.tools.runner import RunError, run_dds
 
     check_timeout(args.timeout)
-    with wall_limit(args.timeout or START_LIMIT, f"--timeout {args.timeout:g} s" if
-                    args.timeout else f"the {START_LIMIT:g} s start-up limit of the default "
-                    "timeout (give --timeout)") as limit:
+    with timeout_limit(args.timeout) as limit:
         limit.phase = f"loading the scenario {args.config}"
         scen = _load(args, clock_mode=args.clock_mode, real_time_factor=args.real_time_factor,
                      sample_period=args.sample_period, wire=args.wire)
