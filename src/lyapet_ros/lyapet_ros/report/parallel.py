@@ -47,10 +47,19 @@ class WorkerFailed(RuntimeError):
         super().__init__(f"{label}: {detail}")
 
 
+#: the signals blocked while a worker is forked
+_STOPS = {signal.SIGINT, signal.SIGTERM}
+
+
 def _serve(conn: Connection, init: Callable[[], None] | None, jobs: Sequence[Job],
            user_errors: tuple) -> None:
     """A worker: run the jobs the parent names by index (the list came with the fork)
-    until it sends None."""
+    until it sends None. It ends at SIGTERM (the parent's terminate), leaves SIGINT to the
+    parent, and takes both only now: the parent forked it with them blocked, so none of
+    the parent's handlers runs here."""
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOPS)
     if init is not None:
         init()
     while True:
@@ -78,6 +87,22 @@ def _death(proc) -> str:
     return f"the worker exited with code {code} before it answered"
 
 
+def _talk(conn: Connection, job: int | None, proc, jobs: Sequence[Job], busy: dict,
+          running: int = -1):
+    """Send the worker its next ``job`` (marked in ``busy``), or receive the result of the
+    job it is ``running``; a worker gone meanwhile (EOF, a reset or broken pipe) is
+    :class:`WorkerFailed` naming that job."""
+    i = running if job is None else job
+    try:
+        if job is None:
+            return conn.recv()
+        conn.send(job)
+        busy[conn] = (job, proc)
+    except (EOFError, OSError):
+        raise WorkerFailed(jobs[i].label, "died", _death(proc)) from None
+    return None
+
+
 def run_parallel(jobs: Sequence[Job], workers: int, init: Callable[[], None] | None = None,
                  user_errors: tuple = ()) -> list:
     """``[job.fn(*job.args) for job in jobs]`` in at most ``workers`` forked processes
@@ -99,25 +124,23 @@ def run_parallel(jobs: Sequence[Job], workers: int, init: Callable[[], None] | N
             mine, theirs = ctx.Pipe()
             proc = ctx.Process(target=_serve, args=(theirs, init, jobs, user_errors),
                                daemon=True)
-            proc.start()
+            old = signal.pthread_sigmask(signal.SIG_BLOCK, _STOPS)
+            try:
+                proc.start()
+            finally:
+                signal.pthread_sigmask(signal.SIG_SETMASK, old)
             theirs.close()                   # the worker's end only: EOF when it is gone
             procs.append(proc)
-            i = pending.pop(0)
-            mine.send(i)
-            busy[mine] = (i, proc)
+            _talk(mine, pending.pop(0), proc, jobs, busy)
         while busy:
             for conn in wait(list(busy)):
                 i, proc = busy.pop(conn)
-                try:
-                    out = conn.recv()
-                except EOFError:
-                    raise WorkerFailed(jobs[i].label, "died", _death(proc)) from None
+                out = _talk(conn, None, proc, jobs, {}, i)
                 if out[0] == "error":
                     raise WorkerFailed(jobs[i].label, out[1], f"{out[1]}: {out[2]}", out[3])
                 results[i] = out[1]
                 if pending:
-                    busy[conn] = (pending[0], proc)
-                    conn.send(pending.pop(0))
+                    _talk(conn, pending.pop(0), proc, jobs, busy)
                 else:
                     conn.send(None)
                     conn.close()
