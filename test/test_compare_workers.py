@@ -37,6 +37,13 @@ def _children(pid: int) -> list[int]:
     return out
 
 
+def _alive(pid: int) -> bool:
+    try:
+        return "zombie" not in Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+
+
 def test_the_results_come_back_in_order_from_fewer_workers():
     jobs = [Job(f"x{i}", _square, (i,)) for i in range(7)]
     assert run_parallel(jobs, 2) == [i * i for i in range(7)]
@@ -79,3 +86,20 @@ def test_sigkill_of_a_compare_worker_ends_the_command_with_one_line():
         ": the worker was killed by SIGKILL"), err
     assert "strategy '" in lines[0] or "tau_min(x0)" in lines[0]
     assert _children(p.pid) == []
+
+
+@pytest.mark.slow
+def test_the_workers_die_with_a_sigkilled_compare():
+    p = subprocess.Popen([str(BIN / "lyapet"), "compare", "acc_distance"],
+                         stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while len(_children(p.pid)) < 2:
+        assert time.monotonic() < deadline and p.poll() is None
+        time.sleep(0.05)
+    workers = _children(p.pid)
+    p.kill()
+    p.wait()
+    deadline = time.monotonic() + 30
+    while any(_alive(w) for w in workers):
+        assert time.monotonic() < deadline, "a compare worker lives on its parent"
+        time.sleep(0.05)

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from typing import Any
 
+from lyapet_plant_sim.core.process import child_setup
+
 __all__ = ["Job", "WorkerFailed", "run_parallel"]
 
 
@@ -52,13 +54,15 @@ _STOPS = {signal.SIGINT, signal.SIGTERM}
 
 
 def _serve(conn: Connection, init: Callable[[], None] | None, jobs: Sequence[Job],
-           user_errors: tuple) -> None:
+           user_errors: tuple, orphan: Callable[[], None]) -> None:
     """A worker: run the jobs the parent names by index (the list came with the fork)
     until it sends None. It ends at SIGTERM (the parent's terminate), leaves SIGINT to the
     parent, and takes both only now: the parent forked it with them blocked, so none of
-    the parent's handlers runs here."""
+    the parent's handlers runs here. A parent that dies, however (SIGKILL), takes it along
+    (``orphan``: the parent-death signal)."""
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    orphan()
     signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOPS)
     if init is not None:
         init()
@@ -122,8 +126,8 @@ def run_parallel(jobs: Sequence[Job], workers: int, init: Callable[[], None] | N
     try:
         for _ in range(min(max(workers, 1), len(jobs))):
             mine, theirs = ctx.Pipe()
-            proc = ctx.Process(target=_serve, args=(theirs, init, jobs, user_errors),
-                               daemon=True)
+            proc = ctx.Process(target=_serve, args=(theirs, init, jobs, user_errors,
+                                                    child_setup()), daemon=True)
             old = signal.pthread_sigmask(signal.SIG_BLOCK, _STOPS)
             try:
                 proc.start()
