@@ -15,6 +15,7 @@ import os
 import signal
 import sys
 import tempfile
+import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 
@@ -129,7 +130,8 @@ def run_node(prog: str, make_node: Callable[..., Node], args: list | None = None
         return 2
     node = None
     try:
-        node = make_node(**node_options(wire_given(argv, prog)))   # wire: lean's nodes
+        with _stoppable():                     # (a user's factory may loop)
+            node = make_node(**node_options(wire_given(argv, prog)))   # wire: lean's nodes
         stopped = _started()                   # a signal while it started: stop now
         # one executor for the node's life (rclpy.spin_once(node) adds and removes the node
         # on the global executor at every call: a flood of forged messages, each a callback,
@@ -180,6 +182,39 @@ def _started() -> int | None:
     start_signals.interrupt_once()
     install_signal_handlers(SignalHandlerOptions.ALL)
     return held
+
+
+#: a signal held while the node is built stops the building after this long [s]: a node
+#: whose parameters are wrong still says so (it is built in well under a second), one
+#: whose factory loops or sleeps is stopped
+STOP_GRACE_S = 2.0
+
+
+@contextmanager
+def _stoppable() -> Iterator[None]:
+    """While the node is built (it may load a user's system: a factory that loops or
+    sleeps), a SIGINT or SIGTERM held for :data:`STOP_GRACE_S` stops it: a watcher
+    interrupts the main thread with SIGUSR1, whose handler here raises
+    ``KeyboardInterrupt`` (a signal that was not held does so at once)."""
+    def stop(signum, frame) -> None:
+        raise KeyboardInterrupt
+    old = signal.signal(signal.SIGUSR1, stop)
+    done = threading.Event()
+    main = threading.main_thread().ident
+
+    def watch() -> None:
+        while not done.wait(0.05):
+            if start_signals.held_for() > STOP_GRACE_S:
+                signal.pthread_kill(main, signal.SIGUSR1)
+                return
+    watcher = threading.Thread(target=watch, name="lyapet-stoppable", daemon=True)
+    watcher.start()
+    try:
+        yield
+    finally:
+        done.set()
+        watcher.join()
+        signal.signal(signal.SIGUSR1, old)
 
 
 def _ignore_interrupts() -> None:

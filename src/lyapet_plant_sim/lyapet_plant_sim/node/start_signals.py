@@ -15,17 +15,26 @@ before its report is written. The module imports nothing but the standard librar
 from __future__ import annotations
 
 import signal
+import time
 
-__all__ = ["hold", "release", "interrupt_once", "SIGNALS"]
+__all__ = ["hold", "release", "held_for", "interrupt_once", "SIGNALS"]
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
 _held: list[int] = []
+_held_at: list[float] = []            # when the first one came (time.monotonic)
 _before: dict[int, object] = {}
 _interrupted: list[int] = []
 
 
 def _note(signum: int, _frame) -> None:
     _held.append(signum)
+    if not _held_at:
+        _held_at.append(time.monotonic())
+
+
+def held_for() -> float:
+    """How long the first signal held has been waiting [s] (0: none came)."""
+    return time.monotonic() - _held_at[0] if _held_at and _before else 0.0
 
 
 def hold() -> None:
