@@ -105,8 +105,10 @@ def test_a_monitor_whose_design_raises_ends_the_run_naming_it(tmp_path, domain_i
     res = run_dds(scen, RunOptions(timeout=60))
     assert res.status == "failed"
     mon = res.dds.nodes["trigger_monitor"]
-    assert mon.failed.startswith("/state callback: ZeroDivisionError") or mon.failed.startswith(
-        "state callback: ZeroDivisionError"), mon.failed
+    # the user's system names the function that raised and the error, in one line
+    assert mon.failed.lstrip("/").startswith("state callback: "), mon.failed
+    assert "grad_V raised ZeroDivisionError: division by zero" in mon.failed
+    assert "\n" not in mon.failed
     assert "trigger_monitor" in res.dds.failure and "ZeroDivisionError" in res.dds.failure
     assert res.dds.nodes["plant_sim"].samples_published < 100
 

@@ -24,7 +24,7 @@ from lyapet_plant_sim.core.params import ParameterError
 from lyapet_plant_sim.core.params_file import ConfigError
 from lyapet_plant_sim.core.process import return_large_buffers
 from lyapet_plant_sim.core.run_config import RunConfig
-from lyapet_plant_sim.wire.auth import write_key
+from lyapet_plant_sim.wire.auth import load_key, write_key
 from lyapet_ros.cli.args import check_horizon, check_timeout, delay_trace, timeout_option
 from lyapet_ros.cli.args import param_option as _param_option
 from lyapet_ros.cli.checks import check_option, checked, warn_limits
@@ -268,6 +268,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.auth_key_file is not None and not args.auth_key_file.strip():
         raise ParameterError("--auth-key-file", args.auth_key_file, "a key file (lyapet "
                              "keygen FILE makes one); --no-auth runs unauthenticated")
+    if args.auth_key_file and not args.no_auth:
+        load_key(args.auth_key_file)             # a bad key file: one line, before anything
     record = output_path(args.record, "--record", (".mcap",))
     extra = {"record": str(record.resolve())} if record else {}
     return _run_and_report(args, RunOptions(
