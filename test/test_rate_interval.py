@@ -5,8 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from lyapet_ros.core.certificate import DecayBound, RateCheck, decay_ratio, rate_check
+from lyapet_ros.core.certificate import DecayBound, RateCheck, VRounding, decay_ratio, rate_check
+from lyapet_ros.core.monitor_loop import MonitorLoop
 from lyapet_ros.core.rate import LinearRate, PowerRate
+from lyapet_ros.meter.summary_text import certificate_verdict
+from lyapet_ros.offline.scenario import load_scenario
+from lyapet_ros.report.text import format_summary
 
 KAPPA, SIGMA, V0 = 2.0, 0.9, 4.0
 RATE = LinearRate(KAPPA)
@@ -109,8 +113,112 @@ def test_a_finite_time_rate_has_its_own_gamma():
     t = np.linspace(0.0, 0.9, 91)
     for c, ok in ((1.0, True), (0.5, False)):
         V = (math.sqrt(V0) - KAPPA * c * t / 2) ** 2
-        verdict = rate_check(None, DecayBound.start(rate, 0.0, V0, SIGMA), t, V, 0.0)
+        verdict = rate_check(DecayBound.start(rate, 0.0, V0, SIGMA), t, V, 0.0)
         assert verdict.ok == ok
         if not ok:
             want = (V[-1] / (math.sqrt(V0) - KAPPA * SIGMA * t[-1] / 2) ** 2)
             assert verdict.max_ratio == pytest.approx(want, rel=1e-9)
+
+
+def test_one_state_at_a_time_gives_the_verdict_and_ratios_of_one_pass():
+    """The monitor's per-sample path (floats only) against the batch: a decay with a
+    violation, sigma changed mid-run, the floor and a non-finite V."""
+    h = 0.01
+    t = np.round(np.arange(0.0, 12.0 + h / 2, h), 12)
+    V = V0 * np.exp(-KAPPA * t) * np.where(t >= 6.0, 3.0, 1.0)
+    V[700] = np.nan
+    V[900:] = 0.0
+    schedule = [(-math.inf, SIGMA), (3.0, 0.5), (8.0, 0.95)]
+    batch, ratios = check(t, V, v_zero=1e-12, schedule=schedule)
+    one = RateCheck(batch.bound, 1e-12)
+    got = np.array([one.add_one(a, b) for a, b in zip(t, V)])
+    np.testing.assert_allclose(got, ratios, rtol=1e-12)
+    assert one.verdict == batch.verdict
+    assert math.isinf(one.verdict.max_ratio) and one.verdict.t == t[700]
+
+
+def test_spent_at_is_spent_for_one_time():
+    b = DecayBound.piecewise(RATE, 1.0, 0.5, [(-math.inf, 0.9), (2.0, 0.5), (4.0, 0.95)])
+    for tt in (0.0, 1.0, 1.5, 2.0, 3.0, 4.0, 10.0):
+        assert b.spent_at(tt) == pytest.approx(float(b.spent(tt)), abs=1e-15)
+
+
+# -- rounding, the simulators, the monitor and the words ---------------------------------
+
+PAPER = ["acc_distance", "acc_speed", "anta_tabuada", "rotation_zeno"]
+
+
+@pytest.mark.parametrize("name", ["acc_speed", "acc_distance", "dc_motor_lqr"])
+def test_v_rounding_bounds_what_the_last_bits_of_p_do_to_v(name):
+    """Near the equilibrium V is a difference of large numbers: states one ulp apart in
+    each coordinate give V's that differ by no more than VRounding says, and the bound is
+    not vacuous (within a few hundred of the spread seen)."""
+    d = load_scenario(name).design
+    T, c = d.coordinate_map()                       # x = T p + c
+    rng = np.random.default_rng(7)
+    dV = VRounding(d)
+    ratios = []
+    for scale in (1e-3, 1e-6, 1e-9):
+        x = scale * rng.standard_normal((200, d.model.n_states))
+        p = np.linalg.solve(T, (x - c).T).T         # physical states near the equilibrium
+        V = np.asarray(d.V(d.to_design(p)), dtype=float)
+        bound = dV(p, V)
+        spread = np.zeros(len(p))
+        for _ in range(20):
+            q = p + p * np.finfo(float).eps * rng.choice([-1.0, 0.0, 1.0], p.shape)
+            spread = np.maximum(spread, np.abs(np.asarray(d.V(d.to_design(q))) - V))
+        assert np.all(spread <= bound)
+        one = [dV.at(pi.tolist(), vi) for pi, vi in zip(p, V)]      # the monitor's path
+        np.testing.assert_allclose(one, bound, rtol=1e-12)
+        ratios.append(np.max(bound / np.maximum(spread, bound * 1e-6)))
+    assert min(ratios) < 1e3
+
+
+@pytest.mark.parametrize("name", PAPER)
+def test_the_exact_simulator_keeps_the_rate_on_every_interval(name):
+    """The paper's continuous rule, with events located exactly: G never increases,
+    so the worst ratio restarted at every state is 1 to 1e-9 (V's rounding allowed for)."""
+    s = load_scenario(name)
+    r = s.simulate(s.sim_config())
+    assert r.rate is not None and r.rate.n_checked == len(r.t) > 100
+    assert r.rate.max_ratio <= 1.0 + 1e-9
+    assert r.rate_ok and r.certificate_held
+    assert r.to_json()["decay"]["rate_ok"] is True
+
+
+def test_the_plain_sampled_check_breaks_the_rate_between_two_samples():
+    """acc_distance checked every 0.01 s only: from t0 the bound holds with its slack,
+    restarted at the sample before, the margin crossed zero unseen breaks the rate."""
+    s = load_scenario("acc_distance")
+    r = s.simulate(s.sim_config(check_period=0.01))
+    assert r.bound_ok and not r.rate_ok and not r.certificate_held
+    assert r.rate.max_ratio == pytest.approx(1.000365, abs=2e-6)
+    assert r.rate.t == pytest.approx(31.96) and r.rate.s == pytest.approx(31.95)
+    j = r.to_json()["decay"]
+    assert (j["bound_ok"], j["rate_ok"], j["certificate_held"]) == (True, False, False)
+    assert j["rate_t"] == pytest.approx(31.96) and j["rate_s"] == pytest.approx(31.95)
+    words = certificate_verdict(r)
+    assert words.startswith("CERTIFICATE BROKEN: the rate on every interval (1.000365 at "
+                            "t = 31.96 s from s = 31.95 s; from t0 held")
+    assert "rate on every interval V(t) <= Gamma^-1(Gamma(V(s)) - sigma (t - s)) held: NO" \
+        in format_summary(r)
+
+
+def test_the_monitor_counts_a_violation_of_the_rate_the_bound_from_t0_hides():
+    """The relay (sqrt V falls at 1 per s, the bound at sigma = 0.9): x = 1.5 - t, then at
+    t = 0.5 x jumps from 1.0 to 1.04, still under the bound 1.05 from t0. Restarted at
+    s = 0.49 the bound is 1.01 - 0.9 * 0.01 = 1.001: ratio (1.04 / 1.001)^2, once."""
+    scen = load_scenario("relay")
+    m = MonitorLoop(scen.design, scen.monitor, scen.strategy())
+    ks = np.arange(0, 80)
+    x = np.where(ks < 50, 1.5 - ks * 0.01, 1.54 - ks * 0.01)
+    out = [m.take(int(k) * 10**7, np.array([xk])) for k, xk in zip(ks, x)]
+    assert all(o.violation is None for o in out)                      # from t0: held
+    got = [(k, o.rate_violation) for k, o in zip(ks, out) if o.rate_violation is not None]
+    assert len(got) == 1 and got[0][0] == 50
+    assert got[0][1] == pytest.approx((1.04 / 1.001) ** 2, rel=1e-9)
+    (t, s, ratio), = m.rate_violations
+    assert (t, s) == (pytest.approx(0.5), pytest.approx(0.49)) and ratio == got[0][1]
+    c = m.counters()
+    assert c["rate_violations"] == [[t, s, ratio]] and c["rate_max_ratio"] == ratio
+    assert c["certificate_violations"] == []

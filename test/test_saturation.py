@@ -207,7 +207,7 @@ def test_reports_say_how_many_controls_saturated_from_when_and_not_guaranteed(mo
     res = motor().reference()
     assert res.n_events == 7 and res.saturation.count == 1
     verdict = certificate_verdict(res)
-    assert verdict.startswith("CERTIFICATE BROKEN (V/bound 1629.505611 at t = 0.01 s)")
+    assert verdict.startswith("CERTIFICATE BROKEN (V/bound 1629.505611 at t = 0.01 s; ")
     assert verdict.endswith("; not guaranteed: 1 of 7 controls saturated, from t = 0 s")
     text = format_summary(res)
     assert "; not guaranteed: 1 of 7 controls saturated, from t = 0 s" in text

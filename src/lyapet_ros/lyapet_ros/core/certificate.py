@@ -38,7 +38,7 @@ from lyapet_ros.core.designs import CLFDesign
 from lyapet_ros.core.rate import Rate, v_floor
 
 __all__ = ["DecayBound", "decay_bound", "decay_ratio", "certificate", "RateCheck",
-           "RateVerdict", "rate_check"]
+           "RateVerdict", "rate_check", "VRounding"]
 
 
 @dataclass(frozen=True)
@@ -126,6 +126,17 @@ class DecayBound:
         lengths = np.clip(t[..., None] - starts, 0.0, ends - starts)
         return lengths @ sigmas
 
+    def spent_at(self, t: float) -> float:
+        """:meth:`spent` for one float ``t`` (the monitor's per-sample path, no arrays)."""
+        t = max(float(t), self.t0)
+        out, starts, sigmas = 0.0, self.starts, self.sigmas
+        for i, a in enumerate(starts):
+            if t <= a:
+                break
+            b = starts[i + 1] if i + 1 < len(starts) else math.inf
+            out += sigmas[i] * (min(t, b) - a)
+        return out
+
     def bound(self, t) -> np.ndarray:
         """The bound on V(x(t)) (0 throughout when V(x(t_0)) = 0)."""
         t = np.asarray(t, dtype=float)
@@ -208,7 +219,7 @@ class RateVerdict(NamedTuple):
 
 
 #: V may exceed the restarted bound by this fraction (float noise) and still count as held
-RATE_TOL = 1e-6
+RATE_TOL = 1e-9
 
 
 @dataclass
@@ -236,20 +247,24 @@ class RateCheck:
     worst_s: float | None = None
     n: int = 0
 
-    def add(self, t, V) -> np.ndarray:
+    def add(self, t, V, dV=None) -> np.ndarray:
         """Check the states ``(t, V)`` (ascending times, after any checked before);
         returns their ratios: 1 where G reached a new least value (s = t is the worst
         start), V / Gamma^-1(min G - int sigma) elsewhere (judged against the floor), 0
-        where V <= v_zero, inf where V is not finite."""
+        where V <= v_zero, inf where V is not finite.
+
+        ``dV`` (optional, >= 0, the shape of ``V``) bounds the rounding error of each V
+        (:class:`VRounding`): a start s then counts with V(s) + dV(s) and a later t with
+        V(t) - dV(t), so that no violation is read from the last bits of V alone.
+        """
         t, V = (np.atleast_1d(np.asarray(a, dtype=float)) for a in (t, V))
         if not t.size:
             return np.zeros(0)
+        dV = np.zeros_like(V) if dV is None else np.atleast_1d(np.asarray(dV, dtype=float))
         rate, S = self.bound.rate, self.bound.spent(t)
-        pos, fin = V > 0.0, np.isfinite(V)
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            G = np.where(pos & fin, np.asarray(rate.Gamma(np.where(pos & fin, V, 1.0)),
-                                               dtype=float), np.where(pos, math.inf,
-                                                                      -math.inf)) + S
+        fin = np.isfinite(V)
+        V_hi, V_lo = V + dV, np.maximum(V - dV, 0.0)
+        G = _G(rate, V_hi, fin) + S                      # nan: no start
         before = np.minimum.accumulate(np.concatenate(([self.min_G], G)))
         M, prev = before[1:], before[:-1]
         new = G < prev                                   # a new least G: the best start
@@ -259,7 +274,7 @@ class RateCheck:
         late = np.flatnonzero(fin & ~new & (V > self.v_zero))   # after a lower G: judged
         if late.size:
             restarted = _Gamma_inv(rate, M[late] - S[late])
-            ratio[late] = decay_ratio(V[late], restarted, self.v_zero)
+            ratio[late] = decay_ratio(V_lo[late], restarted, self.v_zero)
         i = int(np.argmax(ratio))
         if ratio[i] > self.worst:
             self.worst, self.worst_t = float(ratio[i]), float(t[i])
@@ -267,9 +282,33 @@ class RateCheck:
         self.min_G, self.min_t, self.n = float(M[-1]), float(s_of[-1]), self.n + len(t)
         return ratio
 
-    def add_one(self, t: float, V: float) -> float:
-        """:meth:`add` for one state (the monitor's per-sample path): its ratio."""
-        return float(self.add(np.array([t]), np.array([V]))[0])
+    def add_one(self, t: float, V: float, dV: float = 0.0) -> float:
+        """:meth:`add` for one state, with floats only (the monitor's per-sample path): its
+        ratio."""
+        t, V = float(t), float(V)
+        if self.min_t is None:
+            self.min_t = t
+        if not math.isfinite(V):
+            ratio = math.inf
+        else:
+            rate, S = self.bound.rate, self.bound.spent_at(t)
+            V_hi = V + dV
+            G = float(rate.Gamma(V_hi)) + S if V_hi > 0.0 else -math.inf
+            if G < self.min_G:                       # a new least G: the best start
+                self.min_G, self.min_t = G, t
+                ratio = 0.0 if V <= self.v_zero else 1.0
+            elif V <= self.v_zero:
+                ratio = 0.0
+            else:
+                r = self.min_G - S
+                restarted = (math.inf if r >= rate.Gamma_high else
+                             float(rate.Gamma_inv(float(r))))
+                den = max(restarted, v_floor(self.v_zero))
+                ratio = max(V - dV, 0.0) / den if den > 0 else math.inf
+        if ratio > self.worst:
+            self.worst, self.worst_t, self.worst_s = ratio, t, self.min_t
+        self.n += 1
+        return ratio
 
     def rebase(self, bound: DecayBound) -> None:
         """The sigma schedule changed (a new piece from some t on): go on under ``bound``,
@@ -282,6 +321,79 @@ class RateCheck:
         return RateVerdict(self.worst, self.worst_t, self.worst_s, self.n)
 
 
+def _G(rate: Rate, V: np.ndarray, fin: np.ndarray) -> np.ndarray:
+    """Gamma(V) where V > 0 is finite, -inf where V <= 0, +inf where V is nan or inf."""
+    pos = (V > 0.0) & fin
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        inner = np.asarray(rate.Gamma(np.where(pos, V, 1.0)), dtype=float)
+    return np.where(pos, inner, np.where(fin & (V <= 0.0), -math.inf, math.inf))
+
+
+class VRounding:
+    """A bound on the rounding error of V(x) computed from a physical state p (lyapet's
+    own; docs/rate.md). Near the equilibrium V is a difference of large numbers (a speed of
+    20 m/s against its set point), and this is how far its last bits can move a ratio.
+
+    With affine coordinates x = T p + c, each x_i is off by at most
+    eps (n + 1) (|T| |p| + |c|)_i; to first order V is then off by |V'(x)| . dx, plus
+    4 eps |V| for V's own evaluation. For a quadratic V = x' P x, |V'(x)| = 2 |P x| <=
+    2 sqrt(lambda_max(P) V), which gives a closed form in |p| and V alone (the per-sample
+    path: a few float operations):
+
+        dV <= 2 eps (n + 1) sqrt(lambda_max(P) V) (|T|_F |p| + |c|) + 4 eps V.
+
+    Other designs use V'(x) itself (none when V' raises or is not finite there: then only
+    V's own evaluation is allowed for).
+
+    Parameters
+    ----------
+    design : CLFDesign
+        The design whose V is evaluated.
+    """
+
+    def __init__(self, design: CLFDesign):
+        self.design = design
+        eps, n = np.finfo(float).eps, design.model.n_states
+        self._k = eps * (n + 1)
+        self._eps4 = 4.0 * eps
+        P, cmap = design.quadratic_form(), design.coordinate_map()
+        self._closed = None
+        if P is not None and cmap is not None:
+            T, c = cmap
+            self._closed = (2.0 * math.sqrt(max(float(np.max(np.linalg.eigvalsh(P))), 0.0)),
+                            float(np.linalg.norm(T)), float(np.linalg.norm(c)))
+
+    def at(self, p, V: float) -> float:
+        """dV for one state ``p`` (a sequence of floats) whose V is ``V``."""
+        if self._closed is None or not V >= 0.0:
+            return float(self(np.asarray(p, dtype=float)[None], np.array([V]))[0])
+        a, nT, nc = self._closed
+        return (self._k * a * math.sqrt(V) * (nT * math.sqrt(math.fsum(q * q for q in p))
+                                              + nc) + self._eps4 * V)
+
+    def __call__(self, P: np.ndarray, V: np.ndarray) -> np.ndarray:
+        """dV for the states ``P`` (shape ``(N, n)``) whose V are ``V`` (shape ``(N,)``)."""
+        P, V = np.asarray(P, dtype=float), np.asarray(V, dtype=float)
+        with np.errstate(over="ignore", invalid="ignore"):
+            if self._closed is not None:
+                a, nT, nc = self._closed
+                return (self._k * a * np.sqrt(np.abs(V))
+                        * (nT * np.linalg.norm(P, axis=-1) + nc) + self._eps4 * np.abs(V))
+            d = self.design
+            x, cmap = d.to_design(P), d.coordinate_map()
+            if cmap is None:               # x from p by a map unknown here: as large as both
+                dx = self._k * (np.abs(x) + np.abs(P).max(axis=-1, keepdims=True))
+            else:
+                T, c = cmap
+                dx = self._k * (np.abs(P) @ np.abs(T).T + np.abs(c))
+            try:                           # user code: a rounding allowance never stops a run
+                grad = np.asarray(d.grad_V(x), dtype=float)
+            except Exception:              # noqa: BLE001 (no allowance for V' then)
+                grad = np.zeros_like(dx)
+            spread = np.where(np.isfinite(grad), np.abs(grad), 0.0) * dx
+            return spread.sum(axis=-1) + self._eps4 * np.abs(V)
+
+
 def _Gamma_inv(rate: Rate, r: np.ndarray) -> np.ndarray:
     """Gamma^-1 of ``r`` (0 at -inf), inf where r reaches Gamma_high (no finite bound)."""
     out = np.full(r.shape, math.inf)
@@ -290,10 +402,11 @@ def _Gamma_inv(rate: Rate, r: np.ndarray) -> np.ndarray:
     return out
 
 
-def rate_check(design: CLFDesign, bound: DecayBound, t: np.ndarray, V: np.ndarray,
-               v_zero: float) -> RateVerdict:
-    """The rate on every interval of a trajectory ``(t, V)`` whose certificate from t_0 is
-    ``bound`` (:class:`RateCheck` in one batch)."""
+def rate_check(bound: DecayBound, t: np.ndarray, V: np.ndarray,
+               v_zero: float, dV: np.ndarray | None = None) -> RateVerdict:
+    """The rate on every interval of a trajectory ``(t, V)`` (ascending times) whose
+    certificate from t_0 is ``bound``: :class:`RateCheck` in one batch (``dV``: the
+    rounding of V, :class:`VRounding`)."""
     check = RateCheck(bound, v_zero)
-    check.add(t, V)
+    check.add(t, V, dV)
     return check.verdict

@@ -66,6 +66,12 @@ class MonitorStats:
     dwell_violations: int = documented("events deferred by min_inter_event", 0)
     certificate_violations: list = documented("[t, V / bound] where a violation started",
                                         factory=list)
+    rate_violations: list = documented(
+        "[t, s, ratio] where a violation of the rate on every interval started: V(x(t)) "
+        "above Gamma^-1(Gamma(V(x(s))) - sigma (t - s)) by ratio", factory=list)
+    rate_max_ratio: float | None = documented(
+        "the worst V(x(t)) / Gamma^-1(Gamma(V(x(s))) - sigma (t - s)) over the measured "
+        "samples s <= t (null before any)", None)
     sigma_changes: list = documented("[from t, sigma] of each change at run time", factory=list)
     missed_samples: int = documented("samples never taken (a gap of more than h between two "
                                      "taken: lost on a best-effort state stream)", 0)

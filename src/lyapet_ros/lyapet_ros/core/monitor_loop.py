@@ -6,12 +6,15 @@ the monitor remembers between them: the loop state of :func:`~lyapet_ros.core.tr
 reports. A sample stamped at or before the last one is ``stale`` (reordered, duplicate),
 unless it is ``reset_jump`` or more before it: then the sim was reset and the loop starts
 afresh from that sample. A change of sigma at run time re-bases the certificate
-(:func:`~lyapet_ros.core.trigger.rebase`). The node publishes what the outcome says.
+(:func:`~lyapet_ros.core.trigger.rebase`). Besides the paper's certificate from t_0 the
+loop checks the rate on every interval (:class:`~lyapet_ros.core.certificate.RateCheck`,
+docs/rate.md) on the measured samples. The node publishes what the outcome says.
 """
 from __future__ import annotations
 
 from typing import NamedTuple
 
+from lyapet_ros.core.certificate import RATE_TOL, RateCheck, VRounding
 from lyapet_ros.core.delay import DelayPlan
 from lyapet_ros.core.designs import CLFDesign
 from lyapet_ros.core.node_config import MonitorConfig
@@ -32,12 +35,14 @@ class Stale(ValueError):
 
 
 class Outcome(NamedTuple):
-    """What one sample did: the decision of the rule, the time of the previous event, and
-    a certificate violation that starts here (its ratio, else None)."""
+    """What one sample did: the decision of the rule, the time of the previous event, a
+    certificate violation that starts here (its ratio, else None) and a violation of the
+    rate on every interval that starts here (its ratio, else None)."""
 
     decision: Decision
     prev_t: float
     violation: float | None = None
+    rate_violation: float | None = None
 
 
 class MonitorLoop:
@@ -71,7 +76,10 @@ class MonitorLoop:
         self.rejected: dict[str, int] = {}
         self.certificate_violations: list[tuple[float, float]] = []   # (t, V / bound)
         self.sigma_changes: list[tuple[float, float]] = []            # (from t, sigma)
-        self._in_violation = False
+        self.rate_violations: list[tuple[float, float, float]] = []   # (t, s, ratio)
+        self.rate: RateCheck | None = None      # the rate on every interval, this session
+        self._dV = VRounding(design)
+        self._in_violation = self._in_rate_violation = False
 
     def refuse(self, kind: str) -> None:
         """Count a sample refused (content, authentication, stale, out of domain)."""
@@ -125,14 +133,32 @@ class MonitorLoop:
         if dec.fire:
             self.last_control_ns = t_ns
             self.published += 1
-        return Outcome(dec, prev_t, violation)
+        return Outcome(dec, prev_t, violation, self._check_rate(t_ns * 1e-9, p, dec))
+
+    def _check_rate(self, t: float, p, dec: Decision) -> float | None:
+        """The rate on every interval at the measured sample: the ratio of a violation that
+        starts here, else None."""
+        if self.rate is None:
+            self.rate = RateCheck(self.loop.bound, self.rule.v_zero)
+        elif self.rate.bound is not self.loop.bound:      # sigma changed: a new piece
+            self.rate.rebase(self.loop.bound)
+        V = dec.V_measured
+        r = self.rate.add_one(t, V, self._dV.at(p, V))
+        bad = r > 1.0 + RATE_TOL
+        started = bad and not self._in_rate_violation
+        self._in_rate_violation = bad
+        if not started:
+            return None
+        self.rate_violations.append((t, self.rate.min_t, r))
+        return r
 
     def _reset(self) -> None:
         """Sim reset (time jumped back): forget the loop; the next sample is a fresh t_0."""
         self.resets += 1
         self.loop = LoopState()
         self.last_ns = self.last_control_ns = None
-        self._in_violation = False
+        self.rate = None
+        self._in_violation = self._in_rate_violation = False
 
     def change_rule(self, rule: Rule, config: MonitorConfig) -> float | None:
         """A new rule (parameters changed at run time); returns the time sigma changes
@@ -151,5 +177,7 @@ class MonitorLoop:
                 "rejected": dict(self.rejected), "resets": self.resets,
                 "dwell_violations": self.dwell_violations,
                 "certificate_violations": [list(v) for v in self.certificate_violations],
+                "rate_violations": [list(v) for v in self.rate_violations],
+                "rate_max_ratio": self.rate.worst if self.rate is not None else None,
                 "sigma_changes": [list(v) for v in self.sigma_changes],
                 "missed_samples": self.missed, "longest_gap_samples": self.longest_gap}

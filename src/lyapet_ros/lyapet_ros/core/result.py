@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from lyapet_ros.core.certificate import decay_ratio
+from lyapet_ros.core.certificate import RateVerdict, decay_ratio
 from lyapet_ros.core.dds_report import DdsReport
 from lyapet_ros.core.delay import Actuation
 from lyapet_ros.core.rate import v_floor
@@ -120,6 +120,10 @@ class RunResult:
         The actuator's limits and the controls it saturated (lyapet's own,
         :mod:`lyapet_ros.core.saturation`); None when the limits are not known (a run
         without them, a traffic meter's own report).
+    rate : RateVerdict or None
+        The rate on every interval, V(x(t)) <= Gamma^-1(Gamma(V(x(s))) - sigma (t - s))
+        for all checked s <= t (:class:`~lyapet_ros.core.certificate.RateCheck`), over
+        every state checked; None: not checked (a result made by hand).
     """
 
     source: str
@@ -148,6 +152,7 @@ class RunResult:
     checked: tuple | None = None
     actuation: Actuation | None = None
     saturation: Saturation | None = None
+    rate: RateVerdict | None = None
     ratio: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -177,8 +182,20 @@ class RunResult:
 
     @property
     def bound_ok(self) -> bool:
-        """True when V stayed under the bound everywhere (ratio <= 1 + RATIO_TOL)."""
+        """True when V stayed under the bound from t_0 everywhere (ratio <= 1 + RATIO_TOL),
+        the paper's statement, eq. (conv-rate1)."""
         return self.max_ratio <= 1.0 + RATIO_TOL
+
+    @property
+    def rate_ok(self) -> bool | None:
+        """True when the rate held on every interval (:attr:`rate`); None: not checked."""
+        return None if self.rate is None else self.rate.ok
+
+    @property
+    def certificate_held(self) -> bool:
+        """The certificate: the bound from t_0 and the rate on every interval (the bound
+        alone when the rate was not checked)."""
+        return self.bound_ok and self.rate_ok is not False
 
     @property
     def floor_since(self) -> float | None:
@@ -228,7 +245,8 @@ class RunResult:
             "decay": {"bound_ok": self.bound_ok, "max_ratio": _finite(self.max_ratio),
                       "n_checked": self.n_checked, "floor": v_floor(self.v_zero),
                       "floor_since": self.floor_since,
-                      "trajectory_decimated": self.checked is not None},
+                      "trajectory_decimated": self.checked is not None,
+                      **_rate_json(self.rate), "certificate_held": self.certificate_held},
             "final_state": self.p[-1].tolist() if len(self.p) else None,
             "final_control": ctrl[-1].tolist() if len(ctrl) else None,
             "trajectory": {"t": self.t.tolist(), "V": self.V.tolist(),
@@ -278,7 +296,30 @@ class RunResult:
             saturation=(Saturation.from_json(data["saturation"]) if data.get("saturation")
                         else None),
             checked=((data["decay"]["n_checked"], data["decay"]["max_ratio"] or math.inf)
-                     if data["decay"].get("trajectory_decimated") else None))
+                     if data["decay"].get("trajectory_decimated") else None),
+            rate=_rate_from_json(data["decay"]))
+
+
+#: the rate's keys in a report's ``decay`` (:func:`_rate_json`)
+RATE_KEYS = ("rate_ok", "rate_max_ratio", "rate_t", "rate_s", "rate_n_checked")
+
+
+def _rate_json(v: RateVerdict | None) -> dict:
+    """The rate on every interval in a report's ``decay``: held, the worst ratio (None:
+    infinite), at which t, restarted from which s, on how many states (all None: not
+    checked)."""
+    if v is None:
+        return dict.fromkeys(RATE_KEYS)
+    return {"rate_ok": v.ok, "rate_max_ratio": _finite(v.max_ratio), "rate_t": v.t,
+            "rate_s": v.s, "rate_n_checked": v.n_checked}
+
+
+def _rate_from_json(decay: Mapping[str, Any]) -> RateVerdict | None:
+    if decay.get("rate_n_checked") is None:
+        return None
+    worst = decay["rate_max_ratio"]
+    return RateVerdict(math.inf if worst is None else float(worst), decay["rate_t"],
+                       decay["rate_s"], int(decay["rate_n_checked"]))
 
 
 #: the keys of a report (:meth:`RunResult.to_json`) and of its nested mappings
@@ -286,10 +327,12 @@ REPORT_KEYS = frozenset((
     "scenario", "strategy", "source", "model", "design", "sigma", "v_zero", "t_end",
     "sample_period", "status", "guaranteed", "note", "state_names", "input_names", "x0",
     "event_times", "controls", "event_states", "n_events", "inter_event", "paper_metrics",
-    "decay", "final_state", "final_control", "trajectory", "dds", "comparison", "actuation"))
+    "decay", "final_state", "final_control", "trajectory", "dds", "comparison", "actuation",
+    "saturation"))
 _NESTED_KEYS = {"trajectory": frozenset(("t", "V", "bound", "p")),
                 "decay": frozenset(("bound_ok", "max_ratio", "n_checked", "floor",
-                                    "floor_since", "trajectory_decimated"))}
+                                    "floor_since", "trajectory_decimated",
+                                    "certificate_held", *RATE_KEYS))}
 
 
 def _check_keys(data: Any) -> None:

@@ -170,7 +170,9 @@ class Decision(NamedTuple):
     ``W`` is W(x, u_n) with the control held before this sample (``nan`` on the first
     sample) and ``threshold`` is -sigma gamma(V(x)); ``u`` is None between events.
     ``deferred`` marks a trigger held back by ``min_inter_event`` (a dwell-time violation);
-    ``ratio`` is V(x(t)) / Gamma^-1(Gamma(V(x(t_0))) - sigma (t - t_0)), the certificate.
+    ``ratio`` is V(x(t)) / Gamma^-1(Gamma(V(x(t_0))) - sigma (t - t_0)), the certificate;
+    ``V_measured`` is V of the measured sample (``V`` is the predicted one's under the
+    delay-aware rule), which the rate on every interval is checked with.
     """
 
     fire: bool
@@ -180,6 +182,7 @@ class Decision(NamedTuple):
     u: np.ndarray | None = None
     deferred: bool = False
     ratio: float = 1.0
+    V_measured: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -349,7 +352,8 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray,
     threshold = -rule.sigma * e.gamma_V
     ratio = loop.bound.ratio_at(s.t, s.V, rule.v_zero)     # eq. (conv-rate1)
     if not fire:
-        return loop, Decision(False, e.V, W, threshold, deferred=deferred, ratio=ratio)
+        return loop, Decision(False, e.V, W, threshold, deferred=deferred, ratio=ratio,
+                              V_measured=s.V)
     u, frozen = new_control(rule, e.x, e.V, e.xs)
     if not np.isfinite(u).all():
         raise OutOfDomain("non_finite_control", f"U(x) = {u.tolist()}")
@@ -359,7 +363,7 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray,
                    u_list=u.tolist(),
                    t_next=t_next, frozen=frozen, pending=False,
                    schedule=() if plan is None else (*loop.schedule, (e.t, u)))
-    return loop, Decision(True, e.V, W, threshold, u, ratio=ratio)
+    return loop, Decision(True, e.V, W, threshold, u, ratio=ratio, V_measured=s.V)
 
 
 def _in_force(schedule: tuple, t: float) -> tuple:

@@ -6,8 +6,10 @@ jumps back by ``reset_jump`` or more starts a new session (a plant restart, a si
 a stamp not after the session's last one is a duplicate (a lockstep resend) and counted
 apart. Per session the book keeps counts, the sample indices missing from ``0 .. K``, and
 the certificate of eq. (conv-rate1) checked on every state, piecewise when sigma changed
-during the run. Of the trajectory it keeps every ``m``-th sample, ``m`` doubling whenever
-more than ``budget`` points would be kept: memory stays bounded however long the run.
+during the run, both from the session's first state and restarted at every state (the rate
+on every interval, :class:`~lyapet_ros.core.certificate.RateCheck`). Of the trajectory it
+keeps every ``m``-th sample, ``m`` doubling whenever more than ``budget`` points would be
+kept: memory stays bounded however long the run.
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lyapet_ros.core.certificate import DecayBound, decay_ratio
+from lyapet_ros.core.certificate import DecayBound, RateCheck, VRounding, decay_ratio
 from lyapet_ros.core.designs import CLFDesign
 
 __all__ = ["Session", "StreamBook"]
@@ -47,6 +49,7 @@ class Session:
     first_k: int = -1
     last_arrival_ns: int = -1
     out_of_domain: int = 0                  # states at which V cannot be evaluated
+    rate: RateCheck | None = None           # the rate on every interval, on every state
 
 
 #: how many digested states are kept by stamp (:meth:`StreamBook.state_at`)
@@ -75,6 +78,7 @@ class StreamBook:
     def __init__(self, design: CLFDesign, h: float, sigma: float, v_zero: float,
                  reset_jump: float, budget: int = 20000):
         self.design, self.h, self.v_zero, self.budget = design, h, v_zero, budget
+        self._dV = VRounding(design)                     # the rounding of each V
         self._reset_ns = int(round(reset_jump * 1e9))
         self.sigmas: list[tuple[float, float]] = [(-math.inf, sigma)]   # (from t, sigma)
         self._bounds: dict[int, DecayBound] = {}         # by session, for these sigmas
@@ -136,6 +140,13 @@ class StreamBook:
         else:                                   # V(x(t_0)) out of the rate's range
             bound, ok = np.zeros_like(t), np.zeros_like(ok)
         s.out_of_domain += int((~ok).sum())
+        if not math.isnan(s.Gamma0) and s.Gamma0 < rate.Gamma_high:
+            if s.rate is None:
+                s.rate = RateCheck(self._bound(s), self.v_zero)
+            s.rate.rebase(self._bound(s))       # (sigma may have changed since)
+            with np.errstate(over="ignore", invalid="ignore"):
+                dV = np.where(ok, self._dV(P, V), 0.0)
+            s.rate.add(t, np.where(ok, V, np.nan), dV)
         ratio = np.where(ok, decay_ratio(np.where(ok, V, 0.0), bound, self.v_zero), np.inf)
         s.max_ratio = max(s.max_ratio, float(ratio.max()))
         k = np.rint(t / self.h).astype(np.int64)

@@ -47,6 +47,7 @@ def session_books(meter: MeterBooks) -> list[dict]:
                     "out_of_domain": s.out_of_domain,
                     "missing_states": s.missing + head + tail,
                     "missing_ranges": _ranges(meter, s), "max_ratio": s.max_ratio,
+                    "rate_max_ratio": None if s.rate is None else s.rate.verdict.max_ratio,
                     "trajectory_step": s.step})
     return out
 

@@ -14,12 +14,13 @@ import numpy as np
 from lyapet_ros.core.dds_report import DdsReport, to_json
 from lyapet_ros.core.result import RunResult, interval_stats, paper_metrics
 
-__all__ = ["fmt", "format_table", "certificate_verdict", "result_row", "TABLE_HEADER",
+__all__ = ["fmt", "format_table", "certificate_verdict", "rate_text", "result_row",
+           "TABLE_HEADER",
            "traffic_lines", "status_line", "format_meter_summary", "saturated_text"]
 
 #: the columns of the traffic table (a DDS run, its offline reference)
 TABLE_HEADER = ["", "control msgs", "first event [s]", "min [s]", "mean [s]", "max [s]",
-                "decay bound held (worst V/bound)"]
+                "decay bound held (worst V/bound)", "rate on every interval (worst)"]
 
 
 def fmt(x: Any, spec: str = ".4g") -> str:
@@ -43,15 +44,22 @@ def format_table(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
 
 
 def certificate_verdict(r: RunResult) -> str:
-    """The decay certificate of eq. (conv-rate1) in words: held or BROKEN (where, and by
-    how much), on how many states of the run it was checked when some are missing, not
-    guaranteed when a control saturated, and every change of sigma at run time."""
-    if r.bound_ok:
-        out = f"certificate held (worst V/bound {r.max_ratio:.6f})"
-    else:
+    """The decay certificate in words: held (the bound from t_0 of eq. (conv-rate1) and the
+    rate on every interval) or BROKEN (which, where, and by how much), on how many states
+    of the run it was checked when some are missing, not guaranteed when a control
+    saturated, and every change of sigma at run time."""
+    rate = rate_text(r)
+    if r.certificate_held:
+        out = f"certificate held (worst V/bound {r.max_ratio:.6f} from t0" + (
+            f", {rate} on every interval)" if rate else ")")
+    elif not r.bound_ok:
         bad = np.flatnonzero(r.ratio > 1.0) if r.ratio.size else []
         where = f" at t = {r.t[bad[0]]:.6g} s" if len(bad) else ""
-        out = f"CERTIFICATE BROKEN (V/bound {r.max_ratio:.6f}{where})"
+        out = f"CERTIFICATE BROKEN (V/bound {r.max_ratio:.6f}{where}" + (
+            f"; on every interval {rate})" if rate else ")")
+    else:
+        out = (f"CERTIFICATE BROKEN: the rate on every interval ({rate}; from t0 held, "
+               f"worst V/bound {r.max_ratio:.6f})")
     missing = r.dds.missing.states if r.dds is not None else 0
     if missing:
         out += f", checked on {r.n_checked} states only ({missing} missing)"
@@ -63,6 +71,17 @@ def certificate_verdict(r: RunResult) -> str:
             f"{s:g} from t = {t:.6g} s" for t, s in changes) + (
             f" (from {r.sigma:g}; the certificate is checked piecewise)")
     return out
+
+
+def rate_text(r: RunResult) -> str:
+    """The rate on every interval in a few words (``1.000365 at t = 31.96 s from s =
+    31.95 s``; ``1.000000`` when held; empty when it was not checked)."""
+    v = r.rate
+    if v is None:
+        return ""
+    if v.ok or v.t is None:
+        return f"{v.max_ratio:.6f}"
+    return f"{fmt(v.max_ratio, '.6f')} at t = {v.t:.6g} s from s = {v.s:.6g} s"
 
 
 def saturated_text(r: RunResult) -> str:
@@ -78,8 +97,10 @@ def result_row(r: RunResult) -> list[str]:
     """A result's cells of :data:`TABLE_HEADER` (but the first)."""
     ie, pm = interval_stats(r.event_times), paper_metrics(r.event_times, r.t_end)
     held = f"{'yes' if r.bound_ok else 'NO'} ({r.max_ratio:.6f})"
+    rate = ("-" if r.rate is None else
+            f"{'yes' if r.rate.ok else 'NO'} ({fmt(r.rate.max_ratio, '.6f')})")
     return [str(r.n_events), fmt(pm["first_event"]), fmt(ie["min"]), fmt(ie["mean"]),
-            fmt(ie["max"]), held]
+            fmt(ie["max"]), held, rate]
 
 
 def _dds(run: RunResult) -> DdsReport:

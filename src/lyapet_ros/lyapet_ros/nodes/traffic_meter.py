@@ -421,7 +421,8 @@ class TrafficMeter(Node):
             bound=bound, dds=traffic(books, session, ctl, self.run, self.auth.stats(),
                                      recorded),
             checked=None if session is None or session.step == 1 else (session.states,
-                                                                       session.max_ratio))
+                                                                       session.max_ratio),
+            rate=None if session is None or session.rate is None else session.rate.verdict)
 
     def run_over(self) -> bool:
         """Whether the run is over for the meter's console script (its books are closed:

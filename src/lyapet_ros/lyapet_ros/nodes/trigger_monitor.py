@@ -191,7 +191,8 @@ class TriggerMonitor(Node):
         m = self.monitor
         counts = {"samples": m.samples, "controls_published": m.published,
                   "resets": m.resets, "dwell_violations": m.dwell_violations,
-                  "certificate_violations": len(m.certificate_violations)}
+                  "certificate_violations": len(m.certificate_violations),
+                  "rate_violations": len(m.rate_violations)}
         self.wire.health(stamp, message, m.rejected, counts)
 
     def _reject(self, kind: str, detail: str, stamp) -> None:
@@ -308,7 +309,8 @@ class TriggerMonitor(Node):
         was: no control, no change of the loop, the stamp not taken as the last)."""
         out = self.monitor.take(t_ns, p)
         dec = out.decision
-        if not (dec.deferred or dec.fire) and out.violation is None:
+        if not (dec.deferred or dec.fire) and out.violation is None \
+                and out.rate_violation is None:
             return                                # most samples: nothing to say
         stamp = ns_to_time(t_ns)
         if dec.deferred:
@@ -320,6 +322,13 @@ class TriggerMonitor(Node):
             self.get_logger().warning(f"certificate violated at t = {t_ns * 1e-9:.6f} s: "
                                       f"V / bound = {out.violation:.6f}")
             self._health(f"certificate violated: V / bound = {out.violation:.6f}", stamp)
+        if out.rate_violation is not None:
+            s = self.monitor.rate_violations[-1][1]
+            self.get_logger().warning(
+                f"rate on every interval violated at t = {t_ns * 1e-9:.6f} s: V / bound "
+                f"restarted at s = {s:.6f} s = {out.rate_violation:.6f}")
+            self._health(f"rate on every interval violated: V / bound = "
+                         f"{out.rate_violation:.6f} from s = {s:.6f} s", stamp)
         if dec.fire:
             self._publish_event(t_ns, dec, out.prev_t, stamp)
 

@@ -14,7 +14,7 @@ from lyapet_plant_sim.core.actuator import ActuatorLimits
 from lyapet_plant_sim.core.flow import FlowOptions
 from lyapet_plant_sim.core.params import param, param_from, validate
 from lyapet_plant_sim.core.run_config import RunConfig
-from lyapet_ros.core.certificate import certificate
+from lyapet_ros.core.certificate import DecayBound, VRounding, certificate, rate_check
 from lyapet_ros.core.delay import Actuation, NetworkDelay, actuation_of
 from lyapet_ros.core.result import RunResult
 from lyapet_ros.core.saturation import Saturation, saturation_of
@@ -166,6 +166,8 @@ class Recorder:
         t, p = t[order], p[order]
         d, cfg = self.rule.design, self.config
         V, bound = certificate(d, self.rule.sigma, t, p)
+        rate = (rate_check(DecayBound.start(d.rate, t[0], V[0], self.rule.sigma), t, V,
+                           self.rule.v_zero, VRounding(d)(p, V)) if len(t) else None)
         m, saturation = d.model.n_inputs, self.saturation_books()
         return RunResult(
             source=source, scenario=self.scenario, strategy=self.rule.name,
@@ -176,4 +178,4 @@ class Recorder:
             event_states=np.array(self.states).reshape(-1, self.n_states), t=t, p=p, V=V,
             bound=bound, note=self.rule.note, actuation=self.actuation(),
             guaranteed=self.rule.guaranteed and (saturation is None or saturation.guaranteed),
-            saturation=saturation)
+            saturation=saturation, rate=rate)

@@ -62,6 +62,8 @@ def _row(v: Variant, r: RunResult, dwell_bound: float | None, scen: Scenario) ->
         "inter_event": interval_stats(r.event_times),
         "first_event": paper_metrics(r.event_times, r.t_end)["first_event"],
         "bound_ok": r.bound_ok, "max_ratio": r.max_ratio,
+        "rate_ok": r.rate_ok, "rate_max_ratio": None if r.rate is None else r.rate.max_ratio,
+        "certificate_held": r.certificate_held,
         "final_norm_x": float(np.linalg.norm(scen.design.to_design(r.p[-1]))),
         "guaranteed_dwell_s": dwell_bound,
     }
@@ -123,11 +125,14 @@ def _dds_row(scen: Scenario, dds: DdsRun) -> dict:
     return {"control_messages": rep.dds.messages.control,
             "offline_sampled_messages": ref.n_events,
             "bound_ok": rep.bound_ok, "max_ratio": rep.max_ratio,
+            "rate_ok": rep.rate_ok,
+            "rate_max_ratio": None if rep.rate is None else rep.rate.max_ratio,
             "tally_complete": rep.dds.tally_complete}
 
 
 HEADER = ["strategy", "control msgs", "msgs/s", "inter-event min / mean / max [s]",
-          "first event [s]", "decay bound held (worst V/bound)", "final norm(x)",
+          "first event [s]", "decay bound held (worst V/bound)",
+          "rate on every interval (worst)", "final norm(x)",
           "guaranteed dwell [s]", "status"]
 
 
@@ -135,6 +140,8 @@ def _cells(row: dict) -> list[str]:
     ie = row["inter_event"]
     msgs = "continuous" if row["control_messages"] is None else str(row["control_messages"])
     held = f"{'yes' if row['bound_ok'] else 'NO'} ({row['max_ratio']:.6f})"
+    rate = ("-" if row["rate_ok"] is None else
+            f"{'yes' if row['rate_ok'] else 'NO'} ({fmt(row['rate_max_ratio'], '.6f')})")
     if row["practical"]:
         held += ", no formal guarantee"
     elif not row["guaranteed"] and row["guaranteed_dwell_s"] is not None:
@@ -144,7 +151,7 @@ def _cells(row: dict) -> list[str]:
     f = (lambda x: fmt(x, ".3g"))
     cells = [row["variant"], msgs, f(row["messages_per_s"]),
              f"{f(ie['min'])} / {f(ie['mean'])} / {f(ie['max'])}", f(row["first_event"]),
-             held, f(row["final_norm_x"]), f(row["guaranteed_dwell_s"]), status]
+             held, rate, f(row["final_norm_x"]), f(row["guaranteed_dwell_s"]), status]
     if "dds" in row:
         dd = row["dds"]
         cells.append(f"{dd['control_messages']} (offline h: {dd['offline_sampled_messages']})")

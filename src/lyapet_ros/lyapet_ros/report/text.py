@@ -15,6 +15,7 @@ from lyapet_ros.meter.summary_text import (
     certificate_verdict,
     fmt,
     format_table,
+    rate_text,
     result_row,
     saturated_text,
     status_line,
@@ -22,7 +23,8 @@ from lyapet_ros.meter.summary_text import (
 )
 
 __all__ = ["fmt", "format_table", "format_summary", "actuation_lines", "compare_with_reference",
-           "format_comparison", "certificate_verdict", "saturation_lines", "saturated_text"]
+           "format_comparison", "certificate_verdict", "saturation_lines", "saturated_text",
+           "rate_lines"]
 
 
 def saturation_lines(r: RunResult) -> list[str]:
@@ -67,8 +69,20 @@ def format_summary(r: RunResult) -> str:
            + (" (control frozen at U(0): the equilibrium)" if r.status == "equilibrium"
               else ""))
         + ("" if sat is None or sat.guaranteed else f"; not guaranteed: {saturated_text(r)}"),
+    ] + rate_lines(r) + [
         f"final state {state}  final control {ctrl}",
     ] + actuation_lines(r) + saturation_lines(r))
+
+
+def rate_lines(r: RunResult) -> list[str]:
+    """The rate on every interval, V(x(t)) <= Gamma^-1(Gamma(V(x(s))) - sigma (t - s)) for
+    every checked s <= t (docs/rate.md), and the certificate's verdict (both must hold)."""
+    if r.rate is None:
+        return []
+    v = r.rate
+    return [f"rate on every interval V(t) <= Gamma^-1(Gamma(V(s)) - sigma (t - s)) held: "
+            f"{'yes' if v.ok else 'NO'} (worst {rate_text(r)} over {v.n_checked} states)"
+            f"; certificate {'held' if r.certificate_held else 'BROKEN'}"]
 
 
 def actuation_lines(r: RunResult) -> list[str]:

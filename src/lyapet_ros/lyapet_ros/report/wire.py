@@ -105,7 +105,8 @@ def format_fleet(report: dict) -> str:
     a = report["aggregate"]
     rows = [[c["name"], ", ".join(f"{v:.4g}" for v in c["x0"]), c["n_events"],
              c["messages"]["state"], c["status"],
-             f"{'yes' if c['certificate_held'] else 'NO'} ({c['worst_v_over_bound']:.6f})",
+             f"{'yes' if c['certificate_held'] else 'NO'} ({c['worst_v_over_bound']:.6f}"
+             f" from t0, {fmt(c.get('rate_max_ratio'), '.6f')} on every interval)",
              c["late_samples"]] for c in report["vehicles"]]
     late, q = a["late_fraction"], a["actuation_delay_s"]
     return "\n".join([
@@ -113,7 +114,7 @@ def format_fleet(report: dict) -> str:
         f"{a['processes']} processes, {a['t_end']:g} s at real-time factor "
         f"{a['real_time_factor']:g}, {a['wall_time_s']:.1f} s wall",
         format_table(["vehicle", "x0", "events", "states", "status",
-                      "bound held (worst V/bound)", "late"], rows),
+                      "certificate held (worst V/bound)", "late"], rows),
         f"control messages: {a['control_per_s']:.1f}/s for the fleet, against "
         f"{a['periodic_control_per_s']:.0f}/s periodic at h = {a['sample_period']:g} s "
         f"({100 * (a['control_fraction_of_periodic'] or 0):.2f} %); states "

@@ -231,6 +231,15 @@ def _cpu(workers: list[dict], wall_s: float, n: int) -> dict:
             "cpu_per_vehicle_with_setup": cpu / wall_s / n if n and wall_s > 0 else None}
 
 
+def _certificates(cars: list[dict]) -> dict:
+    """The fleet's certificates: the worst V/bound from t0, the worst ratio of the rate on
+    every interval, and whether every vehicle's held (both)."""
+    return {"worst_v_over_bound": max((c["worst_v_over_bound"] for c in cars), default=None),
+            "worst_rate_ratio": max((c["rate_max_ratio"] for c in cars
+                                     if c.get("rate_max_ratio") is not None), default=None),
+            "all_certificates_held": all(c["certificate_held"] for c in cars)}
+
+
 def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
                  wall_s: float, fell_behind: str | None = None, net: dict | None = None,
                  wire: dict | None = None) -> dict:
@@ -273,9 +282,7 @@ def fleet_report(scenario: Scenario, fleet: FleetOptions, workers: list[dict],
                   "fell_behind": fell_behind,
                   "actuation_delay_s": percentiles(delays), "delay_bound": run.delay_bound,
                   "late_controls": sum(c["late_controls"] for c in cars),
-                  "worst_v_over_bound": max((c["worst_v_over_bound"] for c in cars),
-                                            default=None),
-                  "all_certificates_held": all(c["certificate_held"] for c in cars),
+                  **_certificates(cars),
                   "all_tallies_closed": all(c["tally_complete"] for c in cars),
                   # every sample each plant was to publish, every control and event record
                   "all_complete": bool(cars) and all(c["status"] == "complete" for c in cars),

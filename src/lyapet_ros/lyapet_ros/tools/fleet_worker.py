@@ -80,7 +80,9 @@ def _vehicle_summary(k: int, x0: list[float], plant: PlantSim, meter: TrafficMet
             "samples_published": plant.samples_published,
             "late_samples": pacing.get("late_samples", 0),
             "achieved_real_time_factor": pacing.get("achieved_real_time_factor"),
-            "certificate_held": bool(res.bound_ok), "worst_v_over_bound": res.max_ratio,
+            "certificate_held": bool(res.certificate_held), "bound_held": bool(res.bound_ok),
+            "worst_v_over_bound": res.max_ratio,
+            "rate_max_ratio": None if res.rate is None else res.rate.max_ratio,
             "second_sessions": res.dds.second_sessions, "foreign": res.dds.foreign,
             # overload shows up as delay: when each control took effect after its stamp
             "actuation_delays_s": [float(d) for d in delays[np.isfinite(delays)]],
