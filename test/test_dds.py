@@ -24,6 +24,16 @@ def assert_same_as_reference(rep, ref, scen):
     np.testing.assert_allclose(rep.p, ref.p, rtol=0, atol=1e-12)
     np.testing.assert_allclose(rep.event_states, ref.event_states, rtol=0, atol=1e-12)
     assert rep.bound_ok and rep.V.size == K + 1
+    # the rate on every interval: the meter's books, the monitor's live check and the
+    # offline reference agree (held or broken, the same worst ratio, where and from where)
+    assert rep.rate.n_checked == ref.rate.n_checked == K + 1
+    assert rep.rate.max_ratio == pytest.approx(ref.rate.max_ratio, rel=1e-12)
+    assert (rep.rate.t, rep.rate.s) == (pytest.approx(ref.rate.t, abs=1e-9),
+                                        pytest.approx(ref.rate.s, abs=1e-9))   # ns stamps
+    assert rep.rate_ok == ref.rate_ok and rep.certificate_held == ref.certificate_held
+    live = rep.dds.nodes["trigger_monitor"]
+    assert live.rate_max_ratio == pytest.approx(ref.rate.max_ratio, rel=1e-9)
+    assert (live.rate_violations == []) == ref.rate_ok
     # the tally: published by the monitor = received by the meter = event records
     assert rep.status == "complete" and rep.dds.tally_complete
     assert rep.dds.messages.control == rep.dds.monitor_published == \

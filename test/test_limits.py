@@ -14,7 +14,7 @@ from lyapet_plant_sim.node.plant_sim import PlantSim
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
 from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
 from lyapet_ros.offline.scenario import load_scenario
-from lyapet_ros.report.text import certificate_verdict, format_comparison
+from lyapet_ros.report.text import certificate_verdict, format_comparison, rate_text
 from lyapet_ros.tools.runner import RunOptions, run_dds
 
 from conftest import BIN
@@ -98,11 +98,18 @@ def test_the_summary_names_a_broken_certificate_next_to_the_status(domain_id):
     assert rep.status == "complete" and not rep.bound_ok      # late controls break it
     verdict = certificate_verdict(rep)
     bad = np.flatnonzero(rep.ratio > 1.0)[0]
-    assert verdict == f"CERTIFICATE BROKEN (V/bound {rep.max_ratio:.6f} at t = {rep.t[bad]:.6g} s)"
+    # the rate on every interval includes the start t0: it is broken at least as much
+    assert not rep.rate_ok and rep.rate.max_ratio >= rep.max_ratio * (1 - 1e-9)
+    assert verdict == (f"CERTIFICATE BROKEN (V/bound {rep.max_ratio:.6f} at t = "
+                       f"{rep.t[bad]:.6g} s; on every interval {rate_text(rep)})")
     assert format_comparison(rep, scen.reference(), None).splitlines()[-1] == (
         f"status complete; {verdict}")
-    held = run_dds(scen, RunOptions(domain_id=domain_id))
-    assert certificate_verdict(held) == f"certificate held (worst V/bound {held.max_ratio:.6f})"
+    # without the delay, up to 15 s (the paper's plain sampled check first misses a
+    # crossing of the margin at 15.94 s: docs/rate.md)
+    held = run_dds(scen.with_overrides(t_end=15.0), RunOptions(domain_id=domain_id))
+    assert held.rate_ok and certificate_verdict(held) == (
+        f"certificate held (worst V/bound {held.max_ratio:.6f} from t0, "
+        f"{held.rate.max_ratio:.6f} on every interval)")
 
 
 # -- 7: params files no node needs -----------------------------------------------------

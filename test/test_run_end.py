@@ -89,9 +89,10 @@ def test_nodes_started_by_hand_exit_0_when_the_run_ends_and_the_meter_says_how_i
     assert out[0].startswith("scenario relay: 3 s of sim time over DDS (traffic_meter, "
                              "lockstep) in ")
     assert out[3].split() == ["DDS", "(lockstep)", "2", "1.5", "1.5", "1.5", "1.5", "yes",
-                              "(1.000000)"]
+                              "(1.000000)", "yes", "(1.000000)"]
     assert out[4:] == [*traffic_lines(res), status_line(res), f"report: {report}"]
-    assert out[-2] == "status complete; certificate held (worst V/bound 1.000000)"
+    assert out[-2] == ("status complete; certificate held (worst V/bound 1.000000 from t0, "
+                       "1.000000 on every interval)")
 
 
 @pytest.mark.ros
