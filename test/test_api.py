@@ -43,7 +43,7 @@ def test_sampled_simulate_is_the_lockstep_reference():
     s = System.from_scenario("double_integrator")
     mine = simulate(s, [1.0, 0.0], sigma=0.8, t_end=20.0, sample_period=0.01)
     ref = load_scenario("double_integrator").reference()
-    assert mine.n_events == ref.n_events == 18
+    assert mine.n_events == ref.n_events == 26  # the sample-aware rule (docs/rate.md)
     np.testing.assert_array_equal(mine.controls, ref.controls)
 
 
@@ -108,7 +108,7 @@ def test_run_dds_from_python_equals_the_offline_reference(domain_id):
     rep = lyapet_ros.run_dds(s, [2.5, 0.0], sigma=0.8, t_end=10.0, domain_id=domain_id,
                              timeout=300)
     ref = simulate(s, [2.5, 0.0], sigma=0.8, t_end=10.0, sample_period=0.01)
-    assert rep.n_events == ref.n_events == 16 and rep.dds.tally_complete
+    assert rep.n_events == ref.n_events == 17 and rep.dds.tally_complete   # sample-aware
     np.testing.assert_allclose(rep.controls, ref.controls, rtol=0, atol=1e-12)
 
 

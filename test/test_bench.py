@@ -25,10 +25,11 @@ def test_the_auth_bench_signs_and_checks_frames_tags_and_text_tags():
 @pytest.mark.parametrize("keyed", [True, False])
 def test_the_loop_without_transport_fires_the_offline_reference_events(domain_id, keyed):
     """The plant's and the monitor's callbacks called in turn on the frames they publish
-    (none written to DDS) run the whole loop: the offline reference's 21 events."""
+    (none written to DDS) run the whole loop: the offline reference's 25 events (the
+    sample-aware rule)."""
     r = bench_dds.without_transport(domain_id, keyed, t_end=20.0, runs=1)
     assert r["authenticated"] is keyed
-    assert r["events"] == r["reference_events"] == 21
+    assert r["events"] == r["reference_events"] == 25
     assert r["us_per_sample"] > 0
 
 

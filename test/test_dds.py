@@ -59,7 +59,7 @@ def test_acc_distance_in_process_lockstep_equals_offline_sampled(domain_id):
     scen = load_scenario("acc_distance").with_overrides(t_end=30.0)
     rep = run_dds(scen, RunOptions(domain_id=domain_id, timeout=300))
     ref = scen.reference()
-    assert ref.n_events == 50          # offline h = 0.01 s, 30 s
+    assert ref.n_events == 63          # offline h = 0.01 s, 30 s, sample-aware
     assert_same_as_reference(rep, ref, scen)
     assert rep.dds.processes["mode"] == "in-process"
 
@@ -76,8 +76,8 @@ def test_acc_distance_three_processes_equals_offline_sampled(domain_id):
     assert back.to_json() == rep.to_json()
 
 
-@pytest.mark.parametrize("name, events", [("dc_motor_lqr", 7), ("double_integrator", 18),
-                                          ("pendulum", 16)])
+@pytest.mark.parametrize("name, events", [("dc_motor_lqr", 6), ("double_integrator", 26),
+                                          ("pendulum", 17)])
 def test_a_plant_of_ones_own_over_dds_equals_offline_sampled(domain_id, name, events):
     scen = load_scenario(name)
     rep = run_dds(scen, RunOptions(domain_id=domain_id, timeout=300))
@@ -88,12 +88,12 @@ def test_a_plant_of_ones_own_over_dds_equals_offline_sampled(domain_id, name, ev
 
 
 def test_anta_tabuada_over_dds_two_control_messages(domain_id):
-    # 20 s cover both events (0 and 5.27 s) and 15 s of silence after the second; the
+    # 20 s cover both events (0 and 5.26 s, sample-aware) and 15 s of silence after the second; the
     # paper's 200 s add 18,000 lockstep samples and no event (the offline tests run them)
     scen = load_scenario("anta_tabuada").with_overrides(t_end=20.0)
     rep = run_dds(scen, RunOptions(domain_id=domain_id, timeout=600))
     assert rep.dds.messages.control == 2 and rep.status == "complete"
-    assert rep.event_times.tolist() == pytest.approx([0.0, 5.27])
+    assert rep.event_times.tolist() == pytest.approx([0.0, 5.26])
     assert compare_with_reference(rep, scen.reference())["identical"]
     assert rep.bound_ok and rep.n_checked == 2001
 

@@ -123,7 +123,7 @@ def test_the_delay_aware_event_rule_keeps_the_certificate_and_the_margin(name, d
     D = round(bound / H)
     m = left_margins(s, r)
     assert np.nanmax(m[D + 2:]) <= 1e-9
-    _, r0 = run(name)
+    _, r0 = run(name, sampling="plain")
     assert np.nanmax(left_margins(s, r0)) > 1e-3
 
 
@@ -241,7 +241,7 @@ def test_over_dds_in_lockstep_a_run_is_its_offline_reference_with_its_actuation(
     if bound:
         np.testing.assert_allclose(a.applied_at, ref.actuation.applied_at, atol=1e-9)
         assert rep.n_events > load_scenario("acc_distance").with_overrides(
-            t_end=20.0).reference().n_events                  # what it costs in events
+            t_end=20.0, sampling="plain").reference().n_events    # what it costs in events
 
 
 # -- the params file's simulate section -------------------------------------------------
@@ -257,9 +257,9 @@ def test_a_params_files_simulate_section_sets_the_offline_delay(tmp_path, scenar
     assert not r.bound_ok and r.max_ratio == pytest.approx(1.0009, abs=1e-4)
     # the command line's options override the file; unset ones (None) leave it
     r0 = s.simulate(s.simulate_config(delay=0.0, jitter=None))
-    assert r0.bound_ok and r0.n_events == 76 and r0.actuation is None   # no delay modelled
+    assert r0.bound_ok and r0.n_events == 94 and r0.actuation is None   # no delay modelled
     # the section does not reach the DDS reference nor the nodes' overrides
-    assert s.reference().actuation is None and s.reference().n_events == 76
+    assert s.reference().actuation is None and s.reference().n_events == 94   # sample-aware
     assert s.ros_overrides() == {}
 
 

@@ -238,8 +238,8 @@ def test_a_dropped_control_ends_the_run_incomplete_not_in_a_timeout(ros):
         n.destroy_node()
     assert res.status == "incomplete" and res.dds.tally_complete is False
     assert res.dds.missing == Missing(controls=1, events=0, states=0, state_ranges=[])
-    assert res.dds.monitor_published == mon.published == seen[0] == 21
-    assert res.dds.messages.control == 20 and meter.books.timed_out
+    assert res.dds.monitor_published == mon.published == seen[0] == 25   # sample-aware
+    assert res.dds.messages.control == 24 and meter.books.timed_out
 
 
 @pytest.mark.ros

@@ -15,8 +15,9 @@ from lyapet_ros.offline.simulate import SimConfig, simulate
 
 
 def run(name, h=0.0, **kw):
+    """The paper's rule; sampled (h > 0) with the paper's plain check of each sample."""
     s = load_scenario(name)
-    return s.simulate(s.sim_config(check_period=h, **kw))
+    return s.simulate(s.sim_config(check_period=h, **{"sampling": "plain", **kw}))
 
 
 @pytest.fixture(scope="module")

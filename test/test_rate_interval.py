@@ -1,10 +1,13 @@
 """The rate on every interval (lyapet_ros.core.certificate.RateCheck): G(t) = Gamma(V(x(t)))
 + int sigma must not increase; checked in one pass, against closed forms."""
+import contextlib
+import io
 import math
 
 import numpy as np
 import pytest
 
+from lyapet_ros.cli.main import main
 from lyapet_ros.core.certificate import DecayBound, RateCheck, VRounding, decay_ratio, rate_check
 from lyapet_ros.core.monitor_loop import MonitorLoop
 from lyapet_ros.core.rate import LinearRate, PowerRate
@@ -187,9 +190,10 @@ def test_the_exact_simulator_keeps_the_rate_on_every_interval(name):
 
 
 def test_the_plain_sampled_check_breaks_the_rate_between_two_samples():
-    """acc_distance checked every 0.01 s only: from t0 the bound holds with its slack,
-    restarted at the sample before, the margin crossed zero unseen breaks the rate."""
-    s = load_scenario("acc_distance")
+    """acc_distance checked every 0.01 s only (``sampling: plain``, the paper's check): from
+    t0 the bound holds with its slack; restarted at the sample before, the margin crossed
+    zero unseen breaks the rate."""
+    s = load_scenario("acc_distance").with_overrides(sampling="plain")
     r = s.simulate(s.sim_config(check_period=0.01))
     assert r.bound_ok and not r.rate_ok and not r.certificate_held
     assert r.rate.max_ratio == pytest.approx(1.000365, abs=2e-6)
@@ -222,3 +226,39 @@ def test_the_monitor_counts_a_violation_of_the_rate_the_bound_from_t0_hides():
     c = m.counters()
     assert c["rate_violations"] == [[t, s, ratio]] and c["rate_max_ratio"] == ratio
     assert c["certificate_violations"] == []
+
+
+#: events of the sampled event rule (h = 0.01 s) checked plain and sample-aware
+SAMPLED_EVENTS = {"acc_distance": (76, 94), "acc_speed": (128, 142),
+                  "double_integrator": (18, 26), "pendulum": (16, 17),
+                  "dc_motor_lqr": (7, 6), "relay": (2, 2)}
+
+
+@pytest.mark.parametrize("name", sorted(SAMPLED_EVENTS))
+def test_the_sample_aware_rule_keeps_the_rate_on_every_interval(name):
+    """The default sampled check predicts the margin over the next sample interval with
+    the plant's model and fires at the last sample before it would reach 0: with the
+    model exact, G never increases from sample to sample (1 to 1e-9), where the plain
+    check of the same samples breaks it (but on the two that never come near 0)."""
+    s = load_scenario(name)
+    plain = s.with_overrides(sampling="plain")
+    a, p = (x.simulate(x.sim_config(check_period=0.01)) for x in (s, plain))
+    assert (p.n_events, a.n_events) == SAMPLED_EVENTS[name]
+    assert a.rate.max_ratio <= 1.0 + 1e-9 and a.certificate_held
+    assert p.rate_ok == (name in ("dc_motor_lqr", "relay"))
+    # where both rules agree on an event, the aware one fires at the same sample or before
+    assert a.event_times[1] <= p.event_times[1] + 1e-12
+
+
+def test_the_cli_says_which_sampled_check_ran():
+    """``--sampling plain`` is the paper's check; the default holds on acc_distance."""
+    out = {}
+    for how in ([], ["--sampling", "plain"]):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            assert main(["simulate", "acc_distance", "--check-period", "0.01", *how]) == 0
+        out[bool(how)] = buf.getvalue()
+    assert "rate on every interval V(t) <= Gamma^-1(Gamma(V(s)) - sigma (t - s)) held: yes" \
+        in out[False] and "control events 94 " in out[False]
+    assert "held: NO (worst 1.000365 at t = 31.96 s from s = 31.95 s" in out[True] \
+        and "control events 76 " in out[True]

@@ -83,7 +83,7 @@ def cleanly(out: str, node: str) -> bool:
 
 # the relay: t0, t1; the pendulum: a plant and CLF from a Python module, found by the
 # name its package registers in the entry-point group lyapet.systems of the install space
-@pytest.mark.parametrize("config, events", [("relay", 2), ("pendulum", 16)])
+@pytest.mark.parametrize("config, events", [("relay", 2), ("pendulum", 17)])
 def test_ros2_launch_runs_a_scenario_to_a_complete_report(workspace, tmp_path, domain_id,
                                                           config, events):
     report, key = tmp_path / "report.json", tmp_path / "run.key"

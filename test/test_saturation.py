@@ -133,7 +133,7 @@ def test_the_exact_event_rule_fires_when_the_saturated_ramp_reaches_zero(locator
 
 
 def test_the_sampled_simulator_ramps_and_fires_at_the_first_sample_past_zero():
-    scen = integrator(x0=X0 + 0.001, t_end=4.5)
+    scen = integrator(x0=X0 + 0.001, t_end=4.5, sampling="plain")   # the paper's check
     res = scen.reference()
     assert res.event_times[1] == pytest.approx(4.01, abs=1e-12)       # x_401 = -0.004
     k = np.arange(402)
@@ -205,20 +205,20 @@ def test_the_continuous_rule_inside_the_limits_is_unchanged():
 # -- reports -------------------------------------------------------------------------------
 def test_reports_say_how_many_controls_saturated_from_when_and_not_guaranteed(motor):
     res = motor().reference()
-    assert res.n_events == 7 and res.saturation.count == 1
+    assert res.n_events == 6 and res.saturation.count == 1
     verdict = certificate_verdict(res)
     assert verdict.startswith("CERTIFICATE BROKEN (V/bound 1629.505611 at t = 0.01 s; ")
-    assert verdict.endswith("; not guaranteed: 1 of 7 controls saturated, from t = 0 s")
+    assert verdict.endswith("; not guaranteed: 1 of 6 controls saturated, from t = 0 s")
     text = format_summary(res)
-    assert "; not guaranteed: 1 of 7 controls saturated, from t = 0 s" in text
-    assert ("actuator limits v in [-1, 1]: 1 of 7 controls saturated, from t = 0 s; "
-            "saturated controls in force over [0, 10.02] s (10.02 s in all)") in text
+    assert "; not guaranteed: 1 of 6 controls saturated, from t = 0 s" in text
+    assert ("actuator limits v in [-1, 1]: 1 of 6 controls saturated, from t = 0 s; "
+            "saturated controls in force over [0, 9.92] s (9.92 s in all)") in text
     data = json.loads(json.dumps(res.to_json()))
     assert data["guaranteed"] is False
     assert {k: data["saturation"][k] for k in ("u_min", "u_max", "controls_saturated",
                                                "first_stamp", "intervals", "guaranteed")
             } == {"u_min": [-1.0], "u_max": [1.0], "controls_saturated": 1,
-                  "first_stamp": 0.0, "intervals": [[0.0, 10.02]], "guaranteed": False}
+                  "first_stamp": 0.0, "intervals": [[0.0, 9.92]], "guaranteed": False}
     back = RunResult.from_json(data)
     assert back.to_json() == res.to_json()
     held = load_scenario("dc_motor_lqr").reference()
@@ -271,7 +271,7 @@ def test_lyapet_simulate_warns_and_reports_the_saturation(tmp_path, lyapet):
     assert p.returncode == 0, p.stderr
     warn = [ln for ln in p.stderr.splitlines() if ln.startswith("lyapet: warning: actuator")]
     assert len(warn) == 1 and "U(x0) = (v=-10) leaves them" in warn[0]
-    assert "not guaranteed: 1 of 7 controls saturated, from t = 0 s" in p.stdout
+    assert "not guaranteed: 1 of 6 controls saturated, from t = 0 s" in p.stdout
     rep = json.loads((tmp_path / "r.json").read_text())
     assert rep["saturation"]["controls_saturated"] == 1 and rep["guaranteed"] is False
 
@@ -288,19 +288,19 @@ def test_a_saturating_lockstep_run_completes_and_equals_the_offline_reference(do
     ref = scen.reference()
     rep = run_dds(scen, RunOptions(domain_id=domain_id, timeout=300))
     assert rep.status == "complete" and rep.dds.tally_complete
-    assert ref.n_events == rep.n_events == 7
+    assert ref.n_events == rep.n_events == 6
     np.testing.assert_array_equal(np.round(rep.event_times * 1e9).astype(np.int64),
                                   np.round(ref.event_times * 1e9).astype(np.int64))
     np.testing.assert_allclose(rep.controls, ref.controls, rtol=0, atol=1e-12)
     np.testing.assert_allclose(rep.p, ref.p, rtol=0, atol=1e-12)      # every state
     assert compare_with_reference(rep, ref)["identical"]
     plant = rep.dds.nodes["plant_sim"]
-    assert plant.controls_rejected == {} and plant.controls_applied == 7
+    assert plant.controls_rejected == {} and plant.controls_applied == 6
     assert plant.saturated == [[0.0, 0.0]] and plant.u_limits == [[-1.0], [1.0]]
     assert rep.saturation.count == ref.saturation.count == 1
     assert rep.saturation.saturated.tolist() == ref.saturation.saturated.tolist()
     np.testing.assert_array_equal(rep.saturation.intervals, ref.saturation.intervals)
     assert rep.max_ratio == pytest.approx(ref.max_ratio, rel=1e-12) and not rep.bound_ok
     assert not rep.guaranteed and certificate_verdict(rep).endswith(
-        "; not guaranteed: 1 of 7 controls saturated, from t = 0 s")
+        "; not guaranteed: 1 of 6 controls saturated, from t = 0 s")
     assert RunResult.from_json(rep.to_json()).to_json() == rep.to_json()

@@ -105,7 +105,7 @@ def test_a_module_that_takes_one_point_at_a_time_is_looped_and_agrees(tmp_path):
     # the same run, event for event, from either (quadrature Gamma against closed form)
     a = load_scenario(str(pendulum_config(tmp_path, entry))).reference()
     b = load_scenario("pendulum").reference()
-    assert a.n_events == b.n_events == 16
+    assert a.n_events == b.n_events == 17  # the sample-aware rule (docs/rate.md)
     np.testing.assert_allclose(a.event_times, b.event_times, rtol=0, atol=1e-12)
     np.testing.assert_allclose(a.controls, b.controls, rtol=1e-9)
 

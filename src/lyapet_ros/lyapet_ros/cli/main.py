@@ -67,6 +67,7 @@ def _scenario_args(p: argparse.ArgumentParser, optional: bool = False) -> None:
     _param_option(p, "--t-end", RunConfig, "t_end", True, metavar="T")
     _param_option(p, "--sigma", MonitorConfig, "sigma", True, metavar="S")
     _param_option(p, "--strategy", MonitorConfig, "strategy", True)
+    _param_option(p, "--sampling", MonitorConfig, "sampling", True)
     _param_option(p, "--period", MonitorConfig, "period", True, metavar="P")
     _param_option(p, "--tau-scale", MonitorConfig, "tau_scale", True, metavar="C")
     _param_option(p, "--delay-bound", RunConfig, "delay_bound", True, metavar="B")
@@ -208,7 +209,8 @@ def _load(args: argparse.Namespace, **more: Any) -> Scenario:
     for w in scen.warnings:
         print(f"lyapet: warning: {w}", file=sys.stderr)
     return checked(scen.with_overrides(
-        t_end=args.t_end, sigma=args.sigma, strategy=args.strategy, period=args.period,
+        t_end=args.t_end, sigma=args.sigma, strategy=args.strategy, sampling=args.sampling,
+        period=args.period,
         tau_scale=args.tau_scale, delay_bound=args.delay_bound, **more), args.no_check)
 
 

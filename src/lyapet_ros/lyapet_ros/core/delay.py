@@ -79,7 +79,8 @@ class DelayPlan:
     Parameters
     ----------
     delay_bound : float
-        The declared bound d on the sensor-to-actuator delay (> 0).
+        The declared bound d on the sensor-to-actuator delay (0: none; the plan is then
+        the sample-aware rule, which predicts over the next sample interval only).
     h : float
         The monitor's sample period.
     prop : ZohPropagator
@@ -119,14 +120,17 @@ class DelayPlan:
         return prop.flow(x, u, t + sample_time(m_at, h)).states_after(offsets)
 
 
-def delay_plan(run: Any, design: Any) -> DelayPlan | None:
+def delay_plan(run: Any, design: Any, aware: bool = False) -> DelayPlan | None:
     """The plan of a run's settings (a :class:`~lyapet_plant_sim.core.run_config.RunConfig`
-    with ``delay_bound`` and ``sample_period``) for ``design``'s plant; None when
-    ``delay_bound`` is 0 (the paper's rule)."""
-    if run.delay_bound <= 0:
+    with ``delay_bound`` and ``sample_period``) for ``design``'s plant. With ``delay_bound``
+    0 it is the sample-aware rule's (D = 0) when ``aware``
+    (:func:`~lyapet_ros.core.trigger.sample_aware`), else
+    None (the paper's rule as it stands)."""
+    if run.delay_bound <= 0 and not aware:
         return None
-    return DelayPlan(run.delay_bound, run.sample_period,
+    return DelayPlan(max(run.delay_bound, 0.0), run.sample_period,
                      ZohPropagator(design.model, design.model_params))
+
 
 
 @dataclass(frozen=True)

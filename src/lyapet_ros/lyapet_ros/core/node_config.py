@@ -25,6 +25,12 @@ class MonitorConfig(StrategyOptions):
 
     design: str = param("acc_backstepping", "CLF design", choices=tuple(DESIGNS))
     strategy: str = param("event", "triggering strategy", choices=tuple(STRATEGIES))
+    sampling: str = param("aware", "how a margin rule (event, tabuada, seuret) is checked at "
+                          "the samples: 'aware' also predicts the margin over the next "
+                          "sample interval with the plant's model and fires at the last "
+                          "sample before it would reach 0 (keeps the rate on every "
+                          "interval, docs/rate.md); 'plain' is the paper's check of the "
+                          "sample alone", choices=("aware", "plain"))
     certificate_tol: float = param(1e-6, "report a certificate violation when V exceeds "
                                    "its bound by more than this fraction", low=0.0)
     reset_jump: float = param(0.5, "a stamp this much older than the last one is a sim "

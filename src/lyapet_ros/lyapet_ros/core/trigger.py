@@ -36,7 +36,7 @@ from lyapet_ros.core.designs import CLFDesign
 
 __all__ = ["event_margin", "Rule", "MarginRule", "ScheduledRule", "CheckedRule",
            "ContinuousRule", "Sample", "LoopState", "Decision", "OutOfDomain", "observe",
-           "step", "new_control", "rebase", "check_state", "TIME_EPS"]
+           "step", "new_control", "rebase", "check_state", "sample_aware", "TIME_EPS"]
 
 #: a scheduled update is due at the first sample t >= t_next - TIME_EPS (float grids)
 TIME_EPS = 1e-9
@@ -289,6 +289,12 @@ class ContinuousRule(Rule):
         return True, loop
 
 
+def sample_aware(sampling: str, rule: Rule) -> bool:
+    """Whether ``rule`` is checked sample-aware: ``sampling`` is ``aware`` and the rule has
+    a margin to predict (event, tabuada, seuret; docs/rate.md)."""
+    return sampling == "aware" and isinstance(rule, MarginRule)
+
+
 def new_control(rule: Rule, x: np.ndarray, V: float | None = None, xs: list | None = None
                 ) -> tuple[np.ndarray, bool]:
     """The control u_n = U(x(t_n)) computed at an event, and whether it is frozen.
@@ -319,7 +325,10 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray,
     runs on the sample predicted at t + D h, the time a control fired now would act from
     (eq. (d-predict)); a margin rule also fires when its margin would reach 0 within
     [t + D h, t + (D + 1) h], before a control fired at the next sample could act
-    (eq. (d-fire)); and u_n = U(x_hat(t + D h)) (eq. (d-comp)). The certificate ratio is
+    (eq. (d-fire)); and u_n = U(x_hat(t + D h)) (eq. (d-comp)). With D = 0 (a plan of
+    ``delay_bound`` 0) this is the sample-aware rule (docs/rate.md): the rule runs on the
+    sample itself and also fires when its margin would reach 0 before the next sample.
+    Window points at the equilibrium (V <= v_zero) never fire. The certificate ratio is
     always the measured sample's.
     """
     s = observe(rule.design, t, p)
@@ -344,7 +353,7 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray,
             raise OutOfDomain("out_of_domain", f"W(x, u_n) = {W:g}")
         fire, loop = (False, loop) if loop.frozen else rule.fires(e, W, loop)
         if window is not None and not (fire or loop.frozen) and isinstance(rule, MarginRule):
-            fire = bool(np.any(rule.margin(window, loop.u_n, loop.x_n)[1]))   # (d-fire)
+            fire = _window_fires(rule, window, loop)                          # (d-fire)
         fire = fire or loop.pending
         if fire and e.t - loop.t_n < rule.min_inter_event - TIME_EPS:
             deferred, fire = not loop.pending, False
@@ -374,13 +383,26 @@ def _in_force(schedule: tuple, t: float) -> tuple:
     return schedule[i:]
 
 
+def _window_fires(rule: MarginRule, window: np.ndarray, loop: LoopState) -> bool:
+    """Whether the margin fires at a point of the predicted window away from the
+    equilibrium (at V <= v_zero the rate holds with V = 0: no event for it)."""
+    fires = np.asarray(rule.margin(window, loop.u_n, loop.x_n)[1], dtype=bool)
+    if not fires.any():
+        return False
+    V = np.asarray(rule.design.V(window), dtype=float)
+    return bool(np.any(fires & (V > rule.v_zero)))
+
+
 def _ahead(rule: Rule, plan: DelayPlan, schedule: tuple, s: Sample
            ) -> tuple[Sample, np.ndarray]:
     """The sample predicted at t + D h, eq. (d-predict), and the design states of the
-    window after it, eq. (d-fire)."""
+    window after it, eq. (d-fire); with D = 0 the sample itself and the window after it
+    (the sample-aware rule)."""
     P = plan.predict(s.t, s.p, schedule)
     if not np.isfinite(P).all():
         raise OutOfDomain("out_of_domain", f"predicted state {P[0].tolist()}")
+    if plan.D == 0:
+        return s, rule.design.to_design(P)
     e = observe(rule.design, s.t + plan.d, P[0])
     if not (math.isfinite(e.V) and math.isfinite(e.gamma_V)):
         raise OutOfDomain("out_of_domain", f"predicted V = {e.V:g}")

@@ -46,7 +46,7 @@ from lyapet_ros.core.monitor_loop import MonitorLoop, Stale
 from lyapet_ros.core.node_config import MonitorConfig
 from lyapet_ros.core.run_end import RunEnd
 from lyapet_ros.core.strategies import make_strategy
-from lyapet_ros.core.trigger import Decision, LoopState, OutOfDomain
+from lyapet_ros.core.trigger import Decision, LoopState, OutOfDomain, sample_aware
 from lyapet_ros.nodes.monitor_params import declare_monitor, monitor_usage_groups
 from lyapet_ros.nodes.monitor_wire import MonitorWire
 
@@ -74,8 +74,9 @@ class TriggerMonitor(Node):
         record_node_arguments(self, kwargs.get("cli_args"), kwargs.get("parameter_overrides"))
         self.callback_errors: dict[str, int] = {}
         self.run, config, self.design = declare_monitor(self, mutable=("sigma",), check=True)
-        self.monitor = MonitorLoop(self.design, config, self._make_rule(config),
-                                   delay_plan(self.run, self.design), self.run.sample_period)
+        rule = self._make_rule(config)
+        self.monitor = MonitorLoop(self.design, config, rule, delay_plan(
+            self.run, self.design, sample_aware(config.sampling, rule)), self.run.sample_period)
         self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew,
                                 run_identity(self))
         # health records of refused samples, and log lines (rate-limited)
@@ -323,10 +324,11 @@ class TriggerMonitor(Node):
                                       f"V / bound = {out.violation:.6f}")
             self._health(f"certificate violated: V / bound = {out.violation:.6f}", stamp)
         if out.rate_violation is not None:
-            s = self.monitor.rate_violations[-1][1]
-            self.get_logger().warning(
+            s, r = self.monitor.rate_violations[-1][1], out.rate_violation
+            self._limits.log.warning("rate", steady_ns(), lambda: (
                 f"rate on every interval violated at t = {t_ns * 1e-9:.6f} s: V / bound "
-                f"restarted at s = {s:.6f} s = {out.rate_violation:.6f}")
+                f"restarted at s = {s:.6f} s = {r:.6f} (every one is counted: "
+                f"rate_violations)"))
             self._health(f"rate on every interval violated: V / bound = "
                          f"{out.rate_violation:.6f} from s = {s:.6f} s", stamp)
         if dec.fire:

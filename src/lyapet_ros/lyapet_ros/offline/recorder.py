@@ -16,6 +16,7 @@ from lyapet_plant_sim.core.params import param, param_from, validate
 from lyapet_plant_sim.core.run_config import RunConfig
 from lyapet_ros.core.certificate import DecayBound, VRounding, certificate, rate_check
 from lyapet_ros.core.delay import Actuation, NetworkDelay, actuation_of
+from lyapet_ros.core.node_config import MonitorConfig
 from lyapet_ros.core.result import RunResult
 from lyapet_ros.core.saturation import Saturation, saturation_of
 from lyapet_ros.core.trigger import Rule, new_control
@@ -52,6 +53,7 @@ class SimConfig:
     delay_seed: int = param_from(NetworkDelay, "delay_seed")
     delay_trace: tuple = param_from(NetworkDelay, "delay_trace")
     delay_bound: float = param_from(RunConfig, "delay_bound")
+    sampling: str = param_from(MonitorConfig, "sampling")
     u0_waits: bool = param(False, "under delay, u0 acts from t0 (a plant that starts once it "
                            "has it, as plant_sim does in realtime); the delay-aware rule "
                            "always does")

@@ -111,7 +111,7 @@ class Scenario:
     def sim_config(self, **options: Any) -> SimConfig:
         """Offline settings for this scenario's horizon (``options``: check_period, ...)."""
         return SimConfig(**{"t_end": self.run.t_end, "delay_bound": self.run.delay_bound,
-                            **options})
+                            "sampling": self.monitor.sampling, **options})
 
     def simulate_config(self, **options: Any) -> SimConfig:
         """The settings of ``lyapet simulate``: the file's ``simulate`` section, then

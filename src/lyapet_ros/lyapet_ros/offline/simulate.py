@@ -42,6 +42,7 @@ from lyapet_ros.core.trigger import (
     MarginRule,
     Rule,
     ScheduledRule,
+    sample_aware,
     step,
 )
 from lyapet_ros.offline.exact import (
@@ -159,7 +160,8 @@ def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
         K, status = config.max_samples - 1, "max_samples"
     plant = SampledPlant(prop, p0, h, playout_delay(config.delay_bound, h), limits)
     loop = LoopState()
-    plan = DelayPlan(config.delay_bound, h, prop) if config.delay_bound > 0 else None
+    aware = sample_aware(config.sampling, rule)
+    plan = DelayPlan(config.delay_bound, h, prop) if config.delay_bound > 0 or aware else None
     net, rng = config.network, config.network.draws()
     ts, ps = [], []
     for k in range(K + 1):
@@ -174,7 +176,7 @@ def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
             # u_0 acts from t_0 under the delay-aware rule (the plant starts its clock
             # once it has it); under the paper's rule it is delayed like every control,
             # unless u0_waits
-            waits = loop.n == 0 and (plan is not None or config.u0_waits)
+            waits = loop.n == 0 and (config.delay_bound > 0 or config.u0_waits)
             d_n = net.of(loop.n, rng)
             plant.playout.add(t, dec.u, t if waits else t + d_n, first=loop.n == 0)
             for a in plant.play_at_sample():                 # no delay: in force now
