@@ -307,17 +307,27 @@ def test_lyapet_margin_finds_the_largest_delay_each_rule_held(lyapet, tmp_path):
     assert p.returncode == 0, p.stderr
     rows = {t["strategy"]: t for t in json.loads(out.read_text())["strategies"]}
     ev, pe = rows["event"], rows["petc"]
-    # u0 delayed: broken within the first sample; u0 in force from t0: 0.77 s (0.89 s)
+    # the bound from t0, u0 delayed: broken within the first sample; u0 in force from t0:
+    # 0.78 s (0.89 s) -- acc_distance's slack, not the rules' tolerance
     assert ev["largest_delay"] == 0.0 and pe["largest_delay"] == 0.0
-    assert ev["largest_delay_u0_waits"] == pytest.approx(0.77)
+    assert ev["largest_delay_u0_waits"] == pytest.approx(0.78)
     assert pe["largest_delay_u0_waits"] == pytest.approx(0.89)
-    assert (ev["events_paper"], ev["events_aware"], ev["aware_held"]) == (76, 94, True)
-    assert (pe["events_paper"], pe["events_aware"], pe["aware_held"]) == (139, 139, True)
-    assert "< 0.01 s" in p.stdout and "94 (+18)" in p.stdout
-    # the bisection's edge, checked directly: held at 0.77 s, broken at 0.78 s
-    _, held = run(delay=0.77, u0_waits=True)
-    _, broke = run(delay=0.78, u0_waits=True)
+    # the rate on every interval: the sample-aware event rule holds with no delay and
+    # breaks at one sample of it; the PETC at h is broken even without (docs/rate.md)
+    assert ev["largest_delay_rate"] == ev["largest_delay_rate_u0_waits"] == 0.0
+    assert pe["largest_delay_rate"] == pe["largest_delay_rate_u0_waits"] == -1.0
+    assert (ev["events_paper"], ev["events_aware"], ev["aware_held"]) == (94, 94, True)
+    assert (pe["events_paper"], pe["events_aware"], pe["aware_held"]) == (139, 139, False)
+    assert pe["aware_rate_max_ratio"] == pytest.approx(1.00001, abs=2e-6)
+    assert "< 0.01 s" in p.stdout and "broken at 0" in p.stdout and "94 (+0)" in p.stdout
+    # the bisection's edges, checked directly: the bound held at 0.78 s, broken at 0.79 s;
+    # the rate held at 0, broken at 0.01 s
+    _, held = run(delay=0.78, u0_waits=True)
+    _, broke = run(delay=0.79, u0_waits=True)
     assert held.bound_ok and not broke.bound_ok
+    _, r0 = run(u0_waits=True)
+    _, r1 = run(delay=0.01, u0_waits=True)
+    assert r0.certificate_held and r1.bound_ok and not r1.rate_ok
 
 
 @pytest.mark.ros

@@ -462,3 +462,16 @@ def test_after_a_sigkill_of_a_fleet_across_hosts_nothing_runs_on(clean, domain_i
     assert namespaces() == before and not (RECORDS / f"{tag}.json").exists()
     # nor its key and working files (a SIGKILL left them, the cleanup found them)
     assert not list(Path(tempfile.gettempdir()).glob(f"lyapet-*-{proc.pid}-*"))
+
+
+def test_a_bed_slower_than_the_delay_bound_is_said_before_the_run():
+    """The delay bound covers the whole loop: state link plus control link, each its delay
+    plus jitter (the README's 50 ms +- 10 ms on both links is a 120 ms loop)."""
+    from lyapet_ros.net.netbed import Link, NetConfig, delay_bound_warning
+    both = Link(delay="50ms", jitter="10ms")
+    text = delay_bound_warning(NetConfig(state=both, control=both), 0.07)
+    assert text.startswith("the bed's loop delay, 0.12 s (state link 0.06 s + control link "
+                           "0.06 s, delay plus jitter), exceeds delay_bound = 0.07 s")
+    assert delay_bound_warning(NetConfig(state=both, control=both), 0.12) is None
+    assert delay_bound_warning(NetConfig(control=both), 0.07) is None
+    assert delay_bound_warning(NetConfig(state=both, control=both), 0.0) is None

@@ -91,6 +91,7 @@ def _bed(args: argparse.Namespace, wire: str):
 def cmd_fleet(args: argparse.Namespace) -> int:
     """Run the fleet, print its table, write the report; 1 when it did not finish or a
     vehicle failed, as ``lyapet run`` (ROS is loaded here, when the command runs)."""
+    from lyapet_ros.net.netbed import delay_bound_warning
     from lyapet_ros.tools.fleet import FleetOptions, run_fleet
     from lyapet_ros.tools.runner import RunError, RunOptions, default_timeout
 
@@ -110,6 +111,9 @@ def cmd_fleet(args: argparse.Namespace) -> int:
             args.no_check)
     check_horizon(scen.run.t_end, scen.run.sample_period)
     net = _bed(args, scen.run.wire)
+    warning = None if net is None else delay_bound_warning(net, scen.run.delay_bound)
+    if warning is not None:
+        print(f"lyapet: warning: {warning}", file=sys.stderr)
     fleet = FleetOptions(vehicles=args.vehicles, processes=args.processes, seed=args.seed,
                          timeout=limit.left() if args.timeout else default_timeout(scen.run),
                          hosts=args.hosts or 0, capture=not args.no_capture,

@@ -20,11 +20,13 @@ def margin_parser(sub, scenario_args: Callable) -> None:
     m = sub.add_parser("margin", help="how much delay each rule tolerates (offline, "
                                       "empirical)",
                        description="Per strategy, the largest sensor-to-actuator delay at "
-                                   "which the certificate held on the sampled simulator "
-                                   "(bisection on the sample grid: empirical, this scenario "
-                                   "from its x0), with u0 delayed and with u0 in force from "
-                                   "t0; and lyapet's delay-aware rule at its delay bound: "
-                                   "whether it held and the events it costs.")
+                                   "which the rate on every interval held on the sampled "
+                                   "simulator (the rule's tolerance), and separately the "
+                                   "bound from t0 (the scenario's slack too); bisection on "
+                                   "the sample grid: empirical, this scenario from its x0; "
+                                   "with u0 delayed and with u0 in force from t0; and "
+                                   "lyapet's delay-aware rule at its delay bound: whether "
+                                   "it held and the events it costs.")
     scenario_args(m)
     m.add_argument("--search-to", type=float, default=2.0, metavar="S",
                    help="the largest delay tried, 0 < S <= 10 [s] (default: 2)")
@@ -58,13 +60,16 @@ def cmd_margin(args: argparse.Namespace, load: Callable) -> int:
     for name in names:
         t = tolerance(scen, name, bound, args.search_to)
         out.append(t)
-        rows.append([name, _tol(t.largest_delay, h), _tol(t.largest_delay_u0_waits, h),
-                     str(t.events_paper), f"{t.delay_bound:g}",
+        rows.append([name, _tol(t.largest_delay_rate, h),
+                     _tol(t.largest_delay_rate_u0_waits, h), _tol(t.largest_delay, h),
+                     _tol(t.largest_delay_u0_waits, h), str(t.events_paper),
+                     f"{t.delay_bound:g}",
                      f"{t.events_aware} ({t.events_aware - t.events_paper:+d})",
-                     "yes" if t.aware_held else "NO"])
-    print(format_table(["strategy", "largest delay held", "... u0 from t0", "events (paper, "
-                        "no delay)", "delay_bound (lyapet)", "events at that delay",
-                        "held"], rows))
+                     ("yes" if t.aware_held else "NO") + f" ({t.aware_rate_max_ratio:.6f})"])
+    print(format_table(["strategy", "rate held to delay", "... u0 from t0",
+                        "bound from t0 held to", "... u0 from t0", "events (no delay)",
+                        "delay_bound (lyapet)", "events at that delay",
+                        "certificate held (rate)"], rows))
     if args.json:
         write_output(args.json, lambda p: write_json({"scenario": scen.name,
                      "sample_period": h, "search_to": args.search_to,
@@ -76,4 +81,6 @@ def cmd_margin(args: argparse.Namespace, load: Callable) -> int:
 def _tol(d: float | None, h: float) -> str:
     if d is None:
         return "all tried"
+    if d < 0:
+        return "broken at 0"
     return f"{d:g} s" if d > 0 else f"< {h:g} s"

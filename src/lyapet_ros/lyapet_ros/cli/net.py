@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import shutil
+import sys
 from collections.abc import Callable
 from typing import Any
 
@@ -74,6 +75,7 @@ def cmd_net(args: argparse.Namespace, run_and_report: Callable) -> int:
         NetConfig,
         check_link,
         check_net,
+        delay_bound_warning,
         remove_stale_beds,
     )
     from lyapet_ros.tools.runner import RunOptions
@@ -102,6 +104,11 @@ def cmd_net(args: argparse.Namespace, run_and_report: Callable) -> int:
     if not args.no_capture:
         check_capture()
     pcap = output_dir(args.pcap, "--pcap")
+    bound = (args.delay_bound if args.delay_bound is not None
+             else load_scenario(args.config).run.delay_bound)
+    warning = delay_bound_warning(net, bound)
+    if warning is not None:
+        print(f"lyapet: warning: {warning}", file=sys.stderr)
     with NetBed(net) as bed:
         options = RunOptions(processes=True, timeout=args.timeout, env=bed.env,
                              node_prefix={h: bed.prefix(h) for h in bed.ns})

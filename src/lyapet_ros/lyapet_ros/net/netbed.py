@@ -43,7 +43,7 @@ from lyapet_ros.net.profile import DISCOVERY_PORT, FASTDDS_PROFILE, fastdds_prof
 
 __all__ = ["Link", "NetConfig", "NetBed", "HOSTS", "fleet_hosts", "NET_ENV", "FASTDDS_PROFILE",
            "fastdds_profile", "check_net", "check_link", "has_netem", "rate_bps", "seconds",
-           "remove_stale_beds", "RECORDS"]
+           "remove_stale_beds", "RECORDS", "delay_bound_warning"]
 
 #: where beds record their owners (a tmpfs: gone at reboot, as the namespaces are)
 RECORDS = Path("/run/lyapet-net")
@@ -99,6 +99,23 @@ def seconds(delay: str) -> float:
     if m is None:
         raise ValueError(delay)
     return float(m.group(1)) * _SECONDS[m.group(2)]
+
+
+def delay_bound_warning(net: NetConfig, delay_bound: float) -> str | None:
+    """One line when the bed's loop delay, state link plus control link, each its delay
+    plus its jitter, exceeds ``delay_bound`` > 0: the delay-aware rule's bound covers the
+    whole loop (docs/delay.md), so controls will come late; None otherwise."""
+    if delay_bound <= 0:
+        return None
+    parts = {d: seconds(link.delay) + seconds(link.jitter)
+             for d, link in (("state", net.state), ("control", net.control))}
+    loop = sum(parts.values())
+    if loop <= delay_bound + 1e-12:
+        return None
+    return (f"the bed's loop delay, {loop:g} s (state link {parts['state']:g} s + control "
+            f"link {parts['control']:g} s, delay plus jitter), exceeds delay_bound = "
+            f"{delay_bound:g} s: controls can come late, and the intervals they govern are "
+            f"not guaranteed (docs/delay.md)")
 
 
 def check_link(link: Link, direction: str) -> None:

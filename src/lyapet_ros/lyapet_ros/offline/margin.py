@@ -1,8 +1,10 @@
 """How much delay each rule tolerates, offline (``lyapet margin``; lyapet's own study, see
 ``docs/delay.md``).
 
-For each strategy, the largest sensor-to-actuator delay at which the certificate of eq.
-(conv-rate1) still held on the sampled simulator. It is found by bisection over the
+For each strategy, the largest sensor-to-actuator delay at which the rule's promise still
+held on the sampled simulator: the rate on every interval (docs/rate.md), the rule's own
+tolerance, and separately the bound from t0 of eq. (conv-rate1), which a scenario's slack
+can keep long after the rate broke. It is found by bisection over the
 sample grid (delays act on whole samples), so it is **empirical**: it assumes that a run
 that holds at delay d also holds at every smaller delay, and it checks only this scenario
 from its x0. Two cases are reported. In the first, u0 is delayed like every control (a
@@ -33,10 +35,12 @@ class Tolerance:
     ----------
     strategy : str
     largest_delay : float
-        The largest delay on the sample grid at which the certificate held, with u0
-        delayed too (None: it held up to ``searched_to``).
+        The largest delay on the sample grid at which the bound from t0 held, with u0
+        delayed too (None: it held up to ``searched_to``; -1: broken even with no delay).
     largest_delay_u0_waits : float or None
         The same, with u0 in force from t0.
+    largest_delay_rate, largest_delay_rate_u0_waits : float or None
+        The same two for the rate on every interval (both halves of the certificate).
     searched_to : float
         The largest delay tried.
     events_paper : int
@@ -46,7 +50,10 @@ class Tolerance:
     events_aware : int
         Events of the delay-aware rule with a delay equal to its bound.
     aware_held : bool
-        Whether the certificate held for the delay-aware rule at that delay.
+        Whether the certificate (the bound from t0 and the rate on every interval) held for
+        the delay-aware rule at that delay.
+    aware_rate_max_ratio : float
+        Its worst ratio of the rate on every interval.
     """
 
     strategy: str
@@ -57,31 +64,38 @@ class Tolerance:
     delay_bound: float
     events_aware: int
     aware_held: bool
+    largest_delay_rate: float | None = None
+    largest_delay_rate_u0_waits: float | None = None
+    aware_rate_max_ratio: float = 1.0
 
 
-def _held(scen: Scenario, strategy: str, samples: int, u0_waits: bool) -> bool:
-    """Whether the certificate held at this delay; a state that left the design's domain
-    (V overflowed: the loop diverged under the delay) did not hold it."""
+def _held(scen: Scenario, strategy: str, samples: int, u0_waits: bool,
+          rate: bool = False) -> bool:
+    """Whether the bound from t0 held at this delay (``rate``: the certificate, with the
+    rate on every interval); a state that left the design's domain (V overflowed: the loop
+    diverged under the delay) did not hold it."""
     h = scen.run.sample_period
     cfg = scen.sim_config(check_period=h, delay=sample_time(samples, h), delay_bound=0.0,
                           u0_waits=u0_waits)
     try:
-        return scen.simulate(cfg, scen.strategy(strategy=strategy)).bound_ok
+        res = scen.simulate(cfg, scen.strategy(strategy=strategy))
+        return res.certificate_held if rate else res.bound_ok
     except OutOfDomain:
         return False
 
 
-def _largest(scen: Scenario, strategy: str, top: int, u0_waits: bool) -> int | None:
-    """The largest number of samples of delay at which the certificate held (bisection on
-    [0, top]); None when it held at ``top``; -1 when it broke even at 0."""
-    if _held(scen, strategy, top, u0_waits):
+def _largest(scen: Scenario, strategy: str, top: int, u0_waits: bool,
+             rate: bool = False) -> int | None:
+    """The largest number of samples of delay at which it held (:func:`_held`; bisection
+    on [0, top]); None when it held at ``top``; -1 when it broke even at 0."""
+    if _held(scen, strategy, top, u0_waits, rate):
         return None
-    if not _held(scen, strategy, 0, u0_waits):
+    if not _held(scen, strategy, 0, u0_waits, rate):
         return -1
     lo, hi = 0, top                                   # held at lo, broke at hi
     while hi - lo > 1:
         mid = (lo + hi) // 2
-        lo, hi = (mid, hi) if _held(scen, strategy, mid, u0_waits) else (lo, mid)
+        lo, hi = (mid, hi) if _held(scen, strategy, mid, u0_waits, rate) else (lo, mid)
     return lo
 
 
@@ -101,12 +115,12 @@ def tolerance(scen: Scenario, strategy: str, delay_bound: float, search_to: floa
     """
     h = scen.run.sample_period
     top = max(int(round(search_to / h)), 1)
-    found = [_largest(scen, strategy, top, w) for w in (False, True)]
+    found = [_largest(scen, strategy, top, w, r) for r in (False, True) for w in (False, True)]
     rule = scen.strategy(strategy=strategy)
     paper = scen.simulate(scen.sim_config(check_period=h, delay_bound=0.0), rule)
     aware = scen.simulate(scen.sim_config(check_period=h, delay=delay_bound,
                                           delay_bound=delay_bound), rule)
-    as_s = [None if k is None else max(sample_time(k, h), 0.0) if k >= 0 else 0.0
-            for k in found]
+    as_s = [None if k is None else sample_time(k, h) if k >= 0 else -1.0 for k in found]
     return Tolerance(strategy, as_s[0], as_s[1], sample_time(top, h), paper.n_events,
-                     delay_bound, aware.n_events, aware.bound_ok)
+                     delay_bound, aware.n_events, aware.certificate_held, as_s[2], as_s[3],
+                     aware.rate.max_ratio)
