@@ -363,3 +363,32 @@ def test_a_measured_delay_trace_replays_offline(tmp_path, lyapet):
                "--json", str(out))
     assert p.returncode == 0, p.stderr
     assert json.loads(out.read_text())["event_times"] == const.event_times.tolist()
+
+
+# -- where the argument applies: u0's start-up interval ----------------------------------
+@pytest.mark.parametrize("bound", [2.5, 1.54])
+def test_a_bound_u0_cannot_cover_is_refused_by_name(bound):
+    """acc_speed: the margin of u0 reaches 0 at t1 = 1.545 s, and u0 is in force over
+    [0, D h + h]: a bound with D h + h > t1 is not covered by docs/delay.md's argument
+    (before, 2.5 s ran 'guaranteed' and broke the bound by 1.717)."""
+    with pytest.raises(ParameterError, match=r"'delay_bound' = .*at most 1\.53 s from this "
+                                             r"x0.*reaches 0 at t1 = 1\.54547 s"):
+        run("acc_speed", delay=bound, delay_bound=bound)
+
+
+def test_the_largest_bound_u0_covers_keeps_both_halves_of_the_certificate():
+    _, r = run("acc_speed", delay=1.53, delay_bound=1.53)
+    assert r.certificate_held and r.actuation.late_controls == 0
+
+
+@pytest.mark.ros
+def test_the_monitor_refuses_the_same_bound_at_start_up(ros):
+    from lyapet_ros.nodes.trigger_monitor import TriggerMonitor
+    r = ros("acc_speed", params=["delay_bound:=2.5"])
+    with pytest.raises(ParameterError, match="'delay_bound' = 2.5: allowed at most 1.53 s"):
+        TriggerMonitor(context=r.ctx)
+
+
+def test_lyapet_net_refuses_it_in_one_line_before_any_bed(lyapet, one_line_exit_2):
+    one_line_exit_2(lyapet("net", "acc_speed", "--t-end", "10", "--clock-mode", "realtime",
+                           "--delay-bound", "2.5"), "'delay_bound' = 2.5: allowed at most")

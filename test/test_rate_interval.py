@@ -262,3 +262,28 @@ def test_the_cli_says_which_sampled_check_ran():
         in out[False] and "control events 94 " in out[False]
     assert "held: NO (worst 1.000365 at t = 31.96 s from s = 31.95 s" in out[True] \
         and "control events 76 " in out[True]
+
+
+def test_a_lost_state_sample_is_marked_as_an_interval_the_rule_did_not_cover():
+    """The sample-aware window at t covers [t, t + h]; with the sample at t + h lost the
+    monitor next sees t + 2 h, and (t + h, t + 2 h] was predicted by nobody: counted as
+    uncovered, said in the verdict. Without a plan (plain) nothing is predicted, so
+    nothing is marked beyond the missed sample itself."""
+    from lyapet_ros.core.delay import delay_plan
+    from lyapet_ros.core.trigger import sample_aware
+    scen = load_scenario("acc_distance").with_overrides(t_end=2.0)
+    ref = scen.reference()
+    for sampling in ("aware", "plain"):
+        s = scen.with_overrides(sampling=sampling)
+        rule = s.strategy()
+        plan = delay_plan(s.run, s.design, sample_aware(sampling, rule))
+        m = MonitorLoop(s.design, s.monitor, rule, plan, s.run.sample_period)
+        for k, p in enumerate(ref.p):
+            if k not in (50, 120, 121):
+                m.take(k * 10**7, p)
+        assert m.missed == 3 and m.longest_gap == 2
+        want = [[0.5, 0.51], [1.2, 1.22]] if sampling == "aware" else []
+        got = m.counters()["uncovered"]
+        assert len(got) == len(want)
+        if want:
+            np.testing.assert_allclose(got, want, atol=1e-12)

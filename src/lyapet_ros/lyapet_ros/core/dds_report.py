@@ -76,6 +76,10 @@ class MonitorStats:
     missed_samples: int = documented("samples never taken (a gap of more than h between two "
                                      "taken: lost on a best-effort state stream)", 0)
     longest_gap_samples: int = documented("the longest run of missed samples", 0)
+    uncovered: list = documented(
+        "[from, to] where missed samples left the sample-aware or delay-aware rule's "
+        "prediction short: the rule's argument does not cover these intervals "
+        "(docs/rate.md)", factory=list)
     callback_errors: dict = documented("exceptions in callbacks, by callback", factory=dict)
     auth: dict = documented("authentication counters", factory=dict)
     failed: str | None = documented("why the monitor stopped acting (a conflict, an error "

@@ -69,6 +69,8 @@ class MonitorLoop:
         self.h = sample_period
         self._gap_ns = 1.5 * sample_period * 1e9    # a gap of more than this misses samples
         self.missed = self.longest_gap = 0     # samples never taken; the longest run
+        #: (from, to) after a missed sample: no sample-aware or delay-aware window covered it
+        self.uncovered: list[tuple[float, float]] = []
         self.loop = LoopState()
         self.last_ns: int | None = None
         self.last_control_ns: int | None = None
@@ -122,6 +124,8 @@ class MonitorLoop:
             if gap > 0:
                 self.missed += gap
                 self.longest_gap = max(self.longest_gap, gap)
+                if self.plan is not None:   # the last window ended one sample after it
+                    self.uncovered.append((self.last_ns * 1e-9 + self.h, t_ns * 1e-9))
         self.last_ns = t_ns
         self.samples += 1
         self.dwell_violations += dec.deferred
@@ -180,4 +184,5 @@ class MonitorLoop:
                 "rate_violations": [list(v) for v in self.rate_violations],
                 "rate_max_ratio": self.rate.worst if self.rate is not None else None,
                 "sigma_changes": [list(v) for v in self.sigma_changes],
-                "missed_samples": self.missed, "longest_gap_samples": self.longest_gap}
+                "missed_samples": self.missed, "longest_gap_samples": self.longest_gap,
+                "uncovered": [list(v) for v in self.uncovered]}

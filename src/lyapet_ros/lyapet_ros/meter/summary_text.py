@@ -14,7 +14,8 @@ import numpy as np
 from lyapet_ros.core.dds_report import DdsReport, to_json
 from lyapet_ros.core.result import RunResult, interval_stats, paper_metrics
 
-__all__ = ["fmt", "format_table", "certificate_verdict", "rate_text", "result_row",
+__all__ = ["fmt", "format_table", "certificate_verdict", "rate_text", "uncovered_text",
+           "result_row",
            "TABLE_HEADER",
            "traffic_lines", "status_line", "format_meter_summary", "saturated_text"]
 
@@ -65,12 +66,27 @@ def certificate_verdict(r: RunResult) -> str:
         out += f", checked on {r.n_checked} states only ({missing} missing)"
     if r.saturation is not None and not r.saturation.guaranteed:
         out += f"; not guaranteed: {saturated_text(r)}"
+    gaps = uncovered_text(r)
+    if gaps:
+        out += f"; not covered by the rule: {gaps}"
     changes = r.dds.sigma_changes if r.dds is not None else []
     if changes:
         out += "; sigma changed at run time: " + ", ".join(
             f"{s:g} from t = {t:.6g} s" for t, s in changes) + (
             f" (from {r.sigma:g}; the certificate is checked piecewise)")
     return out
+
+
+def uncovered_text(r: RunResult) -> str:
+    """Where lost state samples left the monitor's prediction short (``3 intervals after
+    lost state samples, 0.04 s in all, from t = 1.23 s``; empty when none)."""
+    mon = r.dds.nodes.get("trigger_monitor") if r.dds is not None else None
+    gaps = getattr(mon, "uncovered", None) or []
+    if not gaps:
+        return ""
+    total = sum(b - a for a, b in gaps)
+    return (f"{len(gaps)} interval{'s' if len(gaps) > 1 else ''} after lost state samples, "
+            f"{total:.6g} s in all, from t = {gaps[0][0]:.6g} s (docs/rate.md)")
 
 
 def rate_text(r: RunResult) -> str:

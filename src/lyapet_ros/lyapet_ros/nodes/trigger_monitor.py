@@ -42,6 +42,7 @@ from lyapet_plant_sim.wire.peers import ALIVE, PROBE, STOP, PeerChannel
 from lyapet_plant_sim.wire.signing import AuthError, JointFrames, MessageAuth, Verified
 from lyapet_ros.core.dds_report import MonitorStats
 from lyapet_ros.core.delay import delay_plan
+from lyapet_ros.core.delay_guard import check_startup
 from lyapet_ros.core.monitor_loop import MonitorLoop, Stale
 from lyapet_ros.core.node_config import MonitorConfig
 from lyapet_ros.core.run_end import RunEnd
@@ -75,8 +76,10 @@ class TriggerMonitor(Node):
         self.callback_errors: dict[str, int] = {}
         self.run, config, self.design = declare_monitor(self, mutable=("sigma",), check=True)
         rule = self._make_rule(config)
-        self.monitor = MonitorLoop(self.design, config, rule, delay_plan(
-            self.run, self.design, sample_aware(config.sampling, rule)), self.run.sample_period)
+        plan = delay_plan(self.run, self.design, sample_aware(config.sampling, rule))
+        if self.run.x0:                          # the delay-aware rule's start-up interval
+            check_startup(plan, self.design, config.sigma, self.run.x0)
+        self.monitor = MonitorLoop(self.design, config, rule, plan, self.run.sample_period)
         self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew,
                                 run_identity(self))
         # health records of refused samples, and log lines (rate-limited)

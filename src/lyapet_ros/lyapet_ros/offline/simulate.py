@@ -32,6 +32,7 @@ from lyapet_plant_sim.core.plant_loop import SampledPlant
 from lyapet_plant_sim.core.playout import playout_delay
 from lyapet_plant_sim.core.sampling import last_sample, sample_time
 from lyapet_ros.core.delay import Actuation, DelayPlan
+from lyapet_ros.core.delay_guard import check_startup
 from lyapet_ros.core.designs import CLFDesign
 from lyapet_ros.core.result import RunResult
 from lyapet_ros.core.strategies import StrategyOptions, make_strategy
@@ -162,6 +163,7 @@ def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
     loop = LoopState()
     aware = sample_aware(config.sampling, rule)
     plan = DelayPlan(config.delay_bound, h, prop) if config.delay_bound > 0 or aware else None
+    check_startup(plan, rule.design, rule.sigma, p0)     # where the argument applies
     net, rng = config.network, config.network.draws()
     ts, ps = [], []
     for k in range(K + 1):
