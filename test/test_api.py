@@ -119,5 +119,5 @@ def test_the_docs_example_runs(tmp_path, domain_id):
                        capture_output=True, text=True, timeout=600)
     assert p.returncode == 0, p.stderr
     assert "event-triggered: 7 controls in 10 s" in p.stdout
-    assert "pendulum: 16 controls offline, 16 over DDS, identical: True" in p.stdout
+    assert "pendulum: 17 controls offline, 17 over DDS, identical: True" in p.stdout
     assert (tmp_path / "dc_motor.png").stat().st_size > 0

@@ -280,10 +280,10 @@ def test_lyapet_simulate_reads_the_section_and_its_options_override_it(tmp_path,
                                                                         scenario_file, lyapet):
     f = scenario_file(tmp_path, append=SIMULATE_DELAY)
     out = tmp_path / "r.json"
-    p = lyapet("simulate", str(f), "--json", str(out))
+    p = lyapet("simulate", str(f), "--sampling", "plain", "--json", str(out))   # the paper's
     assert p.returncode == 0, p.stderr
     assert "held: NO (worst V/bound 1.0009" in p.stdout and "65 late controls" in p.stdout
-    p = lyapet("simulate", str(f), "--delay", "0", "--json", str(out))
+    p = lyapet("simulate", str(f), "--delay", "0", "--sampling", "plain", "--json", str(out))
     assert p.returncode == 0 and "held: yes" in p.stdout, p.stderr
     assert json.loads(out.read_text())["n_events"] == 76
 

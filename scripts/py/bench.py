@@ -34,6 +34,7 @@ from bench_attacks import bench_attacks
 from bench_auth import bench_auth
 from bench_dds import bench_busy, bench_dds, meter_memory
 from bench_fleet import bench_fleet
+from bench_sampling import bench_sampling
 
 PAPER = ("acc_distance", "acc_speed", "anta_tabuada")
 ACCURACY = 1e-6
@@ -107,7 +108,7 @@ def main() -> None:
     ap.add_argument("--out", default="out/bench.json", help="JSON output file")
     ap.add_argument("--repeat", type=int, default=3, help="best of N timings")
     ap.add_argument("--only", choices=("core", "dds", "compare", "memory", "auth", "attacks",
-                                       "fleet", "all"),
+                                       "fleet", "sampling", "all"),
                     default="all", help="which benchmarks to run")
     ap.add_argument("--busy", type=int, default=0, metavar="N",
                     help="run N CPU burner processes during the benchmarks")
@@ -180,6 +181,8 @@ def run(args, result: dict) -> None:
         result["attacks"] = bench_attacks(args.repeat)
     if args.only in ("fleet", "all"):
         result["fleet"] = bench_fleet(min(args.repeat, 2))
+    if args.only in ("sampling", "all"):
+        result["sampling"] = bench_sampling(args.repeat)
 
 
 if __name__ == "__main__":

@@ -75,7 +75,6 @@ def cmd_net(args: argparse.Namespace, run_and_report: Callable) -> int:
         NetConfig,
         check_link,
         check_net,
-        delay_bound_warning,
         remove_stale_beds,
     )
     from lyapet_ros.tools.runner import RunOptions
@@ -104,11 +103,7 @@ def cmd_net(args: argparse.Namespace, run_and_report: Callable) -> int:
     if not args.no_capture:
         check_capture()
     pcap = output_dir(args.pcap, "--pcap")
-    bound = (args.delay_bound if args.delay_bound is not None
-             else load_scenario(args.config).run.delay_bound)
-    warning = delay_bound_warning(net, bound)
-    if warning is not None:
-        print(f"lyapet: warning: {warning}", file=sys.stderr)
+    _warn_delay_bound(args, net)
     with NetBed(net) as bed:
         options = RunOptions(processes=True, timeout=args.timeout, env=bed.env,
                              node_prefix={h: bed.prefix(h) for h in bed.ns})
@@ -126,6 +121,16 @@ def cmd_net(args: argparse.Namespace, run_and_report: Callable) -> int:
             return out
         return run_and_report(args, options, "3 network namespaces, UDPv4 over a bridge",
                                more)
+
+
+def _warn_delay_bound(args: argparse.Namespace, net) -> None:
+    """One line before the run when the bed's loop delay exceeds the delay bound."""
+    from lyapet_ros.net.netbed import delay_bound_warning
+    bound = (args.delay_bound if args.delay_bound is not None
+             else load_scenario(args.config).run.delay_bound)
+    warning = delay_bound_warning(net, bound)
+    if warning is not None:
+        print(f"lyapet: warning: {warning}", file=sys.stderr)
 
 
 def _either(args: argparse.Namespace, what: str, direction: str, default: Any) -> Any:
