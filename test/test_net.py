@@ -117,7 +117,7 @@ def test_a_lossy_bed_gives_the_offline_reference_and_the_wire_agrees(tmp_path, c
     # the wire: every control sample once (first transmission), as many as the monitor
     # published and the meter received; the lost ones were repaired
     wire, n = rep["dds"]["wire"], rep["n_events"]
-    assert n == 21 == rep["comparison"]["reference"]["n_events"]
+    assert n == 25 == rep["comparison"]["reference"]["n_events"]
     assert wire["/control"]["data_samples"] == rep["dds"]["messages"]["control"] == n
     assert rep["dds"]["nodes"]["trigger_monitor"]["published"] == n
     # (a sample the plant published again, after resend_after without an acknowledgement,

@@ -103,8 +103,11 @@ def test_predictive_reproduces_event_times():
     pr = s.simulate(rule=s.strategy(strategy="predictive"))
     assert pr.n_events == ev.n_events
     np.testing.assert_allclose(pr.event_times, ev.event_times, atol=1e-9)
-    evs = s.reference()
-    prs = s.reference(s.strategy(strategy="predictive"))
+    # on the sample grid it fires at the first sample at or after its predicted time, as
+    # the paper's plain check does (the sample-aware check fires a sample before)
+    plain = s.with_overrides(sampling="plain")
+    evs = plain.reference()
+    prs = plain.reference(plain.strategy(strategy="predictive"))
     np.testing.assert_array_equal(prs.event_times, evs.event_times)
 
 
