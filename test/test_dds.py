@@ -94,8 +94,29 @@ def test_anta_tabuada_over_dds_two_control_messages(domain_id):
     rep = run_dds(scen, RunOptions(domain_id=domain_id, timeout=600))
     assert rep.dds.messages.control == 2 and rep.status == "complete"
     assert rep.event_times.tolist() == pytest.approx([0.0, 5.26])
-    assert compare_with_reference(rep, scen.reference())["identical"]
+    ref = scen.reference()
+    assert compare_with_reference(rep, ref)["identical"]
     assert rep.bound_ok and rep.n_checked == 2001
+    assert rep.rate_ok and rep.rate.max_ratio == ref.rate.max_ratio <= 1.0 + 1e-9
+
+
+@pytest.mark.parametrize("name, t_end, events, keeps_rate", [
+    ("acc_speed", 20.0, 67, True), ("rotation_zeno", 1.0, 101, False)])
+def test_the_other_paper_scenarios_over_dds_equal_the_sample_aware_reference(
+        domain_id, name, t_end, events, keeps_rate):
+    """Under the default sample-aware check: identical to the offline reference, and the
+    rate on every interval kept -- but on the Zeno counterexample, which has no dwell
+    time: there the aware rule fires at every sample and the rate still breaks."""
+    scen = load_scenario(name).with_overrides(t_end=t_end)
+    rep = run_dds(scen, RunOptions(domain_id=domain_id, timeout=300))
+    ref = scen.reference()
+    assert ref.n_events == events
+    if keeps_rate:
+        assert_same_as_reference(rep, ref, scen)
+    else:
+        assert compare_with_reference(rep, ref)["identical"]
+        assert rep.rate.max_ratio == pytest.approx(ref.rate.max_ratio, rel=1e-12)
+    assert rep.rate_ok is keeps_rate and ref.rate_ok is keeps_rate
 
 
 @pytest.mark.parametrize("name", ["anta_tabuada", "acc_distance"])
