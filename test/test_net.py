@@ -298,6 +298,7 @@ def test_a_delayed_control_link_keeps_the_certificate_under_the_delay_aware_rule
     assert p.returncode == 0, p.stderr
     rep = json.loads(out.read_text())
     assert rep["status"] == "complete" and rep["decay"]["bound_ok"]
+    assert rep["decay"]["rate_ok"] and rep["decay"]["certificate_held"]   # on every interval
     a = rep["actuation"]
     assert a["delay_bound"] == 0.07 and a["late_controls"] == 0
     assert a["applied_at"][0] == 0.0                             # u0 from t0
@@ -409,9 +410,10 @@ def test_a_fleet_across_two_bed_hosts_closes_every_tally(tmp_path, clean, domain
         assert c["monitor_published"] == c["messages"]["control"] == c["n_events"] >= 1
         assert c["hosts"]["plant"] == c["hosts"]["meter"] != c["hosts"]["monitor"]
         # every state and control the meter booked crossed the wire: the captures saw
-        # each sample (first transmissions and any repairs counted apart)
+        # each sample (first transmissions and any repairs counted apart); a sample the
+        # plant published again (no acknowledgement within resend_after) is one more
         wire_state = rep["wire"][f"{c['namespace']}/state"]
-        assert wire_state["data_samples"] == 301
+        assert wire_state["data_samples"] == 301 + c["resends"]
         assert rep["wire"][f"{c['namespace']}/control"]["data_samples"] == c["n_events"]
     assert [c["hosts"]["plant"] for c in cars] == ["host1", "host2", "host1", "host2"]
     assert set(hosts) == {"host1", "host2"}

@@ -77,7 +77,7 @@ def _vehicle_summary(k: int, x0: list[float], plant: PlantSim, meter: TrafficMet
             "status": res.status, "failure": res.dds.failure, "n_events": res.n_events,
             "event_times": list(res.event_times), "tally_complete": res.dds.tally_complete,
             "messages": to_json(res.dds.messages),
-            "samples_published": plant.samples_published,
+            "samples_published": plant.samples_published, "resends": plant.resends,
             "late_samples": pacing.get("late_samples", 0),
             "achieved_real_time_factor": pacing.get("achieved_real_time_factor"),
             "certificate_held": bool(res.certificate_held), "bound_held": bool(res.bound_ok),
