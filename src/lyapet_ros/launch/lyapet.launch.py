@@ -20,11 +20,13 @@ lyapet_ros lyapet.launch.py --show-args``):
 
 The params file goes to the nodes as it is given (launch_ros would drop a path that is
 not a file, and the plant would then complain of its ``x0``): a file that does not exist
-or cannot be read is one line from every node, which exits 2. When a node exits, launch
-shuts the others down (SIGINT: each exits 0), but for the plant finishing its run, after
-which the meter closes its books and exits. A node that exits with another code than 0 --
-the plant's run failed (1), a parameter was refused (2) -- ends ``ros2 launch`` with exit
-code 1 and an ERROR naming the node and its code; a complete run ends it with 0.
+or cannot be read is one line from every node, which exits 2. When the run is over each
+node exits on its own (``exit_when_complete``): the plant after its final sample, the
+meter once its books are closed, the monitor once the plant has left; a monitor that exits
+while the plant runs shuts the others down (SIGINT: each exits 0). A node that exits with
+another code than 0 -- the plant's run failed (1), a parameter was refused (2) -- ends
+``ros2 launch`` with exit code 1 and an ERROR naming the node and its code; a complete run
+ends it with 0.
 """
 import os
 
@@ -77,14 +79,18 @@ def ros_arguments(name: str, cfg: str, fixed: dict, given: dict) -> list:
     return args
 
 
-def on_exit(name: str):
-    """What launch does when node ``name`` exits (see the module docstring)."""
+def on_exit(name: str, exited: set):
+    """What launch does when node ``name`` exits (see the module docstring); ``exited``:
+    the nodes of the run that have exited so far, shared by the three handlers."""
     def handler(event, _context):
+        exited.add(name)
         if event.returncode != 0:
             raise NodeExited(f"{name} exited with code {event.returncode}")
-        if name == "plant_sim":
-            return []                  # the run is over: the meter closes its books
-        return [EmitEvent(event=Shutdown(reason=f"{name} exited"))]
+        if name != "trigger_monitor" or "plant_sim" in exited:
+            # the run is over: every node leaves on its own (a signal now could reach a
+            # node while it exits, and launch would lose its exit code)
+            return []
+        return [EmitEvent(event=Shutdown(reason=f"{name} exited"))]   # mid-run
     return handler
 
 
@@ -96,13 +102,13 @@ def nodes(context):
     key = {"auth_key_file": given["auth_key_file"]} if given["auth_key_file"] else {}
     fixed = {"traffic_meter": {**key, "report": os.path.abspath(given["report"])},
              "trigger_monitor": key, "plant_sim": {**key, "wait_for_subscribers": 2}}
-    out = []
+    out, exited = [], set()
     for name in ("traffic_meter", "trigger_monitor", "plant_sim"):
         node = Node(package=PACKAGES[name], executable=name, name=name,
                     namespace=given["namespace"] or None, output="screen",
                     ros_arguments=ros_arguments(name, cfg, fixed[name], given))
         out += [node, RegisterEventHandler(OnProcessExit(target_action=node,
-                                                         on_exit=on_exit(name)))]
+                                                         on_exit=on_exit(name, exited)))]
     return out
 
 
