@@ -274,7 +274,7 @@ def test_a_second_lyapet_run_with_the_key_file_of_a_running_one(
     and both runs complete, equal to their offline references. The same configuration:
     a conflict that ends both, and no plant ever applied a control that its own run's
     reference does not have (none of the other run's monitor acted)."""
-    t_end = "300"                        # A goes on long after B started (and ended)
+    t_end = "600"                        # A goes on long after B started (and ended)
     a_out, b_out = tmp_path / "a.json", tmp_path / "b.json"
     common = ["run", "acc_distance", "--auth-key-file", str(key[0])]
     a = subprocess.Popen([str(BIN / "lyapet"), *common, "--t-end", t_end, "--json",
