@@ -21,6 +21,7 @@ from lyapet_ros.core.result import RunResult
 from lyapet_ros.meter.summary_text import status_line, traffic_lines
 
 from conftest import CONFIG, ROOT
+from test_callback_failures import _config as raising_config
 
 TOOLS = ROOT / ".venv-ros2"
 pytestmark = [pytest.mark.ros,
@@ -160,43 +161,9 @@ def test_ros2_launch_stops_when_a_node_refuses_its_parameters_each_saying_why(
     assert nodes_left(str(workspace)) == []
 
 
-#: a scalar plant x' = u under U(x) = -x, V = x^2, whose dynamics raise past t = 1 s
-RAISING = """
-class Scalar:
-    state_names = ["x"]
-    input_names = ["u"]
-
-    def f(self, t, x, u, params):
-        if t > 1.0:
-            1 / 0
-        return [u[0] + 0.0 * x[0]]
-
-    def U(self, x):
-        return [-x[0]]
-
-    def V(self, x):
-        return x[0] ** 2
-
-    def grad_V(self, x):
-        return [2 * x[0]]
-
-    def gamma(self, v):
-        return v
-
-
-def make(params=None):
-    return Scalar()
-"""
-
-
 def test_ros2_launch_exits_1_when_the_plants_run_fails(workspace, tmp_path, domain_id):
-    # the plant's dynamics raise mid-run: the plant ends the run failed, naming the error
-    mod, cfg = tmp_path / "raising.py", tmp_path / "raising.yaml"
-    mod.write_text(RAISING)
-    cfg.write_text(f"/**:\n  ros__parameters:\n    scenario: raising\n    model: python\n"
-                   f"    model_params:\n      entry: '{mod}:make'\n    x0: [1.0]\n"
-                   f"    t_end: 3.0\n    design: python\n    sigma: 0.5\n"
-                   f"    check_assumptions: false\n")
+    # the plant's dynamics raise mid-run (past t = 1 s): the plant ends the run failed
+    cfg = raising_config(tmp_path)
     report = tmp_path / "report.json"
     p = ros2(workspace, "launch", "lyapet_ros", "lyapet.launch.py", f"config:={cfg}",
              "clock_mode:=realtime", f"report:={report}")
