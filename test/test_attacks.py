@@ -274,7 +274,10 @@ def test_a_second_lyapet_run_with_the_key_file_of_a_running_one(
     and both runs complete, equal to their offline references. The same configuration:
     a conflict that ends both, and no plant ever applied a control that its own run's
     reference does not have (none of the other run's monitor acted)."""
-    t_end = "600"                        # A goes on long after B started (and ended)
+    # A goes on long after B started and ended, and B lasts long enough (~10 s) for the two
+    # runs' participants to discover each other even when a lost announcement makes that
+    # wait for the next periodic one (seconds)
+    t_end, b_end = "900", "100"
     a_out, b_out = tmp_path / "a.json", tmp_path / "b.json"
     common = ["run", "acc_distance", "--auth-key-file", str(key[0])]
     a = subprocess.Popen([str(BIN / "lyapet"), *common, "--t-end", t_end, "--json",
@@ -282,20 +285,21 @@ def test_a_second_lyapet_run_with_the_key_file_of_a_running_one(
                          text=True)
     try:
         wait_for_samples(ros, n=300)                         # A is under way
-        b_args = ["--t-end", t_end] if same else ["--t-end", "20", "--strategy", "periodic"]
+        b_args = ["--t-end", t_end] if same else ["--t-end", b_end, "--strategy", "periodic"]
         b = subprocess.run([str(BIN / "lyapet"), *common, *b_args, "--json", str(b_out)],
                            capture_output=True, text=True, timeout=180)
+        assert same or a.poll() is None, "run A ended before run B: they did not overlap"
         a_stdout, a_stderr = a.communicate(timeout=180)
     finally:
         if a.poll() is None:
             a.kill()
             a.wait()
     scen = load_scenario("acc_distance")
-    refs = ((scen.with_overrides(t_end=float(t_end)), a_out, a.returncode, a_stderr),
-            (scen.with_overrides(t_end=float(t_end) if same else 20.0,
-                                 **({} if same else {"strategy": "periodic"})),
+    refs = (("A", scen.with_overrides(t_end=float(t_end)), a_out, a.returncode, a_stderr),
+            ("B", scen.with_overrides(t_end=float(t_end) if same else float(b_end),
+                                      **({} if same else {"strategy": "periodic"})),
              b_out, b.returncode, b.stderr))
-    for s, out, rc, stderr in refs:
+    for run, s, out, rc, stderr in refs:
         rep = json.loads(out.read_text())
         plant = rep["dds"]["nodes"]["plant_sim"]
         if same:
@@ -312,4 +316,5 @@ def test_a_second_lyapet_run_with_the_key_file_of_a_running_one(
                 kinds = {k for t in node["auth"]["rejected"].values() for k in t}
                 assert kinds <= {"foreign_run"}, (name, node["auth"])
             assert set(rep["dds"]["foreign"]) and {k for t in rep["dds"]["foreign"].values()
-                                                   for k in t} == {"foreign_run"}
+                                                   for k in t} == {"foreign_run"}, (
+                run, rep["dds"]["foreign"], {n: v["auth"] for n, v in rep["dds"]["nodes"].items()})
