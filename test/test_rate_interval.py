@@ -8,9 +8,16 @@ import numpy as np
 import pytest
 
 from lyapet_ros.cli.main import main
-from lyapet_ros.core.certificate import DecayBound, RateCheck, VRounding, decay_ratio, rate_check
+from lyapet_ros.core.certificate import (
+    RATE_TOL,
+    DecayBound,
+    RateCheck,
+    VRounding,
+    decay_ratio,
+    rate_check,
+)
 from lyapet_ros.core.monitor_loop import MonitorLoop
-from lyapet_ros.core.rate import LinearRate, PowerRate
+from lyapet_ros.core.rate import LinearRate, PowerRate, v_floor, v_leave
 from lyapet_ros.meter.summary_text import certificate_verdict
 from lyapet_ros.offline.scenario import load_scenario
 from lyapet_ros.report.text import format_summary
@@ -230,7 +237,7 @@ def test_the_monitor_counts_a_violation_of_the_rate_the_bound_from_t0_hides():
 
 #: events of the sampled event rule (h = 0.01 s) checked plain and sample-aware
 SAMPLED_EVENTS = {"acc_distance": (76, 94), "acc_speed": (128, 142),
-                  "double_integrator": (18, 26), "pendulum": (16, 17),
+                  "double_integrator": (22, 26), "pendulum": (16, 17),
                   "dc_motor_lqr": (7, 6), "relay": (2, 2)}
 
 
@@ -287,3 +294,28 @@ def test_a_lost_state_sample_is_marked_as_an_interval_the_rule_did_not_cover():
         assert len(got) == len(want)
         if want:
             np.testing.assert_allclose(got, want, atol=1e-12)
+
+
+@pytest.mark.parametrize("check_period", [None, 0.01], ids=["exact", "sampled"])
+def test_a_loop_frozen_at_the_equilibrium_fires_again_once_it_drifts_off(check_period):
+    """On acc_distance V reaches v_zero at about 95 s; the open loop under U(0) then drifts
+    (a speed error of ~3e-11 m/s moves the gap), and V would pass the floor 1000 v_zero at
+    about 200 s with no event (the rate on every interval 30.8 at 600 s). The loop fires
+    again where V exceeds v_leave = 100 v_zero, so the rate holds on every interval over
+    300 s; each event after a frozen one is where V crossed v_leave (exact: at it; sampled:
+    the first sample above it)."""
+    s = load_scenario("acc_distance").with_overrides(t_end=300.0)
+    r = s.simulate(s.sim_config(**({} if check_period is None else
+                                   {"check_period": check_period})))
+    assert r.rate.max_ratio <= 1.0 + RATE_TOL and r.certificate_held
+    d, v_zero = s.design, r.v_zero
+    V_ev = np.asarray(d.V(d.to_design(np.asarray(r.event_states))), dtype=float)
+    frozen = np.flatnonzero(V_ev[:-1] <= v_zero)
+    assert frozen.size >= 3 and frozen[0] > 0 and 90 < r.event_times[frozen[0]] < 100
+    left = V_ev[frozen + 1]
+    if check_period is None:
+        assert left == pytest.approx(v_leave(v_zero), rel=1e-6)
+    else:
+        assert np.all(left > v_leave(v_zero))
+        assert np.all(left < 1.01 * v_leave(v_zero))   # the drift is slow: the first sample
+    assert np.max(r.V[r.t > r.event_times[frozen[0]]]) < v_floor(v_zero)

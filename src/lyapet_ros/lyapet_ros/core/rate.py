@@ -19,7 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-__all__ = ["FLOOR_FACTOR", "v_floor", "Rate", "LinearRate", "PowerRate", "NumericRate"]
+__all__ = ["FLOOR_FACTOR", "LEAVE_FACTOR", "v_floor", "v_leave", "Rate", "LinearRate",
+           "PowerRate", "NumericRate"]
 
 #: the certificate's floor, in units of v_zero: once V(x(t_n)) <= v_zero the control is
 #: frozen at U(0) (the equilibrium, status ``equilibrium``) and the loop runs open; V then
@@ -27,10 +28,21 @@ __all__ = ["FLOOR_FACTOR", "v_floor", "Rate", "LinearRate", "PowerRate", "Numeri
 #: max(bound, FLOOR_FACTOR v_zero): a drift beyond that floor is still a violation
 FLOOR_FACTOR = 1e3
 
+#: where a frozen loop leaves the equilibrium, in units of v_zero: once V exceeds
+#: LEAVE_FACTOR v_zero an event fires and u = U(x) again, so that the open loop's drift
+#: (a double integrator's position under a speed error of 1e-11 m/s) never reaches the floor
+LEAVE_FACTOR = 100.0
+
 
 def v_floor(v_zero: float) -> float:
     """The level under which V counts as at the equilibrium (``FLOOR_FACTOR`` v_zero)."""
     return FLOOR_FACTOR * v_zero
+
+
+def v_leave(v_zero: float) -> float:
+    """The level above which a loop frozen at the equilibrium fires again
+    (``LEAVE_FACTOR`` v_zero, below :func:`v_floor`)."""
+    return LEAVE_FACTOR * v_zero
 
 
 

@@ -33,6 +33,7 @@ import numpy as np
 from lyapet_ros.core.certificate import DecayBound
 from lyapet_ros.core.delay import DelayPlan
 from lyapet_ros.core.designs import CLFDesign
+from lyapet_ros.core.rate import v_leave
 
 __all__ = ["event_margin", "Rule", "MarginRule", "ScheduledRule", "CheckedRule",
            "ContinuousRule", "Sample", "LoopState", "Decision", "OutOfDomain", "observe",
@@ -142,7 +143,8 @@ class LoopState:
     bound : DecayBound or None
         The certificate of eq. (conv-rate1) since the first sample.
     frozen : bool
-        V(x(t_n)) = 0 was reached: u is frozen at U(0), no further event.
+        V(x(t_n)) = 0 was reached: u is frozen at U(0), and the next event fires only
+        once V exceeds ``v_leave(v_zero)`` (the loop left the equilibrium).
     pending : bool
         An event deferred by ``min_inter_event`` is waiting.
     schedule : tuple of (float, ndarray)
@@ -300,7 +302,8 @@ def new_control(rule: Rule, x: np.ndarray, V: float | None = None, xs: list | No
     """The control u_n = U(x(t_n)) computed at an event, and whether it is frozen.
 
     If V(x(t_n)) <= ``v_zero`` the system is at the equilibrium: u is frozen at U(0)
-    and no further event is fired (the pseudocode form of the algorithm). With ``xs`` (x
+    (the pseudocode form of the algorithm, where x(t_n) = 0 stops it) until V exceeds
+    ``v_leave(v_zero)`` (lyapet's reading in floating point: the open loop drifts). With ``xs`` (x
     as a list of floats) and an affine loop, U(x) = K x from its closed form
     (:class:`~lyapet_ros.core.point_forms.PointForms`).
     """
@@ -351,9 +354,7 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray,
         W = rule.design.W_point(e.x, loop.u_n, e.xs, loop.u_list)
         if not math.isfinite(W):
             raise OutOfDomain("out_of_domain", f"W(x, u_n) = {W:g}")
-        fire, loop = (False, loop) if loop.frozen else rule.fires(e, W, loop)
-        if window is not None and not (fire or loop.frozen) and isinstance(rule, MarginRule):
-            fire = _window_fires(rule, window, loop)                          # (d-fire)
+        fire, loop = _fires(rule, e, W, loop, window)
         fire = fire or loop.pending
         if fire and e.t - loop.t_n < rule.min_inter_event - TIME_EPS:
             deferred, fire = not loop.pending, False
@@ -373,6 +374,20 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray,
                    t_next=t_next, frozen=frozen, pending=False,
                    schedule=() if plan is None else (*loop.schedule, (e.t, u)))
     return loop, Decision(True, e.V, W, threshold, u, ratio=ratio, V_measured=s.V)
+
+
+def _fires(rule: Rule, e: Sample, W: float, loop: LoopState, window: np.ndarray | None
+           ) -> tuple[bool, LoopState]:
+    """Whether the rule fires at the sample ``e`` (the loop's state may change with it):
+    a loop frozen at the equilibrium once V exceeds ``v_leave(v_zero)``; otherwise the
+    rule itself, and with a predicted ``window`` also a margin that would reach 0 within
+    it, eq. (d-fire)."""
+    if loop.frozen:                           # at the equilibrium until it drifts off
+        return e.V > v_leave(rule.v_zero), loop
+    fire, loop = rule.fires(e, W, loop)
+    if window is not None and not fire and isinstance(rule, MarginRule):
+        fire = _window_fires(rule, window, loop)                              # (d-fire)
+    return fire, loop
 
 
 def _in_force(schedule: tuple, t: float) -> tuple:

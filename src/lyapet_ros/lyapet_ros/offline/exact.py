@@ -25,6 +25,7 @@ from lyapet_plant_sim.core.actuator import ActuatorLimits
 from lyapet_plant_sim.core.flow import IntegrationError, ZohFlow, ZohPropagator
 from lyapet_plant_sim.core.playout import Applied
 from lyapet_ros.core.locate import scan_interval
+from lyapet_ros.core.rate import v_leave
 from lyapet_ros.core.result import RunResult
 from lyapet_ros.core.saturation import Saturation, saturated_intervals
 from lyapet_ros.core.trigger import MarginRule, Rule
@@ -41,12 +42,27 @@ def _finite(rule: Rule, t: float, p: np.ndarray) -> np.ndarray:
     return p
 
 
+def _leaving(rule: Rule) -> Callable:
+    """The margin of a loop frozen at the equilibrium: V(x) - v_leave(v_zero), which fires
+    once the open loop has drifted off (see :func:`~lyapet_ros.core.trigger.new_control`)."""
+    level = v_leave(rule.v_zero)
+
+    def margin(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        g = np.asarray(rule.design.V(X), dtype=float) - level
+        return g, g > 0.0
+    return margin
+
+
 def _next_event(rule: Rule, flow: ZohFlow, t_n: float, p_n: np.ndarray, u: np.ndarray,
-                config: SimConfig, rec: Recorder) -> float | None:
-    """Record ``flow`` from the event (t_n, p_n) up to the next event; its offset, or None."""
+                config: SimConfig, rec: Recorder, frozen: bool = False) -> float | None:
+    """Record ``flow`` from the event (t_n, p_n) up to the next event; its offset, or None.
+    A ``frozen`` loop's next event is where it leaves the equilibrium."""
     remaining = config.t_end - t_n
     x_n = rule.design.to_design(p_n)
-    if isinstance(rule, MarginRule):
+    if frozen:
+        s, ts, ps = scan_interval(rule.design, flow, _leaving(rule), remaining,
+                                  config.max_step, config.event_tol)
+    elif isinstance(rule, MarginRule):
         s, ts, ps = scan_interval(rule.design, flow, lambda X: rule.margin(X, u, x_n),
                                   remaining, config.max_step, config.event_tol)
     else:
@@ -83,15 +99,9 @@ def simulate_piecewise(rule: Rule, prop: ZohPropagator, p0: np.ndarray, config: 
     """Margin and scheduled rules: event to event along the ZOH flow (of sat(u_n))."""
     def advance(rec, t_n, p_n, u, frozen):
         flow = prop.flow(p_n, rec.sat(u), t_n)
-        if frozen:
-            remaining = config.t_end - t_n
-            grid = config.max_step * np.arange(0, int(math.ceil(remaining / config.max_step)))
-            rec.path(t_n + grid, flow.states_after(grid))
-            rec.path([config.t_end], flow.states_after(np.array([remaining])))
-            return "equilibrium"
-        s = _next_event(rule, flow, t_n, p_n, u, config, rec)
+        s = _next_event(rule, flow, t_n, p_n, u, config, rec, frozen)
         if s is None:
-            return "t_end"
+            return "equilibrium" if frozen else "t_end"
         return t_n + s, flow.states_after(np.array([s]))[0]
     return _event_loop(rule, p0, config, scenario, advance, limits)
 
@@ -125,9 +135,8 @@ def simulate_delayed(rule: Rule, prop: ZohPropagator, p0: np.ndarray, config: Si
         end = min(waiting[0][0] if waiting else math.inf, config.t_end)
         flow = prop.flow(p, rec.sat(u_in), t)
         if frozen:
-            s = None
-            grid = config.max_step * np.arange(0, int(math.ceil((end - t) / config.max_step)))
-            ts, ps = grid, flow.states_after(grid)
+            s, ts, ps = scan_interval(d, flow, _leaving(rule), end - t, config.max_step,
+                                      config.event_tol)
         elif isinstance(rule, MarginRule):
             s, ts, ps = scan_interval(d, flow, lambda X, u=u_n, x=x_n: rule.margin(X, u, x),
                                       end - t, config.max_step, config.event_tol)
@@ -185,12 +194,16 @@ def simulate_margin_ivp(rule: MarginRule, p0: np.ndarray, config: SimConfig,
         def margin(t: float, p: np.ndarray) -> float:
             return float(rule.margin(d.to_design(p), u, x_n)[0])
 
+        def leaving(t: float, p: np.ndarray) -> float:
+            return float(_leaving(rule)(d.to_design(p)[None])[0][0])
+
         margin.terminal, margin.direction = True, 1.0
+        leaving.terminal, leaving.direction = True, 1.0
         u_a = rec.sat(u)                                  # what the actuator applies
         try:
             res = solve_ivp(budget(lambda t, p: model.f(t, p, u_a, mp)), (t_n, config.t_end),
                             p_n, method="DOP853", rtol=config.rtol, atol=config.atol,
-                            max_step=config.max_step, events=None if frozen else margin)
+                            max_step=config.max_step, events=leaving if frozen else margin)
         except _Budget:
             rec.path([t_n], p_n)
             return "max_evaluations"
@@ -198,10 +211,8 @@ def simulate_margin_ivp(rule: MarginRule, p0: np.ndarray, config: SimConfig,
             raise IntegrationError(f"{model.name}: solve_ivp failed after t = {t_n}: "
                                    f"{res.message}")
         rec.path(res.t, res.y.T)
-        if frozen:
-            return "equilibrium"
         if res.status == 0:      # reached t_end without an event
-            return "t_end"
+            return "equilibrium" if frozen else "t_end"
         return float(res.t_events[0][0]), res.y_events[0][0].copy()
     return _event_loop(rule, p0, config, scenario, advance, limits)
 

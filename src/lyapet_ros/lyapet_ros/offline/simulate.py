@@ -184,11 +184,11 @@ def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
             for a in plant.play_at_sample():                 # no delay: in force now
                 rec.took_effect(a)
             stop = rec.add_event(t, p, dec.u, loop.frozen)
-            if stop == "equilibrium":
-                status = stop if status == "t_end" else status
-            elif stop is not None:
+            if stop not in (None, "equilibrium"):
                 status = stop
                 break
+    if status == "t_end" and loop.frozen:       # ended at the equilibrium, u frozen
+        status = "equilibrium"
     rec.path(ts, ps)
     rec.saturated = [[a.stamp, a.at] for a in plant.saturated]    # as plant_sim books them
     return rec.result("offline-sampled", status)
