@@ -5,7 +5,8 @@ docs/delay.md.
 with jitter {0, 20 %} of the delay (netem, or lyapet's NFQUEUE delay element), for the event
 rule and PETC, each also with lyapet's delay-aware rule (``delay_bound`` = delay + jitter +
 one sample for the monitor's own time), and the periodic rule, on acc_distance and
-acc_speed. Per run: controls, worst V/bound and whether the certificate held, late controls,
+acc_speed. Per run: controls, the worst V/bound from t0 and on every interval and whether
+the certificate held (both), late controls,
 the actuation delay (p50 / max), the arrival at the plant (p50) and the control link's
 one-way delay from the captures (p50 / p99).
 """
@@ -49,8 +50,10 @@ def one(lyapet: str, scenario: str, strategy: str, aware: bool, delay_ms: float,
     a = rep.get("actuation") or {}
     lag = sorted(rep["dds"]["nodes"]["plant_sim"]["sim_lag_s"][1:])
     link = (rep["dds"].get("wire") or {}).get("link_delay_s", {}).get("control", {})
-    return {"bound": bound, "events": rep["n_events"], "ratio": rep["decay"]["max_ratio"],
-            "held": rep["decay"]["bound_ok"], "status": rep["status"],
+    dec = rep["decay"]
+    return {"bound": bound, "events": rep["n_events"], "ratio": dec["max_ratio"],
+            "from_t0": dec["bound_ok"], "rate": dec["rate_max_ratio"],
+            "held": dec["certificate_held"], "status": rep["status"],
             "late": a.get("late_controls"), "act": a.get("delay_s", {}),
             "arrival_p50": lag[len(lag) // 2] if lag else None,
             "link": link.get("plant_sim", {})}
@@ -62,16 +65,18 @@ def ms(x) -> str:
 
 def table(rows: list) -> list[str]:
     out = ["| scenario | rule | delay [ms] | jitter [ms] | delay_bound [ms] | controls | "
-           "worst V/bound | held | late | actuation p50 / max [ms] | arrival p50 [ms] | "
-           "link p50 / p99 [ms] |", "|" + "---|" * 12]
+           "worst V/bound from t0 | on every interval | held | late | "
+           "actuation p50 / max [ms] | arrival p50 [ms] | link p50 / p99 [ms] |",
+           "|" + "---|" * 13]
     for (scen, strategy, aware, d, j), r in rows:
         rule = strategy + (" + delay_bound" if aware else "")
         if "failed" in r:
             out.append(f"| {scen} | {rule} | {d:g} | {j:g} | | failed: {r['failed']} "
-                       "| | | | | | |")
+                       "| | | | | | | |")
             continue
+        held = "yes" if r["held"] else ("NO (from t0: held)" if r["from_t0"] else "NO")
         out.append(f"| {scen} | {rule} | {d:g} | {j:g} | {r['bound'] * 1e3:g} | "
-                   f"{r['events']} | {r['ratio']:.6f} | {'yes' if r['held'] else 'NO'} | "
+                   f"{r['events']} | {r['ratio']:.6f} | {r['rate']:.6f} | {held} | "
                    f"{r['late']} | {ms(r['act'].get('p50'))} / {ms(r['act'].get('max'))} | "
                    f"{ms(r['arrival_p50'])} | {ms(r['link'].get('p50'))} / "
                    f"{ms(r['link'].get('p99'))} |")
@@ -96,6 +101,7 @@ def main() -> None:
     held = {k: r for k, r in rows if "failed" not in r}
     paper_broke = [k for k, r in held.items() if not k[2] and not r["held"]]
     aware_broke = [k for k, r in held.items() if k[2] and not r["held"]]
+    slack = [k for k, r in held.items() if r["from_t0"] and not r["held"]]
     summary = [
         f"`lyapet net CONFIG --clock-mode realtime --real-time-factor 1 --t-end "
         f"{args.t_end:g} --strategy S [--period 0.01] --delay-control D --jitter-control J "
@@ -104,7 +110,10 @@ def main() -> None:
         f"paper's rule has u0 from t0 here.", "",
         f"- The paper's rules broke the certificate in {len(paper_broke)} of "
         f"{sum(1 for k in held if not k[2])} runs; the delay-aware rule in "
-        f"{len(aware_broke)} of {sum(1 for k in held if k[2])}.",
+        f"{len(aware_broke)} of {sum(1 for k in held if k[2])}. The certificate is both "
+        f"the bound from t0 and the rate on every interval (docs/rate.md): {len(slack)} "
+        f"runs held the bound from t0 only, by its slack, and broke the rate "
+        f"(`NO (from t0: held)`).",
         "- 'late' counts controls that came after their time (for the paper's rules: after "
         "their stamp, so every delayed one); 'actuation' is t_n^a - t_n, 'arrival' when the "
         "control reached the plant (sim time after its stamp), 'link' the control link's "

@@ -105,9 +105,24 @@ def cells(rep: dict | None) -> str:
     u0 = rep["dds"].get("u0_latency_wall_s")
     b = per_event(rep)
     done = {"complete": "yes"}.get(rep["status"], rep["status"])
+    dec = rep["decay"]
+    rate = (f" / {dec['rate_max_ratio']:.4f}{'' if dec['rate_ok'] else ' NO'}"
+            if "rate_max_ratio" in dec else "")
     return (f"| {done} | {f'{u0:.2f}' if u0 is not None else '-'} "
-            f"| {rep['decay']['max_ratio']:.4f}{'' if rep['decay']['bound_ok'] else ' NO'} "
+            f"| {dec['max_ratio']:.4f}{'' if dec['bound_ok'] else ' NO'}{rate} "
             f"| {f'{b:.0f}' if b else '-'} | {heaviest_topics(control_link(rep)[0], 2) or '-'} ")
+
+
+def rate_cells(rep: dict) -> str:
+    """The worst V/bound from t0, on every interval, and whether the certificate held
+    (both; ``NO (from t0: held)`` where only the bound's slack held). Reports from before
+    the rate was checked show '-' there."""
+    d = rep["decay"]
+    if "rate_max_ratio" not in d:
+        return f"| {d['max_ratio']:.6f} | - | {'yes' if d['bound_ok'] else 'NO'} "
+    held = ("yes" if d["certificate_held"] else
+            "NO (from t0: held)" if d["bound_ok"] else "NO")
+    return f"| {d['max_ratio']:.6f} | {d['rate_max_ratio']:.6f} | {held} "
 
 
 def _short(error: str) -> str:
@@ -126,7 +141,8 @@ def side_by_side(runs: list) -> list[str]:
     """One row per strategy, rate and loss: standard and lean."""
     by = {(r["strategy"], r["rate"], r["loss"], r["wire"], r["delay_bound"]): r["report"]
           for r in runs}
-    head = ("| completed | u0 s | worst V/bound | B/event | fills the link ")
+    head = ("| completed | u0 s | worst V/bound: from t0 / every interval | B/event "
+            "| fills the link ")
     out = ["| strategy | control link | loss " + head.replace("| ", "| std: ", 1) +
            head.replace("| ", "| lean: ", 1) + "|", "|---" * 13 + "|"]
     for name, _ in STRATEGY:
@@ -145,7 +161,8 @@ def aware(runs: list) -> list[str]:
     by = {(r["rate"], r["wire"], r["delay_bound"]): r["report"] for r in runs
           if r["strategy"] == "event" and r["loss"] == 0.0}
     out = ["| control link | wire | rule | completed | controls | late controls "
-           "| actuation delay s (p50 / max) | worst V/bound | held |", "|---" * 9 + "|"]
+           "| actuation delay s (p50 / max) | worst V/bound from t0 | on every interval "
+           "| held |", "|---" * 10 + "|"]
     for rate in RATE:
         for wire in WIRES:
             for bound in (0.0, DELAY_BOUND):
@@ -154,7 +171,7 @@ def aware(runs: list) -> list[str]:
                     continue
                 rule = f"delay-aware, bound {bound:g} s" if bound else "paper's"
                 if "error" in rep:
-                    out.append(_failed_row(f"{rate} | {wire} | {rule}", rep, 5))
+                    out.append(_failed_row(f"{rate} | {wire} | {rule}", rep, 6))
                     continue
                 act = rep.get("actuation") or {}
                 d = act.get("delay_s") or {}
@@ -163,8 +180,7 @@ def aware(runs: list) -> list[str]:
                            f"| {rep['dds']['nodes']['trigger_monitor']['published']} "
                            f"| {act.get('late_controls', '-')} "
                            f"| {fmt(d.get('p50'))} / {fmt(d.get('max'))} "
-                           f"| {rep['decay']['max_ratio']:.6f} "
-                           f"| {'yes' if rep['decay']['bound_ok'] else 'NO'} |")
+                           f"{rate_cells(rep)}|")
     return out
 
 
@@ -179,7 +195,8 @@ def gaps(runs: list) -> list[str]:
            "sampled check at h is already beyond what that bound covers, and a gap of "
            f"(m + 1) h > H is not covered either. What the table shows is measured.", "",
            "| strategy | control link | loss | samples missed | longest run (samples) "
-           "| longest check interval s | worst V/bound | held |", "|---" * 8 + "|"]
+           "| longest check interval s | worst V/bound from t0 | on every interval | held |",
+           "|---" * 9 + "|"]
     for r in runs:
         rep = r["report"]
         if r["wire"] != "lean" or r["loss"] == 0 or "error" in rep or r["delay_bound"]:
@@ -188,8 +205,7 @@ def gaps(runs: list) -> list[str]:
         m = mon.get("longest_gap_samples", 0)
         out.append(f"| {r['strategy']} | {r['rate']} | {100 * r['loss']:g} % "
                    f"| {mon.get('missed_samples', 0)} | {m} | {(m + 1) * h:g} "
-                   f"| {rep['decay']['max_ratio']:.6f} "
-                   f"| {'yes' if rep['decay']['bound_ok'] else 'NO'} |")
+                   f"{rate_cells(rep)}|")
     return out
 
 
@@ -280,14 +296,24 @@ def render(t_end: float, runs: list) -> str:
               "allows (the predicate P at a check bounds the decay over the next H, hence "
               "over any shorter interval). A run of m lost samples makes one interval of "
               "(m + 1) h.", "", *gaps(grid), ""]
-    lines += ["## The paper's rule and the delay-aware one on the slow links", "",
-              "Event strategy, no loss. A slow link is a delay: serialising one control "
-              "takes 0.13 s at 20 kbit/s and a burst of events queues. The delay-aware rule "
-              f"(lyapet's extension, [delay.md](delay.md)) with delay_bound = {DELAY_BOUND:g} s "
-              "holds each control until its stamp + the bound; a control later than that is "
-              "late (the guarantee does not cover the intervals it governs).", "",
-              *aware(grid), ""]
+    lines += aware_section(grid)
     return "\n".join(lines) + "\n"
+
+
+AWARE_HEADING = "## The paper's rule and the delay-aware one on the slow links"
+
+
+def aware_section(runs: list) -> list[str]:
+    """The page's last section: the paper's rule against the delay-aware one."""
+    return [AWARE_HEADING, "",
+            "Event strategy, no loss. A slow link is a delay: serialising one control "
+            "takes 0.13 s at 20 kbit/s and a burst of events queues. The delay-aware rule "
+            f"(lyapet's extension, [delay.md](delay.md)) with delay_bound = {DELAY_BOUND:g} s "
+            "holds each control until its stamp + the bound; a control later than that is "
+            "late (the guarantee does not cover the intervals it governs). 'held' is the "
+            "certificate: the bound from t0 and the rate on every interval "
+            "([rate.md](rate.md)); `NO (from t0: held)` is a run whose bound from t0 held "
+            "by its slack only.", "", *aware(runs), ""]
 
 
 def main() -> None:
@@ -301,6 +327,9 @@ def main() -> None:
     ap.add_argument("--redo", action="store_true",
                     help="with --from: run again the runs that ended without a report "
                          "(not the ones that did not fit), and save them")
+    ap.add_argument("--only", choices=("aware",),
+                    help="aware: run only the paper's rule against the delay-aware one on "
+                         "the slow links, and replace that section of --out")
     ap.add_argument("--t-end", type=float, default=20.0)
     ap.add_argument("--timeout", type=float, default=60.0,
                     help="wall seconds a run may take before it did not fit (default: 60)")
@@ -328,6 +357,16 @@ def main() -> None:
                          "delay_bound": bound, "lever_step": step, "report": rep})
             print(f"{strategy[0]} {rate or 'unlimited'} {loss:g} {wire} {bound:g}: "
                   f"{cells(rep)}", flush=True)
+        if args.only == "aware":
+            for rate in RATE:
+                for wire in wires:
+                    for bound in (0.0, DELAY_BOUND):
+                        go(STRATEGY[0], 0.0, rate, wire, bound)
+            path = Path(args.out)
+            head = path.read_text().split(AWARE_HEADING, 1)[0]
+            path.write_text(head + "\n".join(aware_section(runs)) + "\n")
+            print(f"wrote the last section of {path}")
+            return
         for wire in LEVER_STEPS:
             go(STRATEGY[0], 0.0, "", wire, step=True)
         for strategy in STRATEGY:
