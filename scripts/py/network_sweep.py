@@ -118,10 +118,14 @@ def rate_cells(rep: dict) -> str:
     (both; ``NO (from t0: held)`` where only the bound's slack held). Reports from before
     the rate was checked show '-' there."""
     d = rep["decay"]
+    if rep.get("status") == "failed":           # no verdict on a run that did not happen
+        return "| - | - | - (failed) "
     if "rate_max_ratio" not in d:
         return f"| {d['max_ratio']:.6f} | - | {'yes' if d['bound_ok'] else 'NO'} "
     held = ("yes" if d["certificate_held"] else
             "NO (from t0: held)" if d["bound_ok"] else "NO")
+    if rep.get("status") != "complete":
+        held += " on what arrived"
     return f"| {d['max_ratio']:.6f} | {d['rate_max_ratio']:.6f} | {held} "
 
 
@@ -362,6 +366,8 @@ def main() -> None:
                 for wire in wires:
                     for bound in (0.0, DELAY_BOUND):
                         go(STRATEGY[0], 0.0, rate, wire, bound)
+            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+            Path(args.json).write_text(json.dumps({"t_end": t_end, "runs": runs}))
             path = Path(args.out)
             head = path.read_text().split(AWARE_HEADING, 1)[0]
             path.write_text(head + "\n".join(aware_section(runs)) + "\n")
