@@ -85,7 +85,7 @@ def _event_loop(rule: Rule, p0: np.ndarray, config: SimConfig, scenario: str,
     t_n, p_n = 0.0, p0
     while True:
         u, frozen, stop = rec.event(t_n, p_n)
-        if stop is not None and not frozen:
+        if stop is not None:
             rec.path([t_n], p_n)
             return rec.result("offline-exact", stop)
         nxt = advance(rec, t_n, p_n, u, frozen)
@@ -128,7 +128,7 @@ def simulate_delayed(rule: Rule, prop: ZohPropagator, p0: np.ndarray, config: Si
         return u, d.to_design(p_e), frozen, stop
 
     u_n, x_n, frozen, stop = fire(t, p)
-    while stop is None or frozen:
+    while stop is None:
         while waiting and waiting[0][0] <= t + 1e-12:            # arrived: in force now
             _, stamp, u_in = waiting.pop(0)
             rec.took_effect(Applied(stamp, t, t > stamp + 1e-12))
@@ -194,8 +194,10 @@ def simulate_margin_ivp(rule: MarginRule, p0: np.ndarray, config: SimConfig,
         def margin(t: float, p: np.ndarray) -> float:
             return float(rule.margin(d.to_design(p), u, x_n)[0])
 
+        leave = _leaving(rule)
+
         def leaving(t: float, p: np.ndarray) -> float:
-            return float(_leaving(rule)(d.to_design(p)[None])[0][0])
+            return float(leave(d.to_design(p)[None])[0][0])
 
         margin.terminal, margin.direction = True, 1.0
         leaving.terminal, leaving.direction = True, 1.0

@@ -103,12 +103,13 @@ class Recorder:
         self.saturation: Saturation | None = None   # given whole (the continuous rule)
 
     def add_event(self, t: float, p: np.ndarray, u: np.ndarray, frozen: bool) -> str | None:
-        """Record an event; return why the run must end now, or None to go on."""
+        """Record an event; return why the run must end now, or None to go on (always
+        for a ``frozen`` one: the loop goes on at the equilibrium until it drifts off)."""
         self.events.append(float(t))
         self.controls.append(np.asarray(u, dtype=float))
         self.states.append(np.array(p, dtype=float))
         if frozen:
-            return "equilibrium"
+            return None
         if len(self.events) >= self.config.max_events:
             return "max_events"
         ev, gap = self.events, self.config.zeno_gap

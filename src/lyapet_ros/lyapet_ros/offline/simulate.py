@@ -184,7 +184,7 @@ def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
             for a in plant.play_at_sample():                 # no delay: in force now
                 rec.took_effect(a)
             stop = rec.add_event(t, p, dec.u, loop.frozen)
-            if stop not in (None, "equilibrium"):
+            if stop is not None:
                 status = stop
                 break
     if status == "t_end" and loop.frozen:       # ended at the equilibrium, u frozen
