@@ -145,6 +145,8 @@ class LinearParams:
 
     A: tuple = param((), "the n x n matrix A of x' = A x + B u, row-major (n*n numbers)")
     B: tuple = param((), "the n x m matrix B, row-major (n*m numbers)")
+    E: tuple = param((), "the n x q matrix E of a disturbance x' = A x + B u + E w "
+                     "(plant_sim's disturbance), row-major (empty: I)")
     state_names: tuple = param((), "names of the n states (empty: x1 ... xn)", item="string")
     input_names: tuple = param((), "names of the m inputs (empty: u1 ... um)", item="string")
 
@@ -172,6 +174,9 @@ class LinearParams:
         if m > MAX_LINEAR_SIZE:
             raise ParameterError("B", list(self.B), f"at most {MAX_LINEAR_SIZE} inputs "
                                  f"(this B has m = {m})")
+        if self.E and len(self.E) % n:
+            raise ParameterError("E", list(self.E), f"empty (I) or n*q numbers with n = {n}, "
+                                 "q >= 1 (row-major)")
         if self.input_names and len(self.input_names) != m:
             raise ParameterError("input_names", list(self.input_names),
                                  f"m = {m} names (B has {len(self.B)} = {n} x {m} entries)")
@@ -192,6 +197,12 @@ class LinearParams:
     def A_matrix(self) -> np.ndarray:
         """A as an n x n array."""
         return np.array(self.A, dtype=float).reshape(self._n, self._n)
+
+    @cached_property
+    def E_matrix(self) -> np.ndarray:
+        """E as an n x q array (I when none is given)."""
+        n = self.A_matrix.shape[0]
+        return np.array(self.E, dtype=float).reshape(n, -1) if self.E else np.eye(n)
 
     @cached_property
     def B_matrix(self) -> np.ndarray:

@@ -25,6 +25,7 @@ import numpy as np
 
 from lyapet_plant_sim.core.actuator import ActuatorLimits
 from lyapet_plant_sim.core.flow import ZohPropagator
+from lyapet_plant_sim.core.perturbation import Perturbation
 from lyapet_plant_sim.core.playout import Applied, Playout
 from lyapet_plant_sim.core.sampling import sample_time
 from lyapet_plant_sim.core.straight_line import matvec
@@ -64,6 +65,11 @@ class SampledPlant:
     limits : ActuatorLimits, optional
         The actuator's limits: a control outside them acts as sat(u), eq. (sat), and is
         booked in :attr:`saturated`; None: every control acts as it came.
+    perturbation : Perturbation, optional
+        What the real plant adds to the model ``prop`` propagates (lyapet's own,
+        :mod:`~lyapet_plant_sim.core.perturbation`): the plant integrates the mismatched
+        parameters and the disturbance w_k held over sample interval k; its noise is
+        for the caller (:meth:`Perturbation.measure`). None: the plant is the model.
 
     Attributes
     ----------
@@ -75,22 +81,36 @@ class SampledPlant:
     SUBSTEPS = 1024
 
     def __init__(self, prop: ZohPropagator, x0: Sequence[float], h: float,
-                 delay: float = 0.0, limits: ActuatorLimits | None = None):
+                 delay: float = 0.0, limits: ActuatorLimits | None = None,
+                 perturbation: Perturbation | None = None):
+        self.perturbation = perturbation or Perturbation()
+        if self.perturbation.active:
+            prop = self.perturbation.propagator(prop.model, prop.params, prop.options,
+                                                exact=prop.is_affine)
+        disturbance = self.perturbation.w_of(h)
         self.prop, self.h, self.limits = prop, h, limits
         self.playout = Playout(delay)
         self.saturated: list[Applied] = []
         self.n = prop.model.n_states
         self.k = -1                                   # last sample advanced to
         self.p = np.array(x0, dtype=float)            # state at sample k (x0 before)
-        self.u = np.zeros(prop.model.n_inputs)        # the control in force
-        self._z = [*self.p.tolist(), *self.u.tolist(), 1.0]   # affine: [x; u; 1] ...
+        self._w_of = disturbance
+        self.w = disturbance(0) if disturbance is not None else np.zeros(0)  # w_k
+        self.m = prop.model.n_inputs - self.w.size
+        self.u = np.zeros(self.m)                     # the control in force
+        self._z = [*self.p.tolist(), *self.u.tolist(), *self.w.tolist(), 1.0]  # affine:
+        #                                               [x; u; w; 1] ...
         self._j = 0                                   # ... at t_k + j h / SUBSTEPS
         self._step = (matvec(prop.transitions(np.array([h]))[0]) if prop.is_affine
                       else None)
         self._pow2: list = []                        # matvec of expm(M 2^b h / SUBSTEPS)
-        self.flow = prop.flow(self.p, self.u, 0.0)
+        self.flow = prop.flow(self.p, self._uw(), 0.0)
         self._k_flow: int | None = 0                  # sample the flow starts on (None:
         #                                               between samples, realtime)
+
+    def _uw(self) -> np.ndarray:
+        """The propagator's input: u, or [u; w_k] when disturbed."""
+        return self.u if self._w_of is None else np.concatenate([self.u, self.w])
 
     def advance(self, k: int) -> np.ndarray:
         """Move to sample ``k`` (not before the current one) and return its state."""
@@ -113,16 +133,30 @@ class SampledPlant:
 
     def _affine_to(self, k: int) -> np.ndarray:
         z = self._z
-        for _ in range(max(self.k, 0), k):
+        for j in range(max(self.k, 0), k):
             z = self._step(z) if self._j == 0 else self._transition(
                 self.SUBSTEPS - self._j, z)
             self._j = 0
+            if self._w_of is not None:            # w_(j+1) holds over the next interval
+                self.w = self._w_of(j + 1)
+                z[self.n + self.m:-1] = self.w.tolist()
         self._z = z
         return np.array(z[:self.n])
 
     def _flow_to(self, k: int) -> np.ndarray:
         # flows that start on a sample are asked by integer offset, exactly as the offline
         # simulator asks them; realtime flows may start between samples
+        if self._w_of is not None:                 # a new flow on every sample interval
+            x = self.p
+            for j in range(max(self.k, 0), k):
+                x = self._flow_at(j + 1)
+                self.w = self._w_of(j + 1)
+                self.flow = self.prop.flow(x, self._uw(), sample_time(j + 1, self.h))
+                self._k_flow = j + 1
+            return x
+        return self._flow_at(k)
+
+    def _flow_at(self, k: int) -> np.ndarray:
         if self._k_flow is not None:
             return self.flow.sample(k - self._k_flow, self.h)
         return self.flow.state_at(sample_time(k, self.h))
@@ -139,10 +173,10 @@ class SampledPlant:
         """Lockstep: ``u`` acts from the current sample on (from ``t_0`` before the start),
         saturated to the limits; whether it was."""
         saturated = self._actuate(u)
-        self._z[self.n:-1] = self.u.tolist()
+        self._z[self.n:self.n + self.m] = self.u.tolist()
         if self._step is None:
             k0 = max(self.k, 0)
-            self.flow = self.prop.flow(self.p, self.u, sample_time(k0, self.h))
+            self.flow = self.prop.flow(self.p, self._uw(), sample_time(k0, self.h))
             self._k_flow = k0
         return saturated
 
@@ -156,9 +190,9 @@ class SampledPlant:
             if j > self._j:
                 self._z = self._transition(j - self._j, self._z)
                 self._j = j
-            self._z[self.n:-1] = self.u.tolist()
+            self._z[self.n:self.n + self.m] = self.u.tolist()
             return saturated
-        self.flow = self.prop.flow(self.flow.state_at(t0), self.u, t0)
+        self.flow = self.prop.flow(self.flow.state_at(t0), self._uw(), t0)
         self._k_flow = None
         return saturated
 

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 from lyapet_plant_sim.core.models import MODELS, get_model
 from lyapet_plant_sim.core.params import param, validate
+from lyapet_plant_sim.core.perturbation import DISTURBANCE_TEXT, NOISE_KINDS, parse_disturbance
 from lyapet_plant_sim.core.wire_mode import WIRE_ALLOWED, check_wire
 
 __all__ = ["RunConfig", "PlantConfig", "CLOCK_MODES", "NODE_LOCAL_PARAMETERS",
@@ -88,9 +89,27 @@ class PlantConfig:
                                  "when the controller has not answered for this many wall "
                                  "seconds: no acknowledgement (lockstep), or no u0 before "
                                  "the clock starts (realtime)", low=0.0, low_open=True)
+    # what the real plant adds to the model (lyapet's own, docs/robustness.md)
+    measurement_noise: tuple = param((), "bound of the measurement noise on each state "
+                                     "component, in its units: the plant publishes x + n, "
+                                     "|n_i| <= bound_i (empty: exact measurements)", low=0.0)
+    noise_kind: str = param("uniform", "the noise's distribution: uniform on the bounds, "
+                            "or gaussian (standard deviation bound / 3, clipped at the "
+                            "bound)", choices=NOISE_KINDS)
+    noise_seed: int = param(0, "seed of the measurement noise (sample k's noise depends "
+                            "on the seed and k alone)", low=0)
+    disturbance: str = param("", "an additive disturbance x' = f(x, u) + E w(t), held over "
+                             "each sample interval (the ACC's w: the lead vehicle's speed "
+                             "less v0)", allowed_text=DISTURBANCE_TEXT)
+    disturbance_seed: int = param(0, "seed of a random disturbance (uniform)", low=0)
+    plant_model_params: str = param("", "model mismatch: key=value,... of model_params "
+                                    "the plant integrates with instead of the model's (a "
+                                    "list in brackets: A=[0,1,-2,-3]) (empty: none)",
+                                    allowed_text="key=value,... of model_params")
 
     def __post_init__(self) -> None:
         validate(self)
+        parse_disturbance(self.disturbance, self.disturbance_seed)
 
 
 #: the parameters that are not part of a run's identity (its run id, which every tag
@@ -101,7 +120,8 @@ class PlantConfig:
 NODE_LOCAL_PARAMETERS = frozenset({
     # plant_sim (PlantConfig)
     "publish_clock", "wait_for_subscribers", "u_min", "u_max", "controller", "resend_after",
-    "stall_timeout",
+    "stall_timeout", "measurement_noise", "noise_kind", "noise_seed", "disturbance",
+    "disturbance_seed", "plant_model_params",
     # traffic_meter (MeterConfig)
     "report", "exit_when_complete", "settle_timeout", "record", "trajectory_points",
     # lossy_relay (RelayConfig)

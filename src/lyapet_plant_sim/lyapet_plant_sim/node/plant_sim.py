@@ -26,6 +26,7 @@ from lyapet_plant_sim.core.actuator import ActuatorLimits
 from lyapet_plant_sim.core.flow import IntegrationError, ZohPropagator
 from lyapet_plant_sim.core.models import MODELS
 from lyapet_plant_sim.core.params import node_usage
+from lyapet_plant_sim.core.perturbation import Perturbation
 from lyapet_plant_sim.core.plant_loop import (
     ControlGate,
     LockstepHandshake,
@@ -113,11 +114,14 @@ class PlantSim(ControlIntake, PeerIntake, Node):
         record_node_arguments(self, kwargs.get("cli_args"), kwargs.get("parameter_overrides"))
         self.run, self.model, model_params = declare_run(self)
         self.config = PlantConfig(**declare_dataclass(self, PlantConfig))
-        h = self.run.sample_period
+        h, c = self.run.sample_period, self.config
         self.plant = SampledPlant(ZohPropagator(self.model, model_params), self.run.x0, h,
                                   playout_delay(self.run.delay_bound, h),
-                                  ActuatorLimits.of(self.model, self.config.u_min,
-                                                    self.config.u_max))
+                                  ActuatorLimits.of(self.model, c.u_min, c.u_max),
+                                  Perturbation.of(self.model, model_params,
+                                                  c.measurement_noise, c.noise_kind,
+                                                  c.noise_seed, c.disturbance,
+                                                  c.disturbance_seed, c.plant_model_params))
         self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew,
                                 run_identity(self))
         self._control_sub = topics.subscription(self, topics.CONTROL, self._on_control_data,
@@ -145,7 +149,8 @@ class PlantSim(ControlIntake, PeerIntake, Node):
         self._limits = Limits.of(self.get_logger())   # of health records and log lines
         self.wire = PlantWire(self, self.auth, list(self.model.state_names),
                               list(self.model.input_names),
-                              self.config.publish_clock, self._on_peer)
+                              self.config.publish_clock, self._on_peer,
+                              truth=self.plant.perturbation.noise is not None)
         self._sync_sub = None
         if self.lockstep is not None:
             self._sync_sub = topics.subscription(self, topics.SYNC, self._on_sync,
@@ -227,6 +232,10 @@ class PlantSim(ControlIntake, PeerIntake, Node):
         need = min(self.config.wait_for_subscribers, 1) if self.auth.on else (
             self.config.wait_for_subscribers)
         ready = self.wire.readers() >= need
+        # the true states of a noisy plant go to the meters, the state readers beyond the
+        # monitor: matched before sample 0, so that none is lost
+        ready = ready and self.wire.truth_readers() >= (
+            self.config.wait_for_subscribers - 1)
         if self._sync_sub is not None:
             ready = ready and self.count_publishers(self._sync_sub.topic_name) >= 1
             # a controller is matched, so its latched last control (if any) is on its way
@@ -284,6 +293,9 @@ class PlantSim(ControlIntake, PeerIntake, Node):
             return
         t_ns = to_ns(self.t_of(k))
         self.wire.clock(t_ns)
+        if self.plant.perturbation.noise is not None:   # the monitor sees y_k = x_k + n_k
+            self.wire.send_truth(t_ns, self.wire.pack(values))
+            values = self.plant.perturbation.measure(p, k).tolist()
         self.wire.send_state(t_ns, self.wire.pack(values))
         self.watch.progress(steady_ns())
         self.counts.samples_published += 1

@@ -38,13 +38,18 @@ class PlantWire:
         Publish ``/clock`` (sim time) before each state.
     on_peer : callable
         The handler of the run's peers channel (signed runs: :attr:`peers`).
+    truth : bool
+        The published state is a noisy measurement: the true state goes out on
+        ``state_true`` too (signed), for the traffic meter's verdicts.
     """
 
     def __init__(self, node: Node, auth: MessageAuth, state_names: list[str],
-                 input_names: list[str], publish_clock: bool, on_peer=None):
+                 input_names: list[str], publish_clock: bool, on_peer=None,
+                 truth: bool = False):
         self.auth, self.names = auth, list(state_names)
         self.peers = PeerChannel(node, auth, on_peer) if auth.on and on_peer else None
         self.state = topics.publisher(node, topics.STATE)
+        self.state_true = topics.publisher(node, topics.STATE_TRUE) if truth else None
         self.diagnostics = topics.publisher(node, topics.DIAGNOSTICS)
         self.states = JointFrames.of(self.names, signed=auth.on)
         self.controls = JointFrames.of(input_names, "effort", auth.on)   # (read)
@@ -79,6 +84,11 @@ class PlantWire:
         self.state.publish(self.states.layout.frame(t_ns, tag, values))
         self.last_state = (t_ns, values)
 
+    def send_truth(self, t_ns: int, values: bytes) -> None:
+        """Publish the true state of sample time ``t_ns`` on ``state_true`` (signed)."""
+        tag = self.auth.tag_bytes(topics.STATE_TRUE, self.states.body(t_ns, values))
+        self.state_true.publish(self.states.layout.frame(t_ns, tag, values))
+
     def resend_state(self) -> None:
         """The last state again, with a new tag."""
         self.send_state(*self.last_state)
@@ -90,6 +100,12 @@ class PlantWire:
     def readers(self) -> int:
         """The state readers matched."""
         return self.state.get_subscription_count()
+
+    def truth_readers(self) -> int:
+        """The ``state_true`` readers matched (a plant without noise: as many as asked)."""
+        if self.state_true is None:
+            return 1 << 30
+        return self.state_true.get_subscription_count()
 
     def wait_for_state_readers(self, seconds: float) -> None:
         """Wait until every state reader acknowledged what went out (at most ``seconds``)."""

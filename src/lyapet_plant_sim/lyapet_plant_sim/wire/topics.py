@@ -45,8 +45,8 @@ from lyapet_plant_sim.wire.callbacks import guarded
 
 __all__ = ["Topic", "reliable", "QOS_STREAM", "QOS_STREAM_LIVE", "QOS_STREAM_BEST_EFFORT",
            "QOS_LATCHED_HISTORY", "QOS_LATCHED_LATEST", "QOS_LATCHED_ALL", "QOS_DIAGNOSTICS",
-           "QOS_CLOCK", "QOS_PEERS", "STATE", "CONTROL", "EVENTS", "SYNC", "PEERS", "CLOCK",
-           "DIAGNOSTICS",
+           "QOS_CLOCK", "QOS_PEERS", "STATE", "STATE_TRUE", "CONTROL", "EVENTS", "SYNC",
+           "PEERS", "CLOCK", "DIAGNOSTICS",
            "publisher", "subscription"]
 
 
@@ -119,6 +119,9 @@ class Topic:
 #: a JointState of up to 64 named values carries fewer bytes than this (with its tag)
 _JOINT_BYTES = 8192
 STATE = Topic("state", JointState, QOS_STREAM, _JOINT_BYTES, handover=True)
+#: the plant's true state under measurement noise (lyapet's own): instrumentation for the
+#: traffic meter's verdicts, which the monitor never reads
+STATE_TRUE = Topic("state_true", JointState, QOS_STREAM, _JOINT_BYTES)
 CONTROL = Topic("control", JointState, QOS_LATCHED_HISTORY, _JOINT_BYTES)
 EVENTS = Topic("events", DiagnosticArray, QOS_LATCHED_HISTORY, 16384)
 SYNC = Topic("sim_sync", TimeReference, QOS_LATCHED_LATEST, 1024, handover=True)

@@ -22,9 +22,23 @@ _SIM_OPTIONS = ("max_step", "locator", "max_events", "zeno_gap", "delay", "jitte
                 "delay_seed", "delay_trace")
 
 
+def _perturbation(settings: dict) -> dict:
+    """``noise`` (bounds per state) and ``mismatch`` (a mapping or ``key=value,...``) as
+    the plant's ``measurement_noise`` and ``plant_model_params``."""
+    if "noise" in settings:
+        settings["measurement_noise"] = tuple(float(b) for b in settings.pop("noise"))
+    if "mismatch" in settings:
+        m = settings.pop("mismatch")
+        settings["plant_model_params"] = m if isinstance(m, str) else ",".join(
+            f"{k}=" + (f"[{','.join(repr(float(x)) for x in v)}]"
+                       if isinstance(v, (list, tuple)) else repr(v)) for k, v in m.items())
+    return settings
+
+
 def _scenario(system: System, x0, check: bool, settings: dict) -> tuple[Scenario, dict]:
     """The scenario and the offline options among ``settings``, the design checked on
     B(x0) (a failure raises, or with ``check=False`` warns)."""
+    settings = _perturbation(settings)
     offline = {k: settings.pop(k) for k in _SIM_OPTIONS if k in settings}
     scen = system.scenario(x0, **settings)
     try:
@@ -58,7 +72,11 @@ def simulate(system: System, x0, *, sigma: float = 0.9, strategy: str = "event",
         warns instead.
     **settings
         Other run / monitor parameters (``period``, ``tau_scale``, ``delay_bound``, ...)
-        and offline options (``max_events``, ``delay``, ``jitter``, ...).
+        and offline options (``max_events``, ``delay``, ``jitter``, ...). What the real
+        plant adds (with a ``sample_period``): ``noise`` (one bound per state),
+        ``noise_kind``, ``noise_seed``, ``disturbance`` (``"step:1.0:5"``, ...),
+        ``disturbance_seed`` and ``mismatch`` (``{"tau": 0.33}``), as the plant
+        parameters of docs/robustness.md.
 
     Returns
     -------

@@ -19,7 +19,7 @@ def param_option(p: argparse.ArgumentParser, flag: str, cls: type, name: str,
     options to the value in that section of the file, else the field's default (unset:
     None)."""
     info = param_info(cls, name)
-    kinds = {bool: None, int: int, float: float, str: str}
+    kinds = {bool: None, int: int, float: float, str: str, tuple: float_list}
     kw.setdefault("type", kinds[type(info.default)])
     if info.choices:
         kw.setdefault("choices", info.choices)
@@ -29,6 +29,14 @@ def param_option(p: argparse.ArgumentParser, flag: str, cls: type, name: str,
     kw.setdefault("default", None if scenario or section else info.default)
     p.add_argument(flag, help=f"{info.description}; allowed {info.allowed()} "
                               f"(default: {default})", **kw)
+
+
+def float_list(text: str) -> tuple:
+    """``B1,B2,...`` as a tuple of floats (argparse names the option when it fails)."""
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"comma-separated numbers, not {text!r}") from None
 
 
 def timeout_option(p: argparse.ArgumentParser) -> None:

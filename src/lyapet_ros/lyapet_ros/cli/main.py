@@ -23,7 +23,7 @@ from lyapet_plant_sim.core.numerics import quiet_overflow
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_plant_sim.core.params_file import ConfigError
 from lyapet_plant_sim.core.process import return_large_buffers
-from lyapet_plant_sim.core.run_config import RunConfig
+from lyapet_plant_sim.core.run_config import PlantConfig, RunConfig
 from lyapet_plant_sim.wire.auth import load_key, write_key
 from lyapet_ros.cli.args import check_horizon, check_timeout, delay_trace, timeout_option
 from lyapet_ros.cli.args import param_option as _param_option
@@ -60,6 +60,15 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message}\n")
 
 
+#: the plant's departures from the model (lyapet's own): flag, PlantConfig field, metavar
+PERTURBATION_OPTIONS = (("--noise", "measurement_noise", "B1,B2,..."),
+                        ("--noise-kind", "noise_kind", None),
+                        ("--noise-seed", "noise_seed", "S"),
+                        ("--disturbance", "disturbance", "NAME:P1:..."),
+                        ("--disturbance-seed", "disturbance_seed", "S"),
+                        ("--mismatch", "plant_model_params", "KEY=VALUE,..."))
+
+
 def _scenario_args(p: argparse.ArgumentParser, optional: bool = False) -> None:
     p.add_argument("config", metavar="CONFIG", nargs="?" if optional else None,
                    help="scenario params file (config/*.yaml) or scenario name, "
@@ -71,6 +80,8 @@ def _scenario_args(p: argparse.ArgumentParser, optional: bool = False) -> None:
     _param_option(p, "--period", MonitorConfig, "period", True, metavar="P")
     _param_option(p, "--tau-scale", MonitorConfig, "tau_scale", True, metavar="C")
     _param_option(p, "--delay-bound", RunConfig, "delay_bound", True, metavar="B")
+    for flag, name, meta in PERTURBATION_OPTIONS:
+        _param_option(p, flag, PlantConfig, name, True, metavar=meta, dest=name)
     p.add_argument("--json", metavar="OUT", help="write the JSON report here (default: none)")
     p.add_argument("--plot", metavar="OUT.png", help="write a PNG plot here (default: none)")
     check_option(p)
@@ -211,7 +222,9 @@ def _load(args: argparse.Namespace, **more: Any) -> Scenario:
     return checked(scen.with_overrides(
         t_end=args.t_end, sigma=args.sigma, strategy=args.strategy, sampling=args.sampling,
         period=args.period,
-        tau_scale=args.tau_scale, delay_bound=args.delay_bound, **more), args.no_check)
+        tau_scale=args.tau_scale, delay_bound=args.delay_bound,
+        **{name: getattr(args, name) for _, name, _ in PERTURBATION_OPTIONS}, **more),
+        args.no_check)
 
 
 def _outputs(args: argparse.Namespace, result: RunResult) -> None:

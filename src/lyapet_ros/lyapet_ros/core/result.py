@@ -124,6 +124,10 @@ class RunResult:
         The rate on every interval, V(x(t)) <= Gamma^-1(Gamma(V(x(s))) - sigma (t - s))
         for all checked s <= t (:class:`~lyapet_ros.core.certificate.RateCheck`), over
         every state checked; None: not checked (a result made by hand).
+    perturbation : dict or None
+        What the plant added to the model: measurement noise, a disturbance, mismatch
+        (lyapet's own, :class:`~lyapet_plant_sim.core.perturbation.Perturbation`); the
+        trajectory and the verdicts are the true state's. None: the plant was the model.
     """
 
     source: str
@@ -153,6 +157,7 @@ class RunResult:
     actuation: Actuation | None = None
     saturation: Saturation | None = None
     rate: RateVerdict | None = None
+    perturbation: dict | None = None
     ratio: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -257,6 +262,7 @@ class RunResult:
                           self.actuation.to_json(self.event_times)),
             "saturation": (None if self.saturation is None else
                            self.saturation.to_json(self.event_times)),
+            "perturbation": self.perturbation,
         }
 
     @classmethod
@@ -297,7 +303,7 @@ class RunResult:
                         else None),
             checked=((data["decay"]["n_checked"], data["decay"]["max_ratio"] or math.inf)
                      if data["decay"].get("trajectory_decimated") else None),
-            rate=_rate_from_json(data["decay"]))
+            rate=_rate_from_json(data["decay"]), perturbation=data.get("perturbation"))
 
 
 #: the rate's keys in a report's ``decay`` (:func:`_rate_json`)
@@ -328,7 +334,7 @@ REPORT_KEYS = frozenset((
     "sample_period", "status", "guaranteed", "note", "state_names", "input_names", "x0",
     "event_times", "controls", "event_states", "n_events", "inter_event", "paper_metrics",
     "decay", "final_state", "final_control", "trajectory", "dds", "comparison", "actuation",
-    "saturation"))
+    "saturation", "perturbation"))
 _NESTED_KEYS = {"trajectory": frozenset(("t", "V", "bound", "p")),
                 "decay": frozenset(("bound_ok", "max_ratio", "n_checked", "floor",
                                     "floor_since", "trajectory_decimated",

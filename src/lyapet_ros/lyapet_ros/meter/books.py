@@ -63,6 +63,11 @@ class MeterBooks:
         self.last_sample_ns = to_ns(sample_time(self.k_final, h))
         self.book = StreamBook(design, h, monitor.sigma, monitor.v_zero,
                                monitor.reset_jump, config.trajectory_points)
+        #: the plant's true states under measurement noise (``state_true``): the
+        #: verdicts are theirs when there are any (:attr:`verdict_book`)
+        self.truth = StreamBook(design, h, monitor.sigma, monitor.v_zero,
+                                monitor.reset_jump, config.trajectory_points)
+        self.truth_pending: list[tuple] = []
         self.n_u, self.n_x = design.model.n_inputs, design.model.n_states
         self.ctl_stamps, self.ctl_arrivals = array.array("q"), array.array("q")
         self.ctl_values = array.array("d")            # n_u per control
@@ -102,6 +107,16 @@ class MeterBooks:
         if stamp >= self.last_sample_ns:
             self.last_state_seen = True
         return stamp >= self.last_sample_ns
+
+    def add_truth(self, stamp: int, item, now: int) -> None:
+        """An authentic true state (``state_true``), to decode at digest time."""
+        self.truth_pending.append((stamp, item, now))
+
+    @property
+    def verdict_book(self) -> StreamBook:
+        """The book the certificate is read from: the true states when the plant sent
+        them (its published states are measurements), else the published ones."""
+        return self.truth if self.truth.sessions else self.book
 
     def add_control(self, stamp: int, u: np.ndarray, now: int) -> None:
         """An authentic control u (its stamp is the state's it answers)."""
@@ -190,13 +205,21 @@ class MeterBooks:
 
     # -- digesting states -----------------------------------------------------------------
     def digest(self, keep: int = 0, topic: str = "state") -> None:
-        """Decode the pending states (all but the newest ``keep``) into the book; each one
-        on its own (one that raises ValueError -- its ``kind`` -- is counted and costs no
-        other)."""
+        """Decode the pending states (all but the newest ``keep``) into the book, and the
+        pending true states into theirs; each one on its own (one that raises ValueError
+        -- its ``kind`` -- is counted and costs no other)."""
+        if self.truth_pending:
+            batch, self.truth_pending = self.truth_pending, []
+            self._digest(batch, "state_true", self.truth, events=False)
         n = len(self.pending) - keep
         if n <= 0:
             return
         batch, self.pending = self.pending[:n], self.pending[n:]
+        self._digest(batch, topic, self.book)
+
+    def _digest(self, batch: list, topic: str, book: StreamBook, events: bool = True
+                ) -> None:
+        n = len(batch)
         stamps, items, arrivals = zip(*batch)
         refused: set[int] = set()
         if all(type(item) is bytes for item in items):   # the plant's frames: one array
@@ -221,12 +244,11 @@ class MeterBooks:
             P = P[ok]
         if not stamps:
             return
-        controls = self._control_stamp_set()
+        controls = self._control_stamp_set() if events else ()
         for i, stamp in enumerate(stamps):
             if stamp in controls:
                 self.event_states.setdefault(stamp, P[i].copy())
-        self.book.add(np.array(stamps, dtype=np.int64), P,
-                      np.array(arrivals, dtype=np.int64))
+        book.add(np.array(stamps, dtype=np.int64), P, np.array(arrivals, dtype=np.int64))
 
     def _control_stamp_set(self) -> set:
         if len(self._ctl_set) != len(self.ctl_stamps):
@@ -254,6 +276,10 @@ class MeterBooks:
             return False
         self.digest()
         s = self.book.sessions[-1] if self.book.sessions else None
+        if self.truth.sessions:                 # every true state in too, once each
+            tr = self.truth.sessions[-1]
+            if not (tr.first_k == 0 and tr.last_k == self.k_final and tr.missing == 0):
+                return False
         return (s is not None and s.states == self.plant_runs[-1]["samples_published"]
                 and s.missing == 0 and s.first_k == 0)
 

@@ -100,6 +100,9 @@ class TrafficMeter(Node):
         # that dispatches it all the same
         self._state_sub = topics.subscription(self, topics.STATE, self._on_state,
                                               topics.QOS_STREAM, raw=True)
+        # the true states of a plant whose published states are noisy measurements
+        topics.subscription(self, topics.STATE_TRUE, self._on_truth, topics.QOS_STREAM,
+                            raw=True)
         topics.subscription(self, topics.DIAGNOSTICS, self._on_diagnostics,
                             topics.reliable(100, latched=False), raw=True)
         self._sync_sub = None          # made when the last state is in (acks are latched)
@@ -185,6 +188,18 @@ class TrafficMeter(Node):
                     self, topics.SYNC, self._on_sync,    # push the final one out
                     topics.QOS_LATCHED_ALL, raw=True)
             self._maybe_finish()
+
+    def _on_truth(self, data: bytes) -> None:
+        """A true state (``state_true``, lyapet's own instrumentation): authenticated, and
+        booked for the verdicts only, never as traffic."""
+        got = self._states.read(data)
+        if got is None:                             # not the plant's frame: not used
+            self.books.refuse(topics.STATE_TRUE.name, "malformed")
+            return
+        stamp, tag, item, body = got
+        if self.auth.on and not self._authentic(topics.STATE_TRUE, tag=tag, body=body):
+            return
+        self.books.add_truth(stamp, item, self._now())
 
     def _decoded(self, topic, data: bytes):
         """The message in ``data`` if it is of a size ``topic`` carries and decodes, else
@@ -274,7 +289,8 @@ class TrafficMeter(Node):
         for name, values in statuses:
             if records.record_kind(name) == records.PARAMETER:      # sigma from t on
                 change = records.ParameterRecord.decode(values)
-                self.books.book.sigma_from(change.t, change.sigma)
+                for book in (self.books.book, self.books.truth):
+                    book.sigma_from(change.t, change.sigma)
                 continue
             ev = records.EventRecord.decode(values)
             self.books.add_event(ev.event_index, ev.t_n, ev.controls_published, values,
@@ -403,8 +419,12 @@ class TrafficMeter(Node):
         books.digest()
         d, mc, book = self.design, self.monitor_config, books.book
         session = book.sessions[-1] if book.sessions else None
-        t, p, V, bound = book.trajectory(session)
         ctl = session_controls(books, session)
+        truth = books.verdict_book is books.truth
+        # the verdicts are on the plant's true states when it sent them (the published
+        # ones, the monitor's view, are measurements)
+        judged = books.truth.sessions[-1] if truth else session
+        t, p, V, bound = books.verdict_book.trajectory(judged)
         n, m = d.model.n_states, d.model.n_inputs
         ev_states = [books.event_states.get(s, np.full(n, np.nan)) for s, _, _ in ctl]
         recorded = (None if self.recorder is None else
@@ -420,9 +440,13 @@ class TrafficMeter(Node):
             event_states=np.array(ev_states).reshape(len(ctl), n), t=t, p=p, V=V,
             bound=bound, dds=traffic(books, session, ctl, self.run, self.auth.stats(),
                                      recorded),
-            checked=None if session is None or session.step == 1 else (session.states,
-                                                                       session.max_ratio),
-            rate=None if session is None or session.rate is None else session.rate.verdict)
+            checked=None if judged is None or judged.step == 1 else (judged.states,
+                                                                     judged.max_ratio),
+            rate=None if judged is None or judged.rate is None else judged.rate.verdict,
+            perturbation=None if not truth or session is None else {
+                "verdicts_on": "state_true", "measured": {
+                "max_ratio": session.max_ratio, "rate_max_ratio": (
+                    None if session.rate is None else session.rate.verdict.max_ratio)}})
 
     def run_over(self) -> bool:
         """Whether the run is over for the meter's console script (its books are closed:

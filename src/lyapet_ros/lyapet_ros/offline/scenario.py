@@ -34,6 +34,7 @@ from lyapet_plant_sim.core.params_file import (
     prefixed,
     read_params_file,
 )
+from lyapet_plant_sim.core.perturbation import Perturbation
 from lyapet_plant_sim.core.run_config import PlantConfig, RunConfig
 from lyapet_ros.core.design_registry import make_design
 from lyapet_ros.core.designs import CLFDesign
@@ -87,6 +88,15 @@ class Scenario:
         the file (``plant_sim`` or ``/**``), an empty one the model's ``u_bound``."""
         return ActuatorLimits.of(self.design.model, self.plant.u_min, self.plant.u_max)
 
+    @property
+    def perturbation(self) -> Perturbation:
+        """What the plant adds to the model, as ``plant_sim`` applies it: measurement
+        noise, a disturbance, mismatch (lyapet's own; inactive by default)."""
+        pc = self.plant
+        return Perturbation.of(self.design.model, self.model_params, pc.measurement_noise,
+                               pc.noise_kind, pc.noise_seed, pc.disturbance,
+                               pc.disturbance_seed, pc.plant_model_params)
+
     def strategy(self, **changes: Any) -> Rule:
         """The configured strategy (``changes`` replace monitor settings: ``strategy``,
         ``period``, ``tau_scale``, ...)."""
@@ -123,7 +133,8 @@ class Scenario:
         """An offline run (exact unless ``config`` has a sample period), under the
         actuator's :attr:`limits` as the plant applies them."""
         return simulate(self.design, self.x0, config or self.sim_config(),
-                        rule or self.strategy(), scenario=self.name, limits=self.limits)
+                        rule or self.strategy(), scenario=self.name, limits=self.limits,
+                        perturbation=self.perturbation)
 
     def reference(self, rule: Rule | None = None, **options: Any) -> RunResult:
         """The offline sampled run at the scenario's sample period: what a lockstep DDS run
@@ -260,4 +271,5 @@ def load_scenario(name_or_path: str) -> Scenario:
         raise ParameterError("x0", list(run.x0), f"a state the design can be evaluated "
                              f"at ({e})") from None
     _ = scen.limits                  # u_min / u_max: one per input, u_min <= u_max
+    _ = scen.perturbation            # noise bounds per state, mismatch keys of the model
     return scen

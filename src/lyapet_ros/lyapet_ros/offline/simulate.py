@@ -14,6 +14,12 @@ With actuator limits (``limits``, the plant's: ``u_min`` / ``u_max``), every mod
 integrates under sat(u_n) = clip(u_n, u_min, u_max), eq. (sat) of docs/saturation.md, as
 ``plant_sim`` does; the rule still watches W(x, u_n) with the control it computed.
 
+With a ``perturbation`` (measurement noise, a disturbance, model mismatch:
+:mod:`lyapet_plant_sim.core.perturbation`, lyapet's own), the sampled simulator integrates
+the plant as it is and gives the rule only the measured y_k = x(t_k) + n_k, as
+``plant_sim`` publishes it; the trajectory, V and every verdict are the true state's.
+The exact simulators refuse one (noise lives on the sample grid).
+
 Both return a :class:`~lyapet_ros.core.result.RunResult` whose ``source`` is
 ``offline-exact``, ``offline-sampled`` or ``offline-continuous``. A solver failure raises
 :class:`~lyapet_plant_sim.core.flow.IntegrationError`. The module is ROS-free.
@@ -28,6 +34,7 @@ import numpy as np
 from lyapet_plant_sim.core.actuator import ActuatorLimits
 from lyapet_plant_sim.core.flow import ZohPropagator
 from lyapet_plant_sim.core.params import ParameterError
+from lyapet_plant_sim.core.perturbation import Perturbation
 from lyapet_plant_sim.core.plant_loop import SampledPlant
 from lyapet_plant_sim.core.playout import playout_delay
 from lyapet_plant_sim.core.sampling import last_sample, sample_time
@@ -58,7 +65,8 @@ __all__ = ["simulate", "SimConfig"]
 
 
 def simulate(design: CLFDesign, p0: Any, config: SimConfig, rule: Rule | None = None,
-             scenario: str = "", limits: ActuatorLimits | None = None) -> RunResult:
+             scenario: str = "", limits: ActuatorLimits | None = None,
+             perturbation: Perturbation | None = None) -> RunResult:
     """Run a triggering rule from the physical state ``p0`` over ``[0, config.t_end]``.
 
     Parameters
@@ -76,11 +84,15 @@ def simulate(design: CLFDesign, p0: Any, config: SimConfig, rule: Rule | None = 
     limits : ActuatorLimits, optional
         The actuator's limits: a control outside them acts as sat(u), eq. (sat), and the
         result's ``saturation`` says which did; None: no limits (``saturation`` None).
+    perturbation : Perturbation, optional
+        What the plant adds to the model (noise, disturbance, mismatch); sampled mode
+        only. None: the plant is the model.
 
     Raises
     ------
     ParameterError
-        If ``p0`` does not fit the model.
+        If ``p0`` does not fit the model, or a perturbation is given without a sample
+        period.
     IntegrationError
         If the ODE solver fails.
     """
@@ -88,8 +100,20 @@ def simulate(design: CLFDesign, p0: Any, config: SimConfig, rule: Rule | None = 
     prop = ZohPropagator(design.model, design.model_params, config.flow)
     if rule is None:
         rule = make_strategy("event", design, StrategyOptions())
+    if perturbation is not None and not perturbation.active:
+        perturbation = None
     if config.mode == "sampled":
-        return _sampled(rule, prop, p0, config, scenario, limits)
+        return _sampled(rule, prop, p0, config, scenario, limits, perturbation)
+    if perturbation is not None:
+        raise ParameterError("check_period", 0.0, "a sample period > 0 with measurement "
+                             "noise, a disturbance or plant_model_params (the plant's "
+                             "departures from the model are simulated on the sample grid)")
+    return _exact(design, rule, prop, p0, config, scenario, limits)
+
+
+def _exact(design: CLFDesign, rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
+           scenario: str, limits: ActuatorLimits | None) -> RunResult:
+    """Continuous monitoring: the simulator each rule and delay set-up needs."""
     if (config.network.on or config.delay_bound > 0) and not isinstance(
             rule, (MarginRule, ScheduledRule)):
         raise ParameterError("check_period", 0.0, "a sample period > 0 with a delay or "
@@ -150,7 +174,8 @@ def _delay_aware_exact(design: CLFDesign, rule: Rule, prop: ZohPropagator, p0,
 
 
 def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
-             scenario: str, limits: ActuatorLimits | None = None) -> RunResult:
+             scenario: str, limits: ActuatorLimits | None = None,
+             perturbation: Perturbation | None = None) -> RunResult:
     h = config.check_period
     K = last_sample(config.t_end, h)
     if K < 1:
@@ -159,7 +184,9 @@ def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
     status = "t_end"
     if K + 1 > config.max_samples:
         K, status = config.max_samples - 1, "max_samples"
-    plant = SampledPlant(prop, p0, h, playout_delay(config.delay_bound, h), limits)
+    plant = SampledPlant(prop, p0, h, playout_delay(config.delay_bound, h), limits,
+                         perturbation)
+    pert = plant.perturbation
     loop = LoopState()
     aware = sample_aware(config.sampling, rule)
     plan = DelayPlan(config.delay_bound, h, prop) if config.delay_bound > 0 or aware else None
@@ -173,7 +200,8 @@ def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
         ps.append(p)
         for a in plant.play_at_sample():        # eq. (d-apply): controls whose time came
             rec.took_effect(a)
-        loop, dec = step(rule, loop, t, p, plan)
+        y = pert.measure(p, k)                  # what the monitor sees
+        loop, dec = step(rule, loop, t, y, plan)
         if dec.fire:
             # u_0 acts from t_0 under the delay-aware rule (the plant starts its clock
             # once it has it); under the paper's rule it is delayed like every control,
@@ -183,7 +211,7 @@ def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
             plant.playout.add(t, dec.u, t if waits else t + d_n, first=loop.n == 0)
             for a in plant.play_at_sample():                 # no delay: in force now
                 rec.took_effect(a)
-            stop = rec.add_event(t, p, dec.u, loop.frozen)
+            stop = rec.add_event(t, y, dec.u, loop.frozen)
             if stop is not None:
                 status = stop
                 break
@@ -191,4 +219,5 @@ def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
         status = "equilibrium"
     rec.path(ts, ps)
     rec.saturated = [[a.stamp, a.at] for a in plant.saturated]    # as plant_sim books them
-    return rec.result("offline-sampled", status)
+    res = rec.result("offline-sampled", status)
+    return res if perturbation is None else res.with_(perturbation=perturbation.describe())

@@ -71,7 +71,26 @@ def format_summary(r: RunResult) -> str:
         + ("" if sat is None or sat.guaranteed else f"; not guaranteed: {saturated_text(r)}"),
     ] + rate_lines(r) + [
         f"final state {state}  final control {ctrl}",
-    ] + actuation_lines(r) + saturation_lines(r))
+    ] + actuation_lines(r) + saturation_lines(r) + perturbation_lines(r))
+
+
+def perturbation_lines(r: RunResult) -> list[str]:
+    """What the plant added to the model (none: the plant was the model)."""
+    d = r.perturbation
+    if not d:
+        return []
+    parts = []
+    if d["measurement_noise"]:
+        parts.append(f"measurement noise {d['noise_kind']} |n| <= ("
+                     + ", ".join(f"{n}: {b:g}" for n, b in zip(r.state_names,
+                                                               d["measurement_noise"]))
+                     + f") seed {d['noise_seed']}")
+    if d["disturbance"]:
+        parts.append(f"disturbance {d['disturbance']} (|w| <= {d['disturbance_bound']:g})")
+    if d["plant_model_params"]:
+        parts.append(f"mismatch {d['plant_model_params']}")
+    return ["plant departs from the model: " + "; ".join(parts)
+            + "; the monitor saw the measurements, the verdicts are on the true state"]
 
 
 def rate_lines(r: RunResult) -> list[str]:

@@ -323,12 +323,21 @@ def run_dds(scenario: Scenario, options: RunOptions = RunOptions()) -> RunResult
         options = replace(options, timeout=default_timeout(scenario.run))
     with run_key(options) as keyed:
         if keyed.processes:
-            return _run_processes(scenario, keyed)
+            return _perturbed(_run_processes(scenario, keyed), scenario)
         # numpy / scipy on the loop's thread only; SCHED_RR before rclpy starts its threads
         with one_thread(), round_robin(keyed.rt_priority) as refused:
             if refused:
                 print(f"lyapet: warning: {refused}", file=sys.stderr)
-            return _run_in_process(scenario, keyed)
+            return _perturbed(_run_in_process(scenario, keyed), scenario)
+
+
+def _perturbed(res: RunResult, scenario: Scenario) -> RunResult:
+    """``res`` with what the plant added to the model (its settings, and what the meter
+    said of the measured states), when it added anything."""
+    pert = scenario.perturbation
+    if not pert.active:
+        return res
+    return res.with_(perturbation={**pert.describe(), **(res.perturbation or {})})
 
 
 def _run_in_process(scenario: Scenario, options: RunOptions) -> RunResult:
