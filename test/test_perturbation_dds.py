@@ -46,3 +46,27 @@ def test_a_seeded_noisy_disturbed_mismatched_plant_is_the_offline_run_over_dds(
     assert rep.dds.foreign == {} and all(n.auth["rejected"] == {}
                                          for n in rep.dds.nodes.values()
                                          if hasattr(n, "auth"))
+
+
+@pytest.mark.parametrize("declared_noise, held_by_bounds", [((1e-3, 1e-3), True),
+                                                           ((1e-4, 1e-4), False)])
+def test_the_robust_rule_over_dds_is_the_offline_run_with_its_practical_verdict(
+        domain_id, declared_noise, held_by_bounds):
+    scen = load_scenario("dc_motor_lqr").with_overrides(
+        sigma=0.5, measurement_noise=(1e-3, 1e-3), noise_seed=4, noise_bound=declared_noise)
+    ref = scen.reference()
+    rep = run_dds(scen, RunOptions(domain_id=domain_id, timeout=300))
+    assert rep.status == "complete"
+    assert rep.n_events == ref.n_events < 10
+    np.testing.assert_array_equal(np.round(rep.event_times * 1e9).astype(np.int64),
+                                  np.round(ref.event_times * 1e9).astype(np.int64))
+    np.testing.assert_allclose(rep.controls, ref.controls, rtol=0, atol=1e-12)
+    # the meter judges the true state against max(rate bound, V_ult), as offline
+    assert rep.v_ult == ref.v_ult > 0
+    assert rep.rate.max_ratio == pytest.approx(ref.rate.max_ratio, rel=1e-12)
+    assert rep.certificate_held and ref.certificate_held
+    assert rep.perturbation["verdicts_on"] == "state_true"
+    # the noise beyond the declared bound: not guaranteed, here as offline
+    assert rep.guaranteed is held_by_bounds is ref.guaranteed
+    assert rep.robust["exceeded"] == ref.robust["exceeded"]
+    assert rep.robust["V_ult"] == ref.robust["V_ult"]

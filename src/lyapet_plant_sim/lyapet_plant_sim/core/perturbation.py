@@ -221,6 +221,7 @@ class Perturbation:
     E: np.ndarray | None = None
     plant_params: Any = None
     mismatch: str = ""
+    model_params: Any = None           # the monitor's model's, which plant_params replace
 
     @classmethod
     def of(cls, model: PlantModel, model_params: Any, measurement_noise=(),
@@ -251,7 +252,8 @@ class Perturbation:
         return cls(noise=b if b.size and np.any(b > 0) else None, noise_kind=noise_kind,
                    noise_seed=noise_seed, disturbance=w,
                    E=None if w is None else disturbance_matrix(model, plant),
-                   plant_params=plant, mismatch=plant_model_params.strip())
+                   plant_params=plant, mismatch=plant_model_params.strip(),
+                   model_params=model_params)
 
     @property
     def active(self) -> bool:

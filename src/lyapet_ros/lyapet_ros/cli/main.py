@@ -69,6 +69,13 @@ PERTURBATION_OPTIONS = (("--noise", "measurement_noise", "B1,B2,..."),
                         ("--mismatch", "plant_model_params", "KEY=VALUE,..."))
 
 
+#: the bounds the robust rule is told (lyapet's own): flag, MonitorConfig field, metavar
+DECLARED_OPTIONS = (("--noise-bound", "noise_bound", "B1,B2,..."),
+                    ("--disturbance-bound", "disturbance_bound", "W"),
+                    ("--mismatch-bound", "mismatch_bound", "M"),
+                    ("--robust-dwell", "robust_dwell", "J"))
+
+
 def _scenario_args(p: argparse.ArgumentParser, optional: bool = False) -> None:
     p.add_argument("config", metavar="CONFIG", nargs="?" if optional else None,
                    help="scenario params file (config/*.yaml) or scenario name, "
@@ -82,6 +89,8 @@ def _scenario_args(p: argparse.ArgumentParser, optional: bool = False) -> None:
     _param_option(p, "--delay-bound", RunConfig, "delay_bound", True, metavar="B")
     for flag, name, meta in PERTURBATION_OPTIONS:
         _param_option(p, flag, PlantConfig, name, True, metavar=meta, dest=name)
+    for flag, name, meta in DECLARED_OPTIONS:
+        _param_option(p, flag, MonitorConfig, name, True, metavar=meta, dest=name)
     p.add_argument("--json", metavar="OUT", help="write the JSON report here (default: none)")
     p.add_argument("--plot", metavar="OUT.png", help="write a PNG plot here (default: none)")
     check_option(p)
@@ -223,7 +232,8 @@ def _load(args: argparse.Namespace, **more: Any) -> Scenario:
         t_end=args.t_end, sigma=args.sigma, strategy=args.strategy, sampling=args.sampling,
         period=args.period,
         tau_scale=args.tau_scale, delay_bound=args.delay_bound,
-        **{name: getattr(args, name) for _, name, _ in PERTURBATION_OPTIONS}, **more),
+        **{name: getattr(args, name) for _, name, _ in PERTURBATION_OPTIONS + DECLARED_OPTIONS},
+        **more),
         args.no_check)
 
 

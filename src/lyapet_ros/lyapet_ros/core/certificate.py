@@ -144,13 +144,13 @@ class DecayBound:
             return np.zeros_like(t)
         return np.asarray(self.rate.Gamma_inv(self.Gamma_at(t)), dtype=float)
 
-    def ratio_at(self, t: float, V: float, v_zero: float) -> float:
-        """V / max(bound(t), v_floor(v_zero)) for one sample (the monitor's per-sample
-        check, without arrays): 0 when V <= v_zero; inf when V > 0 after the bound has
-        reached 0 and there is no floor."""
+    def ratio_at(self, t: float, V: float, v_zero: float, v_ult: float = 0.0) -> float:
+        """V / max(bound(t), v_floor(v_zero, v_ult)) for one sample (the monitor's
+        per-sample check, without arrays): 0 when V <= v_zero; inf when V > 0 after the
+        bound has reached 0 and there is no floor."""
         if V <= v_zero:
             return 0.0
-        floor = v_floor(v_zero)
+        floor = v_floor(v_zero, v_ult)
         if self.Gamma0 == -math.inf:
             return V / floor if floor > 0 else math.inf
         i = bisect.bisect_right(self.starts, t) - 1 if t > self.t0 else 0
@@ -176,11 +176,13 @@ def decay_bound(rate: Rate, V0: float, sigma: float, t):
     return DecayBound.start(rate, 0.0, V0, sigma).bound(t)
 
 
-def decay_ratio(V: np.ndarray, bound: np.ndarray, v_zero: float) -> np.ndarray:
-    """V / max(bound, v_floor(v_zero)), eq. (conv-rate1) down to the numerical floor;
-    where that is 0 (``v_zero`` = 0 and the bound reached 0): 0 for V = 0, else inf."""
+def decay_ratio(V: np.ndarray, bound: np.ndarray, v_zero: float, v_ult: float = 0.0
+                ) -> np.ndarray:
+    """V / max(bound, v_floor(v_zero, v_ult)), eq. (conv-rate1) down to the numerical floor
+    (or the robust rule's ultimate level ``v_ult``, eq. (rob-ult)); where that is 0
+    (``v_zero`` = 0 and the bound reached 0): 0 for V = 0, else inf."""
     V = np.asarray(V, dtype=float)
-    den = np.maximum(np.asarray(bound, dtype=float), v_floor(v_zero))
+    den = np.maximum(np.asarray(bound, dtype=float), v_floor(v_zero, v_ult))
     out = np.where(V <= v_zero, 0.0, np.inf)
     pos = den > 0
     out[pos] = V[pos] / den[pos]
@@ -236,10 +238,14 @@ class RateCheck:
         The certificate from t_0: its rate (Gamma and its inverse) and its sigma schedule.
     v_zero : float
         V at or below it counts as 0; V is judged against max(bound, v_floor(v_zero)).
+    v_ult : float
+        The robust rule's ultimate level (docs/robustness.md): V is judged against
+        max(bound, v_ult), the practical certificate (0: the paper's).
     """
 
     bound: DecayBound
     v_zero: float
+    v_ult: float = 0.0
     min_G: float = math.inf           # the least G so far ...
     min_t: float | None = None        # ... and where
     worst: float = 0.0
@@ -274,7 +280,7 @@ class RateCheck:
         late = np.flatnonzero(fin & ~new & (V > self.v_zero))   # after a lower G: judged
         if late.size:
             restarted = _Gamma_inv(rate, M[late] - S[late])
-            ratio[late] = decay_ratio(V_lo[late], restarted, self.v_zero)
+            ratio[late] = decay_ratio(V_lo[late], restarted, self.v_zero, self.v_ult)
         i = int(np.argmax(ratio))
         if ratio[i] > self.worst:
             self.worst, self.worst_t = float(ratio[i]), float(t[i])
@@ -303,7 +309,7 @@ class RateCheck:
                 r = self.min_G - S
                 restarted = (math.inf if r >= rate.Gamma_high else
                              float(rate.Gamma_inv(float(r))))
-                den = max(restarted, v_floor(self.v_zero))
+                den = max(restarted, v_floor(self.v_zero, self.v_ult))
                 ratio = max(V - dV, 0.0) / den if den > 0 else math.inf
         if ratio > self.worst:
             self.worst, self.worst_t, self.worst_s = ratio, t, self.min_t
@@ -403,10 +409,11 @@ def _Gamma_inv(rate: Rate, r: np.ndarray) -> np.ndarray:
 
 
 def rate_check(bound: DecayBound, t: np.ndarray, V: np.ndarray,
-               v_zero: float, dV: np.ndarray | None = None) -> RateVerdict:
+               v_zero: float, dV: np.ndarray | None = None, v_ult: float = 0.0
+               ) -> RateVerdict:
     """The rate on every interval of a trajectory ``(t, V)`` (ascending times) whose
     certificate from t_0 is ``bound``: :class:`RateCheck` in one batch (``dV``: the
-    rounding of V, :class:`VRounding`)."""
-    check = RateCheck(bound, v_zero)
+    rounding of V, :class:`VRounding`; ``v_ult``: the practical certificate's level)."""
+    check = RateCheck(bound, v_zero, v_ult)
     check.add(t, V, dV)
     return check.verdict

@@ -85,11 +85,16 @@ class DelayPlan:
         The monitor's sample period.
     prop : ZohPropagator
         The plant's propagator (the model the prediction uses).
+    robust : RobustConstants, optional
+        The robust rule's constants (:mod:`lyapet_ros.core.robust`, docs/robustness.md):
+        with declared bounds on noise, disturbance and mismatch the rule fires on the
+        predicted margin tightened by what they can hide; None: the sample-aware rule.
     """
 
     delay_bound: float
     h: float
     prop: ZohPropagator = field(repr=False, compare=False)
+    robust: Any = field(default=None, repr=False, compare=False)
 
     @property
     def D(self) -> int:
@@ -120,16 +125,17 @@ class DelayPlan:
         return prop.flow(x, u, t + sample_time(m_at, h)).states_after(offsets)
 
 
-def delay_plan(run: Any, design: Any, aware: bool = False) -> DelayPlan | None:
+def delay_plan(run: Any, design: Any, aware: bool = False, robust: Any = None
+               ) -> DelayPlan | None:
     """The plan of a run's settings (a :class:`~lyapet_plant_sim.core.run_config.RunConfig`
     with ``delay_bound`` and ``sample_period``) for ``design``'s plant. With ``delay_bound``
     0 it is the sample-aware rule's (D = 0) when ``aware``
     (:func:`~lyapet_ros.core.trigger.sample_aware`), else
-    None (the paper's rule as it stands)."""
+    None (the paper's rule as it stands); ``robust``: the robust rule's constants."""
     if run.delay_bound <= 0 and not aware:
         return None
     return DelayPlan(max(run.delay_bound, 0.0), run.sample_period,
-                     ZohPropagator(design.model, design.model_params))
+                     ZohPropagator(design.model, design.model_params), robust)
 
 
 

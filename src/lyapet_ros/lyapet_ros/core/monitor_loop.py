@@ -143,7 +143,9 @@ class MonitorLoop:
         """The rate on every interval at the measured sample: the ratio of a violation that
         starts here, else None."""
         if self.rate is None:
-            self.rate = RateCheck(self.loop.bound, self.rule.v_zero)
+            c = None if self.plan is None else self.plan.robust    # the practical rate
+            self.rate = RateCheck(self.loop.bound, self.rule.v_zero, 0.0 if c is None
+                                  else c.V_ult)
         elif self.rate.bound is not self.loop.bound:      # sigma changed: a new piece
             self.rate.rebase(self.loop.bound)
         V = dec.V_measured

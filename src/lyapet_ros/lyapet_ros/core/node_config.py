@@ -9,9 +9,10 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 from lyapet_plant_sim.core.models import MODELS
-from lyapet_plant_sim.core.params import param, validate
+from lyapet_plant_sim.core.params import param, param_from, validate
 from lyapet_plant_sim.core.run_config import PlantConfig, RunConfig
 from lyapet_ros.core.design_registry import DESIGNS
+from lyapet_ros.core.robust import DeclaredBounds
 from lyapet_ros.core.strategies import STRATEGIES, StrategyOptions
 
 __all__ = ["MonitorConfig", "MeterConfig", "RelayConfig", "RELAY_RUN_FIELDS", "known_parameters",
@@ -31,6 +32,10 @@ class MonitorConfig(StrategyOptions):
                           "sample before it would reach 0 (keeps the rate on every "
                           "interval, docs/rate.md); 'plain' is the paper's check of the "
                           "sample alone", choices=("aware", "plain"))
+    noise_bound: tuple = param_from(DeclaredBounds, "noise_bound")
+    disturbance_bound: float = param_from(DeclaredBounds, "disturbance_bound")
+    mismatch_bound: float = param_from(DeclaredBounds, "mismatch_bound")
+    robust_dwell: int = param_from(DeclaredBounds, "robust_dwell")
     certificate_tol: float = param(1e-6, "report a certificate violation when V exceeds "
                                    "its bound by more than this fraction", low=0.0)
     reset_jump: float = param(0.5, "a stamp this much older than the last one is a sim "

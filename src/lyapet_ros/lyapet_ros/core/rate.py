@@ -34,9 +34,11 @@ FLOOR_FACTOR = 1e3
 LEAVE_FACTOR = 100.0
 
 
-def v_floor(v_zero: float) -> float:
-    """The level under which V counts as at the equilibrium (``FLOOR_FACTOR`` v_zero)."""
-    return FLOOR_FACTOR * v_zero
+def v_floor(v_zero: float, v_ult: float = 0.0) -> float:
+    """The level under which V counts as at the equilibrium (``FLOOR_FACTOR`` v_zero), or
+    the robust rule's ultimate level ``v_ult`` when that is higher (the practical
+    certificate, docs/robustness.md)."""
+    return max(FLOOR_FACTOR * v_zero, v_ult)
 
 
 def v_leave(v_zero: float) -> float:

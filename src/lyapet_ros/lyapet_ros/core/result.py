@@ -128,6 +128,12 @@ class RunResult:
         What the plant added to the model: measurement noise, a disturbance, mismatch
         (lyapet's own, :class:`~lyapet_plant_sim.core.perturbation.Perturbation`); the
         trajectory and the verdicts are the true state's. None: the plant was the model.
+    v_ult : float
+        The robust rule's ultimate level (docs/robustness.md): V is judged against
+        max(bound, v_ult), the practical certificate; 0: the paper's certificate.
+    robust : dict or None
+        The robust rule's declared bounds, constants and whether the plant stayed within
+        them (:mod:`lyapet_ros.core.robust`); None: the rule ran without declared bounds.
     """
 
     source: str
@@ -158,10 +164,13 @@ class RunResult:
     saturation: Saturation | None = None
     rate: RateVerdict | None = None
     perturbation: dict | None = None
+    v_ult: float = 0.0
+    robust: dict | None = None
     ratio: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "ratio", decay_ratio(self.V, self.bound, self.v_zero))
+        object.__setattr__(self, "ratio", decay_ratio(self.V, self.bound, self.v_zero,
+                                                      self.v_ult))
 
     @property
     def n_events(self) -> int:
@@ -206,7 +215,8 @@ class RunResult:
     def floor_since(self) -> float | None:
         """When the bound fell under the numerical floor, from which on V is judged against
         the floor instead (None: never, in the trajectory kept)."""
-        below = np.flatnonzero(self.bound < v_floor(self.v_zero)) if self.bound.size else []
+        below = (np.flatnonzero(self.bound < v_floor(self.v_zero, self.v_ult))
+                 if self.bound.size else [])
         return float(self.t[below[0]]) if len(below) else None
 
     @property
@@ -248,7 +258,8 @@ class RunResult:
             "inter_event": interval_stats(self.event_times),
             "paper_metrics": paper_metrics(self.event_times, self.t_end),
             "decay": {"bound_ok": self.bound_ok, "max_ratio": _finite(self.max_ratio),
-                      "n_checked": self.n_checked, "floor": v_floor(self.v_zero),
+                      "n_checked": self.n_checked, "floor": v_floor(self.v_zero, self.v_ult),
+                      "v_ult": self.v_ult,
                       "floor_since": self.floor_since,
                       "trajectory_decimated": self.checked is not None,
                       **_rate_json(self.rate), "certificate_held": self.certificate_held},
@@ -263,6 +274,7 @@ class RunResult:
             "saturation": (None if self.saturation is None else
                            self.saturation.to_json(self.event_times)),
             "perturbation": self.perturbation,
+            "robust": self.robust,
         }
 
     @classmethod
@@ -303,7 +315,8 @@ class RunResult:
                         else None),
             checked=((data["decay"]["n_checked"], data["decay"]["max_ratio"] or math.inf)
                      if data["decay"].get("trajectory_decimated") else None),
-            rate=_rate_from_json(data["decay"]), perturbation=data.get("perturbation"))
+            rate=_rate_from_json(data["decay"]), perturbation=data.get("perturbation"),
+            v_ult=float(data["decay"].get("v_ult") or 0.0), robust=data.get("robust"))
 
 
 #: the rate's keys in a report's ``decay`` (:func:`_rate_json`)
@@ -334,10 +347,10 @@ REPORT_KEYS = frozenset((
     "sample_period", "status", "guaranteed", "note", "state_names", "input_names", "x0",
     "event_times", "controls", "event_states", "n_events", "inter_event", "paper_metrics",
     "decay", "final_state", "final_control", "trajectory", "dds", "comparison", "actuation",
-    "saturation", "perturbation"))
+    "saturation", "perturbation", "robust"))
 _NESTED_KEYS = {"trajectory": frozenset(("t", "V", "bound", "p")),
                 "decay": frozenset(("bound_ok", "max_ratio", "n_checked", "floor",
-                                    "floor_since", "trajectory_decimated",
+                                    "floor_since", "trajectory_decimated", "v_ult",
                                     "certificate_held", *RATE_KEYS))}
 
 

@@ -34,6 +34,7 @@ from lyapet_ros.core.certificate import DecayBound
 from lyapet_ros.core.delay import DelayPlan
 from lyapet_ros.core.designs import CLFDesign
 from lyapet_ros.core.rate import v_leave
+from lyapet_ros.core.robust import robust_fires, tightening
 
 __all__ = ["event_margin", "Rule", "MarginRule", "ScheduledRule", "CheckedRule",
            "ContinuousRule", "Sample", "LoopState", "Decision", "OutOfDomain", "observe",
@@ -354,13 +355,15 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray,
         W = rule.design.W_point(e.x, loop.u_n, e.xs, loop.u_list)
         if not math.isfinite(W):
             raise OutOfDomain("out_of_domain", f"W(x, u_n) = {W:g}")
-        fire, loop = _fires(rule, e, W, loop, window)
+        fire, loop = _fires(rule, e, W, loop, window, plan)
         fire = fire or loop.pending
         if fire and e.t - loop.t_n < rule.min_inter_event - TIME_EPS:
             deferred, fire = not loop.pending, False
             loop = replace(loop, pending=True)
     threshold = -rule.sigma * e.gamma_V
-    ratio = loop.bound.ratio_at(s.t, s.V, rule.v_zero)     # eq. (conv-rate1)
+    c = None if plan is None else plan.robust
+    v_ult = c.V_ult if c is not None and c.useful else 0.0
+    ratio = loop.bound.ratio_at(s.t, s.V, rule.v_zero, v_ult)     # eq. (conv-rate1)
     if not fire:
         return loop, Decision(False, e.V, W, threshold, deferred=deferred, ratio=ratio,
                               V_measured=s.V)
@@ -376,18 +379,35 @@ def step(rule: Rule, loop: LoopState, t: float, p: np.ndarray,
     return loop, Decision(True, e.V, W, threshold, u, ratio=ratio, V_measured=s.V)
 
 
-def _fires(rule: Rule, e: Sample, W: float, loop: LoopState, window: np.ndarray | None
-           ) -> tuple[bool, LoopState]:
+def _fires(rule: Rule, e: Sample, W: float, loop: LoopState, window: np.ndarray | None,
+           plan: DelayPlan | None = None) -> tuple[bool, LoopState]:
     """Whether the rule fires at the sample ``e`` (the loop's state may change with it):
     a loop frozen at the equilibrium once V exceeds ``v_leave(v_zero)``; otherwise the
     rule itself, and with a predicted ``window`` also a margin that would reach 0 within
-    it, eq. (d-fire)."""
+    it, eq. (d-fire); with the robust rule's constants (``plan.robust``) its tightened
+    margin and regularisation, eq. (rob-fire)."""
     if loop.frozen:                           # at the equilibrium until it drifts off
         return e.V > v_leave(rule.v_zero), loop
+    if plan is not None and plan.robust is not None and window is not None:
+        return _robust(rule, plan.robust, e, window, loop), loop
     fire, loop = rule.fires(e, W, loop)
     if window is not None and not fire and isinstance(rule, MarginRule):
         fire = _window_fires(rule, window, loop)                              # (d-fire)
     return fire, loop
+
+
+def _robust(rule: Rule, c: Any, e: Sample, window: np.ndarray, loop: LoopState) -> bool:
+    """The robust rule at the sample ``e`` (docs/robustness.md, eq. (rob-fire)): the event
+    margin over the predicted window, tightened by what noise, disturbance and mismatch
+    can hide (window points at the equilibrium left out, as the sample-aware rule does)."""
+    d = rule.design
+    V = np.asarray(d.V(window), dtype=float)
+    m = np.asarray(rule.margin(window, loop.u_n, loop.x_n, gamma_V=d.gamma(V))[0],
+                   dtype=float)
+    R = m + tightening(c, window, loop.u_n, V)
+    keep = V > rule.v_zero
+    keep[0] = True
+    return robust_fires(c, float(np.max(R[keep])), e.V, float(d.V(loop.x_n)), e.t, loop.t_n)
 
 
 def _in_force(schedule: tuple, t: float) -> tuple:

@@ -52,21 +52,25 @@ class MeterBooks:
     rebuild_events : bool
         The monitor sends no event records (``wire: lean``): each authentic control books
         the event it answers (index, t_n = its stamp, the count published so far).
+    v_ult : float
+        The robust rule's ultimate level: the practical certificate's (0: the paper's).
     """
 
     def __init__(self, design: CLFDesign, h: float, t_end: float, monitor: MonitorConfig,
-                 config: MeterConfig, state_of: Callable, rebuild_events: bool = False):
+                 config: MeterConfig, state_of: Callable, rebuild_events: bool = False,
+                 v_ult: float = 0.0):
         self.h, self.settle_timeout_ns = h, config.settle_timeout * 1e9
         self.rebuild_events = rebuild_events      # wire: lean sends no event records
         self._state_of = state_of
         self.k_final = last_sample(t_end, h)              # the index of the final sample
         self.last_sample_ns = to_ns(sample_time(self.k_final, h))
+        self.v_ult = v_ult
         self.book = StreamBook(design, h, monitor.sigma, monitor.v_zero,
-                               monitor.reset_jump, config.trajectory_points)
+                               monitor.reset_jump, config.trajectory_points, v_ult)
         #: the plant's true states under measurement noise (``state_true``): the
         #: verdicts are theirs when there are any (:attr:`verdict_book`)
         self.truth = StreamBook(design, h, monitor.sigma, monitor.v_zero,
-                                monitor.reset_jump, config.trajectory_points)
+                                monitor.reset_jump, config.trajectory_points, v_ult)
         self.truth_pending: list[tuple] = []
         self.n_u, self.n_x = design.model.n_inputs, design.model.n_states
         self.ctl_stamps, self.ctl_arrivals = array.array("q"), array.array("q")

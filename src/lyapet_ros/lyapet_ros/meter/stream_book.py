@@ -73,11 +73,15 @@ class StreamBook:
         A stamp this much before the last one starts a new session [s].
     budget : int
         Trajectory points kept per session at most.
+    v_ult : float
+        The robust rule's ultimate level (docs/robustness.md): V is judged against
+        max(bound, v_ult), the practical certificate (0: the paper's).
     """
 
     def __init__(self, design: CLFDesign, h: float, sigma: float, v_zero: float,
-                 reset_jump: float, budget: int = 20000):
+                 reset_jump: float, budget: int = 20000, v_ult: float = 0.0):
         self.design, self.h, self.v_zero, self.budget = design, h, v_zero, budget
+        self.v_ult = v_ult
         self._dV = VRounding(design)                     # the rounding of each V
         self._reset_ns = int(round(reset_jump * 1e9))
         self.sigmas: list[tuple[float, float]] = [(-math.inf, sigma)]   # (from t, sigma)
@@ -142,12 +146,13 @@ class StreamBook:
         s.out_of_domain += int((~ok).sum())
         if not math.isnan(s.Gamma0) and s.Gamma0 < rate.Gamma_high:
             if s.rate is None:
-                s.rate = RateCheck(self._bound(s), self.v_zero)
+                s.rate = RateCheck(self._bound(s), self.v_zero, self.v_ult)
             s.rate.rebase(self._bound(s))       # (sigma may have changed since)
             with np.errstate(over="ignore", invalid="ignore"):
                 dV = np.where(ok, self._dV(P, V), 0.0)
             s.rate.add(t, np.where(ok, V, np.nan), dV)
-        ratio = np.where(ok, decay_ratio(np.where(ok, V, 0.0), bound, self.v_zero), np.inf)
+        ratio = np.where(ok, decay_ratio(np.where(ok, V, 0.0), bound, self.v_zero,
+                                         self.v_ult), np.inf)
         s.max_ratio = max(s.max_ratio, float(ratio.max()))
         k = np.rint(t / self.h).astype(np.int64)
         self._gaps(s, k)

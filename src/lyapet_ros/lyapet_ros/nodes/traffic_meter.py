@@ -55,6 +55,7 @@ from lyapet_plant_sim.wire.status_frame import read_status_frame
 from lyapet_ros.core.dds_report import MeterStats
 from lyapet_ros.core.node_config import MeterConfig
 from lyapet_ros.core.result import RunResult, write_json
+from lyapet_ros.core.robust import declared, robust_for, with_robust
 from lyapet_ros.meter.books import MeterBooks
 from lyapet_ros.meter.summary import session_controls, traffic
 from lyapet_ros.meter.summary_text import format_meter_summary
@@ -78,9 +79,15 @@ class TrafficMeter(Node):
         record_node_arguments(self, kwargs.get("cli_args"), kwargs.get("parameter_overrides"))
         self.run, self.monitor_config, self.design = declare_monitor(self)
         self.config = MeterConfig(**declare_dataclass(self, MeterConfig))
+        mc = self.monitor_config
+        self.robust = robust_for(self.design, declared(mc), mc.strategy, mc.sampling,
+                                 mc.sigma, self.run.sample_period, self.run.delay_bound,
+                                 self.run.x0)
+        useful = self.robust is not None and self.robust.useful
         self.books = MeterBooks(self.design, self.run.sample_period, self.run.t_end,
-                                self.monitor_config, self.config, self._state_of,
-                                rebuild_events=is_lean(self.run.wire, "no_events"))
+                                mc, self.config, self._state_of,
+                                rebuild_events=is_lean(self.run.wire, "no_events"),
+                                v_ult=self.robust.V_ult if useful else 0.0)
         self.auth = MessageAuth(self, self.run.auth_key_file, self.run.auth_clock_skew,
                                 run_identity(self))
         self._state_names = list(self.design.model.state_names)
@@ -429,7 +436,7 @@ class TrafficMeter(Node):
         ev_states = [books.event_states.get(s, np.full(n, np.nan)) for s, _, _ in ctl]
         recorded = (None if self.recorder is None else
                     {"path": str(self.recorder.path), "messages": self.recorder.counts})
-        return RunResult(
+        res = RunResult(
             source="dds", scenario=self.run.scenario, strategy=mc.strategy, model=d.model.name,
             design=d.name, sigma=mc.sigma, v_zero=mc.v_zero, t_end=self.run.t_end,
             sample_period=self.run.sample_period,
@@ -446,7 +453,11 @@ class TrafficMeter(Node):
             perturbation=None if not truth or session is None else {
                 "verdicts_on": "state_true", "measured": {
                 "max_ratio": session.max_ratio, "rate_max_ratio": (
-                    None if session.rate is None else session.rate.verdict.max_ratio)}})
+                    None if session.rate is None else session.rate.verdict.max_ratio)}},
+            v_ult=books.v_ult)
+        if self.robust is None:
+            return res
+        return with_robust(res, self.robust, declared(mc))       # (the plant's: the runner)
 
     def run_over(self) -> bool:
         """Whether the run is over for the meter's console script (its books are closed:

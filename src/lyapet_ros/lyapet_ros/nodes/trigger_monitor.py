@@ -45,6 +45,7 @@ from lyapet_ros.core.delay import delay_plan
 from lyapet_ros.core.delay_guard import check_startup
 from lyapet_ros.core.monitor_loop import MonitorLoop, Stale
 from lyapet_ros.core.node_config import MonitorConfig
+from lyapet_ros.core.robust import declared, robust_for
 from lyapet_ros.core.run_end import RunEnd
 from lyapet_ros.core.strategies import make_strategy
 from lyapet_ros.core.trigger import Decision, LoopState, OutOfDomain, sample_aware
@@ -76,7 +77,14 @@ class TriggerMonitor(Node):
         self.callback_errors: dict[str, int] = {}
         self.run, config, self.design = declare_monitor(self, mutable=("sigma",), check=True)
         rule = self._make_rule(config)
-        plan = delay_plan(self.run, self.design, sample_aware(config.sampling, rule))
+        robust = robust_for(self.design, declared(config), config.strategy, config.sampling,
+                            config.sigma, self.run.sample_period, self.run.delay_bound,
+                            self.run.x0)
+        if robust is not None and not robust.useful:
+            self.get_logger().warning(f"robust rule: not guaranteed, no useful guarantee "
+                                      f"(the sample-aware rule runs instead): {robust.why}")
+        plan = delay_plan(self.run, self.design, sample_aware(config.sampling, rule),
+                          robust if robust is not None and robust.useful else None)
         if self.run.x0:                          # the delay-aware rule's start-up interval
             check_startup(plan, self.design, config.sigma, self.run.x0)
         self.monitor = MonitorLoop(self.design, config, rule, plan, self.run.sample_period)

@@ -54,6 +54,10 @@ class SimConfig:
     delay_trace: tuple = param_from(NetworkDelay, "delay_trace")
     delay_bound: float = param_from(RunConfig, "delay_bound")
     sampling: str = param_from(MonitorConfig, "sampling")
+    noise_bound: tuple = param_from(MonitorConfig, "noise_bound")
+    disturbance_bound: float = param_from(MonitorConfig, "disturbance_bound")
+    mismatch_bound: float = param_from(MonitorConfig, "mismatch_bound")
+    robust_dwell: int = param_from(MonitorConfig, "robust_dwell")
     u0_waits: bool = param(False, "under delay, u0 acts from t0 (a plant that starts once it "
                            "has it, as plant_sim does in realtime); the delay-aware rule "
                            "always does")
@@ -162,15 +166,17 @@ class Recorder:
         self.t.append(np.asarray(t, dtype=float).reshape(-1))
         self.p.append(np.asarray(p, dtype=float).reshape(-1, self.n_states))
 
-    def result(self, source: str, status: str) -> RunResult:
-        """The recorded run, sorted by time, with its certificate."""
+    def result(self, source: str, status: str, robust: Any = None) -> RunResult:
+        """The recorded run, sorted by time, with its certificate (the practical one, to
+        the ultimate level, under the robust rule's constants ``robust``)."""
         t, p = np.concatenate(self.t), np.concatenate(self.p)
         order = np.argsort(t, kind="stable")
         t, p = t[order], p[order]
         d, cfg = self.rule.design, self.config
         V, bound = certificate(d, self.rule.sigma, t, p)
+        v_ult = 0.0 if robust is None or not robust.useful else robust.V_ult
         rate = (rate_check(DecayBound.start(d.rate, t[0], V[0], self.rule.sigma), t, V,
-                           self.rule.v_zero, VRounding(d)(p, V)) if len(t) else None)
+                           self.rule.v_zero, VRounding(d)(p, V), v_ult) if len(t) else None)
         m, saturation = d.model.n_inputs, self.saturation_books()
         return RunResult(
             source=source, scenario=self.scenario, strategy=self.rule.name,
@@ -181,4 +187,4 @@ class Recorder:
             event_states=np.array(self.states).reshape(-1, self.n_states), t=t, p=p, V=V,
             bound=bound, note=self.rule.note, actuation=self.actuation(),
             guaranteed=self.rule.guaranteed and (saturation is None or saturation.guaranteed),
-            saturation=saturation, rate=rate)
+            saturation=saturation, rate=rate, v_ult=v_ult)

@@ -120,8 +120,12 @@ class Scenario:
 
     def sim_config(self, **options: Any) -> SimConfig:
         """Offline settings for this scenario's horizon (``options``: check_period, ...)."""
+        m = self.monitor
         return SimConfig(**{"t_end": self.run.t_end, "delay_bound": self.run.delay_bound,
-                            "sampling": self.monitor.sampling, **options})
+                            "sampling": m.sampling, "noise_bound": m.noise_bound,
+                            "disturbance_bound": m.disturbance_bound,
+                            "mismatch_bound": m.mismatch_bound,
+                            "robust_dwell": m.robust_dwell, **options})
 
     def simulate_config(self, **options: Any) -> SimConfig:
         """The settings of ``lyapet simulate``: the file's ``simulate`` section, then

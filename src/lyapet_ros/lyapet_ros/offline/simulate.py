@@ -42,6 +42,7 @@ from lyapet_ros.core.delay import Actuation, DelayPlan
 from lyapet_ros.core.delay_guard import check_startup
 from lyapet_ros.core.designs import CLFDesign
 from lyapet_ros.core.result import RunResult
+from lyapet_ros.core.robust import declared, robust_for, with_robust
 from lyapet_ros.core.strategies import StrategyOptions, make_strategy
 from lyapet_ros.core.trigger import (
     CheckedRule,
@@ -189,7 +190,10 @@ def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
     pert = plant.perturbation
     loop = LoopState()
     aware = sample_aware(config.sampling, rule)
-    plan = DelayPlan(config.delay_bound, h, prop) if config.delay_bound > 0 or aware else None
+    robust = robust_for(rule.design, declared(config), rule.name, config.sampling,
+                        rule.sigma, h, config.delay_bound, p0)
+    plan = (DelayPlan(config.delay_bound, h, prop, robust if robust and robust.useful
+                      else None) if config.delay_bound > 0 or aware else None)
     check_startup(plan, rule.design, rule.sigma, p0)     # where the argument applies
     net, rng = config.network, config.network.draws()
     ts, ps = [], []
@@ -219,5 +223,7 @@ def _sampled(rule: Rule, prop: ZohPropagator, p0, config: SimConfig,
         status = "equilibrium"
     rec.path(ts, ps)
     rec.saturated = [[a.stamp, a.at] for a in plant.saturated]    # as plant_sim books them
-    res = rec.result("offline-sampled", status)
+    res = rec.result("offline-sampled", status, robust)
+    if robust is not None:
+        res = with_robust(res, robust, declared(config), perturbation)
     return res if perturbation is None else res.with_(perturbation=perturbation.describe())

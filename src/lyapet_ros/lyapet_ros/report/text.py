@@ -4,6 +4,8 @@ against its offline reference. ROS-free. The lines about a DDS run's traffic are
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from lyapet_plant_sim.core.numerics import percentiles
@@ -64,6 +66,8 @@ def format_summary(r: RunResult) -> str:
         f"decay bound V <= Gamma^-1(Gamma(V0) - sigma t) held: {'yes' if r.bound_ok else 'NO'}"
         f" (worst V/bound {r.max_ratio:.9f} over {r.n_checked} states)"
         + ("" if r.floor_since is None else
+           f"; from t = {r.floor_since:g} s the bound is under the ultimate level V_ult = "
+           f"{r.v_ult:g} and V is judged against it" if r.v_ult > v_floor(r.v_zero) else
            f"; from t = {r.floor_since:g} s the bound is under the numerical floor "
            f"{v_floor(r.v_zero):g} = {FLOOR_FACTOR:g} v_zero and V is judged against the floor"
            + (" (control frozen at U(0): the equilibrium)" if r.status == "equilibrium"
@@ -71,7 +75,26 @@ def format_summary(r: RunResult) -> str:
         + ("" if sat is None or sat.guaranteed else f"; not guaranteed: {saturated_text(r)}"),
     ] + rate_lines(r) + [
         f"final state {state}  final control {ctrl}",
-    ] + actuation_lines(r) + saturation_lines(r) + perturbation_lines(r))
+    ] + actuation_lines(r) + saturation_lines(r) + perturbation_lines(r) + robust_lines(r))
+
+
+def robust_lines(r: RunResult) -> list[str]:
+    """The robust rule's practical certificate: its ultimate level, and why it is not
+    guaranteed when it is not (docs/robustness.md)."""
+    c = r.robust
+    if not c:
+        return []
+    V0 = float(r.V[0]) if r.V.size else math.nan
+    head = (f"robust rule: V judged against max(rate bound, V_ult), V_ult = "
+            f"{c['V_ult']:.6g} ({c['V_ult'] / V0:.3g} V(x0)); no event for the rate below "
+            f"V_reg = {c['V_reg']:.6g}; events above it at least {c['dwell_s']:g} s apart"
+            if c["useful"] else f"robust rule: not guaranteed, no useful guarantee "
+            f"(the sample-aware rule ran instead): {c['why']}")
+    lines = [head]
+    if c["exceeded"]:
+        lines.append("not guaranteed: the plant exceeded the declared bounds: "
+                     + "; ".join(c["exceeded"]))
+    return lines
 
 
 def perturbation_lines(r: RunResult) -> list[str]:

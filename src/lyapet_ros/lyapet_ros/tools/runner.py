@@ -55,6 +55,7 @@ from lyapet_plant_sim.wire.auth import write_key
 from lyapet_ros.core.dds_report import node_stats
 from lyapet_ros.core.delay import actuation_of
 from lyapet_ros.core.result import RunResult
+from lyapet_ros.core.robust import declared, robust_for, with_robust
 from lyapet_ros.core.saturation import plant_saturation
 from lyapet_ros.nodes.lossy_relay import LossyRelay
 from lyapet_ros.nodes.traffic_meter import TrafficMeter
@@ -337,7 +338,13 @@ def _perturbed(res: RunResult, scenario: Scenario) -> RunResult:
     pert = scenario.perturbation
     if not pert.active:
         return res
-    return res.with_(perturbation={**pert.describe(), **(res.perturbation or {})})
+    res = res.with_(perturbation={**pert.describe(), **(res.perturbation or {})})
+    if res.robust is None:
+        return res
+    c = robust_for(scenario.design, declared(scenario.monitor), scenario.monitor.strategy,
+                   scenario.monitor.sampling, scenario.monitor.sigma,
+                   scenario.run.sample_period, scenario.run.delay_bound, scenario.x0)
+    return with_robust(res, c, declared(scenario.monitor), pert)
 
 
 def _run_in_process(scenario: Scenario, options: RunOptions) -> RunResult:
