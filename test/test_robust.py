@@ -4,6 +4,7 @@ declared bounds, its guaranteed inter-event time, and the verdicts when the boun
 exceeded or leave no guarantee."""
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 
 from lyapet_plant_sim.core.params import ParameterError
 from lyapet_ros.api import System, simulate
+from lyapet_ros.cli.main import main
 from lyapet_ros.core.robust import TAU_POINTS, DeclaredBounds, robust_constants, tightening
 from lyapet_ros.offline.scenario import load_scenario
 
@@ -175,3 +177,25 @@ def test_the_tightening_bounds_the_margin_at_every_true_state_the_window_allows(
         m_z = d.W(z, u) + SIGMA * d.gamma(d.V(z))
         bound = m_z + tightening(c, z[None], u, np.array([d.V(z)]))[0]
         assert m_z <= worst <= bound + 1e-12           # (the ball reaches past z itself)
+
+
+def test_lyapet_robustness_gives_the_constants_the_runs_and_the_tolerated_bounds(tmp_path,
+                                                                                capsys):
+    out = tmp_path / "r.json"
+    assert main(["robustness", "dc_motor_lqr", "--noise-bound", "0.001,0.001", "--sigma",
+                 "0.5", "--t-end", "5", "--seeds", "2", "--levels", "0,1,3",
+                 "--v-ult", "1.0", "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    rep = json.loads(out.read_text())
+    c = robust_constants(load_scenario("dc_motor_lqr").design, H, SIGMA,
+                         DeclaredBounds((1e-3, 1e-3)))
+    assert rep["constants"]["V_ult"] == pytest.approx(c.V_ult, rel=1e-12)
+    assert f"V_ult = {c.V_ult:.6g}" in text
+    assert [r["level"] for r in rep["levels"]] == [0.0, 1.0, 3.0]
+    assert [r["guaranteed"] for r in rep["levels"]] == [2, 2, 0]   # 3x the bound: not
+    assert all(r["held"] == 2 for r in rep["levels"][:2])
+    # V_ult scales as the square of the noise: 1.0 is reached at sqrt(1.0 / V_ult) of it
+    f = rep["tolerated"]["noise_factor"]
+    assert f == pytest.approx(math.sqrt(1.0 / c.V_ult), rel=0.02)
+    assert robust_constants(load_scenario("dc_motor_lqr").design, H, SIGMA,
+                            DeclaredBounds((f * 1e-3, f * 1e-3))).V_ult <= 1.0

@@ -33,6 +33,7 @@ from lyapet_ros.cli.fleet import cmd_fleet, fleet_parser
 from lyapet_ros.cli.margin import cmd_margin, margin_parser
 from lyapet_ros.cli.net import cmd_net, net_parser
 from lyapet_ros.cli.outputs import PLOT_SUFFIXES, output_path, write_output
+from lyapet_ros.cli.robustness import cmd_robustness, robustness_parser
 from lyapet_ros.core.node_config import MonitorConfig
 from lyapet_ros.core.result import RunResult, write_json
 from lyapet_ros.core.trigger import CheckedRule, OutOfDomain
@@ -203,6 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     _simulate_parser(sub)
     _run_parser(sub)
     margin_parser(sub, _scenario_args)
+    robustness_parser(sub, _scenario_args)
     plot = sub.add_parser("plot", help="plot a JSON report as one PNG",
                           description="States, V against its bound (log scale), control, an "
                                       "event raster and an inter-event histogram.")
@@ -413,6 +415,7 @@ def _cmd_topic(args: argparse.Namespace) -> int:
 
 
 COMMANDS = {"simulate": _cmd_simulate, "margin": lambda a: cmd_margin(a, _load),
+            "robustness": lambda a: cmd_robustness(a, _load),
             "run": _cmd_run, "net": lambda a: cmd_net(a, _run_and_report), "fleet": cmd_fleet,
             "compare": _cmd_compare,
             "plot": _cmd_plot, "topic": _cmd_topic, "keygen": _cmd_keygen}
