@@ -163,3 +163,29 @@ def test_a_bad_departure_is_refused_by_name(acc, settings, name):
 def test_the_exact_simulator_refuses_departures_that_live_on_the_sample_grid(acc):
     with pytest.raises(ParameterError, match="check_period"):
         acc.with_overrides(measurement_noise=ACC_NOISE).simulate()
+
+
+def test_with_the_lead_measured_a_constant_lead_is_the_papers_run():
+    """acc_lead: the lead's speed is a measured state; with it constant the coordinates
+    are eq. (vehi1)'s and the run is acc_distance's."""
+    a = load_scenario("acc_distance").reference()
+    b = load_scenario("acc_lead").reference()
+    np.testing.assert_array_equal(a.event_times, b.event_times)
+    np.testing.assert_allclose(b.controls, a.controls, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b.p[:, :3], a.p, rtol=0, atol=1e-9)
+    assert np.all(b.p[:, 3] == 20.0) and b.rate_ok
+
+
+@pytest.mark.parametrize("brake", ["lead_brake:3:20:1", "lead_brake:3:20:5",
+                                   "lead_brake:6:10:3"])
+def test_a_braking_lead_never_closes_the_gap_when_its_speed_is_measured(brake):
+    """The lead brakes (3 m/s^2 for 1 and 5 s, 6 m/s^2 for 3 s): the design that holds
+    v0 fixed collides; the one that measures the lead's speed keeps a gap of metres,
+    within the actuator's limits, and ends following the lead."""
+    lead = load_scenario("acc_lead").with_overrides(disturbance=brake).reference()
+    fixed = load_scenario("acc_distance").with_overrides(disturbance=brake).reference()
+    A, T0, D = (float(v) for v in brake.split(":")[1:])
+    assert lead.p[-1, 3] == pytest.approx(20.0 - A * D)        # the lead's speed, measured
+    assert fixed.p[:, 0].min() < 0 < 10.0 < lead.p[:, 0].min()
+    assert lead.saturation.guaranteed
+    assert lead.p[-1, 1] == pytest.approx(lead.p[-1, 3], abs=0.5)   # following it

@@ -70,3 +70,16 @@ def test_the_robust_rule_over_dds_is_the_offline_run_with_its_practical_verdict(
     assert rep.guaranteed is held_by_bounds is ref.guaranteed
     assert rep.robust["exceeded"] == ref.robust["exceeded"]
     assert rep.robust["V_ult"] == ref.robust["V_ult"]
+
+
+def test_a_braking_lead_measured_over_dds_is_the_offline_run(domain_id):
+    scen = load_scenario("acc_lead").with_overrides(t_end=20.0,
+                                                    disturbance="lead_brake:3:8:4")
+    ref = scen.reference()
+    rep = run_dds(scen, RunOptions(domain_id=domain_id, timeout=300))
+    assert rep.status == "complete" and rep.n_events == ref.n_events
+    np.testing.assert_array_equal(np.round(rep.event_times * 1e9).astype(np.int64),
+                                  np.round(ref.event_times * 1e9).astype(np.int64))
+    np.testing.assert_allclose(rep.p, ref.p, rtol=0, atol=1e-12)
+    assert rep.p[-1, 3] == pytest.approx(8.0) and rep.p[:, 0].min() > 10.0
+    assert rep.perturbation["disturbance"] == "lead_brake:3:8:4"

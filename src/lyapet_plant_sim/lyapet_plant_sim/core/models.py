@@ -37,6 +37,7 @@ from lyapet_plant_sim.core.user_system import PythonParams
 __all__ = [
     "PlantModel",
     "AccParams",
+    "AccLeadParams",
     "LinearParams",
     "NoParams",
     "MODELS",
@@ -102,6 +103,33 @@ def _acc_affine(p: AccParams) -> tuple[Array, Array, Array] | None:
     B = np.array([[0.0], [0.0], [1.0 / p.tau]])
     c = np.array([p.v0, 0.0, 0.0])
     return A, B, c
+
+
+@dataclass(frozen=True)
+class AccLeadParams:
+    """Parameters of the ACC vehicle behind a lead whose speed is measured (lyapet's
+    own): a constant driveline lag."""
+
+    tau: float = param(0.3, "driveline lag [s]", low=0.0, low_open=True)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+def _acc_lead_f(t: float, x: Array, u: Array, p: AccLeadParams) -> Array:
+    """The ACC vehicle of eq. (vehi) behind a lead of speed v_lead, measured (radar):
+    d' = v_lead - v, v' = a, tau a' + a = u, v_lead' = 0 in the model (the lead's
+    acceleration is the plant's disturbance)."""
+    d, v, a, vl = x[..., 0], x[..., 1], x[..., 2], x[..., 3]
+    del d
+    return np.stack([vl - v, a, (u[..., 0] - a) / p.tau, np.zeros_like(vl)], axis=-1)
+
+
+def _acc_lead_affine(p: AccLeadParams) -> tuple[Array, Array, Array]:
+    A = np.zeros((4, 4))
+    A[0, 1], A[0, 3], A[1, 2], A[2, 2] = -1.0, 1.0, 1.0, -1.0 / p.tau
+    B = np.array([[0.0], [0.0], [1.0 / p.tau], [0.0]])
+    return A, B, np.zeros(4)
 
 
 def _anta_f(t: float, x: Array, u: Array, p: NoParams) -> Array:
@@ -297,6 +325,11 @@ MODELS: dict[str, PlantModel] = {
         # stay within 1.9)
         PlantModel("acc", ("d", "v", "a"), ("u",), AccParams, _acc_f, _acc_affine,
                    "ACC vehicle, eq. (vehi): gap d to the platoon, speed v, acceleration a",
+                   u_bound=10.0),
+        PlantModel("acc_lead", ("d", "v", "a", "v_lead"), ("u",), AccLeadParams,
+                   _acc_lead_f, _acc_lead_affine,
+                   "ACC vehicle of eq. (vehi) behind a lead whose speed v_lead is measured "
+                   "(lyapet's own): the plant's disturbance is the lead's acceleration",
                    u_bound=10.0),
         PlantModel("anta_tabuada", ("x1", "x2"), ("u",), NoParams, _anta_f, None,
                    "homogeneous planar system, eq. (syst-anta)"),

@@ -10,7 +10,8 @@ measurement noise, an additive disturbance and model mismatch.
   docs/robustness.md. w is held over each sample interval at its value at the interval's
   midpoint, w_k = w(t_k + h/2) (exact for a step on the grid, second order for a ramp),
   so an affine plant stays exact: x' = A x + [B E] [u; w_k] + c. E is the model's: the
-  ACC's is e_d (w is the lead vehicle's speed less v0: d' = v0 + w - v), a ``linear``
+  ACC's is e_d (w is the lead vehicle's speed less v0: d' = v0 + w - v), ``acc_lead``'s
+  e_v_lead (w is the lead's acceleration; its speed is a measured state), a ``linear``
   plant's is ``model_params.E`` (default I), every other model's I (integrator: 1).
 * **Mismatch**: the plant integrates with ``plant_model_params`` in place of the model's
   parameters (the monitor keeps its model).
@@ -67,11 +68,14 @@ class Disturbance:
     kind: str
     p: tuple
     seed: int = 0
+    #: w is a rate (``acc_lead``: the lead's acceleration): ``lead_brake`` is then -A
+    #: over [T0, T0 + D), not the speed it takes off
+    rate: bool = False
 
     @property
     def bound(self) -> float:
         """sup |w(t)|, the disturbance's bound (each component's)."""
-        if self.kind == "lead_brake":
+        if self.kind == "lead_brake" and not self.rate:
             return abs(self.p[0]) * self.p[2]
         return abs(self.p[0])
 
@@ -82,6 +86,8 @@ class Disturbance:
             return np.full(q, p[0] if t >= p[1] else 0.0)
         if k == "sine":
             return np.full(q, p[0] * math.sin(2.0 * math.pi * p[1] * t))
+        if k == "lead_brake" and self.rate:
+            return np.full(q, -p[0] if p[1] <= t < p[1] + p[2] else 0.0)
         if k == "lead_brake":
             return np.full(q, -p[0] * min(max(t - p[1], 0.0), p[2]))
         j = math.floor(t / p[1])
@@ -184,6 +190,8 @@ def disturbance_matrix(model: PlantModel, params: Any) -> np.ndarray:
     n = model.n_states
     if model.name == "acc":
         return np.array([[1.0], [0.0], [0.0]])
+    if model.name == "acc_lead":                       # w: the lead's acceleration
+        return np.array([[0.0], [0.0], [0.0], [1.0]])
     E = getattr(params, "E_matrix", None)
     return np.eye(n) if E is None else E
 
@@ -245,6 +253,8 @@ class Perturbation:
             raise ParameterError("noise_kind", noise_kind, "one of " + ", ".join(
                 map(repr, NOISE_KINDS)))
         w = parse_disturbance(disturbance, disturbance_seed)
+        if w is not None and model.name == "acc_lead":
+            w = dataclasses.replace(w, rate=True)
         plant = parse_mismatch(plant_model_params, model_params)
         if plant is not model_params and model.for_params(plant).n_states != n:
             raise ParameterError("plant_model_params", plant_model_params,

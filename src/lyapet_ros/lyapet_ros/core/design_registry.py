@@ -10,14 +10,14 @@ from collections.abc import Mapping
 from typing import Any
 
 from lyapet_plant_sim.core.params import ParameterError, from_mapping
-from lyapet_ros.core.designs import PAPER_DESIGNS, CLFDesign
+from lyapet_ros.core.designs import PAPER_DESIGNS, AccLeadBackstepping, CLFDesign
 from lyapet_ros.core.linear_designs import GivenLinear, Lqr
 from lyapet_ros.core.python_design import PythonDesign
 
 __all__ = ["DESIGNS", "make_design"]
 
 DESIGNS: dict[str, type[CLFDesign]] = {
-    d.name: d for d in (*PAPER_DESIGNS, Lqr, GivenLinear, PythonDesign)
+    d.name: d for d in (*PAPER_DESIGNS, AccLeadBackstepping, Lqr, GivenLinear, PythonDesign)
 }
 
 

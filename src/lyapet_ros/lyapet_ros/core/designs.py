@@ -39,6 +39,7 @@ __all__ = [
     "RotationCounterexample",
     "Relay",
     "PAPER_DESIGNS",
+    "AccLeadBackstepping",
 ]
 
 Array = np.ndarray
@@ -286,6 +287,53 @@ class AccBackstepping(CLFDesign):
     def alpha3(self, r: Array) -> Array:
         # V'F(x, U(x)) = -2(k-1)V - (sum of squares)/2 <= -(k-1)|x|^2, tight on x1=x2=x3
         return (self.params.k - 1.0) * np.asarray(r, dtype=float) ** 2
+
+
+class AccLeadBackstepping(AccBackstepping):
+    """The ACC backstepping design of Section V-A with the lead's speed measured (lyapet's
+    own): eq. (vehi1) with the measured v_lead in place of the constant v0,
+
+    x1 = d - d0, x2 = (v_lead - v) + k x1, x3 = -a + 2k(v_lead - v) + k^2 x1,
+
+    so a lead that changes speed is a change of the state the controller sees and
+    answers. With v_lead constant the coordinates follow eq. (vehi1) exactly; a lead's
+    acceleration w enters them as (0, 1, 2k) w. Constant driveline lag only.
+    """
+
+    name = "acc_lead_backstepping"
+    model_name = "acc_lead"
+
+    def __init__(self, model_params: Any, params: Any):
+        CLFDesign.__init__(self, model_params, params)
+        k, d0 = self.params.k, self.params.d0
+        self._T = np.array([[1.0, 0.0, 0.0, 0.0], [k, -1.0, 0.0, 1.0],
+                            [k * k, -2.0 * k, -1.0, 2.0 * k]])
+        self._c = np.array([-d0, -k * d0, -k * k * d0])
+        self._loop = self.affine_loop()
+
+    def to_design(self, p: Array) -> Array:
+        """x1 = d - d0, x2 = (v_lead - v) + k x1, x3 = -a + 2k(v_lead - v) + k^2 x1."""
+        return np.asarray(p, dtype=float) @ self._T.T + self._c
+
+    def speed(self, x: Array) -> Array:
+        raise NotImplementedError("acc_lead_backstepping: the speed is not a function of "
+                                  "the design coordinates (v_lead is measured)")
+
+    def U(self, x: Array) -> Array:
+        return np.asarray(x, dtype=float) @ self._loop.K.T
+
+    def affine_loop(self) -> AffineLoop:
+        """F(x, u) = A x + B u and U(x) = K x in design coordinates, those of
+        :class:`AccBackstepping` with a constant lag."""
+        k, tau = self.params.k, self.model_params.tau
+        c = 1.0 / tau - 2.0 * k
+        A = np.array([[-k, 1.0, 0.0], [0.0, -k, 1.0],
+                      [-k ** 3 - c * k * k, k * k + 2 * k * c, -c]])
+        B = np.array([[0.0], [0.0], [-1.0 / tau]])
+        # U of eq. (vehi1) with a constant lag, its coefficients of x1, x2, x3
+        K = np.array([[-tau * k ** 3 - (1 - 2 * k * tau) * k * k - tau,
+                       tau * k * k + 2 * k * (1 - 2 * k * tau), -(1 - 2 * k * tau) + tau * k]])
+        return AffineLoop(A, B, K)
 
 
 class AntaTabuada(CLFDesign):

@@ -67,7 +67,7 @@ class PointForms:
         n = len(c)
         T, c = np.asarray(T, dtype=float), np.asarray(c, dtype=float)
         P = np.asarray(P, dtype=float)
-        identity = bool(np.array_equal(T, np.eye(n)) and not np.any(c))
+        identity = bool(T.shape == (n, n) and np.array_equal(T, np.eye(n)) and not np.any(c))
         scale = float(P[0, 0]) if np.array_equal(P, P[0, 0] * np.eye(n)) else None
         M = None if loop is None else 2.0 * P @ loop.A
         N = None if loop is None else 2.0 * P @ loop.B
@@ -80,8 +80,8 @@ class PointForms:
             self._looped(T, c, P, M, N, identity, scale)
 
     def _unrolled(self, n, T, c, P, M, N, identity, scale) -> None:
-        ps = [f"p{i}" for i in range(n)]
-        xs = [f"x{i}" for i in range(n)]
+        ps = [f"p{i}" for i in range(T.shape[1])]       # (more physical states than
+        xs = [f"x{i}" for i in range(n)]                 # coordinates: a measured input)
         unpack_p, unpack_x = unpack(ps, "p"), unpack(xs, "x")
         if identity:
             x_lines = ["return p if type(p) is list else list(p)"]

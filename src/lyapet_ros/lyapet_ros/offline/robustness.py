@@ -44,7 +44,7 @@ def level_grid(scen: Scenario, levels=LEVELS, seeds: int = 3) -> list[dict]:
     many held the practical certificate, how many the theory guaranteed, and for the ACC
     the smallest gap (ranges over the seeds)."""
     rows = []
-    acc = scen.run.model == "acc"
+    acc = scen.run.model in ("acc", "acc_lead")
     for level in levels:
         runs = [_actual(scen, level, seed).reference() for seed in range(seeds)]
         gaps = [float(np.min(np.diff(r.event_times))) for r in runs if r.n_events > 1]
