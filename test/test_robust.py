@@ -141,7 +141,6 @@ def test_bounds_that_leave_no_guarantee_say_so_and_what_would_give_one():
 @pytest.mark.parametrize("settings, name", [
     (dict(strategy="petc", period=0.01), "noise_bound"),
     (dict(sampling="plain"), "noise_bound"),
-    (dict(delay_bound=0.05), "noise_bound"),
 ])
 def test_declared_bounds_are_refused_where_the_argument_does_not_apply(motor, settings, name):
     with pytest.raises(ParameterError) as e:
@@ -199,3 +198,19 @@ def test_lyapet_robustness_gives_the_constants_the_runs_and_the_tolerated_bounds
     assert f == pytest.approx(math.sqrt(1.0 / c.V_ult), rel=0.02)
     assert robust_constants(load_scenario("dc_motor_lqr").design, H, SIGMA,
                             DeclaredBounds((f * 1e-3, f * 1e-3))).V_ult <= 1.0
+
+
+def test_with_a_delay_bound_the_robust_rule_runs_on_the_predicted_state(motor):
+    """eq. (rob-delay): controls delayed 40 +- 10 ms, delay_bound 0.05 s, noise 1e-3 within
+    its bound: the practical certificate holds with no late control; the delay-aware rule
+    without declared bounds chatters and breaks the rate."""
+    for seed in range(3):
+        over = dict(measurement_noise=(1e-3, 1e-3), noise_seed=seed, delay_bound=0.05)
+        r = motor.with_overrides(noise_bound=(1e-3, 1e-3), **over).reference(
+            delay=0.04, jitter=0.01, delay_seed=seed)
+        plain = motor.with_overrides(**over).reference(delay=0.04, jitter=0.01,
+                                                       delay_seed=seed)
+        assert r.actuation.late_controls == 0 and r.certificate_held and r.guaranteed
+        assert r.n_events < 10 < 400 < plain.n_events and plain.rate_ok is False
+    no_delay = robust_constants(motor.design, H, SIGMA, DeclaredBounds((1e-3, 1e-3)))
+    assert no_delay.V_ult < r.v_ult            # the prediction's error adds to eps_P

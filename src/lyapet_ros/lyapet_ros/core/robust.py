@@ -33,6 +33,7 @@ from scipy.linalg import expm
 from lyapet_plant_sim.core.models import get_model
 from lyapet_plant_sim.core.params import ParameterError, param, validate
 from lyapet_plant_sim.core.perturbation import disturbance_matrix
+from lyapet_plant_sim.core.playout import playout_delay
 from lyapet_ros.core.designs import CLFDesign
 from lyapet_ros.core.rate import LinearRate
 
@@ -124,8 +125,11 @@ def _norm(M: np.ndarray) -> float:
 
 
 def robust_constants(design: CLFDesign, h: float, sigma: float, bounds: DeclaredBounds,
-                     V0: float = math.inf) -> RobustConstants:
-    """The constants of eqs. (rob-eps)-(rob-ult) for ``design`` sampled at ``h``.
+                     V0: float = math.inf, D: int = 0) -> RobustConstants:
+    """The constants of eqs. (rob-eps)-(rob-ult) for ``design`` sampled at ``h``; with the
+    delay-aware rule's D > 0 (a control acts D h after its stamp) the rule runs on the
+    state predicted D h ahead, whose error eps_D = e^(lambda+ D h)(eps_P + D h delta_P)
+    takes the measurement's place, eq. (rob-delay).
 
     Raises
     ------
@@ -155,6 +159,7 @@ def robust_constants(design: CLFDesign, h: float, sigma: float, bounds: Declared
     delta_P = (bounds.disturbance_bound * float(np.sum(np.linalg.norm(Ph @ T @ E, axis=0)))
                + bounds.mismatch_bound * _norm(Ph @ T))
     lam_p = max(_lmax(Ph @ A @ Pih), 0.0)
+    eps_P = math.exp(lam_p * D * h) * (eps_P + D * h * delta_P)              # (rob-delay)
     J = bounds.robust_dwell
     r1 = math.exp(lam_p * h) * (eps_P + h * delta_P)                           # (rob-r)
     rJ = math.exp(lam_p * J * h) * (eps_P + J * h * delta_P)
@@ -249,16 +254,13 @@ def robust_for(design: CLFDesign, bounds: DeclaredBounds, strategy: str, samplin
     ------
     ParameterError
         Declared bounds with another strategy than ``event``, with ``sampling: plain``,
-        with a ``delay_bound`` (not combined yet), or with a design the closed forms do
-        not cover.
+        or with a design the closed forms do not cover.
     """
     if not bounds.active:
         return None
     why = ("the strategy 'event'" if strategy != "event" else
            "sampling 'aware' (the rule predicts the sample interval)"
-           if sampling != "aware" else
-           "delay_bound 0 (the robust rule does not take a delay yet)"
-           if delay_bound > 0 else "")
+           if sampling != "aware" else "")
     if why:
         name = "noise_bound" if any(bounds.noise_bound) else (
             "disturbance_bound" if bounds.disturbance_bound else "mismatch_bound")
@@ -266,7 +268,8 @@ def robust_for(design: CLFDesign, bounds: DeclaredBounds, strategy: str, samplin
         raise ParameterError(name, value, f"0 unless with {why}")
     V0 = math.inf if x0 is None or not len(x0) else float(
         design.V(design.to_design(np.asarray(x0, dtype=float))))
-    c = robust_constants(design, h, sigma, bounds, V0)
+    c = robust_constants(design, h, sigma, bounds, V0,
+                         round(playout_delay(delay_bound, h) / h) if delay_bound > 0 else 0)
     if c.useful or not math.isfinite(V0):
         return c
     return replace(c, why=c.why + "; " + advice(design, h, sigma, bounds, V0))
