@@ -214,3 +214,17 @@ def test_with_a_delay_bound_the_robust_rule_runs_on_the_predicted_state(motor):
         assert r.n_events < 10 < 400 < plain.n_events and plain.rate_ok is False
     no_delay = robust_constants(motor.design, H, SIGMA, DeclaredBounds((1e-3, 1e-3)))
     assert no_delay.V_ult < r.v_ult            # the prediction's error adds to eps_P
+
+
+def test_a_linear_system_carries_where_its_disturbance_enters():
+    """System.linear(..., E=...): a disturbance on the second state only; E = I would
+    also push the first."""
+    A, B = [[0.0, 1.0], [-2.0, -3.0]], [[0.0], [1.0]]
+    only_2nd = System.linear(A, B, E=[[0.0], [1.0]])
+    both = System.linear(A, B)
+    kw = dict(sample_period=H, t_end=3.0, disturbance="step:0.2:0")
+    r2, rI = simulate(only_2nd, (0.0, 0.0), **kw), simulate(both, (0.0, 0.0), **kw)
+    # at rest from x = 0: x1 is pushed only through x2 with E = e2 (x1 ~ t^2 at first)
+    k = 5
+    assert abs(r2.p[k, 0]) < 0.1 * abs(rI.p[k, 0])
+    assert r2.p[k, 1] == pytest.approx(rI.p[k, 1], rel=0.1)

@@ -59,7 +59,7 @@ class System:
     def linear(cls, A, B, *, Q=None, R=None, K=None, P=None, rate: float = 0.0,
                state_names: Sequence[str] = (), input_names: Sequence[str] = (),
                u_min: Sequence[float] = (), u_max: Sequence[float] = (),
-               name: str = "linear") -> System:
+               name: str = "linear", E=None) -> System:
         """x' = A x + B u with an LQR design (``Q``, ``R``; identities by default) or a
         given gain and CLF (``K`` and ``P``: U(x) = -K x, V = x'Px), docs/your_system.md.
 
@@ -73,12 +73,18 @@ class System:
             A given gain and quadratic CLF (design ``linear``); both or neither.
         rate : float
             gamma(V) = rate V; 0 takes the largest rate the loop certifies.
+        E : array_like, shape (n, q), optional
+            Where a disturbance enters, x' = A x + B u + E w (docs/robustness.md); default
+            I.
         """
         A = np.atleast_2d(real_array("A", A, "an n x n array of real numbers"))
         B = real_array("B", B, "an n x m array of real numbers")
         B = B[:, None] if B.ndim == 1 else B
         mp = {"A": _flat(A), "B": _flat(B), "state_names": tuple(state_names),
               "input_names": tuple(input_names)}
+        if E is not None:
+            E = real_array("E", E, "an n x q array of real numbers")
+            mp["E"] = _flat(E[:, None] if E.ndim == 1 else E)
         plant = {k: tuple(real_array(k, val).ravel()) for k, val in
                  (("u_min", u_min), ("u_max", u_max)) if len(val)}
         if (K is None) != (P is None):
