@@ -10,7 +10,7 @@
     model: acc_lead
     model_params:
       tau: 0.3
-    x0: [40.0, 20.0, 0.0, 20.0]   # d [m], v [m/s], a [m/s^2], v_lead [m/s]
+    x0: [34.0, 20.0, 0.0, 20.0]   # 4 m too far behind (u0 = 8.4, within +-10 m/s^2)
     sample_period: 0.01
     t_end: 30.0
     design: acc_lead_backstepping
