@@ -106,11 +106,22 @@ def cells(rep: dict | None) -> str:
     b = per_event(rep)
     done = {"complete": "yes"}.get(rep["status"], rep["status"])
     dec = rep["decay"]
-    rate = (f" / {dec['rate_max_ratio']:.4f}{'' if dec['rate_ok'] else ' NO'}"
+    rate = (f" / {_ratio(dec['rate_max_ratio'], dec['rate_ok'])}"
             if "rate_max_ratio" in dec else "")
-    return (f"| {done} | {f'{u0:.2f}' if u0 is not None else '-'} "
-            f"| {dec['max_ratio']:.4f}{'' if dec['bound_ok'] else ' NO'}{rate} "
+    verdict = ("- (failed)" if rep["status"] == "failed" else
+               f"{_ratio(dec['max_ratio'], dec['bound_ok'])}{rate}")
+    return (f"| {done} | {f'{u0:.2f}' if u0 is not None else '-'} | {verdict} "
             f"| {f'{b:.0f}' if b else '-'} | {heaviest_topics(control_link(rep)[0], 2) or '-'} ")
+
+
+def _ratio(r: float | None, ok: bool) -> str:
+    """A worst ratio in a cell, 4 decimals, more where a broken one would read 1.0000."""
+    if r is None:
+        return "inf NO"
+    text = f"{r:.4f}"
+    if not ok and text == "1.0000":
+        text = f"{r:.7f}"
+    return text + ("" if ok else " NO")
 
 
 def rate_cells(rep: dict) -> str:
@@ -284,8 +295,10 @@ def render(t_end: float, runs: list) -> str:
               "Per strategy, control-link rate and loss: whether the run completed (every "
               "state, control and record accounted for), u0's delay (wall seconds from "
               "sample 0's arrival to u0's at the meter: discovery and the start-up queue), "
-              "the worst V / bound over every state the plant published (NO: the decay "
-              "certificate V <= Gamma^-1(Gamma(V0) - sigma t) broke), the control link's bytes "
+              "the worst V / bound over every state the meter received, from t0 (the "
+              "paper's V <= Gamma^-1(Gamma(V0) - sigma t)) and on every interval "
+              "([rate.md](rate.md)), NO where it broke (a failed run gets no verdict; an "
+              "incomplete one's is on what arrived), the control link's bytes "
               "per control published, and its two heaviest topics (`discovery`: SPDP and "
               "SEDP, or the discovery server's traffic; `ros_discovery_info`: the ROS graph; "
               "`/state`: the monitor's acknowledgements of the state stream).", "",
