@@ -21,7 +21,8 @@ def test_an_unknown_name_outside_the_repository_lists_the_installed_ones(tmp_pat
                                                                          one_line_exit_2):
     p = lyapet("simulate", "no_such_scenario", cwd=tmp_path)
     one_line_exit_2(p, "'scenario' = 'no_such_scenario': allowed a params file or one of")
-    assert "'acc_distance', 'acc_speed'" in p.stderr and "'pendulum'" in p.stderr
+    assert "'acc_distance', 'acc_lead', 'acc_lead_robust', 'acc_speed'" in p.stderr
+    assert "'pendulum'" in p.stderr
 
 
 def test_the_editable_install_is_found_through_its_distribution(tmp_path, monkeypatch):

@@ -145,16 +145,12 @@ def robust_constants(design: CLFDesign, h: float, sigma: float, bounds: Declared
         raise ParameterError(name, getattr(bounds, name), f"no declared bounds with design "
                              f"'{design.name}': the robust rule needs an affine loop, a "
                              "quadratic V and gamma(V) = kappa V (docs/robustness.md)")
-    model, n = design.model, design.model.n_states
-    b = np.asarray(bounds.noise_bound or [0.0] * n, dtype=float)
-    if b.size != n:
-        raise ParameterError("noise_bound", list(bounds.noise_bound), f"empty or {n} bounds "
-                             f">= 0, one per state ({', '.join(model.state_names)})")
+    b = _noise(design.model, bounds)
     T, _ = design.coordinate_map()
     A = loop.A
     w, U = np.linalg.eigh(P)
     Ph, Pih = (U * np.sqrt(w)) @ U.T, (U / np.sqrt(w)) @ U.T
-    E = disturbance_matrix(model, design.model_params)
+    E = disturbance_matrix(design.model, design.model_params)
     eps_P = float(np.sum(b * np.linalg.norm(Ph @ T, axis=0)))                 # (rob-eps)
     delta_P = (bounds.disturbance_bound * float(np.sum(np.linalg.norm(Ph @ T @ E, axis=0)))
                + bounds.mismatch_bound * _norm(Ph @ T))
@@ -186,6 +182,16 @@ def robust_constants(design: CLFDesign, h: float, sigma: float, bounds: Declared
                                  "smaller bounds, a faster design (kappa) or a smaller "
                                  "sigma or h")
     return RobustConstants(s_reg=s_reg, V_ult=V_ult, useful=not why, why=why, **consts)
+
+
+def _noise(model, bounds: DeclaredBounds) -> np.ndarray:
+    """The declared noise bound, one per physical state (zeros when none is declared)."""
+    n = model.n_states
+    b = np.asarray(bounds.noise_bound or [0.0] * n, dtype=float)
+    if b.size != n:
+        raise ParameterError("noise_bound", list(bounds.noise_bound), f"empty or {n} bounds "
+                             f">= 0, one per state ({', '.join(model.state_names)})")
+    return b
 
 
 def _window_bounds(loop, P, Ph, Pih, H, J: int, h: float) -> tuple[float, ...]:
