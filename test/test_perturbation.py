@@ -3,6 +3,7 @@ mismatch, offline (the plant simulator's own arithmetic)."""
 from __future__ import annotations
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -189,3 +190,43 @@ def test_a_braking_lead_never_closes_the_gap_when_its_speed_is_measured(brake):
     assert fixed.p[:, 0].min() < 0 < 10.0 < lead.p[:, 0].min()
     assert lead.saturation.guaranteed
     assert lead.p[-1, 1] == pytest.approx(lead.p[-1, 3], abs=0.5)   # following it
+
+
+SCALAR_WITH_E = '''
+import numpy as np
+
+class Scalar:
+    state_names, input_names = ["x"], ["u"]
+    E = [[2.0], ]          # the disturbance enters twice over
+
+    def f(self, t, x, u, params):
+        return -x + u
+    def V(self, x):
+        return x[..., 0] ** 2
+    def grad_V(self, x):
+        return 2.0 * x
+    def U(self, x):
+        return -x
+    def gamma(self, v):
+        return 2.0 * np.asarray(v)
+
+def make():
+    return Scalar()
+'''
+
+
+def test_a_python_plant_says_where_its_disturbance_enters(tmp_path):
+    """The factory's E: x' = -x + u + E w with u = 0 held and w = 0.1 from x(0) = 0 is
+    x(t) = E w (1 - e^-t), twice what E = I would give."""
+    (tmp_path / "scalar_e.py").write_text(SCALAR_WITH_E)
+    sysE = System.from_module(f"{tmp_path / 'scalar_e.py'}:make")
+    model, params = sysE.clf.model, sysE.clf.model_params
+    pert = Perturbation.of(model, params, disturbance="step:0.1:0")
+    np.testing.assert_array_equal(pert.E, [[2.0]])
+    plant = SampledPlant(ZohPropagator(model, params), [0.0], 0.01, perturbation=pert)
+    plant.advance(0)
+    assert plant.advance(100)[0] == pytest.approx(0.2 * (1 - math.exp(-1.0)), rel=1e-8)
+    (tmp_path / "bad_e.py").write_text(SCALAR_WITH_E.replace("E = [[2.0], ]",
+                                                             "E = [[2.0, 1.0], [1.0, 1.0]]"))
+    with pytest.raises(ParameterError, match=r"E has shape \(2, 2\), not \(1, q\)"):
+        _ = System.from_module(f"{tmp_path / 'bad_e.py'}:make").clf

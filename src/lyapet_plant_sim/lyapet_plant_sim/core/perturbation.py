@@ -12,7 +12,8 @@ measurement noise, an additive disturbance and model mismatch.
   so an affine plant stays exact: x' = A x + [B E] [u; w_k] + c. E is the model's: the
   ACC's is e_d (w is the lead vehicle's speed less v0: d' = v0 + w - v), ``acc_lead``'s
   e_v_lead (w is the lead's acceleration; its speed is a measured state), a ``linear``
-  plant's is ``model_params.E`` (default I), every other model's I (integrator: 1).
+  plant's is ``model_params.E`` (default I), a ``python`` plant's its factory's ``E``
+  (default I), every other model's I (integrator: 1).
 * **Mismatch**: the plant integrates with ``plant_model_params`` in place of the model's
   parameters (the monitor keeps its model).
 
@@ -192,7 +193,7 @@ def disturbance_matrix(model: PlantModel, params: Any) -> np.ndarray:
         return np.array([[1.0], [0.0], [0.0]])
     if model.name == "acc_lead":                       # w: the lead's acceleration
         return np.array([[0.0], [0.0], [0.0], [1.0]])
-    E = getattr(params, "E_matrix", None)
+    E = getattr(params, "E_matrix", None)       # linear: model_params.E; python: its E
     return np.eye(n) if E is None else E
 
 

@@ -84,6 +84,11 @@ class PythonParams:
         self.system       # noqa: B018 - load now: a bad entry is refused at start-up
 
     @property
+    def E_matrix(self) -> np.ndarray | None:
+        """The system's E of x' = f + E w (None: I, the perturbation's default)."""
+        return self.system.E
+
+    @property
     def system(self) -> UserSystem:
         """The loaded system (one per entry and params in a process: the parameters stay
         plain data, picklable into worker processes)."""
@@ -218,6 +223,21 @@ class UserSystem:
             self.Gamma_inv = self._scalar("Gamma_inv", obj.Gamma_inv, float(obj.Gamma(2.0)))
         self.Gamma_low = float(getattr(obj, "Gamma_low", -np.inf))
         self.Gamma_high = float(getattr(obj, "Gamma_high", np.inf))
+        self.E = self._disturbance_matrix(getattr(obj, "E", None), n)
+
+    def _disturbance_matrix(self, E: Any, n: int) -> np.ndarray | None:
+        """The optional E of x' = f + E w (n x q; None: I), checked."""
+        if E is None:
+            return None
+        try:
+            E = np.array(E, dtype=float)
+        except (TypeError, ValueError):
+            raise _refuse(self.entry, "E is not an array of numbers") from None
+        E = E[:, None] if E.ndim == 1 else E
+        if E.ndim != 2 or E.shape[0] != n or not E.shape[1] or not np.isfinite(E).all():
+            raise _refuse(self.entry, f"E has shape {E.shape}, not ({n}, q) of finite "
+                                      "numbers")
+        return E
 
     # -- the protocol, broadcasting over leading axes -----------------------------------
     # (a call that raises at run time is refused as at load: ParameterError naming
