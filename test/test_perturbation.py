@@ -230,3 +230,12 @@ def test_a_python_plant_says_where_its_disturbance_enters(tmp_path):
                                                              "E = [[2.0, 1.0], [1.0, 1.0]]"))
     with pytest.raises(ParameterError, match=r"E has shape \(2, 2\), not \(1, q\)"):
         _ = System.from_module(f"{tmp_path / 'bad_e.py'}:make").clf
+
+
+def test_a_python_plant_started_at_its_equilibrium_is_checked_without_a_sample(tmp_path):
+    """B(x0) = {0}: nothing to sample; the run starts (it used to stop on an empty
+    sample's argmax)."""
+    (tmp_path / "scalar_e.py").write_text(SCALAR_WITH_E)
+    s = System.from_module(f"{tmp_path / 'scalar_e.py'}:make")
+    r = simulate(s, (0.0,), sample_period=0.01, t_end=1.0)
+    assert r.n_events == 1 and r.certificate_held

@@ -124,6 +124,9 @@ def check_assumptions(design: CLFDesign, p0: np.ndarray, interior: int = 4096,
     exact = _closed_form(design, x0, V_star, rtol) if closed_form else None
     if exact is not None:
         return exact
+    if V_star <= 0.0:                 # x0 at the equilibrium: B(x0) = {0}, nothing to check
+        return AssumptionCheck(0, V_star, x0, np.nan, np.nan, np.nan, True, x0, True,
+                               skipped=f"V(x0) = {V_star:g}: x0 is the equilibrium")
     X = np.vstack([x0[None, :], sublevel.sobol_sample(design, V_star, interior, boundary,
                                                      seed)])
     X = X[np.linalg.norm(X, axis=1) > 0]
