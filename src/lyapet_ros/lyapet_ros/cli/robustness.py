@@ -72,7 +72,7 @@ def cmd_robustness(args: argparse.Namespace, load: Callable) -> int:
     else:
         print(f"declared bounds give no useful guarantee: {c.why}")
     rows = level_grid(scen, levels, args.seeds)
-    acc = scen.run.model in ("acc", "acc_lead")
+    acc = rows[0]["min_gap"] is not None             # an ACC: the smallest gap too
     table = [["level", "events", "min inter-event [s]", "worst rate (practical)",
               "held", "guaranteed"] + (["min gap [m]"] if acc else [])]
     for r in rows:

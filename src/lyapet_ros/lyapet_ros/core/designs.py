@@ -214,6 +214,14 @@ class AccBacksteppingParams:
         validate(self)
 
 
+def _backstepping_AB(k: float, tau: float) -> tuple[Array, Array]:
+    """A and B of the ACC's loop in the coordinates of eq. (vehi1), constant lag tau."""
+    c = 1.0 / tau - 2.0 * k
+    A = np.array([[-k, 1.0, 0.0], [0.0, -k, 1.0],
+                  [-k ** 3 - c * k * k, k * k + 2 * k * c, -c]])
+    return A, np.array([[0.0], [0.0], [-1.0 / tau]])
+
+
 class AccBackstepping(CLFDesign):
     """Event-triggered backstepping for cruise control, Section V-A, eq. (vehi1).
 
@@ -275,11 +283,7 @@ class AccBackstepping(CLFDesign):
         """F(x, u) = A x + B u and U(x) = K x in design coordinates (constant tau only)."""
         if self.model_params.tau_table_v:
             return None
-        k, tau = self.params.k, self.model_params.tau
-        c = 1.0 / tau - 2.0 * k
-        A = np.array([[-k, 1.0, 0.0], [0.0, -k, 1.0],
-                      [-k ** 3 - c * k * k, k * k + 2 * k * c, -c]])
-        B = np.array([[0.0], [0.0], [-1.0 / tau]])
+        A, B = _backstepping_AB(self.params.k, self.model_params.tau)
         # U is linear for constant tau: its matrix from the design itself
         K = (self.U(np.eye(3)) - self.U(np.zeros(3))).T
         return AffineLoop(A, B, K)
@@ -326,10 +330,7 @@ class AccLeadBackstepping(AccBackstepping):
         """F(x, u) = A x + B u and U(x) = K x in design coordinates, those of
         :class:`AccBackstepping` with a constant lag."""
         k, tau = self.params.k, self.model_params.tau
-        c = 1.0 / tau - 2.0 * k
-        A = np.array([[-k, 1.0, 0.0], [0.0, -k, 1.0],
-                      [-k ** 3 - c * k * k, k * k + 2 * k * c, -c]])
-        B = np.array([[0.0], [0.0], [-1.0 / tau]])
+        A, B = _backstepping_AB(k, tau)
         # U of eq. (vehi1) with a constant lag, its coefficients of x1, x2, x3
         K = np.array([[-tau * k ** 3 - (1 - 2 * k * tau) * k * k - tau,
                        tau * k * k + 2 * k * (1 - 2 * k * tau), -(1 - 2 * k * tau) + tau * k]])
